@@ -1,0 +1,1 @@
+"""geomap.bev (filled by its issue)."""

@@ -1,0 +1,53 @@
+"""The ``geomap`` command line: one dispatcher, one small module per command family.
+
+Each module in :data:`COMMAND_MODULES` defines ``register(subparsers)``, which adds its
+sub-commands with ``parser.set_defaults(func=handler)``; ``handler(args) -> int`` is the exit
+code. Errors of bad input (``ValueError``, ``TypeError``, ``FileNotFoundError``) are printed as
+one line ``geomap: error: ...`` with exit code 2, never as a traceback (``--debug`` shows it).
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+COMMAND_MODULES = (
+    "geomap.cli.eval_cmd",    # geomap eval raster|chamfer|all
+    "geomap.cli.data_cmd",    # geomap data av2|synthetic|nuscenes|show
+    "geomap.cli.bev_cmd",     # geomap views, geomap export3d
+    "geomap.cli.train_cmd",   # geomap train, predict, viz
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="geomap", description=__doc__.splitlines()[0])
+    parser.add_argument("--debug", action="store_true", help="show full tracebacks on errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as e:  # a command family not built yet
+            if e.name != name:
+                raise
+            continue
+        module.register(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, TypeError, FileNotFoundError, KeyError) as e:
+        if args.debug:
+            raise
+        print(f"geomap: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

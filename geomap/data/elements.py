@@ -1,0 +1,120 @@
+"""The element model: a frame's map elements, typed, in the ego BEV frame (metres).
+
+One ``MapElement`` is a class id and its points ``(P, 2)`` float64 in metres (x right,
+y forward); predictions also carry a ``score``. Whether the points form a line or a polygon
+ring is a property of the class (``geomap.classes.ClassTable``), never of the element. A
+``MapFrame`` holds ground truths ``gt``, predictions ``dt`` and optional identity
+(``sample_token``, ``ego_pose``, the 4 x 4 city <- ego matrix of the source dataset).
+
+The JSON layout is the AP_raster toolkit's (``{"gt": [{"class", "pts"}], "dt": [{"class",
+"pts", "score"}]}``), plus the optional keys ``sample_token`` and ``ego_pose``.
+
+>>> f = MapFrame(gt=[MapElement(0, [[0, 0], [1, 2]])], sample_token="t0")
+>>> d = f.to_toolkit()
+>>> d["gt"][0]
+{'class': 0, 'pts': [[0.0, 0.0], [1.0, 2.0]]}
+>>> MapFrame.from_toolkit(d).gt[0].points.shape
+(2, 2)
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = ["MapElement", "MapFrame"]
+
+
+@dataclass
+class MapElement:
+    """One map element (ground truth or prediction).
+
+    Args:
+        class_id: class id in the class table.
+        points: ``(P, 2)`` metres, ego BEV frame; converted to float64.
+        score: confidence for predictions, ``None`` for ground truth.
+    """
+
+    class_id: int
+    points: np.ndarray
+    score: float | None = None
+
+    def __post_init__(self):
+        if isinstance(self.class_id, bool) or not isinstance(self.class_id, (int, np.integer)):
+            raise TypeError(f"class_id: expected an int, got {type(self.class_id).__name__} {self.class_id!r}")
+        self.class_id = int(self.class_id)
+        pts = np.asarray(self.points, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 2:
+            if pts.size == 0:
+                pts = pts.reshape(0, 2)
+            else:
+                raise ValueError(f"points: expected shape (P, 2), got shape {pts.shape}")
+        if not np.isfinite(pts).all():
+            raise ValueError("points: expected finite values, got NaN or inf")
+        self.points = pts
+        if self.score is not None:
+            s = float(self.score)
+            if not math.isfinite(s):
+                raise ValueError(f"score: expected a finite number, got {self.score!r}")
+            self.score = s
+
+    def to_dict(self) -> dict:
+        d: dict[str, Any] = {"class": self.class_id, "pts": self.points.tolist()}
+        if self.score is not None:
+            d["score"] = self.score
+        return d
+
+
+@dataclass
+class MapFrame:
+    """A frame's map elements; see the module docstring for the JSON layout."""
+
+    gt: list[MapElement] = field(default_factory=list)
+    dt: list[MapElement] = field(default_factory=list)
+    sample_token: str | None = None
+    ego_pose: np.ndarray | None = None
+    meta: dict = field(default_factory=dict)
+
+    def to_toolkit(self) -> dict:
+        """The AP_raster toolkit's frame dict (plus ``sample_token``/``ego_pose`` when set)."""
+        d: dict[str, Any] = {"gt": [e.to_dict() for e in self.gt], "dt": [e.to_dict() for e in self.dt]}
+        if self.sample_token is not None:
+            d["sample_token"] = self.sample_token
+        if self.ego_pose is not None:
+            d["ego_pose"] = np.asarray(self.ego_pose, dtype=np.float64).tolist()
+        if self.meta:
+            d["meta"] = self.meta
+        return d
+
+    @classmethod
+    def from_toolkit(cls, d: dict, index: int | None = None) -> "MapFrame":
+        """Parse one toolkit frame dict; errors name the frame, the instance and the field."""
+        where = f"frame {index}" if index is not None else "frame"
+        if not isinstance(d, dict):
+            raise TypeError(f"{where}: expected an object with 'gt' and 'dt', got {type(d).__name__}")
+        if "sample_token" in d:
+            where += f" ({d['sample_token']})"
+
+        def parse(key, need_score):
+            items = d.get(key, [])
+            if not isinstance(items, list):
+                raise TypeError(f"{where}: field '{key}' must be a list, got {type(items).__name__}")
+            out = []
+            for k, it in enumerate(items):
+                try:
+                    if not isinstance(it, dict):
+                        raise TypeError(f"expected an object, got {type(it).__name__}")
+                    if "class" not in it or "pts" not in it:
+                        raise ValueError("missing field 'class' or 'pts'")
+                    if need_score and "score" not in it:
+                        raise ValueError("missing field 'score'")
+                    out.append(MapElement(it["class"], it["pts"], it.get("score") if need_score else None))
+                except (TypeError, ValueError) as e:
+                    raise type(e)(f"{where}, {key}[{k}]: {e}") from None
+            return out
+
+        pose = d.get("ego_pose")
+        return cls(gt=parse("gt", False), dt=parse("dt", True), sample_token=d.get("sample_token"),
+                   ego_pose=None if pose is None else np.asarray(pose, dtype=np.float64), meta=d.get("meta", {}))

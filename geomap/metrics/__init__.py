@@ -1,0 +1,1 @@
+"""geomap.metrics (filled by its issue)."""

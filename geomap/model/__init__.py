@@ -1,0 +1,1 @@
+"""geomap.model (filled by its issue)."""
