@@ -1,0 +1,41 @@
+import json
+
+import numpy as np
+import pytest
+
+from geomap.data import MapElement, MapFrame
+
+
+def test_toolkit_round_trip():
+    f = MapFrame(gt=[MapElement(1, [[0, 0], [1, 0], [1, 1], [0, 0]])],
+                 dt=[MapElement(0, [[2, 3], [4, 5.5]], score=0.75)],
+                 sample_token="log_1", ego_pose=np.eye(4))
+    d = json.loads(json.dumps(f.to_toolkit()))
+    g = MapFrame.from_toolkit(d)
+    assert g.sample_token == "log_1" and g.dt[0].score == 0.75
+    np.testing.assert_array_equal(g.gt[0].points, f.gt[0].points)
+    np.testing.assert_array_equal(g.ego_pose, np.eye(4))
+    assert d["dt"][0] == {"class": 0, "pts": [[2.0, 3.0], [4.0, 5.5]], "score": 0.75}
+
+
+@pytest.mark.parametrize("frame, exc, msg", [
+    ({"gt": [{"pts": [[0, 0]]}]}, ValueError, r"frame 3, gt\[0\]: missing field 'class'"),
+    ({"gt": [], "dt": [{"class": 0, "pts": [[0, 0]]}]}, ValueError, r"dt\[0\]: missing field 'score'"),
+    ({"gt": [{"class": 0, "pts": [[0, float("nan")]]}]}, ValueError, "finite"),
+    ({"gt": [{"class": "a", "pts": [[0, 0]]}]}, TypeError, "class_id"),
+    ({"gt": [{"class": 0, "pts": [[0, 0, 1]]}]}, ValueError, r"shape \(P, 2\)"),
+    ({"gt": {}}, TypeError, "'gt' must be a list"),
+    ([], TypeError, "frame 3"),
+])
+def test_exception_names_frame_and_field(frame, exc, msg):
+    with pytest.raises(exc, match=msg):
+        MapFrame.from_toolkit(frame, index=3)
+
+
+def test_token_in_error():
+    with pytest.raises(ValueError, match=r"frame 0 \(tok\), gt\[0\]"):
+        MapFrame.from_toolkit({"sample_token": "tok", "gt": [{"class": 0}]}, index=0)
+
+
+def test_empty_points_allowed():
+    assert MapElement(0, []).points.shape == (0, 2)
