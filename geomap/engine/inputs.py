@@ -1,0 +1,212 @@
+"""Model inputs from map frames: the noisy BEV-raster option and the camera options.
+
+Three input options (``data.input`` of a config):
+
+- ``raster``: a **noisy** rasterized map painted from the ground-truth elements, one channel
+  per class (class id modulo 3): elements dropped, shifted, bent, truncated, false fragments
+  added, blurred and noised (:func:`noisy_raster`), so that the network has to clean and
+  vectorize it rather than copy it. Cheap: the CPU experiments use it.
+- ``lift``: synthetic camera images (:func:`geomap.bev.render_views`) lifted back to the BEV
+  plane (:func:`geomap.bev.lift_to_bev`): a (3, H, W) BEV image with the projection's blur and
+  occlusions.
+- ``camera``: the camera images with the rig's intrinsics and camera-to-ego matrices, for the
+  model's own camera -> BEV lifting.
+
+Every sample is drawn from an explicit seed, so a training run is reproducible and a resumed
+run sees exactly the inputs it would have seen.
+"""
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import torch
+
+from geomap.classes import DEFAULT_CLASSES, ClassTable
+
+__all__ = ["noisy_raster", "InputBuilder", "sample_seed", "to_device"]
+
+_LINE_PX = 2  # painted line thickness in pixels of the input canvas
+
+
+def sample_seed(seed: int, k: int) -> int:
+    """A well-mixed 63-bit seed for sample counter ``k`` of a run seeded with ``seed``.
+
+    Example:
+        >>> sample_seed(0, 1) != sample_seed(0, 2) != sample_seed(1, 1)
+        True
+    """
+    ss = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(k) & 0xFFFFFFFFFFFF])
+    return int(ss.generate_state(1, dtype=np.uint64)[0] >> np.uint64(1))
+
+
+def _truncate(points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Keep a random contiguous part (40-90 % of the arc length) of a polyline."""
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    total = float(seg.sum())
+    if len(points) < 2 or total <= 0:
+        return points
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    keep = rng.uniform(0.4, 0.9) * total
+    start = rng.uniform(0.0, total - keep)
+    ts = np.linspace(start, start + keep, max(2, len(points)))
+    return np.stack([np.interp(ts, cum, points[:, 0]), np.interp(ts, cum, points[:, 1])], axis=1)
+
+
+def noisy_raster(frame, canvas, *, seed: int = 0, noise=None, classes: ClassTable = DEFAULT_CLASSES) -> torch.Tensor:
+    """Paint a frame's ground-truth elements as a corrupted 3-channel BEV raster.
+
+    Lines are drawn 2 px wide, polygons filled at 0.5 with a full-intensity outline, in
+    channel ``class_id % 3`` (OpenCV, anti-aliased), after these corruptions (all drawn from
+    ``seed``): element dropout, a rigid per-element shift, per-vertex noise, random
+    truncation of lines, false line fragments (``clutter``, a Poisson count), Gaussian blur
+    and additive pixel noise. Rows follow the Canvas convention (row 0 = ``y_min``).
+
+    Args:
+        frame: a :class:`geomap.data.MapFrame` (its ``gt`` is painted).
+        canvas: the input :class:`geomap.render.Canvas` (size ``(H, W)``).
+        seed: the sample's seed (same seed -> same raster).
+        noise: a :class:`geomap.engine.config.NoiseConfig` (``None``: its defaults); pass
+            ``NoiseConfig(0, 0, 0, 0, 0, 0, 0)`` for a clean painting.
+        classes: the class table (line or polygon painting per class).
+
+    Returns:
+        float32 tensor ``(3, H, W)`` in ``[0, 1]``.
+
+    Example:
+        >>> from geomap.data import MapElement, MapFrame
+        >>> from geomap.render import Canvas
+        >>> f = MapFrame(gt=[MapElement(0, [[0.0, -20.0], [0.0, 20.0]])])
+        >>> img = noisy_raster(f, Canvas().resized(64, 32), seed=0)
+        >>> img.shape, bool(img[0].max() > 0.5), float(img[1:].mean()) < 0.1
+        (torch.Size([3, 64, 32]), True, True)
+    """
+    from .config import NoiseConfig
+
+    if noise is None:
+        noise = NoiseConfig()
+    if not hasattr(frame, "gt"):
+        raise TypeError(f"frame: expected a MapFrame, got {type(frame).__name__}")
+    rng = np.random.default_rng(int(seed) & ((1 << 63) - 1))
+    h, w = canvas.size
+    img = np.zeros((3, h, w), dtype=np.float32)
+    shift = 4  # sub-pixel precision of cv2 drawing
+
+    def to_px(p):
+        # OpenCV's integer pixel = pixel centre; geomap's continuous pixel u has centres at +0.5.
+        uv = canvas.to_pixels(p) - 0.5
+        return np.round(uv * (1 << shift)).astype(np.int32).reshape(-1, 1, 2)
+
+    for el in frame.gt:
+        pts = np.asarray(el.points, dtype=np.float64)
+        if len(pts) == 0 or rng.random() < noise.dropout:
+            continue
+        polygon = el.class_id in classes and classes.is_polygon(el.class_id)
+        pts = pts + rng.normal(0.0, noise.jitter_m, size=2) if noise.jitter_m > 0 else pts
+        if noise.point_noise_m > 0:
+            pts = pts + rng.normal(0.0, noise.point_noise_m, size=pts.shape)
+        if not polygon and noise.truncate > 0 and rng.random() < noise.truncate:
+            pts = _truncate(pts, rng)
+        ch = np.ascontiguousarray(img[el.class_id % 3])
+        if polygon:
+            cv2.fillPoly(ch, [to_px(pts)], 0.5, cv2.LINE_AA, shift)
+            cv2.polylines(ch, [to_px(pts)], True, 1.0, _LINE_PX, cv2.LINE_AA, shift)
+        else:
+            cv2.polylines(ch, [to_px(pts)], False, 1.0, _LINE_PX, cv2.LINE_AA, shift)
+        img[el.class_id % 3] = ch
+    n_clutter = rng.poisson(noise.clutter) if noise.clutter > 0 else 0
+    span = np.array([canvas.x_range[1] - canvas.x_range[0], canvas.y_range[1] - canvas.y_range[0]])
+    lo = np.array([canvas.x_range[0], canvas.y_range[0]])
+    for _ in range(n_clutter):
+        start = lo + rng.random(2) * span
+        ang = rng.uniform(0, 2 * math.pi)
+        length = rng.uniform(2.0, 8.0)
+        end = start + length * np.array([math.cos(ang), math.sin(ang)])
+        c = int(rng.integers(0, 3))
+        ch = np.ascontiguousarray(img[c])
+        cv2.polylines(ch, [to_px(np.stack([start, end]))], False, float(rng.uniform(0.3, 1.0)),
+                      _LINE_PX, cv2.LINE_AA, shift)
+        img[c] = ch
+    if noise.blur_px > 0:
+        for c in range(3):
+            img[c] = cv2.GaussianBlur(img[c], (0, 0), noise.blur_px)
+    if noise.pixel_noise > 0:
+        img += rng.normal(0.0, noise.pixel_noise, size=img.shape).astype(np.float32)
+    return torch.from_numpy(np.clip(img, 0.0, 1.0))
+
+
+class InputBuilder:
+    """Turns frames into the network's input dict, per sample and batched.
+
+    Args:
+        option: ``"raster"``, ``"lift"`` or ``"camera"`` (see the module docstring).
+        canvas: the BEV canvas of the input (raster and lift options; BEV texture of the
+            camera option).
+        noise: :class:`geomap.engine.config.NoiseConfig` of the raster option.
+        image_size: ``(h, w)`` of the camera images (lift and camera options).
+        classes: the class table.
+
+    Example:
+        >>> from geomap.data import MapElement, MapFrame
+        >>> from geomap.render import Canvas
+        >>> b = InputBuilder("raster", Canvas().resized(32, 16))
+        >>> x = b.collate([b.sample(MapFrame(), seed=s) for s in range(2)])
+        >>> x["bev"].shape
+        torch.Size([2, 3, 32, 16])
+    """
+
+    OPTIONS = ("raster", "lift", "camera")
+
+    def __init__(self, option: str, canvas, *, noise=None, image_size=(96, 160), classes: ClassTable = DEFAULT_CLASSES):
+        if option not in self.OPTIONS:
+            raise ValueError(f"option: expected one of {list(self.OPTIONS)}, got {option!r}")
+        self.option = option
+        self.canvas = canvas
+        self.noise = noise
+        self.classes = classes
+        self.image_size = tuple(int(v) for v in image_size)
+        self._rig = None
+
+    @property
+    def rig(self):
+        """The camera rig (nuScenes-style, at ``image_size``) of the lift and camera options."""
+        if self._rig is None:
+            from geomap.bev import CameraRig
+
+            self._rig = CameraRig.nuscenes(image_size=self.image_size)
+        return self._rig
+
+    def sample(self, frame, seed: int) -> dict:
+        """Inputs of one frame: ``{"bev": (3, H, W)}`` or ``{"images": (C, 3, h, w),
+        "intrinsics": (C, 3, 3), "cam_to_ego": (C, 4, 4)}`` (float32, CPU)."""
+        if self.option == "raster":
+            return {"bev": noisy_raster(frame, self.canvas, seed=seed, noise=self.noise, classes=self.classes)}
+        from geomap.bev import lift_to_bev, render_views
+
+        views = render_views(frame, self.rig, self.canvas, classes=self.classes, seed=int(seed) % (2 ** 31))
+        images = torch.as_tensor(views["images"], dtype=torch.float32)
+        if self.option == "lift":
+            bev, _coverage = lift_to_bev(images, self.rig, self.canvas)
+            return {"bev": bev.float()}
+        return {"images": images,
+                "intrinsics": torch.as_tensor(self.rig.intrinsics, dtype=torch.float32),
+                "cam_to_ego": torch.as_tensor(self.rig.cam_to_ego, dtype=torch.float32)}
+
+    @staticmethod
+    def collate(samples: list[dict]) -> dict:
+        """Stack per-sample input dicts along a new batch dim 0."""
+        if not samples:
+            raise ValueError("samples: expected at least one sample, got an empty list")
+        return {k: torch.stack([s[k] for s in samples]) for k in samples[0]}
+
+
+def to_device(inputs: dict, device, dtype=None) -> dict:
+    """Move an input dict (tensors) to ``device`` (and float tensors to ``dtype``)."""
+    out = {}
+    for k, v in inputs.items():
+        v = v.to(device, non_blocking=True)
+        if dtype is not None and v.is_floating_point():
+            v = v.to(dtype)
+        out[k] = v
+    return out

@@ -1,0 +1,396 @@
+"""The training loop: MapTR's optimisation recipe around :mod:`geomap.model`.
+
+AdamW (backbone learning rate x ``backbone_lr_mult``, weight decay), gradient clipping,
+linear warm-up then cosine decay, AMP on CUDA (``torch.autocast`` + ``GradScaler``; the losses
+run in float32), DistributedDataParallel under ``torchrun``, periodic validation with
+AP_raster and AP_Chamfer, atomic checkpoints with every state needed for an exact resume,
+a JSON-lines log (one record per step, one per validation) and learning-curve PNGs.
+
+A non-finite loss stops the run with :class:`NonFiniteError` naming the step and the loss
+terms that are not finite; a non-finite gradient names the step and the first parameter
+(under AMP the scaler skips such steps; ``max_bad_steps`` in a row stop the run).
+
+Example:
+    >>> from geomap.engine.config import TrainConfig
+    >>> cfg = TrainConfig.from_dict({"train": {"steps": 1, "warmup_steps": 0}})
+    >>> lr_factor(0, cfg.train), round(lr_factor(1, cfg.train), 6)
+    (1.0, 0.001)
+"""
+from __future__ import annotations
+
+import json
+import math
+import random
+import time
+from contextlib import nullcontext
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .checkpoint import load_checkpoint, save_checkpoint
+from .config import TrainConfig, TrainSection
+from .distributed import DistInfo, all_reduce_mean, barrier, cleanup, init_distributed, wrap_model
+from .inputs import InputBuilder, to_device
+from .stream import StepBatchSampler, TrainSamples, collate_train
+
+__all__ = ["Trainer", "NonFiniteError", "lr_factor", "build_frames", "seed_everything", "train",
+           "evaluate_frames"]
+
+VAL_SEED_OFFSET = 1_000_003  # validation input noise is seeded apart from training samples
+
+
+class NonFiniteError(RuntimeError):
+    """Training produced a NaN/inf loss or gradient; the message names the step and the term."""
+
+
+def lr_factor(step: int, t: TrainSection) -> float:
+    """Learning-rate multiplier at ``step``: linear warm-up from ``warmup_ratio`` to 1 over
+    ``warmup_steps``, then cosine decay to ``min_lr_ratio`` at ``steps`` (MapTR's schedule).
+
+    Args:
+        step: optimisation steps done.
+        t: the ``train`` section of the config.
+
+    Returns:
+        The multiplier of the base learning rate.
+    """
+    if step < t.warmup_steps:
+        return t.warmup_ratio + (1.0 - t.warmup_ratio) * step / t.warmup_steps
+    span = max(1, t.steps - t.warmup_steps)
+    progress = min(1.0, (step - t.warmup_steps) / span)
+    return t.min_lr_ratio + (1.0 - t.min_lr_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
+def seed_everything(seed: int) -> None:
+    """Seed Python, NumPy and torch (all devices)."""
+    random.seed(seed)
+    np.random.seed(seed % (2 ** 32))
+    torch.manual_seed(seed)
+
+
+def build_frames(cfg: TrainConfig, split: str):
+    """The frames of a split (``"train"`` or ``"val"``) as the config describes them.
+
+    Synthetic frames come from :class:`geomap.data.SyntheticWorld` (train and val seeds are
+    disjoint); Argoverse 2 frames from :func:`geomap.data.av2_frames` with virtual poses (when
+    both splits read the log, val takes the first ``val_frames`` frames and train the rest).
+    """
+    from geomap.data import SyntheticWorld, av2_frames
+
+    canvas = cfg.canvas()
+    classes = _classes(cfg)
+    source = cfg.data.source if split == "train" else cfg.data.val_source
+    n = cfg.data.train_frames if split == "train" else cfg.data.val_frames
+    if source == "synthetic":
+        return SyntheticWorld(split=split, seed=cfg.seed, canvas=canvas, classes=classes, length=n)
+    log = Path(cfg.data.av2_log)
+    if not log.exists():
+        raise FileNotFoundError(f"data.av2_log: no such directory {str(log)!r}")
+    both = cfg.data.source == cfg.data.val_source == "av2"
+    virtual = max(cfg.data.av2_virtual, n + (cfg.data.val_frames if both and split == "train" else 0))
+    frames = list(av2_frames(log, virtual=virtual, seed=cfg.seed, canvas=canvas, classes=classes))
+    if both:
+        frames = frames[:cfg.data.val_frames] if split == "val" else frames[cfg.data.val_frames:]
+    if not frames:
+        raise ValueError(f"data: the Argoverse 2 log {str(log)!r} gave no {split} frames")
+    return frames[:n]
+
+
+def _classes(cfg: TrainConfig):
+    from geomap.classes import DEFAULT_CLASSES
+
+    return DEFAULT_CLASSES
+
+
+def evaluate_frames(frames, metrics=("raster", "chamfer"), *, workers: int = 1) -> dict:
+    """AP_raster and AP_Chamfer of predicted frames, per class and mean, in points (0-100).
+
+    Args:
+        frames: :class:`geomap.data.MapFrame` list with ``gt`` and ``dt``.
+        metrics: which of ``"raster"``, ``"chamfer"``.
+        workers: processes for the metrics.
+
+    Returns:
+        ``{"ap_raster": {"divider", "ped_crossing", "boundary", "mean"}, "ap_chamfer": {...,
+        "mean"}}`` (keys of the metrics present).
+    """
+    out = {}
+    if "raster" in metrics:
+        from geomap.metrics import RasterConfig, ap_raster, raster_summary
+
+        summary = raster_summary(ap_raster(frames, RasterConfig(), progress=False, workers=workers))
+        out["ap_raster"] = {k: 100.0 * float(v) for k, v in summary.items()}
+    if "chamfer" in metrics:
+        from geomap.metrics import ChamferConfig, ap_chamfer
+
+        res = ap_chamfer(frames, ChamferConfig(), progress=False, workers=workers)
+        d = {k: 100.0 * float(v) for k, v in res.items() if k != "mAP" and "@" not in k}
+        d["mean"] = 100.0 * float(res["mAP"])
+        out["ap_chamfer"] = d
+    return out
+
+
+class Trainer:
+    """One training run (build, train, validate, checkpoint, resume).
+
+    Args:
+        cfg: the :class:`~geomap.engine.config.TrainConfig`.
+        progress: show the tqdm bar (rank 0 only).
+        dist_info: a :class:`~geomap.engine.distributed.DistInfo`; default: from the
+            environment (``torchrun``) via :func:`init_distributed`.
+
+    Example:
+        >>> # Trainer(cfg).fit() trains cfg.train.steps steps; see docs/training.md.
+    """
+
+    def __init__(self, cfg: TrainConfig, *, progress: bool = True, dist_info: DistInfo | None = None):
+        from geomap.data import MapDataset
+        from geomap.model import MapVRNet, SetCriterion, get_recipe
+
+        if not isinstance(cfg, TrainConfig):
+            raise TypeError(f"cfg: expected a TrainConfig, got {type(cfg).__name__}")
+        self.cfg = cfg
+        device = cfg.resolved_device()
+        self.dist = dist_info if dist_info is not None else init_distributed(device)
+        self.device = self.dist.device if self.dist.enabled else device
+        self.progress = progress and self.dist.is_main
+        seed_everything(cfg.seed)
+        self.classes = _classes(cfg)
+        self.canvas = cfg.canvas()
+        self.model_cfg = cfg.model_config()
+        self.net = MapVRNet(self.model_cfg).to(self.device)
+        self.model = wrap_model(self.net, self.dist)
+        self.recipe = get_recipe(cfg.train.recipe)
+        self.criterion = SetCriterion(self.recipe, classes=self.classes)
+        if hasattr(self.criterion, "to"):
+            self.criterion.to(self.device)
+        t = cfg.train
+        backbone = [p for n, p in self.net.named_parameters() if p.requires_grad and n.startswith("backbone")]
+        others = [p for n, p in self.net.named_parameters() if p.requires_grad and not n.startswith("backbone")]
+        groups = [{"params": others, "lr": t.lr}]
+        if backbone:
+            groups.append({"params": backbone, "lr": t.lr * t.backbone_lr_mult})
+        self.optimizer = torch.optim.AdamW(groups, lr=t.lr, weight_decay=t.weight_decay)
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lambda s: lr_factor(s, t))
+        self.use_amp = bool(t.amp and self.device.type == "cuda")
+        self.scaler = torch.amp.GradScaler("cuda", enabled=self.use_amp) if self.use_amp else None
+        self.builder = InputBuilder(cfg.data.input, self.canvas, noise=cfg.data.noise,
+                                    image_size=cfg.data.image_size, classes=self.classes)
+        self.train_frames = build_frames(cfg, "train")
+        self._val_frames = None
+        self.train_set = TrainSamples(MapDataset(self.train_frames, canvas=self.canvas, classes=self.classes,
+                                                 num_points=self.model_cfg.num_points), self.builder, seed=cfg.seed)
+        self.step = 0
+        self.bad_steps = 0
+        self.out_dir = Path(cfg.out_dir)
+        self.log_path = self.out_dir / "log.jsonl"
+        self.history: list[dict] = []
+
+    # -- state ---------------------------------------------------------------------------
+    @property
+    def val_frames(self):
+        """The validation frames (built on first use)."""
+        if self._val_frames is None:
+            self._val_frames = build_frames(self.cfg, "val")
+        return self._val_frames
+
+    def save(self, path=None) -> Path:
+        """Write the full training state (atomically) to ``path`` (default ``out_dir/last.pt``)."""
+        path = Path(path) if path is not None else self.out_dir / "last.pt"
+        return save_checkpoint(path, model=self.net, optimizer=self.optimizer, scheduler=self.scheduler,
+                               scaler=self.scaler, step=self.step, config=self.cfg.to_dict(),
+                               model_config=self.model_cfg.to_dict(), extra={"bad_steps": self.bad_steps})
+
+    def resume(self, path) -> int:
+        """Restore a state written by :meth:`save` (RNG included); returns the step reached."""
+        state = load_checkpoint(path, model=self.net, optimizer=self.optimizer, scheduler=self.scheduler,
+                                scaler=self.scaler, restore_rng=True, map_location=self.device)
+        if state.get("model_config") and state["model_config"] != self.model_cfg.to_dict():
+            raise ValueError(f"checkpoint {str(path)!r}: its model config differs from this run's")
+        self.step = int(state["step"])
+        self.bad_steps = int(state.get("extra", {}).get("bad_steps", 0))
+        return self.step
+
+    # -- one step ------------------------------------------------------------------------
+    def _targets_to_device(self, targets: dict) -> dict:
+        out = {}
+        for k, v in targets.items():
+            if isinstance(v, list) and v and isinstance(v[0], torch.Tensor):
+                out[k] = [x.to(self.device, non_blocking=True) for x in v]
+            else:
+                out[k] = v
+        return out
+
+    def train_step(self, inputs: dict, targets: dict) -> dict:
+        """One optimisation step on a collated batch; returns the logged record."""
+        t0 = time.perf_counter()
+        self.model.train()
+        inputs = to_device(inputs, self.device)
+        targets = self._targets_to_device(targets)
+        amp = torch.autocast("cuda", dtype=torch.float16) if self.use_amp else nullcontext()
+        with amp:
+            out = self.model(inputs)
+        out = {k: [x.float() for x in v] for k, v in out.items()}
+        loss, terms = self.criterion(out, targets)
+        terms = {k: float(v) for k, v in terms.items()}
+        if not bool(torch.isfinite(loss)):
+            bad = [k for k, v in terms.items() if not math.isfinite(v)]
+            raise NonFiniteError(f"step {self.step}: the loss is {float(loss)} (non-finite terms: "
+                                 f"{', '.join(bad) if bad else 'none reported, the total'}); "
+                                 f"stopping instead of training on garbage")
+        self.optimizer.zero_grad(set_to_none=True)
+        if self.scaler is not None:
+            self.scaler.scale(loss).backward()
+            self.scaler.unscale_(self.optimizer)
+        else:
+            loss.backward()
+        params = [p for p in self.net.parameters() if p.grad is not None]
+        grad_norm = torch.nn.utils.clip_grad_norm_(params, self.cfg.train.grad_clip)
+        if not bool(torch.isfinite(grad_norm)):
+            name = next((n for n, p in self.net.named_parameters()
+                         if p.grad is not None and not bool(torch.isfinite(p.grad).all())), "?")
+            if self.scaler is None:
+                raise NonFiniteError(f"step {self.step}: non-finite gradient (first in parameter {name!r}; "
+                                     f"loss terms {terms}); stopping instead of training on garbage")
+            self.bad_steps += 1
+            if self.bad_steps >= self.cfg.train.max_bad_steps:
+                raise NonFiniteError(f"step {self.step}: {self.bad_steps} AMP steps in a row with non-finite "
+                                     f"gradients (last in parameter {name!r}); stopping")
+        else:
+            self.bad_steps = 0
+        if self.scaler is not None:
+            self.scaler.step(self.optimizer)
+            self.scaler.update()
+        else:
+            self.optimizer.step()
+        self.scheduler.step()
+        self.step += 1
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        loss_value = float(all_reduce_mean(loss.detach(), self.dist))
+        return {"kind": "train", "step": self.step, "loss": loss_value, **terms,
+                "grad_norm": float(grad_norm), "lr": self.optimizer.param_groups[0]["lr"],
+                "step_time_s": time.perf_counter() - t0}
+
+    # -- validation ----------------------------------------------------------------------
+    def predict(self, frames=None, *, progress: bool = False):
+        """Predicted copies of ``frames`` (default: the validation frames)."""
+        from .predict import predict_frames
+
+        frames = self.val_frames if frames is None else frames
+        return predict_frames(self.net, frames, self.builder, self.canvas, batch_size=self.cfg.train.batch_size,
+                              max_det=self.cfg.eval.max_det, score_threshold=self.cfg.eval.score_threshold,
+                              device=self.device, seed=self.cfg.seed + VAL_SEED_OFFSET, progress=progress)
+
+    def validate(self, frames=None) -> dict:
+        """AP_raster and AP_Chamfer (points 0-100) on ``frames`` (default: validation frames)."""
+        t0 = time.perf_counter()
+        preds = self.predict(frames)
+        res = evaluate_frames(preds, self.cfg.eval.metrics, workers=self.cfg.eval.workers)
+        return {"kind": "val", "step": self.step, **res, "val_time_s": time.perf_counter() - t0,
+                "frames": len(preds)}
+
+    # -- the loop ------------------------------------------------------------------------
+    def _log(self, record: dict) -> None:
+        self.history.append(record)
+        if not self.dist.is_main:
+            return
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.log_path, "a") as f:
+            f.write(json.dumps(record) + "\n")
+
+    def fit(self, until: int | None = None, *, validate: bool = True, curves: bool = True) -> dict:
+        """Train from the current step to ``until`` (default ``train.steps``).
+
+        Validation every ``val_every`` steps and at the end (rank 0), a checkpoint every
+        ``ckpt_every`` steps and at the end, learning curves when done.
+
+        Args:
+            until: stop after this many steps in total (a run may be stopped early and
+                resumed; the schedule always follows ``train.steps``).
+            validate: run the periodic validation.
+            curves: write ``out_dir/curves.png`` at the end.
+
+        Returns:
+            ``{"step", "last_train", "last_val", "step_time_s"}`` (median step time).
+        """
+        from tqdm import tqdm
+
+        t = self.cfg.train
+        end = t.steps if until is None else min(int(until), t.steps)
+        sampler = StepBatchSampler(len(self.train_set), t.batch_size, end, seed=self.cfg.seed,
+                                   start_step=self.step, rank=self.dist.rank, world=self.dist.world)
+        loader = torch.utils.data.DataLoader(self.train_set, batch_sampler=sampler, collate_fn=collate_train,
+                                             num_workers=self.cfg.data.workers,
+                                             persistent_workers=False)
+        bar = tqdm(total=end, initial=self.step, desc=f"train {self.cfg.name}", disable=not self.progress,
+                   unit="step", dynamic_ncols=True)
+        last_val = None
+        times = []
+        try:
+            for inputs, targets in loader:
+                rec = self.train_step(inputs, targets)
+                times.append(rec["step_time_s"])
+                self._log(rec)
+                bar.update(1)
+                bar.set_postfix(loss=f"{rec['loss']:.3f}", it_s=f"{1.0 / max(rec['step_time_s'], 1e-9):.2f}")
+                if self.dist.is_main and validate and self.step % t.val_every == 0 and self.step < end:
+                    last_val = self.validate()
+                    self._log(last_val)
+                    bar.write(_val_line(last_val))
+                if self.dist.is_main and self.step % t.ckpt_every == 0:
+                    self.save()
+                barrier(self.dist)
+        finally:
+            bar.close()
+        if self.dist.is_main:
+            if validate and (last_val is None or last_val["step"] != self.step):
+                last_val = self.validate()
+                self._log(last_val)
+                if self.progress:
+                    print(_val_line(last_val))
+            self.save()
+            if curves:
+                from .viz import plot_learning_curves
+
+                plot_learning_curves(self.log_path if self.log_path.exists() else self.history,
+                                     self.out_dir / "curves.png", title=self.cfg.name)
+        barrier(self.dist)
+        train_recs = [r for r in self.history if r["kind"] == "train"]
+        return {"step": self.step, "last_train": train_recs[-1] if train_recs else None, "last_val": last_val,
+                "step_time_s": float(np.median(times)) if times else None}
+
+    def close(self) -> None:
+        """Leave the process group, if any."""
+        cleanup(self.dist)
+
+
+def _val_line(rec: dict) -> str:
+    parts = [f"val @ step {rec['step']}:"]
+    for key in ("ap_raster", "ap_chamfer"):
+        if key in rec:
+            parts.append(f"{key} " + " ".join(f"{k}={v:.1f}" for k, v in rec[key].items()))
+    return "  ".join(parts)
+
+
+def train(cfg: TrainConfig, *, resume=None, progress: bool = True) -> dict:
+    """Train a config to the end (resuming from a checkpoint when given).
+
+    Args:
+        cfg: the run config.
+        resume: a checkpoint to continue from (exact: same data stream, RNG and schedule).
+        progress: show the progress bar.
+
+    Returns:
+        What :meth:`Trainer.fit` returns, plus ``"checkpoint"`` (the last checkpoint path).
+    """
+    trainer = Trainer(cfg, progress=progress)
+    try:
+        if resume is not None:
+            trainer.resume(resume)
+        result = trainer.fit()
+        result["checkpoint"] = str(trainer.out_dir / "last.pt")
+        return result
+    finally:
+        trainer.close()
