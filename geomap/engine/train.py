@@ -166,8 +166,9 @@ class Trainer:
         if hasattr(self.criterion, "to"):
             self.criterion.to(self.device)
         t = cfg.train
-        backbone = [p for n, p in self.net.named_parameters() if p.requires_grad and n.startswith("backbone")]
-        others = [p for n, p in self.net.named_parameters() if p.requires_grad and not n.startswith("backbone")]
+        ids = {id(p) for p in self.net.backbone_parameters()}
+        backbone = [p for p in self.net.parameters() if p.requires_grad and id(p) in ids]
+        others = [p for p in self.net.parameters() if p.requires_grad and id(p) not in ids]
         groups = [{"params": others, "lr": t.lr}]
         if backbone:
             groups.append({"params": backbone, "lr": t.lr * t.backbone_lr_mult})

@@ -1,0 +1,38 @@
+# The MapTR-tiny-sized GPU setting: 256-d, 6 decoder layers, BEV 200 x 100, 50 x 20 queries,
+# six synthetic camera images, AdamW 6e-4 (backbone x 0.1), wd 0.01, clip 35, cosine with 500
+# warm-up steps, batch 4 per GPU; 24 "epochs" of a nuScenes-train-sized synthetic set
+# (28,130 frames) on 8 GPUs = 21,098 steps. AMP on.
+#   torchrun --nproc_per_node 8 -m geomap train --config configs/maptr_tiny_gpu.yaml
+#   geomap train --config configs/maptr_tiny_gpu.yaml --set train.recipe=maptr   (one GPU)
+name: maptr_tiny_gpu
+seed: 0
+device: cuda
+out_dir: runs/maptr_tiny_gpu
+model:
+  preset: maptr_tiny
+data:
+  source: synthetic
+  val_source: synthetic
+  train_frames: 28130
+  val_frames: 500
+  input: camera
+  input_size: [200, 100]
+  image_size: [448, 800]
+  workers: 8
+train:
+  recipe: mapvr
+  steps: 21098
+  batch_size: 4
+  lr: 6.0e-4
+  backbone_lr_mult: 0.1
+  weight_decay: 0.01
+  grad_clip: 35.0
+  warmup_steps: 500
+  amp: true
+  log_every: 50
+  val_every: 2000
+  ckpt_every: 1000
+eval:
+  max_det: 50
+  metrics: [raster, chamfer]
+  workers: 8
