@@ -1,1 +1,17 @@
-"""geomap.bev (filled by its issue)."""
+"""geomap.bev: cameras <-> bird's-eye view.
+
+Camera rigs on kornia ``PinholeCamera`` (:class:`CameraRig`, nuScenes layout and Argoverse 2
+calibration), ground-plane homographies (:func:`ground_homographies`), inverse perspective
+mapping (:func:`lift_to_bev`, :func:`render_ground`), the model's differentiable
+:class:`FeatureLifter`, synthetic camera views painted from map elements (:func:`paint_bev`,
+:func:`render_views`) and the 3D export of a frame's map (:func:`export_glb`).
+"""
+from .homography import canvas_to_metres, ground_homographies, ground_points
+from .lift import FeatureLifter, ground_visibility, lift_to_bev, render_ground
+from .rig import AV2_EGO_HEIGHT, AV2_RING_CAMERAS, NUSCENES_CAMERAS, CameraRig, av2_to_geomap, geomap_to_av2
+
+__all__ = [
+    "CameraRig", "NUSCENES_CAMERAS", "AV2_RING_CAMERAS", "AV2_EGO_HEIGHT", "av2_to_geomap", "geomap_to_av2",
+    "ground_homographies", "canvas_to_metres", "ground_points",
+    "lift_to_bev", "render_ground", "ground_visibility", "FeatureLifter",
+]

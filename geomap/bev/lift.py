@@ -1,0 +1,288 @@
+"""Inverse perspective mapping (cameras -> BEV), its inverse, and the model's feature lifter.
+
+* :func:`lift_to_bev` warps every camera image onto the BEV canvas with
+  ``kornia.geometry.transform.warp_perspective`` and the ground homographies of
+  :mod:`geomap.bev.homography`, then fuses the cameras.
+* :func:`render_ground` is the inverse: the BEV image seen by each camera, as if painted on
+  the plane ``z = height`` (black above the horizon and outside the canvas).
+* :class:`FeatureLifter` is the differentiable lifting of the model: BEV grid points at one or
+  more heights are projected into every camera and image features are sampled there with
+  ``grid_sample``.
+
+**Fusion** (both :func:`lift_to_bev` and :class:`FeatureLifter`): the masked mean over the
+cameras (and heights) that see a BEV point, i.e. whose projection is in front of the camera
+(depth > ``near``) and inside the image ``[-0.5, w - 0.5] x [-0.5, h - 0.5]``. Points no camera
+sees are 0 and have coverage 0. Image samples are bilinear with border padding, so a point
+seen right at the image edge reads the edge pixel rather than a blend with black.
+
+>>> from geomap.render.canvas import Canvas
+>>> rig = CameraRig.nuscenes((45, 80))
+>>> bev, cov = lift_to_bev(torch.rand(6, 3, 45, 80), rig, Canvas(height=64, width=32))
+>>> bev.shape, cov.shape, 0.9 < float(cov.mean()) <= 1.0
+(torch.Size([3, 64, 32]), torch.Size([1, 64, 32]), True)
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+import torch.nn.functional as F
+from kornia.geometry.transform import warp_perspective
+from torch import nn
+
+from .._checks import check_size
+from ..render.canvas import Canvas
+from .homography import _check_height, _check_rig_canvas, ground_homographies, ground_points
+from .rig import CameraRig
+
+__all__ = ["lift_to_bev", "render_ground", "ground_visibility", "FeatureLifter"]
+
+
+def _check_image_batch(x, name, expected_batch, expected_hw):
+    if not isinstance(x, torch.Tensor) or not x.dtype.is_floating_point:
+        raise TypeError(f"{name}: expected a float torch.Tensor of shape ({expected_batch}, F, "
+                        f"{expected_hw[0]}, {expected_hw[1]}), got {getattr(x, 'dtype', type(x).__name__)}")
+    if x.dim() != 4 or x.shape[0] != expected_batch or tuple(x.shape[2:]) != tuple(expected_hw):
+        raise ValueError(f"{name}: expected shape ({expected_batch}, F, {expected_hw[0]}, {expected_hw[1]}), "
+                         f"got shape {tuple(x.shape)}")
+    if x.numel() and not bool(torch.isfinite(x).all()):
+        raise ValueError(f"{name}: expected finite values")
+
+
+def lift_to_bev(images: torch.Tensor, rig: CameraRig, canvas: Canvas, height: float = 0.0
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Warp camera images onto the ground plane of a BEV canvas and fuse them.
+
+    Args:
+        images: ``(C, F, h, w)`` images of the rig's cameras (``F`` channels, usually 3),
+            ``(h, w) == rig.image_size``.
+        rig: the ``C`` cameras.
+        canvas: the ``H x W`` BEV canvas.
+        height: height of the ground plane in the ego frame (metres).
+
+    Returns:
+        ``bev`` ``(F, H, W)``: the masked mean over the cameras that see each BEV pixel centre
+        (0 where none does) and ``coverage`` ``(1, H, W)`` in ``{0, 1}``.
+
+    Example:
+        >>> rig = CameraRig.nuscenes((45, 80))
+        >>> bev, cov = lift_to_bev(torch.ones(6, 1, 45, 80), rig, Canvas(height=32, width=16))
+        >>> torch.allclose(bev[cov.bool()], torch.tensor(1.0))
+        True
+    """
+    _check_rig_canvas(rig, canvas)
+    height = _check_height(height)
+    _check_image_batch(images, "images", len(rig), rig.image_size)
+    if images.device != rig.device:
+        raise ValueError(f"images: expected a tensor on {rig.device} (the rig's device), got {images.device}")
+    r = rig.to(dtype=images.dtype)
+    h_bev_to_img = ground_homographies(r, canvas, height)
+    m = torch.linalg.inv(h_bev_to_img)  # image pixel -> BEV pixel: warp_perspective's src -> dst
+    warped = warp_perspective(images, m, canvas.size, mode="bilinear", padding_mode="border", align_corners=True)
+    _, _, valid = ground_points(r, canvas, height)
+    w = valid[:, None].to(images.dtype)
+    warped = torch.where(valid[:, None], warped, torch.zeros((), dtype=images.dtype, device=images.device))
+    count = w.sum(0)
+    bev = warped.sum(0) / count.clamp(min=1.0)
+    return bev, (count > 0).to(images.dtype)
+
+
+def ground_visibility(rig: CameraRig, canvas: Canvas, height: float = 0.0) -> torch.Tensor:
+    """Per camera pixel, whether its ray meets the plane ``z = height`` in front of the camera
+    inside the canvas range.
+
+    Args:
+        rig: ``C`` cameras.
+        canvas: the BEV canvas.
+        height: plane height (metres).
+
+    Returns:
+        ``(C, h, w)`` bool.
+
+    Example:
+        >>> vis = ground_visibility(CameraRig.nuscenes((90, 160)), Canvas())
+        >>> vis.shape, bool(vis[0, -1].all()), bool(vis[0, 0].any())  # bottom row: road; top: sky
+        (torch.Size([6, 90, 160]), True, False)
+    """
+    _check_rig_canvas(rig, canvas)
+    height = _check_height(height)
+    h, w = rig.image_size
+    dt, dev = rig.dtype, rig.device
+    v, u = torch.meshgrid(torch.arange(h, dtype=dt, device=dev), torch.arange(w, dtype=dt, device=dev), indexing="ij")
+    pix = torch.stack([u, v, torch.ones_like(u)], dim=-1).reshape(-1, 3)  # (h w, 3)
+    rays_cam = pix @ torch.linalg.inv(rig.intrinsics).transpose(1, 2)  # (C, h w, 3), z_cam = 1
+    rays = rays_cam @ rig.cam_to_ego[:, :3, :3].transpose(1, 2)  # ego directions
+    c = rig.centres[:, None, :]
+    dz = rays[..., 2]
+    safe = torch.where(dz.abs() > 1e-12, dz, torch.full_like(dz, -1e-12))
+    t = (height - c[..., 2]) / safe
+    hit = c[..., :2] + t[..., None] * rays[..., :2]
+    ok = (t > 0) & torch.isfinite(t) & canvas.contains(torch.nan_to_num(hit, nan=1e30, posinf=1e30, neginf=-1e30))
+    return ok.reshape(len(rig), h, w)
+
+
+def render_ground(bev_image: torch.Tensor, rig: CameraRig, canvas: Canvas, height: float = 0.0) -> torch.Tensor:
+    """Render a BEV image lying on the plane ``z = height`` into every camera.
+
+    Args:
+        bev_image: ``(F, H, W)`` image on ``canvas`` (row 0 = ``y_min``).
+        rig: the ``C`` cameras.
+        canvas: the BEV canvas of ``bev_image``.
+        height: plane height (metres).
+
+    Returns:
+        ``(C, F, h, w)``: bilinear samples of the BEV image by ``warp_perspective`` with the ground
+        homographies; 0 (black) where the pixel ray misses the plane (above the horizon) or
+        meets it outside the canvas.
+
+    Example:
+        >>> rig = CameraRig.nuscenes((45, 80))
+        >>> imgs = render_ground(torch.ones(3, 64, 32), rig, Canvas(height=64, width=32))
+        >>> imgs.shape, float(imgs[0, :, 0].max()), float(imgs[0, :, -1].min())
+        (torch.Size([6, 3, 45, 80]), 0.0, 1.0)
+    """
+    _check_rig_canvas(rig, canvas)
+    height = _check_height(height)
+    _check_image_batch(bev_image[None] if isinstance(bev_image, torch.Tensor) and bev_image.dim() == 3 else bev_image,
+                       "bev_image", 1, canvas.size)
+    if bev_image.device != rig.device:
+        raise ValueError(f"bev_image: expected a tensor on {rig.device} (the rig's device), got {bev_image.device}")
+    r = rig.to(dtype=bev_image.dtype)
+    m = ground_homographies(r, canvas, height)  # BEV pixel -> image pixel: src -> dst
+    c = len(r)
+    src = bev_image[None].expand(c, -1, -1, -1)
+    out = warp_perspective(src, m, r.image_size, mode="bilinear", padding_mode="border", align_corners=True)
+    vis = ground_visibility(r, canvas, height)
+    return torch.where(vis[:, None], out, torch.zeros((), dtype=out.dtype, device=out.device))
+
+
+class FeatureLifter(nn.Module):
+    """Differentiable lifting of multi-camera image features onto a BEV grid (no parameters).
+
+    Every BEV pixel centre of ``canvas`` at every height of ``heights`` is projected into every
+    camera; the features are sampled there by ``grid_sample`` (bilinear, ``align_corners=False``,
+    border padding) in normalized image coordinates ``(2 u + 1) / w - 1``, ``(2 v + 1) / h - 1``
+    (integer pixel centres of an image of ``image_size``), so features of any stride covering
+    the image work with the intrinsics of the full image. The result is the masked mean over
+    the (camera, height) pairs that see the point (in front, inside the image).
+
+    Args:
+        canvas: the BEV canvas ``H x W``.
+        heights: plane heights (metres) of the pillar of sample points above each BEV cell.
+        near: smallest camera depth (m) counted as in front.
+
+    Example:
+        >>> rig = CameraRig.nuscenes((64, 112))
+        >>> lifter = FeatureLifter(Canvas(height=50, width=25), heights=(0.0, 1.0))
+        >>> feats = torch.rand(2, 6, 8, 16, 28)  # stride 4
+        >>> K, T = rig.intrinsics.expand(2, -1, -1, -1), rig.cam_to_ego.expand(2, -1, -1, -1)
+        >>> bev, cov = lifter(feats, K, T, rig.image_size)
+        >>> bev.shape, cov.shape
+        (torch.Size([2, 8, 50, 25]), torch.Size([2, 1, 50, 25]))
+    """
+
+    def __init__(self, canvas: Canvas, heights: Sequence[float] = (0.0,), near: float = 1e-3):
+        super().__init__()
+        if not isinstance(canvas, Canvas):
+            raise TypeError(f"canvas: expected a Canvas, got {type(canvas).__name__}")
+        if isinstance(heights, (int, float)):
+            heights = (heights,)
+        heights = tuple(_check_height(h) for h in heights)
+        if not heights:
+            raise ValueError("heights: expected at least one height, got none")
+        self.canvas = canvas
+        self.heights = heights
+        self.near = float(near)
+
+    def extra_repr(self) -> str:
+        return f"canvas={self.canvas}, heights={self.heights}"
+
+    def grid_points(self, dtype=torch.float32, device=None) -> torch.Tensor:
+        """``(Z, H, W, 3)`` ego-frame sample points: BEV pixel centres at every height.
+
+        Example:
+            >>> FeatureLifter(Canvas(height=4, width=2), (0.0, 2.0)).grid_points()[1, 0, 0].tolist()
+            [-7.5, -22.5, 2.0]
+        """
+        xy = self.canvas.pixel_centres(dtype=dtype, device=device)
+        z = torch.tensor(self.heights, dtype=dtype, device=device)
+        hh, ww = self.canvas.size
+        return torch.cat([xy.expand(len(self.heights), -1, -1, -1),
+                          z[:, None, None, None].expand(-1, hh, ww, 1)], dim=-1)
+
+    def sampling_grid(self, intrinsics: torch.Tensor, cam_to_ego: torch.Tensor, image_size: tuple[int, int]
+                      ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalized sample locations and validity of every grid point in every camera.
+
+        Args:
+            intrinsics: ``(B, C, 3, 3)`` for ``image_size``.
+            cam_to_ego: ``(B, C, 4, 4)`` camera -> geomap ego.
+            image_size: ``(h, w)``.
+
+        Returns:
+            ``grid`` ``(B, C, Z, H, W, 2)`` in ``[-1, 1]`` where valid (0 elsewhere) and
+            ``valid`` ``(B, C, Z, H, W)`` bool.
+        """
+        h, w = image_size
+        b, c = intrinsics.shape[:2]
+        pts = self.grid_points(intrinsics.dtype, intrinsics.device).reshape(-1, 3)  # (P, 3)
+        r = cam_to_ego[..., :3, :3]
+        t = cam_to_ego[..., :3, 3]
+        # ego -> camera: R^T (p - t)
+        cam = torch.einsum("bcji,bcpj->bcpi", r, pts[None, None] - t[:, :, None, :])  # (B, C, P, 3)
+        z = cam[..., 2]
+        front = z > self.near
+        zs = torch.where(front, z, torch.ones_like(z))
+        pix = torch.einsum("bcij,bcpj->bcpi", intrinsics, cam / zs[..., None])
+        gx = (2.0 * pix[..., 0] + 1.0) / w - 1.0
+        gy = (2.0 * pix[..., 1] + 1.0) / h - 1.0
+        grid = torch.stack([gx, gy], dim=-1)
+        valid = front & (gx.abs() <= 1.0) & (gy.abs() <= 1.0)
+        grid = torch.where(valid[..., None], grid, torch.zeros_like(grid))
+        hh, ww = self.canvas.size
+        z_n = len(self.heights)
+        return grid.reshape(b, c, z_n, hh, ww, 2), valid.reshape(b, c, z_n, hh, ww)
+
+    def forward(self, features: torch.Tensor, intrinsics: torch.Tensor, cam_to_ego: torch.Tensor,
+                image_size: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Lift ``features`` onto the BEV grid.
+
+        Args:
+            features: ``(B, C, F, hf, wf)`` per-camera feature maps covering the whole image.
+            intrinsics: ``(B, C, 3, 3)`` intrinsics for images of ``image_size``.
+            cam_to_ego: ``(B, C, 4, 4)`` camera -> geomap ego transforms.
+            image_size: ``(h, w)`` of the images the intrinsics refer to.
+
+        Returns:
+            ``bev`` ``(B, F, H, W)`` (masked mean, 0 where unseen) and ``coverage``
+            ``(B, 1, H, W)`` in ``{0, 1}`` (seen by at least one camera at one height).
+        """
+        if not isinstance(features, torch.Tensor) or not features.dtype.is_floating_point:
+            raise TypeError(f"features: expected a float torch.Tensor of shape (B, C, F, hf, wf), got "
+                            f"{getattr(features, 'dtype', type(features).__name__)}")
+        if features.dim() != 5:
+            raise ValueError(f"features: expected shape (B, C, F, hf, wf), got shape {tuple(features.shape)}")
+        b, c, f, hf, wf = features.shape
+        for name, x, tail in (("intrinsics", intrinsics, (3, 3)), ("cam_to_ego", cam_to_ego, (4, 4))):
+            if not isinstance(x, torch.Tensor) or not x.dtype.is_floating_point:
+                raise TypeError(f"{name}: expected a float torch.Tensor of shape ({b}, {c}, {tail[0]}, {tail[1]}), "
+                                f"got {getattr(x, 'dtype', type(x).__name__)}")
+            if tuple(x.shape) != (b, c, *tail):
+                raise ValueError(f"{name}: expected shape ({b}, {c}, {tail[0]}, {tail[1]}) (B, C of features), "
+                                 f"got shape {tuple(x.shape)}")
+            if x.device != features.device:
+                raise ValueError(f"{name}: expected a tensor on {features.device} (the device of features), "
+                                 f"got {x.device}")
+        image_size = check_size(image_size, "image_size")
+        k = intrinsics.to(features.dtype)
+        tr = cam_to_ego.to(features.dtype)
+        grid, valid = self.sampling_grid(k, tr, image_size)
+        z_n = len(self.heights)
+        hh, ww = self.canvas.size
+        sampled = F.grid_sample(features.reshape(b * c, f, hf, wf), grid.reshape(b * c, z_n * hh, ww, 2),
+                                mode="bilinear", padding_mode="border", align_corners=False)
+        sampled = sampled.reshape(b, c, f, z_n, hh, ww)
+        wgt = valid.to(features.dtype)  # (B, C, Z, H, W)
+        num = torch.einsum("bcfzhw,bczhw->bfhw", sampled, wgt)
+        count = wgt.sum(dim=(1, 2))[:, None]  # (B, 1, H, W)
+        return num / count.clamp(min=1.0), (count > 0).to(features.dtype)
