@@ -1,4 +1,19 @@
-"""Where map elements come from: Argoverse 2, nuScenes map expansion, the synthetic world."""
-from .elements import MapElement, MapFrame
+"""Where map elements come from: Argoverse 2, nuScenes map expansion, the synthetic world.
 
-__all__ = ["MapElement", "MapFrame"]
+Everything is a :class:`MapFrame` of :class:`MapElement` in the geomap ego BEV frame (x right,
+y forward, metres), clipped to the canvas range; polygon classes (ped_crossing) are closed
+rings, line classes open polylines. See ``docs/data.md``.
+"""
+from .dataset import MapDataset, collate_maps, frame_targets
+from .elements import MapElement, MapFrame
+from .geometry import (area_boundaries, city_to_bev, clip_lines, clip_polygons, equivalent_permutations,
+                       extract_local_map, is_closed, num_permutations, resample_polyline)
+from .synthetic import SyntheticWorld, synthetic_frame
+
+__all__ = [
+    "MapElement", "MapFrame",
+    "resample_polyline", "equivalent_permutations", "num_permutations", "is_closed",
+    "city_to_bev", "clip_lines", "clip_polygons", "area_boundaries", "extract_local_map",
+    "synthetic_frame", "SyntheticWorld",
+    "MapDataset", "collate_maps", "frame_targets",
+]

@@ -1,0 +1,204 @@
+"""Model targets from map frames: a torch ``Dataset`` and its collate function.
+
+``MapDataset(frames)`` wraps any sequence of :class:`~geomap.data.MapFrame` (a list, a
+:class:`~geomap.data.SyntheticWorld`, the output of :func:`~geomap.data.av2_frames`) and turns
+frame ``i``'s ground truth into the tensors a MapTR-style model is trained on:
+
+=================  ======================  ==============================================
+key                shape / type            content
+=================  ======================  ==============================================
+``labels``         ``(n,)`` int64          class ids
+``points``         ``(n, N, 2)`` float32   fixed-N arc-length resampling, normalized [0, 1]
+``perms``          ``(n, K, N, 2)``        permutation-equivalent variants, normalized;
+                                           padded to ``K`` with copies of variant 0
+``perm_mask``      ``(n, K)`` bool         True for real variants
+``dense``          ``(n, M, 2)`` float32   original (clipped) points, normalized; padded
+                                           with copies of each element's last point
+``dense_lengths``  ``(n,)`` int64          real points per element
+``frame``          ``MapFrame``            the source frame
+``token``          ``str``                 its ``sample_token`` (``"<index>"`` when unset)
+=================  ======================  ==============================================
+
+``K = 2`` when the table has no polygon class, else ``N - 1`` (``2 (N - 1)`` with
+``both_orientations``). ``M`` is the largest point count in the frame (at least 1).
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from ..classes import DEFAULT_CLASSES, ClassTable
+from ..render.canvas import Canvas
+from .elements import MapFrame
+from .geometry import _check_n, equivalent_permutations, num_permutations, resample_polyline
+
+__all__ = ["MapDataset", "collate_maps", "frame_targets"]
+
+_KEYS = ("labels", "points", "perms", "perm_mask", "dense", "dense_lengths")
+
+
+def frame_targets(frame: MapFrame, *, canvas: Canvas = Canvas(), classes: ClassTable = DEFAULT_CLASSES,
+                  num_points: int = 20, both_orientations: bool = False) -> dict:
+    """The target tensors of one frame (see the module docstring for keys and shapes).
+
+    Polygon elements are resampled as closed rings; a polygon element that is not closed
+    (e.g. read from a file without the closing point) is closed by appending its first point.
+
+    Args:
+        frame: the frame whose ``gt`` becomes targets.
+        canvas: normalization range.
+        classes: class table (decides line vs polygon per id).
+        num_points: ``N``, points per element after resampling (``>= 2``; ``>= 3`` for rings).
+        both_orientations: include reversed rings among polygon variants.
+
+    Returns:
+        dict with ``labels, points, perms, perm_mask, dense, dense_lengths``.
+
+    Example:
+        >>> from geomap.data import MapElement
+        >>> t = frame_targets(MapFrame(gt=[MapElement(0, [[0, -30], [0, 30]])]), num_points=3)
+        >>> t["points"][0].tolist(), t["perm_mask"].shape
+        ([[0.5, 0.0], [0.5, 0.5], [0.5, 1.0]], torch.Size([1, 2]))
+    """
+    if not isinstance(frame, MapFrame):
+        raise TypeError(f"frame: expected a MapFrame, got {type(frame).__name__}")
+    has_poly = bool(classes.polygon_ids)
+    k_max = num_permutations(num_points, closed=has_poly, both_orientations=both_orientations) if has_poly else 2
+    k_max = max(k_max, 2)
+    labels, pts, perms, masks, dense = [], [], [], [], []
+    for j, el in enumerate(frame.gt):
+        if el.class_id not in classes:
+            raise ValueError(f"frame {frame.sample_token!r}, gt[{j}]: class id {el.class_id} is not in the class "
+                             f"table {list(classes.ids)}")
+        p = el.points
+        if p.shape[0] == 0:
+            raise ValueError(f"frame {frame.sample_token!r}, gt[{j}]: expected points of shape (P >= 1, 2), "
+                             f"got shape {p.shape}")
+        closed = classes.is_polygon(el.class_id)
+        if closed:
+            if p.shape[0] < 2 or np.abs(p[0] - p[-1]).max() > 1e-9:
+                p = np.concatenate([p, p[:1]], axis=0)
+            if p.shape[0] < 3:  # a 1-point "ring": repeat it so it is a valid degenerate ring
+                p = np.repeat(p[:1], 3, axis=0)
+        fixed = resample_polyline(p, num_points)
+        var = equivalent_permutations(fixed, closed=closed, both_orientations=both_orientations)
+        mask = np.zeros(k_max, dtype=bool)
+        mask[: var.shape[0]] = True
+        if var.shape[0] < k_max:
+            var = np.concatenate([var, np.repeat(var[:1], k_max - var.shape[0], axis=0)], axis=0)
+        labels.append(el.class_id)
+        pts.append(fixed)
+        perms.append(var)
+        masks.append(mask)
+        dense.append(el.points)
+    n = len(labels)
+    m = max([d.shape[0] for d in dense], default=1)
+    dense_arr = np.zeros((n, m, 2))
+    for j, d in enumerate(dense):
+        dense_arr[j, : d.shape[0]] = d
+        dense_arr[j, d.shape[0]:] = d[-1]
+
+    def norm(a, shape):
+        a = np.asarray(a, dtype=np.float64).reshape(shape)
+        return torch.from_numpy(np.clip(canvas.normalize(a), 0.0, 1.0)).float()
+
+    return {
+        "labels": torch.tensor(labels, dtype=torch.long),
+        "points": norm(pts, (n, num_points, 2)),
+        "perms": norm(perms, (n, k_max, num_points, 2)),
+        "perm_mask": torch.from_numpy(np.asarray(masks, dtype=bool).reshape(n, k_max)),
+        "dense": norm(dense_arr, (n, m, 2)),
+        "dense_lengths": torch.tensor([d.shape[0] for d in dense], dtype=torch.long),
+    }
+
+
+class MapDataset(Dataset):
+    """Map-element targets for training, one item per frame.
+
+    Args:
+        frames: a sequence of :class:`MapFrame` (``len`` and integer indexing).
+        canvas: the range used to normalize points to ``[0, 1]``.
+        classes: class table (line vs polygon per class id).
+        num_points: ``N``, points per resampled element (default 20 as MapTR).
+        both_orientations: polygon variants include the reversed ring.
+
+    Example:
+        >>> from geomap.data import SyntheticWorld
+        >>> ds = MapDataset(SyntheticWorld(length=4))
+        >>> item = ds[0]
+        >>> item["points"].shape[1:], item["perms"].shape[1:]
+        (torch.Size([20, 2]), torch.Size([19, 20, 2]))
+    """
+
+    def __init__(self, frames: Sequence[MapFrame], *, canvas: Canvas = Canvas(),
+                 classes: ClassTable = DEFAULT_CLASSES, num_points: int = 20, both_orientations: bool = False):
+        if not hasattr(frames, "__len__") or not hasattr(frames, "__getitem__"):
+            raise TypeError(f"frames: expected a sequence of MapFrame, got {type(frames).__name__}")
+        if not isinstance(canvas, Canvas):
+            raise TypeError(f"canvas: expected a Canvas, got {type(canvas).__name__}")
+        if not isinstance(classes, ClassTable):
+            raise TypeError(f"classes: expected a ClassTable, got {type(classes).__name__}")
+        self.num_points = _check_n(num_points, "num_points", minimum=3 if classes.polygon_ids else 2)
+        self.frames = frames
+        self.canvas = canvas
+        self.classes = classes
+        self.both_orientations = bool(both_orientations)
+
+    @property
+    def num_variants(self) -> int:
+        """``K``, the padded number of permutation variants per element."""
+        if not self.classes.polygon_ids:
+            return 2
+        return max(2, num_permutations(self.num_points, True, self.both_orientations))
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, index: int) -> dict:
+        if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
+            raise TypeError(f"index: expected an int, got {type(index).__name__}")
+        if not -len(self) <= index < len(self):
+            raise IndexError(f"index: expected a value in [0, {len(self)}), got {index}")
+        index = int(index) % len(self)
+        frame = self.frames[index]
+        if not isinstance(frame, MapFrame):
+            raise TypeError(f"frames[{index}]: expected a MapFrame, got {type(frame).__name__}")
+        item = frame_targets(frame, canvas=self.canvas, classes=self.classes, num_points=self.num_points,
+                             both_orientations=self.both_orientations)
+        item["frame"] = frame
+        item["token"] = frame.sample_token if frame.sample_token is not None else str(index)
+        return item
+
+
+def collate_maps(batch: Sequence[dict]) -> dict:
+    """Collate :class:`MapDataset` items: per-sample tensors stay in lists (``n`` varies).
+
+    Args:
+        batch: list of items from ``MapDataset.__getitem__``.
+
+    Returns:
+        dict with the item keys (``labels``, ``points``, ``perms``, ``perm_mask``, ``dense``,
+        ``dense_lengths``, ``frame``, ``token``), each a list of length ``B``, plus the aliases
+        ``frames`` and ``tokens``.
+
+    Example:
+        >>> from geomap.data import SyntheticWorld
+        >>> ds = MapDataset(SyntheticWorld(length=2))
+        >>> b = collate_maps([ds[0], ds[1]])
+        >>> len(b["points"]), b["tokens"] == [ds[0]["token"], ds[1]["token"]]
+        (2, True)
+    """
+    if not isinstance(batch, (list, tuple)) or not batch:
+        raise ValueError(f"batch: expected a non-empty list of MapDataset items, got {type(batch).__name__} "
+                         f"of length {len(batch) if hasattr(batch, '__len__') else '?'}")
+    out: dict = {}
+    for k in _KEYS + ("frame", "token"):
+        if any(k not in b for b in batch):
+            raise ValueError(f"batch: every item needs the key {k!r} (items of MapDataset)")
+        out[k] = [b[k] for b in batch]
+    out["frames"] = out["frame"]
+    out["tokens"] = out["token"]
+    return out
