@@ -1,0 +1,427 @@
+"""Soft (differentiable) rasterizers: the MapVR paper's Eq. 3 and 4, exact and sparse.
+
+Conventions (see :mod:`geomap.render.canvas`): points are in continuous pixel units,
+``x`` = column, ``y`` = row; pixel ``(i, j)`` is sampled at its centre ``(j + 0.5, i + 0.5)``.
+
+- Line: ``R = exp(-D / tau)``.
+- Polygon: ``R = sigmoid(C * D / tau)``; the ring is closed from the last point to the first,
+  ``C = +1`` inside and ``-1`` outside by the even-odd rule.
+- ``D`` is the distance from the pixel centre to the nearest segment: squared (px^2) when
+  ``squared=True`` (the public MapVR kernel, tau 2 for lines and 4 for polygons), Euclidean
+  (px) otherwise.
+
+How it is fast: an element only reaches the pixels where ``D <= 28 * tau`` (beyond that a line
+is below ``exp(-28) = 6.9e-13`` and a polygon is within ``6.9e-13`` of 0 or 1, and is written
+as exactly 0 or the even-odd parity). Each segment enumerates the (row, column interval) pairs
+of its band, candidates ``(element, pixel, segment)`` are evaluated in one vectorized pass,
+the nearest segment per ``(element, pixel)`` is found with a ``scatter_reduce`` minimum, and a
+custom :class:`torch.autograd.Function` saves per band pixel only its key, its nearest segment
+and three numbers; backward is a gather and two ``index_add``. Even-odd parity is computed
+by scanline crossings (one scatter and a cumulative sum), which needs no gradient.
+
+Degenerate cases:
+
+- ``lengths[k] == 0``: the element renders all zeros (line and polygon) and gets no gradient.
+- one point: a line is a dot ``exp(-|p - x|^2 / tau)``; a polygon has nothing inside, a soft
+  edge ``sigmoid(-D / tau)`` around the point (0.5 on it).
+- repeated points / zero-length segments: defined (no NaN, no inf); a zero-length segment is a
+  point and its gradient goes to its first endpoint.
+- a polygon with fewer than 3 distinct points or zero signed area (shoelace, exactly 0):
+  nothing is inside (``C = -1`` everywhere), still a soft edge around its segments.
+- self-intersecting rings: even-odd rule (a crossing is counted when
+  ``(a_y > y) != (b_y > y)`` and the crossing abscissa is left of the pixel centre).
+- points far off the canvas are fine (their band is clipped to the canvas).
+
+Subgradients: where two segments are exactly equally near, the one with the smaller index
+(segment ``k`` joins points ``k`` and ``k + 1``; the polygon's closing segment has index
+``L - 1``) gets the gradient. With ``squared=False`` the gradient at ``D = 0`` is 0.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+
+from .._checks import check_lengths, check_points, check_positive, check_same_device, check_size
+from ..classes import DEFAULT_CLASSES, ClassTable
+
+__all__ = ["soft_polyline", "soft_polygon", "render_elements", "REACH"]
+
+REACH = 28.0
+"""Reach in units of ``tau``: an element is evaluated where ``D <= REACH * tau``."""
+
+_INT64_MAX = torch.iinfo(torch.int64).max
+_INT32_MAX = torch.iinfo(torch.int32).max
+
+
+# ----------------------------------------------------------------------------------------
+# the sparse core
+# ----------------------------------------------------------------------------------------
+def _expand(counts: torch.Tensor):
+    """For counts ``(K,)`` return ``(owner, local)`` of length ``counts.sum()``:
+    ``owner[t]`` is the index it came from and ``local[t]`` its rank within that owner."""
+    total = int(counts.sum())
+    owner = torch.repeat_interleave(torch.arange(counts.numel(), device=counts.device), counts,
+                                    output_size=total)
+    start = torch.cumsum(counts, 0) - counts
+    local = torch.arange(total, device=counts.device) - start[owner]
+    return owner, local
+
+
+def _segments(points, lengths, is_poly):
+    """Valid segments of every element: element id, flat point ids of both endpoints."""
+    n, p, _ = points.shape
+    dev = points.device
+    s = torch.arange(p, device=dev)
+    line_count = torch.where(lengths >= 2, lengths - 1, lengths.clamp(max=1))
+    count = torch.where(is_poly, lengths, line_count)
+    valid = s[None, :] < count[:, None]
+    b_local = torch.where(s[None, :] + 1 < lengths[:, None], s[None, :] + 1, torch.zeros_like(s)[None, :])
+    seg_n, seg_s = valid.nonzero(as_tuple=True)
+    a_pt = seg_n * p + seg_s
+    b_pt = seg_n * p + b_local[seg_n, seg_s]
+    return seg_n, a_pt, b_pt
+
+
+def _parity(seg_n, a, b, is_poly, size, dtype):
+    """Even-odd inside mask ``(Np, H, W)`` (bool) of the polygon elements, and their ranks."""
+    h, w = size
+    dev = a.device
+    n_el = is_poly.numel()
+    poly_rank = torch.cumsum(is_poly.long(), 0) - 1
+    n_poly = int(is_poly.sum())
+    cross = a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1]
+    area2 = torch.zeros(n_el, dtype=a.dtype, device=dev).index_add_(0, seg_n, cross)
+    use = is_poly[seg_n] & (area2[seg_n] != 0)
+    ylo = torch.minimum(a[:, 1], b[:, 1])
+    yhi = torch.maximum(a[:, 1], b[:, 1])
+    # rows whose centre y satisfies ylo <= y < yhi (the half-open crossing rule)
+    i0 = torch.ceil((ylo - 0.5).clamp(-1, h)).long().clamp(min=0)
+    i1 = torch.ceil((yhi - 0.5).clamp(-1, h + 1)).long().clamp(max=h) - 1
+    nrow = torch.where(use, (i1 - i0 + 1).clamp(min=0), torch.zeros_like(i0))
+    owner, local = _expand(nrow)
+    row = i0[owner] + local
+    ao, bo = a[owner], b[owner]
+    yc = row.to(dtype) + 0.5
+    xc = ao[:, 0] + (yc - ao[:, 1]) * (bo[:, 0] - ao[:, 0]) / (bo[:, 1] - ao[:, 1])
+    # pixel j counts the crossing iff j + 0.5 > xc  <=>  j >= floor(xc - 0.5) + 1
+    col = (torch.floor((xc - 0.5).clamp(-2, w)).long() + 1).clamp(0, w)
+    idx = (poly_rank[seg_n[owner]] * h + row) * (w + 1) + col
+    cnt = torch.zeros(n_poly * h * (w + 1), dtype=torch.int32, device=dev)
+    cnt.index_add_(0, idx, torch.ones_like(idx, dtype=torch.int32))
+    inside = (torch.cumsum(cnt.view(n_poly, h, w + 1), -1, dtype=torch.int32) & 1).bool()[..., :w]
+    return inside, poly_rank
+
+
+def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_grad):
+    """Render ``points (N, P, 2)``; returns ``out (N, H, W)`` and what backward needs."""
+    n, p, _ = points.shape
+    h, w = size
+    hw = h * w
+    dev, dtype = points.device, points.dtype
+    out = torch.zeros(n * hw, dtype=dtype, device=dev)
+    seg_n, a_pt, b_pt = _segments(points, lengths, is_poly)
+    flat = points.reshape(-1, 2)
+    a, b = flat[a_pt], flat[b_pt]
+    any_poly = bool(is_poly.any())
+    mixed = any_poly and not bool(is_poly.all())
+
+    # per-segment reach: cutoff in D units and radius in px
+    if mixed:
+        tau_s = torch.where(is_poly[seg_n], torch.tensor(tau_poly, dtype=dtype, device=dev),
+                            torch.tensor(tau_line, dtype=dtype, device=dev))
+    else:
+        tau_s = torch.full_like(a[:, 0], tau_poly if any_poly else tau_line)
+    cut_s = REACH * tau_s
+    rad_s = torch.sqrt(cut_s) if squared else cut_s
+    d = b - a
+    len2 = (d * d).sum(-1)
+    inv_len2 = torch.where(len2 > 0, 1.0 / torch.where(len2 > 0, len2, torch.ones_like(len2)),
+                           torch.zeros_like(len2))
+
+    # pixel box within reach of each segment (clipped to the canvas)
+    lo = torch.minimum(a, b) - rad_s[:, None]
+    hi = torch.maximum(a, b) + rad_s[:, None]
+    c0 = torch.ceil((lo[:, 0] - 0.5).clamp(-1, w)).long().clamp(min=0)
+    c1 = torch.floor((hi[:, 0] - 0.5).clamp(-1, w)).long().clamp(max=w - 1)
+    i0 = torch.ceil((lo[:, 1] - 0.5).clamp(-1, h)).long().clamp(min=0)
+    i1 = torch.floor((hi[:, 1] - 0.5).clamp(-1, h)).long().clamp(max=h - 1)
+    live = (c1 >= c0) & (i1 >= i0)
+    nrow = torch.where(live, i1 - i0 + 1, torch.zeros_like(i0))
+
+    # compact key space: each element's box of live segments, concatenated
+    big = max(h, w)
+    er0 = torch.full((n,), big, dtype=torch.long, device=dev).scatter_reduce_(0, seg_n, torch.where(live, i0, big), "amin")
+    er1 = torch.full((n,), -1, dtype=torch.long, device=dev).scatter_reduce_(0, seg_n, torch.where(live, i1, -1), "amax")
+    ec0 = torch.full((n,), big, dtype=torch.long, device=dev).scatter_reduce_(0, seg_n, torch.where(live, c0, big), "amin")
+    ec1 = torch.full((n,), -1, dtype=torch.long, device=dev).scatter_reduce_(0, seg_n, torch.where(live, c1, -1), "amax")
+    ew = (ec1 - ec0 + 1).clamp(min=0)
+    esz = (er1 - er0 + 1).clamp(min=0) * ew
+    eoff = torch.cumsum(esz, 0) - esz
+    n_comp = int(esz.sum())
+    seg_int = torch.stack([seg_n * hw, (eoff - er0 * ew - ec0)[seg_n], ew[seg_n]], 1)
+    seg_flt = torch.stack([a[:, 0], a[:, 1], d[:, 0], d[:, 1], rad_s, inv_len2, cut_s], 1)
+
+    # (segment, row) pairs and the band's column interval on that row (conservative: the
+    # x-extent of the part of the segment within `rad` in y, widened by `rad`)
+    pseg, local = _expand(nrow)
+    row = i0[pseg] + local
+    pf = seg_flt[pseg]
+    pi = seg_int[pseg]
+    ax, ay, dx, dy, rad, pinv, pcut = pf.unbind(1)
+    wy = row.to(dtype) + 0.5 - ay
+    nz = dy != 0
+    inv_dy = 1.0 / torch.where(nz, dy, torch.ones_like(dy))
+    t1 = (wy - rad) * inv_dy
+    t2 = (wy + rad) * inv_dy
+    tlo = torch.where(nz, torch.minimum(t1, t2).clamp(0, 1), torch.zeros_like(t1))
+    thi = torch.where(nz, torch.maximum(t1, t2).clamp(0, 1), torch.ones_like(t1))
+    xa = ax + tlo * dx
+    xb = ax + thi * dx
+    j0 = torch.ceil((torch.minimum(xa, xb) - rad - 0.5).clamp(-1, w)).long().clamp(min=0)
+    j1 = torch.floor((torch.maximum(xa, xb) + rad - 0.5).clamp(-1, w)).long().clamp(max=w - 1)
+    ncol = (j1 - j0 + 1).clamp(min=0)
+
+    # candidates (element, pixel, segment)
+    total = int(ncol.sum())
+    cpair = torch.repeat_interleave(torch.arange(ncol.numel(), device=dev), ncol, output_size=total)
+    cstart = torch.cumsum(ncol, 0) - ncol
+    ar = torch.arange(total, device=dev)
+    base = j0 - cstart
+    ci = torch.stack([base, pi[:, 1] + row * pi[:, 2] + base, pseg], 1)[cpair]
+    col = ci[:, 0] + ar
+    comp = ci[:, 1] + ar
+    cseg = ci[:, 2]
+    del ci, ar
+    cols = [0.5 - ax, dx, dy, wy, wy * dy, pinv] + ([pcut] if mixed else [])
+    cf = torch.stack(cols, 1)[cpair]
+    wx = col.to(dtype) + cf[:, 0]
+    cdx, cdy, cwy = cf[:, 1], cf[:, 2], cf[:, 3]
+    t = (torch.addcmul(cf[:, 4], wx, cdx) * cf[:, 5]).clamp_(0, 1)
+    ex = torch.addcmul(wx, t, cdx, value=-1)
+    ey = torch.addcmul(cwy, t, cdy, value=-1)
+    dd = torch.addcmul(ex * ex, ey, ey)
+    if not squared:
+        dd = torch.sqrt(dd)
+    keep = dd <= (cf[:, 6] if mixed else float(cut_s[0]) if cut_s.numel() else 0.0)
+    del cf, wx
+
+    # nearest segment per (element, pixel); ties -> the smaller segment index
+    if dtype == torch.float32:
+        packed = torch.where(keep, (dd.view(torch.int32).long() << 32) | cseg, _INT64_MAX)
+        buf = torch.full((n_comp,), _INT64_MAX, dtype=torch.int64, device=dev)
+        buf.scatter_reduce_(0, comp, packed, "amin")
+        win = ((packed == buf[comp]) & keep).nonzero().squeeze(1)
+        del buf, packed
+    else:
+        ddk = torch.where(keep, dd, math.inf)
+        bufd = torch.full((n_comp,), math.inf, dtype=dtype, device=dev)
+        bufd.scatter_reduce_(0, comp, ddk, "amin")
+        w1 = ((ddk == bufd[comp]) & keep).nonzero().squeeze(1)
+        del bufd, ddk
+        comp1, seg1 = comp[w1], cseg[w1]
+        bufs = torch.full((n_comp,), _INT64_MAX, dtype=torch.int64, device=dev)
+        bufs.scatter_reduce_(0, comp1, seg1, "amin")
+        win = w1[seg1 == bufs[comp1]]
+        del bufs, comp1, seg1
+    seg, dd, t, ex, ey = cseg[win], dd[win], t[win], ex[win], ey[win]
+    key = (seg_int[:, 0][seg] + row[cpair[win]] * w) + col[win]
+    del cpair, col, comp, cseg, keep
+    tau_b = tau_s[seg]
+
+    if any_poly:
+        el = seg_n[seg]
+        inside, poly_rank = _parity(seg_n, a, b, is_poly, size, dtype)
+        poly_el = is_poly.nonzero().squeeze(1)
+        out.view(n, hw)[poly_el] = inside.reshape(-1, hw).to(dtype)
+        c_in = inside.reshape(-1)[poly_rank[el].clamp(min=0) * hw + (key - el * hw)]
+        csign = torch.where(c_in, 1.0, -1.0).to(dtype)
+        r_poly = torch.sigmoid(csign * dd / tau_b)
+        if mixed:
+            pb = is_poly[el]
+            r_line = torch.exp(-dd / tau_b)
+            val = torch.where(pb, r_poly, r_line)
+            coef = torch.where(pb, csign * r_poly * (1 - r_poly), -r_line) / tau_b
+        else:
+            val = r_poly
+            coef = csign * r_poly * (1 - r_poly) / tau_b
+    else:
+        val = torch.exp(-dd / tau_b)
+        coef = -val / tau_b
+    out[key] = val
+    out = out.view(n, h, w)
+    if not need_grad:
+        return out, None
+    # dD/dd2 folded in: squared: 2; Euclidean: 1 / D (0 at D = 0)
+    if squared:
+        wgt = 2.0 * coef
+    else:
+        wgt = torch.where(dd > 0, coef / torch.where(dd > 0, dd, torch.ones_like(dd)), torch.zeros_like(dd))
+    saved = (key, a_pt[seg], b_pt[seg], t, wgt * ex, wgt * ey)
+    return out, saved
+
+
+class _SoftRaster(torch.autograd.Function):
+    """Sparse soft rasterization with a backward that scatters into the two endpoints."""
+
+    @staticmethod
+    def forward(ctx, points, lengths, is_poly, size, tau_line, tau_poly, squared):
+        out, saved = _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, True)
+        ctx.save_for_backward(*saved)
+        ctx.points_shape = points.shape
+        return out
+
+    @staticmethod
+    def backward(ctx, grad_out):
+        key, a_idx, b_idx, t, fx, fy = ctx.saved_tensors
+        n, p, _ = ctx.points_shape
+        g = grad_out.reshape(-1)[key]
+        f = torch.stack([g * fx, g * fy], 1)
+        grad = torch.zeros(n * p, 2, dtype=grad_out.dtype, device=grad_out.device)
+        grad.index_add_(0, a_idx, f * (t - 1).unsqueeze(1))
+        grad.index_add_(0, b_idx, f * (-t).unsqueeze(1))
+        return grad.view(n, p, 2), None, None, None, None, None, None
+
+
+def _render(points, lengths, is_poly, size, tau_line, tau_poly, squared):
+    n, p, _ = points.shape
+    h, w = size
+    if n == 0 or p == 0:
+        return points.new_zeros((n, h, w))
+    if lengths is None:
+        lengths = torch.full((n,), p, dtype=torch.long, device=points.device)
+    orig = points.dtype
+    if orig not in (torch.float32, torch.float64):
+        points = points.float()
+    if torch.is_grad_enabled() and points.requires_grad:
+        out = _SoftRaster.apply(points, lengths, is_poly, (h, w), tau_line, tau_poly, bool(squared))
+    else:
+        with torch.no_grad():
+            out, _ = _forward(points.detach(), lengths, is_poly, (h, w), tau_line, tau_poly, bool(squared), False)
+    return out.to(orig)
+
+
+def _prepare(points, size, lengths, name_tau, tau):
+    points = check_points(points, "points", min_points=0)
+    h, w = check_size(size, "size")
+    tau = check_positive(tau, name_tau)
+    batch = tuple(points.shape[:-2])
+    p = points.shape[-2]
+    lengths = check_lengths(lengths, batch, p, points.device, "lengths")
+    flat = points.reshape(-1, p, 2)
+    flat_len = None if lengths is None else lengths.reshape(-1)
+    return flat, flat_len, (h, w), tau, batch
+
+
+# ----------------------------------------------------------------------------------------
+# public API
+# ----------------------------------------------------------------------------------------
+def soft_polyline(points: torch.Tensor, size, tau: float = 2.0, *, lengths: torch.Tensor | None = None,
+                  squared: bool = True) -> torch.Tensor:
+    """Soft mask of open polylines: ``exp(-D / tau)`` (MapVR Eq. 3).
+
+    Args:
+        points: ``(..., P, 2)`` float32 or float64 vertices in pixel units (``x`` = column,
+            ``y`` = row), CPU or CUDA. Pixel ``(i, j)`` is sampled at ``(j + 0.5, i + 0.5)``.
+        size: ``(H, W)`` canvas size.
+        tau: softness, > 0; px^2 when ``squared`` (default 2.0, a ridge of sigma 1 px), px
+            otherwise.
+        lengths: optional integer tensor of shape ``(...)``: element ``k`` uses its first
+            ``lengths[k]`` points (the rest is padding and gets exactly zero gradient); 0 gives an
+            all-zero mask, 1 a dot.
+        squared: ``D`` is the squared distance to the nearest segment (default, as the public
+            MapVR kernel) or the Euclidean distance.
+
+    Returns:
+        ``(..., H, W)`` values in ``[0, 1]``, the dtype and device of ``points``.
+
+    Example:
+        >>> pts = torch.tensor([[1.0, 1.5], [6.0, 1.5]])
+        >>> m = soft_polyline(pts, (3, 8))
+        >>> m.shape, round(float(m[1, 3]), 4), round(float(m[0, 3]), 4)
+        (torch.Size([3, 8]), 1.0, 0.6065)
+    """
+    flat, lengths, size, tau, batch = _prepare(points, size, lengths, "tau", tau)
+    is_poly = torch.zeros(flat.shape[0], dtype=torch.bool, device=flat.device)
+    out = _render(flat, lengths, is_poly, size, tau, tau, squared)
+    return out.reshape(*batch, *size)
+
+
+def soft_polygon(points: torch.Tensor, size, tau: float = 4.0, *, lengths: torch.Tensor | None = None,
+                 squared: bool = True) -> torch.Tensor:
+    """Soft mask of closed rings: ``sigmoid(C * D / tau)`` (MapVR Eq. 4).
+
+    The ring is closed from the last (valid) point to the first; ``C = +1`` inside and ``-1``
+    outside by the even-odd rule. Fewer than 3 distinct points or zero area: nothing is inside.
+
+    Args:
+        points: ``(..., P, 2)`` float32 or float64 ring vertices in pixel units (``x`` =
+            column, ``y`` = row), CPU or CUDA.
+        size: ``(H, W)`` canvas size.
+        tau: softness, > 0 (px^2 when ``squared``, default 4.0).
+        lengths: optional integer tensor of shape ``(...)``: element ``k`` uses its first
+            ``lengths[k]`` points; 0 gives an all-zero mask.
+        squared: squared (default) or Euclidean distance to the nearest boundary segment.
+
+    Returns:
+        ``(..., H, W)`` values in ``[0, 1]``, the dtype and device of ``points``.
+
+    Example:
+        >>> sq = torch.tensor([[2.0, 2.0], [8.0, 2.0], [8.0, 8.0], [2.0, 8.0]])
+        >>> m = soft_polygon(sq, (10, 10))
+        >>> round(float(m[5, 5]), 4), round(float(m[0, 0]), 4), round(float(m[5, 2]), 4)
+        (0.8267, 0.2451, 0.5156)
+    """
+    flat, lengths, size, tau, batch = _prepare(points, size, lengths, "tau", tau)
+    is_poly = torch.ones(flat.shape[0], dtype=torch.bool, device=flat.device)
+    out = _render(flat, lengths, is_poly, size, tau, tau, squared)
+    return out.reshape(*batch, *size)
+
+
+def render_elements(points: torch.Tensor, labels: torch.Tensor, size, *, classes: ClassTable = DEFAULT_CLASSES,
+                    tau_line: float = 2.0, tau_polygon: float = 4.0, lengths: torch.Tensor | None = None,
+                    squared: bool = True) -> torch.Tensor:
+    """Render a batch of mixed-class elements, each as a line or a polygon by its class.
+
+    One sparse pass over the whole batch: ``classes.geometry(label)`` chooses
+    :func:`soft_polyline` (``tau_line``) or :func:`soft_polygon` (``tau_polygon``) semantics.
+
+    Args:
+        points: ``(N, P, 2)`` float vertices in pixel units.
+        labels: ``(N,)`` integer class ids of ``classes``; an unknown id is a ``ValueError``.
+        size: ``(H, W)`` canvas size.
+        classes: the class table (default: 0 divider line, 1 ped_crossing polygon, 2 boundary line).
+        tau_line: softness of line classes, > 0.
+        tau_polygon: softness of polygon classes, > 0.
+        lengths: optional ``(N,)`` integer valid point counts.
+        squared: squared (default) or Euclidean distance.
+
+    Returns:
+        ``(N, H, W)`` soft masks.
+
+    Example:
+        >>> pts = torch.tensor([[[1.0, 1.0], [5.0, 1.0], [5.0, 5.0], [1.0, 5.0]]] * 2)
+        >>> m = render_elements(pts, torch.tensor([0, 1]), (6, 6))
+        >>> round(float(m[0, 3, 3]), 4), round(float(m[1, 3, 3]), 4)
+        (0.3247, 0.637)
+    """
+    points = check_points(points, "points", min_points=0)
+    if points.dim() != 3:
+        raise ValueError(f"points: expected shape (N, P, 2), got shape {tuple(points.shape)}")
+    if not isinstance(labels, torch.Tensor):
+        raise TypeError(f"labels: expected an integer torch.Tensor of shape ({points.shape[0]},), "
+                        f"got {type(labels).__name__}")
+    if labels.dtype.is_floating_point or labels.dtype.is_complex or labels.dtype == torch.bool:
+        raise TypeError(f"labels: expected an integer tensor of shape ({points.shape[0]},), got dtype {labels.dtype}")
+    if tuple(labels.shape) != (points.shape[0],):
+        raise ValueError(f"labels: expected shape ({points.shape[0]},) (one per element of points), "
+                         f"got shape {tuple(labels.shape)}")
+    check_same_device(points=points, labels=labels)
+    if not isinstance(classes, ClassTable):
+        raise TypeError(f"classes: expected a ClassTable, got {type(classes).__name__}")
+    h, w = check_size(size, "size")
+    tau_line = check_positive(tau_line, "tau_line")
+    tau_polygon = check_positive(tau_polygon, "tau_polygon")
+    lengths = check_lengths(lengths, (points.shape[0],), points.shape[1], points.device, "lengths")
+    is_poly = classes.polygon_mask(labels)
+    return _render(points, lengths, is_poly, (h, w), tau_line, tau_polygon, squared)
