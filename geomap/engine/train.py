@@ -76,14 +76,16 @@ def build_frames(cfg: TrainConfig, split: str):
     disjoint); Argoverse 2 frames from :func:`geomap.data.av2_frames` with virtual poses (when
     both splits read the log, val takes the first ``val_frames`` frames and train the rest).
     """
-    from geomap.data import SyntheticWorld, av2_frames
-
     canvas = cfg.canvas()
     classes = _classes(cfg)
     source = cfg.data.source if split == "train" else cfg.data.val_source
     n = cfg.data.train_frames if split == "train" else cfg.data.val_frames
     if source == "synthetic":
+        from geomap.data import SyntheticWorld
+
         return SyntheticWorld(split=split, seed=cfg.seed, canvas=canvas, classes=classes, length=n)
+    from geomap.data import av2_frames
+
     log = Path(cfg.data.av2_log)
     if not log.exists():
         raise FileNotFoundError(f"data.av2_log: no such directory {str(log)!r}")
@@ -162,7 +164,7 @@ class Trainer:
         self.net = MapVRNet(self.model_cfg).to(self.device)
         self.model = wrap_model(self.net, self.dist)
         self.recipe = get_recipe(cfg.train.recipe)
-        self.criterion = SetCriterion(self.recipe, classes=self.classes)
+        self.criterion = SetCriterion(self.recipe, classes=self.classes, canvas=self.canvas)
         if hasattr(self.criterion, "to"):
             self.criterion.to(self.device)
         t = cfg.train
@@ -237,7 +239,7 @@ class Trainer:
         terms = {k: float(v) for k, v in terms.items()}
         if not bool(torch.isfinite(loss)):
             bad = [k for k, v in terms.items() if not math.isfinite(v)]
-            raise NonFiniteError(f"step {self.step}: the loss is {float(loss)} (non-finite terms: "
+            raise NonFiniteError(f"step {self.step}: the loss is {float(loss.detach())} (non-finite terms: "
                                  f"{', '.join(bad) if bad else 'none reported, the total'}); "
                                  f"stopping instead of training on garbage")
         self.optimizer.zero_grad(set_to_none=True)
