@@ -308,7 +308,7 @@ def _prepare(points, size, lengths, name_tau, tau):
     batch = tuple(points.shape[:-2])
     p = points.shape[-2]
     lengths = check_lengths(lengths, batch, p, points.device, "lengths")
-    flat = points.reshape(-1, p, 2)
+    flat = points.reshape(math.prod(batch), p, 2)
     flat_len = None if lengths is None else lengths.reshape(-1)
     return flat, flat_len, (h, w), tau, batch
 
