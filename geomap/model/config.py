@@ -1,0 +1,213 @@
+"""``ModelConfig``: every size of the MapTR-style network in one serializable dataclass.
+
+Two presets: :meth:`ModelConfig.tiny` (a CPU-sized model for tests and quick runs) and
+:meth:`ModelConfig.maptr_tiny` (the MapTR-tiny setting: 256-d, 6 decoder layers, BEV 200 x 100,
+50 x 20 queries). Any field can be overridden (``ModelConfig.tiny(embed_dims=32)``) and the
+whole config round-trips through plain dicts (YAML / JSON / checkpoints).
+
+>>> cfg = ModelConfig.tiny()
+>>> cfg.input, cfg.num_queries, cfg.num_points
+('bev', 50, 20)
+>>> ModelConfig.from_dict(cfg.to_dict()) == cfg
+True
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, fields
+from typing import Any, Mapping
+
+__all__ = ["ModelConfig"]
+
+_INPUTS = ("bev", "camera")
+_SELF_ATTN = ("full", "decoupled")
+_NORMS = ("group", "batch")
+
+
+def _pair(value, name, kind=int):
+    try:
+        a, b = value
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected a pair, got {value!r}") from None
+    try:
+        return kind(a), kind(b)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name}: expected a pair of {kind.__name__}, got {value!r}") from None
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Sizes and options of :class:`~geomap.model.MapVRNet`.
+
+    Args:
+        input: ``"bev"`` (a ``(B, bev_in_channels, Hr, Wr)`` BEV raster, e.g. a noisy painted
+            map or a lifted BEV image) or ``"camera"`` (multi-view images lifted to BEV with
+            :class:`geomap.bev.FeatureLifter`).
+        x_range: lateral range in metres of the BEV grid (ego frame, x right).
+        y_range: longitudinal range in metres (y forward).
+        bev_size: ``(Hb, Wb)`` BEV feature grid (rows along y, columns along x).
+        bev_in_channels: channels of the BEV-raster input.
+        embed_dims: transformer width ``D`` (also the BEV feature width).
+        num_queries: instance queries ``Q``.
+        num_points: point queries per instance ``N``.
+        num_classes: classification outputs (sigmoid, no background class).
+        num_decoder_layers: ``L``.
+        num_heads: attention heads (must divide ``embed_dims``).
+        num_sampling_points: deformable-attention sampling points per head.
+        ffn_dims: hidden width of the decoder feed-forward blocks.
+        dropout: dropout in the decoder.
+        self_attn: ``"full"`` (MapTR: one attention over all ``Q * N`` point queries) or
+            ``"decoupled"`` (across instances per point index, then within each instance:
+            ``O(Q^2 N + N^2 Q)`` instead of ``O(Q^2 N^2)``).
+        bev_encoder_blocks: residual conv blocks at ``bev_size``.
+        bev_stem_channels: width of the BEV-raster stem.
+        image_channels: channels of camera images.
+        image_mean, image_std: per-channel normalization of camera images in ``[0, 1]``.
+        backbone_widths: stage widths of the ResNet-style image backbone (4 stages).
+        backbone_blocks: basic blocks per stage.
+        backbone_norm: ``"group"`` (batch-size independent, default) or ``"batch"``
+            (torchvision-compatible, so a local ResNet-18/34 state dict can be loaded).
+        backbone_pretrained: path of a LOCAL state dict for the backbone (never downloaded);
+            ``None`` trains from scratch.
+        neck_stride: output stride of the neck (8, 16 or 32).
+        lift_heights: heights in metres of the BEV sampling points for camera lifting.
+        num_cameras: expected number of cameras (informative; any count works).
+    """
+
+    input: str = "bev"
+    x_range: tuple[float, float] = (-15.0, 15.0)
+    y_range: tuple[float, float] = (-30.0, 30.0)
+    bev_size: tuple[int, int] = (50, 25)
+    bev_in_channels: int = 3
+    embed_dims: int = 64
+    num_queries: int = 50
+    num_points: int = 20
+    num_classes: int = 3
+    num_decoder_layers: int = 2
+    num_heads: int = 4
+    num_sampling_points: int = 4
+    ffn_dims: int = 128
+    dropout: float = 0.0
+    self_attn: str = "decoupled"
+    bev_encoder_blocks: int = 2
+    bev_stem_channels: int = 32
+    image_channels: int = 3
+    image_mean: tuple[float, ...] = (0.485, 0.456, 0.406)
+    image_std: tuple[float, ...] = (0.229, 0.224, 0.225)
+    backbone_widths: tuple[int, int, int, int] = (16, 32, 64, 128)
+    backbone_blocks: tuple[int, int, int, int] = (1, 1, 1, 1)
+    backbone_norm: str = "group"
+    backbone_pretrained: str | None = None
+    neck_stride: int = 16
+    lift_heights: tuple[float, ...] = (0.0,)
+    num_cameras: int = 6
+
+    def __post_init__(self):
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731  (frozen dataclass)
+        if self.input not in _INPUTS:
+            raise ValueError(f"input: expected one of {_INPUTS}, got {self.input!r}")
+        if self.self_attn not in _SELF_ATTN:
+            raise ValueError(f"self_attn: expected one of {_SELF_ATTN}, got {self.self_attn!r}")
+        if self.backbone_norm not in _NORMS:
+            raise ValueError(f"backbone_norm: expected one of {_NORMS}, got {self.backbone_norm!r}")
+        for name in ("x_range", "y_range"):
+            lo, hi = _pair(getattr(self, name), name, float)
+            if not hi > lo:
+                raise ValueError(f"{name}: expected (min, max) with min < max, got {(lo, hi)}")
+            set_(name, (lo, hi))
+        set_("bev_size", _pair(self.bev_size, "bev_size"))
+        for name in ("backbone_widths", "backbone_blocks"):
+            v = tuple(int(x) for x in getattr(self, name))
+            if len(v) != 4 or min(v) < 1:
+                raise ValueError(f"{name}: expected 4 positive integers, got {getattr(self, name)!r}")
+            set_(name, v)
+        set_("lift_heights", tuple(float(h) for h in self.lift_heights))
+        set_("image_mean", tuple(float(x) for x in self.image_mean))
+        set_("image_std", tuple(float(x) for x in self.image_std))
+        if len(self.image_mean) != self.image_channels or len(self.image_std) != self.image_channels:
+            raise ValueError(f"image_mean/image_std: expected {self.image_channels} values each, got "
+                             f"{len(self.image_mean)} and {len(self.image_std)}")
+        if min(self.image_std) <= 0:
+            raise ValueError(f"image_std: expected positive values, got {self.image_std}")
+        positive = ("bev_in_channels", "embed_dims", "num_queries", "num_points", "num_classes",
+                    "num_decoder_layers", "num_heads", "num_sampling_points", "ffn_dims",
+                    "bev_stem_channels", "image_channels", "num_cameras")
+        for name in positive:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name}: expected a positive integer, got {v!r}")
+        if min(self.bev_size) < 1:
+            raise ValueError(f"bev_size: expected positive (Hb, Wb), got {self.bev_size}")
+        if self.num_points < 2:
+            raise ValueError(f"num_points: expected >= 2 points per element, got {self.num_points}")
+        if self.bev_encoder_blocks < 0:
+            raise ValueError(f"bev_encoder_blocks: expected >= 0, got {self.bev_encoder_blocks}")
+        if self.embed_dims % self.num_heads:
+            raise ValueError(f"embed_dims: expected a multiple of num_heads={self.num_heads}, "
+                             f"got {self.embed_dims}")
+        if self.neck_stride not in (8, 16, 32):
+            raise ValueError(f"neck_stride: expected 8, 16 or 32, got {self.neck_stride!r}")
+        if not 0.0 <= float(self.dropout) < 1.0:
+            raise ValueError(f"dropout: expected a value in [0, 1), got {self.dropout!r}")
+        if not self.lift_heights:
+            raise ValueError("lift_heights: expected at least one height")
+
+    # -- presets --------------------------------------------------------------------------
+    @classmethod
+    def tiny(cls, **overrides) -> "ModelConfig":
+        """A CPU-sized model (about 0.3 M parameters in the BEV path): 64-d, 2 layers, BEV 50 x 25.
+
+        Example:
+            >>> ModelConfig.tiny(input="camera").input
+            'camera'
+        """
+        return cls(**overrides)
+
+    @classmethod
+    def maptr_tiny(cls, **overrides) -> "ModelConfig":
+        """MapTR-tiny-like GPU size: 256-d, 8 heads, 6 layers, FFN 512, BEV 200 x 100,
+        full self-attention over 50 x 20 point queries, ResNet-18-like backbone at stride 32.
+
+        Example:
+            >>> c = ModelConfig.maptr_tiny()
+            >>> c.embed_dims, c.num_decoder_layers, c.bev_size
+            (256, 6, (200, 100))
+        """
+        base = dict(input="camera", bev_size=(200, 100), embed_dims=256, num_decoder_layers=6,
+                    num_heads=8, num_sampling_points=4, ffn_dims=512, dropout=0.1, self_attn="full",
+                    bev_encoder_blocks=2, bev_stem_channels=64, backbone_widths=(64, 128, 256, 512),
+                    backbone_blocks=(2, 2, 2, 2), backbone_norm="batch", neck_stride=32)
+        base.update(overrides)
+        return cls(**base)
+
+    # -- (de)serialization ----------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-Python dict (lists for tuples), safe for YAML / JSON."""
+        out = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = list(v) if isinstance(v, tuple) else v
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "ModelConfig":
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them.
+
+        Example:
+            >>> ModelConfig.from_dict({"embed_dims": 32, "num_heads": 2}).embed_dims
+            32
+        """
+        if not isinstance(data, Mapping):
+            raise TypeError(f"data: expected a mapping of ModelConfig fields, got {type(data).__name__}")
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"ModelConfig: unknown field(s) {unknown}; known: {sorted(names)}")
+        kw = {}
+        for k, v in data.items():
+            kw[k] = tuple(v) if isinstance(v, list) else v
+        return cls(**kw)
+
+    def replace(self, **changes) -> "ModelConfig":
+        """A copy with some fields changed (validated)."""
+        return dataclasses.replace(self, **changes)

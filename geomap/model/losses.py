@@ -1,0 +1,254 @@
+"""Training losses of the ``maptr`` and ``mapvr`` recipes, applied on every decoder layer.
+
+Per layer (Hungarian matching first, :class:`~geomap.model.HungarianMatcher`), with ``G`` the
+number of ground truths in the batch (``max(G, 1)``), as MapTR normalizes:
+
+- focal: sigmoid focal loss (``gamma 2``, ``alpha 0.25``) over all ``B x Q x C`` logits, the
+  matched queries' targets one-hot at the ground-truth class, summed / ``G``;
+- l1: ``sum |P - G^k|`` over matched points and coordinates (normalized, ``k`` the variant
+  chosen by the matcher) / ``G``;
+- dice (mapvr): matched predictions soft-rendered at ``loss_render_size`` with the geometry
+  of the matched ground truth's class (ped_crossing -> polygon), ground truths rendered with the
+  same renderer from the dense geometry (or the fixed-N points); per instance
+  ``1 - (2 sum(p g) + 1) / (sum p + sum g + 1)``, summed / ``G``;
+- dir: ``maptr``: ``1 - cos(pred segment i, GT segment i)`` (MapTR's PtsDirCosLoss),
+  ``mapvr``: ``1 - cos(pred segment i, pred segment i + 1)`` (self-direction, the public
+  code's cosine-embedding loss); segments in metres; summed over segments / ``G``.
+
+Only matched predictions are rendered, in one batched call per layer, and the ground-truth
+masks are rendered once per call and reused by every layer.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..classes import DEFAULT_CLASSES, ClassTable
+from ..render.canvas import Canvas
+from ._targets import check_outputs, check_targets, default_renderer, render_normalized, render_targets
+from .matcher import HungarianMatcher
+from .recipes import Recipe
+
+__all__ = ["SetCriterion", "sigmoid_focal_loss", "dice_loss", "direction_cosine_loss", "self_direction_loss",
+           "gt_direction_loss"]
+
+_COS_EPS = 1e-12  # torch.nn.CosineEmbeddingLoss's epsilon
+
+
+def sigmoid_focal_loss(logits: torch.Tensor, targets: torch.Tensor, alpha: float = 0.25,
+                       gamma: float = 2.0) -> torch.Tensor:
+    """Element-wise sigmoid focal loss (mmdet / torchvision form).
+
+    Args:
+        logits: ``(...)`` logits.
+        targets: ``(...)`` in ``{0, 1}`` (or soft), same shape.
+        alpha, gamma: focal parameters.
+
+    Returns:
+        ``(...)``: ``BCE(logits, t) * (alpha t + (1 - alpha)(1 - t)) * (1 - p_t)^gamma``.
+
+    Example:
+        >>> round(float(sigmoid_focal_loss(torch.zeros(1), torch.ones(1))), 6)
+        0.043322
+    """
+    if logits.shape != targets.shape:
+        raise ValueError(f"targets: expected the shape of logits {tuple(logits.shape)}, got {tuple(targets.shape)}")
+    p = logits.sigmoid()
+    ce = F.binary_cross_entropy_with_logits(logits, targets, reduction="none")
+    p_t = p * targets + (1 - p) * (1 - targets)
+    weight = (alpha * targets + (1 - alpha) * (1 - targets)) * (1 - p_t).pow(gamma)
+    return ce * weight
+
+
+def dice_loss(pred_masks: torch.Tensor, gt_masks: torch.Tensor) -> torch.Tensor:
+    """Per-instance dice loss ``1 - (2 sum(p g) + 1) / (sum p + sum g + 1)``.
+
+    Args:
+        pred_masks: ``(M, H, W)`` (or ``(M, H * W)``) soft masks.
+        gt_masks: same shape.
+
+    Returns:
+        ``(M,)``.
+
+    Example:
+        >>> dice_loss(torch.ones(1, 2, 2), torch.ones(1, 2, 2)).tolist()
+        [0.0]
+    """
+    if pred_masks.shape != gt_masks.shape:
+        raise ValueError(f"gt_masks: expected the shape of pred_masks {tuple(pred_masks.shape)}, "
+                         f"got {tuple(gt_masks.shape)}")
+    p, g = pred_masks.flatten(1), gt_masks.flatten(1)
+    return 1 - (2 * (p * g).sum(-1) + 1) / (p.sum(-1) + g.sum(-1) + 1)
+
+
+def direction_cosine_loss(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``1 - cos(a, b)`` along the last dim, as ``torch.nn.CosineEmbeddingLoss`` (target +1):
+    ``cos = <a, b> / sqrt((|a|^2 + 1e-12)(|b|^2 + 1e-12))`` (zero vectors give 1, no NaN).
+
+    Example:
+        >>> direction_cosine_loss(torch.tensor([1.0, 0.0]), torch.tensor([0.0, 2.0])).item()
+        1.0
+    """
+    num = (a * b).sum(-1)
+    den = (((a * a).sum(-1) + _COS_EPS) * ((b * b).sum(-1) + _COS_EPS)).sqrt()
+    return 1 - num / den
+
+
+def self_direction_loss(points: torch.Tensor) -> torch.Tensor:
+    """MapVR's self-direction regularization per element.
+
+    Args:
+        points: ``(M, N, 2)`` predicted points in metres.
+
+    Returns:
+        ``(M,)``: ``sum_i 1 - cos(P_i P_{i+1}, P_{i+1} P_{i+2})`` over ``N - 2`` pairs.
+
+    Example:
+        >>> self_direction_loss(torch.tensor([[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]])).tolist()
+        [1.0]
+    """
+    d = points[:, 1:] - points[:, :-1]
+    return direction_cosine_loss(d[:, :-1], d[:, 1:]).sum(-1)
+
+
+def gt_direction_loss(points: torch.Tensor, gt_points: torch.Tensor) -> torch.Tensor:
+    """MapTR's GT-direction loss per element.
+
+    Args:
+        points: ``(M, N, 2)`` predicted points in metres.
+        gt_points: ``(M, N, 2)`` matched ground truth (chosen variant) in metres.
+
+    Returns:
+        ``(M,)``: ``sum_i 1 - cos(P_i P_{i+1}, G_i G_{i+1})`` over ``N - 1`` segments.
+
+    Example:
+        >>> p = torch.tensor([[[0.0, 0.0], [1.0, 0.0]]])
+        >>> gt_direction_loss(p, p.flip(1)).tolist()
+        [2.0]
+    """
+    return direction_cosine_loss(points[:, 1:] - points[:, :-1], gt_points[:, 1:] - gt_points[:, :-1]).sum(-1)
+
+
+class SetCriterion(nn.Module):
+    """Matching + losses on every decoder layer.
+
+    Args:
+        recipe: :class:`~geomap.model.Recipe` (``get_recipe("maptr")`` / ``get_recipe("mapvr")``).
+        classes: class table (geometry per class, number of classes).
+        canvas: the BEV range (metres) the normalized coordinates refer to; only its range is
+            used (segment directions in metres). Default ``Canvas()`` (x in [-15, 15], y in
+            [-30, 30]).
+        renderer: ``render_elements``-compatible callable; default
+            ``geomap.render.render_elements`` (needed only when the recipe renders).
+        matcher: a :class:`HungarianMatcher`; default one from the same recipe and renderer.
+
+    Call:
+        ``loss, terms = criterion(outputs, targets)`` with ``outputs`` from
+        :class:`~geomap.model.MapVRNet` and ``targets`` the ``collate_maps`` dict (normalized
+        coordinates). ``loss`` is a scalar tensor (the weighted sum over layers and terms);
+        ``terms`` maps ``focal``, ``l1``, ``dice``, ``dir`` to their weighted contribution
+        summed over layers (floats; ``sum(terms.values()) == loss``). The last call's matching
+        of the final layer is kept in :attr:`last_indices`.
+
+    Example:
+        >>> from geomap.model import get_recipe
+        >>> crit = SetCriterion(get_recipe("maptr"))
+        >>> out = {"logits": [torch.zeros(1, 2, 3)], "points": [torch.rand(1, 2, 4, 2)]}
+        >>> p = torch.rand(1, 4, 2)
+        >>> tgt = {"labels": [torch.tensor([2])], "points": [p], "perms": [p[:, None]],
+        ...        "perm_mask": [torch.tensor([[True]])]}
+        >>> loss, terms = crit(out, tgt)
+        >>> sorted(terms), bool(torch.isfinite(loss))
+        (['dice', 'dir', 'focal', 'l1'], True)
+    """
+
+    def __init__(self, recipe: Recipe, classes: ClassTable = DEFAULT_CLASSES, *, canvas: Canvas | None = None,
+                 renderer: Callable | None = None, matcher: HungarianMatcher | None = None):
+        super().__init__()
+        if not isinstance(recipe, Recipe):
+            raise TypeError(f"recipe: expected a Recipe (get_recipe('maptr'|'mapvr')), got {type(recipe).__name__}")
+        if not isinstance(classes, ClassTable):
+            raise TypeError(f"classes: expected a ClassTable, got {type(classes).__name__}")
+        self.recipe, self.classes = recipe, classes
+        self.canvas = canvas if canvas is not None else Canvas()
+        if not isinstance(self.canvas, Canvas):
+            raise TypeError(f"canvas: expected a geomap Canvas, got {type(canvas).__name__}")
+        if renderer is None and recipe.renders:
+            renderer = default_renderer()
+        self.renderer = renderer
+        self.matcher = matcher if matcher is not None else HungarianMatcher(recipe, classes, renderer=renderer)
+        self.last_indices = None
+
+    def forward(self, outputs, targets):
+        """See the class docstring."""
+        logits_l, points_l = check_outputs(outputs)
+        r = self.recipe
+        B, Q, N = points_l[-1].shape[:3]
+        C = logits_l[-1].shape[-1]
+        if C != self.classes.num_classes:
+            raise ValueError(f"outputs['logits']: expected {self.classes.num_classes} classes (the class table), got {C}")
+        need_dense = r.renders and r.gt_render == "dense"
+        check_targets(targets, B, N, self.classes, need_dense)
+        device, dtype = points_l[-1].device, points_l[-1].dtype
+
+        labels_all = torch.cat([t.to(device) for t in targets["labels"]]).long() if B else torch.zeros(0, dtype=torch.long)
+        num_gts = max(float(labels_all.numel()), 1.0)
+        offsets = [0]
+        for t in targets["labels"]:
+            offsets.append(offsets[-1] + int(t.shape[0]))
+        K = max([int(p.shape[1]) for p in targets["perms"]], default=1)  # samples may pad to different K
+        perms_all = torch.cat([torch.cat([p, p.new_zeros(p.shape[0], K - p.shape[1], *p.shape[2:])], 1)
+                               .to(device=device, dtype=dtype) for p in targets["perms"]]) if B else None
+
+        match_masks = loss_masks = None
+        if r.match_dice_weight > 0:
+            match_masks, _ = render_targets(targets, r.match_render_size, r, self.classes, self.renderer, dtype, device)
+        if r.dice_weight > 0:
+            loss_masks, _ = render_targets(targets, r.loss_render_size, r, self.classes, self.renderer, dtype, device)
+        span = torch.tensor([self.canvas.x_range[1] - self.canvas.x_range[0],
+                             self.canvas.y_range[1] - self.canvas.y_range[0]], dtype=dtype, device=device)
+
+        total = points_l[-1].new_zeros(())
+        terms = {"focal": 0.0, "l1": 0.0, "dice": 0.0, "dir": 0.0}
+        for layer, (logits, points) in enumerate(zip(logits_l, points_l)):
+            indices = self.matcher(logits, points, targets, gt_masks=match_masks)
+            if layer == len(logits_l) - 1:
+                self.last_indices = indices
+            b_idx = torch.cat([torch.full_like(p, b) for b, (p, _, _) in enumerate(indices)])
+            q_idx = torch.cat([p for p, _, _ in indices])
+            g_idx = torch.cat([g + offsets[b] for b, (_, g, _) in enumerate(indices)])
+            k_idx = torch.cat([k for _, _, k in indices])
+
+            cls_target = torch.zeros_like(logits)
+            if g_idx.numel():
+                cls_target[b_idx, q_idx, labels_all[g_idx]] = 1.0
+            l_focal = sigmoid_focal_loss(logits, cls_target, r.focal_alpha, r.focal_gamma).sum() / num_gts
+
+            pred = points[b_idx, q_idx]                                     # (M, N, 2)
+            zero = points.sum() * 0.0
+            if g_idx.numel():
+                tgt = perms_all[g_idx, k_idx]                               # (M, N, 2)
+                labels_m = labels_all[g_idx]
+                l_l1 = (pred - tgt).abs().sum() / num_gts
+                if r.dice_weight > 0:
+                    masks = render_normalized(self.renderer, pred, labels_m, r.loss_render_size, r, self.classes)
+                    l_dice = dice_loss(masks.flatten(1), loss_masks[g_idx]).sum() / num_gts
+                else:
+                    l_dice = zero
+                if r.dir_mode == "self" and r.dir_weight > 0:
+                    l_dir = self_direction_loss(pred * span).sum() / num_gts
+                elif r.dir_mode == "gt" and r.dir_weight > 0:
+                    l_dir = gt_direction_loss(pred * span, tgt * span).sum() / num_gts
+                else:
+                    l_dir = zero
+            else:
+                l_l1 = l_dice = l_dir = zero
+            parts = {"focal": r.cls_weight * l_focal, "l1": r.l1_weight * l_l1,
+                     "dice": r.dice_weight * l_dice, "dir": r.dir_weight * l_dir}
+            for k, v in parts.items():
+                total = total + v
+                terms[k] += float(v.detach())
+        return total, terms

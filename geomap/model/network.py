@@ -1,0 +1,152 @@
+"""``MapVRNet``: the MapTR-style map vectorization network in plain PyTorch.
+
+Two input paths, one decoder:
+
+- ``input="bev"``: a BEV raster ``{"bev": (B, C, Hr, Wr)}`` (a noisy painted map, or the
+  lifted BEV image of geomap.bev) -> conv stem -> BEV encoder.
+- ``input="camera"``: ``{"images": (B, C, 3, h, w), "intrinsics": (B, C, 3, 3),
+  "cam_to_ego": (B, C, 4, 4)}`` -> ResNet-style backbone + FPN neck per camera ->
+  :class:`geomap.bev.FeatureLifter` (BEV grid points projected into every camera, features
+  sampled with ``grid_sample``, masked mean) -> BEV encoder (with the coverage channel).
+
+Then hierarchical queries and a deformable-attention decoder (:mod:`geomap.model.decoder`).
+The output is ``{"logits": [(B, Q, num_classes)] * L, "points": [(B, Q, N, 2)] * L}``,
+points normalized to ``[0, 1]`` over ``(x_range, y_range)``; the last entry is the final layer.
+
+>>> net = MapVRNet(ModelConfig.tiny(num_queries=4, num_points=5))
+>>> out = net({"bev": torch.rand(1, 3, 64, 32)})
+>>> out["logits"][-1].shape, out["points"][-1].shape
+(torch.Size([1, 4, 3]), torch.Size([1, 4, 5, 2]))
+"""
+from __future__ import annotations
+
+from typing import Mapping
+
+import torch
+from torch import nn
+
+from .backbone import FPNNeck, ResNetBackbone, load_backbone_weights
+from .bev_encoder import BEVEncoder, BEVRasterStem
+from .config import ModelConfig
+from .decoder import MapDecoder
+
+__all__ = ["MapVRNet"]
+
+
+def _check_tensor(x, name, ndim, desc, last=None):
+    if not isinstance(x, torch.Tensor):
+        raise TypeError(f"inputs[{name!r}]: expected a torch.Tensor of shape {desc}, got {type(x).__name__}")
+    if not x.dtype.is_floating_point:
+        raise TypeError(f"inputs[{name!r}]: expected a float tensor of shape {desc}, got dtype {x.dtype}")
+    if x.dim() != ndim or (last is not None and tuple(x.shape[-len(last):]) != last):
+        raise ValueError(f"inputs[{name!r}]: expected shape {desc}, got shape {tuple(x.shape)}")
+    if x.numel() and not bool(torch.isfinite(x).all()):
+        raise ValueError(f"inputs[{name!r}]: expected finite values, got NaN or inf")
+
+
+class MapVRNet(nn.Module):
+    """The network (see the module docstring for the data flow).
+
+    Args:
+        cfg: a :class:`ModelConfig`.
+
+    Attributes:
+        backbone: the image backbone (camera path) or ``None`` (BEV-raster path); the
+            training engine gives it a reduced learning rate.
+
+    Example:
+        >>> net = MapVRNet(ModelConfig.tiny())
+        >>> sum(p.numel() for p in net.parameters()) > 0
+        True
+    """
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        if not isinstance(cfg, ModelConfig):
+            raise TypeError(f"cfg: expected a ModelConfig, got {type(cfg).__name__}")
+        self.cfg = cfg
+        D = cfg.embed_dims
+        self.backbone = None
+        if cfg.input == "camera":
+            try:
+                from geomap.bev import FeatureLifter
+            except ImportError as e:  # pragma: no cover - depends on geomap.bev being built
+                raise ImportError(f"MapVRNet(input='camera') needs geomap.bev.FeatureLifter: {e}") from e
+            from geomap.render.canvas import Canvas
+
+            self.backbone = ResNetBackbone(cfg.image_channels, cfg.backbone_widths, cfg.backbone_blocks,
+                                           cfg.backbone_norm)
+            if cfg.backbone_pretrained:
+                load_backbone_weights(self.backbone, cfg.backbone_pretrained)
+            self.neck = FPNNeck(cfg.backbone_widths, D, cfg.neck_stride)
+            canvas = Canvas(cfg.x_range, cfg.y_range, cfg.bev_size[0], cfg.bev_size[1])
+            self.lifter = FeatureLifter(canvas, heights=cfg.lift_heights)
+            self.register_buffer("image_mean", torch.tensor(cfg.image_mean).view(1, -1, 1, 1), persistent=False)
+            self.register_buffer("image_std", torch.tensor(cfg.image_std).view(1, -1, 1, 1), persistent=False)
+            self.bev_encoder = BEVEncoder(D + 1, D, cfg.bev_encoder_blocks)
+        else:
+            self.stem = BEVRasterStem(cfg.bev_in_channels, cfg.bev_stem_channels, cfg.bev_size)
+            self.bev_encoder = BEVEncoder(cfg.bev_stem_channels, D, cfg.bev_encoder_blocks)
+        self.decoder = MapDecoder(D, cfg.num_queries, cfg.num_points, cfg.num_classes, cfg.num_decoder_layers,
+                                  cfg.num_heads, cfg.num_sampling_points, cfg.ffn_dims, cfg.dropout, cfg.self_attn)
+
+    # -- parameter groups -----------------------------------------------------------------
+    def backbone_parameters(self) -> list[nn.Parameter]:
+        """Parameters of the image backbone (empty in the BEV-raster path)."""
+        return [] if self.backbone is None else list(self.backbone.parameters())
+
+    def head_parameters(self) -> list[nn.Parameter]:
+        """All parameters that are not in :meth:`backbone_parameters`."""
+        ids = {id(p) for p in self.backbone_parameters()}
+        return [p for p in self.parameters() if id(p) not in ids]
+
+    # -- forward ------------------------------------------------------------------------
+    def bev_features(self, inputs: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """The BEV feature map ``(B, D, Hb, Wb)`` the decoder attends to (inputs validated)."""
+        if not isinstance(inputs, Mapping):
+            raise TypeError(f"inputs: expected a dict of tensors, got {type(inputs).__name__}")
+        cfg = self.cfg
+        if cfg.input == "bev":
+            if "bev" not in inputs:
+                raise ValueError(f"inputs: the BEV-raster model expects key 'bev' (B, {cfg.bev_in_channels}, Hr, Wr), "
+                                 f"got keys {sorted(inputs)}")
+            x = inputs["bev"]
+            _check_tensor(x, "bev", 4, f"(B, {cfg.bev_in_channels}, Hr, Wr)")
+            if x.shape[1] != cfg.bev_in_channels:
+                raise ValueError(f"inputs['bev']: expected shape (B, {cfg.bev_in_channels}, Hr, Wr), "
+                                 f"got shape {tuple(x.shape)}")
+            return self.bev_encoder(self.stem(x))
+        missing = [k for k in ("images", "intrinsics", "cam_to_ego") if k not in inputs]
+        if missing:
+            raise ValueError(f"inputs: the camera model expects keys 'images', 'intrinsics', 'cam_to_ego', "
+                             f"missing {missing}")
+        images, K, T = inputs["images"], inputs["intrinsics"], inputs["cam_to_ego"]
+        _check_tensor(images, "images", 5, f"(B, C, {cfg.image_channels}, h, w)")
+        if images.shape[2] != cfg.image_channels:
+            raise ValueError(f"inputs['images']: expected shape (B, C, {cfg.image_channels}, h, w), "
+                             f"got shape {tuple(images.shape)}")
+        B, C, _, h, w = images.shape
+        _check_tensor(K, "intrinsics", 4, f"({B}, {C}, 3, 3)", (3, 3))
+        _check_tensor(T, "cam_to_ego", 4, f"({B}, {C}, 4, 4)", (4, 4))
+        if tuple(K.shape[:2]) != (B, C) or tuple(T.shape[:2]) != (B, C):
+            raise ValueError(f"inputs: intrinsics {tuple(K.shape)} and cam_to_ego {tuple(T.shape)} must have "
+                             f"(B, C) = {(B, C)} as images {tuple(images.shape)}")
+        x = images.flatten(0, 1)
+        x = (x - self.image_mean.to(x.dtype)) / self.image_std.to(x.dtype)
+        feats = self.neck(self.backbone(x))
+        feats = feats.view(B, C, *feats.shape[1:])
+        bev, coverage = self.lifter(feats, K.to(feats.dtype), T.to(feats.dtype), (h, w))
+        return self.bev_encoder(torch.cat([bev, coverage.to(bev.dtype)], 1))
+
+    def forward(self, inputs: Mapping[str, torch.Tensor]) -> dict[str, list[torch.Tensor]]:
+        """Run the network.
+
+        Args:
+            inputs: ``{"bev": (B, C, Hr, Wr)}`` or ``{"images": (B, C, 3, h, w),
+                "intrinsics": (B, C, 3, 3), "cam_to_ego": (B, C, 4, 4)}`` (images in [0, 1]).
+
+        Returns:
+            ``{"logits": [(B, Q, num_classes)] * L, "points": [(B, Q, N, 2)] * L}``.
+        """
+        logits, points = self.decoder(self.bev_features(inputs))
+        return {"logits": logits, "points": points}

@@ -1,0 +1,161 @@
+"""The two training recipes of the MapVR paper: ``maptr`` (baseline) and ``mapvr``.
+
+Weights are those of ``spec/mapvr.md``:
+
+========== ============================== ==================================
+recipe     loss                           Hungarian matching cost
+========== ============================== ==================================
+maptr      focal 2, L1 5, GT-dir 0.005    focal 2, L1 5
+mapvr      focal 2, L1 1, dice 15,        focal 2, L1 1, dice 10
+           self-dir 0.002
+========== ============================== ==================================
+
+Soft rendering uses ``tau_line = 2``, ``tau_polygon = 4`` (squared pixel distance), masks at
+256 x 128 for the loss and 128 x 64 for the matching cost.
+
+>>> r = get_recipe("mapvr")
+>>> r.dice_weight, r.match_dice_weight, r.dir_mode
+(15.0, 10.0, 'self')
+>>> get_recipe("maptr", l1_weight=2.0).l1_weight
+2.0
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, fields
+from typing import Any, Mapping
+
+__all__ = ["Recipe", "get_recipe", "RECIPES"]
+
+_DIR_MODES = ("none", "gt", "self")
+_GT_RENDER = ("dense", "fixed")
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """Loss and matching weights of a training recipe.
+
+    Args:
+        name: a label for logs.
+        cls_weight: weight of the sigmoid focal classification loss.
+        l1_weight: weight of the ordered-points L1 loss (normalized coordinates).
+        dice_weight: weight of the rendered dice loss (0 disables rendering in the loss).
+        dir_weight: weight of the direction regularization.
+        dir_mode: ``"gt"`` (MapTR: cosine between predicted and GT segment directions),
+            ``"self"`` (MapVR: cosine between consecutive predicted segments) or ``"none"``.
+        match_cls_weight: focal cost weight in the Hungarian matching.
+        match_l1_weight: ordered-points L1 cost weight (min over permutation variants).
+        match_dice_weight: rendered dice cost weight (0: no rendering in the matcher).
+        focal_alpha: focal loss alpha.
+        focal_gamma: focal loss gamma.
+        tau_line: softness of rendered lines (px^2 when ``squared``).
+        tau_polygon: softness of rendered polygons.
+        squared: squared pixel distance in the renderer (the public implementation's choice).
+        loss_render_size: ``(H, W)`` of the dice-loss masks.
+        match_render_size: ``(H, W)`` of the dice-cost masks.
+        gt_render: ``"dense"`` (GT masks from the original geometry) or ``"fixed"``
+            (from the fixed-N resampled points, the public code's choice).
+    """
+
+    name: str = "custom"
+    cls_weight: float = 2.0
+    l1_weight: float = 5.0
+    dice_weight: float = 0.0
+    dir_weight: float = 0.005
+    dir_mode: str = "gt"
+    match_cls_weight: float = 2.0
+    match_l1_weight: float = 5.0
+    match_dice_weight: float = 0.0
+    focal_alpha: float = 0.25
+    focal_gamma: float = 2.0
+    tau_line: float = 2.0
+    tau_polygon: float = 4.0
+    squared: bool = True
+    loss_render_size: tuple[int, int] = (256, 128)
+    match_render_size: tuple[int, int] = (128, 64)
+    gt_render: str = "dense"
+
+    def __post_init__(self):
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
+        for name in ("cls_weight", "l1_weight", "dice_weight", "dir_weight", "match_cls_weight",
+                     "match_l1_weight", "match_dice_weight", "focal_gamma"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0 or v == float("inf"):
+                raise ValueError(f"{name}: expected a finite number >= 0, got {v!r}")
+            set_(name, float(v))
+        if not 0.0 <= float(self.focal_alpha) <= 1.0:
+            raise ValueError(f"focal_alpha: expected a value in [0, 1], got {self.focal_alpha!r}")
+        set_("focal_alpha", float(self.focal_alpha))
+        for name in ("tau_line", "tau_polygon"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0 or v == float("inf"):
+                raise ValueError(f"{name}: expected a finite value > 0, got {v!r}")
+            set_(name, float(v))
+        for name in ("loss_render_size", "match_render_size"):
+            v = getattr(self, name)
+            try:
+                h, w = (int(x) for x in v)
+            except (TypeError, ValueError):
+                raise ValueError(f"{name}: expected a pair (H, W) of positive integers, got {v!r}") from None
+            if h < 1 or w < 1:
+                raise ValueError(f"{name}: expected a pair (H, W) of positive integers, got {v!r}")
+            set_(name, (h, w))
+        if self.dir_mode not in _DIR_MODES:
+            raise ValueError(f"dir_mode: expected one of {_DIR_MODES}, got {self.dir_mode!r}")
+        if self.gt_render not in _GT_RENDER:
+            raise ValueError(f"gt_render: expected one of {_GT_RENDER}, got {self.gt_render!r}")
+
+    @property
+    def renders(self) -> bool:
+        """Whether the loss or the matching cost uses the soft renderer."""
+        return self.dice_weight > 0 or self.match_dice_weight > 0
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict (lists for tuples)."""
+        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v) for f in fields(self)}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "Recipe":
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError``.
+
+        Example:
+            >>> Recipe.from_dict(get_recipe("mapvr").to_dict()) == get_recipe("mapvr")
+            True
+        """
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"Recipe: unknown field(s) {unknown}; known: {sorted(names)}")
+        return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items()})
+
+    def replace(self, **changes) -> "Recipe":
+        """A copy with some fields changed (validated)."""
+        return dataclasses.replace(self, **changes)
+
+
+RECIPES: dict[str, Recipe] = {
+    "maptr": Recipe(name="maptr", cls_weight=2.0, l1_weight=5.0, dice_weight=0.0, dir_weight=0.005,
+                    dir_mode="gt", match_cls_weight=2.0, match_l1_weight=5.0, match_dice_weight=0.0),
+    "mapvr": Recipe(name="mapvr", cls_weight=2.0, l1_weight=1.0, dice_weight=15.0, dir_weight=0.002,
+                    dir_mode="self", match_cls_weight=2.0, match_l1_weight=1.0, match_dice_weight=10.0),
+}
+"""The named recipes of ``spec/mapvr.md``."""
+
+
+def get_recipe(name: str, **overrides) -> Recipe:
+    """A named recipe (``"maptr"`` or ``"mapvr"``), optionally with fields overridden.
+
+    Args:
+        name: recipe name.
+        **overrides: any :class:`Recipe` field, e.g. ``gt_render="fixed"``.
+
+    Returns:
+        The :class:`Recipe`.
+
+    Example:
+        >>> get_recipe("maptr").renders, get_recipe("mapvr").renders
+        (False, True)
+    """
+    if name not in RECIPES:
+        raise ValueError(f"name: expected one of {sorted(RECIPES)}, got {name!r}")
+    return RECIPES[name].replace(**overrides) if overrides else RECIPES[name]
