@@ -4,6 +4,7 @@ Everything is a :class:`MapFrame` of :class:`MapElement` in the geomap ego BEV f
 y forward, metres), clipped to the canvas range; polygon classes (ped_crossing) are closed
 rings, line classes open polylines. See ``docs/data.md``.
 """
+from .av2 import Av2Log, Av2Map, av2_frame, av2_frames, av2_virtual_frame, load_av2_log, load_av2_map, virtual_poses
 from .dataset import MapDataset, collate_maps, frame_targets
 from .elements import MapElement, MapFrame
 from .geometry import (area_boundaries, city_to_bev, clip_lines, clip_polygons, equivalent_permutations,
@@ -15,5 +16,6 @@ __all__ = [
     "resample_polyline", "equivalent_permutations", "num_permutations", "is_closed",
     "city_to_bev", "clip_lines", "clip_polygons", "area_boundaries", "extract_local_map",
     "synthetic_frame", "SyntheticWorld",
+    "load_av2_log", "load_av2_map", "av2_frames", "av2_frame", "av2_virtual_frame", "virtual_poses", "Av2Log", "Av2Map",
     "MapDataset", "collate_maps", "frame_targets",
 ]
