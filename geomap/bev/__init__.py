@@ -7,11 +7,14 @@ mapping (:func:`lift_to_bev`, :func:`render_ground`), the model's differentiable
 :func:`render_views`) and the 3D export of a frame's map (:func:`export_glb`).
 """
 from .homography import canvas_to_metres, ground_homographies, ground_points
-from .lift import FeatureLifter, ground_visibility, lift_to_bev, render_ground
+from .lift import FeatureLifter, ground_hits, ground_visibility, lift_to_bev, pixel_rays, render_ground
 from .rig import AV2_EGO_HEIGHT, AV2_RING_CAMERAS, NUSCENES_CAMERAS, CameraRig, av2_to_geomap, geomap_to_av2
 
 __all__ = [
     "CameraRig", "NUSCENES_CAMERAS", "AV2_RING_CAMERAS", "AV2_EGO_HEIGHT", "av2_to_geomap", "geomap_to_av2",
     "ground_homographies", "canvas_to_metres", "ground_points",
-    "lift_to_bev", "render_ground", "ground_visibility", "FeatureLifter",
+    "lift_to_bev", "render_ground", "ground_visibility", "ground_hits", "pixel_rays", "FeatureLifter",
 ]
+from .views import paint_bev, place_occluders, render_views
+
+__all__ += ["paint_bev", "render_views", "place_occluders"]

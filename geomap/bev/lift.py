@@ -35,7 +35,7 @@ from ..render.canvas import Canvas
 from .homography import _check_height, _check_rig_canvas, ground_homographies, ground_points
 from .rig import CameraRig
 
-__all__ = ["lift_to_bev", "render_ground", "ground_visibility", "FeatureLifter"]
+__all__ = ["lift_to_bev", "render_ground", "ground_visibility", "ground_hits", "pixel_rays", "FeatureLifter"]
 
 
 def _check_image_batch(x, name, expected_batch, expected_hw):
@@ -87,6 +87,63 @@ def lift_to_bev(images: torch.Tensor, rig: CameraRig, canvas: Canvas, height: fl
     return bev, (count > 0).to(images.dtype)
 
 
+def pixel_rays(rig: CameraRig) -> torch.Tensor:
+    """Ego-frame ray direction of every camera pixel centre, scaled to unit camera depth.
+
+    Args:
+        rig: ``C`` cameras.
+
+    Returns:
+        ``(C, h, w, 3)``: ``R K^-1 (u, v, 1)``, so ``centre + t * ray`` has camera depth ``t``.
+
+    Example:
+        >>> rays = pixel_rays(CameraRig.nuscenes((9, 16)))
+        >>> rays.shape, [round(v, 3) for v in rays[0, 4, 7].tolist()]  # near the centre: forward
+        (torch.Size([6, 9, 16, 3]), [-0.0, 1.0, 0.0])
+    """
+    if not isinstance(rig, CameraRig):
+        raise TypeError(f"rig: expected a CameraRig, got {type(rig).__name__}")
+    h, w = rig.image_size
+    dt, dev = rig.dtype, rig.device
+    v, u = torch.meshgrid(torch.arange(h, dtype=dt, device=dev), torch.arange(w, dtype=dt, device=dev), indexing="ij")
+    pix = torch.stack([u, v, torch.ones_like(u)], dim=-1).reshape(-1, 3)  # (h w, 3)
+    m = rig.cam_to_ego[:, :3, :3] @ torch.linalg.inv(rig.intrinsics)  # (C, 3, 3)
+    return (pix @ m.transpose(1, 2)).reshape(len(rig), h, w, 3)
+
+
+def ground_hits(rig: CameraRig, height: float = 0.0, rays: torch.Tensor | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Where every pixel ray meets the plane ``z = height``.
+
+    Args:
+        rig: ``C`` cameras.
+        height: plane height (metres).
+        rays: optional precomputed :func:`pixel_rays`.
+
+    Returns:
+        ``t`` ``(C, h, w)`` camera depth of the hit (``inf`` where the ray misses the plane in
+        front of the camera) and ``xy`` ``(C, h, w, 2)`` the hit in metres (0 where missed).
+
+    Example:
+        >>> t, xy = ground_hits(CameraRig.nuscenes((9, 16)))
+        >>> bool(torch.isinf(t[0, 0]).all()), bool(torch.isfinite(t[0, -1]).all())
+        (True, True)
+    """
+    height = _check_height(height)
+    if rays is None:
+        rays = pixel_rays(rig)
+    c = rig.centres[:, None, None, :]
+    dz = rays[..., 2]
+    t = (height - c[..., 2]) / dz  # +-inf or nan where dz == 0
+    ok = t > 0  # False for nan; +inf (dz -> 0) is caught below
+    t = t.masked_fill_(~ok, float("inf"))
+    xy = torch.addcmul(c[..., :2], t.masked_fill(~ok, 0.0)[..., None], rays[..., :2])
+    bad = ~torch.isfinite(t)
+    t.masked_fill_(bad, float("inf"))
+    xy.masked_fill_(bad[..., None], 0.0)
+    return t, xy
+
+
 def ground_visibility(rig: CameraRig, canvas: Canvas, height: float = 0.0) -> torch.Tensor:
     """Per camera pixel, whether its ray meets the plane ``z = height`` in front of the camera
     inside the canvas range.
@@ -105,20 +162,14 @@ def ground_visibility(rig: CameraRig, canvas: Canvas, height: float = 0.0) -> to
         (torch.Size([6, 90, 160]), True, False)
     """
     _check_rig_canvas(rig, canvas)
-    height = _check_height(height)
-    h, w = rig.image_size
-    dt, dev = rig.dtype, rig.device
-    v, u = torch.meshgrid(torch.arange(h, dtype=dt, device=dev), torch.arange(w, dtype=dt, device=dev), indexing="ij")
-    pix = torch.stack([u, v, torch.ones_like(u)], dim=-1).reshape(-1, 3)  # (h w, 3)
-    rays_cam = pix @ torch.linalg.inv(rig.intrinsics).transpose(1, 2)  # (C, h w, 3), z_cam = 1
-    rays = rays_cam @ rig.cam_to_ego[:, :3, :3].transpose(1, 2)  # ego directions
-    c = rig.centres[:, None, :]
-    dz = rays[..., 2]
-    safe = torch.where(dz.abs() > 1e-12, dz, torch.full_like(dz, -1e-12))
-    t = (height - c[..., 2]) / safe
-    hit = c[..., :2] + t[..., None] * rays[..., :2]
-    ok = (t > 0) & torch.isfinite(t) & canvas.contains(torch.nan_to_num(hit, nan=1e30, posinf=1e30, neginf=-1e30))
-    return ok.reshape(len(rig), h, w)
+    t, xy = ground_hits(rig, height)
+    return _on_canvas(t, xy, canvas)
+
+
+def _on_canvas(t, xy, canvas):
+    (x0, x1), (y0, y1) = canvas.x_range, canvas.y_range
+    x, y = xy[..., 0], xy[..., 1]
+    return torch.isfinite(t) & (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
 
 
 def render_ground(bev_image: torch.Tensor, rig: CameraRig, canvas: Canvas, height: float = 0.0) -> torch.Tensor:
@@ -147,13 +198,19 @@ def render_ground(bev_image: torch.Tensor, rig: CameraRig, canvas: Canvas, heigh
                        "bev_image", 1, canvas.size)
     if bev_image.device != rig.device:
         raise ValueError(f"bev_image: expected a tensor on {rig.device} (the rig's device), got {bev_image.device}")
-    r = rig.to(dtype=bev_image.dtype)
-    m = ground_homographies(r, canvas, height)  # BEV pixel -> image pixel: src -> dst
-    c = len(r)
-    src = bev_image[None].expand(c, -1, -1, -1)
-    out = warp_perspective(src, m, r.image_size, mode="bilinear", padding_mode="border", align_corners=True)
-    vis = ground_visibility(r, canvas, height)
-    return torch.where(vis[:, None], out, torch.zeros((), dtype=out.dtype, device=out.device))
+    return _render_ground(bev_image, rig.to(dtype=bev_image.dtype), canvas, height)[0]
+
+
+def _render_ground(bev_image, rig, canvas, height):
+    """render_ground without checks; also returns the pixel rays, ground hits and visibility."""
+    m = ground_homographies(rig, canvas, height)  # BEV pixel -> image pixel: src -> dst
+    src = bev_image[None].expand(len(rig), -1, -1, -1)
+    out = warp_perspective(src, m, rig.image_size, mode="bilinear", padding_mode="border", align_corners=True)
+    rays = pixel_rays(rig)
+    t, xy = ground_hits(rig, height, rays)
+    vis = _on_canvas(t, xy, canvas)
+    out = torch.where(vis[:, None], out, torch.zeros((), dtype=out.dtype, device=out.device))  # no NaN leaks
+    return out, rays, t, xy, vis
 
 
 class FeatureLifter(nn.Module):

@@ -1,0 +1,446 @@
+"""Synthetic camera views of a frame's map: a painted road seen by a camera rig.
+
+:func:`paint_bev` paints a BEV ground texture from the frame's map elements (OpenCV on the
+canvas grid): asphalt with low- and high-frequency noise and repair patches; lane paint solid,
+double or dashed, white or yellow (``frame.meta["divider_style"]`` / ``["divider_colour"]``
+of the synthetic world when present, else drawn by seed); curbs along boundaries; zebra
+stripes inside crossings; worn paint. Colours, widths, dash lengths and wear vary with ``seed``.
+
+:func:`render_views` renders the texture into every camera with
+:func:`~geomap.bev.lift.render_ground` and makes the images harder than a plain warp: sky
+above the horizon, road beyond the canvas fading into haze, vehicle-like boxes standing on the
+road (ray-cast per camera inside the box's projected bounding rectangle, shaded, with a contact
+shadow), per-camera exposure and colour cast, vignetting and Gaussian sensor noise. Lifting
+these images back is therefore not trivially perfect: occluders hide the road and the
+photometric changes differ between overlapping cameras.
+
+>>> from geomap.data import MapElement, MapFrame
+>>> from geomap.render.canvas import Canvas
+>>> frame = MapFrame(gt=[MapElement(0, [[-1.75, -30], [-1.75, 30]]), MapElement(2, [[5, -30], [5, 30]])])
+>>> out = render_views(frame, CameraRig.nuscenes((64, 112)), Canvas(), seed=1)
+>>> out["images"].shape, float(out["images"].min()) >= 0, float(out["images"].max()) <= 1
+(torch.Size([6, 3, 64, 112]), True, True)
+"""
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import torch
+
+from ..classes import DEFAULT_CLASSES, ClassTable
+from ..data.elements import MapFrame
+from ..render.canvas import Canvas
+from .lift import _render_ground
+from .rig import CameraRig
+
+__all__ = ["paint_bev", "render_views", "place_occluders"]
+
+_SHIFT = 4  # OpenCV sub-pixel bits
+_WHITE = np.array([0.92, 0.92, 0.90])
+_YELLOW = np.array([0.93, 0.76, 0.18])
+
+
+def _check_frame(frame, classes, canvas):
+    if not isinstance(frame, MapFrame):
+        raise TypeError(f"frame: expected a MapFrame, got {type(frame).__name__}")
+    if not isinstance(classes, ClassTable):
+        raise TypeError(f"classes: expected a ClassTable, got {type(classes).__name__}")
+    if not isinstance(canvas, Canvas):
+        raise TypeError(f"canvas: expected a Canvas, got {type(canvas).__name__}")
+    for k, e in enumerate(frame.gt):
+        if e.class_id not in classes:
+            raise ValueError(f"frame.gt[{k}]: class id {e.class_id} is not in the class table {list(classes.ids)}")
+
+
+def _check_seed(seed):
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise TypeError(f"seed: expected a non-negative int, got {seed!r}")
+    return int(seed)
+
+
+def _smooth_noise(rng, h, w, cell, amplitude):
+    """Value noise: a coarse normal grid of ``cell`` pixel spacing, bicubic upsampled."""
+    gh, gw = max(2, int(math.ceil(h / cell)) + 2), max(2, int(math.ceil(w / cell)) + 2)
+    grid = rng.normal(0.0, 1.0, (gh, gw)).astype(np.float32)
+    return cv2.resize(grid, (w, h), interpolation=cv2.INTER_CUBIC) * amplitude
+
+
+def _cv_pts(canvas, pts):
+    """Metres (P, 2) -> OpenCV fixed-point pixel coordinates (integer pixel centres)."""
+    pix = canvas.to_pixels(np.asarray(pts, dtype=np.float64)) - 0.5
+    return np.round(pix * (1 << _SHIFT)).astype(np.int32)
+
+
+def _offset(pts, d):
+    """A polyline shifted sideways by ``d`` metres (left of the direction of travel for d > 0)."""
+    p = np.asarray(pts, dtype=np.float64)
+    if len(p) < 2:
+        return p
+    t = np.gradient(p, axis=0)
+    t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-9)
+    n = np.stack([-t[:, 1], t[:, 0]], axis=1)
+    return p + d * n
+
+
+def _dashes(pts, dash, gap, phase):
+    """Split a polyline into its dash pieces (arc-length intervals [k (dash + gap) - phase, + dash])."""
+    p = np.asarray(pts, dtype=np.float64)
+    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    total = s[-1]
+    out = []
+    start = -phase
+    while start < total:
+        a, b = max(start, 0.0), min(start + dash, total)
+        if b > a:
+            ts = np.concatenate([[a], s[(s > a) & (s < b)], [b]])
+            out.append(np.stack([np.interp(ts, s, p[:, 0]), np.interp(ts, s, p[:, 1])], axis=1))
+        start += dash + gap
+    return out
+
+
+def _blend(img, mask, colour, alpha):
+    """img (H, W, 3) <- colour where mask (H, W) in [0, 1], weighted by alpha (H, W or scalar);
+    only the bounding rectangle of the mask is touched."""
+    x, y, bw, bh = cv2.boundingRect((mask > 0).astype(np.uint8))
+    if bw == 0 or bh == 0:
+        return
+    sl = (slice(y, y + bh), slice(x, x + bw))
+    a = mask[sl] * (alpha[sl] if isinstance(alpha, np.ndarray) else alpha)
+    a = a[..., None]
+    img[sl] = img[sl] * (1.0 - a) + a * colour
+
+
+def paint_bev(frame: MapFrame, canvas: Canvas, *, classes: ClassTable = DEFAULT_CLASSES, seed: int = 0,
+              dtype=torch.float32, device=None) -> torch.Tensor:
+    """Paint a BEV ground texture (RGB) from a frame's ground-truth map elements.
+
+    Classes are painted by name: ``divider`` as lane paint, ``boundary`` as a curb,
+    ``ped_crossing`` as zebra stripes; any other line class as solid white paint and any other
+    polygon class as a translucent tinted area.
+
+    Args:
+        frame: the frame; its ``gt`` elements are painted (metres, ego BEV frame).
+        canvas: the BEV canvas ``H x W`` (any resolution; 0.1 m per pixel looks good).
+        classes: the class table of the frame's class ids.
+        seed: varies colours, widths, noise, dash lengths and wear.
+        dtype: floating dtype of the result.
+        device: device of the result.
+
+    Returns:
+        ``(3, H, W)`` RGB in ``[0, 1]``, row 0 = ``y_min`` (canvas convention).
+
+    Example:
+        >>> from geomap.data import MapElement
+        >>> tex = paint_bev(MapFrame(gt=[MapElement(0, [[0, -30], [0, 30]])]), Canvas(), seed=0)
+        >>> tex.shape, bool(tex[:, :, 64].mean() > tex[:, :, 20].mean() + 0.2)  # paint on x = 0
+        (torch.Size([3, 256, 128]), True)
+    """
+    _check_frame(frame, classes, canvas)
+    seed = _check_seed(seed)
+    rng = np.random.default_rng(seed)
+    h, w = canvas.size
+    mpp = float(np.mean(canvas.metres_per_pixel))
+
+    # asphalt: base grey with a tint, value noise at ~4 m and ~0.5 m, fine grain, repair patches
+    base = rng.uniform(0.22, 0.40)
+    colour = base + rng.normal(0.0, 0.012, 3)
+    shade = (_smooth_noise(rng, h, w, max(2.0, 4.0 / mpp), rng.uniform(0.015, 0.05))
+             + _smooth_noise(rng, h, w, max(1.5, 0.5 / mpp), rng.uniform(0.005, 0.02))
+             + rng.normal(0.0, rng.uniform(0.01, 0.03), (h, w)).astype(np.float32))
+    img = np.clip(colour[None, None, :] + shade[..., None], 0, 1).astype(np.float32)
+    patches = np.zeros((h, w), np.float32)
+    for _ in range(int(rng.integers(0, 5))):
+        c = (int(rng.integers(0, w)), int(rng.integers(0, h)))
+        ax = (max(1, int(rng.uniform(1, 4) / mpp)), max(1, int(rng.uniform(0.5, 2.5) / mpp)))
+        cv2.ellipse(patches, c, ax, float(rng.uniform(0, 180)), 0, 360, float(rng.choice([-1.0, 1.0])), -1)
+    img += (patches * rng.uniform(0.03, 0.08))[..., None]
+
+    # paint wear: multiplicative alpha, low-frequency blotches and grain
+    wear = rng.uniform(0.0, 0.6)
+    alpha = np.clip(1.0 - wear * (0.5 + _smooth_noise(rng, h, w, max(1.5, 0.6 / mpp), 0.5))
+                    - rng.uniform(0, 0.25) * rng.random((h, w)), 0.15, 1.0).astype(np.float32)
+    paint_w = rng.uniform(0.12, 0.2)
+    dash, gap = rng.uniform(2.0, 4.0), rng.uniform(3.0, 7.0)
+    white = np.clip(_WHITE * rng.uniform(0.85, 1.0) + rng.normal(0, 0.01, 3), 0, 1)
+    yellow = np.clip(_YELLOW * rng.uniform(0.85, 1.0) + rng.normal(0, 0.02, 3), 0, 1)
+    curb = np.clip(rng.uniform(0.55, 0.75) + rng.normal(0, 0.02, 3), 0, 1)
+
+    def thickness(metres):
+        return max(1, int(round(metres / mpp)))
+
+    def line_mask(polylines, width_m):
+        m = np.zeros((h, w), np.uint8)
+        pts = [_cv_pts(canvas, p) for p in polylines if len(p) >= 2]
+        if pts:
+            cv2.polylines(m, pts, False, 255, thickness(width_m), cv2.LINE_AA, _SHIFT)
+        return m.astype(np.float32) / 255.0
+
+    styles = frame.meta.get("divider_style") if isinstance(frame.meta, dict) else None
+    colours = frame.meta.get("divider_colour") if isinstance(frame.meta, dict) else None
+    if not (isinstance(styles, list) and len(styles) == len(frame.gt)):
+        styles = None
+    if not (isinstance(colours, list) and len(colours) == len(frame.gt)):
+        colours = None
+
+    xy = None
+    for k, e in enumerate(frame.gt):
+        if len(e.points) < 2:
+            continue
+        name, geometry = classes.name(e.class_id), classes.geometry(e.class_id)
+        if name == "boundary":
+            # curb: a light concrete band on a dark gutter line
+            _blend(img, line_mask([e.points], 0.45), curb, 1.0)
+            _blend(img, line_mask([e.points], 0.08), curb * 0.35, 1.0)
+        elif name == "divider":
+            style = styles[k] if styles and styles[k] else str(rng.choice(["solid", "dashed", "dashed"]))
+            col = colours[k] if colours and colours[k] else str(rng.choice(["white", "white", "yellow"]))
+            col = yellow if col == "yellow" else white
+            if style == "double_solid":
+                pieces = [_offset(e.points, 0.15), _offset(e.points, -0.15)]
+            elif style == "dashed":
+                pieces = _dashes(e.points, dash, gap, rng.uniform(0, dash + gap))
+            else:
+                pieces = [e.points]
+            _blend(img, line_mask(pieces, paint_w), col, alpha)
+        elif geometry == "line":
+            _blend(img, line_mask([e.points], paint_w), white, alpha)
+        else:
+            m = np.zeros((h, w), np.uint8)
+            cv2.fillPoly(m, [_cv_pts(canvas, e.points)], 255, cv2.LINE_AA, _SHIFT)
+            mask = m.astype(np.float32) / 255.0
+            if name == "ped_crossing":
+                # zebra stripes across the crossing's long axis (principal axis of its ring)
+                if xy is None:
+                    xy = canvas.pixel_centres(torch.float64).numpy()
+                p = e.points - e.points.mean(0)
+                _, _, vt = np.linalg.svd(p, full_matrices=False)
+                axis = vt[0]
+                s = xy @ axis
+                period = rng.uniform(0.9, 1.3)
+                stripes = (np.mod(s - rng.uniform(0, period), period) < period * rng.uniform(0.45, 0.55))
+                _blend(img, mask * stripes.astype(np.float32), white, alpha)
+            else:
+                tint = np.clip(rng.uniform(0.3, 0.8, 3), 0, 1)
+                _blend(img, mask, tint, 0.35 * alpha)
+    img = np.clip(img, 0, 1) ** rng.uniform(0.85, 1.15)  # contrast varies by seed
+    out = torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1)))
+    return out.to(device=device, dtype=dtype)
+
+
+def place_occluders(frame: MapFrame, canvas: Canvas, *, classes: ClassTable = DEFAULT_CLASSES, seed: int = 0,
+                    count: int | None = None) -> torch.Tensor:
+    """Vehicle-like boxes standing in the lanes: next to dividers, aligned with them.
+
+    Args:
+        frame: the frame whose dividers guide the placement (random placement without any).
+        canvas: the range to place them in.
+        classes: class table of the frame.
+        seed: the random stream.
+        count: number of boxes (default 2 to 6 by seed); fewer when no free spot is found.
+
+    Returns:
+        ``(K, 6)`` float64 ``(x, y, yaw, length, width, height)``: footprint centre (metres),
+        yaw of the length axis counter-clockwise from ``+y`` (radians), sizes (metres). Boxes
+        keep clear of the ego vehicle (|x| < 2.5 m, -5 < y < 6 m) and of each other.
+
+    Example:
+        >>> place_occluders(MapFrame(), Canvas(), seed=0, count=3).shape
+        torch.Size([3, 6])
+    """
+    _check_frame(frame, classes, canvas)
+    rng = np.random.default_rng(_check_seed(seed) + 7919)
+    n = int(rng.integers(2, 7)) if count is None else int(count)
+    if n < 0:
+        raise ValueError(f"count: expected a non-negative int, got {count!r}")
+    lines = [e.points for e in frame.gt if len(e.points) >= 2 and classes.name(e.class_id) == "divider"]
+    boxes = []
+    (x0, x1), (y0, y1) = canvas.x_range, canvas.y_range
+    for _ in range(60 * max(n, 1)):
+        if len(boxes) >= n:
+            break
+        if lines:
+            p = lines[int(rng.integers(0, len(lines)))]
+            i = int(rng.integers(0, len(p) - 1))
+            a, b = p[i], p[i + 1]
+            t = rng.random()
+            d = b - a
+            norm = float(np.hypot(*d))
+            if norm < 1e-6:
+                continue
+            d = d / norm
+            c = a + t * (b - a) + rng.choice([-1.0, 1.0]) * rng.uniform(1.5, 2.0) * np.array([-d[1], d[0]])
+            yaw = math.atan2(-d[0], d[1]) + rng.normal(0, 0.05) + (math.pi if rng.random() < 0.3 else 0.0)
+        else:
+            c = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)])
+            yaw = rng.normal(0, 0.1)
+        if not (x0 <= c[0] <= x1 and y0 <= c[1] <= y1):
+            continue
+        if abs(c[0]) < 2.5 + 1.0 and -5.0 - 2.5 < c[1] < 6.0 + 2.5:
+            continue
+        length, width, height = rng.uniform(3.8, 5.2), rng.uniform(1.7, 2.0), rng.uniform(1.4, 1.9)
+        if any(math.hypot(c[0] - bx, c[1] - by) < 0.5 * (length + bl) + 0.5 for bx, by, _, bl, _, _ in boxes):
+            continue
+        boxes.append((float(c[0]), float(c[1]), float(yaw), length, width, height))
+    return torch.tensor(boxes, dtype=torch.float64).reshape(-1, 6)
+
+
+def _box_corners(box, margin=0.0):
+    x, y, yaw, length, width, height = box
+    c, s = math.cos(yaw), math.sin(yaw)
+    # local axes: u = width axis (right of the length axis), v = length axis
+    ax_v = np.array([-s, c])
+    ax_u = np.array([c, s])
+    hw, hl = width / 2 + margin, length / 2 + margin
+    corners = []
+    for su in (-1, 1):
+        for sv in (-1, 1):
+            p = np.array([x, y]) + su * hw * ax_u + sv * hl * ax_v
+            for z in (0.0, height):
+                corners.append((p[0], p[1], z))
+    return np.array(corners)
+
+
+def render_views(frame: MapFrame, rig: CameraRig, canvas: Canvas, *, classes: ClassTable = DEFAULT_CLASSES,
+                 seed: int = 0, occluders: bool = True, num_occluders: int | None = None,
+                 noise: bool = True) -> dict:
+    """Synthetic camera images of a frame's map, painted road plus distractions.
+
+    Args:
+        frame: the frame (its ``gt`` elements are painted).
+        rig: the ``C`` cameras (their dtype and device are used).
+        canvas: the BEV canvas of the painted texture (its resolution is the texture's).
+        classes: the class table of the frame's class ids.
+        seed: drives painting, occluder placement and photometry.
+        occluders: add vehicle-like boxes.
+        num_occluders: number of boxes (default 2 to 6 by seed).
+        noise: add per-camera exposure, colour cast, vignetting and sensor noise.
+
+    Returns:
+        dict with ``images`` ``(C, 3, h, w)`` in ``[0, 1]``; ``bev_texture`` ``(3, H, W)`` (the
+        painted ground, :func:`paint_bev`); ``ground`` ``(C, 3, h, w)`` the plain
+        :func:`~geomap.bev.lift.render_ground` of it; ``ground_mask`` ``(C, 1, h, w)`` bool,
+        pixels showing the canvas ground unoccluded; ``occluder_mask`` ``(C, 1, h, w)`` bool;
+        ``occluders`` ``(K, 6)`` boxes of :func:`place_occluders`.
+
+    Example:
+        >>> from geomap.data import MapElement
+        >>> f = MapFrame(gt=[MapElement(0, [[1.75, -30], [1.75, 30]])])
+        >>> out = render_views(f, CameraRig.nuscenes((32, 56)), Canvas(), seed=0, num_occluders=2)
+        >>> out["occluders"].shape, out["ground_mask"].shape
+        (torch.Size([2, 6]), torch.Size([6, 1, 32, 56]))
+    """
+    _check_frame(frame, classes, canvas)
+    if not isinstance(rig, CameraRig):
+        raise TypeError(f"rig: expected a CameraRig, got {type(rig).__name__}")
+    seed = _check_seed(seed)
+    dt, dev = rig.dtype, rig.device
+    rng = np.random.default_rng(seed + 104729)
+    c_n = len(rig)
+    h, w = rig.image_size
+
+    tex = paint_bev(frame, canvas, classes=classes, seed=seed, dtype=dt, device=dev)
+    # (C, 3, h, w) ground image, (C, h, w, 3) rays, (C, h, w) ground depth, (C, h, w, 2) hits
+    ground, rays, t_ground, xy, on_canvas = _render_ground(tex, rig, canvas, 0.0)
+
+    def col(v):
+        return torch.tensor(np.asarray(v, dtype=np.float64), dtype=dt, device=dev)[:, None, None]
+
+    # sky: horizon haze to zenith blue by elevation; far road: mean asphalt fading into haze
+    horizon = col(np.clip(rng.uniform(0.75, 0.92) + rng.normal(0, 0.02, 3), 0, 1))
+    zenith = col(np.clip(np.array([0.35, 0.55, 0.85]) * rng.uniform(0.8, 1.1) + rng.normal(0, 0.03, 3), 0, 1))
+    dz = rays[..., 2]
+    sin_elev = (dz * torch.rsqrt((rays * rays).sum(-1)))[:, None]  # (C, 1, h, w)
+    sky = horizon + (zenith - horizon) * (sin_elev / 0.55).clamp(0, 1)
+    far = tex.mean(dim=(1, 2))[:, None, None]
+    img = torch.where(on_canvas[:, None], ground, far.expand(c_n, 3, h, w))
+    fog = (1.0 - torch.exp(t_ground * (-1.0 / rng.uniform(150.0, 400.0))))[:, None]  # 1 where t = inf
+    img = torch.lerp(img, horizon.expand_as(img), fog)
+    img = torch.where((dz < 0)[:, None], img, sky)
+
+    boxes = (place_occluders(frame, canvas, classes=classes, seed=seed, count=num_occluders) if occluders
+             else torch.zeros(0, 6, dtype=torch.float64))
+    occ = torch.zeros(c_n, h, w, dtype=torch.bool, device=dev)
+    if len(boxes):
+        depth = t_ground.clone()
+        centres = rig.centres
+        e = rig.ego_to_cam
+        sun = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0.6, 1.5)])
+        sun = torch.tensor(sun / np.linalg.norm(sun), dtype=dt, device=dev)
+        for box in boxes.tolist():
+            x, y, yaw, length, width, height = box
+            paint = torch.tensor(np.clip(rng.choice([rng.uniform(0.05, 0.9, 3), np.full(3, rng.uniform(0.05, 0.95))]),
+                                         0, 1), dtype=dt, device=dev)
+            cy, sy = math.cos(yaw), math.sin(yaw)
+            # box frame: columns u (width), v (length), z
+            rot = torch.tensor([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]], dtype=dt, device=dev)
+            half = torch.tensor([width / 2, length / 2, height / 2], dtype=dt, device=dev)
+            centre = torch.tensor([x, y, height / 2], dtype=dt, device=dev)
+            corners = torch.tensor(_box_corners(box, margin=0.4), dtype=dt, device=dev)
+            uv, _ = rig.project(corners)
+            cdepth = corners @ e[:, 2, :3].T + e[:, 2, 3]  # (8, C)
+            for ci in range(c_n):
+                if bool((cdepth[:, ci] <= 1e-3).all()):
+                    continue
+                if bool((cdepth[:, ci] <= 1e-3).any()):
+                    u0, u1, v0, v1 = 0, w, 0, h
+                else:
+                    u0 = max(0, int(math.floor(float(uv[ci, :, 0].min()))))
+                    u1 = min(w, int(math.ceil(float(uv[ci, :, 0].max()))) + 1)
+                    v0 = max(0, int(math.floor(float(uv[ci, :, 1].min()))))
+                    v1 = min(h, int(math.ceil(float(uv[ci, :, 1].max()))) + 1)
+                if u0 >= u1 or v0 >= v1:
+                    continue
+                d = rays[ci, v0:v1, u0:u1] @ rot  # local directions (rot^T d)
+                o = (centres[ci] - centre) @ rot
+                dsafe = torch.where(d.abs() > 1e-12, d, torch.full_like(d, 1e-12))
+                t1 = (-half - o) / dsafe
+                t2 = (half - o) / dsafe
+                tmin, tmax = torch.minimum(t1, t2), torch.maximum(t1, t2)
+                tnear, face = tmin.max(dim=-1)
+                tfar = tmax.min(dim=-1).values
+                hit = (tnear < tfar) & (tnear > 1e-3)
+                # contact shadow on the visible road around the footprint
+                gx = xy[ci, v0:v1, u0:u1]
+                gl = (gx - centre[:2]) @ rot[:2, :2]
+                dist = torch.maximum(gl[..., 0].abs() - half[0], gl[..., 1].abs() - half[1])
+                shadow = (1.0 - 0.6 * (1.0 - (dist / 0.4).clamp(0, 1))) * torch.isfinite(depth[ci, v0:v1, u0:u1])
+                shadow = torch.where(torch.isfinite(depth[ci, v0:v1, u0:u1]) & (dist < 0.4), shadow,
+                                     torch.ones_like(shadow))
+                img[ci, :, v0:v1, u0:u1] *= shadow
+                front = hit & (tnear < depth[ci, v0:v1, u0:u1])
+                if not bool(front.any()):
+                    continue
+                # shading: Lambert with the sun; glass band in the upper part; dark wheels band
+                sign = torch.sign(torch.gather(-d, -1, face[..., None]))[..., 0]
+                normal_local = torch.nn.functional.one_hot(face, 3).to(dt) * sign[..., None]
+                normal = normal_local @ rot.T
+                lam = 0.45 + 0.55 * (normal @ sun).clamp(min=0)
+                zloc = o[2] + tnear * d[..., 2] + half[2]  # height above the road
+                colour = paint[:, None, None] * lam[None]
+                glass = (zloc > 0.55 * height) & (zloc < 0.9 * height) & (face != 2)
+                colour = torch.where(glass[None], 0.12 * lam[None] + 0.05, colour)
+                colour = torch.where((zloc < 0.3)[None] & (face != 2)[None], 0.06 * lam[None], colour)
+                region = img[ci, :, v0:v1, u0:u1]
+                img[ci, :, v0:v1, u0:u1] = torch.where(front[None], colour, region)
+                depth[ci, v0:v1, u0:u1] = torch.where(front, tnear, depth[ci, v0:v1, u0:u1])
+                occ[ci, v0:v1, u0:u1] |= front
+
+    if noise:
+        gen = torch.Generator().manual_seed(seed)
+        gain = torch.tensor(rng.uniform(0.75, 1.25) * rng.uniform(0.88, 1.12, c_n), dtype=dt, device=dev)
+        cast = torch.tensor(rng.normal(1.0, 0.04, (c_n, 3)), dtype=dt, device=dev)
+        vs = torch.linspace(-1, 1, h, dtype=dt, device=dev)[:, None]
+        us = torch.linspace(-1, 1, w, dtype=dt, device=dev)[None, :]
+        vignette = 1.0 - rng.uniform(0.05, 0.3) * (us ** 2 + vs ** 2) / 2
+        img = img * (gain[:, None, None, None] * cast[:, :, None, None]) * vignette
+        # sensor noise: luminance grain shared by the channels plus a little chroma at 1/4 size
+        sigma = rng.uniform(0.005, 0.03)
+        img = img + sigma * torch.randn((c_n, 1, h, w), generator=gen, dtype=dt).to(dev)
+        chroma = torch.randn((c_n, 3, (h + 3) // 4, (w + 3) // 4), generator=gen, dtype=dt).to(dev)
+        img = img + 0.5 * sigma * torch.nn.functional.interpolate(chroma, size=(h, w), mode="nearest")
+    img = img.clamp(0, 1)
+    return {"images": img, "bev_texture": tex, "ground": ground,
+            "ground_mask": (on_canvas & ~occ)[:, None], "occluder_mask": occ[:, None], "occluders": boxes}
