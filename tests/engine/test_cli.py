@@ -1,0 +1,78 @@
+"""``geomap train`` -> ``geomap predict`` -> ``geomap eval all`` -> ``geomap viz`` on a tiny config."""
+import json
+
+import pytest
+
+pytest.importorskip("geomap.model")
+
+from geomap.cli import main  # noqa: E402
+from geomap.data import MapFrame  # noqa: E402
+
+from .conftest import tiny_overrides  # noqa: E402
+
+
+def _config(tmp_path):
+    p = tmp_path / "tiny.yaml"
+    p.write_text("name: tiny\ntrain:\n  recipe: maptr\n")
+    return p
+
+
+def test_train_predict_eval_viz(tmp_path, capsys):
+    if not _has_metrics():
+        pytest.skip("geomap.metrics (validation of the run) is not built yet")
+    cfg = _config(tmp_path)
+    args = ["train", "--config", str(cfg), "--quiet"]
+    for o in tiny_overrides(tmp_path, name="cli", steps=3):
+        args += ["--set", o]
+    assert main(args + ["--set", "train.val_every=2"]) == 0
+    printed = capsys.readouterr().out
+    summary = json.loads(printed[printed.index("{"):])
+    assert summary["step"] == 3 and "ap_raster" in summary and "ap_chamfer" in summary
+    run = tmp_path / "cli"
+    assert (run / "last.pt").exists() and (run / "config.yaml").exists() and (run / "curves.png").exists()
+    log = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log if r["kind"] == "train"] == [1, 2, 3]
+    assert [r["step"] for r in log if r["kind"] == "val"] == [2, 3]
+
+    pred = tmp_path / "pred.json"
+    assert main(["predict", "--checkpoint", str(run / "last.pt"), "--out", str(pred), "--quiet"]) == 0
+    data = json.loads(pred.read_text())
+    assert len(data) == 2  # the run's validation frames
+    frames = [MapFrame.from_toolkit(d, i) for i, d in enumerate(data)]
+    assert all(len(f.dt) == 30 for f in frames)  # top-k = min(max_det 50, 10 queries x 3 classes)
+    assert all(f.gt for f in frames) and all(0 <= e.score <= 1 for f in frames for e in f.dt)
+    scores = [e.score for e in frames[0].dt]
+    assert scores == sorted(scores, reverse=True)
+
+    if _has_eval_cli():
+        assert main(["eval", "all", str(pred), "--quiet", "--out", str(tmp_path / "res.json")]) == 0
+
+    out = tmp_path / "viz"
+    assert main(["viz", str(pred), "--out", str(out), "--frame", "0", "--frame", "1", "--score", "0"]) == 0
+    assert (out / "frame_0000_bev.png").stat().st_size > 1000 and (out / "frame_0001_bev.png").exists()
+    assert main(["viz", "--log", f"tiny={run / 'log.jsonl'}", "--out", str(tmp_path / "c.png")]) == 0
+    assert (tmp_path / "c.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_errors_are_one_line(tmp_path, capsys):
+    cfg = _config(tmp_path)
+    assert main(["train", "--config", str(cfg), "--set", "train.stepz=3"]) == 2
+    assert "geomap: error: train.stepz: unknown key" in capsys.readouterr().err
+    assert main(["train", "--config", str(tmp_path / "none.yaml")]) == 2
+    assert "config: no such file" in capsys.readouterr().err
+    assert main(["predict", "--checkpoint", str(tmp_path / "none.pt"), "--out", str(tmp_path / "p.json")]) == 2
+    assert "checkpoint: no such file" in capsys.readouterr().err
+    assert main(["viz", "--out", str(tmp_path)]) == 2
+    assert "expected a predictions JSON" in capsys.readouterr().err
+
+
+def _has_metrics():
+    import geomap.metrics as m
+
+    return hasattr(m, "ap_chamfer")
+
+
+def _has_eval_cli():
+    import importlib.util
+
+    return importlib.util.find_spec("geomap.cli.eval_cmd") is not None
