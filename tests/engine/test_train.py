@@ -141,3 +141,21 @@ class TestDistributed:
         assert not dist.is_initialized()
         for a, b in zip(_params(plain), _params(ddp)):
             torch.testing.assert_close(a, b, rtol=0, atol=1e-6)
+
+
+class TestCameraInputs:
+    @pytest.mark.parametrize("option", ["camera", "lift"])
+    def test_two_steps_finite(self, tiny_cfg, option):
+        bev = pytest.importorskip("geomap.bev")
+        if not hasattr(bev, "render_views"):
+            pytest.skip("geomap.bev.render_views is not built yet")
+        tr = Trainer(tiny_cfg(name=option, steps=2, **{"data.input": option, "data.image_size": "[48, 80]"}),
+                     progress=False)
+        assert tr.model_cfg.input == ("camera" if option == "camera" else "bev")
+        before = _params(tr)
+        tr.fit(validate=False, curves=False)
+        assert tr.step == 2 and all(math.isfinite(r["loss"]) for r in tr.history)
+        assert any(not torch.equal(a, b) for a, b in zip(before, _params(tr)))
+        if option == "camera":  # the image backbone is trained, with its reduced learning rate
+            lrs = sorted(g["lr"] for g in tr.optimizer.param_groups)
+            assert len(lrs) == 2 and lrs[0] == pytest.approx(0.1 * lrs[1])
