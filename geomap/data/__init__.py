@@ -9,6 +9,7 @@ from .dataset import MapDataset, collate_maps, frame_targets
 from .elements import MapElement, MapFrame
 from .geometry import (area_boundaries, city_to_bev, clip_lines, clip_polygons, equivalent_permutations,
                        extract_local_map, is_closed, num_permutations, resample_polyline)
+from .nuscenes import NuScenesMapData, load_nuscenes_map, nuscenes_frame, nuscenes_frames
 from .synthetic import SyntheticWorld, synthetic_frame
 
 __all__ = [
@@ -17,5 +18,6 @@ __all__ = [
     "city_to_bev", "clip_lines", "clip_polygons", "area_boundaries", "extract_local_map",
     "synthetic_frame", "SyntheticWorld",
     "load_av2_log", "load_av2_map", "av2_frames", "av2_frame", "av2_virtual_frame", "virtual_poses", "Av2Log", "Av2Map",
+    "load_nuscenes_map", "nuscenes_frame", "nuscenes_frames", "NuScenesMapData",
     "MapDataset", "collate_maps", "frame_targets",
 ]
