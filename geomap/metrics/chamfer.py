@@ -1,0 +1,508 @@
+"""AP_Chamfer: MapTR's / VectorMapNet's Chamfer-distance metric (``spec/ap_chamfer.md``), exact and fast.
+
+The numbers equal MapTR's evaluation code: shapely's arc-length resampling to 100 points
+(reproduced bit for bit by :func:`resample_polylines`), the 2 m flat/mitre buffer pre-filter,
+``-(mean min + mean min) / 2`` scores, best-ground-truth-only matching, NumPy's quicksort
+accumulation and VOC "area" AP in float32, as MapTR computes it.
+
+Speed comes from never computing what cannot change a match: a pair whose lower bound on the
+Chamfer distance (bounding boxes, then 5-point chunks) exceeds the largest threshold can only
+be a false positive's pair, so only the remaining pairs get the exact 100 x 100 distances,
+and their pre-filter is decided by a conservative geometric test (a point of one line inside
+the other's buffer core) before falling back to shapely buffers.
+
+>>> from geomap.data import MapElement, MapFrame
+>>> f = MapFrame(gt=[MapElement(0, [[0.0, 0.0], [0.0, 10.0]])],
+...              dt=[MapElement(0, [[0.2, 0.0], [0.2, 10.0]], score=0.8)])
+>>> r = ap_chamfer([f])
+>>> r["divider"], r["divider@0.5"], r["ped_crossing"], r["mAP"]
+(1.0, 1.0, 0.0, 0.3333333333333333)
+"""
+from __future__ import annotations
+
+import multiprocessing as mp
+
+import numpy as np
+import shapely
+import torch
+from tqdm.auto import tqdm
+
+from ._frames import PackedFrame, chunked, frame_count, iter_packed, pack_frame
+from .config import ChamferConfig
+
+__all__ = ["ap_chamfer", "ChamferEvaluator", "resample_polylines", "chamfer_scores", "voc_ap"]
+
+_CHUNK = 5
+_MARGIN = 1e-6
+
+
+# ---------------------------------------------------------------------------------------------
+# resampling: GEOS LengthIndexedLine.extractPoint, vectorized and bit-exact
+# ---------------------------------------------------------------------------------------------
+def resample_polylines(points, lengths=None, num: int = 100) -> np.ndarray:
+    """Resample polylines to ``num`` points evenly spaced by arc length, as shapely does.
+
+    Bit-for-bit equal to ``[LineString(p).interpolate(d) for d in np.linspace(0, length, num)]``
+    (GEOS's segment walk, fractions and NumPy's ``linspace``), for a whole batch at once.
+
+    Args:
+        points: ``(N, P, 2)`` float array (padded) or a list of ``(P_k, 2)`` arrays, each with
+            at least 2 points.
+        lengths: ``(N,)`` valid points per row for padded input (default: all ``P``).
+        num: number of output points.
+
+    Returns:
+        ``(N, num, 2)`` float64.
+
+    Example:
+        >>> resample_polylines([np.array([[0.0, 0.0], [3.0, 0.0]])], num=4)[0].tolist()
+        [[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0]]
+    """
+    if isinstance(points, (list, tuple)):
+        lens = np.array([len(p) for p in points], np.int64)
+        n = len(points)
+        width = int(lens.max()) if n else 2
+        arr = np.zeros((n, width, 2), np.float64)
+        for k, p in enumerate(points):
+            arr[k, :len(p)] = p
+        points, lengths = arr, lens
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 3 or points.shape[-1] != 2:
+        raise ValueError(f"points: expected shape (N, P, 2), got shape {points.shape}")
+    n, p = points.shape[:2]
+    lengths = np.full(n, p, np.int64) if lengths is None else np.asarray(lengths, np.int64)
+    if lengths.shape != (n,):
+        raise ValueError(f"lengths: expected shape ({n},), got shape {lengths.shape}")
+    if n == 0:
+        return np.zeros((0, num, 2))
+    if lengths.min() < 2 or lengths.max() > p:
+        raise ValueError(f"lengths: expected values in [2, {p}], got values in [{lengths.min()}, {lengths.max()}]")
+    d = points[:, 1:] - points[:, :-1]
+    seg = np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])  # GEOS Coordinate::distance
+    valid = np.arange(p - 1)[None, :] < (lengths - 1)[:, None]
+    seg = np.where(valid, seg, 0.0)
+    cum = np.cumsum(seg, axis=1)  # sequential, as GEOS's running totalLength
+    total = cum[np.arange(n), lengths - 2]
+    # np.linspace(0, total, num) per row (scalar semantics, zero-length lines included)
+    step = total / (num - 1)
+    dist = np.arange(num, dtype=np.float64)[None, :] * step[:, None]
+    dist[:, -1] = total
+    # first segment whose cumulative length exceeds the distance (strict, as GEOS)
+    k = torch.searchsorted(torch.from_numpy(cum), torch.from_numpy(dist), right=True).numpy()
+    rows = np.arange(n)[:, None]
+    nseg = (lengths - 1)[:, None]
+    at_end = k >= nseg
+    kc = np.minimum(k, nseg - 1)
+    before = np.where(kc > 0, cum[rows, np.maximum(kc - 1, 0)], 0.0)
+    seglen = seg[rows, kc]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        frac = (dist - before) / seglen
+    p0 = points[rows, kc]
+    p1 = points[rows, kc + 1]
+    out = (p1 - p0) * frac[..., None] + p0
+    out = np.where((frac <= 0)[..., None], p0, out)
+    out = np.where((frac >= 1)[..., None], p1, out)
+    last = points[np.arange(n), lengths - 1][:, None, :]
+    out = np.where(at_end[..., None], last, out)
+    out = np.where((dist <= 0)[..., None], points[:, :1], out)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# pair scores
+# ---------------------------------------------------------------------------------------------
+def _chamfer_exact(P, G, out_score, out_mins=None):
+    """Exact ``-(mean_j min_i + mean_i min_j) / 2`` for pairs ``(K, n, 2)``, as scipy cdist + NumPy."""
+    K, n = P.shape[:2]
+    B = 8
+    dx = np.empty((B, n, G.shape[1]))
+    dy = np.empty_like(dx)
+    for s in range(0, K, B):
+        e = min(s + B, K)
+        a, b = dx[:e - s], dy[:e - s]
+        np.subtract(P[s:e, :, None, 0], G[s:e, None, :, 0], out=a)
+        np.multiply(a, a, out=a)
+        np.subtract(P[s:e, :, None, 1], G[s:e, None, :, 1], out=b)
+        np.multiply(b, b, out=b)
+        np.add(a, b, out=a)
+        ab = np.sqrt(a.min(-1))  # (k, n): each pred point to the gt
+        ba = np.sqrt(a.min(-2))  # (k, m): each gt point to the pred
+        out_score[s:e] = -(ba.mean(-1) + ab.mean(-1)) / 2
+        if out_mins is not None:
+            out_mins[s:e] = ab
+
+
+def _buffers(lines, width):
+    return shapely.buffer(shapely.linestrings(lines), width, cap_style="flat", join_style="mitre")
+
+
+def chamfer_scores(pred, gt, buffer: float = 2.0) -> np.ndarray:
+    """MapTR's full score matrix: ``-chamfer`` for pairs whose buffered lines intersect, else -100.
+
+    Slow and exact (shapely buffers for every instance); the metric itself avoids it.
+
+    Args:
+        pred: ``(D, n, 2)`` resampled predictions (metres).
+        gt: ``(G, n, 2)`` resampled ground truths.
+        buffer: buffer half width (2.0 m).
+
+    Returns:
+        ``(D, G)`` float64 scores.
+
+    Example:
+        >>> line = resample_polylines([np.array([[0.0, 0.0], [0.0, 5.0]])])
+        >>> chamfer_scores(line + [0.5, 0.0], line).round(6).tolist()
+        [[-0.5]]
+    """
+    pred = np.asarray(pred, np.float64)
+    gt = np.asarray(gt, np.float64)
+    out = np.full((len(pred), len(gt)), -100.0)
+    if len(pred) == 0 or len(gt) == 0:
+        return out
+    pb, gb = _buffers(pred, buffer), _buffers(gt, buffer)
+    inter = shapely.intersects(pb[:, None], gb[None, :])
+    ii, jj = np.nonzero(inter)
+    sc = np.empty(len(ii))
+    _chamfer_exact(pred[ii], gt[jj], sc)
+    out[ii, jj] = sc
+    return out
+
+
+def _chunks(R):
+    """Chunk centres ``(N, c, 2)`` and radii ``(N, c)`` of resampled lines ``(N, n, 2)``."""
+    N, n = R.shape[:2]
+    c = -(-n // _CHUNK)
+    pad = c * _CHUNK - n
+    Rp = np.concatenate([R, np.repeat(R[:, -1:], pad, axis=1)], axis=1) if pad else R
+    Rc = Rp.reshape(N, c, _CHUNK, 2)
+    centre = Rc[:, :, _CHUNK // 2]
+    rad = np.sqrt(((Rc - centre[:, :, None]) ** 2).sum(-1)).max(-1)
+    return centre, rad * (1 + 1e-9) + 1e-9
+
+
+def _lower_bounds(Pc, Pr, Gc, Gr):
+    """Lower bound of the Chamfer distance from chunk centres/radii, pairs ``(K, c, 2)``."""
+    d = np.sqrt(((Pc[:, :, None, :] - Gc[:, None, :, :]) ** 2).sum(-1))
+    lb = np.maximum(d - Pr[:, :, None] - Gr[:, None, :], 0.0)
+    return (lb.min(-1).mean(-1) + lb.min(-2).mean(-1)) / 2
+
+
+def _prefilter_sure(P, G, mins, width, min_len=5.0, margin=0.5):
+    """Conservative test that the width-buffers of P and G intersect (True = surely).
+
+    A point ``p_i`` (interior vertex of P, away from its ends) lies within ``m_i`` of a vertex of
+    G whose distance to G's endpoints exceeds ``2 m_i + margin``: its nearest point on G is not
+    an endpoint, so with ``m_i <= width - 0.1`` it is inside G's flat-capped buffer; it is on P,
+    so inside P's buffer."""
+    K, n = P.shape[:2]
+    LP = np.sqrt(((P[:, 1:] - P[:, :-1]) ** 2).sum(-1)).sum(-1)
+    LG = np.sqrt(((G[:, 1:] - G[:, :-1]) ** 2).sum(-1)).sum(-1)
+
+    def dist(a, b):
+        return np.sqrt(((a - b) ** 2).sum(-1))
+
+    inner = slice(1, n - 1)
+    Pi = P[:, inner]
+    m = mins[:, inner]
+    ok = (m <= width - 0.1)
+    ok &= dist(Pi, G[:, :1]) > 3 * m + margin
+    ok &= dist(Pi, G[:, -1:]) > 3 * m + margin
+    ok &= dist(Pi, P[:, :1]) > margin
+    ok &= dist(Pi, P[:, -1:]) > margin
+    return ok.any(-1) & (LP >= min_len) & (LG >= min_len)
+
+
+# ---------------------------------------------------------------------------------------------
+# per frame
+# ---------------------------------------------------------------------------------------------
+class _Compiled:
+    def __init__(self, cfg: ChamferConfig):
+        self.cfg = cfg
+        self.class_ids = cfg.classes.ids
+        self.tmax = max(cfg.thresholds)
+        self.dense = self.tmax >= 100  # pruning needs unscored pairs (-100) to lose
+
+
+def _resample_chunk(frames, comp):
+    """Resample every instance of a chunk of frames; returns per frame (gt list, dt list) of
+    (class, resampled, score)."""
+    cfg = comp.cfg
+    n = cfg.num_samples
+    lines, owners = [], []
+    per_frame = []
+    for fi, f in enumerate(frames):
+        gts, dts = [], []
+        for k in range(len(f.gt_cls)):
+            p = f.gt_points(k)
+            if len(p) < 2:
+                if cfg.skip_short_gt:
+                    continue
+                raise ValueError(f"{f.where}, gt[{k}], field 'pts': a ground truth needs at least 2 points for "
+                                 f"AP_Chamfer, got {len(p)} (MapTR's evaluator crashes on it; "
+                                 f"ChamferConfig(skip_short_gt=True) skips such instances)")
+            gts.append([int(f.gt_cls[k]), None, None])
+            lines.append(p)
+            owners.append(gts[-1])
+        for k in range(len(f.dt_cls)):
+            p = f.dt_points(k)
+            if len(p) < 2:
+                continue
+            rec = [int(f.dt_cls[k]), None, float(f.dt_score[k])]
+            dts.append(rec)
+            if cfg.resample_exact_length and len(p) == n:
+                rec[1] = np.ascontiguousarray(p, np.float64)
+            else:
+                lines.append(p)
+                owners.append(rec)
+        per_frame.append((gts, dts))
+    if lines:
+        R = resample_polylines(lines, num=n)
+        for rec, r in zip(owners, R):
+            rec[1] = r
+    return per_frame
+
+
+def _frame_class(dts, gts, comp):
+    """Per frame and class: (scores (D,), tp (T, D) float32, fp (T, D) float32)."""
+    cfg = comp.cfg
+    T = len(cfg.thresholds)
+    D, G = len(dts), len(gts)
+    scores = np.array([d[2] for d in dts], dtype=np.float64)
+    tp = np.zeros((T, D), np.float32)
+    fp = np.zeros((T, D), np.float32)
+    if G == 0:
+        fp[...] = 1
+        return scores, tp, fp
+    if D == 0:
+        return scores, tp, fp
+    P = np.stack([d[1] for d in dts])
+    Gt = np.stack([g[1] for g in gts])
+    if comp.dense:
+        mat = chamfer_scores(P, Gt, cfg.buffer)
+        best, arg = mat.max(1), mat.argmax(1)
+    else:
+        best = np.full(D, -np.inf)
+        arg = np.zeros(D, np.int64)
+        # 1) bounding boxes: chamfer >= distance between the boxes
+        plo, phi = P.min(1), P.max(1)
+        glo, ghi = Gt.min(1), Gt.max(1)
+        gap = np.maximum(np.maximum(glo[None] - phi[:, None], plo[:, None] - ghi[None]), 0.0)
+        bb = np.sqrt((gap ** 2).sum(-1))
+        ii, jj = np.nonzero(bb <= comp.tmax + _MARGIN)
+        if len(ii):
+            # 2) chunk bounds
+            Pc, Pr = _chunks(P)
+            Gc, Gr = _chunks(Gt)
+            lb = _lower_bounds(Pc[ii], Pr[ii], Gc[jj], Gr[jj])
+            keep = lb <= comp.tmax + _MARGIN
+            ii, jj = ii[keep], jj[keep]
+        if len(ii):
+            # 3) exact scores of the remaining pairs
+            sc = np.empty(len(ii))
+            mins = np.empty((len(ii), cfg.num_samples))
+            _chamfer_exact(P[ii], Gt[jj], sc, mins)
+            cand = sc >= -comp.tmax
+            ii, jj, sc, mins = ii[cand], jj[cand], sc[cand], mins[cand]
+        if len(ii):
+            # 4) the buffer pre-filter, surely-true test then shapely for the rest
+            sure = _prefilter_sure(P[ii], Gt[jj], mins, cfg.buffer)
+            if not sure.all():
+                rest = np.flatnonzero(~sure)
+                pu, gu = np.unique(ii[rest]), np.unique(jj[rest])
+                pb = dict(zip(pu.tolist(), _buffers(P[pu], cfg.buffer)))
+                gb = dict(zip(gu.tolist(), _buffers(Gt[gu], cfg.buffer)))
+                hit = shapely.intersects(np.array([pb[i] for i in ii[rest].tolist()]),
+                                         np.array([gb[j] for j in jj[rest].tolist()]))
+                sure[rest] = hit
+            ii, jj, sc = ii[sure], jj[sure], sc[sure]
+            # best gt per prediction: highest score, first gt on ties (numpy argmax)
+            order = np.lexsort((jj, -sc, ii))
+            ii, jj, sc = ii[order], jj[order], sc[order]
+            first = np.ones(len(ii), bool)
+            first[1:] = ii[1:] != ii[:-1]
+            best[ii[first]] = sc[first]
+            arg[ii[first]] = jj[first]
+    sort_inds = np.argsort(-scores)
+    best_l, arg_l = best.tolist(), arg.tolist()
+    for t_i, thr in enumerate(cfg.thresholds):
+        covered = [False] * G
+        lim = -thr
+        tpr, fpr = tp[t_i], fp[t_i]
+        for i in sort_inds.tolist():
+            if best_l[i] >= lim:
+                g = arg_l[i]
+                if not covered[g]:
+                    covered[g] = True
+                    tpr[i] = 1
+                else:
+                    fpr[i] = 1
+            else:
+                fpr[i] = 1
+    return scores, tp, fp
+
+
+def _evaluate_chunk(args):
+    frames, comp = args
+    out = []
+    for gts, dts in _resample_chunk(frames, comp):
+        res = {}
+        for cid in comp.class_ids:
+            g = [x for x in gts if x[0] == cid]
+            d = [x for x in dts if x[0] == cid]
+            res[cid] = (len(g),) + _frame_class(d, g, comp)
+        out.append(res)
+    return out
+
+
+def voc_ap(recalls: np.ndarray, precisions: np.ndarray) -> np.float32:
+    """VOC "area" AP as MapTR computes it (float32 arithmetic, float32 result).
+
+    Args:
+        recalls: ``(N,)`` float32 recall values (non-decreasing).
+        precisions: ``(N,)`` float32 precision values.
+
+    Returns:
+        The AP as ``numpy.float32``.
+
+    Example:
+        >>> float(voc_ap(np.array([0.5, 1.0], np.float32), np.array([1.0, 0.5], np.float32)))
+        0.75
+    """
+    recalls = recalls[None]
+    precisions = precisions[None]
+    zeros = np.zeros((1, 1), dtype=recalls.dtype)
+    ones = np.ones((1, 1), dtype=recalls.dtype)
+    mrec = np.hstack((zeros, recalls, ones))
+    mpre = np.hstack((zeros, precisions, zeros))
+    mpre = np.maximum.accumulate(mpre[:, ::-1], axis=1)[:, ::-1]
+    ap = np.zeros(1, dtype=np.float32)
+    ind = np.where(mrec[0, 1:] != mrec[0, :-1])[0]
+    ap[0] = np.sum((mrec[0, ind + 1] - mrec[0, ind]) * mpre[0, ind + 1])
+    return ap[0]
+
+
+class ChamferEvaluator:
+    """Streaming AP_Chamfer: :meth:`add_chunk` of packed frames, then :meth:`result`.
+
+    Args:
+        config: the :class:`ChamferConfig`.
+
+    Example:
+        >>> ev = ChamferEvaluator()
+        >>> ev.add_frames([{"gt": [{"class": 2, "pts": [[0, 0], [0, 9]]}], "dt": []}])
+        >>> ev.result()["boundary"]
+        0.0
+    """
+
+    def __init__(self, config: ChamferConfig | None = None):
+        if config is None:
+            config = ChamferConfig()
+        if not isinstance(config, ChamferConfig):
+            raise TypeError(f"config: expected a ChamferConfig, got {type(config).__name__}")
+        self.config = config
+        self._comp = _Compiled(config)
+        self._parts = {cid: [] for cid in config.classes.ids}
+        self._count = 0
+
+    def add_frames(self, frames) -> None:
+        """Evaluate and add frames (``MapFrame``, toolkit dicts or ``PackedFrame``) in this process."""
+        packed = [f if isinstance(f, PackedFrame) else pack_frame(f, self._count + i, self.config.classes)
+                  for i, f in enumerate(frames)]
+        self.add_results(_evaluate_chunk((packed, self._comp)))
+
+    def add_results(self, results) -> None:
+        for res in results:
+            for cid, part in res.items():
+                self._parts[cid].append(part)
+            self._count += 1
+
+    def _class_ap(self, cid):
+        parts = self._parts[cid]
+        T = len(self.config.thresholds)
+        num_gts = sum(p[0] for p in parts)
+        scores = np.hstack([p[1] for p in parts]) if parts else np.zeros(0)
+        sort_inds = np.argsort(-scores)  # MapTR: default (quicksort), ties not stable
+        aps, curves = [], []
+        eps = np.finfo(np.float32).eps
+        for t in range(T):
+            tp = np.hstack([p[2][t] for p in parts])[sort_inds] if parts else np.zeros(0, np.float32)
+            fp = np.hstack([p[3][t] for p in parts])[sort_inds] if parts else np.zeros(0, np.float32)
+            tp = np.cumsum(tp, axis=0)
+            fp = np.cumsum(fp, axis=0)
+            recalls = tp / np.maximum(num_gts, eps)
+            precisions = tp / np.maximum((tp + fp), eps)
+            aps.append(voc_ap(recalls, precisions))
+            curves.append((recalls, precisions))
+        return aps, curves, num_gts
+
+    def curves(self) -> dict:
+        """``{class_name: [(recall (N,), precision (N,), threshold), ...]}`` per threshold."""
+        out = {}
+        for cid in self.config.classes.ids:
+            _, cv, n = self._class_ap(cid)
+            if n:
+                out[self.config.classes.name(cid)] = [(r, p, t) for (r, p), t in zip(cv, self.config.thresholds)]
+        return out
+
+    def result(self) -> dict:
+        """``{"divider": ap, ..., "divider@0.5": ap, ..., "mAP": m}`` (MapTR's arithmetic)."""
+        ids = self.config.classes.ids
+        thr = self.config.thresholds
+        cls_aps = np.zeros((len(thr), len(ids)))
+        for j, cid in enumerate(ids):
+            aps, _, _ = self._class_ap(cid)
+            for i in range(len(thr)):
+                cls_aps[i, j] = aps[i]
+        res = {}
+        mean = cls_aps.mean(0)
+        for j, cid in enumerate(ids):
+            res[self.config.classes.name(cid)] = float(mean[j])
+        for j, cid in enumerate(ids):
+            for i, t in enumerate(thr):
+                res[f"{self.config.classes.name(cid)}@{t}"] = float(cls_aps[i, j])
+        res["mAP"] = float(mean.mean())
+        return res
+
+
+def ap_chamfer(frames, config: ChamferConfig | None = None, *, progress: bool = False, workers: int = 1,
+               evaluator: ChamferEvaluator | None = None) -> dict:
+    """AP_Chamfer over an iterable of frames (MapTR's protocol and numbers).
+
+    Args:
+        frames: iterable of :class:`~geomap.data.MapFrame` or toolkit dicts, streamed.
+        config: :class:`ChamferConfig` (default: MapTR's nuScenes settings).
+        progress: show a tqdm progress bar.
+        workers: processes over frames (1 = in this process).
+        evaluator: optional :class:`ChamferEvaluator` to fill (e.g. for PR curves).
+
+    Returns:
+        ``{"divider": ap, "ped_crossing": ap, "boundary": ap, "divider@0.5": ap, ..., "mAP": m}``:
+        per-class AP averaged over the thresholds, per-threshold APs, and their mean over all
+        classes (a class without ground truth counts as 0, as in MapTR).
+
+    Example:
+        >>> ap_chamfer([{"gt": [], "dt": []}])["mAP"]
+        0.0
+    """
+    ev = evaluator if evaluator is not None else ChamferEvaluator(config)
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
+    total = frame_count(frames)
+    packed = iter_packed(frames, ev.config.classes)
+    bar = tqdm(total=total, disable=not progress, desc="AP_Chamfer", unit="frame")
+    try:
+        jobs = ((chunk, ev._comp) for chunk in chunked(packed, 32))
+        if workers == 1:
+            for job in jobs:
+                r = _evaluate_chunk(job)
+                ev.add_results(r)
+                bar.update(len(r))
+        else:
+            ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+            with ctx.Pool(workers) as pool:
+                for r in pool.imap(_evaluate_chunk, jobs):
+                    ev.add_results(r)
+                    bar.update(len(r))
+    finally:
+        bar.close()
+    return ev.result()
