@@ -69,16 +69,11 @@ def _train(args) -> int:
 
 
 def _load_frames(spec: str, cfg, n):
-    from geomap.data import MapFrame
+    from geomap.engine.train import read_frames_json
 
     path = Path(spec)
     if path.is_file():
-        data = json.loads(path.read_text())
-        if isinstance(data, dict) and "frames" in data:
-            data = data["frames"]
-        if not isinstance(data, list):
-            raise ValueError(f"--data {spec!r}: expected a JSON list of toolkit frames, got {type(data).__name__}")
-        frames = [MapFrame.from_toolkit(d, i) for i, d in enumerate(data)]
+        frames = read_frames_json(path)
         return frames[:n] if n else frames
     if path.is_dir():
         from geomap.data import av2_frames

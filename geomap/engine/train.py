@@ -35,7 +35,7 @@ from .inputs import InputBuilder, to_device
 from .stream import StepBatchSampler, TrainSamples, collate_train
 
 __all__ = ["Trainer", "NonFiniteError", "lr_factor", "build_frames", "seed_everything", "train",
-           "evaluate_frames"]
+           "evaluate_frames", "read_frames_json"]
 
 VAL_SEED_OFFSET = 1_000_003  # validation input noise is seeded apart from training samples
 
@@ -84,6 +84,11 @@ def build_frames(cfg: TrainConfig, split: str):
         from geomap.data import SyntheticWorld
 
         return SyntheticWorld(split=split, seed=cfg.seed, canvas=canvas, classes=classes, length=n)
+    if source == "json":
+        frames = read_frames_json(cfg.data.train_json if split == "train" else cfg.data.val_json)
+        if not frames:
+            raise ValueError(f"data: the {split} frames file has no frames")
+        return frames[:n]
     from geomap.data import av2_frames
 
     log = Path(cfg.data.av2_log)
@@ -97,6 +102,29 @@ def build_frames(cfg: TrainConfig, split: str):
     if not frames:
         raise ValueError(f"data: the Argoverse 2 log {str(log)!r} gave no {split} frames")
     return frames[:n]
+
+
+def read_frames_json(path) -> list:
+    """Frames of a toolkit JSON file (``[{"gt": [...], "dt": [...], ...}]``, ``dt`` ignored).
+
+    Example:
+        >>> import tempfile, os, json
+        >>> p = os.path.join(tempfile.mkdtemp(), "f.json")
+        >>> json.dump([{"gt": [{"class": 0, "pts": [[0, 0], [1, 1]]}], "dt": []}], open(p, "w"))
+        >>> len(read_frames_json(p)[0].gt)
+        1
+    """
+    from geomap.data import MapFrame
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"frames: no such file {str(path)!r}")
+    data = json.loads(path.read_text())
+    if isinstance(data, dict) and "frames" in data:
+        data = data["frames"]
+    if not isinstance(data, list):
+        raise ValueError(f"frames {str(path)!r}: expected a JSON list of toolkit frames, got {type(data).__name__}")
+    return [MapFrame.from_toolkit(d, i) for i, d in enumerate(data)]
 
 
 def _classes(cfg: TrainConfig):

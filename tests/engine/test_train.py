@@ -159,3 +159,18 @@ class TestCameraInputs:
         if option == "camera":  # the image backbone is trained, with its reduced learning rate
             lrs = sorted(g["lr"] for g in tr.optimizer.param_groups)
             assert len(lrs) == 2 and lrs[0] == pytest.approx(0.1 * lrs[1])
+
+
+def test_frames_from_a_toolkit_json(tiny_cfg, tmp_path):
+    from geomap.data import SyntheticWorld
+    from geomap.engine.predict import write_predictions
+
+    frames = [SyntheticWorld(split="train", seed=3, length=3)[i] for i in range(3)]
+    path = write_predictions(frames, tmp_path / "frames.json")
+    tr = Trainer(tiny_cfg(name="json", steps=2, **{"data.source": "json", "data.train_json": str(path)}),
+                 progress=False)
+    assert len(tr.train_frames) == 3
+    assert [len(f.gt) for f in tr.train_frames] == [len(f.gt) for f in frames]
+    assert tr.train_frames[1].gt[0].points.tolist() == frames[1].gt[0].points.tolist()
+    tr.fit(validate=False, curves=False)
+    assert tr.step == 2
