@@ -18,3 +18,6 @@ __all__ = [
 from .views import paint_bev, place_occluders, render_views
 
 __all__ += ["paint_bev", "render_views", "place_occluders"]
+from .export3d import GroundSurface, build_scene, export_glb, ground_heights
+
+__all__ += ["GroundSurface", "ground_heights", "build_scene", "export_glb"]

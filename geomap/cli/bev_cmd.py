@@ -1,0 +1,184 @@
+"""``geomap views`` and ``geomap export3d``: camera views of a frame's map, and its 3D scene.
+
+- ``geomap views --seed S --out DIR`` (a synthetic-world frame) or
+  ``geomap views --frames F.json --frame K --out DIR`` (a toolkit frames file): writes
+  ``cam_<NAME>.png`` per camera, ``bev_painted.png``, ``bev_lifted.png``, ``coverage.png``
+  (BEV PNGs with forward up) and ``overview.png`` (all of them in one figure).
+- ``geomap export3d FRAMES.json --frame K --out K.glb [--ground-height NPY --sim2 JSON]``:
+  the frame's map as a glb (lines as ribbons, polygons triangulated), on the ground plane or on
+  the Argoverse 2 ground-height surface.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+NUSCENES_LAYOUT = ("CAM_FRONT_LEFT", "CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_LEFT", "CAM_BACK", "CAM_BACK_RIGHT")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("views", help="synthetic camera images, painted and lifted BEV of a frame (PNGs)")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--seed", type=int, help="a synthetic-world frame (geomap.data.synthetic_frame)")
+    src.add_argument("--frames", type=Path, help="a toolkit frames JSON file (list of frames)")
+    p.add_argument("--frame", type=int, default=0, help="frame index in --frames (default 0)")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--rig", default="nuscenes",
+                   help="'nuscenes' (default) or an Argoverse 2 log / calibration folder (ring cameras)")
+    p.add_argument("--image-size", type=int, nargs=2, metavar=("H", "W"), default=(448, 800))
+    p.add_argument("--canvas-size", type=int, nargs=2, metavar=("H", "W"), default=(600, 300),
+                   help="BEV texture and lifting grid over the default 60 m x 30 m range (default 0.1 m cells)")
+    p.add_argument("--view-seed", type=int, default=None, help="painting/photometry seed (default: --seed or 0)")
+    p.add_argument("--no-occluders", action="store_true", help="no vehicle boxes")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run_views)
+
+    e = subparsers.add_parser("export3d", help="a frame's map as a 3D glb scene (trimesh)")
+    e.add_argument("frames", type=Path, help="toolkit frames JSON file")
+    e.add_argument("--frame", type=int, default=0, help="frame index (default 0)")
+    e.add_argument("--out", type=Path, required=True, help="output .glb")
+    e.add_argument("--ground-height", type=Path, default=None, help="AV2 map/*_ground_height_surface____*.npy")
+    e.add_argument("--sim2", type=Path, default=None, help="AV2 map/*___img_Sim2_city.json (with --ground-height)")
+    e.add_argument("--quiet", action="store_true", help="no summary line")
+    e.set_defaults(func=run_export3d)
+
+
+def _read_frame(path: Path, index: int):
+    from geomap.data.elements import MapFrame
+
+    if not path.is_file():
+        raise FileNotFoundError(f"frames: no such file {str(path)!r}")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"frames {str(path)!r}: not valid JSON ({e})") from None
+    if isinstance(data, dict) and "frames" in data:
+        data = data["frames"]
+    if isinstance(data, dict) and "gt" in data:
+        data = [data]
+    if not isinstance(data, list) or not data:
+        raise ValueError(f"frames {str(path)!r}: expected a non-empty JSON list of toolkit frames")
+    if not 0 <= index < len(data):
+        raise ValueError(f"--frame: expected an index in [0, {len(data) - 1}], got {index}")
+    return MapFrame.from_toolkit(data[index], index)
+
+
+def _rig(spec, image_size):
+    from geomap.bev import CameraRig
+
+    if spec == "nuscenes":
+        return CameraRig.nuscenes(tuple(image_size))
+    path = Path(spec)
+    if not path.exists():
+        raise FileNotFoundError(f"--rig: expected 'nuscenes' or an Argoverse 2 log/calibration folder, got {spec!r}")
+    return CameraRig.from_av2(path, image_size=tuple(image_size))
+
+
+def _to_u8(img) -> np.ndarray:
+    """(3, H, W) float [0, 1] tensor -> (H, W, 3) uint8 RGB."""
+    a = img.detach().cpu().float().clamp(0, 1).permute(1, 2, 0).numpy()
+    return (a * 255 + 0.5).astype(np.uint8)
+
+
+def _write_png(path: Path, rgb: np.ndarray) -> None:
+    import cv2
+
+    if rgb.ndim == 3:
+        rgb = rgb[..., ::-1]
+    if not cv2.imwrite(str(path), np.ascontiguousarray(rgb)):
+        raise ValueError(f"--out: could not write {str(path)!r}")
+
+
+def run_views(args) -> int:
+    import torch
+    from tqdm import tqdm
+
+    from geomap.bev import lift_to_bev, render_views
+    from geomap.render.canvas import Canvas
+
+    out = Path(args.out)
+    canvas = Canvas(height=args.canvas_size[0], width=args.canvas_size[1])
+    steps = tqdm(total=4, desc="views", disable=args.quiet, unit="step")
+    if args.seed is not None:
+        from geomap.data import synthetic_frame
+
+        if args.seed < 0:
+            raise ValueError(f"--seed: expected a non-negative int, got {args.seed}")
+        frame = synthetic_frame(args.seed)
+        name = f"synthetic seed {args.seed}"
+    else:
+        frame = _read_frame(args.frames, args.frame)
+        name = f"{args.frames.name} frame {args.frame}"
+    view_seed = args.view_seed if args.view_seed is not None else (args.seed or 0)
+    rig = _rig(args.rig, args.image_size)
+    steps.update()
+    with torch.no_grad():
+        views = render_views(frame, rig, canvas, seed=view_seed, occluders=not args.no_occluders)
+        steps.update()
+        bev, cov = lift_to_bev(views["images"], rig, canvas)
+    steps.update()
+    out.mkdir(parents=True, exist_ok=True)
+    cams = [_to_u8(views["images"][i]) for i in range(len(rig))]
+    for n, im in zip(rig.names, cams):
+        _write_png(out / f"cam_{n}.png", im)
+    painted = _to_u8(views["bev_texture"])[::-1]  # forward (y_max) up
+    lifted = _to_u8(bev)[::-1]
+    coverage = (cov[0].cpu().numpy()[::-1] * 255).astype(np.uint8)
+    _write_png(out / "bev_painted.png", painted)
+    _write_png(out / "bev_lifted.png", lifted)
+    _write_png(out / "coverage.png", coverage)
+    _overview(out / "overview.png", rig, cams, painted, lifted, coverage, canvas, name)
+    steps.update()
+    steps.close()
+    if not args.quiet:
+        print(f"{name}: {len(rig)} cameras {rig.image_size[0]}x{rig.image_size[1]}, "
+              f"coverage {float(cov.mean()):.1%} of the canvas, wrote {len(rig) + 4} PNGs to {out}")
+    return 0
+
+
+def _overview(path, rig, cams, painted, lifted, coverage, canvas, title):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(rig.names)
+    order = [names.index(n) for n in NUSCENES_LAYOUT] if set(NUSCENES_LAYOUT) == set(names) else list(range(len(names)))
+    ncols = 3
+    nrows = -(-len(order) // ncols)
+    fig = plt.figure(figsize=(16, 3.2 * nrows + 6))
+    grid = fig.add_gridspec(nrows + 2, 6)
+    for k, i in enumerate(order):
+        ax = fig.add_subplot(grid[k // ncols, 2 * (k % ncols):2 * (k % ncols) + 2])
+        ax.imshow(cams[i])
+        ax.set_title(names[i], fontsize=9)
+        ax.axis("off")
+    ext = canvas.extent
+    for j, (img, label) in enumerate(((painted, "painted BEV"), (lifted, "lifted BEV"), (coverage, "coverage"))):
+        ax = fig.add_subplot(grid[nrows:, 2 * j:2 * j + 2])
+        ax.imshow(img, extent=ext, cmap="gray" if img.ndim == 2 else None)  # rows already flipped: forward up
+        ax.set_title(label, fontsize=9)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+def run_export3d(args) -> int:
+    from geomap.bev import GroundSurface, export_glb
+
+    frame = _read_frame(args.frames, args.frame)
+    ground = None
+    if (args.ground_height is None) != (args.sim2 is None):
+        raise ValueError("--ground-height and --sim2 go together (the raster and its img <- city transform)")
+    if args.ground_height is not None:
+        ground = GroundSurface.load(args.ground_height, args.sim2)
+    path = export_glb(frame, args.out, ground=ground)
+    if not args.quiet:
+        print(f"frame {args.frame}: {len(frame.gt)} elements -> {path} "
+              f"({'AV2 ground surface' if ground is not None else 'plane z = 0'})")
+    return 0
