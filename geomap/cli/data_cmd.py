@@ -1,0 +1,145 @@
+"""``geomap data``: write ground-truth frame files and plot them.
+
+- ``geomap data av2 LOG_DIR --out F.json [--rate HZ] [--virtual N] [--seed S]``
+- ``geomap data synthetic --frames N [--seed S] [--split train|val] --out F.json``
+- ``geomap data nuscenes MAP.json --poses POSES.json --out F.json``
+- ``geomap data show F.json --frame K --out K.png``
+
+Output files use the AP_raster toolkit layout (a JSON list of ``{"gt", "dt": [],
+"sample_token", "ego_pose", "meta"}``); progress bars go to stderr (``--quiet`` hides them).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+__all__ = ["register"]
+
+
+def _canvas(args):
+    from ..render.canvas import Canvas
+    return Canvas(x_range=tuple(args.x_range), y_range=tuple(args.y_range))
+
+
+def _add_range(p):
+    p.add_argument("--x-range", type=float, nargs=2, default=(-15.0, 15.0), metavar=("MIN", "MAX"),
+                   help="lateral range in metres (default -15 15)")
+    p.add_argument("--y-range", type=float, nargs=2, default=(-30.0, 30.0), metavar=("MIN", "MAX"),
+                   help="longitudinal range in metres (default -30 30)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _report(n, out, frames, quiet):
+    if not quiet:
+        counts = {}
+        for f in frames:
+            for e in f.gt:
+                counts[e.class_id] = counts.get(e.class_id, 0) + 1
+        print(f"wrote {n} frames to {out} (elements per class id: {dict(sorted(counts.items()))})")
+
+
+def _av2(args) -> int:
+    from ..data.av2 import av2_frames, load_av2_log
+    from ..data.io import write_frames
+    log = load_av2_log(args.log_dir)
+    frames = av2_frames(log, rate=args.rate, virtual=args.virtual, seed=args.seed, canvas=_canvas(args),
+                        progress=not args.quiet)
+    _report(write_frames(frames, args.out), args.out, frames, args.quiet)
+    return 0
+
+
+def _synthetic(args) -> int:
+    from ..data.io import write_frames
+    from ..data.synthetic import SyntheticWorld
+    if args.frames < 0:
+        raise ValueError(f"--frames: expected a non-negative int, got {args.frames}")
+    world = SyntheticWorld(args.split, seed=args.seed, canvas=_canvas(args), length=args.frames,
+                           real_maps=args.real_map or (), real_fraction=args.real_fraction)
+    it = range(len(world))
+    if not args.quiet:
+        from tqdm import tqdm
+        it = tqdm(it, desc="synthetic", unit="frame", file=sys.stderr)
+    frames = [world[i] for i in it]
+    _report(write_frames(frames, args.out), args.out, frames, args.quiet)
+    return 0
+
+
+def _nuscenes(args) -> int:
+    from ..data.io import write_frames
+    from ..data.nuscenes import load_nuscenes_map, nuscenes_frames
+    path = Path(args.poses)
+    if not path.exists():
+        raise FileNotFoundError(f"--poses: file not found: {path}")
+    try:
+        poses = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(poses, list):
+        raise ValueError(f"{path}: expected a JSON list of poses ({{token, translation, rotation}} or "
+                         f"{{token, ego_pose}}), got {type(poses).__name__}")
+    frames = nuscenes_frames(load_nuscenes_map(args.map_json), poses, canvas=_canvas(args), progress=not args.quiet)
+    _report(write_frames(frames, args.out), args.out, frames, args.quiet)
+    return 0
+
+
+def _show(args) -> int:
+    from ..data.io import read_frames
+    from ..data.plot import plot_frame
+    frames = read_frames(args.frames_json)
+    if not -len(frames) <= args.frame < len(frames):
+        raise ValueError(f"--frame: expected an index in [0, {len(frames)}), got {args.frame}")
+    plot_frame(frames[args.frame], args.out, canvas=_canvas(args))
+    if not args.quiet:
+        print(f"wrote {args.out}")
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add ``geomap data {av2,synthetic,nuscenes,show}``."""
+    data = subparsers.add_parser("data", help="ground-truth map frames: Argoverse 2, nuScenes, synthetic; plots",
+                                 description=__doc__.splitlines()[0])
+    sub = data.add_subparsers(dest="data_command", metavar="SOURCE")
+
+    p = sub.add_parser("av2", help="frames of an Argoverse 2 log folder (logged poses + virtual poses)")
+    p.add_argument("log_dir", help="log folder (map/log_map_archive_*.json + city_SE3_egovehicle.feather, "
+                                   "or a forecasting scenario folder)")
+    p.add_argument("--out", required=True, help="output JSON (toolkit layout)")
+    p.add_argument("--rate", type=float, default=2.0, help="frames per second along the trajectory (default 2)")
+    p.add_argument("--virtual", type=int, default=0, help="extra frames at virtual poses along the lanes")
+    p.add_argument("--seed", type=int, default=0, help="seed of the virtual poses")
+    _add_range(p)
+    p.set_defaults(func=_av2)
+
+    p = sub.add_parser("synthetic", help="frames of the procedural synthetic world")
+    p.add_argument("--frames", type=int, required=True, help="number of frames")
+    p.add_argument("--seed", type=int, default=0, help="world seed")
+    p.add_argument("--split", choices=("train", "val"), default="train")
+    p.add_argument("--real-map", action="append", metavar="LOG_DIR",
+                   help="mix in real Argoverse 2 map frames from this log folder (repeatable)")
+    p.add_argument("--real-fraction", type=float, default=0.5, help="share of real-map frames with --real-map")
+    p.add_argument("--out", required=True, help="output JSON (toolkit layout)")
+    _add_range(p)
+    p.set_defaults(func=_synthetic)
+
+    p = sub.add_parser("nuscenes", help="frames of a nuScenes map expansion JSON at given poses")
+    p.add_argument("map_json", help="maps/expansion/<location>.json")
+    p.add_argument("--poses", required=True,
+                   help="JSON list of {token, translation, rotation (w x y z)} or {token, ego_pose (4x4)}")
+    p.add_argument("--out", required=True, help="output JSON (toolkit layout)")
+    _add_range(p)
+    p.set_defaults(func=_nuscenes)
+
+    p = sub.add_parser("show", help="BEV plot of one frame of a frames file (PNG)")
+    p.add_argument("frames_json")
+    p.add_argument("--frame", type=int, default=0, help="frame index")
+    p.add_argument("--out", required=True, help="output PNG")
+    _add_range(p)
+    p.set_defaults(func=_show)
+
+    def _help(args, parser=data):
+        parser.print_help()
+        return 2
+
+    data.set_defaults(func=_help)
