@@ -7,13 +7,15 @@ rings, line classes open polylines. See ``docs/data.md``.
 from .av2 import Av2Log, Av2Map, av2_frame, av2_frames, av2_virtual_frame, load_av2_log, load_av2_map, virtual_poses
 from .dataset import MapDataset, collate_maps, frame_targets
 from .elements import MapElement, MapFrame
+from .io import read_frames, write_frames
+from .plot import plot_frame
 from .geometry import (area_boundaries, city_to_bev, clip_lines, clip_polygons, equivalent_permutations,
                        extract_local_map, is_closed, num_permutations, resample_polyline)
 from .nuscenes import NuScenesMapData, load_nuscenes_map, nuscenes_frame, nuscenes_frames
 from .synthetic import SyntheticWorld, synthetic_frame
 
 __all__ = [
-    "MapElement", "MapFrame",
+    "MapElement", "MapFrame", "read_frames", "write_frames", "plot_frame",
     "resample_polyline", "equivalent_permutations", "num_permutations", "is_closed",
     "city_to_bev", "clip_lines", "clip_polygons", "area_boundaries", "extract_local_map",
     "synthetic_frame", "SyntheticWorld",
