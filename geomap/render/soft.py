@@ -64,7 +64,7 @@ def _expand(counts: torch.Tensor):
     owner = torch.repeat_interleave(torch.arange(counts.numel(), device=counts.device), counts,
                                     output_size=total)
     start = torch.cumsum(counts, 0) - counts
-    local = torch.arange(total, device=counts.device) - start[owner]
+    local = torch.arange(total, device=counts.device) - start.index_select(0, owner)
     return owner, local
 
 
@@ -84,7 +84,7 @@ def _segments(points, lengths, is_poly):
 
 
 def _parity(seg_n, a, b, is_poly, size, dtype):
-    """Even-odd inside mask ``(Np, H, W)`` (bool) of the polygon elements, and their ranks."""
+    """Even-odd inside mask ``(Np, H, W)`` (uint8 0/1) of the polygon elements, and their ranks."""
     h, w = size
     dev = a.device
     n_el = is_poly.numel()
@@ -100,17 +100,59 @@ def _parity(seg_n, a, b, is_poly, size, dtype):
     i1 = torch.ceil((yhi - 0.5).clamp(-1, h + 1)).long().clamp(max=h) - 1
     nrow = torch.where(use, (i1 - i0 + 1).clamp(min=0), torch.zeros_like(i0))
     owner, local = _expand(nrow)
-    row = i0[owner] + local
-    ao, bo = a[owner], b[owner]
+    row = i0.index_select(0, owner) + local
+    ao, bo = a.index_select(0, owner), b.index_select(0, owner)
     yc = row.to(dtype) + 0.5
     xc = ao[:, 0] + (yc - ao[:, 1]) * (bo[:, 0] - ao[:, 0]) / (bo[:, 1] - ao[:, 1])
     # pixel j counts the crossing iff j + 0.5 > xc  <=>  j >= floor(xc - 0.5) + 1
-    col = (torch.floor((xc - 0.5).clamp(-2, w)).long() + 1).clamp(0, w)
-    idx = (poly_rank[seg_n[owner]] * h + row) * (w + 1) + col
-    cnt = torch.zeros(n_poly * h * (w + 1), dtype=torch.int32, device=dev)
-    cnt.index_add_(0, idx, torch.ones_like(idx, dtype=torch.int32))
-    inside = (torch.cumsum(cnt.view(n_poly, h, w + 1), -1, dtype=torch.int32) & 1).bool()[..., :w]
+    col = (torch.floor((xc - 0.5).clamp(-2, w)).long() + 1).clamp(min=0)
+    on = (col < w).nonzero().squeeze(1)
+    idx = (poly_rank[seg_n[owner[on]]] * h + row[on]) * w + col[on]
+    # counts modulo 256 keep the parity; uint8 keeps this buffer at 1 byte per pixel
+    cdt = torch.uint8 if dev.type == "cpu" else torch.int32
+    cnt = torch.zeros(n_poly * h * w, dtype=cdt, device=dev)
+    cnt.index_add_(0, idx, torch.ones_like(idx, dtype=cdt))
+    inside = torch.cumsum(cnt.view(n_poly, h, w), -1, dtype=cdt).bitwise_and_(1)
     return inside, poly_rank
+
+
+_CHUNK = 1 << 19  # candidates evaluated at once: bounds the working memory
+
+
+def _candidates(pairs, dtype, w, squared, mixed, cut):
+    """Evaluate the candidates of a chunk of (segment, row) pairs.
+
+    Returns the compact pixel index, the segment and ``D`` of each candidate within reach."""
+    ncol, base, comp_base, pseg, pf = pairs
+    dev = ncol.device
+    total = int(ncol.sum())
+    cpair = torch.repeat_interleave(torch.arange(ncol.numel(), device=dev), ncol, output_size=total)
+    ar = torch.arange(total, device=dev)
+    ci = torch.stack([base, comp_base, pseg], 1).index_select(0, cpair)
+    col = ci[:, 0] + ar
+    comp = ci[:, 1] + ar
+    cseg = ci[:, 2]
+    del ci, ar
+    cf = pf.index_select(0, cpair)
+    del cpair
+    dd = _distance(col, cf, dtype, squared)[0]
+    del col
+    keep = dd <= (cf[:, 6] if mixed else cut)
+    return comp, cseg, dd, keep
+
+
+def _distance(col, f, dtype, squared):
+    """``D`` (and ``t``, ``e``) from pixel columns and per-candidate rows of
+    ``[0.5 - a_x, d_x, d_y, w_y, w_y * d_y, 1 / |d|^2, ...]`` (the same arithmetic everywhere)."""
+    wx = col.to(dtype) + f[:, 0]
+    dx, dy, wy = f[:, 1], f[:, 2], f[:, 3]
+    t = (torch.addcmul(f[:, 4], wx, dx) * f[:, 5]).clamp_(0, 1)
+    ex = torch.addcmul(wx, t, dx, value=-1)
+    ey = torch.addcmul(wy, t, dy, value=-1)
+    dd = torch.addcmul(ex * ex, ey, ey)
+    if not squared:
+        dd = torch.sqrt(dd)
+    return dd, t, ex, ey
 
 
 def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_grad):
@@ -119,7 +161,6 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
     h, w = size
     hw = h * w
     dev, dtype = points.device, points.dtype
-    out = torch.zeros(n * hw, dtype=dtype, device=dev)
     seg_n, a_pt, b_pt = _segments(points, lengths, is_poly)
     flat = points.reshape(-1, 2)
     a, b = flat[a_pt], flat[b_pt]
@@ -132,6 +173,7 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
                             torch.tensor(tau_line, dtype=dtype, device=dev))
     else:
         tau_s = torch.full_like(a[:, 0], tau_poly if any_poly else tau_line)
+    cut = REACH * (tau_poly if any_poly else tau_line)
     cut_s = REACH * tau_s
     rad_s = torch.sqrt(cut_s) if squared else cut_s
     d = b - a
@@ -149,7 +191,7 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
     live = (c1 >= c0) & (i1 >= i0)
     nrow = torch.where(live, i1 - i0 + 1, torch.zeros_like(i0))
 
-    # compact key space: each element's box of live segments, concatenated
+    # compact pixel index: each element's box of live segments, concatenated
     big = max(h, w)
     er0 = torch.full((n,), big, dtype=torch.long, device=dev).scatter_reduce_(0, seg_n, torch.where(live, i0, big), "amin")
     er1 = torch.full((n,), -1, dtype=torch.long, device=dev).scatter_reduce_(0, seg_n, torch.where(live, i1, -1), "amax")
@@ -159,16 +201,15 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
     esz = (er1 - er0 + 1).clamp(min=0) * ew
     eoff = torch.cumsum(esz, 0) - esz
     n_comp = int(esz.sum())
-    seg_int = torch.stack([seg_n * hw, (eoff - er0 * ew - ec0)[seg_n], ew[seg_n]], 1)
+    seg_int = torch.stack([(eoff - er0 * ew - ec0)[seg_n], ew[seg_n]], 1)
     seg_flt = torch.stack([a[:, 0], a[:, 1], d[:, 0], d[:, 1], rad_s, inv_len2, cut_s], 1)
 
     # (segment, row) pairs and the band's column interval on that row (conservative: the
     # x-extent of the part of the segment within `rad` in y, widened by `rad`)
     pseg, local = _expand(nrow)
-    row = i0[pseg] + local
-    pf = seg_flt[pseg]
-    pi = seg_int[pseg]
-    ax, ay, dx, dy, rad, pinv, pcut = pf.unbind(1)
+    row = i0.index_select(0, pseg) + local
+    ax, ay, dx, dy, rad, pinv, pcut = seg_flt.index_select(0, pseg).unbind(1)
+    pi = seg_int.index_select(0, pseg)
     wy = row.to(dtype) + 0.5 - ay
     nz = dy != 0
     inv_dy = 1.0 / torch.where(nz, dy, torch.ones_like(dy))
@@ -181,64 +222,86 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
     j0 = torch.ceil((torch.minimum(xa, xb) - rad - 0.5).clamp(-1, w)).long().clamp(min=0)
     j1 = torch.floor((torch.maximum(xa, xb) + rad - 0.5).clamp(-1, w)).long().clamp(max=w - 1)
     ncol = (j1 - j0 + 1).clamp(min=0)
-
-    # candidates (element, pixel, segment)
-    total = int(ncol.sum())
-    cpair = torch.repeat_interleave(torch.arange(ncol.numel(), device=dev), ncol, output_size=total)
     cstart = torch.cumsum(ncol, 0) - ncol
-    ar = torch.arange(total, device=dev)
     base = j0 - cstart
-    ci = torch.stack([base, pi[:, 1] + row * pi[:, 2] + base, pseg], 1)[cpair]
-    col = ci[:, 0] + ar
-    comp = ci[:, 1] + ar
-    cseg = ci[:, 2]
-    del ci, ar
-    cols = [0.5 - ax, dx, dy, wy, wy * dy, pinv] + ([pcut] if mixed else [])
-    cf = torch.stack(cols, 1)[cpair]
-    wx = col.to(dtype) + cf[:, 0]
-    cdx, cdy, cwy = cf[:, 1], cf[:, 2], cf[:, 3]
-    t = (torch.addcmul(cf[:, 4], wx, cdx) * cf[:, 5]).clamp_(0, 1)
-    ex = torch.addcmul(wx, t, cdx, value=-1)
-    ey = torch.addcmul(cwy, t, cdy, value=-1)
-    dd = torch.addcmul(ex * ex, ey, ey)
-    if not squared:
-        dd = torch.sqrt(dd)
-    keep = dd <= (cf[:, 6] if mixed else float(cut_s[0]) if cut_s.numel() else 0.0)
-    del cf, wx
+    comp_base = pi[:, 0] + row * pi[:, 1] + base
+    pf = torch.stack([0.5 - ax, dx, dy, wy, wy * dy, pinv] + ([pcut] if mixed else []), 1)
+    del xa, xb, t1, t2, tlo, thi, inv_dy, nz, rad, pi, local
+
+    # chunks of pairs with at most _CHUNK candidates each (a pair has at most W)
+    cend = torch.cumsum(ncol, 0)
+    total = int(cend[-1]) if cend.numel() else 0
+    bounds = [0]
+    if total > _CHUNK:
+        cuts = torch.searchsorted(cend, torch.arange(_CHUNK, total, _CHUNK, device=dev), right=True)
+        bounds += sorted(set(cuts.tolist()))
+    bounds.append(ncol.numel())
+
+    def chunks():
+        for lo_, hi_ in zip(bounds[:-1], bounds[1:]):
+            if hi_ > lo_:
+                cs = cstart[lo_]
+                yield (ncol[lo_:hi_], base[lo_:hi_] + cs, comp_base[lo_:hi_] + cs, pseg[lo_:hi_], pf[lo_:hi_])
 
     # nearest segment per (element, pixel); ties -> the smaller segment index
     if dtype == torch.float32:
-        packed = torch.where(keep, (dd.view(torch.int32).long() << 32) | cseg, _INT64_MAX)
+        # one pass: the float32 bits of D >= 0 order like D; the low 32 bits hold the segment
         buf = torch.full((n_comp,), _INT64_MAX, dtype=torch.int64, device=dev)
-        buf.scatter_reduce_(0, comp, packed, "amin")
-        win = ((packed == buf[comp]) & keep).nonzero().squeeze(1)
-        del buf, packed
+        for ch in chunks():
+            comp, cseg, dd, keep = _candidates(ch, dtype, w, squared, mixed, cut)
+            packed = torch.where(keep, (dd.view(torch.int32).long() << 32) | cseg, _INT64_MAX)
+            buf.scatter_reduce_(0, comp, packed, "amin")
+            del comp, cseg, dd, keep, packed
+        band = (buf != _INT64_MAX).nonzero().squeeze(1)
+        seg = buf.index_select(0, band) & 0xFFFFFFFF
+        del buf
     else:
-        ddk = torch.where(keep, dd, math.inf)
         bufd = torch.full((n_comp,), math.inf, dtype=dtype, device=dev)
-        bufd.scatter_reduce_(0, comp, ddk, "amin")
-        w1 = ((ddk == bufd[comp]) & keep).nonzero().squeeze(1)
-        del bufd, ddk
-        comp1, seg1 = comp[w1], cseg[w1]
+        for ch in chunks():
+            comp, cseg, dd, keep = _candidates(ch, dtype, w, squared, mixed, cut)
+            bufd.scatter_reduce_(0, comp, torch.where(keep, dd, math.inf), "amin")
         bufs = torch.full((n_comp,), _INT64_MAX, dtype=torch.int64, device=dev)
-        bufs.scatter_reduce_(0, comp1, seg1, "amin")
-        win = w1[seg1 == bufs[comp1]]
-        del bufs, comp1, seg1
-    seg, dd, t, ex, ey = cseg[win], dd[win], t[win], ex[win], ey[win]
-    key = (seg_int[:, 0][seg] + row[cpair[win]] * w) + col[win]
-    del cpair, col, comp, cseg, keep
-    tau_b = tau_s[seg]
+        for ch in chunks():
+            comp, cseg, dd, keep = _candidates(ch, dtype, w, squared, mixed, cut)
+            w1 = (keep & (dd == bufd.index_select(0, comp))).nonzero().squeeze(1)
+            bufs.scatter_reduce_(0, comp.index_select(0, w1), cseg.index_select(0, w1), "amin")
+            del comp, cseg, dd, keep, w1
+        del bufd
+        band = (bufs != _INT64_MAX).nonzero().squeeze(1)
+        seg = bufs.index_select(0, band)
+        del bufs
+    del pf, base, comp_base, ncol, cstart, pseg, row
 
+    # the band pixels: element, row, column, and their nearest segment's geometry
+    el = seg_n.index_select(0, seg)
+    eint = torch.stack([eoff, ew, er0, ec0], 1).index_select(0, el)
+    loc = band - eint[:, 0]
+    ewb = eint[:, 1]
+    prow = eint[:, 2] + torch.div(loc, ewb, rounding_mode="floor")
+    pcol = eint[:, 3] + loc % ewb
+    del loc, ewb, band, eint
+    sf = seg_flt.index_select(0, seg)
+    wyb = prow.to(dtype) + 0.5 - sf[:, 1]
+    fb = torch.stack([0.5 - sf[:, 0], sf[:, 2], sf[:, 3], wyb, wyb * sf[:, 3], sf[:, 5]], 1)
+    dd, t, ex, ey = _distance(pcol, fb, dtype, squared)
+    del sf, fb, wyb
+    key = el * hw + prow * w + pcol
+    tau_b = tau_s.index_select(0, seg)
+
+    out = torch.zeros(n * hw, dtype=dtype, device=dev)
     if any_poly:
-        el = seg_n[seg]
         inside, poly_rank = _parity(seg_n, a, b, is_poly, size, dtype)
-        poly_el = is_poly.nonzero().squeeze(1)
-        out.view(n, hw)[poly_el] = inside.reshape(-1, hw).to(dtype)
-        c_in = inside.reshape(-1)[poly_rank[el].clamp(min=0) * hw + (key - el * hw)]
-        csign = torch.where(c_in, 1.0, -1.0).to(dtype)
+        if mixed:
+            poly_el = is_poly.nonzero().squeeze(1)
+            out.view(n, hw).index_copy_(0, poly_el, inside.view(-1, hw).to(dtype))
+        else:
+            out.view(n, h, w).copy_(inside)
+        c_in = inside.view(-1).index_select(0, poly_rank.index_select(0, el).clamp(min=0) * hw + prow * w + pcol)
+        del inside
+        csign = (c_in.to(dtype) * 2 - 1)
         r_poly = torch.sigmoid(csign * dd / tau_b)
         if mixed:
-            pb = is_poly[el]
+            pb = is_poly.index_select(0, el)
             r_line = torch.exp(-dd / tau_b)
             val = torch.where(pb, r_poly, r_line)
             coef = torch.where(pb, csign * r_poly * (1 - r_poly), -r_line) / tau_b
@@ -248,7 +311,7 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
     else:
         val = torch.exp(-dd / tau_b)
         coef = -val / tau_b
-    out[key] = val
+    out.index_copy_(0, key, val)
     out = out.view(n, h, w)
     if not need_grad:
         return out, None
@@ -257,7 +320,7 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
         wgt = 2.0 * coef
     else:
         wgt = torch.where(dd > 0, coef / torch.where(dd > 0, dd, torch.ones_like(dd)), torch.zeros_like(dd))
-    saved = (key, a_pt[seg], b_pt[seg], t, wgt * ex, wgt * ey)
+    saved = (key, seg, a_pt, b_pt, t, wgt * ex, wgt * ey)
     return out, saved
 
 
@@ -273,9 +336,14 @@ class _SoftRaster(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, grad_out):
-        key, a_idx, b_idx, t, fx, fy = ctx.saved_tensors
+        key, seg, a_pt, b_pt, t, fx, fy = ctx.saved_tensors
+        a_idx, b_idx = a_pt.index_select(0, seg), b_pt.index_select(0, seg)
         n, p, _ = ctx.points_shape
-        g = grad_out.reshape(-1)[key]
+        if grad_out.is_contiguous():
+            g = grad_out.view(-1).index_select(0, key)
+        else:  # e.g. the expanded gradient of out.sum(): gather without materializing it
+            hw = grad_out.shape[1] * grad_out.shape[2]
+            g = grad_out[key // hw, (key % hw) // grad_out.shape[2], key % grad_out.shape[2]]
         f = torch.stack([g * fx, g * fy], 1)
         grad = torch.zeros(n * p, 2, dtype=grad_out.dtype, device=grad_out.device)
         grad.index_add_(0, a_idx, f * (t - 1).unsqueeze(1))
