@@ -215,6 +215,7 @@ def _scene(rng):
     line_ivals = {id(r): [(r.s_range[0], r.s_range[1])] for r, _ in roads}
     candidates = []
     turn_segments: dict = {}
+    centre_cuts = []  # (s0, s1, half width): lines within the half width are removed there
     ego_from: dict = {}  # smallest ego s per road (a T's side road: outside the through road)
     cw_probability = 0.75
     if cross is not None:
@@ -260,7 +261,9 @@ def _scene(rng):
             if main_cs["island"] == 0.0 and main_cs["lanes"][-1][1] < 0 and rng.random() < 0.5:
                 # a pedestrian refuge island in the middle: an interior ring of the drivable area
                 rw = _uniform(rng, 1.2, 2.5)
-                islands.append(main.strip(-rw / 2, rw / 2, s_c + cw_w / 2 + 0.5, s_c + cw_w / 2 + _uniform(rng, 5.0, 12.0)))
+                i0, i1 = s_c + cw_w / 2 + 0.5, s_c + cw_w / 2 + _uniform(rng, 5.0, 12.0)
+                islands.append(main.strip(-rw / 2, rw / 2, i0, i1))
+                centre_cuts.append((i0 - 1.0, i1 + 1.0, rw / 2 + 0.3))  # the centre line goes around
 
     # clutter: random gaps in the lane lines (short dividers)
     gaps = rng.random() < 0.3
@@ -271,6 +274,10 @@ def _scene(rng):
             if gaps and style == "dashed" and rng.random() < 0.5:
                 g0 = _uniform(rng, -30.0, 30.0)
                 mine = _cut(mine, g0, g0 + _uniform(rng, 5.0, 25.0))
+            if road is main:
+                for s0, s1, hw in centre_cuts:
+                    if abs(d) < hw:
+                        mine = _cut(mine, s0, s1)
             if style == "dashed" and colour == "white":
                 for s0, s1 in turn_segments.get(id(road), ()):
                     mine = _cut(mine, s0, s1)

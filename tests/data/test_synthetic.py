@@ -75,6 +75,23 @@ def test_variety_and_plausibility():
     assert widths and 2.7 < np.median(widths) < 4.2
 
 
+def test_dividers_stay_on_the_road():
+    # a lane marking never crosses a curb and never runs through an island (a closed boundary)
+    from shapely.ops import unary_union
+    from shapely.geometry import Polygon
+    for f in FRAMES:
+        bounds = [e.points for e in f.gt if e.class_id == 2]
+        if not bounds:
+            continue
+        curbs = unary_union([LineString(b) for b in bounds])
+        holes = [Polygon(b).buffer(-0.05) for b in bounds if is_closed(b)]
+        for e in f.gt:
+            if e.class_id == 0:
+                line = LineString(e.points)
+                assert not line.crosses(curbs), f.sample_token
+                assert all(line.intersection(h).length == 0 for h in holes), f.sample_token
+
+
 def test_crossings_cut_by_range_and_short_dividers_occur():
     c = Canvas()
     cut = sum(1 for f in FRAMES for e in f.gt if e.class_id == 1
