@@ -379,7 +379,9 @@ def virtual_poses(log, n: int, *, seed: int = 0, min_distance: float = 2.0, min_
     A pose is a uniformly random point along the centre line of a lane segment (segments
     drawn proportionally to their length), heading along the lane's travel direction, level
     (no roll or pitch) at the lane's height. A pose closer than ``min_distance`` metres AND
-    ``min_angle_deg`` degrees to an earlier one is redrawn, so every pose is distinct.
+    ``min_angle_deg`` degrees to an earlier one is redrawn, so every pose is distinct; when
+    ``max_tries`` draws fail (the map is full at that spacing, e.g. thousands of poses on one
+    small map) the spacing is halved for the remaining poses.
 
     Args:
         log: an :class:`Av2Log` or a log folder.
@@ -387,7 +389,7 @@ def virtual_poses(log, n: int, *, seed: int = 0, min_distance: float = 2.0, min_
         seed: random seed.
         min_distance: metres.
         min_angle_deg: degrees.
-        max_tries: redraws per pose before giving up (``ValueError``: the map is too small).
+        max_tries: redraws per pose before the spacing is halved.
 
     Returns:
         list of ``n`` ``(4, 4)`` city <- ego matrices.
@@ -402,22 +404,26 @@ def virtual_poses(log, n: int, *, seed: int = 0, min_distance: float = 2.0, min_
         else np.zeros(0)
     rng = np.random.default_rng(seed)
     out: list[np.ndarray] = []
-    for _ in range(int(n)):
-        for _try in range(max_tries):
-            pose = _sample_lane_pose(m, rng, lengths)
-            ok = True
-            for q in out:
-                if np.hypot(*(q[:2, 3] - pose[:2, 3])) < min_distance:
-                    dyaw = math.atan2(q[1, 0], q[0, 0]) - math.atan2(pose[1, 0], pose[0, 0])
-                    if abs(math.degrees((dyaw + math.pi) % (2 * math.pi) - math.pi)) < min_angle_deg:
-                        ok = False
-                        break
-            if ok:
-                out.append(pose)
-                break
-        else:
-            raise ValueError(f"n: could not place {n} distinct virtual poses on {m.path} "
-                             f"(min_distance={min_distance}, min_angle_deg={min_angle_deg})")
+    xy = np.zeros((max(int(n), 1), 2))
+    yaw = np.zeros(max(int(n), 1))
+    dist = float(min_distance)
+    for k in range(int(n)):
+        placed = False
+        while not placed:
+            for _try in range(max_tries):
+                pose = _sample_lane_pose(m, rng, lengths)
+                a = math.atan2(pose[1, 0], pose[0, 0])
+                near = np.hypot(*(xy[:k] - pose[:2, 3]).T) < dist
+                dyaw = np.abs(np.degrees((yaw[:k][near] - a + math.pi) % (2 * math.pi) - math.pi))
+                if not (dyaw < min_angle_deg).any():
+                    out.append(pose)
+                    xy[k], yaw[k] = pose[:2, 3], a
+                    placed = True
+                    break
+            if not placed:  # the map is full at this spacing: halve it
+                dist /= 2.0
+                if dist < 0.01:
+                    raise ValueError(f"n: could not place {n} distinct virtual poses on {m.path}")
     return out
 
 

@@ -182,6 +182,13 @@ def test_virtual_poses(log, raw):
     assert ok >= 195
 
 
+def test_virtual_poses_beyond_map_capacity_stay_distinct(log):
+    # more poses than fit at 2 m / 10 deg spacing: spacing is halved, poses stay distinct
+    big = virtual_poses(log, 2000, seed=0)
+    keys = {(round(p[0, 3], 3), round(p[1, 3], 3), round(math.atan2(p[1, 0], p[0, 0]), 3)) for p in big}
+    assert len(keys) == 2000
+
+
 def test_virtual_frames_many_and_distinct(log):
     fr = av2_frames(log, rate=0, virtual=100, seed=1)
     assert len(fr) == 100 and len({f.sample_token for f in fr}) == 100
