@@ -119,10 +119,9 @@ def _parity(seg_n, a, b, is_poly, size, dtype):
 _CHUNK = 1 << 19  # candidates evaluated at once: bounds the working memory
 
 
-def _candidates(pairs, dtype, w, squared, mixed, cut):
-    """Evaluate the candidates of a chunk of (segment, row) pairs.
-
-    Returns the compact pixel index, the segment and ``D`` of each candidate within reach."""
+def _candidates(pairs, dtype, squared):
+    """Evaluate the candidates of a chunk of (segment, row) pairs: their compact pixel index,
+    segment and ``D``. Candidates a little beyond the reach are kept: their values are exact too."""
     ncol, base, comp_base, pseg, pf = pairs
     dev = ncol.device
     total = int(ncol.sum())
@@ -135,18 +134,15 @@ def _candidates(pairs, dtype, w, squared, mixed, cut):
     del ci, ar
     cf = pf.index_select(0, cpair)
     del cpair
-    dd = _distance(col, cf, dtype, squared)[0]
-    del col
-    keep = dd <= (cf[:, 6] if mixed else cut)
-    return comp, cseg, dd, keep
+    dd = _distance(col, cf[:, 0], cf[:, 1], cf[:, 2], cf[:, 3], cf[:, 4], cf[:, 5], dtype, squared)[0]
+    return comp, cseg, dd
 
 
-def _distance(col, f, dtype, squared):
-    """``D`` (and ``t``, ``e``) from pixel columns and per-candidate rows of
-    ``[0.5 - a_x, d_x, d_y, w_y, w_y * d_y, 1 / |d|^2, ...]`` (the same arithmetic everywhere)."""
-    wx = col.to(dtype) + f[:, 0]
-    dx, dy, wy = f[:, 1], f[:, 2], f[:, 3]
-    t = (torch.addcmul(f[:, 4], wx, dx) * f[:, 5]).clamp_(0, 1)
+def _distance(col, c0, dx, dy, wy, alpha, beta, dtype, squared):
+    """``D``, ``t`` and ``e = p - q`` for pixel columns ``col`` (the same arithmetic everywhere):
+    ``w_x = col + (0.5 - a_x)``, ``t = clamp(w_x * d_x / |d|^2 + w_y * d_y / |d|^2, 0, 1)``."""
+    wx = col.to(dtype) + c0
+    t = torch.addcmul(beta, wx, alpha).clamp_(0, 1)
     ex = torch.addcmul(wx, t, dx, value=-1)
     ey = torch.addcmul(wy, t, dy, value=-1)
     dd = torch.addcmul(ex * ex, ey, ey)
@@ -173,7 +169,6 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
                             torch.tensor(tau_line, dtype=dtype, device=dev))
     else:
         tau_s = torch.full_like(a[:, 0], tau_poly if any_poly else tau_line)
-    cut = REACH * (tau_poly if any_poly else tau_line)
     cut_s = REACH * tau_s
     rad_s = torch.sqrt(cut_s) if squared else cut_s
     d = b - a
@@ -202,13 +197,13 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
     eoff = torch.cumsum(esz, 0) - esz
     n_comp = int(esz.sum())
     seg_int = torch.stack([(eoff - er0 * ew - ec0)[seg_n], ew[seg_n]], 1)
-    seg_flt = torch.stack([a[:, 0], a[:, 1], d[:, 0], d[:, 1], rad_s, inv_len2, cut_s], 1)
+    seg_flt = torch.stack([0.5 - a[:, 0], a[:, 1], d[:, 0], d[:, 1], rad_s, inv_len2, d[:, 0] * inv_len2], 1)
 
     # (segment, row) pairs and the band's column interval on that row (conservative: the
     # x-extent of the part of the segment within `rad` in y, widened by `rad`)
     pseg, local = _expand(nrow)
     row = i0.index_select(0, pseg) + local
-    ax, ay, dx, dy, rad, pinv, pcut = seg_flt.index_select(0, pseg).unbind(1)
+    c0x, ay, dx, dy, rad, pinv, alpha = seg_flt.index_select(0, pseg).unbind(1)
     pi = seg_int.index_select(0, pseg)
     wy = row.to(dtype) + 0.5 - ay
     nz = dy != 0
@@ -217,15 +212,15 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
     t2 = (wy + rad) * inv_dy
     tlo = torch.where(nz, torch.minimum(t1, t2).clamp(0, 1), torch.zeros_like(t1))
     thi = torch.where(nz, torch.maximum(t1, t2).clamp(0, 1), torch.ones_like(t1))
-    xa = ax + tlo * dx
-    xb = ax + thi * dx
+    xa = 0.5 - c0x + tlo * dx
+    xb = 0.5 - c0x + thi * dx
     j0 = torch.ceil((torch.minimum(xa, xb) - rad - 0.5).clamp(-1, w)).long().clamp(min=0)
     j1 = torch.floor((torch.maximum(xa, xb) + rad - 0.5).clamp(-1, w)).long().clamp(max=w - 1)
     ncol = (j1 - j0 + 1).clamp(min=0)
     cstart = torch.cumsum(ncol, 0) - ncol
     base = j0 - cstart
     comp_base = pi[:, 0] + row * pi[:, 1] + base
-    pf = torch.stack([0.5 - ax, dx, dy, wy, wy * dy, pinv] + ([pcut] if mixed else []), 1)
+    pf = torch.stack([c0x, dx, dy, wy, alpha, wy * dy * pinv], 1)
     del xa, xb, t1, t2, tlo, thi, inv_dy, nz, rad, pi, local
 
     # chunks of pairs with at most _CHUNK candidates each (a pair has at most W)
@@ -248,24 +243,24 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
         # one pass: the float32 bits of D >= 0 order like D; the low 32 bits hold the segment
         buf = torch.full((n_comp,), _INT64_MAX, dtype=torch.int64, device=dev)
         for ch in chunks():
-            comp, cseg, dd, keep = _candidates(ch, dtype, w, squared, mixed, cut)
-            packed = torch.where(keep, (dd.view(torch.int32).long() << 32) | cseg, _INT64_MAX)
+            comp, cseg, dd = _candidates(ch, dtype, squared)
+            packed = (dd.view(torch.int32).long() << 32) | cseg
             buf.scatter_reduce_(0, comp, packed, "amin")
-            del comp, cseg, dd, keep, packed
+            del comp, cseg, dd, packed
         band = (buf != _INT64_MAX).nonzero().squeeze(1)
         seg = buf.index_select(0, band) & 0xFFFFFFFF
         del buf
     else:
         bufd = torch.full((n_comp,), math.inf, dtype=dtype, device=dev)
         for ch in chunks():
-            comp, cseg, dd, keep = _candidates(ch, dtype, w, squared, mixed, cut)
-            bufd.scatter_reduce_(0, comp, torch.where(keep, dd, math.inf), "amin")
+            comp, cseg, dd = _candidates(ch, dtype, squared)
+            bufd.scatter_reduce_(0, comp, dd, "amin")
         bufs = torch.full((n_comp,), _INT64_MAX, dtype=torch.int64, device=dev)
         for ch in chunks():
-            comp, cseg, dd, keep = _candidates(ch, dtype, w, squared, mixed, cut)
-            w1 = (keep & (dd == bufd.index_select(0, comp))).nonzero().squeeze(1)
+            comp, cseg, dd = _candidates(ch, dtype, squared)
+            w1 = (dd == bufd.index_select(0, comp)).nonzero().squeeze(1)
             bufs.scatter_reduce_(0, comp.index_select(0, w1), cseg.index_select(0, w1), "amin")
-            del comp, cseg, dd, keep, w1
+            del comp, cseg, dd, w1
         del bufd
         band = (bufs != _INT64_MAX).nonzero().squeeze(1)
         seg = bufs.index_select(0, band)
@@ -282,11 +277,10 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
     del loc, ewb, band, eint
     sf = seg_flt.index_select(0, seg)
     wyb = prow.to(dtype) + 0.5 - sf[:, 1]
-    fb = torch.stack([0.5 - sf[:, 0], sf[:, 2], sf[:, 3], wyb, wyb * sf[:, 3], sf[:, 5]], 1)
-    dd, t, ex, ey = _distance(pcol, fb, dtype, squared)
-    del sf, fb, wyb
+    dd, t, ex, ey = _distance(pcol, sf[:, 0], sf[:, 2], sf[:, 3], wyb, sf[:, 6], wyb * sf[:, 3] * sf[:, 5], dtype, squared)
+    del sf, wyb
     key = el * hw + prow * w + pcol
-    tau_b = tau_s.index_select(0, seg)
+    tau_b = tau_s.index_select(0, seg) if mixed else (tau_poly if any_poly else tau_line)
 
     out = torch.zeros(n * hw, dtype=dtype, device=dev)
     if any_poly:
