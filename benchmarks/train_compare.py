@@ -52,7 +52,7 @@ def run_recipe(recipe: str, args, av2_frames_list):
     av2 = None
     if av2_frames_list:
         preds = tr.predict(av2_frames_list)
-        av2 = evaluate_frames(preds, ("raster", "chamfer"))
+        av2 = evaluate_frames(preds, ("raster", "chamfer"), canvas=tr.canvas, classes=tr.classes)
     train_recs = [r for r in tr.history if r["kind"] == "train"]
     return {
         "recipe": recipe,

@@ -133,29 +133,41 @@ def _classes(cfg: TrainConfig):
     return DEFAULT_CLASSES
 
 
-def evaluate_frames(frames, metrics=("raster", "chamfer"), *, workers: int = 1) -> dict:
+def evaluate_frames(frames, metrics=("raster", "chamfer"), *, canvas=None, classes=None, workers: int = 1) -> dict:
     """AP_raster and AP_Chamfer of predicted frames, per class and mean, in points (0-100).
+
+    The published settings of :mod:`geomap.metrics`, with the run's range and class table;
+    AP_Chamfer skips ground truths of fewer than 2 points (``skip_short_gt``) instead of
+    stopping the run. Classes without ground truth (``-1`` in the metrics) are left out.
 
     Args:
         frames: :class:`geomap.data.MapFrame` list with ``gt`` and ``dt``.
         metrics: which of ``"raster"``, ``"chamfer"``.
+        canvas: the BEV range (default: the metrics' default range).
+        classes: the class table (default: ``DEFAULT_CLASSES``).
         workers: processes for the metrics.
 
     Returns:
         ``{"ap_raster": {"divider", "ped_crossing", "boundary", "mean"}, "ap_chamfer": {...,
-        "mean"}}`` (keys of the metrics present).
+        "mean"}}`` (keys of the metrics asked for).
     """
+    from geomap.classes import DEFAULT_CLASSES
+
+    classes = DEFAULT_CLASSES if classes is None else classes
+    frames = list(frames)
     out = {}
     if "raster" in metrics:
         from geomap.metrics import RasterConfig, ap_raster, raster_summary
 
-        summary = raster_summary(ap_raster(frames, RasterConfig(), progress=False, workers=workers))
-        out["ap_raster"] = {k: 100.0 * float(v) for k, v in summary.items()}
+        rc = RasterConfig(classes=classes) if canvas is None else \
+            RasterConfig(classes=classes, x_range=tuple(canvas.x_range), y_range=tuple(canvas.y_range))
+        summary = raster_summary(ap_raster(frames, rc, progress=False, workers=workers))
+        out["ap_raster"] = {k: 100.0 * float(v) for k, v in summary.items() if float(v) >= 0}
     if "chamfer" in metrics:
         from geomap.metrics import ChamferConfig, ap_chamfer
 
-        res = ap_chamfer(frames, ChamferConfig(), progress=False, workers=workers)
-        d = {k: 100.0 * float(v) for k, v in res.items() if k != "mAP" and "@" not in k}
+        res = ap_chamfer(frames, ChamferConfig(classes=classes, skip_short_gt=True), progress=False, workers=workers)
+        d = {k: 100.0 * float(v) for k, v in res.items() if k != "mAP" and "@" not in k and float(v) >= 0}
         d["mean"] = 100.0 * float(res["mAP"])
         out["ap_chamfer"] = d
     return out
@@ -318,7 +330,8 @@ class Trainer:
         """AP_raster and AP_Chamfer (points 0-100) on ``frames`` (default: validation frames)."""
         t0 = time.perf_counter()
         preds = self.predict(frames)
-        res = evaluate_frames(preds, self.cfg.eval.metrics, workers=self.cfg.eval.workers)
+        res = evaluate_frames(preds, self.cfg.eval.metrics, canvas=self.canvas, classes=self.classes,
+                              workers=self.cfg.eval.workers)
         return {"kind": "val", "step": self.step, **res, "val_time_s": time.perf_counter() - t0,
                 "frames": len(preds)}
 
