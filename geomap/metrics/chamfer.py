@@ -91,21 +91,25 @@ def resample_polylines(points, lengths=None, num: int = 100) -> np.ndarray:
     k = torch.searchsorted(torch.from_numpy(cum), torch.from_numpy(dist), right=True).numpy()
     rows = np.arange(n)[:, None]
     nseg = (lengths - 1)[:, None]
-    at_end = k >= nseg
     kc = np.minimum(k, nseg - 1)
     before = np.where(kc > 0, cum[rows, np.maximum(kc - 1, 0)], 0.0)
-    seglen = seg[rows, kc]
     with np.errstate(divide="ignore", invalid="ignore"):
-        frac = (dist - before) / seglen
-    p0 = points[rows, kc]
-    p1 = points[rows, kc + 1]
-    out = (p1 - p0) * frac[..., None] + p0
-    out = np.where((frac <= 0)[..., None], p0, out)
-    out = np.where((frac >= 1)[..., None], p1, out)
-    last = points[np.arange(n), lengths - 1][:, None, :]
-    out = np.where(at_end[..., None], last, out)
-    out = np.where((dist <= 0)[..., None], points[:, :1], out)
-    return out
+        frac = (dist - before) / seg[rows, kc]
+    # GEOS: frac <= 0 -> segment start, frac >= 1 -> segment end, past the end -> last point,
+    # distance <= 0 -> first point. Express all as (index, fraction 0) so one gather serves.
+    idx = kc.copy()
+    hi = frac >= 1
+    idx[hi] += 1
+    end = (k >= nseg) | ~(dist > 0)
+    idx = np.where(k >= nseg, nseg, idx)
+    idx[~(dist > 0)] = 0
+    zero = hi | end | ~(frac > 0)
+    frac[zero] = 0.0
+    flat = points.reshape(-1, 2)
+    base = rows * p + idx
+    p0 = flat[base]
+    p1 = flat[np.minimum(base + 1, rows * p + p - 1)]
+    return (p1 - p0) * frac[..., None] + p0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -169,22 +173,33 @@ def chamfer_scores(pred, gt, buffer: float = 2.0) -> np.ndarray:
 
 
 def _chunks(R):
-    """Chunk centres ``(N, c, 2)`` and radii ``(N, c)`` of resampled lines ``(N, n, 2)``."""
+    """Chunk centres ``(N, c, 2)`` (float32) and radii ``(N, c)`` of resampled lines ``(N, n, 2)``."""
     N, n = R.shape[:2]
     c = -(-n // _CHUNK)
     pad = c * _CHUNK - n
     Rp = np.concatenate([R, np.repeat(R[:, -1:], pad, axis=1)], axis=1) if pad else R
     Rc = Rp.reshape(N, c, _CHUNK, 2)
     centre = Rc[:, :, _CHUNK // 2]
-    rad = np.sqrt(((Rc - centre[:, :, None]) ** 2).sum(-1)).max(-1)
-    return centre, rad * (1 + 1e-9) + 1e-9
+    dx = Rc[..., 0] - centre[:, :, None, 0]
+    dy = Rc[..., 1] - centre[:, :, None, 1]
+    rad = np.sqrt((dx * dx + dy * dy).max(-1))
+    # bounds are computed in float32: pad the radii by far more than float32 rounding
+    scale = np.abs(R).max(axis=(1, 2)) if N else np.zeros(0)
+    return centre.astype(np.float32), (rad + 1e-5 * (1.0 + scale)[:, None] + 1e-6).astype(np.float32)
 
 
 def _lower_bounds(Pc, Pr, Gc, Gr):
     """Lower bound of the Chamfer distance from chunk centres/radii, pairs ``(K, c, 2)``."""
-    d = np.sqrt(((Pc[:, :, None, :] - Gc[:, None, :, :]) ** 2).sum(-1))
-    lb = np.maximum(d - Pr[:, :, None] - Gr[:, None, :], 0.0)
-    return (lb.min(-1).mean(-1) + lb.min(-2).mean(-1)) / 2
+    dx = Pc[:, :, None, 0] - Gc[:, None, :, 0]
+    dy = Pc[:, :, None, 1] - Gc[:, None, :, 1]
+    dx *= dx
+    dy *= dy
+    dx += dy
+    d = np.sqrt(dx, out=dx)
+    d -= Pr[:, :, None]
+    d -= Gr[:, None, :]
+    np.maximum(d, 0, out=d)
+    return (d.min(-1).mean(-1, dtype=np.float64) + d.min(-2).mean(-1, dtype=np.float64)) / 2
 
 
 def _prefilter_sure(P, G, mins, width, min_len=5.0, margin=0.5):
@@ -195,21 +210,25 @@ def _prefilter_sure(P, G, mins, width, min_len=5.0, margin=0.5):
     an endpoint, so with ``m_i <= width - 0.1`` it is inside G's flat-capped buffer; it is on P,
     so inside P's buffer."""
     K, n = P.shape[:2]
-    LP = np.sqrt(((P[:, 1:] - P[:, :-1]) ** 2).sum(-1)).sum(-1)
-    LG = np.sqrt(((G[:, 1:] - G[:, :-1]) ** 2).sum(-1)).sum(-1)
+
+    def length(L):
+        dx = L[:, 1:, 0] - L[:, :-1, 0]
+        dy = L[:, 1:, 1] - L[:, :-1, 1]
+        return np.sqrt(dx * dx + dy * dy).sum(-1)
 
     def dist(a, b):
-        return np.sqrt(((a - b) ** 2).sum(-1))
+        dx = a[..., 0] - b[..., 0]
+        dy = a[..., 1] - b[..., 1]
+        return np.sqrt(dx * dx + dy * dy)
 
-    inner = slice(1, n - 1)
-    Pi = P[:, inner]
-    m = mins[:, inner]
-    ok = (m <= width - 0.1)
+    Pi = P[:, 1:n - 1]
+    m = mins[:, 1:n - 1]
+    ok = m <= width - 0.1
     ok &= dist(Pi, G[:, :1]) > 3 * m + margin
     ok &= dist(Pi, G[:, -1:]) > 3 * m + margin
     ok &= dist(Pi, P[:, :1]) > margin
     ok &= dist(Pi, P[:, -1:]) > margin
-    return ok.any(-1) & (LP >= min_len) & (LG >= min_len)
+    return ok.any(-1) & (length(P) >= min_len) & (length(G) >= min_len)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -262,94 +281,145 @@ def _resample_chunk(frames, comp):
     return per_frame
 
 
-def _frame_class(dts, gts, comp):
-    """Per frame and class: (scores (D,), tp (T, D) float32, fp (T, D) float32)."""
+def _best_matches(P, Gt, ii, jj, comp):
+    """For candidate pairs (ii, jj) of same-frame same-class instances: the best score and its
+    ground truth per prediction (``-inf`` / 0 where no pair can match at the largest threshold)."""
     cfg = comp.cfg
-    T = len(cfg.thresholds)
-    D, G = len(dts), len(gts)
-    scores = np.array([d[2] for d in dts], dtype=np.float64)
+    best = np.full(len(P), -np.inf)
+    arg = np.full(len(P), -1, np.int64)
+    if len(ii) == 0:
+        return best, arg
+    # 1) bounding boxes: chamfer >= distance between the boxes
+    plo, phi = P.min(1), P.max(1)
+    glo, ghi = Gt.min(1), Gt.max(1)
+    gap = np.maximum(np.maximum(glo[jj] - phi[ii], plo[ii] - ghi[jj]), 0.0)
+    keep = np.sqrt(gap[:, 0] * gap[:, 0] + gap[:, 1] * gap[:, 1]) <= comp.tmax + _MARGIN
+    ii, jj = ii[keep], jj[keep]
+    if len(ii):
+        # 2) chunk bounds (instances involved only)
+        pu, pinv = np.unique(ii, return_inverse=True)
+        gu, ginv = np.unique(jj, return_inverse=True)
+        Pc, Pr = _chunks(P[pu])
+        Gc, Gr = _chunks(Gt[gu])
+        lb = np.empty(len(ii))
+        for s in range(0, len(ii), 512):
+            e = s + 512
+            lb[s:e] = _lower_bounds(Pc[pinv[s:e]], Pr[pinv[s:e]], Gc[ginv[s:e]], Gr[ginv[s:e]])
+        keep = lb <= comp.tmax + 1e-4
+        ii, jj = ii[keep], jj[keep]
+    if len(ii) == 0:
+        return best, arg
+    # 3) exact scores of the remaining pairs
+    sc = np.empty(len(ii))
+    mins = np.empty((len(ii), P.shape[1]))
+    _chamfer_exact(P[ii], Gt[jj], sc, mins)
+    cand = sc >= -comp.tmax
+    ii, jj, sc, mins = ii[cand], jj[cand], sc[cand], mins[cand]
+    if len(ii) == 0:
+        return best, arg
+    # 4) the buffer pre-filter: a surely-true test, shapely buffers for the rest
+    sure = _prefilter_sure(P[ii], Gt[jj], mins, cfg.buffer)
+    if not sure.all():
+        rest = np.flatnonzero(~sure)
+        pu, gu = np.unique(ii[rest]), np.unique(jj[rest])
+        pb = dict(zip(pu.tolist(), _buffers(P[pu], cfg.buffer)))
+        gb = dict(zip(gu.tolist(), _buffers(Gt[gu], cfg.buffer)))
+        sure[rest] = shapely.intersects(np.array([pb[i] for i in ii[rest].tolist()]),
+                                        np.array([gb[j] for j in jj[rest].tolist()]))
+    ii, jj, sc = ii[sure], jj[sure], sc[sure]
+    # best ground truth per prediction: highest score, first ground truth on ties (numpy argmax)
+    order = np.lexsort((jj, -sc, ii))
+    ii, jj, sc = ii[order], jj[order], sc[order]
+    first = np.ones(len(ii), bool)
+    first[1:] = ii[1:] != ii[:-1]
+    best[ii[first]] = sc[first]
+    arg[ii[first]] = jj[first]
+    return best, arg
+
+
+def _match_group(scores, best, arg, n_gt, thresholds):
+    """MapTR's custom_tpfp_gen for one frame and class, from the best pair of each prediction."""
+    T, D = len(thresholds), len(scores)
     tp = np.zeros((T, D), np.float32)
     fp = np.zeros((T, D), np.float32)
-    if G == 0:
+    if n_gt == 0:
         fp[...] = 1
-        return scores, tp, fp
+        return tp, fp
     if D == 0:
-        return scores, tp, fp
-    P = np.stack([d[1] for d in dts])
-    Gt = np.stack([g[1] for g in gts])
-    if comp.dense:
-        mat = chamfer_scores(P, Gt, cfg.buffer)
-        best, arg = mat.max(1), mat.argmax(1)
-    else:
-        best = np.full(D, -np.inf)
-        arg = np.zeros(D, np.int64)
-        # 1) bounding boxes: chamfer >= distance between the boxes
-        plo, phi = P.min(1), P.max(1)
-        glo, ghi = Gt.min(1), Gt.max(1)
-        gap = np.maximum(np.maximum(glo[None] - phi[:, None], plo[:, None] - ghi[None]), 0.0)
-        bb = np.sqrt((gap ** 2).sum(-1))
-        ii, jj = np.nonzero(bb <= comp.tmax + _MARGIN)
-        if len(ii):
-            # 2) chunk bounds
-            Pc, Pr = _chunks(P)
-            Gc, Gr = _chunks(Gt)
-            lb = _lower_bounds(Pc[ii], Pr[ii], Gc[jj], Gr[jj])
-            keep = lb <= comp.tmax + _MARGIN
-            ii, jj = ii[keep], jj[keep]
-        if len(ii):
-            # 3) exact scores of the remaining pairs
-            sc = np.empty(len(ii))
-            mins = np.empty((len(ii), cfg.num_samples))
-            _chamfer_exact(P[ii], Gt[jj], sc, mins)
-            cand = sc >= -comp.tmax
-            ii, jj, sc, mins = ii[cand], jj[cand], sc[cand], mins[cand]
-        if len(ii):
-            # 4) the buffer pre-filter, surely-true test then shapely for the rest
-            sure = _prefilter_sure(P[ii], Gt[jj], mins, cfg.buffer)
-            if not sure.all():
-                rest = np.flatnonzero(~sure)
-                pu, gu = np.unique(ii[rest]), np.unique(jj[rest])
-                pb = dict(zip(pu.tolist(), _buffers(P[pu], cfg.buffer)))
-                gb = dict(zip(gu.tolist(), _buffers(Gt[gu], cfg.buffer)))
-                hit = shapely.intersects(np.array([pb[i] for i in ii[rest].tolist()]),
-                                         np.array([gb[j] for j in jj[rest].tolist()]))
-                sure[rest] = hit
-            ii, jj, sc = ii[sure], jj[sure], sc[sure]
-            # best gt per prediction: highest score, first gt on ties (numpy argmax)
-            order = np.lexsort((jj, -sc, ii))
-            ii, jj, sc = ii[order], jj[order], sc[order]
-            first = np.ones(len(ii), bool)
-            first[1:] = ii[1:] != ii[:-1]
-            best[ii[first]] = sc[first]
-            arg[ii[first]] = jj[first]
-    sort_inds = np.argsort(-scores)
+        return tp, fp
+    sort_inds = np.argsort(-scores).tolist()  # MapTR's default (quicksort) sort
     best_l, arg_l = best.tolist(), arg.tolist()
-    for t_i, thr in enumerate(cfg.thresholds):
-        covered = [False] * G
+    for t_i, thr in enumerate(thresholds):
+        covered = [False] * n_gt
         lim = -thr
         tpr, fpr = tp[t_i], fp[t_i]
-        for i in sort_inds.tolist():
-            if best_l[i] >= lim:
-                g = arg_l[i]
-                if not covered[g]:
-                    covered[g] = True
-                    tpr[i] = 1
-                else:
-                    fpr[i] = 1
+        for i in sort_inds:
+            if best_l[i] >= lim and not covered[arg_l[i]]:
+                covered[arg_l[i]] = True
+                tpr[i] = 1
             else:
                 fpr[i] = 1
-    return scores, tp, fp
+    return tp, fp
 
 
 def _evaluate_chunk(args):
     frames, comp = args
+    cfg = comp.cfg
+    cids = comp.class_ids
+    C = len(cids)
+    cpos = {c: i for i, c in enumerate(cids)}
+    per_frame = _resample_chunk(frames, comp)
+    n = cfg.num_samples
+    d_rec, g_rec = [], []
+    d_key, g_key = [], []
+    for fi, (gts, dts) in enumerate(per_frame):
+        for x in gts:
+            g_rec.append(x)
+            g_key.append(fi * C + cpos[x[0]])
+        for x in dts:
+            d_rec.append(x)
+            d_key.append(fi * C + cpos[x[0]])
+    nkeys = len(per_frame) * C
+    d_key = np.array(d_key, np.int64)
+    g_key = np.array(g_key, np.int64)
+    P = np.stack([x[1] for x in d_rec]) if d_rec else np.zeros((0, n, 2))
+    Gt = np.stack([x[1] for x in g_rec]) if g_rec else np.zeros((0, n, 2))
+    d_score = np.array([x[2] for x in d_rec], np.float64)
+    # all same-frame same-class pairs
+    g_order = np.argsort(g_key, kind="stable")
+    g_count = np.bincount(g_key, minlength=nkeys)
+    g_start = np.concatenate([[0], np.cumsum(g_count)[:-1]])
+    g_local = np.empty(len(g_key), np.int64)
+    g_local[g_order] = np.arange(len(g_key)) - g_start[g_key[g_order]]
+    if comp.dense:
+        best = np.full(len(P), -np.inf)
+        arg = np.full(len(P), -1, np.int64)
+    else:
+        cnt = g_count[d_key] if len(d_key) else np.zeros(0, np.int64)
+        ii = np.repeat(np.arange(len(d_key)), cnt)
+        within = np.arange(len(ii)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        jj = g_order[g_start[d_key[ii]] + within] if len(ii) else np.zeros(0, np.int64)
+        best, arg = _best_matches(P, Gt, ii, jj, comp)
+    d_by_key = np.argsort(d_key, kind="stable")
+    d_count = np.bincount(d_key, minlength=nkeys)
+    d_start = np.concatenate([[0], np.cumsum(d_count)[:-1]])
     out = []
-    for gts, dts in _resample_chunk(frames, comp):
+    for fi in range(len(per_frame)):
         res = {}
-        for cid in comp.class_ids:
-            g = [x for x in gts if x[0] == cid]
-            d = [x for x in dts if x[0] == cid]
-            res[cid] = (len(g),) + _frame_class(d, g, comp)
+        for ci, cid in enumerate(cids):
+            key = fi * C + ci
+            di = d_by_key[d_start[key]:d_start[key] + d_count[key]]
+            ng = int(g_count[key])
+            scores = d_score[di]
+            if comp.dense and len(di) and ng:
+                gi = g_order[g_start[key]:g_start[key] + ng]
+                mat = chamfer_scores(P[di], Gt[gi], cfg.buffer)
+                b, a = mat.max(1), mat.argmax(1)
+            else:
+                b = best[di]
+                a = np.where(arg[di] >= 0, g_local[np.maximum(arg[di], 0)], 0)
+            tp, fp = _match_group(scores, b, a, ng, cfg.thresholds)
+            res[cid] = (ng, scores, tp, fp)
         out.append(res)
     return out
 

@@ -25,7 +25,6 @@ import cv2
 import numpy as np
 from tqdm.auto import tqdm
 
-from ..render.hard import _render_local
 from ._frames import PackedFrame, chunked, frame_count, iter_packed
 from .config import RasterConfig
 
@@ -55,58 +54,120 @@ def _pixels(pts, cfg: RasterConfig):
     return out
 
 
-def _render_all(pix, off, idx, is_polygon, dilation, h, w, where, key):
-    """Render instances ``idx``; returns lists of (crop, r0, c0, area)."""
+_BITS = ((np.arange(256)[:, None] >> np.arange(8)[None, :]) & 1).astype(np.int64)  # (256, 8)
+_KERNELS: dict = {}
+
+
+def _side_pixels(pts, off, cfg, where, key):
+    """Toolkit int pixels of all points of one side, and per-instance point bounds."""
+    n = len(off) - 1
+    if len(pts) == 0:
+        return np.zeros((0, 2), np.int32), [0] * n, [0] * n, [0] * n, [0] * n
+    pix = _pixels(pts, cfg)
+    big = np.abs(pix).max(axis=1) > _INT_LIMIT
+    if big.any():
+        k = int(np.searchsorted(off, np.flatnonzero(big)[0], side="right") - 1)
+        raise ValueError(f"{where}, {key}[{k}], field 'pts': coordinates too far off the canvas for "
+                         f"OpenCV's int32 rasterizer (|pixel| > {_INT_LIMIT})")
+    pix = pix.astype(np.int32)
+    starts = off[:-1]
+    ne = np.flatnonzero(off[1:] > starts)
+    x0 = np.zeros(n, np.int64)
+    x1 = np.zeros(n, np.int64)
+    y0 = np.zeros(n, np.int64)
+    y1 = np.zeros(n, np.int64)
+    if len(ne):
+        st = starts[ne]
+        x0[ne] = np.minimum.reduceat(pix[:, 0], st)
+        x1[ne] = np.maximum.reduceat(pix[:, 0], st)
+        y0[ne] = np.minimum.reduceat(pix[:, 1], st)
+        y1[ne] = np.maximum.reduceat(pix[:, 1], st)
+    return pix, x0.tolist(), x1.tolist(), y0.tolist(), y1.tolist()
+
+
+def _render_side(side, off, idx, is_polygon, dil, h, w):
+    """Render instances ``idx`` in their dilated boxes: list of (crop, r0, c0, area) or None.
+
+    Exactly the full-canvas toolkit masks (see :func:`geomap.render.hard_render_local`)."""
+    pix, x0, x1, y0, y1 = side
+    m = dil // 2 + 2
+    a = (dil - 1) // 2
+    kern = _KERNELS.get(dil)
+    if kern is None:
+        kern = _KERNELS[dil] = np.ones((dil, dil), np.uint8)
     out = []
-    for k in idx:
-        p = pix[off[k]:off[k + 1]]
-        if len(p) and (np.abs(p).max() > _INT_LIMIT):
-            raise ValueError(f"{where}, {key}[{k}], field 'pts': coordinates too far off the canvas for "
-                             f"OpenCV's int32 rasterizer (|pixel| > {_INT_LIMIT})")
-        crop, (r0, c0) = _render_local(p.astype(np.int32), h, w, is_polygon, dilation, 1, cv2.LINE_8, 0, tight=False)
-        out.append((crop, r0, c0, int(np.count_nonzero(crop)) if crop.size else 0))
+    for k in idx.tolist():
+        s, e = int(off[k]), int(off[k + 1])
+        if e == s or (e - s == 1 and not is_polygon):
+            out.append(None)
+            continue
+        c0 = max(0, x0[k] - m)
+        c1 = min(w - 1, x1[k] + m)
+        r0 = max(0, y0[k] - m)
+        r1 = min(h - 1, y1[k] + m)
+        if c0 > c1 or r0 > r1:
+            out.append(None)
+            continue
+        buf = np.zeros((r1 - r0 + 1, c1 - c0 + 1), np.uint8)
+        local = pix[s:e] - np.array([c0, r0], np.int32)
+        if is_polygon:
+            cv2.fillPoly(buf, [local], 1)
+        else:
+            cv2.polylines(buf, [local], False, 1, 1)
+        if dil > 1:
+            buf = cv2.dilate(buf, kern, anchor=(a, a), borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        area = cv2.countNonZero(buf)
+        out.append((buf, r0, c0, area) if area else None)
     return out
 
 
-def _iou_pair(a, b):
-    ca, ra, xa, na = a
-    cb, rb, xb, nb = b
-    if na == 0 or nb == 0:
-        return 0.0
-    r0 = max(ra, rb)
-    r1 = min(ra + ca.shape[0], rb + cb.shape[0])
-    if r0 >= r1:
-        return 0.0
-    c0 = max(xa, xb)
-    c1 = min(xa + ca.shape[1], xb + cb.shape[1])
-    if c0 >= c1:
-        return 0.0
-    inter = int(np.count_nonzero(ca[r0 - ra:r1 - ra, c0 - xa:c1 - xa] & cb[r0 - rb:r1 - rb, c0 - xb:c1 - xb]))
-    if inter == 0:
-        return 0.0
-    return inter / float(na + nb - inter)
+def _ious_and_frame_iou(dts, gts, h, w):
+    """IoU matrix (D, G) of the dilated masks and the frame IoU of their unions.
 
-
-def _union_iou(gts, dts):
-    """IoU of the union of ``gts`` masks against the union of ``dts`` masks."""
-    items = [g for g in gts if g[3]] + [d for d in dts if d[3]]
-    if not items:
-        return 0.0
-    r0 = min(i[1] for i in items)
-    c0 = min(i[2] for i in items)
-    r1 = max(i[1] + i[0].shape[0] for i in items)
-    c1 = max(i[2] + i[0].shape[1] for i in items)
-    a = np.zeros((r1 - r0, c1 - c0), np.uint8)
-    b = np.zeros_like(a)
-    for buf, side in ((a, gts), (b, dts)):
-        for crop, r, c, n in side:
-            if n:
-                v = buf[r - r0:r - r0 + crop.shape[0], c - c0:c - c0 + crop.shape[1]]
-                np.bitwise_or(v, crop, out=v)
-    inter = int(np.count_nonzero(a & b))
-    if inter == 0:
-        return 0.0
-    return inter / float(np.count_nonzero(a | b))
+    Ground truths are packed as bits of uint8 planes (8 per plane): one bincount per
+    prediction and plane gives its intersection with every ground truth."""
+    D, G = len(dts), len(gts)
+    ious = np.zeros((D, G))
+    live_g = [j for j in range(G) if gts[j] is not None]
+    live_d = [i for i in range(D) if dts[i] is not None]
+    if not live_g or not live_d:
+        return ious, 0.0
+    boxes = [gts[j] for j in live_g] + [dts[i] for i in live_d]
+    R0 = min(b[1] for b in boxes)
+    C0 = min(b[2] for b in boxes)
+    R1 = max(b[1] + b[0].shape[0] for b in boxes)
+    C1 = max(b[2] + b[0].shape[1] for b in boxes)
+    hh, ww = R1 - R0, C1 - C0
+    n_planes = (G + 7) // 8
+    planes = np.zeros((n_planes, hh, ww), np.uint8)
+    garea = np.zeros(G, np.int64)
+    for j in live_g:
+        crop, r, c, area = gts[j]
+        v = planes[j >> 3, r - R0:r - R0 + crop.shape[0], c - C0:c - C0 + crop.shape[1]]
+        v |= crop << (j & 7)
+        garea[j] = area
+    dunion = np.zeros((hh, ww), np.uint8)
+    for i in live_d:
+        crop, r, c, area = dts[i]
+        rr, cc = r - R0, c - C0
+        sel = crop.view(bool)
+        v = dunion[rr:rr + crop.shape[0], cc:cc + crop.shape[1]]
+        v |= crop
+        for p in range(n_planes):
+            vals = planes[p, rr:rr + crop.shape[0], cc:cc + crop.shape[1]][sel]
+            inter = np.bincount(vals, minlength=256) @ _BITS
+            nz = np.flatnonzero(inter)
+            if p == n_planes - 1:
+                nz = nz[nz < G - 8 * p]
+            if len(nz):
+                j = nz + 8 * p
+                ij = inter[nz]
+                ious[i, j] = ij / (area + garea[j] - ij)
+    gunion = planes.any(axis=0) if n_planes > 1 else planes[0].view(bool)
+    du = dunion.view(bool)
+    inter = int(np.count_nonzero(gunion & du))
+    fiou = 0.0 if inter == 0 else inter / float(np.count_nonzero(gunion | du))
+    return ious, fiou
 
 
 def _match(ious, thresholds, n_gt):
@@ -159,8 +220,8 @@ def _evaluate_frame(f: PackedFrame, comp: _Compiled):
     """Per family: ``{class_id: _ClassFrame | None}``."""
     cfg = comp.cfg
     h, w = cfg.height, cfg.width
-    gpix = _pixels(f.gt_pts, cfg) if len(f.gt_pts) else f.gt_pts
-    dpix = _pixels(f.dt_pts, cfg) if len(f.dt_pts) else f.dt_pts
+    gside = _side_pixels(f.gt_pts, f.gt_off, cfg, f.where, "gt")
+    dside = _side_pixels(f.dt_pts, f.dt_off, cfg, f.where, "dt")
     dt_len = np.diff(f.dt_off)
     out = {}
     for fam, (classes, dil, thr, score_thr) in comp.families.items():
@@ -176,14 +237,10 @@ def _evaluate_frame(f: PackedFrame, comp: _Compiled):
             order = np.argsort(-f.dt_score[d_idx], kind="mergesort")[:comp.max_det]
             d_idx = d_idx[order]
             scores = f.dt_score[d_idx]
-            gts = _render_all(gpix, f.gt_off, g_idx, is_poly, dil, h, w, f.where, "gt")
-            dts = _render_all(dpix, f.dt_off, d_idx, is_poly, dil, h, w, f.where, "dt")
-            ious = np.zeros((len(dts), len(gts)))
-            for i, d in enumerate(dts):
-                for j, g in enumerate(gts):
-                    ious[i, j] = _iou_pair(d, g)
+            gts = _render_side(gside, f.gt_off, g_idx, is_poly, dil, h, w)
+            dts = _render_side(dside, f.dt_off, d_idx, is_poly, dil, h, w)
+            ious, fiou = _ious_and_frame_iou(dts, gts, h, w)
             matched = _match(ious, thr, len(gts))
-            fiou = _union_iou(gts, dts) if (gts and dts) else 0.0
             res[cid] = _ClassFrame(scores, matched, len(gts), fiou)
         out[fam] = res
     return out
