@@ -186,17 +186,17 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
     live = (c1 >= c0) & (i1 >= i0)
     nrow = torch.where(live, i1 - i0 + 1, torch.zeros_like(i0))
 
-    # compact pixel index: each element's box of live segments, concatenated
+    # compact pixel index: the rows of each element's box of live segments, concatenated, with a
+    # power-of-two row stride (decoded with shifts)
     big = max(h, w)
+    shift = max(int(w - 1).bit_length(), 0)
     er0 = torch.full((n,), big, dtype=torch.long, device=dev).scatter_reduce_(0, seg_n, torch.where(live, i0, big), "amin")
     er1 = torch.full((n,), -1, dtype=torch.long, device=dev).scatter_reduce_(0, seg_n, torch.where(live, i1, -1), "amax")
-    ec0 = torch.full((n,), big, dtype=torch.long, device=dev).scatter_reduce_(0, seg_n, torch.where(live, c0, big), "amin")
-    ec1 = torch.full((n,), -1, dtype=torch.long, device=dev).scatter_reduce_(0, seg_n, torch.where(live, c1, -1), "amax")
-    ew = (ec1 - ec0 + 1).clamp(min=0)
-    esz = (er1 - er0 + 1).clamp(min=0) * ew
+    esz = (er1 - er0 + 1).clamp(min=0) << shift
     eoff = torch.cumsum(esz, 0) - esz
     n_comp = int(esz.sum())
-    seg_int = torch.stack([(eoff - er0 * ew - ec0)[seg_n], ew[seg_n]], 1)
+    ebase = eoff - (er0 << shift)  # compact index = ebase[element] + (row << shift) + col
+    seg_int = ebase.index_select(0, seg_n)
     seg_flt = torch.stack([0.5 - a[:, 0], a[:, 1], d[:, 0], d[:, 1], rad_s, inv_len2, d[:, 0] * inv_len2], 1)
 
     # (segment, row) pairs and the band's column interval on that row (conservative: the
@@ -219,7 +219,7 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
     ncol = (j1 - j0 + 1).clamp(min=0)
     cstart = torch.cumsum(ncol, 0) - ncol
     base = j0 - cstart
-    comp_base = pi[:, 0] + row * pi[:, 1] + base
+    comp_base = pi + (row << shift) + base
     pf = torch.stack([c0x, dx, dy, wy, alpha, wy * dy * pinv], 1)
     del xa, xb, t1, t2, tlo, thi, inv_dy, nz, rad, pi, local
 
@@ -269,12 +269,10 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
 
     # the band pixels: element, row, column, and their nearest segment's geometry
     el = seg_n.index_select(0, seg)
-    eint = torch.stack([eoff, ew, er0, ec0], 1).index_select(0, el)
-    loc = band - eint[:, 0]
-    ewb = eint[:, 1]
-    prow = eint[:, 2] + torch.div(loc, ewb, rounding_mode="floor")
-    pcol = eint[:, 3] + loc % ewb
-    del loc, ewb, band, eint
+    loc = band - ebase.index_select(0, el)
+    prow = loc >> shift
+    pcol = loc & ((1 << shift) - 1)
+    del loc, band
     sf = seg_flt.index_select(0, seg)
     wyb = prow.to(dtype) + 0.5 - sf[:, 1]
     dd, t, ex, ey = _distance(pcol, sf[:, 0], sf[:, 2], sf[:, 3], wyb, sf[:, 6], wyb * sf[:, 3] * sf[:, 5], dtype, squared)
@@ -282,7 +280,8 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
     key = el * hw + prow * w + pcol
     tau_b = tau_s.index_select(0, seg) if mixed else (tau_poly if any_poly else tau_line)
 
-    out = torch.zeros(n * hw, dtype=dtype, device=dev)
+    out = torch.empty(n * hw, dtype=dtype, device=dev) if any_poly and not mixed else \
+        torch.zeros(n * hw, dtype=dtype, device=dev)
     if any_poly:
         inside, poly_rank = _parity(seg_n, a, b, is_poly, size, dtype)
         if mixed:
