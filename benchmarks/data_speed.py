@@ -151,7 +151,8 @@ def main(argv=None):
     print(table)
     machine = (f"{platform.platform()}, {platform.processor() or platform.machine()}, {os.cpu_count()} logical CPUs, "
                f"Python {platform.python_version()}, numpy {np.__version__}, shapely "
-               f"{__import__('shapely').__version__}, torch {torch.__version__}; one thread")
+               f"{__import__('shapely').__version__}, torch {torch.__version__}; one thread; load average at the end "
+               f"{os.getloadavg()[0]:.1f}")
     md = (f"# geomap.data speed\n\nCommand: `python benchmarks/data_speed.py{' --quick' if args.quick else ''}`\n\n"
           f"Machine: {machine}. Timings on a shared machine (other jobs running) are noisy.\n\n{table}\n\n"
           "Peak MiB: Python allocations (tracemalloc) during the task.\n")
