@@ -432,3 +432,44 @@ def test_cuda_matches_cpu(dtype):
     tol = 1e-5 if dtype == torch.float32 else 1e-10
     torch.testing.assert_close(outs[1], outs[0], atol=tol, rtol=0)
     torch.testing.assert_close(gs[1], gs[0], atol=tol * 100, rtol=1e-4)
+
+
+# ----------------------------------------------------------------------------------------
+# internals that must not change results
+# ----------------------------------------------------------------------------------------
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+def test_chunked_evaluation_matches_single_chunk(monkeypatch, dtype):
+    from geomap.render import soft
+
+    gen = torch.Generator().manual_seed(13)
+    size = (41, 35)
+    pts = torch.cat([random_walk(gen, 5, 9, 4.0, size), random_rings(gen, 4, 9, size)]).to(dtype)
+    labels = torch.tensor([0, 2, 0, 0, 2, 1, 1, 1, 1])
+    p1 = pts.clone().requires_grad_(True)
+    whole = render_elements(p1, labels, size)
+    (g1,) = torch.autograd.grad((whole * whole).sum(), p1)
+    monkeypatch.setattr(soft, "_CHUNK", 97)  # many chunks, some pairs alone in theirs
+    p2 = pts.clone().requires_grad_(True)
+    chunked = render_elements(p2, labels, size)
+    (g2,) = torch.autograd.grad((chunked * chunked).sum(), p2)
+    assert torch.equal(whole, chunked)
+    assert torch.equal(g1, g2)
+
+
+def test_expanded_upstream_gradient():
+    # out.sum() hands backward an expanded (stride 0) gradient: same result as a dense one
+    gen = torch.Generator().manual_seed(17)
+    pts = random_rings(gen, 3, 6, (20, 18)).requires_grad_(True)
+    out = soft_polygon(pts, (20, 18))
+    (g1,) = torch.autograd.grad(out.sum(), pts, retain_graph=True)
+    (g2,) = torch.autograd.grad(out, pts, grad_outputs=torch.ones_like(out))
+    torch.testing.assert_close(g1, g2, atol=1e-12, rtol=0)
+
+
+def test_width_one_and_height_one_canvases():
+    pts = torch.tensor([[0.2, 0.3], [0.9, 6.1]], dtype=F64, requires_grad=True)
+    for size in ((7, 1), (1, 7), (1, 1)):
+        fast = soft_polyline(pts, size)
+        dense = ref.dense_render(pts[None], size, 2.0, False)[0]
+        torch.testing.assert_close(fast, dense, atol=1e-12, rtol=0)
+        torch.testing.assert_close(grads(fast, pts, 1.0), grads(dense, pts, 1.0), atol=1e-10, rtol=1e-6)
