@@ -54,8 +54,16 @@ def _pixels(pts, cfg: RasterConfig):
     return out
 
 
-_BITS = ((np.arange(256)[:, None] >> np.arange(8)[None, :]) & 1).astype(np.int64)  # (256, 8)
 _KERNELS: dict = {}
+if hasattr(np, "bitwise_count"):  # numpy >= 2.0
+
+    def _popcount(a) -> int:
+        return int(np.bitwise_count(a).sum(dtype=np.int64))
+else:  # pragma: no cover
+    _POP8 = np.array([bin(i).count("1") for i in range(256)], np.int64)
+
+    def _popcount(a) -> int:
+        return int(_POP8[a].sum())
 
 
 def _side_pixels(pts, off, cfg, where, key):
@@ -86,9 +94,13 @@ def _side_pixels(pts, off, cfg, where, key):
 
 
 def _render_side(side, off, idx, is_polygon, dil, h, w):
-    """Render instances ``idx`` in their dilated boxes: list of (crop, r0, c0, area) or None.
+    """Render instances ``idx`` in their dilated boxes as row-packed bits.
 
-    Exactly the full-canvas toolkit masks (see :func:`geomap.render.hard_render_local`)."""
+    Returns a list of ``(bits (rows, bytes) uint8, row0, byte0, area)`` or ``None`` (no pixel).
+    Boxes start on a canvas column that is a multiple of 8, so the packed bytes of all
+    instances line up with the canvas bytes. The pixels are exactly the full-canvas toolkit
+    masks (see :func:`geomap.render.hard_render_local` for why a box reproduces OpenCV's
+    clipping)."""
     pix, x0, x1, y0, y1 = side
     m = dil // 2 + 2
     a = (dil - 1) // 2
@@ -101,8 +113,8 @@ def _render_side(side, off, idx, is_polygon, dil, h, w):
         if e == s or (e - s == 1 and not is_polygon):
             out.append(None)
             continue
-        c0 = max(0, x0[k] - m)
-        c1 = min(w - 1, x1[k] + m)
+        c0 = max(0, x0[k] - m) & ~7
+        c1 = min(w - 1, (x1[k] + m) | 7)
         r0 = max(0, y0[k] - m)
         r1 = min(h - 1, y1[k] + m)
         if c0 > c1 or r0 > r1:
@@ -117,57 +129,48 @@ def _render_side(side, off, idx, is_polygon, dil, h, w):
         if dil > 1:
             buf = cv2.dilate(buf, kern, anchor=(a, a), borderType=cv2.BORDER_CONSTANT, borderValue=0)
         area = cv2.countNonZero(buf)
-        out.append((buf, r0, c0, area) if area else None)
+        out.append((np.packbits(buf, axis=1), r0, c0 >> 3, area) if area else None)
     return out
 
 
-def _ious_and_frame_iou(dts, gts, h, w):
-    """IoU matrix (D, G) of the dilated masks and the frame IoU of their unions.
+def _inter(a, b) -> int:
+    A, ra, ba, _ = a
+    B, rb, bb, _ = b
+    r_lo = max(ra, rb)
+    r_hi = min(ra + A.shape[0], rb + B.shape[0])
+    if r_lo >= r_hi:
+        return 0
+    b_lo = max(ba, bb)
+    b_hi = min(ba + A.shape[1], bb + B.shape[1])
+    if b_lo >= b_hi:
+        return 0
+    return _popcount(A[r_lo - ra:r_hi - ra, b_lo - ba:b_hi - ba] & B[r_lo - rb:r_hi - rb, b_lo - bb:b_hi - bb])
 
-    Ground truths are packed as bits of uint8 planes (8 per plane): one bincount per
-    prediction and plane gives its intersection with every ground truth."""
+
+def _ious_and_frame_iou(dts, gts, h, w):
+    """IoU matrix (D, G) of the dilated masks and the frame IoU of their unions (packed bits)."""
     D, G = len(dts), len(gts)
     ious = np.zeros((D, G))
-    live_g = [j for j in range(G) if gts[j] is not None]
-    live_d = [i for i in range(D) if dts[i] is not None]
+    live_g = [(j, gts[j]) for j in range(G) if gts[j] is not None]
+    live_d = [(i, dts[i]) for i in range(D) if dts[i] is not None]
     if not live_g or not live_d:
         return ious, 0.0
-    boxes = [gts[j] for j in live_g] + [dts[i] for i in live_d]
-    R0 = min(b[1] for b in boxes)
-    C0 = min(b[2] for b in boxes)
-    R1 = max(b[1] + b[0].shape[0] for b in boxes)
-    C1 = max(b[2] + b[0].shape[1] for b in boxes)
-    hh, ww = R1 - R0, C1 - C0
-    n_planes = (G + 7) // 8
-    planes = np.zeros((n_planes, hh, ww), np.uint8)
-    garea = np.zeros(G, np.int64)
-    for j in live_g:
-        crop, r, c, area = gts[j]
-        v = planes[j >> 3, r - R0:r - R0 + crop.shape[0], c - C0:c - C0 + crop.shape[1]]
-        v |= crop << (j & 7)
-        garea[j] = area
-    dunion = np.zeros((hh, ww), np.uint8)
-    for i in live_d:
-        crop, r, c, area = dts[i]
-        rr, cc = r - R0, c - C0
-        sel = crop.view(bool)
-        v = dunion[rr:rr + crop.shape[0], cc:cc + crop.shape[1]]
-        v |= crop
-        for p in range(n_planes):
-            vals = planes[p, rr:rr + crop.shape[0], cc:cc + crop.shape[1]][sel]
-            inter = np.bincount(vals, minlength=256) @ _BITS
-            nz = np.flatnonzero(inter)
-            if p == n_planes - 1:
-                nz = nz[nz < G - 8 * p]
-            if len(nz):
-                j = nz + 8 * p
-                ij = inter[nz]
-                ious[i, j] = ij / (area + garea[j] - ij)
-    gunion = planes.any(axis=0) if n_planes > 1 else planes[0].view(bool)
-    du = dunion.view(bool)
-    inter = int(np.count_nonzero(gunion & du))
-    fiou = 0.0 if inter == 0 else inter / float(np.count_nonzero(gunion | du))
-    return ious, fiou
+    for i, d in live_d:
+        for j, g in live_g:
+            it = _inter(d, g)
+            if it:
+                ious[i, j] = it / float(d[3] + g[3] - it)
+    nb = (w + 7) // 8
+    gu = np.zeros((h, nb), np.uint8)
+    du = np.zeros((h, nb), np.uint8)
+    for canvas, items in ((gu, live_g), (du, live_d)):
+        for _, (bits, r, b, _) in items:
+            v = canvas[r:r + bits.shape[0], b:b + bits.shape[1]]
+            np.bitwise_or(v, bits, out=v)
+    inter = _popcount(gu & du)
+    if inter == 0:
+        return ious, 0.0
+    return ious, inter / float(_popcount(gu | du))
 
 
 def _match(ious, thresholds, n_gt):
