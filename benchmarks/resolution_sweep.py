@@ -131,6 +131,15 @@ def build_report(res, cfg, args, notes, elapsed, device_desc) -> tuple[str, list
                "(px^2).\n")
     out.append(S.pivot([r for r in res["poly"] if r["kind"] == "all"], "res", "tau", cell_quality, "",
                        "res \\ tau_polygon", lambda c: f"{c:g}") + "\n")
+    out.append("Towards the same-index point (for a rigid shift or rotation of a ring this is the exact inverse "
+               "motion; the nearest boundary point is not, when the motion runs along an edge): cosine / right way, "
+               "pooled.\n")
+    out.append(S.pivot([r for r in res["poly"] if r["kind"] == "all"], "res", "tau",
+                       lambda r: f"{_f(r['cos_idx'])} / {_pct(r['right_idx'])}", "", "res \\ tau_polygon",
+                       lambda c: f"{c:g}") + "\n")
+    out.append("Per perturbation at tau_polygon = 4 (cosine / right way / vanishing):\n")
+    out.append(S.pivot([r for r in res["poly"] if r["tau"] == 4.0], "kind", "res", cell_quality, "", "perturbation")
+               + "\n")
 
     out.append("## 6. Geometry awareness: crossings as polygons vs as closed lines\n")
     out.append(f"Gradient quality pooled (cos / right / vanish) and a fit with the render loss alone ({cfg.fit_steps} "
@@ -146,7 +155,10 @@ def build_report(res, cfg, args, notes, elapsed, device_desc) -> tuple[str, list
                f"lr {cfg.fit_lr} m for {cfg.fit_steps} steps from the perturbed start. Loss weights: dice "
                f"{WEIGHTS['dice']}, points L1 {WEIGHTS['l1']} (normalized coordinates, best of the "
                f"permutation-equivalent orders), direction {WEIGHTS['dir']}. Tolerance: Chamfer < {cfg.fit_tol} m. "
-               "`l1` does not render and does not depend on the resolution.\n")
+               "`l1` does not render and does not depend on the resolution; `l1+render+dir` runs at "
+               + ", ".join(f"{h}x{w}" for h, w in cfg.dir_resolutions) + ". Rows average over the perturbed starts; "
+               "the start `none` (the ground truth itself) is reported per perturbation below: its drift measures "
+               "how far the optimum of the loss lies from the ground truth.\n")
     fit_all = [r for r in res["fit"] if r["kind"] == "all"]
     out.append(S.markdown_table(
         [("res", "res", ""), ("loss", "loss", ""), ("Chamfer start (m)", "chamfer0", ".3f"),
@@ -289,9 +301,10 @@ def plots(res, out_dir: Path, suffix: str) -> list[str]:
             for ax, key in zip(axes, ("chamfer", "iou")):
                 ax.axhline(l1[key], color="k", ls=":", label="l1 (no rendering)")
             continue
-        rs = [next(r for r in fit_all if r["res"] == n and r["loss"] == loss) for n in fres]
+        rs = [r for n in fres for r in fit_all if r["res"] == n and r["loss"] == loss]
         for ax, key in zip(axes, ("chamfer", "iou")):
-            ax.plot([hs[n] for n in fres], [r[key] for r in rs], "o-", label=loss)
+            ax.plot([r["H"] for r in rs], [r[key] for r in rs], "o-" if len(rs) > 1 else "*", ms=6 if len(rs) > 1 else 12,
+                    label=loss)
     axes[0].set_title("final Chamfer distance (m)")
     axes[1].set_title("final IoU, AP_raster canvas")
     for ax in axes:
@@ -328,11 +341,13 @@ def plots(res, out_dir: Path, suffix: str) -> list[str]:
 
 
 # ----------------------------------------------------------------------------------------
-def run(args) -> dict:
+def run(args, cfg: S.Config | None = None) -> dict:
+    """Run every study; ``cfg`` overrides the configuration chosen by ``--quick``."""
     from tqdm import tqdm
 
     torch.manual_seed(0)
-    cfg = S.Config.quick() if args.quick else S.Config()
+    if cfg is None:
+        cfg = S.Config.quick() if args.quick else S.Config()
     if args.resolutions:
         cfg.resolutions = [tuple(int(v) for v in s.lower().split("x")) for s in args.resolutions]
         if cfg.fit_resolutions:
@@ -356,7 +371,7 @@ def run(args) -> dict:
     n_fit_res = len(cfg.fit_resolutions or cfg.resolutions)
     total = (n_res * len(cfg.taus) * 2 + n_res * len(pairs) + n_res * len(cfg.shift_mags)
              + (n_res * len(cfg.poly_taus) + 2 * n_fit_res if len(polys) else 0)
-             + 1 + n_fit_res * (len(LOSSES) - 1) + n_res)
+             + 1 + n_fit_res * (len(LOSSES) - 2) + len(cfg.dir_resolutions) + n_res)
     bar = tqdm(total=total, desc="resolution sweep", disable=args.quiet, dynamic_ncols=True)
     kw = {"device": device, "dtype": dtype, "progress": bar}
     res = {"euclid_pairs": pairs, "euclid_pairs_inv": {v: k for k, v in pairs.items()}}
@@ -422,7 +437,7 @@ def write_results(res, args) -> Path:
     return path
 
 
-def main(argv=None) -> int:
+def build_argparser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="small study, < 1 minute on 2 CPU cores")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
@@ -432,6 +447,11 @@ def main(argv=None) -> int:
     p.add_argument("--resolutions", nargs="+", help="override, e.g. 64x32 256x128")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress bar; print only the findings")
+    return p
+
+
+def main(argv=None) -> int:
+    p = build_argparser()
     args = p.parse_args(argv)
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         p.error("--device cuda: CUDA is not available")

@@ -351,9 +351,19 @@ def awareness_study(polys: Elements, cfg: Config, render, *, device="cpu", dtype
 
 def _peak_cpu_bytes(fn) -> int:
     """Peak of the running sum of the allocations torch.profiler records (op granularity)."""
+    import os
+
     from torch.profiler import ProfilerActivity, profile
-    with profile(activities=[ProfilerActivity.CPU], profile_memory=True) as prof:
-        fn()
+    # the profiler's C++ side prints start/stop lines on fd 2: silence them for this call only
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 2)
+            with profile(activities=[ProfilerActivity.CPU], profile_memory=True) as prof:
+                fn()
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
     events = sorted(prof.events(), key=lambda e: e.time_range.start)
     cur = peak = 0
     for e in events:
