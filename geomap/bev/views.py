@@ -352,19 +352,21 @@ def render_views(frame: MapFrame, rig: CameraRig, canvas: Canvas, *, classes: Cl
     horizon = col(np.clip(rng.uniform(0.75, 0.92) + rng.normal(0, 0.02, 3), 0, 1))
     zenith = col(np.clip(np.array([0.35, 0.55, 0.85]) * rng.uniform(0.8, 1.1) + rng.normal(0, 0.03, 3), 0, 1))
     dz = rays[..., 2]
-    sin_elev = (dz * torch.rsqrt((rays * rays).sum(-1)))[:, None]  # (C, 1, h, w)
-    sky = horizon + (zenith - horizon) * (sin_elev / 0.55).clamp(0, 1)
+    sky_t = (dz * torch.rsqrt((rays * rays).sum(-1))).mul_(1 / 0.55).clamp_(0, 1)[:, None]  # (C, 1, h, w)
     far = tex.mean(dim=(1, 2))[:, None, None]
     img = torch.where(on_canvas[:, None], ground, far.expand(c_n, 3, h, w))
-    fog = (1.0 - torch.exp(t_ground * (-1.0 / rng.uniform(150.0, 400.0))))[:, None]  # 1 where t = inf
-    img = torch.lerp(img, horizon.expand_as(img), fog)
-    img = torch.where((dz < 0)[:, None], img, sky)
+    # haze: towards the horizon colour with the distance (fully at t = inf); above it the sky
+    fog = torch.exp(t_ground * (-1.0 / rng.uniform(150.0, 400.0)))[:, None].neg_().add_(1.0)
+    fog = torch.where((dz < 0)[:, None], fog, torch.ones_like(fog))
+    img.mul_(1.0 - fog).add_(fog * horizon)
+    img.add_(sky_t * (1.0 - (dz < 0)[:, None].to(dt)) * (zenith - horizon))
 
     boxes = (place_occluders(frame, canvas, classes=classes, seed=seed, count=num_occluders) if occluders
              else torch.zeros(0, 6, dtype=torch.float64))
     occ = torch.zeros(c_n, h, w, dtype=torch.bool, device=dev)
     if len(boxes):
         depth = t_ground.clone()
+        road = torch.isfinite(t_ground)  # pixels whose ray meets the road plane
         centres = rig.centres
         e = rig.ego_to_cam
         sun = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0.6, 1.5)])
@@ -406,10 +408,8 @@ def render_views(frame: MapFrame, rig: CameraRig, canvas: Canvas, *, classes: Cl
                 gx = xy[ci, v0:v1, u0:u1]
                 gl = (gx - centre[:2]) @ rot[:2, :2]
                 dist = torch.maximum(gl[..., 0].abs() - half[0], gl[..., 1].abs() - half[1])
-                shadow = (1.0 - 0.6 * (1.0 - (dist / 0.4).clamp(0, 1))) * torch.isfinite(depth[ci, v0:v1, u0:u1])
-                shadow = torch.where(torch.isfinite(depth[ci, v0:v1, u0:u1]) & (dist < 0.4), shadow,
-                                     torch.ones_like(shadow))
-                img[ci, :, v0:v1, u0:u1] *= shadow
+                shadow = (dist / 0.4).clamp_(0, 1).mul_(0.6).add_(0.4)  # 0.4 inside, 1 from 0.4 m out
+                img[ci, :, v0:v1, u0:u1] *= torch.where(road[ci, v0:v1, u0:u1], shadow, 1.0)
                 front = hit & (tnear < depth[ci, v0:v1, u0:u1])
                 if not bool(front.any()):
                     continue
@@ -435,12 +435,11 @@ def render_views(frame: MapFrame, rig: CameraRig, canvas: Canvas, *, classes: Cl
         vs = torch.linspace(-1, 1, h, dtype=dt, device=dev)[:, None]
         us = torch.linspace(-1, 1, w, dtype=dt, device=dev)[None, :]
         vignette = 1.0 - rng.uniform(0.05, 0.3) * (us ** 2 + vs ** 2) / 2
-        img = img * (gain[:, None, None, None] * cast[:, :, None, None]) * vignette
-        # sensor noise: luminance grain shared by the channels plus a little chroma at 1/4 size
+        gc = (gain[:, None] * cast)[:, :, None, None]  # (C, 3, 1, 1)
+        img.mul_(gc * vignette)
+        # sensor noise: luminance grain shared by the channels (colour comes from the casts)
         sigma = rng.uniform(0.005, 0.03)
-        img = img + sigma * torch.randn((c_n, 1, h, w), generator=gen, dtype=dt).to(dev)
-        chroma = torch.randn((c_n, 3, (h + 3) // 4, (w + 3) // 4), generator=gen, dtype=dt).to(dev)
-        img = img + 0.5 * sigma * torch.nn.functional.interpolate(chroma, size=(h, w), mode="nearest")
-    img = img.clamp(0, 1)
+        img.add_(torch.randn((c_n, 1, h, w), generator=gen, dtype=dt).to(dev), alpha=sigma)
+    img = img.clamp_(0, 1)
     return {"images": img, "bev_texture": tex, "ground": ground,
             "ground_mask": (on_canvas & ~occ)[:, None], "occluder_mask": occ[:, None], "occluders": boxes}
