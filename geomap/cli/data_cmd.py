@@ -99,7 +99,7 @@ def _show(args) -> int:
 def register(subparsers) -> None:
     """Add ``geomap data {av2,synthetic,nuscenes,show}``."""
     data = subparsers.add_parser("data", help="ground-truth map frames: Argoverse 2, nuScenes, synthetic; plots",
-                                 description=__doc__.splitlines()[0])
+                                 description="Write ground-truth frame files (toolkit JSON layout) and plot them.")
     sub = data.add_subparsers(dest="data_command", metavar="SOURCE")
 
     p = sub.add_parser("av2", help="frames of an Argoverse 2 log folder (logged poses + virtual poses)")

@@ -5,7 +5,7 @@ y forward, metres), clipped to the canvas range; polygon classes (ped_crossing) 
 rings, line classes open polylines. See ``docs/data.md``.
 """
 from .av2 import Av2Log, Av2Map, av2_frame, av2_frames, av2_virtual_frame, load_av2_log, load_av2_map, virtual_poses
-from .dataset import MapDataset, collate_maps, frame_targets
+from .dataset import MapDataset, collate_maps, frame_targets, pad_targets
 from .elements import MapElement, MapFrame
 from .io import read_frames, write_frames
 from .plot import plot_frame
@@ -21,5 +21,5 @@ __all__ = [
     "synthetic_frame", "SyntheticWorld",
     "load_av2_log", "load_av2_map", "av2_frames", "av2_frame", "av2_virtual_frame", "virtual_poses", "Av2Log", "Av2Map",
     "load_nuscenes_map", "nuscenes_frame", "nuscenes_frames", "NuScenesMapData",
-    "MapDataset", "collate_maps", "frame_targets",
+    "MapDataset", "collate_maps", "frame_targets", "pad_targets",
 ]

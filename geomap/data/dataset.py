@@ -35,7 +35,7 @@ from ..render.canvas import Canvas
 from .elements import MapFrame
 from .geometry import _check_n, equivalent_permutations, num_permutations, resample_polyline
 
-__all__ = ["MapDataset", "collate_maps", "frame_targets"]
+__all__ = ["MapDataset", "collate_maps", "frame_targets", "pad_targets"]
 
 _KEYS = ("labels", "points", "perms", "perm_mask", "dense", "dense_lengths")
 
@@ -201,4 +201,59 @@ def collate_maps(batch: Sequence[dict]) -> dict:
         out[k] = [b[k] for b in batch]
     out["frames"] = out["frame"]
     out["tokens"] = out["token"]
+    return out
+
+
+def pad_targets(batch: dict) -> dict:
+    """Stack the per-sample lists of :func:`collate_maps` into padded batch tensors.
+
+    Args:
+        batch: the dict of :func:`collate_maps`.
+
+    Returns:
+        dict with ``labels (B, n_max)`` (``-1`` where padded), ``mask (B, n_max)`` bool (True
+        for real elements), ``points (B, n_max, N, 2)``, ``perms (B, n_max, K, N, 2)``,
+        ``perm_mask (B, n_max, K)`` (False where padded), ``dense (B, n_max, M_max, 2)`` and
+        ``dense_lengths (B, n_max)`` (0 where padded); padded values are 0.
+
+    Example:
+        >>> from geomap.data import SyntheticWorld
+        >>> ds = MapDataset(SyntheticWorld(length=2))
+        >>> p = pad_targets(collate_maps([ds[0], ds[1]]))
+        >>> p["mask"].sum(1).tolist() == [len(ds[0]["labels"]), len(ds[1]["labels"])]
+        True
+    """
+    if not isinstance(batch, dict) or any(k not in batch for k in _KEYS):
+        raise ValueError(f"batch: expected the dict of collate_maps with keys {list(_KEYS)}")
+    labels = batch["labels"]
+    b = len(labels)
+    if b == 0:
+        raise ValueError("batch: expected at least one sample, got 0")
+    n_max = max(int(x.shape[0]) for x in labels)
+    pts0, perms0 = batch["points"][0], batch["perms"][0]
+    num_points, k = pts0.shape[1], perms0.shape[1]
+    m_max = max(int(d.shape[1]) for d in batch["dense"])
+    out = {
+        "labels": torch.full((b, n_max), -1, dtype=torch.long),
+        "mask": torch.zeros((b, n_max), dtype=torch.bool),
+        "points": torch.zeros((b, n_max, num_points, 2), dtype=pts0.dtype),
+        "perms": torch.zeros((b, n_max, k, num_points, 2), dtype=perms0.dtype),
+        "perm_mask": torch.zeros((b, n_max, k), dtype=torch.bool),
+        "dense": torch.zeros((b, n_max, m_max, 2), dtype=batch["dense"][0].dtype),
+        "dense_lengths": torch.zeros((b, n_max), dtype=torch.long),
+    }
+    for i in range(b):
+        n = int(labels[i].shape[0])
+        if batch["points"][i].shape[1:] != (num_points, 2) or batch["perms"][i].shape[1] != k:
+            raise ValueError(f"batch['points'][{i}] / ['perms'][{i}]: expected (n, {num_points}, 2) / (n, {k}, "
+                             f"{num_points}, 2) like sample 0, got {tuple(batch['points'][i].shape)} / "
+                             f"{tuple(batch['perms'][i].shape)}")
+        out["labels"][i, :n] = labels[i]
+        out["mask"][i, :n] = True
+        out["points"][i, :n] = batch["points"][i]
+        out["perms"][i, :n] = batch["perms"][i]
+        out["perm_mask"][i, :n] = batch["perm_mask"][i]
+        m = batch["dense"][i].shape[1]
+        out["dense"][i, :n, :m] = batch["dense"][i]
+        out["dense_lengths"][i, :n] = batch["dense_lengths"][i]
     return out

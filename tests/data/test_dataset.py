@@ -5,7 +5,7 @@ import torch
 
 from geomap.classes import ClassTable
 from geomap.data import (MapDataset, MapElement, MapFrame, SyntheticWorld, collate_maps, equivalent_permutations,
-                         resample_polyline)
+                         pad_targets, resample_polyline)
 from geomap.render.canvas import Canvas
 
 
@@ -88,6 +88,23 @@ def test_collate():
     loader = torch.utils.data.DataLoader(ds, batch_size=2, collate_fn=collate_maps)
     first = next(iter(loader))
     assert torch.equal(first["labels"][1], items[1]["labels"])
+
+
+def test_pad_targets_values():
+    ds = MapDataset([_frame(), MapFrame(), MapFrame(gt=[MapElement(2, [[0, 0], [1, 1]])])])
+    items = [ds[i] for i in range(3)]
+    p = pad_targets(collate_maps(items))
+    assert p["labels"].tolist() == [[0, 1, 2], [-1, -1, -1], [2, -1, -1]]
+    assert p["mask"].tolist() == [[True] * 3, [False] * 3, [True, False, False]]
+    assert p["points"].shape == (3, 3, 20, 2) and p["perms"].shape == (3, 3, 19, 20, 2)
+    assert p["dense"].shape == (3, 3, 5, 2)
+    for i, it in enumerate(items):
+        n = it["labels"].shape[0]
+        assert torch.equal(p["points"][i, :n], it["points"]) and torch.equal(p["perm_mask"][i, :n], it["perm_mask"])
+        assert not p["perm_mask"][i, n:].any() and (p["points"][i, n:] == 0).all()
+        m = it["dense"].shape[1]
+        assert torch.equal(p["dense"][i, :n, :m], it["dense"])
+        assert torch.equal(p["dense_lengths"][i, :n], it["dense_lengths"])
 
 
 def test_exception():
