@@ -8,10 +8,13 @@
 """
 from .chamfer import ChamferEvaluator, ap_chamfer, chamfer_scores, resample_polylines, voc_ap
 from .config import ChamferConfig, RasterConfig, toolkit_thresholds
+from .io import load_frames, load_maptr, save_frames, write_maptr
 from .raster import RasterEvaluator, ap_raster, raster_summary
+from .report import chamfer_table, raster_table
 
 __all__ = [
     "ap_raster", "raster_summary", "RasterConfig", "RasterEvaluator",
     "ap_chamfer", "ChamferConfig", "ChamferEvaluator", "resample_polylines", "chamfer_scores", "voc_ap",
-    "toolkit_thresholds",
+    "toolkit_thresholds", "load_frames", "save_frames", "load_maptr", "write_maptr", "raster_table",
+    "chamfer_table",
 ]

@@ -1,0 +1,92 @@
+"""``geomap eval raster|chamfer|all``: the public evaluators' numbers, fast.
+
+    geomap eval raster FRAMES.json [--out RESULTS.json]
+    geomap eval chamfer FRAMES.json [--out RESULTS.json] [--skip-short-gt]
+    geomap eval all FRAMES.json [--out RESULTS.json]
+    geomap eval chamfer --pred nuscmap_results.json --gt gt_map.json
+
+``FRAMES.json`` is the AP_raster toolkit layout; ``--pred/--gt`` read MapTR's submission and
+ground-truth files instead (paired by sample token). ``raster`` writes exactly the toolkit's
+``{"line": {...}, "polygon": {...}}``, ``chamfer`` writes ``{"divider": ap, ..., "mAP": m}``,
+``all`` writes ``{"raster": ..., "chamfer": ...}``.
+"""
+from __future__ import annotations
+
+import argparse
+
+__all__ = ["register"]
+
+
+def _frames(args):
+    from ..metrics.io import load_frames, load_maptr
+
+    if args.pred or args.gt:
+        if not (args.pred and args.gt):
+            raise ValueError("--pred and --gt: give both (MapTR's submission and ground-truth files)")
+        if args.frames:
+            raise ValueError("FRAMES.json: give either FRAMES.json or --pred/--gt, not both")
+        return load_maptr(args.pred, args.gt)
+    if not args.frames:
+        raise ValueError("FRAMES.json: missing (or give --pred RESULTS.json --gt GT.json)")
+    return load_frames(args.frames)
+
+
+def _run(args, which):
+    from ..metrics import ChamferConfig, ChamferEvaluator, RasterEvaluator, ap_chamfer, ap_raster
+    from ..metrics.io import write_json
+    from ..metrics.plots import plot_pr_curves
+    from ..metrics.raster import raster_summary
+    from ..metrics.report import chamfer_table, raster_table
+
+    if args.workers < 1:
+        raise ValueError(f"--workers: expected an integer >= 1, got {args.workers}")
+    frames = _frames(args)
+    progress = not args.quiet
+    out = {}
+    rev = cev = None
+    if which in ("raster", "all"):
+        rev = RasterEvaluator()
+        out["raster"] = ap_raster(frames, progress=progress, workers=args.workers, evaluator=rev)
+    if which in ("chamfer", "all"):
+        cev = ChamferEvaluator(ChamferConfig(skip_short_gt=args.skip_short_gt))
+        out["chamfer"] = ap_chamfer(frames, progress=progress, workers=args.workers, evaluator=cev)
+    if "raster" in out:
+        print(raster_table(out["raster"]))
+        summ = raster_summary(out["raster"])
+        print("AP_raster (paper): " + "  ".join(f"{k} {v:.4f}" for k, v in summ.items()))
+    if "chamfer" in out:
+        if "raster" in out:
+            print()
+        print(chamfer_table(out["chamfer"]))
+    result = out[which] if which != "all" else out
+    if args.out:
+        write_json(result, args.out)
+        print(f"written {args.out}")
+    if args.plot:
+        paths = plot_pr_curves(raster=rev, chamfer=cev, out_dir=args.plot)
+        print(f"{len(paths)} PR curve(s) written to {args.plot}")
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add ``geomap eval raster|chamfer|all`` to the dispatcher."""
+    p = subparsers.add_parser("eval", help="AP_raster / AP_Chamfer of predictions (the public evaluators' numbers)",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="metric", metavar="METRIC")
+    for name, desc in (("raster", "AP_raster (MapVR toolkit)"), ("chamfer", "AP_Chamfer (MapTR)"),
+                       ("all", "both metrics")):
+        q = sub.add_parser(name, help=desc, description=desc)
+        q.add_argument("frames", nargs="?", metavar="FRAMES.json", help="toolkit layout [{'gt': [...], 'dt': [...]}]")
+        q.add_argument("--pred", metavar="RESULTS.json", help="MapTR submission file (with --gt)")
+        q.add_argument("--gt", metavar="GT.json", help="MapTR ground-truth file (with --pred)")
+        q.add_argument("--out", metavar="RESULTS.json", help="write the results as JSON")
+        q.add_argument("--plot", metavar="DIR", help="write precision-recall curves per class as PNG")
+        q.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+        q.add_argument("--quiet", action="store_true", help="no progress bar")
+        if name != "raster":
+            q.add_argument("--skip-short-gt", action="store_true",
+                           help="skip ground truths with < 2 points (default: error, as MapTR crashes)")
+        else:
+            q.set_defaults(skip_short_gt=False)
+        q.set_defaults(func=lambda a, _w=name: _run(a, _w))
+    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])

@@ -1,0 +1,259 @@
+"""Readers and writers of the public evaluators' file layouts.
+
+- Toolkit JSON (AP_raster): ``[{"gt": [{"class", "pts"}], "dt": [{"class", "pts", "score"}]}, ...]``.
+- MapTR (AP_Chamfer): predictions ``{"meta": {...}, "results": {token: {"vectors": [...]}}}``
+  (or ``"results": [{"sample_token", "vectors"}]``) with vectors ``{"pts", "pts_num",
+  "cls_name", "type", "confidence_level"}``, and ground truth ``{"GTs": [{"sample_token",
+  "vectors": [{"pts", "pts_num", "cls_name", "type"}]}]}``; frames are paired by sample token.
+
+Errors name the file, the frame (index or token), the instance and the field. Writers never
+leave a half-written file: they write a temporary file next to the target and ``os.replace`` it.
+
+>>> import tempfile, os
+>>> from geomap.data import MapElement, MapFrame
+>>> d = tempfile.mkdtemp()
+>>> f = MapFrame(gt=[MapElement(0, [[0, 0], [1, 1]])], dt=[MapElement(0, [[0, 0], [1, 1]], 0.5)], sample_token="t0")
+>>> save_frames([f], os.path.join(d, "frames.json"))
+>>> load_frames(os.path.join(d, "frames.json"))[0].dt[0].score
+0.5
+>>> write_maptr([f], os.path.join(d, "pred.json"), os.path.join(d, "gt.json"))
+>>> load_maptr(os.path.join(d, "pred.json"), os.path.join(d, "gt.json"))[0].sample_token
+'t0'
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..classes import DEFAULT_CLASSES, ClassTable
+from ..data.elements import MapElement, MapFrame
+
+__all__ = ["load_frames", "save_frames", "load_maptr", "write_maptr", "write_json", "read_json"]
+
+
+def write_json(obj, path) -> None:
+    """Write ``obj`` as JSON atomically (temporary file + ``os.replace``).
+
+    Example:
+        >>> import tempfile, os
+        >>> p = os.path.join(tempfile.mkdtemp(), "x.json"); write_json({"a": 1}, p); read_json(p)
+        {'a': 1}
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(obj, fh, default=_json_default)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def _json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    raise TypeError(f"not JSON serializable: {type(o).__name__}")
+
+
+def read_json(path):
+    """Read a JSON file; a missing file raises ``FileNotFoundError``, malformed JSON ``ValueError``."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such file")
+    try:
+        with open(path) as fh:
+            return json.load(fh)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: malformed JSON ({e})") from None
+
+
+def load_frames(path) -> list[MapFrame]:
+    """Read a toolkit JSON file into :class:`~geomap.data.MapFrame` objects.
+
+    Args:
+        path: the ``FRAMES.json`` file (a list of ``{"gt": [...], "dt": [...]}``).
+
+    Returns:
+        The frames, in file order.
+    """
+    data = read_json(path)
+    if not isinstance(data, list):
+        raise TypeError(f"{path}: expected a list of frames {{\"gt\": [...], \"dt\": [...]}}, got {type(data).__name__}")
+    out = []
+    for i, d in enumerate(data):
+        try:
+            if isinstance(d, dict) and ("gt" not in d or "dt" not in d):
+                missing = "gt" if "gt" not in d else "dt"
+                raise ValueError(f"frame {i}: missing field '{missing}'")
+            out.append(MapFrame.from_toolkit(d, i))
+        except (TypeError, ValueError) as e:
+            raise type(e)(f"{path}: {e}") from None
+    return out
+
+
+def save_frames(frames, path) -> None:
+    """Write frames in the toolkit JSON layout (readable by the public AP_raster toolkit)."""
+    write_json([_as_frame(f, i).to_toolkit() for i, f in enumerate(frames)], path)
+
+
+def _as_frame(f, i):
+    if isinstance(f, MapFrame):
+        return f
+    if isinstance(f, dict):
+        return MapFrame.from_toolkit(f, i)
+    raise TypeError(f"frame {i}: expected a MapFrame or a toolkit dict, got {type(f).__name__}")
+
+
+# ---------------------------------------------------------------------------------------------
+# MapTR
+# ---------------------------------------------------------------------------------------------
+def _vector(v, where, table, need_score):
+    if not isinstance(v, dict):
+        raise TypeError(f"{where}: expected an object, got {type(v).__name__}")
+    if "pts" not in v:
+        raise ValueError(f"{where}: missing field 'pts'")
+    if "type" in v:
+        cid = v["type"]
+        if isinstance(cid, bool) or not isinstance(cid, int):
+            raise TypeError(f"{where}, field 'type': expected an int class id, got {cid!r}")
+        if cid not in table:
+            raise ValueError(f"{where}, field 'type': unknown class id {cid} (the class table has {list(table.ids)})")
+        if "cls_name" in v and v["cls_name"] != table.name(cid):
+            raise ValueError(f"{where}, field 'cls_name': {v['cls_name']!r} does not match type {cid} "
+                             f"({table.name(cid)!r})")
+    elif "cls_name" in v:
+        try:
+            cid = table.id_of(v["cls_name"])
+        except ValueError:
+            raise ValueError(f"{where}, field 'cls_name': unknown class {v['cls_name']!r}") from None
+    else:
+        raise ValueError(f"{where}: missing field 'type' (or 'cls_name')")
+    score = None
+    if need_score:
+        if "confidence_level" not in v:
+            raise ValueError(f"{where}: missing field 'confidence_level'")
+        score = v["confidence_level"]
+        if isinstance(score, bool) or not isinstance(score, (int, float)) or not math.isfinite(score):
+            raise ValueError(f"{where}, field 'confidence_level': expected a finite number, got {score!r}")
+    try:
+        return MapElement(cid, v["pts"], score)
+    except (TypeError, ValueError) as e:
+        raise type(e)(f"{where}, field 'pts': {e}") from None
+
+
+def _records(results, path):
+    """Normalize MapTR's results (dict by token, or list of records) to [(token, vectors)]."""
+    if isinstance(results, dict):
+        items = []
+        for tok, rec in results.items():
+            vec = rec.get("vectors") if isinstance(rec, dict) else rec
+            items.append((tok, vec))
+        return items
+    if isinstance(results, list):
+        items = []
+        for i, rec in enumerate(results):
+            if not isinstance(rec, dict) or "sample_token" not in rec:
+                raise ValueError(f"{path}: results[{i}]: missing field 'sample_token'")
+            items.append((rec["sample_token"], rec.get("vectors")))
+        return items
+    raise TypeError(f"{path}: field 'results' must be an object or a list, got {type(results).__name__}")
+
+
+def load_maptr(pred_path, gt_path, classes: ClassTable | None = None) -> list[MapFrame]:
+    """Read MapTR's submission and ground-truth files into frames paired by sample token.
+
+    Args:
+        pred_path: predictions ``{"results": ...}``.
+        gt_path: ground truth ``{"GTs": [...]}``.
+        classes: class table (``type`` ids are checked against it; default MapTR's three).
+
+    Returns:
+        One :class:`~geomap.data.MapFrame` per ground-truth record, in the ground-truth file's order.
+
+    Raises:
+        ValueError: malformed files, duplicated or unmatched sample tokens, bad vectors.
+    """
+    table = ClassTable.from_config(classes) if classes is not None else DEFAULT_CLASSES
+    pred = read_json(pred_path)
+    gt = read_json(gt_path)
+    if not isinstance(pred, dict) or "results" not in pred:
+        raise ValueError(f"{pred_path}: missing field 'results' (MapTR's submission layout)")
+    if not isinstance(gt, dict) or "GTs" not in gt:
+        raise ValueError(f"{gt_path}: missing field 'GTs' (MapTR's ground-truth layout)")
+    if not isinstance(gt["GTs"], list):
+        raise TypeError(f"{gt_path}: field 'GTs' must be a list, got {type(gt['GTs']).__name__}")
+    preds = {}
+    for tok, vec in _records(pred["results"], pred_path):
+        if tok in preds:
+            raise ValueError(f"{pred_path}: duplicated sample_token {tok!r}")
+        preds[tok] = vec
+    frames = []
+    seen = set()
+    for i, rec in enumerate(gt["GTs"]):
+        if not isinstance(rec, dict) or "sample_token" not in rec:
+            raise ValueError(f"{gt_path}: GTs[{i}]: missing field 'sample_token'")
+        tok = rec["sample_token"]
+        if tok in seen:
+            raise ValueError(f"{gt_path}: duplicated sample_token {tok!r}")
+        seen.add(tok)
+        if tok not in preds:
+            raise ValueError(f"{pred_path}: no predictions for sample_token {tok!r} (GTs[{i}] of {gt_path})")
+        gvec, pvec = rec.get("vectors", []), preds[tok]
+        if not isinstance(gvec, list):
+            raise TypeError(f"{gt_path}: frame {i} ({tok}): field 'vectors' must be a list")
+        if not isinstance(pvec, list):
+            raise TypeError(f"{pred_path}: frame {tok}: field 'vectors' must be a list")
+        g = [_vector(v, f"{gt_path}: frame {i} ({tok}), vectors[{k}]", table, False) for k, v in enumerate(gvec)]
+        d = [_vector(v, f"{pred_path}: frame {tok}, vectors[{k}]", table, True) for k, v in enumerate(pvec)]
+        frames.append(MapFrame(gt=g, dt=d, sample_token=tok))
+    extra = [t for t in preds if t not in seen]
+    if extra:
+        raise ValueError(f"{pred_path}: sample_token {extra[0]!r} has no ground truth in {gt_path} "
+                         f"({len(extra)} unmatched)")
+    return frames
+
+
+def write_maptr(frames, pred_path, gt_path, classes: ClassTable | None = None, meta: dict | None = None) -> None:
+    """Write frames as MapTR's submission and ground-truth files (readable by MapTR's evaluator).
+
+    Frames without ``sample_token`` get ``"frame_<index>"``.
+
+    Args:
+        frames: iterable of :class:`~geomap.data.MapFrame` or toolkit dicts.
+        pred_path: predictions file to write.
+        gt_path: ground-truth file to write.
+        classes: class table for ``cls_name`` (default MapTR's three).
+        meta: the submission's ``"meta"`` (default camera-only modality).
+    """
+    table = ClassTable.from_config(classes) if classes is not None else DEFAULT_CLASSES
+    results, gts = {}, []
+    for i, f in enumerate(frames):
+        f = _as_frame(f, i)
+        tok = f.sample_token if f.sample_token is not None else f"frame_{i:06d}"
+        if tok in results:
+            raise ValueError(f"frame {i}: duplicated sample_token {tok!r}")
+        for e in f.gt + f.dt:
+            if e.class_id not in table:
+                raise ValueError(f"frame {i} ({tok}): unknown class id {e.class_id}")
+        results[tok] = {"vectors": [{"pts": e.points.tolist(), "pts_num": len(e.points),
+                                     "cls_name": table.name(e.class_id), "type": e.class_id,
+                                     "confidence_level": e.score} for e in f.dt]}
+        gts.append({"sample_token": tok, "vectors": [{"pts": e.points.tolist(), "pts_num": len(e.points),
+                                                       "cls_name": table.name(e.class_id), "type": e.class_id}
+                                                      for e in f.gt]})
+    if meta is None:
+        meta = {"use_camera": True, "use_lidar": False, "use_radar": False, "use_map": False, "use_external": False}
+    write_json({"meta": meta, "results": results}, pred_path)
+    write_json({"GTs": gts}, gt_path)
