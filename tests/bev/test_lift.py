@@ -171,12 +171,14 @@ class TestRenderGround:
 def test_round_trip_bev_cameras_bev():
     """A smooth BEV texture rendered into the six 448 x 800 cameras and lifted back.
 
-    Tolerance: where covered and within 15 m of the car, |error| < 0.02 at the 99th percentile
-    and 0.005 on average (values in [0.1, 0.9]). The error is the two bilinear resamplings of the
-    texture (BEV -> camera -> BEV): both are exact for a linear signal, so what remains is the
-    texture's curvature times the squared sampling step; far from the car a camera pixel covers
-    several BEV cells (foreshortening) and the error grows, so the far field is reported, not
-    bounded tightly.
+    Measured (float64): within 15 m of the car, mean |error| 0.00018 and 99th percentile 0.00038
+    (texture values in [0.1, 0.9]); bounds here 0.001 / 0.002. The error is the two bilinear
+    resamplings (BEV -> camera -> BEV): both are exact for a linear signal, so what remains is
+    the texture's curvature times the squared sampling step. Exceptions: cells within 2 of the
+    canvas edge, where a camera pixel's bilinear neighbours see the ground outside the canvas
+    (rendered black): up to 0.35 in 16 such cells; they are excluded from the max bound (0.02).
+    Far away a camera pixel covers several BEV cells (foreshortening) and the error grows:
+    over everything covered the mean is 0.005.
     """
     canvas = Canvas(height=256, width=128)
     rig = CameraRig.nuscenes((448, 800)).to(dtype=torch.float64)
@@ -185,12 +187,14 @@ def test_round_trip_bev_cameras_bev():
     back, cov = lift_to_bev(images, rig, canvas)
     xy = canvas.pixel_centres(torch.float64)
     near = cov[0].bool() & (xy.norm(dim=-1) < 15)
-    err = (back - tex).abs()[:, near]
+    err = (back - tex).abs()
     assert int(near.sum()) > 5000
-    assert float(err.mean()) < 0.005
-    assert float(err.quantile(0.99)) < 0.02
-    # everywhere covered (up to 30 m away, strong foreshortening): still close on average
-    assert float((back - tex).abs()[:, cov[0].bool()].mean()) < 0.02
+    assert float(err[:, near].mean()) < 0.001
+    assert float(err[:, near].quantile(0.99)) < 0.002
+    inner = torch.zeros_like(near)
+    inner[2:-2, 2:-2] = True
+    assert float(err[:, near & inner].max()) < 0.02
+    assert float(err[:, cov[0].bool()].mean()) < 0.01
 
 
 # -- FeatureLifter ------------------------------------------------------------------------------
