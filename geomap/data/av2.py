@@ -11,8 +11,10 @@ A *log folder* is either
 Classes (MapTR's Argoverse 2 setting, by name in the class table):
 
 - ``divider``: lane boundaries whose mark type is not ``NONE`` (nor ``UNKNOWN``); a boundary
-  shared by two neighbouring lanes (the same polyline, in either direction) appears once;
-  consecutive boundaries are merged (``linemerge``) after clipping.
+  shared by two neighbouring lanes (the same polyline, in either direction) appears once,
+  and so does one painted line digitized twice (StreamMapNet's ``remove_repeated_lines``
+  rule: 0.3 m bands overlapping by more than 0.2 x the shorter length); consecutive
+  boundaries are merged (``linemerge``) after clipping.
 - ``ped_crossing``: the polygon ``edge1[0], edge1[-1], edge2[-1], edge2[0]`` (av2's
   ``PedestrianCrossing.polygon``; when the edges run in opposite directions that order would
   self-intersect and ``edge2`` is reversed), clipped, kept closed.
@@ -91,6 +93,30 @@ def _resample_xyz(xyz: np.ndarray, n: int) -> np.ndarray:
 
 def _key(xyz: np.ndarray) -> bytes:
     return np.round(xyz[:, :2] * 1000.0).astype(np.int64).tobytes()
+
+
+def _drop_near_duplicates(dividers, marks, buffer: float = 0.3, ratio: float = 0.2):
+    """Second de-duplication pass (StreamMapNet's ``remove_repeated_lines`` rule): a divider
+    whose ``buffer``-m band overlaps a kept divider's band by more than ``ratio`` x the shorter
+    length is the same painted line stored twice (e.g. the shared centre line of two opposite
+    lanes digitized separately) and is dropped; the first one is kept."""
+    from shapely import STRtree
+    from shapely.geometry import LineString
+
+    if len(dividers) < 2:
+        return dividers, marks
+    lines = [LineString(d[:, :2]) for d in dividers]
+    bands = [ln.buffer(buffer) for ln in lines]
+    tree = STRtree(bands)
+    keep = np.ones(len(lines), dtype=bool)
+    for i in range(len(lines)):
+        for j in sorted(int(j) for j in tree.query(bands[i])):
+            if j >= i or not keep[j]:
+                continue
+            if bands[i].intersection(bands[j]).area > ratio * min(lines[i].length, lines[j].length):
+                keep[i] = False
+                break
+    return [d for d, k in zip(dividers, keep) if k], [m for m, k in zip(marks, keep) if k]
 
 
 @dataclass
@@ -181,6 +207,7 @@ def load_av2_map(path) -> Av2Map:
             n = max(left.shape[0], right.shape[0], 2)
             # av2's centre line: both boundaries resampled to n points by arc length, averaged
             centerlines.append((_resample_xyz(left, n) + _resample_xyz(right, n)) / 2.0)
+    dividers, marks = _drop_near_duplicates(dividers, marks)
     crossings = []
     for cid, pc in data["pedestrian_crossings"].items():
         where = f"{path}: pedestrian_crossings[{cid}]"

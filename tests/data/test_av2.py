@@ -138,6 +138,34 @@ def test_map_preprocessing(log, raw):
     assert (np.diff(ts) > 0).all()
 
 
+def test_near_duplicate_dividers_dropped():
+    """Forecasting map: some painted centre lines are digitized twice (different vertices); the
+    StreamMapNet rule (0.3 m bands overlapping > 0.2 x shorter length) keeps one of each pair."""
+    if not FORECAST.is_dir():
+        pytest.skip(f"forecasting sample not found at {FORECAST}")
+    (path,) = FORECAST.glob("log_map_archive_*.json")
+    raw = json.loads(path.read_text())
+    exact = {}
+    for seg in raw["lane_segments"].values():
+        for side in ("left", "right"):
+            if seg[f"{side}_lane_mark_type"] != "NONE":
+                pts = _xyz(seg[f"{side}_lane_boundary"])[:, :2]
+                key = min(pts.round(3).tobytes(), pts[::-1].round(3).tobytes())
+                exact.setdefault(key, pts)
+    lines = [LineString(p) for p in exact.values()]
+
+    def dup(a, b):
+        return a.buffer(0.3).intersection(b.buffer(0.3)).area > 0.2 * min(a.length, b.length)
+
+    kept = [LineString(d[:, :2]) for d in load_av2_log(FORECAST).map.dividers]
+    assert len(kept) < len(lines)
+    for i in range(len(kept)):
+        for j in range(i + 1, len(kept)):
+            assert not dup(kept[i], kept[j])
+    for ln in lines:  # every exact-unique boundary is kept or has a kept near-duplicate
+        assert any(ln.equals(k) or dup(ln, k) for k in kept)
+
+
 def test_rate_and_tokens(log):
     fr = av2_frames(log, rate=2.0)
     span = (log.poses.timestamps[-1] - log.poses.timestamps[0]) / 1e9
