@@ -53,9 +53,10 @@ def draw_bev(frame, canvas, *, ax=None, classes=DEFAULT_CLASSES, score_threshold
         _, ax = plt.subplots(figsize=(3.2, 6.0))
     if background is not None:
         img = np.asarray(background.detach().cpu() if hasattr(background, "detach") else background, dtype=np.float32)
-        if img.ndim == 3:
-            img = np.transpose(img, (1, 2, 0))
-        ax.imshow(np.clip(img, 0, 1), origin="lower", extent=canvas.extent, cmap="gray", alpha=0.6)
+        if img.ndim == 3:  # grey (max over channels) so that the class colours stay readable
+            img = img.max(axis=0)
+        ax.imshow(np.clip(img, 0, 1), origin="lower", extent=canvas.extent, cmap="gray_r", alpha=0.5,
+                  vmin=0, vmax=1)
     for el in frame.gt:
         p = el.points
         if len(p):
