@@ -14,6 +14,19 @@ respected; ``R_q`` is prediction ``q`` soft-rendered at ``match_render_size`` wi
 geometry of ``g``'s class (line or polygon), ``R_g`` the ground truth rendered the same way
 (mapvr only). ``linear_sum_assignment`` minimizes the total cost.
 
+Rendering every prediction with every geometry is the expensive part of the mapvr matching
+(most of the ``Q`` predictions are far from every ground truth). With
+``recipe.match_dice_pruning`` (default) the matcher renders lazily and stays exact: since
+``0 <= dice < 1``, the matrices with the unrendered pairs at dice 1 (``C_up``) and at a lower
+bound (``C_lo``: ``1 - 1 / (sum g + 1)`` where the prediction's support box, its points' box
+grown by the renderer's reach, misses the ground truth's non-zero pixels, else 0) bound the
+full one, ``min C_lo <= min C <= C(s) <= C_up(s)`` for the optimum ``s``
+of ``C_up``; when both optimal totals agree ``s`` is optimal for the full matrix, otherwise the
+unrendered pairs of the two optima are rendered and the bounds tightened (it terminates: each
+round renders at least one pair of the lower-bound optimum, and also the pairs whose lower
+bound beats the current cost of their ground truth's match). It starts from the two cheapest
+(focal + L1) predictions of every ground truth.
+
 >>> from geomap.model import get_recipe
 >>> m = HungarianMatcher(get_recipe("maptr"))
 >>> pts = torch.tensor([[[0.1, 0.1], [0.2, 0.1]], [[0.8, 0.8], [0.8, 0.9]]])[None]
@@ -26,6 +39,7 @@ geometry of ``g``'s class (line or polygon), ``R_g`` the ground truth rendered t
 """
 from __future__ import annotations
 
+import math
 from typing import Callable
 
 import numpy as np
@@ -140,67 +154,207 @@ class HungarianMatcher:
         self.recipe, self.classes = recipe, classes
         self.use_dice = recipe.match_dice_weight > 0
         self.renderer = renderer if renderer is not None or not self.use_dice else default_renderer()
+        self.reach = _renderer_reach(self.renderer)
 
-    @torch.no_grad()
-    def cost_matrices(self, logits, points, targets, gt_masks=None) -> list[tuple[torch.Tensor, torch.Tensor]]:
-        """Per sample ``(C (Q, n), best_perm (Q, n))``, the total cost before assignment."""
+    def _support_radius(self, is_poly: bool) -> float | None:
+        """Pixels beyond which a rendered element is exactly 0 (outside its points' box), or
+        ``None`` when the renderer does not say (then no disjointness bound is used)."""
+        if self.reach is None:
+            return None
+        tau = self.recipe.tau_polygon if is_poly else self.recipe.tau_line
+        return (math.sqrt(self.reach * tau) if self.recipe.squared else self.reach * tau) + 1.0
+
+    def _dice_lower_bounds(self, points, gt_masks, offsets, polys):
+        """Per sample ``(Q, n)`` lower bounds of the dice cost without rendering: where the
+        prediction's support box (its points' box grown by the renderer's reach) misses every
+        non-zero pixel of the ground truth mask, the intersection is 0 and
+        ``dice = 1 - 1 / (sum p + sum g + 1) >= 1 - 1 / (sum g + 1)``; elsewhere 0."""
+        B, Q = points.shape[:2]
+        H, W = self.recipe.match_render_size
+        out = [points.new_zeros((Q, offsets[b + 1] - offsets[b])) for b in range(B)]
+        if self.reach is None or gt_masks.shape[0] == 0:
+            return out
+        m = gt_masks.view(-1, H, W) > 0
+        rows, cols = m.any(2), m.any(1)                                          # (G, H), (G, W)
+        ar_h = torch.arange(H, device=m.device, dtype=points.dtype) + 0.5
+        ar_w = torch.arange(W, device=m.device, dtype=points.dtype) + 0.5
+        big = torch.tensor(float("inf"), dtype=points.dtype, device=m.device)
+        y0 = torch.where(rows, ar_h, big).min(1).values
+        y1 = torch.where(rows, ar_h, -big).max(1).values
+        x0 = torch.where(cols, ar_w, big).min(1).values
+        x1 = torch.where(cols, ar_w, -big).max(1).values
+        mass = gt_masks.sum(-1)
+        px = points * torch.tensor([W, H], dtype=points.dtype, device=points.device)
+        lo, hi = px.min(2).values, px.max(2).values                               # (B, Q, 2)
+        for b in range(B):
+            sl = slice(offsets[b], offsets[b + 1])
+            if sl.stop == sl.start:
+                continue
+            rad = torch.tensor([self._support_radius(bool(p)) for p in polys[b].tolist()],
+                               dtype=points.dtype, device=points.device)          # (n,)
+            disjoint = ((lo[b, :, None, 0] - rad > x1[None, sl]) | (hi[b, :, None, 0] + rad < x0[None, sl]) |
+                        (lo[b, :, None, 1] - rad > y1[None, sl]) | (hi[b, :, None, 1] + rad < y0[None, sl]))
+            out[b] = torch.where(disjoint, 1 - 1 / (mass[None, sl] + 1), torch.zeros_like(disjoint, dtype=points.dtype))
+        return out
+
+    # -- the cost terms -----------------------------------------------------------------
+    def _cheap(self, logits, points, targets):
+        """Validated inputs and, per sample, the focal + L1 part ``(Q, n)``, best variant, polygon mask."""
         logits_l, points_l = check_outputs({"logits": logits, "points": points})
         logits, points = logits_l[0], points_l[0]
         B, Q, N = points.shape[:3]
         r = self.recipe
-        need_dense = self.use_dice and r.gt_render == "dense"
-        check_targets(targets, B, N, self.classes, need_dense)
-        device, dtype = points.device, points.dtype
-        if self.use_dice:
-            size = r.match_render_size
-            if gt_masks is None:
-                gt_masks, offsets = render_targets(targets, size, r, self.classes, self.renderer, dtype, device)
-            else:
-                offsets = np.cumsum([0] + [int(t.shape[0]) for t in targets["labels"]]).tolist()
-            # the predictions rendered once per geometry present among the batch's ground truths
-            all_labels = torch.cat([t.to(device) for t in targets["labels"]]).long()
-            poly = self.classes.polygon_mask(all_labels)
-            reps = {}
-            for is_poly, ids in ((False, self.classes.line_ids), (True, self.classes.polygon_ids)):
-                if ids and bool((poly == is_poly).any()):
-                    lab = torch.full((B * Q,), ids[0], dtype=torch.long, device=device)
-                    reps[is_poly] = render_normalized(self.renderer, points.reshape(B * Q, N, 2), lab, size, r,
-                                                      self.classes).reshape(B, Q, -1)
-        out = []
+        check_targets(targets, B, N, self.classes, self.use_dice and r.gt_render == "dense")
+        cheap, bests, polys = [], [], []
         for b in range(B):
-            labels = targets["labels"][b].to(device).long()
-            n = labels.shape[0]
-            if n == 0:
-                out.append((points.new_zeros((Q, 0)), torch.zeros((Q, 0), dtype=torch.long, device=device)))
-                continue
-            cost = r.match_cls_weight * focal_cost(logits[b].to(dtype), labels, r.focal_alpha, r.focal_gamma)
-            pc, best = points_cost(points[b], targets["perms"][b].to(device), targets["perm_mask"][b].to(device))
-            cost = cost + r.match_l1_weight * pc
-            if self.use_dice:
-                g = gt_masks[offsets[b]:offsets[b + 1]]
-                poly_b = self.classes.polygon_mask(labels)
-                dc = torch.zeros_like(cost)
-                for is_poly, masks in reps.items():
-                    sel = poly_b == is_poly
-                    if bool(sel.any()):
-                        dc[:, sel] = dice_cost(masks[b], g[sel])
-                cost = cost + r.match_dice_weight * dc
-            out.append((cost, best))
-        return out
+            labels = targets["labels"][b].to(points.device).long()
+            cost = r.match_cls_weight * focal_cost(logits[b].to(points.dtype), labels, r.focal_alpha, r.focal_gamma)
+            pc, best = points_cost(points[b], targets["perms"][b].to(points.device),
+                                   targets["perm_mask"][b].to(points.device))
+            cheap.append(cost + r.match_l1_weight * pc)
+            bests.append(best)
+            polys.append(self.classes.polygon_mask(labels))
+        return points, cheap, bests, polys
+
+    def _gt_masks(self, targets, points, gt_masks):
+        r = self.recipe
+        if gt_masks is None:
+            return render_targets(targets, r.match_render_size, r, self.classes, self.renderer, points.dtype,
+                                  points.device)
+        return gt_masks, np.cumsum([0] + [int(t.shape[0]) for t in targets["labels"]]).tolist()
+
+    def _render_jobs(self, points, jobs, gt_masks, offsets, polys, dice, known):
+        """Render predictions ``(b, is_poly, q)`` with one geometry and fill their dice costs."""
+        if not jobs:
+            return
+        line_id = self.classes.line_ids[0] if self.classes.line_ids else None
+        poly_id = self.classes.polygon_ids[0] if self.classes.polygon_ids else None
+        pts = torch.cat([points[b, q] for b, _, q in jobs])
+        labs = torch.cat([torch.full((q.numel(),), poly_id if is_poly else line_id, dtype=torch.long,
+                                     device=points.device) for _, is_poly, q in jobs])
+        masks = render_normalized(self.renderer, pts, labs, self.recipe.match_render_size, self.recipe,
+                                  self.classes).flatten(1)
+        start = 0
+        for b, is_poly, q in jobs:
+            sel = (polys[b] == is_poly).nonzero().flatten()
+            g = gt_masks[offsets[b]:offsets[b + 1]][sel]
+            block = dice_cost(masks[start:start + q.numel()], g)
+            start += q.numel()
+            dice[b][q[:, None], sel[None, :]] = block
+            known[b][q[:, None], sel[None, :]] = True
+
+    @staticmethod
+    def _jobs_for(b, pairs, polys_b, known_b):
+        """Jobs (b, is_poly, queries) that make the (q, g) ``pairs`` known."""
+        jobs = []
+        q_all, g_all = pairs
+        for is_poly in (False, True):
+            m = (polys_b[g_all] == is_poly) & ~known_b[q_all, g_all]
+            if bool(m.any()):
+                jobs.append((b, is_poly, q_all[m].unique()))
+        return jobs
+
+    @torch.no_grad()
+    def cost_matrices(self, logits, points, targets, gt_masks=None) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Per sample the FULL cost matrix ``(C (Q, n), best_perm (Q, n))`` (every prediction
+        rendered with every ground-truth geometry present in its sample)."""
+        points, cheap, bests, polys = self._cheap(logits, points, targets)
+        if not self.use_dice:
+            return list(zip(cheap, bests))
+        gt_masks, offsets = self._gt_masks(targets, points, gt_masks)
+        Q = points.shape[1]
+        dice = [torch.ones_like(c) for c in cheap]
+        known = [torch.zeros_like(c, dtype=torch.bool) for c in cheap]
+        jobs = []
+        for b, c in enumerate(cheap):
+            for is_poly in (False, True):
+                if c.shape[1] and bool((polys[b] == is_poly).any()):
+                    jobs.append((b, is_poly, torch.arange(Q, device=points.device)))
+        self._render_jobs(points, jobs, gt_masks, offsets, polys, dice, known)
+        w = self.recipe.match_dice_weight
+        return [(c + w * d, k) for c, d, k in zip(cheap, dice, bests)]
 
     @torch.no_grad()
     def __call__(self, logits, points, targets, gt_masks=None):
         """See the class docstring."""
-        device = points[-1].device if isinstance(points, (list, tuple)) else points.device
-        result = []
-        for cost, best in self.cost_matrices(logits, points, targets, gt_masks):
-            if cost.shape[1] == 0:
-                e = torch.zeros(0, dtype=torch.long, device=device)
-                result.append((e, e, e))
+        points, cheap, bests, polys = self._cheap(logits, points, targets)
+        device = points.device
+        B = len(cheap)
+        result = [None] * B
+        if not self.use_dice or not self.recipe.match_dice_pruning:
+            costs = self.cost_matrices(logits, points, targets, gt_masks) if self.use_dice else list(zip(cheap, bests))
+            for b, (c, k) in enumerate(costs):
+                result[b] = _assign(c, k, device)
+            return result
+        # Lazy rendering with bounds: the dice cost is in [0, 1), so with the unrendered pairs at 1
+        # (upper bound C_up) and at 0 (lower bound C_lo), min C_lo <= min C <= C(s_up) <= C_up(s_up).
+        # Equality of the two optimal totals proves s_up optimal for the full matrix; otherwise the
+        # unrendered pairs of the lower-bound optimum are rendered and the bounds recomputed.
+        gt_masks, offsets = self._gt_masks(targets, points, gt_masks)
+        w = self.recipe.match_dice_weight
+        dice = [torch.ones_like(c) for c in cheap]
+        known = [torch.zeros_like(c, dtype=torch.bool) for c in cheap]
+        lower = self._dice_lower_bounds(points, gt_masks, offsets, polys)
+        jobs, active = [], []
+        for b, c in enumerate(cheap):
+            Q, n = c.shape
+            if n == 0:
+                result[b] = _assign(c, bests[b], device)
                 continue
-            c = torch.nan_to_num(cost.detach().double().cpu(), nan=1e12, posinf=1e12, neginf=-1e12).numpy()
-            rows, cols = linear_sum_assignment(c)
-            rows_t = torch.as_tensor(rows, dtype=torch.long, device=device)
-            cols_t = torch.as_tensor(cols, dtype=torch.long, device=device)
-            result.append((rows_t, cols_t, best[rows_t, cols_t].long()))
+            active.append(b)
+            # start from the 2 cheapest predictions of every ground truth
+            top = c.topk(min(2, Q), dim=0, largest=False).indices           # (k, n)
+            gi = torch.arange(n, device=device)[None].expand_as(top)
+            jobs += self._jobs_for(b, (top.flatten(), gi.flatten()), polys[b], known[b])
+        while active:
+            self._render_jobs(points, jobs, gt_masks, offsets, polys, dice, known)
+            jobs, still = [], []
+            for b in active:
+                c_up = (cheap[b] + w * dice[b]).double().cpu()
+                c_lo = (cheap[b] + w * torch.where(known[b], dice[b], lower[b])).double().cpu()
+                r_up, k_up = _lsa(c_up)
+                r_lo, k_lo = _lsa(c_lo)
+                total_up, total_lo = float(c_up[r_up, k_up].sum()), float(c_lo[r_lo, k_lo].sum())
+                if total_lo >= total_up - 1e-9 * (1.0 + abs(total_up)):
+                    rows = torch.as_tensor(r_up, dtype=torch.long, device=device)
+                    cols = torch.as_tensor(k_up, dtype=torch.long, device=device)
+                    result[b] = (rows, cols, bests[b][rows, cols].long())
+                    continue
+                # render the lower-bound optimum's unknown pairs and every unknown pair whose lower
+                # bound beats the current cost of its ground truth's match (fewer rounds)
+                current = torch.full((c_up.shape[1],), float("inf"), dtype=torch.float64)
+                current[torch.as_tensor(k_up)] = c_up[r_up, k_up]
+                q_more, g_more = ((c_lo < current[None, :]) & ~known[b].cpu()).nonzero(as_tuple=True)
+                pairs = (torch.cat([torch.as_tensor(r_lo), q_more]).to(device),
+                         torch.cat([torch.as_tensor(k_lo), g_more]).to(device))
+                jobs += self._jobs_for(b, pairs, polys[b], known[b])
+                still.append(b)
+            active = still
         return result
+
+
+def _renderer_reach(renderer) -> float | None:
+    """The reach (in units of tau) of geomap's soft renderer, or a renderer's ``reach`` attribute."""
+    try:
+        from geomap.render import soft
+    except ImportError:  # pragma: no cover
+        soft = None
+    if soft is not None and renderer is getattr(soft, "render_elements", None):
+        return float(soft.REACH)
+    reach = getattr(renderer, "reach", None)
+    return None if reach is None else float(reach)
+
+
+def _lsa(cost: torch.Tensor):
+    c = torch.nan_to_num(cost, nan=1e12, posinf=1e12, neginf=-1e12).numpy()
+    return linear_sum_assignment(c)
+
+
+def _assign(cost: torch.Tensor, best: torch.Tensor, device):
+    if cost.shape[1] == 0 or cost.shape[0] == 0:
+        e = torch.zeros(0, dtype=torch.long, device=device)
+        return e, e, e
+    rows, cols = _lsa(cost.detach().double().cpu())
+    rows_t = torch.as_tensor(rows, dtype=torch.long, device=device)
+    cols_t = torch.as_tensor(cols, dtype=torch.long, device=device)
+    return rows_t, cols_t, best[rows_t, cols_t].long()

@@ -55,6 +55,9 @@ class Recipe:
         match_render_size: ``(H, W)`` of the dice-cost masks.
         gt_render: ``"dense"`` (GT masks from the original geometry) or ``"fixed"``
             (from the fixed-N resampled points, the public code's choice).
+        match_dice_pruning: render, for the matching cost, only the predictions needed to prove
+            the assignment optimal (lazy bounds, exact: see :class:`HungarianMatcher`);
+            ``False`` renders every prediction with every geometry of its sample.
     """
 
     name: str = "custom"
@@ -74,6 +77,7 @@ class Recipe:
     loss_render_size: tuple[int, int] = (256, 128)
     match_render_size: tuple[int, int] = (128, 64)
     gt_render: str = "dense"
+    match_dice_pruning: bool = True
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -102,6 +106,8 @@ class Recipe:
             set_(name, (h, w))
         if self.dir_mode not in _DIR_MODES:
             raise ValueError(f"dir_mode: expected one of {_DIR_MODES}, got {self.dir_mode!r}")
+        if not isinstance(self.match_dice_pruning, bool):
+            raise TypeError(f"match_dice_pruning: expected a bool, got {self.match_dice_pruning!r}")
         if self.gt_render not in _GT_RENDER:
             raise ValueError(f"gt_render: expected one of {_GT_RENDER}, got {self.gt_render!r}")
 

@@ -111,7 +111,7 @@ def test_matcher_vs_brute_force(seed, name):
     logits, points, tgt = random_case(seed, Q=5, n=n)
     matcher = HungarianMatcher(recipe, renderer=dense_render)
     costs = matcher.cost_matrices(logits, points, tgt)
-    result = matcher(logits, points, tgt)
+    result = matcher(logits, points, tgt)  # pruned rendering (the default): same optimum
     for b in range(2):
         C_ref, best_ref = reference_cost(recipe, logits[b], points[b], tgt["labels"][b], tgt["perms"][b],
                                          tgt["perm_mask"][b], recipe.match_render_size)
@@ -124,6 +124,33 @@ def test_matcher_vs_brute_force(seed, name):
         if n[b]:
             total = C_ref[pred_idx, gt_idx].sum().item()
             assert total == pytest.approx(brute_force(C_ref), abs=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_dice_pruning_is_exact(seed):
+    """Many queries, most far from every ground truth: pruning renders fewer predictions and
+    the assignment still minimizes the exact cost (brute force over the full matrix)."""
+    recipe = get_recipe("mapvr", match_render_size=(16, 8))
+    g = torch.Generator().manual_seed(100 + seed)
+    logits, points, tgt = random_case(100 + seed, B=1, Q=12, n=(3,), N=20, K=2)
+    # queries 0..2 near the ground truths (in a random order), the others random
+    near = torch.randperm(3, generator=g)
+    points[0, :3] = tgt["perms"][0][near, 0] + 0.03 * torch.randn(3, 20, 2, generator=g, dtype=torch.float64)
+    calls = []
+
+    def counting(pts, labels, size, **kw):
+        calls.append(pts.shape[0])
+        return dense_render(pts, labels, size, **kw)
+
+    matcher = HungarianMatcher(recipe, renderer=counting)
+    gt_masks, _ = __import__("geomap.model._targets", fromlist=["render_targets"]).render_targets(
+        tgt, recipe.match_render_size, recipe, DEFAULT_CLASSES, dense_render, torch.float64, torch.device("cpu"))
+    (pred_idx, gt_idx, _), = matcher(logits, points, tgt, gt_masks=gt_masks)
+    rendered_pruned = sum(calls)
+    calls.clear()
+    full, _ = matcher.cost_matrices(logits, points, tgt, gt_masks=gt_masks)[0]
+    assert rendered_pruned < sum(calls)
+    assert full[pred_idx, gt_idx].sum().item() == pytest.approx(brute_force(full), abs=1e-9)
 
 
 def test_points_cost_permutation_invariance():
@@ -245,3 +272,68 @@ class TestExceptions:
         tgt["perm_mask"][0][1] = False
         with pytest.raises(ValueError, match="perm_mask"):
             HungarianMatcher(get_recipe("maptr"))(logits, points, tgt)
+
+
+def _local_scene(seed, B=2, Q=14, n=4, N=20):
+    """Short smooth predictions and ground truths scattered over the canvas (as after training)."""
+    g = torch.Generator().manual_seed(seed)
+    tgt = {k: [] for k in ("labels", "points", "perms", "perm_mask", "dense", "dense_lengths")}
+    t = torch.linspace(0, 1, N, dtype=torch.float64)[:, None]
+
+    def element(lab):
+        c = torch.rand(2, generator=g, dtype=torch.float64) * 0.8 + 0.1
+        if DEFAULT_CLASSES.is_polygon(lab):
+            ang = torch.linspace(0, 2 * math.pi, N, dtype=torch.float64)
+            return c + 0.06 * torch.stack([ang.cos(), ang.sin()], -1)
+        d = (torch.rand(2, generator=g, dtype=torch.float64) - 0.5) * 0.3
+        return c + t * d
+
+    points = torch.zeros(B, Q, N, 2, dtype=torch.float64)
+    for b in range(B):
+        labels = torch.randint(0, 3, (n,), generator=g)
+        pts = torch.stack([element(int(lab)) for lab in labels])
+        tgt["labels"].append(labels)
+        tgt["points"].append(pts)
+        tgt["perms"].append(torch.stack([pts, pts.flip(1)], 1))
+        tgt["perm_mask"].append(torch.ones(n, 2, dtype=torch.bool))
+        tgt["dense"].append(pts.clone())
+        tgt["dense_lengths"].append(torch.full((n,), N, dtype=torch.long))
+        for q in range(Q):
+            lab = int(torch.randint(0, 3, (1,), generator=g))
+            points[b, q] = element(lab) if q >= n else pts[q] + 0.01 * torch.randn(N, 2, generator=g, dtype=torch.float64)
+    logits = torch.randn(B, Q, 3, generator=g, dtype=torch.float64)
+    return logits, points, tgt
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_pruning_with_real_renderer_is_exact(seed):
+    pytest.importorskip("geomap.render.soft")
+    from geomap.model._targets import render_targets
+    from geomap.render.soft import render_elements
+
+    recipe = get_recipe("mapvr", match_render_size=(64, 32))
+    logits, points, tgt = _local_scene(seed)
+    calls = []
+
+    def counting(pts, labels, size, **kw):
+        calls.append(pts.shape[0])
+        return render_elements(pts, labels, size, **kw)
+
+    matcher = HungarianMatcher(recipe, renderer=render_elements)
+    matcher.renderer = counting  # keep the reach of the real renderer, count its calls
+    gt_masks, offsets = render_targets(tgt, recipe.match_render_size, recipe, DEFAULT_CLASSES, render_elements,
+                                       torch.float64, torch.device("cpu"))
+    result = matcher(logits, points, tgt, gt_masks=gt_masks)
+    pruned = sum(calls)
+    calls.clear()
+    full = matcher.cost_matrices(logits, points, tgt, gt_masks=gt_masks)
+    assert pruned < sum(calls)
+    _, cheap, _, polys = matcher._cheap(logits, points, tgt)
+    lower = matcher._dice_lower_bounds(points, gt_masks, offsets, polys)
+    for b, ((pred_idx, gt_idx, _), (C, _)) in enumerate(zip(result, full)):
+        from scipy.optimize import linear_sum_assignment
+        r, c = linear_sum_assignment(C.numpy())
+        assert C[pred_idx, gt_idx].sum().item() == pytest.approx(C[r, c].sum().item(), abs=1e-9)
+        # the no-render lower bound never exceeds the exact dice cost, and is used somewhere
+        exact_dice = (C - cheap[b]) / recipe.match_dice_weight
+        assert bool((lower[b] <= exact_dice + 1e-12).all()) and bool((lower[b] > 0).any())
