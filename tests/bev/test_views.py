@@ -191,3 +191,14 @@ class TestRenderViews:
         m = inside & cov[0].bool()
         assert int(m.sum()) > 20
         assert float((bev - out["bev_texture"]).abs()[:, m].mean()) > 0.05
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA not available")
+def test_cuda_matches_cpu():
+    f = straight_road()
+    cpu = render_views(f, CameraRig.nuscenes((45, 80)), CANVAS, seed=2, noise=False)
+    gpu = render_views(f, CameraRig.nuscenes((45, 80), device="cuda"), CANVAS, seed=2, noise=False)
+    assert gpu["images"].device.type == "cuda"
+    # same scene: identical boxes, images equal up to float32 arithmetic order
+    assert torch.equal(cpu["occluders"], gpu["occluders"])
+    assert float((gpu["images"].cpu() - cpu["images"]).abs().mean()) < 1e-3
