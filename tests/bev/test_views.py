@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -202,3 +203,27 @@ def test_cuda_matches_cpu():
     # same scene: identical boxes, images equal up to float32 arithmetic order
     assert torch.equal(cpu["occluders"], gpu["occluders"])
     assert float((gpu["images"].cpu() - cpu["images"]).abs().mean()) < 1e-3
+
+
+AV2_LOG = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "av2" / "7fab2350-7eaf-3b7e-a39d-6937a4c1bede"
+
+
+@pytest.mark.skipif(not AV2_LOG.exists(), reason=f"Argoverse 2 sample log not found at {AV2_LOG}")
+def test_real_av2_geometry_with_av2_rig():
+    """A real Argoverse 2 map frame (geomap.data) painted and seen by the real AV2 ring cameras:
+    the lifted road matches the painted one near the car."""
+    import itertools
+
+    try:
+        from geomap.data import av2_frames
+    except ImportError:
+        pytest.skip("geomap.data.av2_frames not available")
+    frame = next(itertools.islice(av2_frames(AV2_LOG), 2, None))
+    assert len(frame.gt) > 3
+    rig = CameraRig.from_av2(AV2_LOG, image_size=(194, 256))
+    out = render_views(frame, rig, CANVAS, seed=0, occluders=False, noise=False)
+    bev, cov = lift_to_bev(out["images"], rig, CANVAS)
+    xy = CANVAS.pixel_centres()
+    m = cov[0].bool() & (xy.norm(dim=-1) < 12)
+    assert int(m.sum()) > 2000
+    assert float((bev - out["bev_texture"]).abs()[:, m].mean()) < 0.05
