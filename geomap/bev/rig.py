@@ -26,7 +26,6 @@ import math
 from pathlib import Path
 from typing import Sequence
 
-import numpy as np
 import torch
 from kornia.geometry.camera import PinholeCamera
 from kornia.geometry.conversions import quaternion_to_rotation_matrix

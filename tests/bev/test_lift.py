@@ -5,7 +5,6 @@ import math
 
 import pytest
 import torch
-import torch.nn.functional as F
 
 from geomap.bev import (CameraRig, FeatureLifter, canvas_to_metres, ground_homographies, ground_points,
                         ground_visibility, lift_to_bev, render_ground)
