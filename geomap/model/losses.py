@@ -144,6 +144,9 @@ class SetCriterion(nn.Module):
         renderer: ``render_elements``-compatible callable; default
             ``geomap.render.render_elements`` (needed only when the recipe renders).
         matcher: a :class:`HungarianMatcher`; default one from the same recipe and renderer.
+        num_gts_reducer: optional function applied to the batch's ground-truth count (a float64
+            tensor of shape ``(1,)``) before it normalizes the terms; with DDP pass the mean over
+            ranks (``all_reduce(x) / world_size``), as MapTR's ``reduce_mean``.
 
     Call:
         ``loss, terms = criterion(outputs, targets)`` with ``outputs`` from
@@ -166,7 +169,8 @@ class SetCriterion(nn.Module):
     """
 
     def __init__(self, recipe: Recipe, classes: ClassTable = DEFAULT_CLASSES, *, canvas: Canvas | None = None,
-                 renderer: Callable | None = None, matcher: HungarianMatcher | None = None):
+                 renderer: Callable | None = None, matcher: HungarianMatcher | None = None,
+                 num_gts_reducer: Callable[[torch.Tensor], torch.Tensor] | None = None):
         super().__init__()
         if not isinstance(recipe, Recipe):
             raise TypeError(f"recipe: expected a Recipe (get_recipe('maptr'|'mapvr')), got {type(recipe).__name__}")
@@ -180,6 +184,7 @@ class SetCriterion(nn.Module):
             renderer = default_renderer()
         self.renderer = renderer
         self.matcher = matcher if matcher is not None else HungarianMatcher(recipe, classes, renderer=renderer)
+        self.num_gts_reducer = num_gts_reducer
         self.last_indices = None
 
     def forward(self, outputs, targets):
@@ -195,7 +200,10 @@ class SetCriterion(nn.Module):
         device, dtype = points_l[-1].device, points_l[-1].dtype
 
         labels_all = torch.cat([t.to(device) for t in targets["labels"]]).long() if B else torch.zeros(0, dtype=torch.long)
-        num_gts = max(float(labels_all.numel()), 1.0)
+        num_gts = float(labels_all.numel())
+        if self.num_gts_reducer is not None:  # e.g. the mean over DDP ranks, as MapTR's reduce_mean
+            num_gts = float(self.num_gts_reducer(torch.tensor([num_gts], dtype=torch.float64, device=device)))
+        num_gts = max(num_gts, 1.0)
         offsets = [0]
         for t in targets["labels"]:
             offsets.append(offsets[-1] + int(t.shape[0]))
@@ -212,7 +220,7 @@ class SetCriterion(nn.Module):
                              self.canvas.y_range[1] - self.canvas.y_range[0]], dtype=dtype, device=device)
 
         total = points_l[-1].new_zeros(())
-        terms = {"focal": 0.0, "l1": 0.0, "dice": 0.0, "dir": 0.0}
+        sums = {"focal": 0.0, "l1": 0.0, "dice": 0.0, "dir": 0.0}
         for layer, (logits, points) in enumerate(zip(logits_l, points_l)):
             indices = self.matcher(logits, points, targets, gt_masks=match_masks)
             if layer == len(logits_l) - 1:
@@ -250,5 +258,6 @@ class SetCriterion(nn.Module):
                      "dice": r.dice_weight * l_dice, "dir": r.dir_weight * l_dir}
             for k, v in parts.items():
                 total = total + v
-                terms[k] += float(v.detach())
+                sums[k] = sums[k] + v.detach()
+        terms = {k: float(v) for k, v in sums.items()}  # one device sync per term, not per layer
         return total, terms

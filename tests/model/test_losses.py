@@ -422,3 +422,14 @@ class TestExceptions:
             get_recipe("mapvr", dice_weight=-1.0)
         with pytest.raises(ValueError, match="gt_render"):
             get_recipe("mapvr", gt_render="sparse")
+
+
+def test_num_gts_reducer():
+    """The normalizer can be replaced (DDP mean): the terms scale by G / reduced(G)."""
+    recipe = get_recipe("maptr")
+    gts, logits, points, _ = _scene()
+    targets = make_targets(gts)
+    out = {"logits": [logits], "points": [points]}
+    loss, _ = SetCriterion(recipe)(out, targets)
+    loss2, _ = SetCriterion(recipe, num_gts_reducer=lambda x: x * 2)(out, targets)
+    assert float(loss2) == pytest.approx(float(loss) / 2, rel=1e-12)
