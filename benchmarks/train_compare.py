@@ -40,7 +40,7 @@ def run_recipe(recipe: str, args, av2_frames_list):
             f"train.val_every={args.val_every}", f"train.ckpt_every={args.steps}", f"seed={args.seed}",
             f"data.train_frames={args.train_frames}", f"data.val_frames={args.val_frames}",
             f"train.warmup_steps={max(1, args.steps // 20)}", f"out_dir={args.runs / recipe}", f"name={recipe}",
-            f"train.lr={args.lr}"]
+            f"train.lr={args.lr}", f"model.num_queries={args.queries}"]
     cfg = load_config(ROOT / "configs" / "quick_cpu.yaml", over)
     tr = Trainer(cfg, progress=not args.quiet)
     if tr.log_path.exists():
@@ -76,7 +76,8 @@ def write_outputs(results: dict, args, av2_info: str, out: Path) -> None:
     from geomap.engine.viz import plot_learning_curves
 
     out.mkdir(parents=True, exist_ok=True)
-    payload = {"command": args.command, "machine": args.machine, "seed": args.seed,
+    payload = {"command": args.command, "machine": args.machine, "seed": args.seed, "queries": args.queries,
+               "lr": args.lr,
                "val_frames": {"synthetic": args.val_frames, "av2": av2_info},
                "units": "AP in points (0-100); per class and mean",
                "recipes": {r: {k: v for k, v in res.items() if k not in ("log", "curves")}
@@ -93,7 +94,8 @@ def write_outputs(results: dict, args, av2_info: str, out: Path) -> None:
              f"Command: `{args.command}`", "",
              f"Machine: {args.machine}. Shared with other engineers' jobs during the run: times are noisy.", "",
              f"Budget per recipe: {args.steps} steps x batch {args.batch} = {args.steps * args.batch} samples "
-             f"from {args.train_frames} synthetic frames; tiny model (`configs/quick_cpu.yaml`), noisy "
+             f"from {args.train_frames} synthetic frames; tiny model (`configs/quick_cpu.yaml`, "
+             f"{args.queries} instance queries x 20 points), noisy "
              f"BEV-raster input at 128 x 64 px (H x W), seed {args.seed}, lr {args.lr}.", "",
              "AP in points (0-100), `divider / ped_crossing / boundary / **mean**`:", "",
              "| recipe | val set | AP_raster | AP_Chamfer | median step (s) | wall (s) |", "|---|---|---|---|---|---|"]
@@ -119,11 +121,13 @@ def write_outputs(results: dict, args, av2_info: str, out: Path) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=400)
+    ap.add_argument("--steps", type=int, default=500)
     ap.add_argument("--batch", type=int, default=4)
-    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--lr", type=float, default=2e-3)
+    ap.add_argument("--queries", type=int, default=30,
+                    help="instance queries (synthetic frames hold about 5-20 elements; 50 in MapTR)")
     ap.add_argument("--train-frames", type=int, default=2048)
-    ap.add_argument("--val-frames", type=int, default=48)
+    ap.add_argument("--val-frames", type=int, default=32)
     ap.add_argument("--av2-frames", type=int, default=48)
     ap.add_argument("--val-every", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
@@ -147,9 +151,10 @@ def main(argv=None) -> int:
         from geomap.data import av2_frames
         from geomap.render import Canvas
 
+        # the logged drive at 2 Hz plus --av2-frames virtual poses along the map's lanes
         av2_list = list(av2_frames(AV2_LOG, virtual=args.av2_frames, seed=args.seed, canvas=Canvas()))
-        av2_list = av2_list[:args.av2_frames]
-        av2_info = f"{len(av2_list)} frames, virtual poses, log {AV2_LOG.name[:8]}"
+        av2_info = (f"{len(av2_list)} frames: logged drive at 2 Hz + {args.av2_frames} virtual poses, "
+                    f"log {AV2_LOG.name[:8]}")
     elif args.av2_frames > 0:
         print(f"Argoverse 2 log not found at {AV2_LOG}: the real-geometry evaluation is skipped", file=sys.stderr)
     results = {}
