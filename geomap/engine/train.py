@@ -204,7 +204,9 @@ class Trainer:
         self.net = MapVRNet(self.model_cfg).to(self.device)
         self.model = wrap_model(self.net, self.dist)
         self.recipe = get_recipe(cfg.train.recipe)
-        self.criterion = SetCriterion(self.recipe, classes=self.classes, canvas=self.canvas)
+        # with DDP, the loss normalizer (number of ground truths) is the mean over ranks, as MapTR
+        reducer = (lambda n: all_reduce_mean(n, self.dist)) if self.dist.enabled else None
+        self.criterion = SetCriterion(self.recipe, classes=self.classes, canvas=self.canvas, num_gts_reducer=reducer)
         if hasattr(self.criterion, "to"):
             self.criterion.to(self.device)
         t = cfg.train
