@@ -30,7 +30,8 @@ def register(subparsers) -> None:
                    help="'val' (the run's validation frames), 'synthetic', a toolkit FRAMES.json, or an AV2 log dir")
     p.add_argument("--frames", type=int, default=None, help="number of frames (synthetic/AV2; default: the config's)")
     p.add_argument("--out", required=True, help="output predictions JSON")
-    p.add_argument("--maptr-layout", action="store_true", help="write MapTR's submission layout instead")
+    p.add_argument("--maptr-layout", action="store_true",
+                   help="write MapTR's submission layout instead (ground truth to <stem>_gt.json)")
     p.add_argument("--device", default=None, help="cpu / cuda (default: the config's)")
     p.add_argument("--batch-size", type=int, default=4)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -109,8 +110,13 @@ def _predict(args) -> int:
     preds = predict_frames(net, frames, builder, canvas, batch_size=args.batch_size, max_det=cfg.eval.max_det,
                            score_threshold=cfg.eval.score_threshold, device=device,
                            seed=cfg.seed + VAL_SEED_OFFSET, progress=not args.quiet)
-    write_predictions(preds, args.out, maptr_layout=args.maptr_layout)
-    print(f"wrote {len(preds)} frames to {args.out}")
+    write_predictions(preds, args.out, maptr_layout=args.maptr_layout, classes=builder.classes)
+    if args.maptr_layout:
+        from geomap.engine.predict import maptr_gt_path
+
+        print(f"wrote {len(preds)} frames to {args.out} (MapTR layout; ground truth: {maptr_gt_path(args.out)})")
+    else:
+        print(f"wrote {len(preds)} frames to {args.out}")
     return 0
 
 

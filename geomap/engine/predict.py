@@ -16,7 +16,7 @@ from geomap.data.elements import MapElement, MapFrame
 
 from .checkpoint import atomic_write_bytes
 
-__all__ = ["postprocess", "predict_frames", "write_predictions", "load_model"]
+__all__ = ["postprocess", "predict_frames", "write_predictions", "maptr_gt_path", "load_model"]
 
 
 def postprocess(logits: torch.Tensor, points: torch.Tensor, canvas, *, max_det: int = 50,
@@ -112,16 +112,29 @@ def predict_frames(model, frames, builder, canvas, *, batch_size: int = 4, max_d
     return out_frames
 
 
-def write_predictions(frames, path, *, maptr_layout: bool = False) -> Path:
+def maptr_gt_path(path) -> Path:
+    """The ground-truth file written next to a MapTR-layout prediction file: ``<stem>_gt.json``.
+
+    Example:
+        >>> maptr_gt_path("runs/x/pred.json").name
+        'pred_gt.json'
+    """
+    path = Path(path)
+    return path.with_name(path.stem + "_gt" + (path.suffix or ".json"))
+
+
+def write_predictions(frames, path, *, maptr_layout: bool = False, classes=None) -> Path:
     """Write predicted frames as the toolkit JSON (``[{"gt", "dt", "sample_token"}]``) atomically.
 
-    With ``maptr_layout`` the MapTR submission (and its ground-truth file next to it, named
-    ``<stem>_gt.json``) is written with :mod:`geomap.metrics`' writers instead.
+    With ``maptr_layout`` MapTR's submission is written to ``path`` and its ground-truth file
+    next to it (:func:`maptr_gt_path`) with :func:`geomap.metrics.io.write_maptr`; score them
+    with ``geomap eval all --pred P.json --gt P_gt.json``.
 
     Args:
         frames: :class:`MapFrame` list with ``gt`` and ``dt``.
         path: the output ``.json`` file.
         maptr_layout: write MapTR's layouts instead of the toolkit's.
+        classes: the class table (MapTR's ``cls_name``; default the three MapTR classes).
 
     Returns:
         The path written.
@@ -137,15 +150,9 @@ def write_predictions(frames, path, *, maptr_layout: bool = False) -> Path:
     path = Path(path)
     frames = list(frames)
     if maptr_layout:
-        from geomap.metrics import io as metrics_io
+        from geomap.metrics.io import write_maptr
 
-        writer = getattr(metrics_io, "write_maptr", None)
-        if writer is None:
-            raise ValueError("maptr_layout: geomap.metrics.io has no write_maptr writer in this version")
-        for i, f in enumerate(frames):
-            if f.sample_token is None:
-                f.sample_token = f"frame_{i:06d}"
-        writer(frames, path)
+        write_maptr(frames, path, maptr_gt_path(path), classes=classes)
         return path
     data = [f.to_toolkit() for f in frames]
     atomic_write_bytes(path, json.dumps(data).encode())
