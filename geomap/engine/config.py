@@ -11,7 +11,8 @@ A config has five sections (see ``configs/*.yaml``):
   ``camera`` = the camera images themselves) and the noise of the raster input;
 - ``train``: recipe (``maptr`` | ``mapvr``), steps, batch, optimiser, schedule, logging;
 - ``eval``: post-processing and metrics of the periodic validation;
-- top level: ``name``, ``seed``, ``device``, ``out_dir``.
+- top level: ``name``, ``seed``, ``device``, ``out_dir`` and ``classes`` (``None``: MapTR's
+  three classes; or ``{id: [name, "line"|"polygon"]}`` for extended tables).
 
 Every key is checked: an unknown key names the section and lists the valid keys, a value of
 the wrong type names the key, the expected type and the value received.
@@ -130,6 +131,7 @@ class TrainConfig:
     seed: int = 0
     device: str = "auto"
     out_dir: str = "runs/run"
+    classes: Optional[dict] = None
     model: dict = field(default_factory=lambda: {"preset": "tiny"})
     data: DataConfig = field(default_factory=DataConfig)
     train: TrainSection = field(default_factory=TrainSection)
@@ -219,6 +221,7 @@ class TrainConfig:
             raise ValueError("data.train_json: required when data.source is 'json' (a toolkit frames JSON), got None")
         if self.data.val_source == "json" and not self.data.val_json:
             raise ValueError("data.val_json: required when data.val_source is 'json' (a toolkit frames JSON), got None")
+        self.class_table()  # raises on a malformed table
         if self.device not in ("auto", "cpu") and not self.device.startswith("cuda"):
             raise ValueError(f"device: expected 'auto', 'cpu' or 'cuda[:i]', got {self.device!r}")
 
@@ -238,6 +241,12 @@ class TrainConfig:
             if k not in base:
                 raise ValueError(f"model.{k}: unknown key; valid keys of 'model': {['preset'] + sorted(base)}")
             base[k] = _coerce_like(v, base[k], f"model.{k}")
+        if "num_classes" in base:  # the class table decides the classifier width
+            n = len(self.class_table())
+            if "num_classes" in over and over["num_classes"] != n:
+                raise ValueError(f"model.num_classes: {over['num_classes']} does not match the {n} classes of "
+                                 f"the class table; set classes instead")
+            base["num_classes"] = n
         for k in ("x_range", "y_range"):  # one range for data, model and metrics
             if k in base:
                 if k in over and tuple(base[k]) != tuple(getattr(self.data, k)):
@@ -251,6 +260,16 @@ class TrainConfig:
                                  f"(expected {want!r})")
             base["input"] = want
         return ModelConfig.from_dict(base)
+
+    def class_table(self):
+        """The :class:`geomap.classes.ClassTable` (``classes``: ``None`` = the MapTR default,
+        or ``{id: [name, "line"|"polygon"]}``)."""
+        from geomap.classes import ClassTable
+
+        try:
+            return ClassTable.from_config(self.classes)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"classes: {e}") from None
 
     def canvas(self):
         """The input canvas (``data.x_range``, ``data.y_range`` at ``data.input_size``)."""

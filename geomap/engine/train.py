@@ -128,9 +128,7 @@ def read_frames_json(path) -> list:
 
 
 def _classes(cfg: TrainConfig):
-    from geomap.classes import DEFAULT_CLASSES
-
-    return DEFAULT_CLASSES
+    return cfg.class_table()
 
 
 def evaluate_frames(frames, metrics=("raster", "chamfer"), *, canvas=None, classes=None, workers: int = 1) -> dict:
@@ -249,10 +247,18 @@ class Trainer:
 
     def resume(self, path) -> int:
         """Restore a state written by :meth:`save` (RNG included); returns the step reached."""
-        state = load_checkpoint(path, model=self.net, optimizer=self.optimizer, scheduler=self.scheduler,
-                                scaler=self.scaler, restore_rng=True, map_location=self.device)
+        from .checkpoint import set_rng_state
+
+        state = load_checkpoint(path, map_location=self.device)
         if state.get("model_config") and state["model_config"] != self.model_cfg.to_dict():
-            raise ValueError(f"checkpoint {str(path)!r}: its model config differs from this run's")
+            diff = sorted(k for k, v in self.model_cfg.to_dict().items() if state["model_config"].get(k) != v)
+            raise ValueError(f"checkpoint {str(path)!r}: its model config differs from this run's in {diff}")
+        self.net.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        if self.scaler is not None and state.get("scaler") is not None:
+            self.scaler.load_state_dict(state["scaler"])
+        set_rng_state(state["rng"])
         self.step = int(state["step"])
         self.bad_steps = int(state.get("extra", {}).get("bad_steps", 0))
         return self.step

@@ -117,3 +117,20 @@ class TestModelSection:
         pytest.importorskip("geomap.model")
         with pytest.raises(exc, match=msg):
             TrainConfig.from_dict({}, [override]).model_config()
+
+
+class TestClasses:
+    def test_extended_table_sets_num_classes(self):
+        pytest.importorskip("geomap.model")
+        cfg = TrainConfig.from_dict({"classes": {0: ["divider", "line"], 1: ["ped_crossing", "polygon"],
+                                                 2: ["boundary", "line"], 3: ["stop_line", "line"]}})
+        assert cfg.class_table().name(3) == "stop_line"
+        assert cfg.model_config().num_classes == 4
+        assert TrainConfig.from_dict(cfg.to_dict()).class_table() == cfg.class_table()
+        assert TrainConfig.from_dict({}).model_config().num_classes == 3
+
+    def test_exception(self):
+        with pytest.raises(ValueError, match="classes: entries\\[0\\]: geometry must be 'line' or 'polygon'"):
+            TrainConfig.from_dict({"classes": {0: ["divider", "curve"]}})
+        with pytest.raises(ValueError, match="model.num_classes: 5 does not match the 3 classes"):
+            TrainConfig.from_dict({}, ["model.num_classes=5"]).model_config()

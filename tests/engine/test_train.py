@@ -59,7 +59,7 @@ class TestResume:
         a = Trainer(tiny_cfg(name="a", steps=1), progress=False)
         p = a.save()
         b = Trainer(tiny_cfg(name="b", steps=1, **{"model.embed_dims": 16, "model.ffn_dims": 32}), progress=False)
-        with pytest.raises((ValueError, RuntimeError)):
+        with pytest.raises(ValueError, match=r"its model config differs from this run's in \['embed_dims', 'ffn_dims'\]"):
             b.resume(p)
 
 
