@@ -47,29 +47,32 @@ class PackedFrame:
 
 def _pack(elems, where, key, table, need_score):
     n = len(elems)
+    ids = table.ids
     cls = np.empty(n, np.int64)
-    score = np.empty(n, np.float64)
-    off = np.zeros(n + 1, np.int64)
+    score = np.zeros(n, np.float64)
+    lens = np.empty(n, np.int64)
     pts = []
-    total = 0
     for k, e in enumerate(elems):
-        if not isinstance(e, MapElement):
+        if type(e) is not MapElement and not isinstance(e, MapElement):
             raise TypeError(f"{where}, {key}[{k}]: expected a MapElement, got {type(e).__name__}")
-        if e.class_id not in table:
-            raise ValueError(f"{where}, {key}[{k}], field 'class': unknown class id {e.class_id} "
-                             f"(the class table has {list(table.ids)})")
+        c = e.class_id
+        if c not in ids:
+            raise ValueError(f"{where}, {key}[{k}], field 'class': unknown class id {c} "
+                             f"(the class table has {list(ids)})")
         if need_score:
             if e.score is None:
                 raise ValueError(f"{where}, {key}[{k}], field 'score': a prediction needs a score, got None")
             score[k] = e.score
+        cls[k] = c
         p = e.points
-        if p.size and not np.isfinite(p).all():  # MapElement checks this too; kept for safety
-            raise ValueError(f"{where}, {key}[{k}], field 'pts': expected finite values, got NaN or inf")
-        cls[k] = e.class_id
-        total += len(p)
-        off[k + 1] = total
+        lens[k] = len(p)
         pts.append(p)
+    off = np.zeros(n + 1, np.int64)
+    np.cumsum(lens, out=off[1:])
     arr = np.concatenate(pts, axis=0) if pts else np.zeros((0, 2), np.float64)
+    if arr.size and not np.isfinite(arr).all():  # MapElement checks at creation; points may be mutated
+        k = int(np.searchsorted(off, np.flatnonzero(~np.isfinite(arr).all(1))[0], side="right") - 1)
+        raise ValueError(f"{where}, {key}[{k}], field 'pts': expected finite values, got NaN or inf")
     return cls, score, off, np.ascontiguousarray(arr, dtype=np.float64)
 
 

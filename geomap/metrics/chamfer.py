@@ -92,24 +92,30 @@ def resample_polylines(points, lengths=None, num: int = 100) -> np.ndarray:
     rows = np.arange(n)[:, None]
     nseg = (lengths - 1)[:, None]
     kc = np.minimum(k, nseg - 1)
-    before = np.where(kc > 0, cum[rows, np.maximum(kc - 1, 0)], 0.0)
+    sbase = rows * (p - 1)
+    cum_f, seg_f = cum.ravel(), seg.ravel()
+    before = np.take(cum_f, sbase + np.maximum(kc - 1, 0))
+    before[kc == 0] = 0.0
     with np.errstate(divide="ignore", invalid="ignore"):
-        frac = (dist - before) / seg[rows, kc]
+        frac = (dist - before) / np.take(seg_f, sbase + kc)
     # GEOS: frac <= 0 -> segment start, frac >= 1 -> segment end, past the end -> last point,
     # distance <= 0 -> first point. Express all as (index, fraction 0) so one gather serves.
-    idx = kc.copy()
+    idx = kc
     hi = frac >= 1
     idx[hi] += 1
-    end = (k >= nseg) | ~(dist > 0)
-    idx = np.where(k >= nseg, nseg, idx)
-    idx[~(dist > 0)] = 0
-    zero = hi | end | ~(frac > 0)
-    frac[zero] = 0.0
-    flat = points.reshape(-1, 2)
+    past = k >= nseg
+    idx = np.where(past, nseg, idx)
+    start = ~(dist > 0)
+    idx[start] = 0
+    frac[hi | past | start | ~(frac > 0)] = 0.0
     base = rows * p + idx
-    p0 = flat[base]
-    p1 = flat[np.minimum(base + 1, rows * p + p - 1)]
-    return (p1 - p0) * frac[..., None] + p0
+    nxt = np.minimum(base + 1, rows * p + p - 1)
+    out = np.empty((n, num, 2))
+    for c in (0, 1):
+        flat = np.ascontiguousarray(points[..., c]).ravel()
+        p0 = np.take(flat, base)
+        out[..., c] = (np.take(flat, nxt) - p0) * frac + p0
+    return out
 
 
 # ---------------------------------------------------------------------------------------------

@@ -108,8 +108,9 @@ def _render_side(side, off, idx, is_polygon, dil, h, w):
     if kern is None:
         kern = _KERNELS[dil] = np.ones((dil, dil), np.uint8)
     out = []
+    offl = off.tolist()
     for k in idx.tolist():
-        s, e = int(off[k]), int(off[k + 1])
+        s, e = offl[k], offl[k + 1]
         if e == s or (e - s == 1 and not is_polygon):
             out.append(None)
             continue
@@ -121,7 +122,10 @@ def _render_side(side, off, idx, is_polygon, dil, h, w):
             out.append(None)
             continue
         buf = np.zeros((r1 - r0 + 1, c1 - c0 + 1), np.uint8)
-        local = pix[s:e] - np.array([c0, r0], np.int32)
+        local = pix[s:e]
+        if c0 or r0:
+            local = local - (c0, r0)
+            local = local.astype(np.int32, copy=False)
         if is_polygon:
             cv2.fillPoly(buf, [local], 1)
         else:
