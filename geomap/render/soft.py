@@ -80,7 +80,11 @@ def _segments(points, lengths, is_poly):
     seg_n, seg_s = valid.nonzero(as_tuple=True)
     a_pt = seg_n * p + seg_s
     b_pt = seg_n * p + b_local[seg_n, seg_s]
-    return seg_n, a_pt, b_pt
+    # previous segment (cyclic within a ring) of each segment
+    idx = torch.arange(seg_n.numel(), device=dev)
+    prev = torch.where(seg_s > 0, idx - 1, idx + count[seg_n] - 1)
+    first = (seg_s == 0) & ~is_poly[seg_n]  # a line's first segment
+    return seg_n, a_pt, b_pt, first, prev
 
 
 def _parity(seg_n, a, b, is_poly, size, dtype):
@@ -114,6 +118,51 @@ def _parity(seg_n, a, b, is_poly, size, dtype):
     cnt.index_add_(0, idx, torch.ones_like(idx, dtype=cdt))
     inside = torch.cumsum(cnt.view(n_poly, h, w), -1, dtype=cdt).bitwise_and_(1)
     return inside, poly_rank
+
+
+def _row_interval(wy, dx, dy, r, len2, first):
+    """Interval ``[lo, hi]`` of ``u = x - a_x`` where the row ``y = a_y + wy`` meets a segment's
+    region (see :func:`_forward`); empty as ``lo > hi``. Widened by a small margin for rounding."""
+    big = torch.full_like(wy, 1e30)
+    deg = len2 <= 0
+    length = torch.sqrt(len2)
+    wdy = wy * dy
+    nzx, nzy = dx != 0, dy != 0
+    idx = 1.0 / torch.where(nzx, dx, torch.ones_like(dx))
+    idy = 1.0 / torch.where(nzy, dy, torch.ones_like(dy))
+    # t(u) = (u dx + wy dy) / |d|^2: t = 0 at u = ua, t = 1 at u = ub (when dx != 0)
+    ua = -wdy * idx
+    ub = (len2 - wdy) * idx
+    t_in = (wdy >= 0) & (wdy <= len2)  # dx == 0: t does not depend on u
+    lo_t = torch.where(nzx, torch.minimum(ua, ub), torch.where(t_in, -big, big))
+    hi_t = torch.where(nzx, torch.maximum(ua, ub), torch.where(t_in, big, -big))
+    # |s(u)| = |u dy - wy dx| / |d| <= r
+    s1 = (wy * dx - r * length) * idy
+    s2 = (wy * dx + r * length) * idy
+    s_in = wy.abs() <= r  # dy == 0
+    lo_s = torch.where(nzy, torch.minimum(s1, s2), torch.where(s_in, -big, big))
+    hi_s = torch.where(nzy, torch.maximum(s1, s2), torch.where(s_in, big, -big))
+    lo = torch.where(deg, big, torch.maximum(lo_t, lo_s))
+    hi = torch.where(deg, -big, torch.minimum(hi_t, hi_s))
+    # end cap: the disk at b = a + d on the side t >= 1 (the whole disk when zero-length)
+    hb2 = r * r - (wy - dy) ** 2
+    hb = torch.sqrt(hb2.clamp(min=0))
+    lo_b, hi_b = dx - hb, dx + hb
+    lo_b = torch.where(deg | (dx <= 0), lo_b, torch.maximum(lo_b, ub))
+    hi_b = torch.where(deg | (dx >= 0), hi_b, torch.minimum(hi_b, ub))
+    cap_b = (hb2 >= 0) & (deg | nzx | (wdy >= len2))
+    lo = torch.where(cap_b, torch.minimum(lo, lo_b), lo)
+    hi = torch.where(cap_b, torch.maximum(hi, hi_b), hi)
+    # start cap of a line's first segment: the disk at a on the side t <= 0
+    ha2 = r * r - wy * wy
+    ha = torch.sqrt(ha2.clamp(min=0))
+    lo_a = torch.where(deg | (dx >= 0), -ha, torch.maximum(-ha, ua))
+    hi_a = torch.where(deg | (dx <= 0), ha, torch.minimum(ha, ua))
+    cap_a = first & (ha2 >= 0) & (deg | nzx | (wdy <= 0))
+    lo = torch.where(cap_a, torch.minimum(lo, lo_a), lo)
+    hi = torch.where(cap_a, torch.maximum(hi, hi_a), hi)
+    eps = 1e-6 * (1.0 + r)
+    return lo - eps, hi + eps
 
 
 _CHUNK = 1 << 19  # candidates evaluated at once: bounds the working memory
@@ -157,7 +206,7 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
     h, w = size
     hw = h * w
     dev, dtype = points.device, points.dtype
-    seg_n, a_pt, b_pt = _segments(points, lengths, is_poly)
+    seg_n, a_pt, b_pt, first, prev = _segments(points, lengths, is_poly)
     flat = points.reshape(-1, 2)
     a, b = flat[a_pt], flat[b_pt]
     any_poly = bool(is_poly.any())
@@ -197,31 +246,33 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
     n_comp = int(esz.sum())
     ebase = eoff - (er0 << shift)  # compact index = ebase[element] + (row << shift) + col
     seg_int = ebase.index_select(0, seg_n)
-    seg_flt = torch.stack([0.5 - a[:, 0], a[:, 1], d[:, 0], d[:, 1], rad_s, inv_len2, d[:, 0] * inv_len2], 1)
+    # the start cap belongs to a line's first segment and to a segment after a zero-length one
+    # (so that exact ties at repeated points go to the smaller segment index, as documented)
+    start_cap = first | (len2 <= 0).index_select(0, prev)
+    seg_flt = torch.stack([0.5 - a[:, 0], a[:, 1], d[:, 0], d[:, 1], rad_s, inv_len2, d[:, 0] * inv_len2,
+                           len2, start_cap.to(dtype)], 1)
 
-    # (segment, row) pairs and the band's column interval on that row (conservative: the
-    # x-extent of the part of the segment within `rad` in y, widened by `rad`)
+    # (segment, row) pairs and the column interval, on that row, of the segment's region: its
+    # slab (projection inside the segment, within `rad` of it) and its end cap (within `rad` of
+    # the end point, beyond it), plus the start cap where needed (see above). Every pixel
+    # within reach is in the region of (one of) its nearest segment(s): where the start point
+    # is nearest, the previous segment's end cap holds it. A zero-length segment is a disk.
     pseg, local = _expand(nrow)
     row = i0.index_select(0, pseg) + local
-    c0x, ay, dx, dy, rad, pinv, alpha = seg_flt.index_select(0, pseg).unbind(1)
+    c0x, ay, dx, dy, rad, pinv, alpha, plen2, pfirst = seg_flt.index_select(0, pseg).unbind(1)
     pi = seg_int.index_select(0, pseg)
     wy = row.to(dtype) + 0.5 - ay
-    nz = dy != 0
-    inv_dy = 1.0 / torch.where(nz, dy, torch.ones_like(dy))
-    t1 = (wy - rad) * inv_dy
-    t2 = (wy + rad) * inv_dy
-    tlo = torch.where(nz, torch.minimum(t1, t2).clamp(0, 1), torch.zeros_like(t1))
-    thi = torch.where(nz, torch.maximum(t1, t2).clamp(0, 1), torch.ones_like(t1))
-    xa = 0.5 - c0x + tlo * dx
-    xb = 0.5 - c0x + thi * dx
-    j0 = torch.ceil((torch.minimum(xa, xb) - rad - 0.5).clamp(-1, w)).long().clamp(min=0)
-    j1 = torch.floor((torch.maximum(xa, xb) + rad - 0.5).clamp(-1, w)).long().clamp(max=w - 1)
+    lo_x, hi_x = _row_interval(wy, dx, dy, rad, plen2, pfirst > 0)
+    ax = 0.5 - c0x
+    j0 = torch.ceil((ax + lo_x - 0.5).clamp(-1, w)).long().clamp(min=0)
+    j1 = torch.floor((ax + hi_x - 0.5).clamp(-1, w)).long().clamp(max=w - 1)
     ncol = (j1 - j0 + 1).clamp(min=0)
+    del lo_x, hi_x, ax, plen2, pfirst
     cstart = torch.cumsum(ncol, 0) - ncol
     base = j0 - cstart
     comp_base = pi + (row << shift) + base
     pf = torch.stack([c0x, dx, dy, wy, alpha, wy * dy * pinv], 1)
-    del xa, xb, t1, t2, tlo, thi, inv_dy, nz, rad, pi, local
+    del rad, pi, local
 
     # chunks of pairs with at most _CHUNK candidates each (a pair has at most W)
     cend = torch.cumsum(ncol, 0)
