@@ -7,8 +7,8 @@ second on one core"), nuScenes rig at 448 x 800, BEV canvas 600 x 300 (0.1 m) ov
 - ``render_ground``: BEV texture -> 6 camera images. Baseline: OpenCV ``cv2.warpPerspective``
   per camera with the same homographies (and the same visibility mask), ours: kornia
   ``warp_perspective`` batched over the cameras.
-- ``lift_to_bev``: 6 images -> BEV with masked-mean fusion. Baselines: OpenCV per camera, and
-  the dense reference of the tests (every BEV cell projected with ``CameraRig.project`` and
+- ``lift_to_bev``: 6 images -> BEV with masked-mean fusion. Baselines: OpenCV per camera (with
+  the same visibility mask as ours), and the dense reference of the tests (every BEV cell projected with ``CameraRig.project`` and
   sampled by an explicit bilinear gather).
 - ``FeatureLifter`` forward + backward at model size (6 cameras, 64 channels at stride 16,
   BEV 200 x 100, 4 heights). Baseline: the same projection, then a Python loop over cameras and
@@ -74,7 +74,7 @@ def build_case(name):
     import torch
     import torch.nn.functional as F
 
-    from geomap.bev import (CameraRig, FeatureLifter, ground_homographies, ground_points, ground_visibility,
+    from geomap.bev import (CameraRig, FeatureLifter, ground_homographies, ground_visibility,
                             lift_to_bev, paint_bev, render_ground, render_views)
     from geomap.render.canvas import Canvas
 
@@ -103,9 +103,10 @@ def build_case(name):
         imgs_np = [np.ascontiguousarray(images[c].permute(1, 2, 0).numpy()) for c in range(6)]
         inv = [np.linalg.inv(hom[c]) for c in range(6)]
 
+        from geomap.bev.lift import _seen
+
         def run():
-            _, _, valid = ground_points(rig, canvas)
-            valid = valid.numpy().astype(np.float32)
+            valid = _seen(ground_homographies(rig, canvas), IMAGE, CANVAS).numpy().astype(np.float32)  # as ours
             acc = np.zeros((*CANVAS, 3), np.float32)
             for c in range(6):
                 acc += cv2.warpPerspective(imgs_np[c], inv[c], (CANVAS[1], CANVAS[0]), flags=cv2.INTER_LINEAR,

@@ -32,7 +32,7 @@ from torch import nn
 
 from .._checks import check_size
 from ..render.canvas import Canvas
-from .homography import _check_height, _check_rig_canvas, ground_homographies, ground_points
+from .homography import _check_height, _check_rig_canvas, ground_homographies
 from .rig import CameraRig
 
 __all__ = ["lift_to_bev", "render_ground", "ground_visibility", "ground_hits", "pixel_rays", "FeatureLifter"]
@@ -79,7 +79,7 @@ def lift_to_bev(images: torch.Tensor, rig: CameraRig, canvas: Canvas, height: fl
     h_bev_to_img = ground_homographies(r, canvas, height)
     m = torch.linalg.inv(h_bev_to_img)  # image pixel -> BEV pixel: warp_perspective's src -> dst
     warped = warp_perspective(images, m, canvas.size, mode="bilinear", padding_mode="border", align_corners=True)
-    _, _, valid = ground_points(r, canvas, height)
+    valid = _seen(h_bev_to_img, r.image_size, canvas.size)  # == ground_points(...)[2], no division
     w = valid[:, None].to(images.dtype)
     warped = torch.where(valid[:, None], warped, torch.zeros((), dtype=images.dtype, device=images.device))
     count = w.sum(0)
@@ -162,14 +162,33 @@ def ground_visibility(rig: CameraRig, canvas: Canvas, height: float = 0.0) -> to
         (torch.Size([6, 90, 160]), True, False)
     """
     _check_rig_canvas(rig, canvas)
-    t, xy = ground_hits(rig, height)
-    return _on_canvas(t, xy, canvas)
+    height = _check_height(height)
+    return _visible(ground_homographies(rig, canvas, height), rig.image_size, canvas.size)
 
 
-def _on_canvas(t, xy, canvas):
-    (x0, x1), (y0, y1) = canvas.x_range, canvas.y_range
-    x, y = xy[..., 0], xy[..., 1]
-    return torch.isfinite(t) & (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
+def _affine_rows(m, h, w):
+    """The three rows of ``m @ (x, y, 1)`` over the integer grid ``x < w``, ``y < h``: (C, h, w) each."""
+    dt, dev = m.dtype, m.device
+    x = torch.arange(w, dtype=dt, device=dev)[None, None, :]
+    y = torch.arange(h, dtype=dt, device=dev)[None, :, None]
+    return [m[:, r, 0, None, None] * x + (m[:, r, 1, None, None] * y + m[:, r, 2, None, None]) for r in range(3)]
+
+
+def _seen(h_bev_to_img, image_size, canvas_size, near=1e-3):
+    """BEV cells whose centre is in front of the camera (depth > near) and inside the image,
+    division-free: ``H (j, i, 1) = (u d, v d, d)`` with ``d`` the depth."""
+    h, w = image_size
+    a, b, d = _affine_rows(h_bev_to_img, *canvas_size)
+    return (d > near) & (a >= -0.5 * d) & (a <= (w - 0.5) * d) & (b >= -0.5 * d) & (b <= (h - 0.5) * d)
+
+
+def _visible(h_bev_to_img, image_size, canvas_size):
+    """Pixels whose ground point is in front of the camera and on the canvas, by the inverse
+    homography and no division: image ``(u, v, 1)`` maps to BEV ``(a, b, c)`` with ``c = 1 / depth``
+    (K's last row is (0, 0, 1)), so the test is ``c > 0`` and ``-0.5 c <= a <= (W - 0.5) c``, same for b."""
+    hh, ww = canvas_size
+    a, b, c = _affine_rows(torch.linalg.inv(h_bev_to_img), *image_size)
+    return ((c > 0) & (a >= -0.5 * c) & (a <= (ww - 0.5) * c) & (b >= -0.5 * c) & (b <= (hh - 0.5) * c))
 
 
 def render_ground(bev_image: torch.Tensor, rig: CameraRig, canvas: Canvas, height: float = 0.0) -> torch.Tensor:
@@ -202,15 +221,13 @@ def render_ground(bev_image: torch.Tensor, rig: CameraRig, canvas: Canvas, heigh
 
 
 def _render_ground(bev_image, rig, canvas, height):
-    """render_ground without checks; also returns the pixel rays, ground hits and visibility."""
+    """render_ground without checks; also returns the visibility ``(C, h, w)``."""
     m = ground_homographies(rig, canvas, height)  # BEV pixel -> image pixel: src -> dst
     src = bev_image[None].expand(len(rig), -1, -1, -1)
     out = warp_perspective(src, m, rig.image_size, mode="bilinear", padding_mode="border", align_corners=True)
-    rays = pixel_rays(rig)
-    t, xy = ground_hits(rig, height, rays)
-    vis = _on_canvas(t, xy, canvas)
+    vis = _visible(m, rig.image_size, canvas.size)
     out = torch.where(vis[:, None], out, torch.zeros((), dtype=out.dtype, device=out.device))  # no NaN leaks
-    return out, rays, t, xy, vis
+    return out, vis
 
 
 class FeatureLifter(nn.Module):

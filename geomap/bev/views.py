@@ -32,7 +32,7 @@ import torch
 from ..classes import DEFAULT_CLASSES, ClassTable
 from ..data.elements import MapFrame
 from ..render.canvas import Canvas
-from .lift import _render_ground
+from .lift import _render_ground, ground_hits, pixel_rays
 from .rig import CameraRig
 
 __all__ = ["paint_bev", "render_views", "place_occluders"]
@@ -343,7 +343,9 @@ def render_views(frame: MapFrame, rig: CameraRig, canvas: Canvas, *, classes: Cl
 
     tex = paint_bev(frame, canvas, classes=classes, seed=seed, dtype=dt, device=dev)
     # (C, 3, h, w) ground image, (C, h, w, 3) rays, (C, h, w) ground depth, (C, h, w, 2) hits
-    ground, rays, t_ground, xy, on_canvas = _render_ground(tex, rig, canvas, 0.0)
+    ground, on_canvas = _render_ground(tex, rig, canvas, 0.0)
+    rays = pixel_rays(rig)
+    t_ground, xy = ground_hits(rig, 0.0, rays)
 
     def col(v):
         return torch.tensor(np.asarray(v, dtype=np.float64), dtype=dt, device=dev)[:, None, None]
