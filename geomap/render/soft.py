@@ -235,17 +235,22 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
     live = (c1 >= c0) & (i1 >= i0)
     nrow = torch.where(live, i1 - i0 + 1, torch.zeros_like(i0))
 
-    # compact pixel index: the rows of each element's box of live segments, concatenated, with a
-    # power-of-two row stride (decoded with shifts)
+    # compact pixel index: each element's box of live segments, concatenated, rows padded to a
+    # power-of-two stride 2^esh (decoded with shifts):
+    # index = ebase[element] + (row << esh[element]) + col - ec0[element]
     big = max(h, w)
-    shift = max(int(w - 1).bit_length(), 0)
-    er0 = torch.full((n,), big, dtype=torch.long, device=dev).scatter_reduce_(0, seg_n, torch.where(live, i0, big), "amin")
-    er1 = torch.full((n,), -1, dtype=torch.long, device=dev).scatter_reduce_(0, seg_n, torch.where(live, i1, -1), "amax")
-    esz = (er1 - er0 + 1).clamp(min=0) << shift
+    el_box = torch.stack([torch.where(live, i0, big), torch.where(live, -i1, 1),
+                          torch.where(live, c0, big), torch.where(live, -c1, 1)], 1)
+    box = torch.full((n, 4), big, dtype=torch.long, device=dev).scatter_reduce_(
+        0, seg_n[:, None].expand(-1, 4), el_box, "amin")
+    er0, er1, ec0, ec1 = box[:, 0], -box[:, 1], box[:, 2], -box[:, 3]
+    ew = (ec1 - ec0 + 1).clamp(min=1)
+    esh = torch.where(ew > 1, torch.floor(torch.log2((ew - 1).double())).long() + 1, torch.zeros_like(ew))
+    esz = (er1 - er0 + 1).clamp(min=0) << esh
     eoff = torch.cumsum(esz, 0) - esz
     n_comp = int(esz.sum())
-    ebase = eoff - (er0 << shift)  # compact index = ebase[element] + (row << shift) + col
-    seg_int = ebase.index_select(0, seg_n)
+    ebase = eoff - (er0 << esh)
+    seg_int = torch.stack([ebase - ec0, esh], 1).index_select(0, seg_n)
     # the start cap belongs to a line's first segment and to a segment after a zero-length one
     # (so that exact ties at repeated points go to the smaller segment index, as documented)
     start_cap = first | (len2 <= 0).index_select(0, prev)
@@ -270,7 +275,7 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
     del lo_x, hi_x, ax, plen2, pfirst
     cstart = torch.cumsum(ncol, 0) - ncol
     base = j0 - cstart
-    comp_base = pi + (row << shift) + base
+    comp_base = pi[:, 0] + (row << pi[:, 1]) + base
     pf = torch.stack([c0x, dx, dy, wy, alpha, wy * dy * pinv], 1)
     del rad, pi, local
 
@@ -321,8 +326,9 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
     # the band pixels: element, row, column, and their nearest segment's geometry
     el = seg_n.index_select(0, seg)
     loc = band - ebase.index_select(0, el)
-    prow = loc >> shift
-    pcol = loc & ((1 << shift) - 1)
+    sh = esh.index_select(0, el)
+    prow = loc >> sh
+    pcol = (loc & ((1 << sh) - 1)) + ec0.index_select(0, el)
     del loc, band
     sf = seg_flt.index_select(0, seg)
     wyb = prow.to(dtype) + 0.5 - sf[:, 1]
