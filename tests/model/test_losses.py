@@ -46,11 +46,12 @@ def dense_render(points, labels, size, *, classes=DEFAULT_CLASSES, tau_line=2.0,
             out.append(torch.exp(-D / tau_line))
             continue
         inside = torch.zeros(H, W, dtype=torch.bool)
+        ad, bd = a.detach(), b.detach()  # the inside test has no gradient
         for s in range(a.shape[0]):
-            ay, by = float(a[s, 1]), float(b[s, 1])
+            ay, by = float(ad[s, 1]), float(bd[s, 1])
             cross = (ay > ys) != (by > ys)
             if ay != by:
-                xc = float(a[s, 0]) + (ys - ay) * (float(b[s, 0]) - float(a[s, 0])) / (by - ay)
+                xc = float(ad[s, 0]) + (ys - ay) * (float(bd[s, 0]) - float(ad[s, 0])) / (by - ay)
                 inside ^= cross & (xc < xs)
         sign = inside.to(points.dtype) * 2 - 1
         out.append(torch.sigmoid(sign * D / tau_polygon))

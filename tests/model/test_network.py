@@ -232,3 +232,46 @@ class TestExceptions:
         bad = dict(inputs, intrinsics=inputs["intrinsics"][:, :3])
         with pytest.raises(ValueError, match="intrinsics"):
             net(bad)
+
+
+@pytest.mark.parametrize("name", ["maptr", "mapvr"])
+def test_overfit_one_batch(name):
+    """Model + matcher + criterion learn: on one fixed batch the loss falls and the matched
+    predictions approach their ground truths."""
+    torch.manual_seed(0)
+    N = 8
+    cfg = ModelConfig.tiny(num_queries=8, num_points=N, embed_dims=32, num_heads=4, ffn_dims=64, bev_size=(16, 8),
+                           bev_stem_channels=16)
+    net = MapVRNet(cfg)
+    t = torch.linspace(0, 1, N)[:, None]
+    div = torch.tensor([0.3, 0.1]) * (1 - t) + torch.tensor([0.35, 0.9]) * t
+    bnd = torch.tensor([0.9, 0.05]) * (1 - t) + torch.tensor([0.85, 0.95]) * t
+    ang = torch.linspace(0, 2 * math.pi, N)[:, None]
+    ped = torch.cat([0.6 + 0.1 * ang.cos(), 0.5 + 0.05 * ang.sin()], 1)
+    pts = torch.stack([div, ped, bnd])
+    ring = [torch.cat([torch.roll(ped[:-1], -s, 0), torch.roll(ped[:-1], -s, 0)[:1]]) for s in range(N - 1)]
+    perms = torch.zeros(3, N - 1, N, 2)
+    mask = torch.zeros(3, N - 1, dtype=torch.bool)
+    perms[0, :2] = torch.stack([div, div.flip(0)])
+    perms[2, :2] = torch.stack([bnd, bnd.flip(0)])
+    perms[1] = torch.stack(ring)
+    mask[0, :2] = mask[2, :2] = True
+    mask[1] = True
+    tgt = {"labels": [torch.tensor([0, 1, 2])], "points": [pts], "perms": [perms], "perm_mask": [mask],
+           "dense": [pts], "dense_lengths": [torch.full((3,), N)]}
+    x = {"bev": torch.rand(1, 3, 32, 16)}
+    crit = SetCriterion(get_recipe(name, loss_render_size=(64, 32), match_render_size=(32, 16)))
+    opt = torch.optim.AdamW(net.parameters(), lr=2e-3)
+    losses = []
+    for _ in range(100):
+        loss, _ = crit(net(x), tgt)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss))
+    # mapvr's dice of two identical soft masks is not 0 (about 0.4 here): a higher floor
+    assert losses[-1] < (0.4 if name == "maptr" else 0.6) * losses[0]
+    pred_idx, gt_idx, perm_idx = crit.last_indices[0]
+    final = net(x)["points"][-1][0, pred_idx].detach()
+    err = (final - perms[gt_idx, perm_idx]).abs().mean()
+    assert float(err) < (0.02 if name == "maptr" else 0.08)  # mapvr: L1 weight 1 instead of 5, slower
