@@ -116,7 +116,9 @@ def build_report(res, cfg, args, notes, elapsed, device_desc) -> tuple[str, list
 
     out.append("## 3. Squared vs Euclidean distance\n")
     out.append("Euclidean `exp(-d / tau)` with tau in px, chosen as sqrt(tau_squared) so that both kernels fall to "
-               "1/e at the same distance. Cells: cosine / right way / vanishing, pooled.\n")
+               f"1/e at the same distance. Euclidean on {cfg.euclid_lines} of the lines (evenly picked over the sources) only (its kernel reaches "
+               "28 tau px, which makes it costly); the squared columns repeat section 1 (all lines). "
+               "Cells: cosine / right way / vanishing, pooled.\n")
     both = [dict(r, dist="squared", tau_eq=r["tau"]) for r in pooled(grad) if r["tau"] in res["euclid_pairs"]]
     both += [dict(r, dist="euclid", tau_eq=res["euclid_pairs_inv"][r["tau"]]) for r in pooled(euclid)]
     out.append(S.pivot(both, "res", lambda_key(both), cell_quality, "", "res \\ distance, tau") + "\n")
@@ -365,8 +367,9 @@ def run(args, cfg: S.Config | None = None) -> dict:
     polys = el.subset(el.closed)
     if len(lines) == 0:
         raise SystemExit("no line elements found")
-    euclid_taus = sorted({t for t in (0.5, 2.0, 6.0) if t in cfg.taus} or {cfg.taus[0]})
-    pairs = {t: math.sqrt(t) for t in euclid_taus}
+    pairs = {t: math.sqrt(t) for t in cfg.euclid_taus if t in cfg.taus}
+    pick = torch.linspace(0, len(lines) - 1, min(cfg.euclid_lines, len(lines))).round().long().unique()
+    euclid_lines = lines.subset(torch.zeros(len(lines), dtype=torch.bool).index_fill_(0, pick, True))
     n_res = len(cfg.resolutions)
     n_fit_res = len(cfg.fit_resolutions or cfg.resolutions)
     total = (n_res * len(cfg.taus) * 2 + n_res * len(pairs) + n_res * len(cfg.shift_mags)
@@ -385,7 +388,8 @@ def run(args, cfg: S.Config | None = None) -> dict:
 
     timed("grad_px", S.grad_study, lines, cfg, render, mode="px", **kw)
     timed("grad_m", S.grad_study, lines, cfg, render, mode="metres", **kw)
-    timed("grad_euclid", S.grad_study, lines, cfg, render, mode="px", squared=False, taus=list(pairs.values()), **kw)
+    timed("grad_euclid", S.grad_study, euclid_lines, cfg, render, mode="px", squared=False, taus=list(pairs.values()),
+          **kw)
     timed("reach", S.reach_study, lines, cfg, render, **kw)
     if len(polys):
         timed("poly", S.polygon_study, polys, cfg, render, **kw)
@@ -445,6 +449,9 @@ def build_argparser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=str(HERE / "results"), help="results folder (default benchmarks/results)")
     p.add_argument("--sources", nargs="+", default=["synthetic", "av2"], choices=("synthetic", "av2"))
     p.add_argument("--resolutions", nargs="+", help="override, e.g. 64x32 256x128")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch CPU threads (default 1: the studies are many small problems, and on a shared "
+                        "machine more threads than free cores slow them down many times)")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress bar; print only the findings")
     return p
@@ -455,6 +462,9 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         p.error("--device cuda: CUDA is not available")
+    if args.threads < 1:
+        p.error(f"--threads: expected an integer >= 1, got {args.threads}")
+    torch.set_num_threads(args.threads)
     res = run(args)
     path = write_results(res, args)
     print(f"written {path}", file=sys.stderr)

@@ -48,8 +48,10 @@ class Config:
     taus: list = field(default_factory=lambda: [0.5, 1.0, 2.0, 4.0, 6.0])
     poly_taus: list = field(default_factory=lambda: [1.0, 2.0, 4.0, 8.0, 16.0])
     shift_mags: list = field(default_factory=lambda: [0.1, 0.25, 0.5, 1.0, 2.0, 4.0])
-    lines_per_source: int = 24
-    polys_per_source: int = 8
+    lines_per_source: int = 16
+    polys_per_source: int = 6
+    euclid_taus: list = field(default_factory=lambda: [0.5, 2.0, 6.0])   # squared-equivalent taus
+    euclid_lines: int = 16          # the Euclidean kernel reaches 28 tau px: costly, fewer lines
     synthetic_frames: int = 16
     av2_virtual: int = 16
     fit_steps: int = 40
@@ -65,7 +67,7 @@ class Config:
     @classmethod
     def quick(cls) -> "Config":
         return cls(taus=[0.5, 2.0, 6.0], poly_taus=[1.0, 4.0, 16.0], shift_mags=[0.25, 1.0, 4.0],
-                   lines_per_source=8, polys_per_source=3, synthetic_frames=6, av2_virtual=4, fit_steps=20,
+                   lines_per_source=6, polys_per_source=2, euclid_taus=[2.0], euclid_lines=6, synthetic_frames=6, av2_virtual=4, fit_steps=20,
                    fit_resolutions=[(64, 32), (256, 128)], cost_repeats=1, dense_budget_mb=400.0)
 
 
@@ -100,7 +102,13 @@ def _frames(source: str, cfg: Config, data_root: Path | None):
         if not hasattr(gd, "av2_frames"):
             return None, "geomap.data.av2_frames is not available yet (skipped)"
         frames = gd.av2_frames(log, rate=2.0, virtual=cfg.av2_virtual, seed=cfg.seed)
-        return frames, f"geomap.data.av2_frames({log.name}, rate=2.0, virtual={cfg.av2_virtual})"
+        # the logged poses (2 Hz over 16 s) see nearly the same elements: virtual poses first,
+        # then every 4th logged frame
+        virtual = [f for f in frames if "virtual" in str(f.sample_token)]
+        logged = [f for f in frames if "virtual" not in str(f.sample_token)]
+        frames = virtual + logged[::4]
+        return frames, (f"geomap.data.av2_frames({log.name}, rate=2.0, virtual={cfg.av2_virtual}): "
+                        f"{len(virtual)} virtual + every 4th of {len(logged)} logged frames")
     raise ValueError(f"source: expected 'synthetic' or 'av2', got {source!r}")
 
 
