@@ -268,7 +268,7 @@ def test_overfit_one_batch(name):
         opt.zero_grad()
         loss.backward()
         opt.step()
-        losses.append(float(loss))
+        losses.append(float(loss.detach()))
     # mapvr's dice of two identical soft masks is not 0 (about 0.4 here): a higher floor
     assert losses[-1] < (0.4 if name == "maptr" else 0.6) * losses[0]
     pred_idx, gt_idx, perm_idx = crit.last_indices[0]
