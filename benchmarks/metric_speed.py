@@ -125,7 +125,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=6019, help="frames of the full set (default 6019)")
     ap.add_argument("--ref-frames", type=int, default=60, help="subset for the slow references (default 60)")
-    ap.add_argument("--workers", type=int, default=1, help="worker processes of the fast metrics")
+    ap.add_argument("--workers", type=int, default=2,
+                    help="worker processes for the second full-set timing (the first uses 1); default 2")
     ap.add_argument("--quick", action="store_true", help="300 frames, references on 30")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "metric_speed.md"))
     args = ap.parse_args(argv)
@@ -147,25 +148,29 @@ def main(argv=None):
         r_ref, t_ref = _timed(slow, sub)
         r_fast, t_fast = _timed(fast, sub, workers=1)
         agree = _close(r_fast, r_ref)
-        _, t_full = _timed(fast, full, workers=args.workers)
+        _, t_full1 = _timed(fast, full, workers=1)
+        t_fullw = _timed(fast, full, workers=args.workers)[1] if args.workers > 1 else t_full1
         # traced peak of the streamed evaluation (frames come from a generator: nothing is kept)
         peak = _peak_mib(fast, frames(min(args.frames, 300), seed=2), workers=1)
-        rows.append((name, args.ref_frames, t_ref, t_fast, t_ref / t_fast, agree, args.frames, t_full,
-                     t_ref / args.ref_frames * args.frames,
-                     peak))
+        rows.append((name, args.ref_frames, t_ref, t_fast, t_ref / t_fast, agree, args.frames, t_full1, t_fullw,
+                     t_ref / args.ref_frames * args.frames, peak))
         print(f"{name}: subset {args.ref_frames} frames: reference {t_ref:.2f} s, geomap {t_fast:.3f} s "
-              f"({t_ref / t_fast:.0f}x), agree to 1e-9: {agree}; full {args.frames} frames: {t_full:.2f} s "
-              f"(workers={args.workers}), traced peak {peak:.1f} MiB", flush=True)
+              f"({t_ref / t_fast:.0f}x), agree to 1e-9: {agree}; full {args.frames} frames: {t_full1:.2f} s "
+              f"(1 process), {t_fullw:.2f} s ({args.workers} workers), traced peak {peak:.1f} MiB", flush=True)
 
     head = ("| metric | subset frames | reference s | geomap s | ratio | agree (1e-9) | full-set frames | "
-            "geomap full s | reference full s (extrapolated) | traced peak MiB (300 streamed frames) |")
-    sep = "|" + "---|" * 10
+            f"geomap full s (1 process) | geomap full s ({args.workers} workers) | reference full s (extrapolated) | "
+            "traced peak MiB (300 streamed frames) |")
+    sep = "|" + "---|" * 11
     lines = [head, sep] + [
-        f"| {r[0]} | {r[1]} | {r[2]:.2f} | {r[3]:.3f} | {r[4]:.0f}x | {r[5]} | {r[6]} | {r[7]:.2f} | {r[8]:.0f} | {r[9]:.1f} |"
+        f"| {r[0]} | {r[1]} | {r[2]:.2f} | {r[3]:.3f} | {r[4]:.0f}x | {r[5]} | {r[6]} | {r[7]:.2f} | {r[8]:.2f} | "
+        f"{r[9]:.0f} | {r[10]:.1f} |"
         for r in rows]
     table = "\n".join(lines)
     print(table)
-    text = (f"# metric speed\n\nMachine: {machine()}; workers={args.workers}; "
+    load = os.getloadavg() if hasattr(os, "getloadavg") else ("?",) * 3
+    text = (f"# metric speed\n\nMachine: {machine()}; load average at the end {load[0]:.1f} / {load[1]:.1f} / "
+            f"{load[2]:.1f} (other jobs share the cores); "
             f"max RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB.\n"
             f"Command: `python benchmarks/metric_speed.py {' '.join(argv if argv is not None else sys.argv[1:])}`\n\n"
             "Reference = the slow spec implementations in tests/metrics/reference.py (full-canvas masks, "

@@ -159,11 +159,17 @@ def _ious_and_frame_iou(dts, gts, h, w):
     live_d = [(i, dts[i]) for i in range(D) if dts[i] is not None]
     if not live_g or not live_d:
         return ious, 0.0
-    for i, d in live_d:
-        for j, g in live_g:
-            it = _inter(d, g)
-            if it:
-                ious[i, j] = it / float(d[3] + g[3] - it)
+    # only boxes that overlap can intersect
+    gb = np.array([(g[1], g[1] + g[0].shape[0], g[2], g[2] + g[0].shape[1]) for _, g in live_g])
+    db = np.array([(d[1], d[1] + d[0].shape[0], d[2], d[2] + d[0].shape[1]) for _, d in live_d])
+    ov = ((db[:, None, 0] < gb[None, :, 1]) & (gb[None, :, 0] < db[:, None, 1])
+          & (db[:, None, 2] < gb[None, :, 3]) & (gb[None, :, 2] < db[:, None, 3]))
+    for a, b in zip(*np.nonzero(ov)):
+        i, d = live_d[a]
+        j, g = live_g[b]
+        it = _inter(d, g)
+        if it:
+            ious[i, j] = it / float(d[3] + g[3] - it)
     nb = (w + 7) // 8
     gu = np.zeros((h, nb), np.uint8)
     du = np.zeros((h, nb), np.uint8)
