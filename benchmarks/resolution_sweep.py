@@ -167,8 +167,17 @@ def build_report(res, cfg, args, notes, elapsed, device_desc) -> tuple[str, list
          ("Chamfer end (m)", "chamfer", ".3f"), ("IoU start", "iou0", ".3f"), ("IoU end", "iou", ".3f"),
          ("reached tol", "reached", ".2f"), ("median steps to tol", "steps_med", ".0f"),
          ("fit time (s)", "time_s", ".1f")], fit_all) + "\n")
+    out.append("**Bias of the optimum: Chamfer (m) reached from the ground truth itself (start `none`)**, lines / "
+               "crossings. Zero for an unbiased loss; soft-vs-soft dice is not minimal at the ground truth.\n")
+    nl = {(r["res"], r["loss"]): r for r in res["fit"] if r["kind"] == "none-lines"}
+    nr = {(r["res"], r["loss"]): r for r in res["fit"] if r["kind"] == "none-rings"}
+    bias = [dict(r, _cell=f"{r['chamfer']:.3f} / " + (f"{nr[(r['res'], r['loss'])]['chamfer']:.3f}"
+                                                      if (r["res"], r["loss"]) in nr else "-"))
+            for r in nl.values()]
+    out.append(S.pivot(bias, "res", "loss", "_cell", "", "res \\ loss") + "\n")
     out.append("**Final Chamfer (m) / IoU per perturbation** (rows: perturbation, columns: loss @ resolution)\n")
-    sel = [r for r in res["fit"] if r["kind"] != "all" and (r["res"] in ("-", "64x32", "256x128", "512x256"))]
+    sel = [r for r in res["fit"] if r["kind"] not in ("all", "none-lines", "none-rings")
+           and (r["res"] in ("-", "64x32", "256x128", "512x256"))]
     for r in sel:
         r["_col"] = r["loss"] if r["res"] == "-" else f"{r['loss']} @ {r['res']}"
     out.append(S.pivot(sel, "kind", "_col", lambda r: f"{r['chamfer']:.3f} / {r['iou']:.2f}", "", "perturbation")
@@ -209,6 +218,12 @@ def build_report(res, cfg, args, notes, elapsed, device_desc) -> tuple[str, list
             b = min(cand, key=lambda r: r["chamfer"])
             findings.append(f"Fit: points L1 alone ends at Chamfer {l1['chamfer']:.3f} m / IoU {l1['iou']:.3f}; "
                             f"L1 + render is best at {b['res']} ({b['chamfer']:.3f} m / IoU {b['iou']:.3f}).")
+    for rr in ("64x32", "256x128", "512x256"):
+        a, b = nl.get((rr, "render")), nr.get((rr, "render"))
+        if a:
+            findings.append(f"Bias at {rr}: a render-only fit started at the ground truth drifts to Chamfer "
+                            f"{a['chamfer']:.3f} m (lines)" + (f" / {b['chamfer']:.3f} m (crossings)" if b else "")
+                            + f" in {cfg.fit_steps} steps.")
     aw = {(r["res"], r["render_as"]): r for r in res["aware"]}
     for rr in sorted({r["res"] for r in res["aware"]}, key=lambda s: int(s.split("x")[0])):
         p, l = aw.get((rr, "polygon")), aw.get((rr, "line")),

@@ -295,7 +295,11 @@ def _fit_rows(start, gt, labels, closed, kind_of, kinds, canvas, render, render_
     rows = []
     perturbed = torch.tensor([kinds[k] != "none" for k in kind_of.tolist()], dtype=torch.bool)
     groups = [(kind, kind_of == k) for k, kind in enumerate(kinds)] + [("all", perturbed)]
+    if "none" in kinds:
+        groups += [("none-lines", ~perturbed & ~closed.cpu()), ("none-rings", ~perturbed & closed.cpu())]
     for kind, m in groups:
+        if not bool(m.any()):
+            continue
         mc = m.to(out["chamfer"].device)
         steps = out["steps_to_tol"][mc].double()
         reached = steps <= cfg.fit_steps
