@@ -73,8 +73,6 @@ def make_frames(seed, n_frames=20, many=False, with_singletons=True, classes=(0,
                 if rng.random() < 0.1:  # off the canvas (partly or fully)
                     g = g + rng.choice([-1, 1]) * np.array([rng.uniform(10, 40), rng.uniform(0, 60)])
                 gt.append({"class": cls, "pts": g.tolist()})
-                if with_singletons and rng.random() < 0.05 and cls != 1:
-                    gt.append({"class": cls, "pts": [g[0].tolist()]}) if False else None
                 for _ in range(int(rng.integers(0, 3))):
                     sc = float(rng.choice(score_pool)) if rng.random() < 0.5 else float(rng.random())
                     dt.append({"class": cls, "pts": perturb(rng, g, rng.uniform(0.02, 1.5)).tolist(), "score": sc})
