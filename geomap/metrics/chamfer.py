@@ -481,12 +481,21 @@ class ChamferEvaluator:
         self._count = 0
 
     def add_frames(self, frames) -> None:
-        """Evaluate and add frames (``MapFrame``, toolkit dicts or ``PackedFrame``) in this process."""
+        """Evaluate and add frames in this process.
+
+        Args:
+            frames: a list of ``MapFrame``, toolkit dicts or ``PackedFrame`` (in order).
+        """
         packed = [f if isinstance(f, PackedFrame) else pack_frame(f, self._count + i, self.config.classes)
                   for i, f in enumerate(frames)]
         self.add_results(_evaluate_chunk((packed, self._comp)))
 
     def add_results(self, results) -> None:
+        """Add per-frame results (the output of the chunk workers), in frame order.
+
+        Args:
+            results: list of ``{class_id: (n_gt, scores, tp, fp)}``, one per frame.
+        """
         for res in results:
             for cid, part in res.items():
                 self._parts[cid].append(part)
@@ -512,7 +521,12 @@ class ChamferEvaluator:
         return aps, curves, num_gts
 
     def curves(self) -> dict:
-        """``{class_name: [(recall (N,), precision (N,), threshold), ...]}`` per threshold."""
+        """Precision-recall curves of the accumulated frames.
+
+        Returns:
+            ``{class_name: [(recall (N,), precision (N,), threshold), ...]}``, one entry per
+            threshold, for classes with ground truth.
+        """
         out = {}
         for cid in self.config.classes.ids:
             _, cv, n = self._class_ap(cid)
@@ -521,7 +535,11 @@ class ChamferEvaluator:
         return out
 
     def result(self) -> dict:
-        """``{"divider": ap, ..., "divider@0.5": ap, ..., "mAP": m}`` (MapTR's arithmetic)."""
+        """Accumulate the added frames with MapTR's arithmetic.
+
+        Returns:
+            ``{"divider": ap, ..., "divider@0.5": ap, ..., "mAP": m}`` (see :func:`ap_chamfer`).
+        """
         ids = self.config.classes.ids
         thr = self.config.thresholds
         cls_aps = np.zeros((len(thr), len(ids)))

@@ -20,6 +20,13 @@ __all__ = ["RasterConfig", "ChamferConfig", "toolkit_thresholds"]
 def toolkit_thresholds(start: float, end: float, step: float = 0.05) -> tuple[float, ...]:
     """The toolkit's threshold grid: ``linspace(start, end, round((end - start) / step) + 1)``.
 
+    Args:
+        start, end: first and last threshold.
+        step: nominal spacing.
+
+    Returns:
+        The thresholds as a tuple of floats.
+
     Example:
         >>> toolkit_thresholds(0.5, 0.75)
         (0.5, 0.55, 0.6, 0.65, 0.7, 0.75)

@@ -39,6 +39,10 @@ __all__ = ["load_frames", "save_frames", "load_maptr", "write_maptr", "write_jso
 def write_json(obj, path) -> None:
     """Write ``obj`` as JSON atomically (temporary file + ``os.replace``).
 
+    Args:
+        obj: JSON-serializable object (numpy arrays and scalars are converted).
+        path: the file to write; its folder is created.
+
     Example:
         >>> import tempfile, os
         >>> p = os.path.join(tempfile.mkdtemp(), "x.json"); write_json({"a": 1}, p); read_json(p)
@@ -68,7 +72,14 @@ def _json_default(o):
 
 
 def read_json(path):
-    """Read a JSON file; a missing file raises ``FileNotFoundError``, malformed JSON ``ValueError``."""
+    """Read a JSON file.
+
+    Args:
+        path: the file.
+
+    Returns:
+        The decoded object. A missing file raises ``FileNotFoundError``, malformed JSON ``ValueError``.
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
@@ -104,7 +115,12 @@ def load_frames(path) -> list[MapFrame]:
 
 
 def save_frames(frames, path) -> None:
-    """Write frames in the toolkit JSON layout (readable by the public AP_raster toolkit)."""
+    """Write frames in the toolkit JSON layout (readable by the public AP_raster toolkit).
+
+    Args:
+        frames: iterable of :class:`~geomap.data.MapFrame` or toolkit dicts.
+        path: the file to write (atomically).
+    """
     write_json([_as_frame(f, i).to_toolkit() for i, f in enumerate(frames)], path)
 
 

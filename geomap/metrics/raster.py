@@ -289,14 +289,26 @@ class RasterEvaluator:
         self._count = 0
 
     def evaluate(self, frame, index: int | None = None):
-        """Evaluate one frame (``MapFrame``, toolkit dict or ``PackedFrame``); see :meth:`add_result`."""
+        """Evaluate one frame without adding it.
+
+        Args:
+            frame: a ``MapFrame``, a toolkit dict or a ``PackedFrame``.
+            index: frame index for error messages (default: the number of frames added so far).
+
+        Returns:
+            Per family ``{class_id: per-class record or None}``, to pass to :meth:`add_result`.
+        """
         from ._frames import pack_frame
         if not isinstance(frame, PackedFrame):
             frame = pack_frame(frame, self._count if index is None else index, self.config.classes)
         return _evaluate_frame(frame, self._comp)
 
     def add_result(self, frame_result) -> None:
-        """Add the output of :meth:`evaluate` (in frame order)."""
+        """Add the output of :meth:`evaluate` (frames must be added in order).
+
+        Args:
+            frame_result: the value returned by :meth:`evaluate` for one frame.
+        """
         for fam, res in frame_result.items():
             for cid, cf in res.items():
                 if cf is not None:
@@ -356,7 +368,11 @@ class RasterEvaluator:
         return out
 
     def result(self) -> dict:
-        """The toolkit's result layout ``{"line": {...}, "polygon": {...}}``."""
+        """Accumulate and summarize, as the toolkit's ``summarize``.
+
+        Returns:
+            ``{"line": {...}, "polygon": {...}}`` with the toolkit's keys (see :func:`ap_raster`).
+        """
         out = {}
         for fam in FAMILIES:
             classes = self._comp.families[fam][0]
