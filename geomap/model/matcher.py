@@ -18,9 +18,9 @@ Rendering every prediction with every geometry is the expensive part of the mapv
 (most of the ``Q`` predictions are far from every ground truth). With
 ``recipe.match_dice_pruning`` (default) the matcher renders lazily and stays exact: since
 ``0 <= dice < 1``, the matrices with the unrendered pairs at dice 1 (``C_up``) and at a lower
-bound (``C_lo``: ``1 - 1 / (sum g + 1)`` where the prediction's support box, its points' box
-grown by the renderer's reach, misses the ground truth's non-zero pixels, else 0) bound the
-full one, ``min C_lo <= min C <= C(s) <= C_up(s)`` for the optimum ``s``
+bound (``C_lo``: ``1 - 1 / (sum g + 1)`` where the prediction's support, its segments' boxes
+grown by the renderer's reach, holds none of the ground truth's non-zero pixels, else 0)
+bound the full one, ``min C_lo <= min C <= C(s) <= C_up(s)`` for the optimum ``s``
 of ``C_up``; when both optimal totals agree ``s`` is optimal for the full matrix, otherwise the
 unrendered pairs of the two optima are rendered and the bounds tightened (it terminates: each
 round renders at least one pair of the lower-bound optimum, and also the pairs whose lower
@@ -165,15 +165,55 @@ class HungarianMatcher:
         return (math.sqrt(self.reach * tau) if self.recipe.squared else self.reach * tau) + 1.0
 
     def _dice_lower_bounds(self, points, gt_masks, offsets, polys):
-        """Per sample ``(Q, n)`` lower bounds of the dice cost without rendering: where the
-        prediction's support box (its points' box grown by the renderer's reach) misses every
-        non-zero pixel of the ground truth mask, the intersection is 0 and
-        ``dice = 1 - 1 / (sum p + sum g + 1) >= 1 - 1 / (sum g + 1)``; elsewhere 0."""
-        B, Q = points.shape[:2]
+        """Per sample ``(Q, n)`` lower bounds of the dice cost without rendering.
+
+        A rendered line is exactly 0 outside the union of its segments' boxes grown by the
+        renderer's reach, a polygon outside its points' box grown by the reach. Where that
+        support holds no non-zero pixel of the ground truth mask (counted with a summed-area
+        table of the mask's support, 4 look-ups per box) the intersection is 0 and
+        ``dice = 1 - 1 / (sum p + sum g + 1) >= 1 - 1 / (sum g + 1)``; elsewhere the bound is 0.
+        """
+        B, Q, N = points.shape[:3]
         H, W = self.recipe.match_render_size
         out = [points.new_zeros((Q, offsets[b + 1] - offsets[b])) for b in range(B)]
         if self.reach is None or gt_masks.shape[0] == 0:
             return out
+        G = gt_masks.shape[0]
+        sat = torch.zeros(G, H + 1, W + 1, dtype=torch.int32, device=gt_masks.device)
+        sat[:, 1:, 1:] = (gt_masks.view(G, H, W) > 0).int().cumsum(1).cumsum(2)
+        mass = gt_masks.sum(-1)
+        px = points * torch.tensor([W, H], dtype=points.dtype, device=points.device)
+        seg_lo = torch.minimum(px[:, :, 1:], px[:, :, :-1])                     # (B, Q, N-1, 2)
+        seg_hi = torch.maximum(px[:, :, 1:], px[:, :, :-1])
+        all_lo, all_hi = px.min(2, keepdim=True).values, px.max(2, keepdim=True).values  # (B, Q, 1, 2)
+        for b in range(B):
+            sl = slice(offsets[b], offsets[b + 1])
+            n = sl.stop - sl.start
+            if n == 0:
+                continue
+            hit = torch.zeros(Q, n, dtype=torch.bool, device=points.device)
+            for is_poly in (False, True):
+                cols = (polys[b] == is_poly).nonzero().flatten()
+                if cols.numel() == 0:
+                    continue
+                r = self._support_radius(is_poly)
+                lo, hi = (all_lo[b], all_hi[b]) if is_poly else (seg_lo[b], seg_hi[b])  # (Q, S, 2)
+                # pixel index ranges whose centres (j + 0.5, i + 0.5) lie in [lo - r, hi + r]
+                j0 = torch.ceil(lo[..., 0] - r - 0.5).clamp(0, W).long()
+                j1 = torch.floor(hi[..., 0] + r - 0.5).clamp(-1, W - 1).long() + 1
+                i0 = torch.ceil(lo[..., 1] - r - 0.5).clamp(0, H).long()
+                i1 = torch.floor(hi[..., 1] + r - 0.5).clamp(-1, H - 1).long() + 1
+                empty = (j1 <= j0) | (i1 <= i0)
+                j1, i1 = torch.maximum(j1, j0), torch.maximum(i1, i0)
+                t = sat[sl][cols]                                                    # (m, H+1, W+1)
+                flat = t.flatten(1)                                                  # (m, (H+1)(W+1))
+                idx = lambda i, j: (i * (W + 1) + j).flatten()                       # noqa: E731
+                look = lambda i, j: flat[:, idx(i, j)].view(len(cols), *i.shape)    # noqa: E731
+                count = look(i1, j1) - look(i0, j1) - look(i1, j0) + look(i0, j0)    # (m, Q, S)
+                count = count.masked_fill(empty[None], 0)
+                hit[:, cols] = (count > 0).any(-1).transpose(0, 1)
+            out[b] = torch.where(hit, torch.zeros_like(out[b]), 1 - 1 / (mass[None, sl] + 1))
+        return out
         m = gt_masks.view(-1, H, W) > 0
         rows, cols = m.any(2), m.any(1)                                          # (G, H), (G, W)
         ar_h = torch.arange(H, device=m.device, dtype=points.dtype) + 0.5
@@ -324,7 +364,8 @@ class HungarianMatcher:
                 # bound beats the current cost of its ground truth's match (fewer rounds)
                 current = torch.full((c_up.shape[1],), float("inf"), dtype=torch.float64)
                 current[torch.as_tensor(k_up)] = c_up[r_up, k_up]
-                q_more, g_more = ((c_lo < current[None, :]) & ~known[b].cpu()).nonzero(as_tuple=True)
+                beats = (c_lo < current[None, :]) & ~known[b].cpu()
+                q_more, g_more = beats.nonzero(as_tuple=True)
                 pairs = (torch.cat([torch.as_tensor(r_lo), q_more]).to(device),
                          torch.cat([torch.as_tensor(k_lo), g_more]).to(device))
                 jobs += self._jobs_for(b, pairs, polys[b], known[b])
