@@ -203,7 +203,7 @@ def main(argv=None):
         return 0
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         parser.error("--device cuda: no CUDA device is available")
-    repeat = args.repeat or (5 if args.quick else 7)
+    repeat = args.repeat or (7 if args.quick else 9)
     base_repeat = 1 if args.quick else 2
     t_start = time.time()
     mb = 1 / 2**20
@@ -252,7 +252,7 @@ def main(argv=None):
                 pts = make_inputs(kind, n, size).to(dev)
                 weight = torch.rand(n, *size, generator=torch.Generator().manual_seed(1)).to(dev)
                 run_once(ours_impl, kind, pts, size, weight)  # warm-up
-                best = min(run_once(ours_impl, kind, pts, size, weight)[1] for _ in range(max(3, repeat // 2)))
+                best = min(run_once(ours_impl, kind, pts, size, weight)[1] for _ in range(repeat))
                 ink = band_pixels(kind, pts, size)
                 peak = "-" if args.quick else f"{measure('ours', kind, n, size, args, 1)['extra_bytes'] * mb:.1f}"
                 if not args.quick and dense_bytes(n, size, 19 if kind == "lines" else 20) <= args.baseline_limit_gb * 2**30:

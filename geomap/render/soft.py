@@ -13,7 +13,7 @@ Conventions (see :mod:`geomap.render.canvas`): points are in continuous pixel un
 How it is fast: an element only reaches the pixels where ``D <= 28 * tau`` (beyond that a line
 is below ``exp(-28) = 6.9e-13`` and a polygon is within ``6.9e-13`` of 0 or 1, and is written
 as exactly 0 or the even-odd parity). Each segment enumerates the (row, column interval) pairs
-of its band, candidates ``(element, pixel, segment)`` are evaluated in one vectorized pass,
+of its region (slab and end cap, see :func:`_row_interval`), candidates ``(element, pixel, segment)`` are evaluated in one vectorized pass,
 the nearest segment per ``(element, pixel)`` is found with a ``scatter_reduce`` minimum, and a
 custom :class:`torch.autograd.Function` saves per band pixel only its key, its nearest segment
 and three numbers; backward is a gather and two ``index_add``. Even-odd parity is computed
@@ -34,7 +34,8 @@ Degenerate cases:
 
 Subgradients: where two segments are exactly equally near, the one with the smaller index
 (segment ``k`` joins points ``k`` and ``k + 1``; the polygon's closing segment has index
-``L - 1``) gets the gradient. With ``squared=False`` the gradient at ``D = 0`` is 0.
+``L - 1``) gets the gradient (where the tie is at a vertex the two segments share, both give
+the same gradient). With ``squared=False`` the gradient at ``D = 0`` is 0.
 """
 from __future__ import annotations
 
