@@ -11,7 +11,6 @@ with :func:`load_backbone_weights`. Nothing is ever downloaded.
 """
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import torch

@@ -434,3 +434,18 @@ def test_num_gts_reducer():
     loss, _ = SetCriterion(recipe)(out, targets)
     loss2, _ = SetCriterion(recipe, num_gts_reducer=lambda x: x * 2)(out, targets)
     assert float(loss2) == pytest.approx(float(loss) / 2, rel=1e-12)
+
+
+def test_l1_and_normalization_by_hand():
+    """Two ground truths, three queries: l1 = 5 * sum|P - G^k| / 2 with the matched variant."""
+    recipe = get_recipe("maptr").replace(cls_weight=0.0, dir_weight=0.0)
+    g0 = torch.tensor([[0.1, 0.1], [0.1, 0.3]], dtype=torch.float64)
+    g1 = torch.tensor([[0.8, 0.8], [0.9, 0.8]], dtype=torch.float64)
+    tgt = make_targets([[(0, g0), (2, g1)]])
+    points = torch.tensor([[[[0.5, 0.5], [0.5, 0.5]],
+                            [[0.1, 0.32], [0.12, 0.1]],      # g0 reversed: |0.02| + |0.02| = 0.04
+                            [[0.8, 0.85], [0.9, 0.8]]]], dtype=torch.float64)  # g1: 0.05
+    out = {"logits": [torch.zeros(1, 3, 3, dtype=torch.float64)], "points": [points]}
+    loss, terms = SetCriterion(recipe)(out, tgt)
+    assert terms["l1"] == pytest.approx(5.0 * (0.04 + 0.05) / 2, rel=1e-9)
+    assert float(loss) == pytest.approx(terms["l1"], rel=1e-12)
