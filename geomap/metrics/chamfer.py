@@ -208,6 +208,48 @@ def _lower_bounds(Pc, Pr, Gc, Gr):
     return (d.min(-1).mean(-1, dtype=np.float64) + d.min(-2).mean(-1, dtype=np.float64)) / 2
 
 
+def _chamfer_blocked(P, G, Pc, Pr, Gc, Gr, out_score, out_mins):
+    """Exact scores of pairs ``(K, n, 2)`` (``n`` a multiple of the chunk size), computing only
+    the 5 x 5 blocks of the distance matrix that can hold a row or column minimum.
+
+    Block (a, b) can be skipped for the rows of chunk a when its lower bound
+    ``|c_a - c_b| - r_a - r_b`` exceeds the upper bound ``min_b' |c_a - c_b'| + r_a`` of every row
+    minimum of chunk a (centres are actual points); likewise for columns. The kept distances are
+    computed exactly as :func:`_chamfer_exact` does, so the minima (and the scores) are bit-equal."""
+    K, n = P.shape[:2]
+    c = n // _CHUNK
+    dx = Pc[:, :, None, 0] - Gc[:, None, :, 0]
+    dy = Pc[:, :, None, 1] - Gc[:, None, :, 1]
+    D = np.sqrt(dx * dx + dy * dy)  # (K, c, c) float32
+    lb = D - Pr[:, :, None] - Gr[:, None, :]
+    ub_rows = D.min(2) + Pr  # (K, c)
+    ub_cols = D.min(1) + Gr  # (K, c)
+    need = (lb <= ub_rows[:, :, None]) | (lb <= ub_cols[:, None, :])
+    k, a, b = np.nonzero(need)
+    Pb = P.reshape(K, c, _CHUNK, 2)[k, a]  # (nb, 5, 2)
+    Gb = G.reshape(K, c, _CHUNK, 2)[k, b]
+    ex = Pb[:, :, None, 0] - Gb[:, None, :, 0]
+    ex *= ex
+    ey = Pb[:, :, None, 1] - Gb[:, None, :, 1]
+    ey *= ey
+    ex += ey  # (nb, 5, 5) squared distances, same arithmetic as the dense kernel
+    rmin = ex.min(2)  # (nb, 5): per block, each row's minimum
+    cmin = ex.min(1)  # (nb, 5)
+    # rows: blocks are sorted by (k, a) already
+    grp = k * c + a
+    starts = np.flatnonzero(np.r_[True, grp[1:] != grp[:-1]])
+    rows = np.minimum.reduceat(rmin, starts, axis=0)  # every (k, a) has a block (its nearest)
+    rows = rows.reshape(K, n)
+    order = np.lexsort((a, b, k))
+    grp2 = (k * c + b)[order]
+    starts2 = np.flatnonzero(np.r_[True, grp2[1:] != grp2[:-1]])
+    cols = np.minimum.reduceat(cmin[order], starts2, axis=0).reshape(K, n)
+    ab = np.sqrt(rows)
+    ba = np.sqrt(cols)
+    out_score[:] = -(ba.mean(-1) + ab.mean(-1)) / 2
+    out_mins[:] = ab
+
+
 def _prefilter_sure(P, G, mins, width, min_len=5.0, margin=0.5):
     """Conservative test that the width-buffers of P and G intersect (True = surely).
 
@@ -248,14 +290,13 @@ class _Compiled:
         self.dense = self.tmax >= 100  # pruning needs unscored pairs (-100) to lose
 
 
-def _resample_chunk(frames, comp):
-    """Resample every instance of a chunk of frames; returns per frame (gt list, dt list) of
-    (class, resampled, score)."""
+def _collect_chunk(frames, comp):
+    """Instances of a chunk of frames, not yet resampled: per frame (gt list, dt list) of
+    records ``[class, raw points, score, needs_resampling]``."""
     cfg = comp.cfg
     n = cfg.num_samples
-    lines, owners = [], []
     per_frame = []
-    for fi, f in enumerate(frames):
+    for f in frames:
         gts, dts = [], []
         for k in range(len(f.gt_cls)):
             p = f.gt_points(k)
@@ -265,42 +306,49 @@ def _resample_chunk(frames, comp):
                 raise ValueError(f"{f.where}, gt[{k}], field 'pts': a ground truth needs at least 2 points for "
                                  f"AP_Chamfer, got {len(p)} (MapTR's evaluator crashes on it; "
                                  f"ChamferConfig(skip_short_gt=True) skips such instances)")
-            gts.append([int(f.gt_cls[k]), None, None])
-            lines.append(p)
-            owners.append(gts[-1])
+            gts.append([int(f.gt_cls[k]), p, None, True])
         for k in range(len(f.dt_cls)):
             p = f.dt_points(k)
             if len(p) < 2:
                 continue
-            rec = [int(f.dt_cls[k]), None, float(f.dt_score[k])]
-            dts.append(rec)
-            if cfg.resample_exact_length and len(p) == n:
-                rec[1] = np.ascontiguousarray(p, np.float64)
-            else:
-                lines.append(p)
-                owners.append(rec)
+            dts.append([int(f.dt_cls[k]), p, float(f.dt_score[k]), not (cfg.resample_exact_length and len(p) == n)])
         per_frame.append((gts, dts))
-    if lines:
-        R = resample_polylines(lines, num=n)
-        for rec, r in zip(owners, R):
-            rec[1] = r
     return per_frame
 
 
+def _raw_boxes(recs):
+    """``(N, 4)`` boxes ``(xmin, ymin, xmax, ymax)`` of the raw points (the resampled points lie
+    on the polyline, so inside these boxes)."""
+    if not recs:
+        return np.zeros((0, 4))
+    pts = np.concatenate([r[1] for r in recs])
+    off = np.concatenate([[0], np.cumsum([len(r[1]) for r in recs])[:-1]])
+    return np.stack([np.minimum.reduceat(pts[:, 0], off), np.minimum.reduceat(pts[:, 1], off),
+                     np.maximum.reduceat(pts[:, 0], off), np.maximum.reduceat(pts[:, 1], off)], 1)
+
+
+def _resampled(recs, needed, n):
+    """``(N, n, 2)`` resampled points of the records (rows not in ``needed`` stay zero)."""
+    out = np.zeros((len(recs), n, 2))
+    todo = [i for i in needed if recs[i][3]]
+    raw = [i for i in needed if not recs[i][3]]
+    if todo:
+        out[todo] = resample_polylines([recs[i][1] for i in todo], num=n)
+    for i in raw:
+        out[i] = recs[i][1]
+    return out
+
+
 def _best_matches(P, Gt, ii, jj, comp):
-    """For candidate pairs (ii, jj) of same-frame same-class instances: the best score and its
-    ground truth per prediction (``-inf`` / 0 where no pair can match at the largest threshold)."""
+    """For candidate pairs (ii, jj) of same-frame same-class instances (already pruned by their
+    bounding boxes): the best score and its ground truth per prediction (``-inf`` / -1 where no
+    pair can match at the largest threshold)."""
     cfg = comp.cfg
     best = np.full(len(P), -np.inf)
     arg = np.full(len(P), -1, np.int64)
     if len(ii) == 0:
         return best, arg
-    # 1) bounding boxes: chamfer >= distance between the boxes
-    plo, phi = P.min(1), P.max(1)
-    glo, ghi = Gt.min(1), Gt.max(1)
-    gap = np.maximum(np.maximum(glo[jj] - phi[ii], plo[ii] - ghi[jj]), 0.0)
-    keep = np.sqrt(gap[:, 0] * gap[:, 0] + gap[:, 1] * gap[:, 1]) <= comp.tmax + _MARGIN
-    ii, jj = ii[keep], jj[keep]
+    # 1) (bounding boxes: done by the caller on the raw points)
     if len(ii):
         # 2) chunk bounds (instances involved only)
         pu, pinv = np.unique(ii, return_inverse=True)
@@ -315,10 +363,17 @@ def _best_matches(P, Gt, ii, jj, comp):
         ii, jj = ii[keep], jj[keep]
     if len(ii) == 0:
         return best, arg
-    # 3) exact scores of the remaining pairs
+    # 3) exact scores of the remaining pairs (only the blocks that can hold a minimum)
     sc = np.empty(len(ii))
     mins = np.empty((len(ii), P.shape[1]))
-    _chamfer_exact(P[ii], Gt[jj], sc, mins)
+    if P.shape[1] % _CHUNK == 0:
+        pinv, ginv = pinv[keep], ginv[keep]
+        for s in range(0, len(ii), 256):
+            e = s + 256
+            _chamfer_blocked(P[ii[s:e]], Gt[jj[s:e]], Pc[pinv[s:e]], Pr[pinv[s:e]], Gc[ginv[s:e]], Gr[ginv[s:e]],
+                             sc[s:e], mins[s:e])
+    else:
+        _chamfer_exact(P[ii], Gt[jj], sc, mins)
     cand = sc >= -comp.tmax
     ii, jj, sc, mins = ii[cand], jj[cand], sc[cand], mins[cand]
     if len(ii) == 0:
@@ -374,7 +429,7 @@ def _evaluate_chunk(args):
     cids = comp.class_ids
     C = len(cids)
     cpos = {c: i for i, c in enumerate(cids)}
-    per_frame = _resample_chunk(frames, comp)
+    per_frame = _collect_chunk(frames, comp)
     n = cfg.num_samples
     d_rec, g_rec = [], []
     d_key, g_key = [], []
@@ -388,8 +443,6 @@ def _evaluate_chunk(args):
     nkeys = len(per_frame) * C
     d_key = np.array(d_key, np.int64)
     g_key = np.array(g_key, np.int64)
-    P = np.stack([x[1] for x in d_rec]) if d_rec else np.zeros((0, n, 2))
-    Gt = np.stack([x[1] for x in g_rec]) if g_rec else np.zeros((0, n, 2))
     d_score = np.array([x[2] for x in d_rec], np.float64)
     # all same-frame same-class pairs
     g_order = np.argsort(g_key, kind="stable")
@@ -398,6 +451,8 @@ def _evaluate_chunk(args):
     g_local = np.empty(len(g_key), np.int64)
     g_local[g_order] = np.arange(len(g_key)) - g_start[g_key[g_order]]
     if comp.dense:
+        P = _resampled(d_rec, range(len(d_rec)), n)
+        Gt = _resampled(g_rec, range(len(g_rec)), n)
         best = np.full(len(P), -np.inf)
         arg = np.full(len(P), -1, np.int64)
     else:
@@ -405,6 +460,15 @@ def _evaluate_chunk(args):
         ii = np.repeat(np.arange(len(d_key)), cnt)
         within = np.arange(len(ii)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
         jj = g_order[g_start[d_key[ii]] + within] if len(ii) else np.zeros(0, np.int64)
+        if len(ii):
+            # chamfer >= distance between the boxes of the raw points: most pairs end here,
+            # before anything is resampled
+            db, gb = _raw_boxes(d_rec), _raw_boxes(g_rec)
+            gap = np.maximum(np.maximum(gb[jj, :2] - db[ii, 2:], db[ii, :2] - gb[jj, 2:]), 0.0)
+            keep = np.sqrt(gap[:, 0] * gap[:, 0] + gap[:, 1] * gap[:, 1]) <= comp.tmax + _MARGIN
+            ii, jj = ii[keep], jj[keep]
+        P = _resampled(d_rec, np.unique(ii).tolist(), n)
+        Gt = _resampled(g_rec, np.unique(jj).tolist(), n)
         best, arg = _best_matches(P, Gt, ii, jj, comp)
     d_by_key = np.argsort(d_key, kind="stable")
     d_count = np.bincount(d_key, minlength=nkeys)

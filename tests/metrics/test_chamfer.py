@@ -11,7 +11,7 @@ import shapely
 from geomap.classes import ClassTable
 from geomap.data import MapFrame
 from geomap.metrics import ChamferConfig, ChamferEvaluator, ap_chamfer, chamfer_scores, resample_polylines
-from geomap.metrics.chamfer import _buffers, _chamfer_exact, _prefilter_sure
+from geomap.metrics.chamfer import _buffers, _chamfer_blocked, _chamfer_exact, _chunks, _prefilter_sure
 
 
 def _load(name):
@@ -77,6 +77,25 @@ class TestScores:
         for k in range(20):
             d = distance.cdist(P[k], G[k], "euclidean")
             assert sc[k] == -(d.min(-2).mean() + d.min(-1).mean()) / 2  # bit for bit
+
+    def test_blocked_kernel_is_bit_exact(self):
+        """Skipping distance blocks that cannot hold a minimum changes no bit of the result."""
+        rng = np.random.default_rng(5)
+        raw_p, raw_g = [], []
+        for _ in range(400):
+            g = np.cumsum(rng.normal(size=(int(rng.integers(2, 15)), 2)) * rng.choice([0.1, 1.0, 4.0]), 0)
+            p = g[:: rng.choice([1, -1])] + rng.normal(size=(1, 2)) * rng.choice([0.1, 1.0, 3.0, 10.0])
+            raw_p.append(p + rng.normal(size=p.shape) * rng.choice([0.05, 0.5, 2.0]))
+            raw_g.append(g)
+        P, G = resample_polylines(raw_p), resample_polylines(raw_g)
+        a, am = np.empty(len(P)), np.empty((len(P), 100))
+        b, bm = np.empty(len(P)), np.empty((len(P), 100))
+        _chamfer_exact(P, G, a, am)
+        Pc, Pr = _chunks(P)
+        Gc, Gr = _chunks(G)
+        _chamfer_blocked(P, G, Pc, Pr, Gc, Gr, b, bm)
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(am, bm)
 
     def test_full_score_matrix(self):
         a = resample_polylines([np.array([[0.0, 0.0], [0.0, 10.0]])])
