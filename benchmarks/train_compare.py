@@ -12,7 +12,7 @@ scored with AP_raster and AP_Chamfer per class on the same validation frames:
 
 Validation runs every ``--val-every`` steps on the synthetic frames for the learning curves.
 
-    python benchmarks/train_compare.py [--steps 400] [--batch 4] [--quick]
+    python benchmarks/train_compare.py [--steps 1000] [--batch 4] [--quick]
 
 Writes ``benchmarks/results/train_compare.{md,json}`` and ``train_compare_curves.png`` (plus
 one curve PNG per recipe).
@@ -121,13 +121,13 @@ def write_outputs(results: dict, args, av2_info: str, out: Path) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=500)
+    ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--batch", type=int, default=4)
     ap.add_argument("--lr", type=float, default=2e-3)
     ap.add_argument("--queries", type=int, default=30,
                     help="instance queries (synthetic frames hold about 5-20 elements; 50 in MapTR)")
     ap.add_argument("--train-frames", type=int, default=2048)
-    ap.add_argument("--val-frames", type=int, default=32)
+    ap.add_argument("--val-frames", type=int, default=64)
     ap.add_argument("--av2-frames", type=int, default=48)
     ap.add_argument("--val-every", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)

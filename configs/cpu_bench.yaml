@@ -1,6 +1,7 @@
-# The CPU benchmark run (under an hour on 2 cores): tiny model, noisy BEV-raster input,
-# synthetic world, validated on synthetic frames. benchmarks/train_compare.py trains both
-# recipes with a budget of its own; this config is the longer single-recipe run.
+# The CPU benchmark run (under an hour on 2 cores for either recipe: mapvr about 2 s/step,
+# maptr about 0.3 s/step on one core): tiny model with 30 instance queries, noisy BEV-raster
+# input, synthetic world, validated on synthetic frames. benchmarks/train_compare.py trains
+# both recipes with a shorter budget of its own; this config is the longer single-recipe run.
 #   geomap train --config configs/cpu_bench.yaml --set train.recipe=maptr
 name: cpu_bench
 seed: 0
@@ -8,6 +9,7 @@ device: cpu
 out_dir: runs/cpu_bench
 model:
   preset: tiny
+  num_queries: 30
 data:
   source: synthetic
   val_source: synthetic
@@ -17,13 +19,12 @@ data:
   input_size: [128, 64]
 train:
   recipe: mapvr
-  steps: 3000
+  steps: 1500
   batch_size: 4
-  lr: 6.0e-4
-  warmup_steps: 150
-  log_every: 10
-  val_every: 500
-  ckpt_every: 500
+  warmup_steps: 75
+  lr: 2.0e-3
+  val_every: 250
+  ckpt_every: 250
 eval:
   max_det: 50
   metrics: [raster, chamfer]

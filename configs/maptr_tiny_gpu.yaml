@@ -29,7 +29,6 @@ train:
   grad_clip: 35.0
   warmup_steps: 500
   amp: true
-  log_every: 50
   val_every: 2000
   ckpt_every: 1000
 eval:

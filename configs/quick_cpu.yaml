@@ -23,7 +23,6 @@ train:
   grad_clip: 35.0
   warmup_steps: 30
   amp: true
-  log_every: 10
   val_every: 100
   ckpt_every: 100
 eval:

@@ -104,7 +104,6 @@ class TrainSection:
     warmup_ratio: float = 1.0 / 3.0
     min_lr_ratio: float = 1e-3
     amp: bool = True
-    log_every: int = 10
     val_every: int = 100
     ckpt_every: int = 100
     max_bad_steps: int = 20
@@ -179,7 +178,7 @@ class TrainConfig:
         if preset not in _MODEL_PRESETS:
             raise ValueError(f"model.preset: expected one of {list(_MODEL_PRESETS)}, got {preset!r}")
         positive_int = {"train.steps": self.train.steps, "train.batch_size": self.train.batch_size,
-                        "train.log_every": self.train.log_every, "train.val_every": self.train.val_every,
+                        "train.val_every": self.train.val_every,
                         "train.ckpt_every": self.train.ckpt_every, "data.train_frames": self.data.train_frames,
                         "data.val_frames": self.data.val_frames, "eval.max_det": self.eval.max_det,
                         "train.max_bad_steps": self.train.max_bad_steps}

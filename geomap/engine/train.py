@@ -390,7 +390,8 @@ class Trainer:
                 if self.dist.is_main and validate and self.step % t.val_every == 0 and self.step < end:
                     last_val = self.validate()
                     self._log(last_val)
-                    bar.write(_val_line(last_val))
+                    if self.progress:
+                        bar.write(_val_line(last_val))
                 if self.dist.is_main and self.step % t.ckpt_every == 0:
                     self.save()
                 barrier(self.dist)

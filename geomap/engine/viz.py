@@ -241,7 +241,10 @@ def plot_learning_curves(runs, path, *, title: str | None = None) -> Path:
             steps = [s for s, _ in pts]
             ax.plot(steps, [d["mean"] for _, d in pts], color=colour, marker="o", lw=1.8,
                     label=f"{label} mean" if label else "mean")
-            for j, cls in enumerate(k_ for k_ in pts[-1][1] if k_ != "mean"):
+            names = [c.name for c in DEFAULT_CLASSES]  # a fixed order: the same line style per class
+            found = [c for c in pts[-1][1] if c != "mean"]
+            ordered = [c for c in names if c in found] + sorted(c for c in found if c not in names)
+            for j, cls in enumerate(ordered):
                 ax.plot(steps, [d.get(cls, np.nan) for _, d in pts], color=colour, lw=0.8,
                         ls=(":", "--", "-.")[j % 3], alpha=0.8, label=f"{label + ' ' if label else ''}{cls}")
     axes[0].set_title("training loss (total)")
