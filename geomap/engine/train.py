@@ -285,8 +285,13 @@ class Trainer:
         out = {k: [x.float() for x in v] for k, v in out.items()}
         loss, terms = self.criterion(out, targets)
         terms = {k: float(v) for k, v in terms.items()}
-        if not bool(torch.isfinite(loss)):
+        finite = torch.isfinite(loss.detach()).to(torch.float32)
+        if self.dist.enabled:  # every rank stops together (one rank alone would leave the others waiting)
+            finite = all_reduce_mean(finite, self.dist)
+        if not bool(finite >= 1.0):
             bad = [k for k, v in terms.items() if not math.isfinite(v)]
+            if math.isfinite(float(loss.detach())):
+                raise NonFiniteError(f"step {self.step}: the loss is not finite on another rank; stopping")
             raise NonFiniteError(f"step {self.step}: the loss is {float(loss.detach())} (non-finite terms: "
                                  f"{', '.join(bad) if bad else 'none reported, the total'}); "
                                  f"stopping instead of training on garbage")
