@@ -44,14 +44,13 @@ class _ClassFrame:
     frame_iou: float
 
 
-def _pixels(pts, cfg: RasterConfig):
-    """The toolkit's metres -> int pixel mapping (numpy.around, no centre offset)."""
-    x = (pts[:, 0] - cfg.x_range[0]) / (cfg.x_range[1] - cfg.x_range[0]) * cfg.width
-    y = (pts[:, 1] - cfg.y_range[0]) / (cfg.y_range[1] - cfg.y_range[0]) * cfg.height
-    out = np.empty((len(pts), 2), np.float64)
-    out[:, 0] = np.around(x)
-    out[:, 1] = np.around(y)
-    return out
+def _pixels(pts, canvas):
+    """The toolkit's metres -> int pixel mapping: :meth:`geomap.render.Canvas.toolkit_pixels`
+    (numpy.around half to even, no centre offset, no y flip), as float64 for the range check.
+    Points beyond 1e15 m are reported as off-canvas before the integer cast could overflow."""
+    if np.abs(pts).max() > 1e15:
+        return np.full(pts.shape, np.inf)
+    return canvas.toolkit_pixels(pts).astype(np.float64)
 
 
 _KERNELS: dict = {}
@@ -66,12 +65,12 @@ else:  # pragma: no cover
         return int(_POP8[a].sum())
 
 
-def _side_pixels(pts, off, cfg, where, key):
+def _side_pixels(pts, off, canvas, where, key):
     """Toolkit int pixels of all points of one side, and per-instance point bounds."""
     n = len(off) - 1
     if len(pts) == 0:
         return np.zeros((0, 2), np.int32), [0] * n, [0] * n, [0] * n, [0] * n
-    pix = _pixels(pts, cfg)
+    pix = _pixels(pts, canvas)
     big = np.abs(pix).max(axis=1) > _INT_LIMIT
     if big.any():
         k = int(np.searchsorted(off, np.flatnonzero(big)[0], side="right") - 1)
@@ -219,6 +218,7 @@ class _Compiled:
 
     def __init__(self, cfg: RasterConfig):
         self.cfg = cfg
+        self.canvas = cfg.canvas
         self.max_det = max(cfg.max_dets)
         self.families = {}
         for fam in FAMILIES:
@@ -233,8 +233,8 @@ def _evaluate_frame(f: PackedFrame, comp: _Compiled):
     """Per family: ``{class_id: _ClassFrame | None}``."""
     cfg = comp.cfg
     h, w = cfg.height, cfg.width
-    gside = _side_pixels(f.gt_pts, f.gt_off, cfg, f.where, "gt")
-    dside = _side_pixels(f.dt_pts, f.dt_off, cfg, f.where, "dt")
+    gside = _side_pixels(f.gt_pts, f.gt_off, comp.canvas, f.where, "gt")
+    dside = _side_pixels(f.dt_pts, f.dt_off, comp.canvas, f.where, "dt")
     dt_len = np.diff(f.dt_off)
     out = {}
     for fam, (classes, dil, thr, score_thr) in comp.families.items():
