@@ -150,7 +150,12 @@ def build_report(res, cfg, args, notes, elapsed, device_desc) -> tuple[str, list
     out.append(S.markdown_table(
         [("res", "res", ""), ("rendered as", "render_as", ""), ("cos / right / vanish", cell_quality, ""),
          ("Chamfer start (m)", "chamfer0", ".3f"), ("Chamfer end (m)", "chamfer", ".3f"),
-         ("IoU start", "iou0", ".3f"), ("IoU end", "iou", ".3f")], res["aware"]) + "\n")
+         ("IoU start", "iou0", ".3f"), ("IoU end", "iou", ".3f")]
+        + [(f"{m:g} m shift: right / vanish", (lambda r, m=m: f"{_pct(r[f'right_idx@{m:g}'])} / "
+                                                             f"{_pct(r[f'vanish@{m:g}'])}"), "")
+           for m in cfg.aware_shifts], res["aware"]) + "\n")
+    out.append("The last columns: crossings shifted rigidly by a larger distance (random direction); right way is "
+               "measured towards the same-index point (the exact inverse shift).\n")
 
     out.append("## 7. Fitting by gradient descent\n")
     out.append(f"All elements (lines and crossings, geometry-aware rendering, tau 2 / 4) x all perturbations, Adam "
@@ -165,7 +170,7 @@ def build_report(res, cfg, args, notes, elapsed, device_desc) -> tuple[str, list
     out.append(S.markdown_table(
         [("res", "res", ""), ("loss", "loss", ""), ("Chamfer start (m)", "chamfer0", ".3f"),
          ("Chamfer end (m)", "chamfer", ".3f"), ("IoU start", "iou0", ".3f"), ("IoU end", "iou", ".3f"),
-         ("reached tol", "reached", ".2f"), ("median steps to tol", "steps_med", ".0f"),
+         ("reached tol", "reached", ".2f"), ("median steps to tol (reached)", "steps_med", ".0f"),
          ("fit time (s)", "time_s", ".1f")], fit_all) + "\n")
     out.append("**Bias of the optimum: Chamfer (m) reached from the ground truth itself (start `none`)**, lines / "
                "crossings. Zero for an unbiased loss; soft-vs-soft dice is not minimal at the ground truth.\n")

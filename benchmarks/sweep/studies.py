@@ -59,6 +59,7 @@ class Config:
     fit_tol: float = 0.1
     fit_resolutions: list | None = None      # None: all resolutions
     dir_resolutions: list = field(default_factory=lambda: [REF_SIZE])   # where "l1+render+dir" runs
+    aware_shifts: list = field(default_factory=lambda: [1.0, 2.0, 4.0])  # crossings: large rigid shifts (m)
     cost_elements: int = 50
     cost_repeats: int = 5
     dense_budget_mb: float = 2000.0
@@ -68,7 +69,7 @@ class Config:
     def quick(cls) -> "Config":
         return cls(taus=[0.5, 2.0, 6.0], poly_taus=[1.0, 4.0, 16.0], shift_mags=[0.25, 1.0, 4.0],
                    lines_per_source=6, polys_per_source=2, euclid_taus=[2.0], euclid_lines=6, synthetic_frames=6, av2_virtual=4, fit_steps=20,
-                   fit_resolutions=[(64, 32), (256, 128)], cost_repeats=1, dense_budget_mb=400.0)
+                   fit_resolutions=[(64, 32), (256, 128)], aware_shifts=[2.0], cost_repeats=1, dense_budget_mb=400.0)
 
 
 @dataclass
@@ -307,7 +308,7 @@ def _fit_rows(start, gt, labels, closed, kind_of, kinds, canvas, render, render_
                      "chamfer0": float(out["chamfer0"][mc].mean()), "chamfer": float(out["chamfer"][mc].mean()),
                      "iou0": float(iou0[m].mean()), "iou": float(iou[m].mean()),
                      "reached": float(reached.double().mean()),
-                     "steps_med": float(steps.median()) if bool(reached.any()) else math.inf,
+                     "steps_med": float(steps[reached].median()) if bool(reached.any()) else math.inf,
                      "time_s": elapsed})
     return rows
 
@@ -355,7 +356,15 @@ def awareness_study(polys: Elements, cfg: Config, render, *, device="cpu", dtype
             g = _grad_rows(start, gt, lab, canvas, render, kw, kind_of, kinds, device, dtype, base)[-1]
             f = _fit_rows(start, gt, lab, closed, kind_of, kinds, canvas, render, kw, "render", cfg, device, dtype,
                           base, poly)[-1]
-            rows.append({**g, **{k: f[k] for k in ("chamfer0", "chamfer", "iou0", "iou", "reached", "steps_med")}})
+            row = {**g, **{k: f[k] for k in ("chamfer0", "chamfer", "iou0", "iou", "reached", "steps_med")}}
+            # reach: rigid shifts larger than the line kernel reaches (the filled mask still overlaps)
+            for mag in cfg.aware_shifts:
+                big = perturb(polys.gt, polys.closed, "shift", mag, seed=cfg.seed)
+                q = _grad_rows(big, polys.gt, lab, canvas, render, kw, torch.zeros(len(polys), dtype=torch.long),
+                               ("shift",), device, dtype, base, pooled_kinds=())[0]
+                row[f"right_idx@{mag:g}"] = q["right_idx"]
+                row[f"vanish@{mag:g}"] = q["vanish"]
+            rows.append(row)
             if progress is not None:
                 progress.update(1)
     return rows
