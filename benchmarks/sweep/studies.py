@@ -360,7 +360,8 @@ def awareness_study(polys: Elements, cfg: Config, render, *, device="cpu", dtype
             # reach: rigid shifts larger than the line kernel reaches (the filled mask still overlaps)
             for mag in cfg.aware_shifts:
                 big = perturb(polys.gt, polys.closed, "shift", mag, seed=cfg.seed)
-                q = _grad_rows(big, polys.gt, lab, canvas, render, kw, torch.zeros(len(polys), dtype=torch.long),
+                lab1 = polys.labels if as_what == "polygon" else torch.zeros_like(polys.labels)
+                q = _grad_rows(big, polys.gt, lab1, canvas, render, kw, torch.zeros(len(polys), dtype=torch.long),
                                ("shift",), device, dtype, base, pooled_kinds=())[0]
                 row[f"right_idx@{mag:g}"] = q["right_idx"]
                 row[f"vanish@{mag:g}"] = q["vanish"]

@@ -335,10 +335,13 @@ def test_doctests_of_the_sweep_modules():
 def test_smoke_tiny_run(tmp_path, monkeypatch):
     rs = importlib.import_module("resolution_sweep")
     cfg = studies.Config(resolutions=[(32, 16), (64, 32)], taus=[2.0], poly_taus=[4.0], shift_mags=[0.5],
-                         lines_per_source=3, polys_per_source=1, synthetic_frames=3, fit_steps=3,
-                         dir_resolutions=[(64, 32)], cost_elements=4, cost_repeats=1, dense_budget_mb=50)
+                         lines_per_source=3, polys_per_source=1, synthetic_frames=6, fit_steps=3,
+                         dir_resolutions=[(64, 32)], aware_shifts=[2.0], euclid_taus=[2.0], euclid_lines=2,
+                         cost_elements=4, cost_repeats=1, dense_budget_mb=50)
     args = rs.build_argparser().parse_args(["--quick", "--sources", "synthetic", "--out", str(tmp_path), "--quiet"])
     res = rs.run(args, cfg)
+    assert res["elements"].closed.any(), "the tiny run must include a crossing (polygon studies)"
+    assert len(res["aware"]) == 4 and len(res["poly"]) > 0
     path = rs.write_results(res, args)
     text = path.read_text()
     for title in ("## 1.", "## 2.", "## 3.", "## 4.", "## 5.", "## 6.", "## 7.", "## 8.", "<!-- reading -->"):
