@@ -15,9 +15,10 @@ plain autograd, i.e. an ``(N, H*W, S)`` distance tensor. Cases (issue 2, section
 
 Timing: best of ``--repeat`` runs (the machine may be shared; the best run is the least
 disturbed), ``torch.set_num_threads(--threads)``. Memory: every measured case runs in a fresh
-subprocess; on CPU the extra peak is the growth of the resident set's high-water mark
-(``resource.getrusage(RUSAGE_SELF).ru_maxrss``) over the resident set just before the call
-(inputs built, one small warm-up done), on CUDA ``torch.cuda.max_memory_allocated`` growth.
+subprocess; on CPU the extra peak is the resident set's high-water mark (``VmHWM`` of
+``/proc/self/status``, reset to the current resident set through ``/proc/self/clear_refs``
+just before the call) minus the resident set before the call (inputs built, one small
+warm-up done); ``ru_maxrss`` where that is unavailable. On CUDA: ``max_memory_allocated`` growth.
 The output tensor itself is included in the extra peak.
 
 Usage::
@@ -121,9 +122,22 @@ def band_pixels(kind, pts, size):
 # ----------------------------------------------------------------------------------------
 # measurement in a fresh process
 # ----------------------------------------------------------------------------------------
-def _rss_bytes():
-    with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+def _status_bytes(field):
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith(field + ":"):
+                return int(line.split()[1]) * 1024
+    raise KeyError(field)
+
+
+def _reset_peak():
+    """Reset the resident-set high-water mark (VmHWM) to the current RSS; False if unsupported."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
 
 
 def measure_child(spec):
@@ -143,12 +157,15 @@ def measure_child(spec):
         out, first = run_once(impl, spec["kind"], pts, size, weight)
         extra = torch.cuda.max_memory_allocated() - before
     else:
-        before = _rss_bytes()
-        peak_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-        out, first = run_once(impl, spec["kind"], pts, size, weight)
-        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-        # if the high-water mark did not move, the call's peak is hidden below it: a lower bound
-        extra = peak - before
+        # VmHWM reset to the current RSS just before the call, read just after it; where that is
+        # not possible, fall back to ru_maxrss (which can hide the call's peak below an older one)
+        before = _status_bytes("VmRSS")
+        if _reset_peak():
+            out, first = run_once(impl, spec["kind"], pts, size, weight)
+            extra = _status_bytes("VmHWM") - before
+        else:
+            out, first = run_once(impl, spec["kind"], pts, size, weight)
+            extra = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - before
     times = [first]  # the measured call counts as a timed run too
     out_bytes = out.numel() * out.element_size()
     del out
@@ -280,8 +297,8 @@ Machine: {machine}. Load average at the end: {load[0]:.2f} / {load[1]:.2f} / {lo
 
 Forward + backward, float32, `out.backward(weight)`. Baseline: the dense reference of the tests
 (every pixel x every segment, plain autograd). Peak MB: extra peak memory of one forward + backward
-in a fresh process (CPU: growth of `ru_maxrss` over the resident set before the call; CUDA:
-`max_memory_allocated` growth), output included.
+in a fresh process (CPU: resident-set high-water mark `VmHWM`, reset just before the call, minus
+the resident set before it; CUDA: `max_memory_allocated` growth), output included.
 
 ## Targets (issue 2, section 5)
 
