@@ -1,4 +1,6 @@
-# A quick CPU run (minutes on 2 cores): tiny model, noisy BEV-raster input, synthetic world.
+# A quick CPU run (about 5 minutes with mapvr, 2 with maptr, on one core): tiny model with 30
+# instance queries (synthetic frames hold about 5-20 elements), noisy BEV-raster input,
+# synthetic world. benchmarks/train_compare.py starts from this config.
 #   geomap train --config configs/quick_cpu.yaml [--set train.recipe=maptr]
 name: quick_cpu
 seed: 0
@@ -6,6 +8,7 @@ device: cpu
 out_dir: runs/quick_cpu
 model:
   preset: tiny
+  num_queries: 30
 data:
   source: synthetic
   val_source: synthetic
