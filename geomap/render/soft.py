@@ -52,7 +52,6 @@ REACH = 28.0
 """Reach in units of ``tau``: an element is evaluated where ``D <= REACH * tau``."""
 
 _INT64_MAX = torch.iinfo(torch.int64).max
-_INT32_MAX = torch.iinfo(torch.int32).max
 
 
 # ----------------------------------------------------------------------------------------
