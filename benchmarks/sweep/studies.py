@@ -146,6 +146,14 @@ def load_elements(sources=("synthetic", "av2"), cfg: Config | None = None, data_
                   classes=DEFAULT_CLASSES, num_points: int = 20) -> tuple[Elements, list[str]]:
     """Ground-truth lines and crossings from the synthetic world and Argoverse 2.
 
+    Args:
+        sources: ``"synthetic"`` and/or ``"av2"``.
+        cfg: how many frames and elements per source.
+        data_root: the folder holding ``av2/`` (the repository's ``../shared/data``); a missing
+            log is skipped with a note.
+        classes: the class table (line or polygon per class).
+        num_points: resampling size.
+
     Returns:
         ``(elements, notes)``; notes say where each source came from or why it was skipped.
     """
@@ -230,8 +238,21 @@ def grad_study(lines: Elements, cfg: Config, render, *, mode="px", squared=True,
                dtype=torch.float32, progress=None):
     """Gradient quality of the dice loss, lines, every resolution x tau x perturbation.
 
-    ``taus`` are nominal values: px^2 (squared) or px (Euclidean) at the rendering resolution
-    for ``mode="px"``, at 256 x 128 for ``mode="metres"``.
+    Args:
+        lines: line elements (ground truth).
+        cfg: resolutions, taus and seed.
+        render: ``render(points_px, labels, size, **kw) -> (N, H, W)``.
+        mode: ``"px"`` (taus in px^2 / px at the rendering resolution) or ``"metres"`` (taus of
+            256 x 128, kept in metres, see :func:`tau_px`).
+        squared: squared (px^2) or Euclidean (px) distance.
+        taus: overrides ``cfg.taus``.
+        device, dtype: where and in which precision to render.
+        progress: a tqdm bar updated once per (resolution, tau).
+
+    Returns:
+        list of row dicts: ``res, H, tau, tau_px, sigma_m, kind, dice`` and the metrics of
+        :func:`sweep.gradients.summarize`, one row per perturbation kind plus ``kind="all"``
+        (pooled over :data:`LINE_KINDS`).
     """
     kinds = tuple(PERTURBATIONS)
     pred, gt, labels, _, kind_of = _stack_perturbed(lines, kinds, cfg.seed)
@@ -251,7 +272,11 @@ def grad_study(lines: Elements, cfg: Config, render, *, mode="px", squared=True,
 
 def reach_study(lines: Elements, cfg: Config, render, *, tau=2.0, device="cpu", dtype=torch.float32, progress=None):
     """Lateral shift of growing magnitude at every resolution (fixed tau in px^2): how far the
-    rendered supervision reaches before its gradient vanishes or points the wrong way."""
+    rendered supervision reaches before its gradient vanishes or points the wrong way.
+
+    Returns:
+        list of row dicts ``res, H, tau, shift_m, shift_px`` + the gradient metrics.
+    """
     rows = []
     for size in cfg.resolutions:
         canvas = Canvas().resized(*size)
@@ -268,7 +293,11 @@ def reach_study(lines: Elements, cfg: Config, render, *, tau=2.0, device="cpu", 
 
 
 def polygon_study(polys: Elements, cfg: Config, render, *, device="cpu", dtype=torch.float32, progress=None):
-    """Gradient quality for crossings rendered as polygons, every resolution x polygon tau."""
+    """Gradient quality for crossings rendered as polygons, every resolution x polygon tau.
+
+    Returns:
+        list of row dicts ``res, H, tau, edge_m, kind`` + the gradient metrics.
+    """
     kinds = tuple(PERTURBATIONS)
     pred, gt, labels, _, kind_of = _stack_perturbed(polys, kinds, cfg.seed)
     rows = []
@@ -343,7 +372,12 @@ def fit_study(el: Elements, cfg: Config, render, *, device="cpu", dtype=torch.fl
 
 def awareness_study(polys: Elements, cfg: Config, render, *, device="cpu", dtype=torch.float32, progress=None):
     """Crossings rendered as polygons (their class) vs as closed lines (label 0): gradient
-    quality and a render-loss fit scored with the AP_raster polygon IoU (fillPoly)."""
+    quality, a render-loss fit scored with the AP_raster polygon IoU (fillPoly), and the share
+    pushed the right way under rigid shifts of ``cfg.aware_shifts`` metres.
+
+    Returns:
+        list of row dicts, one per (resolution, ``render_as``).
+    """
     kinds = tuple(PERTURBATIONS)
     start, gt, labels, closed, kind_of = _stack_perturbed(polys, kinds, cfg.seed)
     poly = np.ones(len(labels), bool)
@@ -417,7 +451,12 @@ def _measure(fn, device, repeats):
 def cost_study(el: Elements, cfg: Config, render, *, device="cpu", dtype=torch.float32, progress=None,
                classes=DEFAULT_CLASSES):
     """Forward + backward of the rendered dice loss for ``cost_elements`` elements (a frame's
-    worth of matched predictions), geomap's renderer vs the dense reference formula."""
+    worth of matched predictions), geomap's renderer vs the dense reference formula.
+
+    Returns:
+        list of row dicts ``res, N, P, ours_ms, ours_mb, dense_ms, dense_mb, ratio, out_mb``
+        (dense entries NaN where it would exceed ``cfg.dense_budget_mb``).
+    """
     device = torch.device(device)
     idx = torch.arange(cfg.cost_elements) % len(el)
     gt = el.gt[idx].to(device, dtype)

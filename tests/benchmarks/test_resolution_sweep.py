@@ -329,6 +329,29 @@ def test_doctests_of_the_sweep_modules():
 
 
 # ----------------------------------------------------------------------------------------
+# real data: Argoverse 2 elements through geomap.data
+# ----------------------------------------------------------------------------------------
+DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
+
+
+@pytest.mark.skipif(FAST is None, reason="geomap.render.render_elements is not available")
+def test_real_av2_elements_one_pixel_shift():
+    if not (DATA / "av2" / "7fab2350-7eaf-3b7e-a39d-6937a4c1bede").is_dir():
+        pytest.skip(f"Argoverse 2 sample log not found under {DATA.resolve()}")
+    cfg = studies.Config(lines_per_source=6, polys_per_source=2, av2_virtual=2)
+    el, notes = studies.load_elements(("av2",), cfg, DATA.resolve())
+    assert len(el) == 8 and int(el.closed.sum()) == 2, notes
+    assert torch.allclose(el.gt[el.closed][:, 0], el.gt[el.closed][:, -1])       # rings closed
+    assert float(el.gt.abs()[..., 0].max()) <= 15 + 1e-6 and float(el.gt.abs()[..., 1].max()) <= 30 + 1e-6
+    lines = el.subset(~el.closed)
+    canvas = Canvas().resized(256, 128)
+    pred = perturb(lines.gt, lines.closed, "shift", canvas.metres_per_pixel[0], seed=0)   # 1 px
+    _, grad = dice_and_grad(pred, lines.gt, lines.labels, canvas, FAST)
+    s = summarize(point_quality(pred, grad, lines.gt))
+    assert s["cos"] > 0.9 and s["right"] > 0.95 and s["vanish"] == 0.0
+
+
+# ----------------------------------------------------------------------------------------
 # smoke: the whole script on a tiny configuration
 # ----------------------------------------------------------------------------------------
 @pytest.mark.skipif(FAST is None, reason="geomap.render.render_elements is not available")
