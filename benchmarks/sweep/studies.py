@@ -219,6 +219,7 @@ def _grad_rows(pred, gt, labels, canvas, render, render_kw, kind_of, kinds, devi
     p, g = pred.to(device, dtype), gt.to(device, dtype)
     dice, grad = dice_and_grad(p, g, labels.to(device), canvas, render, **render_kw)
     q = point_quality(p.double(), grad.double(), g.double())
+    kind_of = kind_of.to(dice.device)
     rows = []
     for k, kind in enumerate(kinds):
         rows.append({**base, "kind": kind, "dice": float(dice[kind_of == k].mean()),
