@@ -13,7 +13,7 @@ plain autograd, i.e. an ``(N, H*W, S)`` distance tensor. Cases (issue 2, section
 - scaling: canvases 64x32 .. 512x256 and 10 .. 400 elements; ``band px`` is the ink (the
   number of (element, pixel) pairs within reach), the cost should follow it.
 
-Timing: best of ``--repeat`` runs (the machine may be shared; the best run is the least
+``OMP_WAIT_POLICY`` defaults to ``PASSIVE`` (see below). Timing: best of ``--repeat`` runs (the machine may be shared; the best run is the least
 disturbed), ``torch.set_num_threads(--threads)``. Memory: every measured case runs in a fresh
 subprocess; on CPU the extra peak is the resident set's high-water mark (``VmHWM`` of
 ``/proc/self/status``, reset to the current resident set through ``/proc/self/clear_refs``
@@ -41,7 +41,13 @@ import sys
 import time
 from pathlib import Path
 
-import torch
+# Spinning OpenMP workers steal the main thread's core on a shared machine (a 2-thread run of the
+# sparse renderer, ~150 mid-size ops, became 20x slower at load ~3); passive waiting avoids that
+# and does not slow the dense baseline. Must be set before torch loads OpenMP; an explicit
+# setting wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import torch  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "render_speed.md"
@@ -286,6 +292,7 @@ def main(argv=None):
     cmd = "python benchmarks/render_speed.py " + " ".join(argv if argv is not None else sys.argv[1:])
     machine = (f"{platform.platform()}, {platform.processor() or platform.machine()}, {os.cpu_count()} logical cores, "
                f"python {platform.python_version()}, torch {torch.__version__}, {args.threads} torch threads, "
+               f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')}, "
                f"device {args.device}" + (f" ({torch.cuda.get_device_name()})" if args.device.startswith("cuda") else ""))
     load = os.getloadavg()
     text = f"""# render speed: soft rasterizers vs the dense autograd baseline
