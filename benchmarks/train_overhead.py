@@ -38,11 +38,15 @@ def worker(args) -> dict:
 
     over = [f"train.recipe={args.worker}", f"device={args.device}", "out_dir=/tmp/geomap_overhead",
             f"train.batch_size={args.batch}", "train.steps=1000", f"data.train_frames={args.batch}",
-            f"model.preset={args.model}"]
+            f"model.preset={args.model}", f"model.num_queries={args.queries}"]
     if args.model == "maptr_tiny":
         over.append("data.input_size=[200, 100]")
     cfg = TrainConfig.from_dict({}, over)
     tr = Trainer(cfg, progress=False)
+    if args.checkpoint:  # trained weights: predictions are compact, as in most of a run
+        from geomap.engine.checkpoint import load_checkpoint
+
+        load_checkpoint(args.checkpoint, model=tr.net)
     items = [tr.train_set[(k, k)] for k in range(args.batch)]
     inputs, targets = collate_train(items)
     sync = (lambda: torch.cuda.synchronize()) if tr.device.type == "cuda" else (lambda: None)
@@ -109,6 +113,9 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--model", default="tiny", choices=["tiny", "maptr_tiny"])
+    ap.add_argument("--queries", type=int, default=50, help="instance queries (ModelConfig.tiny: 50)")
+    ap.add_argument("--checkpoint", default="", help="load these weights (same for both recipes); "
+                                                     "default: the initial weights of the seed")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "train_overhead.md"))
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -120,7 +127,7 @@ def main(argv=None) -> int:
         for recipe in ("maptr", "mapvr"):
             cmd = [sys.executable, __file__, "--worker", recipe] + [f"--{k}={getattr(args, k)}" for k in
                                                                    ("steps", "warmup", "batch", "threads", "device",
-                                                                    "model")]
+                                                                    "model", "queries", "checkpoint")]
             env = dict(os.environ, OMP_NUM_THREADS=str(args.threads))
             res = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT)
             if res.returncode:
@@ -155,12 +162,14 @@ def main(argv=None) -> int:
         "# Training-step overhead of the MapVR recipe (train_overhead.py)",
         "",
         f"Command: `python benchmarks/train_overhead.py --steps {args.steps} --rounds {args.rounds} "
-        f"--batch {args.batch} --device {args.device} --model {args.model}`",
+        f"--batch {args.batch} --device {args.device} --model {args.model} --queries {args.queries}"
+        + (f" --checkpoint {args.checkpoint}" if args.checkpoint else "") + "`",
         "",
         f"Machine: {machine}. The machine is shared with other engineers' jobs while this runs: "
         "timings are noisy (medians of alternating fresh-process rounds).",
         "",
-        f"Model: ModelConfig.{args.model}() ({runs['maptr'][0]['params']:,} parameters), batch {args.batch} "
+        f"Model: ModelConfig.{args.model}(num_queries={args.queries}) ({runs['maptr'][0]['params']:,} parameters, "
+        f"{'weights of ' + args.checkpoint if args.checkpoint else 'initial weights'}), batch {args.batch} "
         f"synthetic frames (ground truths per sample: {gts}), noisy BEV-raster input; "
         f"{args.steps} measured steps x {args.rounds} rounds per recipe after {args.warmup} warm-up steps.",
         "",
