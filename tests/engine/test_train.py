@@ -107,8 +107,8 @@ class TestOverfit:
         after = tr.validate(frames)
         losses = [r["loss"] for r in tr.history if r["kind"] == "train"]
         assert sum(losses[-10:]) / 10 < 0.5 * sum(losses[:10]) / 10
-        assert after["ap_chamfer"]["mean"] > before["ap_chamfer"]["mean"] + 20
-        assert after["ap_raster"]["mean"] > before["ap_raster"]["mean"] + 10
+        assert after["ap_chamfer"]["mean"] > before["ap_chamfer"]["mean"] + 40  # measured: 0 -> 67
+        assert after["ap_raster"]["mean"] > before["ap_raster"]["mean"] + 25  # measured: 0 -> 43
         assert all(math.isfinite(v) for v in after["ap_raster"].values())
 
 
