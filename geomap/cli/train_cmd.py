@@ -93,7 +93,7 @@ def _predict(args) -> int:
 
     from geomap.engine.inputs import InputBuilder
     from geomap.engine.predict import load_model, predict_frames, write_predictions
-    from geomap.engine.train import VAL_SEED_OFFSET, _classes, build_frames
+    from geomap.engine.train import VAL_SEED_OFFSET, build_frames
 
     net, cfg = load_model(args.checkpoint)
     device = torch.device(args.device) if args.device else cfg.resolved_device()
@@ -106,7 +106,7 @@ def _predict(args) -> int:
         frames = _load_frames(args.data, cfg, args.frames)
     canvas = cfg.canvas()
     builder = InputBuilder(cfg.data.input, canvas, noise=cfg.data.noise, image_size=cfg.data.image_size,
-                           classes=_classes(cfg))
+                           classes=cfg.class_table())
     preds = predict_frames(net, frames, builder, canvas, batch_size=args.batch_size, max_det=cfg.eval.max_det,
                            score_threshold=cfg.eval.score_threshold, device=device,
                            seed=cfg.seed + VAL_SEED_OFFSET, progress=not args.quiet)

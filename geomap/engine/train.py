@@ -77,7 +77,7 @@ def build_frames(cfg: TrainConfig, split: str):
     both splits read the log, val takes the first ``val_frames`` frames and train the rest).
     """
     canvas = cfg.canvas()
-    classes = _classes(cfg)
+    classes = cfg.class_table()
     source = cfg.data.source if split == "train" else cfg.data.val_source
     n = cfg.data.train_frames if split == "train" else cfg.data.val_frames
     if source == "synthetic":
@@ -125,10 +125,6 @@ def read_frames_json(path) -> list:
     if not isinstance(data, list):
         raise ValueError(f"frames {str(path)!r}: expected a JSON list of toolkit frames, got {type(data).__name__}")
     return [MapFrame.from_toolkit(d, i) for i, d in enumerate(data)]
-
-
-def _classes(cfg: TrainConfig):
-    return cfg.class_table()
 
 
 def evaluate_frames(frames, metrics=("raster", "chamfer"), *, canvas=None, classes=None, workers: int = 1) -> dict:
@@ -196,7 +192,7 @@ class Trainer:
         self.device = self.dist.device if self.dist.enabled else device
         self.progress = progress and self.dist.is_main
         seed_everything(cfg.seed)
-        self.classes = _classes(cfg)
+        self.classes = cfg.class_table()
         self.canvas = cfg.canvas()
         self.model_cfg = cfg.model_config()
         self.net = MapVRNet(self.model_cfg).to(self.device)
@@ -392,14 +388,17 @@ class Trainer:
                 self._log(rec)
                 bar.update(1)
                 bar.set_postfix(loss=f"{rec['loss']:.3f}", it_s=f"{1.0 / max(rec['step_time_s'], 1e-9):.2f}")
-                if self.dist.is_main and validate and self.step % t.val_every == 0 and self.step < end:
+                do_val = validate and self.step % t.val_every == 0 and self.step < end
+                do_ckpt = self.step % t.ckpt_every == 0
+                if self.dist.is_main and do_val:
                     last_val = self.validate()
                     self._log(last_val)
                     if self.progress:
                         bar.write(_val_line(last_val))
-                if self.dist.is_main and self.step % t.ckpt_every == 0:
+                if self.dist.is_main and do_ckpt:
                     self.save()
-                barrier(self.dist)
+                if do_val or do_ckpt:  # the other ranks wait for rank 0 only at these steps
+                    barrier(self.dist)
         finally:
             bar.close()
         if self.dist.is_main:
