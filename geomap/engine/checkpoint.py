@@ -31,7 +31,18 @@ def rng_state() -> dict:
 
 
 def set_rng_state(state: dict) -> None:
-    """Restore what :func:`rng_state` returned."""
+    """Restore what :func:`rng_state` returned.
+
+    Args:
+        state: the dict of :func:`rng_state`.
+
+    Returns:
+        None.
+
+    Example:
+        >>> s = rng_state(); a = random.random(); set_rng_state(s); random.random() == a
+        True
+    """
     random.setstate(state["python"])
     np.random.set_state(state["numpy"])
     torch.set_rng_state(state["torch"])
@@ -40,7 +51,21 @@ def set_rng_state(state: dict) -> None:
 
 
 def atomic_write_bytes(path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and ``os.replace``."""
+    """Write ``data`` to ``path`` through a temporary file and ``os.replace`` (atomic).
+
+    Args:
+        path: destination (parents are created).
+        data: the bytes.
+
+    Returns:
+        None.
+
+    Example:
+        >>> import tempfile, os
+        >>> p = os.path.join(tempfile.mkdtemp(), "a", "x.bin")
+        >>> atomic_write_bytes(p, b"ok"); open(p, "rb").read()
+        b'ok'
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
@@ -110,6 +135,14 @@ def load_checkpoint(path, *, model=None, optimizer=None, scheduler=None, scaler=
 
     Returns:
         The checkpoint dict (``step``, ``config``, ``model_config``, ``extra``, ...).
+
+    Example:
+        >>> import tempfile, os
+        >>> p = os.path.join(tempfile.mkdtemp(), "c.pt")
+        >>> m = torch.nn.Linear(2, 1); _ = save_checkpoint(p, model=m, step=1)
+        >>> m2 = torch.nn.Linear(2, 1); _ = load_checkpoint(p, model=m2)
+        >>> bool(torch.equal(m.weight, m2.weight))
+        True
     """
     path = Path(path)
     if not path.is_file():

@@ -71,7 +71,19 @@ def init_distributed(device: torch.device, *, backend: str | None = None, force:
 def wrap_model(model: torch.nn.Module, info: DistInfo) -> torch.nn.Module:
     """``DistributedDataParallel`` around ``model`` when a process group is active, else ``model``.
 
-    ``find_unused_parameters`` is on: the camera backbone is unused with BEV-raster input.
+    ``find_unused_parameters`` is on (parts of a network may be idle for some inputs).
+
+    Args:
+        model: the network (already on ``info.device``).
+        info: the :class:`DistInfo` of this process.
+
+    Returns:
+        The wrapped (or the same) module.
+
+    Example:
+        >>> m = torch.nn.Linear(2, 2)
+        >>> wrap_model(m, DistInfo()) is m  # no process group: unchanged
+        True
     """
     if not info.enabled:
         return model
@@ -80,13 +92,35 @@ def wrap_model(model: torch.nn.Module, info: DistInfo) -> torch.nn.Module:
 
 
 def barrier(info: DistInfo) -> None:
-    """Synchronise all ranks (no-op in a single process)."""
+    """Synchronise all ranks (no-op in a single process).
+
+    Args:
+        info: the :class:`DistInfo` of this process.
+
+    Returns:
+        None.
+
+    Example:
+        >>> barrier(DistInfo())
+    """
     if info.enabled:
         dist.barrier()
 
 
 def all_reduce_mean(value: torch.Tensor, info: DistInfo) -> torch.Tensor:
-    """Mean of ``value`` over ranks (for logging); the value itself in a single process."""
+    """Mean of ``value`` over ranks (for logging, loss normalizers); the value itself alone.
+
+    Args:
+        value: a tensor (any shape) on this rank's device.
+        info: the :class:`DistInfo` of this process.
+
+    Returns:
+        A tensor of the same shape.
+
+    Example:
+        >>> all_reduce_mean(torch.tensor([3.0]), DistInfo()).tolist()
+        [3.0]
+    """
     if not info.enabled:
         return value
     v = value.detach().clone()
@@ -95,6 +129,16 @@ def all_reduce_mean(value: torch.Tensor, info: DistInfo) -> torch.Tensor:
 
 
 def cleanup(info: DistInfo) -> None:
-    """Leave the process group (if any)."""
+    """Leave the process group (if any).
+
+    Args:
+        info: the :class:`DistInfo` of this process.
+
+    Returns:
+        None.
+
+    Example:
+        >>> cleanup(DistInfo())
+    """
     if info.enabled:
         dist.destroy_process_group()

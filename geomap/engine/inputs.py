@@ -202,7 +202,20 @@ class InputBuilder:
 
 
 def to_device(inputs: dict, device, dtype=None) -> dict:
-    """Move an input dict (tensors) to ``device`` (and float tensors to ``dtype``)."""
+    """Move an input dict (tensors) to ``device`` (and float tensors to ``dtype``).
+
+    Args:
+        inputs: ``{name: tensor}``, e.g. ``{"bev": (B, 3, H, W)}``.
+        device: the target device.
+        dtype: optional float dtype for floating-point tensors (integer tensors keep theirs).
+
+    Returns:
+        A new dict with the moved tensors.
+
+    Example:
+        >>> to_device({"bev": torch.zeros(1, 3, 2, 2)}, "cpu", torch.float64)["bev"].dtype
+        torch.float64
+    """
     out = {}
     for k, v in inputs.items():
         v = v.to(device, non_blocking=True)

@@ -63,7 +63,18 @@ def lr_factor(step: int, t: TrainSection) -> float:
 
 
 def seed_everything(seed: int) -> None:
-    """Seed Python, NumPy and torch (all devices)."""
+    """Seed Python, NumPy and torch (all devices).
+
+    Args:
+        seed: the seed.
+
+    Returns:
+        None.
+
+    Example:
+        >>> seed_everything(1); a = torch.rand(1); seed_everything(1); bool(torch.rand(1) == a)
+        True
+    """
     random.seed(seed)
     np.random.seed(seed % (2 ** 32))
     torch.manual_seed(seed)
@@ -74,7 +85,20 @@ def build_frames(cfg: TrainConfig, split: str):
 
     Synthetic frames come from :class:`geomap.data.SyntheticWorld` (train and val seeds are
     disjoint); Argoverse 2 frames from :func:`geomap.data.av2_frames` with virtual poses (when
-    both splits read the log, val takes the first ``val_frames`` frames and train the rest).
+    both splits read the log, val takes the first ``val_frames`` frames and train the rest);
+    ``json`` frames from a toolkit frames file.
+
+    Args:
+        cfg: the run config (``data`` section).
+        split: ``"train"`` or ``"val"``.
+
+    Returns:
+        A sequence of :class:`geomap.data.MapFrame`.
+
+    Example:
+        >>> cfg = TrainConfig.from_dict({"data": {"val_frames": 2}})
+        >>> len(build_frames(cfg, "val"))
+        2
     """
     canvas = cfg.canvas()
     classes = cfg.class_table()
@@ -144,6 +168,14 @@ def evaluate_frames(frames, metrics=("raster", "chamfer"), *, canvas=None, class
     Returns:
         ``{"ap_raster": {"divider", "ped_crossing", "boundary", "mean"}, "ap_chamfer": {...,
         "mean"}}`` (keys of the metrics asked for).
+
+    Example:
+        >>> from geomap.data import MapElement, MapFrame
+        >>> line = [[0.0, -20.0], [0.0, 20.0]]
+        >>> f = MapFrame(gt=[MapElement(0, line)], dt=[MapElement(0, line, 0.9)])
+        >>> r = evaluate_frames([f])
+        >>> r["ap_raster"]["divider"], r["ap_chamfer"]["divider"]
+        (100.0, 100.0)
     """
     from geomap.classes import DEFAULT_CLASSES
 
@@ -441,6 +473,9 @@ def train(cfg: TrainConfig, *, resume=None, progress: bool = True) -> dict:
 
     Returns:
         What :meth:`Trainer.fit` returns, plus ``"checkpoint"`` (the last checkpoint path).
+
+    Example:
+        >>> # train(load_config("configs/quick_cpu.yaml")) trains for minutes; see docs/training.md.
     """
     trainer = Trainer(cfg, progress=progress)
     try:

@@ -93,6 +93,14 @@ def save_bev(frames, path, canvas, *, classes=DEFAULT_CLASSES, score_threshold: 
 
     Returns:
         The path written.
+
+    Example:
+        >>> import tempfile, os
+        >>> from geomap.data import MapElement, MapFrame
+        >>> from geomap.render import Canvas
+        >>> f = MapFrame(gt=[MapElement(0, [[0, -10], [0, 10]])])
+        >>> save_bev(f, os.path.join(tempfile.mkdtemp(), "f.png"), Canvas()).suffix
+        '.png'
     """
     frames = [frames] if hasattr(frames, "gt") else list(frames)
     if not frames:
@@ -138,6 +146,16 @@ def draw_camera_views(frame, rig, canvas, path, *, images=None, seed: int = 0, c
 
     Returns:
         The path written.
+
+    Example:
+        >>> import tempfile, os
+        >>> from geomap.bev import CameraRig
+        >>> from geomap.data import MapElement, MapFrame
+        >>> from geomap.render import Canvas
+        >>> f = MapFrame(gt=[MapElement(0, [[1.5, 2.0], [1.5, 25.0]])])
+        >>> rig = CameraRig.nuscenes(image_size=(18, 32))
+        >>> draw_camera_views(f, rig, Canvas(), os.path.join(tempfile.mkdtemp(), "v.png")).suffix
+        '.png'
     """
     import torch
 
@@ -186,7 +204,21 @@ def draw_camera_views(frame, rig, canvas, path, *, images=None, seed: int = 0, c
 
 
 def read_log(path) -> list[dict]:
-    """Records of a training log (JSON lines)."""
+    """Records of a training log (JSON lines).
+
+    Args:
+        path: a ``log.jsonl`` written by the trainer.
+
+    Returns:
+        The list of records (dicts with ``kind`` ``"train"`` or ``"val"``).
+
+    Example:
+        >>> import tempfile, os
+        >>> p = os.path.join(tempfile.mkdtemp(), "log.jsonl")
+        >>> _ = open(p, "w").write('{"kind": "train", "step": 1, "loss": 2.0}')
+        >>> read_log(p)[0]["loss"]
+        2.0
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"log: no such file {str(path)!r}")
