@@ -7,14 +7,11 @@ No rendering happens at inference (the MapVR losses change training only).
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import torch
 
 from geomap.data.elements import MapElement, MapFrame
-
-from .checkpoint import atomic_write_bytes
 
 __all__ = ["postprocess", "predict_frames", "write_predictions", "maptr_gt_path", "load_model"]
 
@@ -154,8 +151,9 @@ def write_predictions(frames, path, *, maptr_layout: bool = False, classes=None)
 
         write_maptr(frames, path, maptr_gt_path(path), classes=classes)
         return path
-    data = [f.to_toolkit() for f in frames]
-    atomic_write_bytes(path, json.dumps(data).encode())
+    from geomap.metrics.io import save_frames
+
+    save_frames(frames, path)  # atomic (temporary file + os.replace)
     return path
 
 

@@ -129,7 +129,14 @@ def build_frames(cfg: TrainConfig, split: str):
 
 
 def read_frames_json(path) -> list:
-    """Frames of a toolkit JSON file (``[{"gt": [...], "dt": [...], ...}]``, ``dt`` ignored).
+    """Frames of a toolkit JSON file (``[{"gt": [...], "dt": [...], ...}]`` or ``{"frames": [...]}``;
+    ``dt`` ignored by training), read with :func:`geomap.data.io.read_frames`.
+
+    Args:
+        path: the file (e.g. written by ``geomap data nuscenes ... --out F.json``).
+
+    Returns:
+        The list of :class:`geomap.data.MapFrame`.
 
     Example:
         >>> import tempfile, os, json
@@ -138,17 +145,9 @@ def read_frames_json(path) -> list:
         >>> len(read_frames_json(p)[0].gt)
         1
     """
-    from geomap.data import MapFrame
+    from geomap.data.io import read_frames
 
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"frames: no such file {str(path)!r}")
-    data = json.loads(path.read_text())
-    if isinstance(data, dict) and "frames" in data:
-        data = data["frames"]
-    if not isinstance(data, list):
-        raise ValueError(f"frames {str(path)!r}: expected a JSON list of toolkit frames, got {type(data).__name__}")
-    return [MapFrame.from_toolkit(d, i) for i, d in enumerate(data)]
+    return read_frames(path)
 
 
 def evaluate_frames(frames, metrics=("raster", "chamfer"), *, canvas=None, classes=None, workers: int = 1) -> dict:

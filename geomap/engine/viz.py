@@ -22,6 +22,16 @@ __all__ = ["draw_bev", "save_bev", "draw_camera_views", "plot_learning_curves", 
 CLASS_COLOURS = ("tab:orange", "tab:blue", "tab:green", "tab:red", "tab:purple", "tab:brown")
 
 
+def _save(fig, path) -> Path:
+    """Lay out, write (parents created) and close a figure."""
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def _colour(cid: int) -> str:
     return CLASS_COLOURS[cid % len(CLASS_COLOURS)]
 
@@ -110,12 +120,7 @@ def save_bev(frames, path, canvas, *, classes=DEFAULT_CLASSES, score_threshold: 
         draw_bev(f, canvas, ax=axes[0, i], classes=classes, score_threshold=score_threshold,
                  background=None if backgrounds is None else backgrounds[i],
                  title=None if titles is None else titles[i])
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def _densify(points: np.ndarray, step: float = 0.5) -> np.ndarray:
@@ -195,12 +200,7 @@ def draw_camera_views(frame, rig, canvas, path, *, images=None, seed: int = 0, c
         ax.set_xlim(0, w)
         ax.set_ylim(h, 0)
         ax.set_title(names[i] if i < len(names) else f"cam{i}", fontsize=7)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def read_log(path) -> list[dict]:
@@ -290,9 +290,4 @@ def plot_learning_curves(runs, path, *, title: str | None = None) -> Path:
             ax.legend(fontsize=6)
     if title:
         fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
