@@ -20,13 +20,13 @@ the other's buffer core) before falling back to shapely buffers.
 """
 from __future__ import annotations
 
-import multiprocessing as mp
 
 import numpy as np
 import shapely
 import torch
 from tqdm.auto import tqdm
 
+from ._pool import worker_pool
 from ._frames import PackedFrame, chunked, frame_count, iter_packed, pack_frame
 from .config import ChamferConfig
 
@@ -656,8 +656,7 @@ def ap_chamfer(frames, config: ChamferConfig | None = None, *, progress: bool = 
                 ev.add_results(r)
                 bar.update(len(r))
         else:
-            ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-            with ctx.Pool(workers) as pool:
+            with worker_pool(workers) as pool:
                 for r in pool.imap(_evaluate_chunk, jobs):
                     ev.add_results(r)
                     bar.update(len(r))

@@ -18,13 +18,13 @@ frames are independent (``workers`` processes).
 """
 from __future__ import annotations
 
-import multiprocessing as mp
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 from tqdm.auto import tqdm
 
+from ._pool import worker_pool
 from ._frames import PackedFrame, chunked, frame_count, iter_packed
 from .config import RasterConfig
 
@@ -446,8 +446,7 @@ def ap_raster(frames, config: RasterConfig | None = None, *, progress: bool = Fa
                 ev.add_result(_evaluate_frame(f, ev._comp))
                 bar.update(1)
         else:
-            ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-            with ctx.Pool(workers) as pool:
+            with worker_pool(workers) as pool:
                 jobs = ((chunk, ev._comp) for chunk in chunked(packed, 64))
                 for results in pool.imap(_evaluate_chunk, jobs):
                     for r in results:
