@@ -13,7 +13,8 @@ plain autograd, i.e. an ``(N, H*W, S)`` distance tensor. Cases (issue 2, section
 - scaling: canvases 64x32 .. 512x256 and 10 .. 400 elements; ``band px`` is the ink (the
   number of (element, pixel) pairs within reach), the cost should follow it.
 
-``OMP_WAIT_POLICY`` defaults to ``PASSIVE`` (see below). Timing: best of ``--repeat`` runs (the machine may be shared; the best run is the least
+``--omp-wait-policy`` (default ``env``: OpenMP's own default or the environment's
+``OMP_WAIT_POLICY``) sets the OpenMP wait policy of the measuring processes. Timing: best of ``--repeat`` runs (the machine may be shared; the best run is the least
 disturbed), ``torch.set_num_threads(--threads)``. Memory: every measured case runs in a fresh
 subprocess; on CPU the extra peak is the resident set's high-water mark (``VmHWM`` of
 ``/proc/self/status``, reset to the current resident set through ``/proc/self/clear_refs``
@@ -41,11 +42,15 @@ import sys
 import time
 from pathlib import Path
 
-# Spinning OpenMP workers steal the main thread's core on a shared machine (a 2-thread run of the
-# sparse renderer, ~150 mid-size ops, became 20x slower at load ~3); passive waiting avoids that
-# and does not slow the dense baseline. Must be set before torch loads OpenMP; an explicit
-# setting wins.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# OpenMP's wait policy matters for the sparse renderer's ~150 mid-size ops at 2 threads:
+# measured on this 2-core machine, idle: ACTIVE (OpenMP's default) 8.3 ms, PASSIVE 15.9 ms for
+# 50 lines at 256 x 128; at load ~3 the spinning workers steal the main thread's core and
+# ACTIVE became ~20x slower, where PASSIVE helps. It must be set before torch loads OpenMP, so
+# `--omp-wait-policy` is applied here, ahead of the import (and inherited by the children).
+if "--omp-wait-policy" in sys.argv[:-1]:
+    _policy = sys.argv[sys.argv.index("--omp-wait-policy") + 1].upper()
+    if _policy in ("ACTIVE", "PASSIVE"):
+        os.environ["OMP_WAIT_POLICY"] = _policy
 
 import torch  # noqa: E402
 
@@ -219,6 +224,9 @@ def main(argv=None):
     parser.add_argument("--baseline-limit-gb", type=float, default=3.0,
                         help="skip the dense baseline where its intermediates would exceed this")
     parser.add_argument("--output", default=str(RESULTS), help="markdown results file")
+    parser.add_argument("--omp-wait-policy", default="env", choices=["env", "active", "passive", "ACTIVE", "PASSIVE"],
+                        help="OpenMP wait policy of the measuring processes (default: the environment's / "
+                             "OpenMP's default; 'passive' helps on a loaded machine)")
     parser.add_argument("--child", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
@@ -292,7 +300,7 @@ def main(argv=None):
     cmd = "python benchmarks/render_speed.py " + " ".join(argv if argv is not None else sys.argv[1:])
     machine = (f"{platform.platform()}, {platform.processor() or platform.machine()}, {os.cpu_count()} logical cores, "
                f"python {platform.python_version()}, torch {torch.__version__}, {args.threads} torch threads, "
-               f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')}, "
+               f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset (OpenMP default)')}, "
                f"device {args.device}" + (f" ({torch.cuda.get_device_name()})" if args.device.startswith("cuda") else ""))
     load = os.getloadavg()
     text = f"""# render speed: soft rasterizers vs the dense autograd baseline
