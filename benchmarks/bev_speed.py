@@ -264,7 +264,8 @@ def main(argv=None):
             "one thread is the one-core cost even when other jobs share the cores); ratio = baseline / ours\n"
             "(> 1: ours is faster; for the frame row, 1 s / ours). Peak = growth of the process's resident-set high-water mark during the\n"
             "first call (fresh subprocess per case, inputs built before; includes one-time lazy allocations).\n"
-            "The machine was shared with other jobs while this ran: times are noisy, re-run on a quiet machine.\n\n"
+            "Other jobs on the machine show in the load average above; a load near or above the core count\n"
+            "makes the wall-clock times noisy (the CPU times less so).\n\n"
             + "\n".join(lines) + "\n")
         print(f"\nwrote {RESULTS}")
     return 0

@@ -154,7 +154,7 @@ def main(argv=None):
                f"{__import__('shapely').__version__}, torch {torch.__version__}; one thread; load average at the end "
                f"{os.getloadavg()[0]:.1f}")
     md = (f"# geomap.data speed\n\nCommand: `python benchmarks/data_speed.py{' --quick' if args.quick else ''}`\n\n"
-          f"Machine: {machine}. Timings on a shared machine (other jobs running) are noisy.\n\n{table}\n\n"
+          f"Machine: {machine}. A load average near or above the core count means other jobs shared the cores: timings are then noisy.\n\n{table}\n\n"
           "Peak MiB: Python allocations (tracemalloc) during the task.\n")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(md)
