@@ -10,10 +10,11 @@
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
+
+from .._io import read_json
 
 NUSCENES_LAYOUT = ("CAM_FRONT_LEFT", "CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_LEFT", "CAM_BACK", "CAM_BACK_RIGHT")
 
@@ -48,12 +49,7 @@ def register(subparsers) -> None:
 def _read_frame(path: Path, index: int):
     from geomap.data.elements import MapFrame
 
-    if not path.is_file():
-        raise FileNotFoundError(f"frames: no such file {str(path)!r}")
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"frames {str(path)!r}: not valid JSON ({e})") from None
+    data = read_json(path, "frames file")
     if isinstance(data, dict) and "frames" in data:
         data = data["frames"]
     if isinstance(data, dict) and "gt" in data:

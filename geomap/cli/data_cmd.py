@@ -11,9 +11,10 @@ Output files use the AP_raster toolkit layout (a JSON list of ``{"gt", "dt": [],
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
+
+from .._io import read_json
 
 __all__ = ["register"]
 
@@ -70,12 +71,7 @@ def _nuscenes(args) -> int:
     from ..data.io import write_frames
     from ..data.nuscenes import load_nuscenes_map, nuscenes_frames
     path = Path(args.poses)
-    if not path.exists():
-        raise FileNotFoundError(f"--poses: file not found: {path}")
-    try:
-        poses = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not valid JSON ({e})") from None
+    poses = read_json(path, "--poses file")
     if not isinstance(poses, list):
         raise ValueError(f"{path}: expected a JSON list of poses ({{token, translation, rotation}} or "
                          f"{{token, ego_pose}}), got {type(poses).__name__}")

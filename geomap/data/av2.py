@@ -31,7 +31,6 @@ Geometry is moved to the ego frame with the full SE(3) pose (3-D points, as MapT
 """
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,6 +40,7 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
+from .._io import read_json
 from ..classes import DEFAULT_CLASSES, ClassTable
 from ..render.canvas import Canvas
 from .elements import MapFrame
@@ -173,12 +173,7 @@ def load_av2_map(path) -> Av2Map:
         ValueError: the file is not valid JSON or lacks a key (the message names file and key).
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"Argoverse 2 map archive not found: {path}")
-    try:
-        data = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ValueError(f"{path}: not a valid map archive JSON ({e})") from None
+    data = read_json(path, "Argoverse 2 map archive")
     if not isinstance(data, dict):
         raise ValueError(f"{path}: expected a JSON object with lane_segments, pedestrian_crossings, drivable_areas")
     for key in ("lane_segments", "pedestrian_crossings", "drivable_areas"):

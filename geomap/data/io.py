@@ -14,6 +14,7 @@ import json
 from pathlib import Path
 from typing import Iterable
 
+from .._io import read_json
 from .elements import MapFrame
 
 __all__ = ["write_frames", "read_frames"]
@@ -42,12 +43,7 @@ def read_frames(path) -> list[MapFrame]:
         ValueError: invalid JSON or a malformed frame (the message names the file and frame).
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"frames file not found: {path}")
-    try:
-        data = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ValueError(f"{path}: not valid JSON ({e})") from None
+    data = read_json(path, "frames file")
     if isinstance(data, dict) and "frames" in data:
         data = data["frames"]
     if not isinstance(data, list):

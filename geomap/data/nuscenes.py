@@ -31,7 +31,6 @@ y forward.
 """
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,6 +39,7 @@ from typing import Sequence
 import numpy as np
 from shapely.geometry import Polygon
 
+from .._io import read_json
 from ..classes import DEFAULT_CLASSES, ClassTable
 from ..render.canvas import Canvas
 from .elements import MapFrame
@@ -84,12 +84,7 @@ def load_nuscenes_map(source) -> NuScenesMapData:
     """
     if isinstance(source, (str, Path)):
         path = Path(source)
-        if not path.is_file():
-            raise FileNotFoundError(f"nuScenes map expansion JSON not found: {path}")
-        try:
-            data = json.loads(path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise ValueError(f"{path}: not a valid map expansion JSON ({e})") from None
+        data = read_json(path, "nuScenes map expansion JSON")
         if not isinstance(data, dict):
             raise ValueError(f"{path}: expected a JSON object with the map expansion tables")
         where, name = str(path), path.stem
