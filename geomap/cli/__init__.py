@@ -20,7 +20,10 @@ COMMAND_MODULES = (
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="geomap", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="geomap",
+        description="Online HD-map vectorization from the rasterization side (MapVR): evaluate maps "
+                    "(AP_raster, AP_Chamfer), build ground truth, render camera views, train and predict.")
     parser.add_argument("--debug", action="store_true", help="show full tracebacks on errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
