@@ -15,8 +15,9 @@ number of ground truths in the batch (``max(G, 1)``), as MapTR normalizes:
   ``mapvr``: ``1 - cos(pred segment i, pred segment i + 1)`` (self-direction, the public
   code's cosine-embedding loss); segments in metres; summed over segments / ``G``.
 
-Only matched predictions are rendered, in one batched call per layer, and the ground-truth
-masks are rendered once per call and reused by every layer.
+All decoder layers are matched in one matcher call, only matched predictions are rendered (one
+batched call for all layers), and the ground-truth masks are rendered once per call and
+reused by every layer.
 """
 from __future__ import annotations
 
@@ -219,17 +220,37 @@ class SetCriterion(nn.Module):
         span = torch.tensor([self.canvas.x_range[1] - self.canvas.x_range[0],
                              self.canvas.y_range[1] - self.canvas.y_range[0]], dtype=dtype, device=device)
 
-        total = points_l[-1].new_zeros(())
-        sums = {"focal": 0.0, "l1": 0.0, "dice": 0.0, "dir": 0.0}
-        for layer, (logits, points) in enumerate(zip(logits_l, points_l)):
-            indices = self.matcher(logits, points, targets, gt_masks=match_masks)
-            if layer == len(logits_l) - 1:
-                self.last_indices = indices
+        # every layer is matched in one matcher call (the layers are independent samples of it:
+        # one render call per lazy round for all of them) and every layer's matched predictions
+        # are rendered in one call; per element the renderer's values do not depend on the other
+        # elements of a call, so this equals layer-by-layer matching and rendering exactly
+        L = len(logits_l)
+        if L == 1:
+            per_layer = [self.matcher(logits_l[0], points_l[0], targets, gt_masks=match_masks)]
+        else:
+            keys = [k for k in ("labels", "points", "perms", "perm_mask", "dense", "dense_lengths") if k in targets]
+            stacked = self.matcher(torch.cat(logits_l), torch.cat(points_l), {k: list(targets[k]) * L for k in keys},
+                                   gt_masks=None if match_masks is None else match_masks.repeat(L, 1))
+            per_layer = [stacked[layer * B:(layer + 1) * B] for layer in range(L)]
+        self.last_indices = per_layer[-1]
+        flat = []
+        for indices in per_layer:
             b_idx = torch.cat([torch.full_like(p, b) for b, (p, _, _) in enumerate(indices)])
             q_idx = torch.cat([p for p, _, _ in indices])
             g_idx = torch.cat([g + offsets[b] for b, (_, g, _) in enumerate(indices)])
             k_idx = torch.cat([k for _, _, k in indices])
+            flat.append((b_idx, q_idx, g_idx, k_idx))
+        dice_all = None
+        if r.dice_weight > 0 and any(f[2].numel() for f in flat):
+            pred_all = torch.cat([points[b_idx, q_idx] for points, (b_idx, q_idx, _, _) in zip(points_l, flat)])
+            g_all = torch.cat([f[2] for f in flat])
+            masks = render_normalized(self.renderer, pred_all, labels_all[g_all], r.loss_render_size, r, self.classes)
+            dice_all = dice_loss(masks.flatten(1), loss_masks[g_all]).split([f[2].numel() for f in flat])
 
+        total = points_l[-1].new_zeros(())
+        sums = {"focal": 0.0, "l1": 0.0, "dice": 0.0, "dir": 0.0}
+        for layer, (logits, points) in enumerate(zip(logits_l, points_l)):
+            b_idx, q_idx, g_idx, k_idx = flat[layer]
             cls_target = torch.zeros_like(logits)
             if g_idx.numel():
                 cls_target[b_idx, q_idx, labels_all[g_idx]] = 1.0
@@ -239,13 +260,8 @@ class SetCriterion(nn.Module):
             zero = points.sum() * 0.0
             if g_idx.numel():
                 tgt = perms_all[g_idx, k_idx]                               # (M, N, 2)
-                labels_m = labels_all[g_idx]
                 l_l1 = (pred - tgt).abs().sum() / num_gts
-                if r.dice_weight > 0:
-                    masks = render_normalized(self.renderer, pred, labels_m, r.loss_render_size, r, self.classes)
-                    l_dice = dice_loss(masks.flatten(1), loss_masks[g_idx]).sum() / num_gts
-                else:
-                    l_dice = zero
+                l_dice = dice_all[layer].sum() / num_gts if r.dice_weight > 0 else zero
                 if r.dir_mode == "self" and r.dir_weight > 0:
                     l_dir = self_direction_loss(pred * span).sum() / num_gts
                 elif r.dir_mode == "gt" and r.dir_weight > 0:

@@ -18,6 +18,9 @@ the nearest segment per ``(element, pixel)`` is found with a ``scatter_reduce`` 
 custom :class:`torch.autograd.Function` saves per band pixel only its key, its nearest segment
 and three numbers; backward is a gather and two ``index_add``. Even-odd parity is computed
 by scanline crossings (one scatter and a cumulative sum), which needs no gradient.
+Without gradients (e.g. the Hungarian matching cost) only the minimum ``D`` per pixel is
+needed: it is reduced directly into the output when the ink is dense (then mapped to values in
+place), else into the compact buffer, and no nearest-segment geometry is recomputed.
 
 Degenerate cases:
 
@@ -166,6 +169,7 @@ def _row_interval(wy, dx, dy, r, len2, first):
 
 
 _CHUNK = 1 << 19  # candidates evaluated at once: bounds the working memory
+_IN_PLACE_MIN_FILL = 0.25  # without gradients: candidates per output pixel from which the canvas layout is used
 
 
 def _candidates(pairs, dtype, squared):
@@ -198,6 +202,29 @@ def _distance(col, c0, dx, dy, wy, alpha, beta, dtype, squared):
     if not squared:
         dd = torch.sqrt(dd)
     return dd, t, ex, ey
+
+
+def _values_in_place(out, n, seg_n, a, b, is_poly, size, tau_line, tau_poly):
+    """Map ``out (N * H * W,)``, the nearest ``D`` of every pixel (``inf`` where no segment
+    reaches), in place to the values: ``exp(-D / tau)`` for lines (``exp(-inf) = 0``),
+    ``sigmoid(C * D / tau)`` for polygons (``sigmoid(+-inf)`` is exactly the even-odd parity).
+    The distances are those of the band path bit for bit; the values may differ from it in the
+    last bit (torch's vectorized and scalar exp/sigmoid kernels)."""
+    h, w = size
+    hw = h * w
+    out = out.view(n, hw)
+    if not bool(is_poly.any()):
+        return out.div_(-tau_line).exp_().view(n, h, w)
+    inside, _ = _parity(seg_n, a, b, is_poly, size, out.dtype)
+    sign = inside.view(-1, hw).to(out.dtype).mul_(2).sub_(1)
+    if bool(is_poly.all()):
+        return out.mul_(sign).div_(tau_poly).sigmoid_().view(n, h, w)
+    poly_el = is_poly.nonzero().squeeze(1)
+    line_el = (~is_poly).nonzero().squeeze(1)
+    poly = out.index_select(0, poly_el).mul_(sign).div_(tau_poly).sigmoid_()
+    line = out.index_select(0, line_el).div_(-tau_line).exp_()
+    out.index_copy_(0, poly_el, poly).index_copy_(0, line_el, line)
+    return out.view(n, h, w)
 
 
 def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_grad):
@@ -235,22 +262,6 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
     live = (c1 >= c0) & (i1 >= i0)
     nrow = torch.where(live, i1 - i0 + 1, torch.zeros_like(i0))
 
-    # compact pixel index: each element's box of live segments, concatenated, rows padded to a
-    # power-of-two stride 2^esh (decoded with shifts):
-    # index = ebase[element] + (row << esh[element]) + col - ec0[element]
-    big = max(h, w)
-    el_box = torch.stack([torch.where(live, i0, big), torch.where(live, -i1, 1),
-                          torch.where(live, c0, big), torch.where(live, -c1, 1)], 1)
-    box = torch.full((n, 4), big, dtype=torch.long, device=dev).scatter_reduce_(
-        0, seg_n[:, None].expand(-1, 4), el_box, "amin")
-    er0, er1, ec0, ec1 = box[:, 0], -box[:, 1], box[:, 2], -box[:, 3]
-    ew = (ec1 - ec0 + 1).clamp(min=1)
-    esh = torch.where(ew > 1, torch.floor(torch.log2((ew - 1).double())).long() + 1, torch.zeros_like(ew))
-    esz = (er1 - er0 + 1).clamp(min=0) << esh
-    eoff = torch.cumsum(esz, 0) - esz
-    n_comp = int(esz.sum())
-    ebase = eoff - (er0 << esh)
-    seg_int = torch.stack([ebase - ec0, esh], 1).index_select(0, seg_n)
     # the start cap belongs to a line's first segment and to a segment after a zero-length one
     # (so that exact ties at repeated points go to the smaller segment index, as documented)
     start_cap = first | (len2 <= 0).index_select(0, prev)
@@ -265,23 +276,50 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
     pseg, local = _expand(nrow)
     row = i0.index_select(0, pseg) + local
     c0x, ay, dx, dy, rad, pinv, alpha, plen2, pfirst = seg_flt.index_select(0, pseg).unbind(1)
-    pi = seg_int.index_select(0, pseg)
     wy = row.to(dtype) + 0.5 - ay
     lo_x, hi_x = _row_interval(wy, dx, dy, rad, plen2, pfirst > 0)
     ax = 0.5 - c0x
     j0 = torch.ceil((ax + lo_x - 0.5).clamp(-1, w)).long().clamp(min=0)
     j1 = torch.floor((ax + hi_x - 0.5).clamp(-1, w)).long().clamp(max=w - 1)
     ncol = (j1 - j0 + 1).clamp(min=0)
-    del lo_x, hi_x, ax, plen2, pfirst
-    cstart = torch.cumsum(ncol, 0) - ncol
-    base = j0 - cstart
-    comp_base = pi[:, 0] + (row << pi[:, 1]) + base
-    pf = torch.stack([c0x, dx, dy, wy, alpha, wy * dy * pinv], 1)
-    del rad, pi, local
-
-    # chunks of pairs with at most _CHUNK candidates each (a pair has at most W)
+    del lo_x, hi_x, ax, plen2, pfirst, rad, local
     cend = torch.cumsum(ncol, 0)
     total = int(cend[-1]) if cend.numel() else 0
+
+    # pixel index of the candidates, index = base[segment] + row * stride[segment] + col, in one
+    # of two layouts:
+    # - "canvas", the output's own (element * H * W + row * W + col), when there are no
+    #   gradients to save and the candidates are dense (_IN_PLACE_MIN_FILL per output pixel): the
+    #   nearest D is reduced straight into the output and mapped to values in place;
+    # - "compact" otherwise: each element's box of live segments, concatenated, rows padded to
+    #   a power-of-two stride 2^esh; only the band (the pixels some segment reaches) is decoded
+    #   (shifts) and written, so the work follows the ink, not the canvas.
+    in_place = not need_grad and total >= _IN_PLACE_MIN_FILL * n * hw
+    if in_place:
+        seg_int = torch.stack([seg_n * hw, torch.full_like(seg_n, w)], 1)
+        n_comp = n * hw
+    else:
+        big = max(h, w)
+        el_box = torch.stack([torch.where(live, i0, big), torch.where(live, -i1, 1),
+                              torch.where(live, c0, big), torch.where(live, -c1, 1)], 1)
+        box = torch.full((n, 4), big, dtype=torch.long, device=dev).scatter_reduce_(
+            0, seg_n[:, None].expand(-1, 4), el_box, "amin")
+        er0, er1, ec0, ec1 = box[:, 0], -box[:, 1], box[:, 2], -box[:, 3]
+        ew = (ec1 - ec0 + 1).clamp(min=1)
+        esh = torch.where(ew > 1, torch.floor(torch.log2((ew - 1).double())).long() + 1, torch.zeros_like(ew))
+        esz = (er1 - er0 + 1).clamp(min=0) << esh
+        eoff = torch.cumsum(esz, 0) - esz
+        n_comp = int(esz.sum())
+        ebase = eoff - (er0 << esh)
+        seg_int = torch.stack([ebase - ec0, 1 << esh], 1).index_select(0, seg_n)
+    pi = seg_int.index_select(0, pseg)
+    cstart = cend - ncol
+    base = j0 - cstart
+    comp_base = pi[:, 0] + row * pi[:, 1] + base
+    pf = torch.stack([c0x, dx, dy, wy, alpha, wy * dy * pinv], 1)
+    del pi
+
+    # chunks of pairs with at most _CHUNK candidates each (a pair has at most W)
     bounds = [0]
     if total > _CHUNK:
         cuts = torch.searchsorted(cend, torch.arange(_CHUNK, total, _CHUNK, device=dev), right=True)
@@ -294,48 +332,68 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
                 cs = cstart[lo_]
                 yield (ncol[lo_:hi_], base[lo_:hi_] + cs, comp_base[lo_:hi_] + cs, pseg[lo_:hi_], pf[lo_:hi_])
 
-    # nearest segment per (element, pixel); ties -> the smaller segment index
-    if dtype == torch.float32:
-        # one pass: the float32 bits of D >= 0 order like D; the low 32 bits hold the segment
-        buf = torch.full((n_comp,), _INT64_MAX, dtype=torch.int64, device=dev)
+    if not need_grad:
+        # values only: the minimum D per pixel is all that is needed (no segment, no recompute)
+        buf = torch.full((n_comp,), math.inf, dtype=dtype, device=dev)
         for ch in chunks():
-            comp, cseg, dd = _candidates(ch, dtype, squared)
-            packed = (dd.view(torch.int32).long() << 32) | cseg
-            buf.scatter_reduce_(0, comp, packed, "amin")
-            del comp, cseg, dd, packed
-        band = (buf != _INT64_MAX).nonzero().squeeze(1)
-        seg = buf.index_select(0, band) & 0xFFFFFFFF
+            comp, _, dd = _candidates(ch, dtype, squared)
+            buf.scatter_reduce_(0, comp, dd, "amin")
+            del comp, dd
+        if in_place:
+            return _values_in_place(buf, n, seg_n, a, b, is_poly, size, tau_line, tau_poly), None
+        band = (buf != math.inf).nonzero().squeeze(1)
+        dd = buf.index_select(0, band)
         del buf
+        el = torch.searchsorted(eoff, band, right=True) - 1
     else:
-        bufd = torch.full((n_comp,), math.inf, dtype=dtype, device=dev)
-        for ch in chunks():
-            comp, cseg, dd = _candidates(ch, dtype, squared)
-            bufd.scatter_reduce_(0, comp, dd, "amin")
-        bufs = torch.full((n_comp,), _INT64_MAX, dtype=torch.int64, device=dev)
-        for ch in chunks():
-            comp, cseg, dd = _candidates(ch, dtype, squared)
-            w1 = (dd == bufd.index_select(0, comp)).nonzero().squeeze(1)
-            bufs.scatter_reduce_(0, comp.index_select(0, w1), cseg.index_select(0, w1), "amin")
-            del comp, cseg, dd, w1
-        del bufd
-        band = (bufs != _INT64_MAX).nonzero().squeeze(1)
-        seg = bufs.index_select(0, band)
-        del bufs
+        # nearest segment per (element, pixel); ties -> the smaller segment index
+        if dtype == torch.float32:
+            # one pass: the float32 bits of D >= 0 order like D; the low 32 bits hold the segment
+            buf = torch.full((n_comp,), _INT64_MAX, dtype=torch.int64, device=dev)
+            for ch in chunks():
+                comp, cseg, dd = _candidates(ch, dtype, squared)
+                packed = (dd.view(torch.int32).long() << 32) | cseg
+                buf.scatter_reduce_(0, comp, packed, "amin")
+                del comp, cseg, dd, packed
+            band = (buf != _INT64_MAX).nonzero().squeeze(1)
+            seg = buf.index_select(0, band) & 0xFFFFFFFF
+            del buf
+        else:
+            bufd = torch.full((n_comp,), math.inf, dtype=dtype, device=dev)
+            for ch in chunks():
+                comp, cseg, dd = _candidates(ch, dtype, squared)
+                bufd.scatter_reduce_(0, comp, dd, "amin")
+            bufs = torch.full((n_comp,), _INT64_MAX, dtype=torch.int64, device=dev)
+            for ch in chunks():
+                comp, cseg, dd = _candidates(ch, dtype, squared)
+                w1 = (dd == bufd.index_select(0, comp)).nonzero().squeeze(1)
+                bufs.scatter_reduce_(0, comp.index_select(0, w1), cseg.index_select(0, w1), "amin")
+                del comp, cseg, dd, w1
+            del bufd
+            band = (bufs != _INT64_MAX).nonzero().squeeze(1)
+            seg = bufs.index_select(0, band)
+            del bufs
+        el = seg_n.index_select(0, seg)
     del pf, base, comp_base, ncol, cstart, pseg, row
 
-    # the band pixels: element, row, column, and their nearest segment's geometry
-    el = seg_n.index_select(0, seg)
+    # the band pixels: element, row, column (and, for gradients, their nearest segment's geometry)
     loc = band - ebase.index_select(0, el)
     sh = esh.index_select(0, el)
     prow = loc >> sh
     pcol = (loc & ((1 << sh) - 1)) + ec0.index_select(0, el)
     del loc, band
-    sf = seg_flt.index_select(0, seg)
-    wyb = prow.to(dtype) + 0.5 - sf[:, 1]
-    dd, t, ex, ey = _distance(pcol, sf[:, 0], sf[:, 2], sf[:, 3], wyb, sf[:, 6], wyb * sf[:, 3] * sf[:, 5], dtype, squared)
-    del sf, wyb
+    if need_grad:
+        sf = seg_flt.index_select(0, seg)
+        wyb = prow.to(dtype) + 0.5 - sf[:, 1]
+        dd, t, ex, ey = _distance(pcol, sf[:, 0], sf[:, 2], sf[:, 3], wyb, sf[:, 6], wyb * sf[:, 3] * sf[:, 5],
+                                  dtype, squared)
+        del sf, wyb
     key = el * hw + prow * w + pcol
-    tau_b = tau_s.index_select(0, seg) if mixed else (tau_poly if any_poly else tau_line)
+    if mixed:
+        tau_b = torch.where(is_poly.index_select(0, el), torch.tensor(tau_poly, dtype=dtype, device=dev),
+                            torch.tensor(tau_line, dtype=dtype, device=dev))
+    else:
+        tau_b = tau_poly if any_poly else tau_line
 
     out = torch.empty(n * hw, dtype=dtype, device=dev) if any_poly and not mixed else \
         torch.zeros(n * hw, dtype=dtype, device=dev)
@@ -354,13 +412,13 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
             pb = is_poly.index_select(0, el)
             r_line = torch.exp(-dd / tau_b)
             val = torch.where(pb, r_poly, r_line)
-            coef = torch.where(pb, csign * r_poly * (1 - r_poly), -r_line) / tau_b
+            coef = torch.where(pb, csign * r_poly * (1 - r_poly), -r_line) / tau_b if need_grad else None
         else:
             val = r_poly
-            coef = csign * r_poly * (1 - r_poly) / tau_b
+            coef = csign * r_poly * (1 - r_poly) / tau_b if need_grad else None
     else:
         val = torch.exp(-dd / tau_b)
-        coef = -val / tau_b
+        coef = -val / tau_b if need_grad else None
     out.index_copy_(0, key, val)
     out = out.view(n, h, w)
     if not need_grad:
@@ -543,3 +601,4 @@ def render_elements(points: torch.Tensor, labels: torch.Tensor, size, *, classes
     lengths = check_lengths(lengths, (points.shape[0],), points.shape[1], points.device, "lengths")
     is_poly = classes.polygon_mask(labels)
     return _render(points, lengths, is_poly, (h, w), tau_line, tau_polygon, squared)
+

@@ -449,3 +449,36 @@ def test_l1_and_normalization_by_hand():
     loss, terms = SetCriterion(recipe)(out, tgt)
     assert terms["l1"] == pytest.approx(5.0 * (0.04 + 0.05) / 2, rel=1e-9)
     assert float(loss) == pytest.approx(terms["l1"], rel=1e-12)
+
+
+def test_all_layers_at_once_equals_layer_by_layer():
+    """The criterion matches every layer in one matcher call and renders every layer's matched
+    predictions in one renderer call; that must equal running each layer on its own."""
+    from geomap.render.soft import render_elements
+
+    recipe = get_recipe("mapvr", loss_render_size=(48, 24), match_render_size=(24, 12))
+    gts, logits, points, _ = _scene(seed=5)
+    targets = make_targets(gts)
+    g = torch.Generator().manual_seed(11)
+    logits_l = [logits + 0.5 * torch.randn(logits.shape, generator=g, dtype=logits.dtype) for _ in range(3)]
+    points_l = [(points + 0.05 * torch.randn(points.shape, generator=g, dtype=points.dtype)).requires_grad_(True)
+                for _ in range(3)]
+    crit = SetCriterion(recipe, renderer=render_elements)
+    loss, terms = crit({"logits": logits_l, "points": points_l}, targets)
+    grads = torch.autograd.grad(loss, points_l)
+    ref_loss, ref_terms, ref_idx = 0.0, dict.fromkeys(terms, 0.0), None
+    for lg, pt in zip(logits_l, points_l):
+        loss_1, terms_1 = crit({"logits": [lg], "points": [pt]}, targets)
+        ref_loss = ref_loss + loss_1
+        ref_idx = crit.last_indices
+        for k in terms_1:
+            ref_terms[k] += terms_1[k]
+    ref_grads = torch.autograd.grad(ref_loss, points_l)
+    torch.testing.assert_close(loss, ref_loss, rtol=1e-12, atol=1e-12)
+    for k in terms:
+        assert terms[k] == pytest.approx(ref_terms[k], rel=1e-12, abs=1e-15)
+    for a, b in zip(grads, ref_grads):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-14)
+    crit({"logits": logits_l, "points": points_l}, targets)
+    for (p, gi, k), (rp, rg, rk) in zip(crit.last_indices, ref_idx):
+        assert p.tolist() == rp.tolist() and gi.tolist() == rg.tolist() and k.tolist() == rk.tolist()

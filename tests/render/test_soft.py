@@ -473,3 +473,36 @@ def test_width_one_and_height_one_canvases():
         dense = ref.dense_render(pts[None], size, 2.0, False)[0]
         torch.testing.assert_close(fast, dense, atol=1e-12, rtol=0)
         torch.testing.assert_close(grads(fast, pts, 1.0), grads(dense, pts, 1.0), atol=1e-10, rtol=1e-6)
+
+
+@pytest.mark.parametrize("layout", ["canvas", "compact"])
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+def test_values_without_gradient_equal_the_gradient_path(monkeypatch, layout, dtype):
+    """Without gradients the renderer takes other code paths (no band recompute; for dense ink the
+    minimum distance is reduced into the output itself): the distances are the same bits, the
+    values equal to the last bit or two (torch's vectorized and scalar exp/sigmoid kernels may
+    differ by an ulp), and they match the dense reference."""
+    import geomap.render.soft as soft
+
+    monkeypatch.setattr(soft, "_IN_PLACE_MIN_FILL", 0.0 if layout == "canvas" else math.inf)
+    gen = torch.Generator().manual_seed(21)
+    for seed, size, n, p, step, margin in CASES:
+        lines = random_walk(gen, n, p, step, size, dtype=dtype, margin=margin)
+        rings = random_rings(gen, n, max(p, 3), size, dtype=dtype, jitter=0.7)
+        pts = torch.cat([lines, rings])
+        labels = torch.tensor([0, 2] * n)[: n].tolist() + [1] * n
+        labels = torch.tensor(labels)
+        lengths = torch.randint(0, p + 1, (2 * n,), generator=gen)
+        for squared in (True, False):
+            for fn, args in ((soft_polyline, (lines, size)), (soft_polygon, (rings, size)),
+                             (lambda *a, **k: render_elements(*a, labels, size, **k), (pts,))):
+                for lg in (None, lengths[: args[0].shape[0]]):
+                    with torch.no_grad():
+                        fast = fn(*args, squared=squared, lengths=lg)
+                    grad_path = fn(args[0].clone().requires_grad_(True), *args[1:], squared=squared, lengths=lg)
+                    torch.testing.assert_close(fast, grad_path.detach(), atol=0,
+                                               rtol=4 * torch.finfo(dtype).eps, msg=str((seed, squared, fn)))
+            dense = ref.dense_render(lines.double(), size, 2.0, False, squared=True)
+            with torch.no_grad():
+                torch.testing.assert_close(soft_polyline(lines, size).double(), dense,
+                                           atol=1e-6 if dtype == F64 else 1e-5, rtol=0)
