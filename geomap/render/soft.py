@@ -86,8 +86,10 @@ def _segments(points, lengths, is_poly):
     # previous segment (cyclic within a ring) of each segment
     idx = torch.arange(seg_n.numel(), device=dev)
     prev = torch.where(seg_s > 0, idx - 1, idx + count[seg_n] - 1)
+    # next segment (cyclic within a ring; -1 after a line's last segment)
+    nxt = torch.where(seg_s + 1 < count[seg_n], idx + 1, torch.where(is_poly[seg_n], idx - seg_s, -1))
     first = (seg_s == 0) & ~is_poly[seg_n]  # a line's first segment
-    return seg_n, a_pt, b_pt, first, prev
+    return seg_n, a_pt, b_pt, first, prev, nxt
 
 
 def _parity(seg_n, a, b, is_poly, size, dtype):
@@ -123,9 +125,16 @@ def _parity(seg_n, a, b, is_poly, size, dtype):
     return inside, poly_rank
 
 
-def _row_interval(wy, dx, dy, r, len2, first):
+def _row_interval(wy, dx, dy, r, len2, first, enx, eny):
     """Interval ``[lo, hi]`` of ``u = x - a_x`` where the row ``y = a_y + wy`` meets a segment's
-    region (see :func:`_forward`); empty as ``lo > hi``. Widened by a small margin for rounding."""
+    region (see :func:`_forward`); empty as ``lo > hi``. Widened by a small margin for rounding.
+
+    The end cap (the disk of radius ``r`` at ``b = a + d``, beyond ``b``) is cut to the side
+    ``(p - b) . e <= _CAP_MARGIN`` of the next segment's unit direction ``e`` (``(enx, eny)``,
+    zero when there is no next segment): a pixel ``p`` beyond that is strictly nearer to the
+    next segment (it starts at ``b`` and ``p`` projects inside or past it: its distance is below
+    ``|p - b|`` by at least the margin), whose slab or end cap evaluates it. So the regions of
+    consecutive short segments barely overlap, and the result is unchanged."""
     big = torch.full_like(wy, 1e30)
     deg = len2 <= 0
     length = torch.sqrt(len2)
@@ -153,7 +162,14 @@ def _row_interval(wy, dx, dy, r, len2, first):
     lo_b, hi_b = dx - hb, dx + hb
     lo_b = torch.where(deg | (dx <= 0), lo_b, torch.maximum(lo_b, ub))
     hi_b = torch.where(deg | (dx >= 0), hi_b, torch.minimum(hi_b, ub))
-    cap_b = (hb2 >= 0) & (deg | nzx | (wdy >= len2))
+    # ... cut to behind the next segment: (u - dx) enx + (wy - dy) eny <= margin
+    has_e = (enx != 0) | (eny != 0)
+    cn = (wy - dy) * eny - _CAP_MARGIN
+    nze = enx != 0
+    bound = dx - cn / torch.where(nze, enx, torch.ones_like(enx))
+    hi_b = torch.where(has_e & (enx > 0), torch.minimum(hi_b, bound), hi_b)
+    lo_b = torch.where(has_e & (enx < 0), torch.maximum(lo_b, bound), lo_b)
+    cap_b = (hb2 >= 0) & (deg | nzx | (wdy >= len2)) & ~(has_e & ~nze & (cn > 0)) & (lo_b <= hi_b)
     lo = torch.where(cap_b, torch.minimum(lo, lo_b), lo)
     hi = torch.where(cap_b, torch.maximum(hi, hi_b), hi)
     # start cap of a line's first segment: the disk at a on the side t <= 0
@@ -169,6 +185,7 @@ def _row_interval(wy, dx, dy, r, len2, first):
 
 
 _CHUNK = 1 << 19  # candidates evaluated at once: bounds the working memory
+_CAP_MARGIN = 0.1  # px: end caps are kept this far past the next segment's start (rounding safety)
 _IN_PLACE_MIN_FILL = 0.25  # without gradients: candidates per output pixel from which the canvas layout is used
 
 
@@ -233,7 +250,7 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
     h, w = size
     hw = h * w
     dev, dtype = points.device, points.dtype
-    seg_n, a_pt, b_pt, first, prev = _segments(points, lengths, is_poly)
+    seg_n, a_pt, b_pt, first, prev, nxt = _segments(points, lengths, is_poly)
     flat = points.reshape(-1, 2)
     a, b = flat[a_pt], flat[b_pt]
     any_poly = bool(is_poly.any())
@@ -265,8 +282,14 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
     # the start cap belongs to a line's first segment and to a segment after a zero-length one
     # (so that exact ties at repeated points go to the smaller segment index, as documented)
     start_cap = first | (len2 <= 0).index_select(0, prev)
+    # unit direction of the next segment (0 where there is none, or either is zero-length): the
+    # end cap is only needed behind it (see _row_interval)
+    nx = nxt.clamp(min=0)
+    use_next = (nxt >= 0) & (len2 > 0) & (len2.index_select(0, nx) > 0)
+    e_next = d.index_select(0, nx) * torch.where(use_next, torch.rsqrt(len2.index_select(0, nx).clamp(min=1e-300)),
+                                                 torch.zeros_like(len2))[:, None]
     seg_flt = torch.stack([0.5 - a[:, 0], a[:, 1], d[:, 0], d[:, 1], rad_s, inv_len2, d[:, 0] * inv_len2,
-                           len2, start_cap.to(dtype)], 1)
+                           len2, start_cap.to(dtype), e_next[:, 0], e_next[:, 1]], 1)
 
     # (segment, row) pairs and the column interval, on that row, of the segment's region: its
     # slab (projection inside the segment, within `rad` of it) and its end cap (within `rad` of
@@ -275,14 +298,14 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
     # is nearest, the previous segment's end cap holds it. A zero-length segment is a disk.
     pseg, local = _expand(nrow)
     row = i0.index_select(0, pseg) + local
-    c0x, ay, dx, dy, rad, pinv, alpha, plen2, pfirst = seg_flt.index_select(0, pseg).unbind(1)
+    c0x, ay, dx, dy, rad, pinv, alpha, plen2, pfirst, enx, eny = seg_flt.index_select(0, pseg).unbind(1)
     wy = row.to(dtype) + 0.5 - ay
-    lo_x, hi_x = _row_interval(wy, dx, dy, rad, plen2, pfirst > 0)
+    lo_x, hi_x = _row_interval(wy, dx, dy, rad, plen2, pfirst > 0, enx, eny)
     ax = 0.5 - c0x
     j0 = torch.ceil((ax + lo_x - 0.5).clamp(-1, w)).long().clamp(min=0)
     j1 = torch.floor((ax + hi_x - 0.5).clamp(-1, w)).long().clamp(max=w - 1)
     ncol = (j1 - j0 + 1).clamp(min=0)
-    del lo_x, hi_x, ax, plen2, pfirst, rad, local
+    del lo_x, hi_x, ax, plen2, pfirst, rad, local, enx, eny
     cend = torch.cumsum(ncol, 0)
     total = int(cend[-1]) if cend.numel() else 0
 
