@@ -220,18 +220,10 @@ class SetCriterion(nn.Module):
         span = torch.tensor([self.canvas.x_range[1] - self.canvas.x_range[0],
                              self.canvas.y_range[1] - self.canvas.y_range[0]], dtype=dtype, device=device)
 
-        # every layer is matched in one matcher call (the layers are independent samples of it:
-        # one render call per lazy round for all of them) and every layer's matched predictions
-        # are rendered in one call; per element the renderer's values do not depend on the other
-        # elements of a call, so this equals layer-by-layer matching and rendering exactly
-        L = len(logits_l)
-        if L == 1:
-            per_layer = [self.matcher(logits_l[0], points_l[0], targets, gt_masks=match_masks)]
-        else:
-            keys = [k for k in ("labels", "points", "perms", "perm_mask", "dense", "dense_lengths") if k in targets]
-            stacked = self.matcher(torch.cat(logits_l), torch.cat(points_l), {k: list(targets[k]) * L for k in keys},
-                                   gt_masks=None if match_masks is None else match_masks.repeat(L, 1))
-            per_layer = [stacked[layer * B:(layer + 1) * B] for layer in range(L)]
+        # every layer is matched in one matcher call (HungarianMatcher.match_layers) and every
+        # layer's matched predictions are rendered in one call; per element the renderer's values
+        # do not depend on the other elements of a call, so this equals layer-by-layer exactly
+        per_layer = self.matcher.match_layers(logits_l, points_l, targets, gt_masks=match_masks)
         self.last_indices = per_layer[-1]
         flat = []
         for indices in per_layer:

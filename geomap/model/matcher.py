@@ -18,13 +18,14 @@ Rendering every prediction with every geometry is the expensive part of the mapv
 (most of the ``Q`` predictions are far from every ground truth). With
 ``recipe.match_dice_pruning`` (default) the matcher renders lazily and stays exact: since
 ``0 <= dice < 1``, the matrices with the unrendered pairs at dice 1 (``C_up``) and at a lower
-bound (``C_lo``: ``1 - 1 / (sum g + 1)`` where the prediction's support, its segments' boxes
-grown by the renderer's reach, holds none of the ground truth's non-zero pixels, else 0)
-bound the full one, ``min C_lo <= min C <= C(s) <= C_up(s)`` for the optimum ``s``
+bound (``C_lo``: ``(|g| - M) / (M + |g| + 1)`` with ``M`` the ground truth's mass inside the
+prediction's support, its segments' boxes grown by the renderer's reach; ``1 - 1 / (|g| + 1)``
+when disjoint) bound the full one, ``min C_lo <= min C <= C(s) <= C_up(s)`` for the optimum ``s``
 of ``C_up``; when both optimal totals agree ``s`` is optimal for the full matrix, otherwise the
 unrendered pairs of the two optima are rendered and the bounds tightened (it terminates: each
 round renders at least one pair of the lower-bound optimum, and also the pairs whose lower
-bound beats the current cost of their ground truth's match). It starts from the two cheapest
+bound beats the current cost of their ground truth's match). :meth:`HungarianMatcher.match_layers`
+matches all decoder layers in one call. It starts from the two cheapest
 (focal + L1) predictions of every ground truth.
 
 >>> from geomap.model import get_recipe
@@ -164,77 +165,65 @@ class HungarianMatcher:
         tau = self.recipe.tau_polygon if is_poly else self.recipe.tau_line
         return (math.sqrt(self.reach * tau) if self.recipe.squared else self.reach * tau) + 1.0
 
-    def _dice_lower_bounds(self, points, gt_masks, offsets, polys):
+    def _dice_lower_bounds(self, points, gt_masks, spans, polys):
         """Per sample ``(Q, n)`` lower bounds of the dice cost without rendering.
 
         A rendered line is exactly 0 outside the union of its segments' boxes grown by the
-        renderer's reach, a polygon outside its points' box grown by the reach. Where that
-        support holds no non-zero pixel of the ground truth mask (counted with a summed-area
-        table of the mask's support, 4 look-ups per box) the intersection is 0 and
-        ``dice = 1 - 1 / (sum p + sum g + 1) >= 1 - 1 / (sum g + 1)``; elsewhere the bound is 0.
+        renderer's reach, a polygon outside its points' box grown by the reach. With
+        ``R_q <= 1`` the intersection ``I = <R_q, R_g>`` is at most the ground truth's mass ``M``
+        inside that support (a summed-area table of the mask, 4 look-ups per box; a line's
+        support mass is bounded by the sum over its segments' boxes and by its whole box), and
+        also ``I <= |R_q|``, so ``dice = 1 - (2 I + 1) / (|R_q| + |R_g| + 1)
+        >= (|R_g| - M) / (M + |R_g| + 1)`` (``1 - 1 / (|R_g| + 1)`` when disjoint, 0 when the
+        support holds all of the ground truth), less a slack for the rounding of the rendered
+        dice (``1e-5`` in float32, ``1e-12`` in float64).
         """
         B, Q, N = points.shape[:3]
         H, W = self.recipe.match_render_size
-        out = [points.new_zeros((Q, offsets[b + 1] - offsets[b])) for b in range(B)]
+        out = [points.new_zeros((Q, sl.stop - sl.start)) for sl in spans]
         if self.reach is None or gt_masks.shape[0] == 0:
             return out
+        slack = 1e-5 if points.dtype != torch.float64 else 1e-12
         G = gt_masks.shape[0]
-        sat = torch.zeros(G, H + 1, W + 1, dtype=torch.int32, device=gt_masks.device)
-        sat[:, 1:, 1:] = (gt_masks.view(G, H, W) > 0).int().cumsum(1).cumsum(2)
-        mass = gt_masks.sum(-1)
-        px = points * torch.tensor([W, H], dtype=points.dtype, device=points.device)
+        sat = torch.zeros(G, H + 1, W + 1, dtype=torch.float64, device=gt_masks.device)
+        sat[:, 1:, 1:] = gt_masks.view(G, H, W).double().cumsum(1).cumsum(2)
+        flat = sat.flatten(1)                                                    # (G, (H+1)(W+1))
+        mass = flat[:, -1]
+        px = (points * torch.tensor([W, H], dtype=points.dtype, device=points.device)).double()
         seg_lo = torch.minimum(px[:, :, 1:], px[:, :, :-1])                     # (B, Q, N-1, 2)
         seg_hi = torch.maximum(px[:, :, 1:], px[:, :, :-1])
         all_lo, all_hi = px.min(2, keepdim=True).values, px.max(2, keepdim=True).values  # (B, Q, 1, 2)
-        for b in range(B):
-            sl = slice(offsets[b], offsets[b + 1])
+
+        def box_mass(rows, lo, hi, r):
+            """Mass of the ground truths ``rows`` in the pixel boxes ``[lo - r, hi + r]``: ``(m, Q, S)``."""
+            # pixel index ranges whose centres (j + 0.5, i + 0.5) lie in [lo - r, hi + r]
+            j0 = torch.ceil(lo[..., 0] - r - 0.5).clamp(0, W).long()
+            j1 = torch.maximum(torch.floor(hi[..., 0] + r - 0.5).clamp(-1, W - 1).long() + 1, j0)
+            i0 = torch.ceil(lo[..., 1] - r - 0.5).clamp(0, H).long()
+            i1 = torch.maximum(torch.floor(hi[..., 1] + r - 0.5).clamp(-1, H - 1).long() + 1, i0)
+            t = flat.index_select(0, rows)
+            look = lambda i, j: t[:, (i * (W + 1) + j).flatten()].view(len(rows), *i.shape)  # noqa: E731
+            return (look(i1, j1) - look(i0, j1) - look(i1, j0) + look(i0, j0)).clamp(min=0)
+
+        for b, sl in enumerate(spans):
             n = sl.stop - sl.start
             if n == 0:
                 continue
-            hit = torch.zeros(Q, n, dtype=torch.bool, device=points.device)
+            m_up = torch.zeros(Q, n, dtype=torch.float64, device=points.device)
             for is_poly in (False, True):
                 cols = (polys[b] == is_poly).nonzero().flatten()
                 if cols.numel() == 0:
                     continue
                 r = self._support_radius(is_poly)
-                lo, hi = (all_lo[b], all_hi[b]) if is_poly else (seg_lo[b], seg_hi[b])  # (Q, S, 2)
-                # pixel index ranges whose centres (j + 0.5, i + 0.5) lie in [lo - r, hi + r]
-                j0 = torch.ceil(lo[..., 0] - r - 0.5).clamp(0, W).long()
-                j1 = torch.floor(hi[..., 0] + r - 0.5).clamp(-1, W - 1).long() + 1
-                i0 = torch.ceil(lo[..., 1] - r - 0.5).clamp(0, H).long()
-                i1 = torch.floor(hi[..., 1] + r - 0.5).clamp(-1, H - 1).long() + 1
-                empty = (j1 <= j0) | (i1 <= i0)
-                j1, i1 = torch.maximum(j1, j0), torch.maximum(i1, i0)
-                t = sat[sl][cols]                                                    # (m, H+1, W+1)
-                flat = t.flatten(1)                                                  # (m, (H+1)(W+1))
-                idx = lambda i, j: (i * (W + 1) + j).flatten()                       # noqa: E731
-                look = lambda i, j: flat[:, idx(i, j)].view(len(cols), *i.shape)    # noqa: E731
-                count = look(i1, j1) - look(i0, j1) - look(i1, j0) + look(i0, j0)    # (m, Q, S)
-                count = count.masked_fill(empty[None], 0)
-                hit[:, cols] = (count > 0).any(-1).transpose(0, 1)
-            out[b] = torch.where(hit, torch.zeros_like(out[b]), 1 - 1 / (mass[None, sl] + 1))
-        return out
-        m = gt_masks.view(-1, H, W) > 0
-        rows, cols = m.any(2), m.any(1)                                          # (G, H), (G, W)
-        ar_h = torch.arange(H, device=m.device, dtype=points.dtype) + 0.5
-        ar_w = torch.arange(W, device=m.device, dtype=points.dtype) + 0.5
-        big = torch.tensor(float("inf"), dtype=points.dtype, device=m.device)
-        y0 = torch.where(rows, ar_h, big).min(1).values
-        y1 = torch.where(rows, ar_h, -big).max(1).values
-        x0 = torch.where(cols, ar_w, big).min(1).values
-        x1 = torch.where(cols, ar_w, -big).max(1).values
-        mass = gt_masks.sum(-1)
-        px = points * torch.tensor([W, H], dtype=points.dtype, device=points.device)
-        lo, hi = px.min(2).values, px.max(2).values                               # (B, Q, 2)
-        for b in range(B):
-            sl = slice(offsets[b], offsets[b + 1])
-            if sl.stop == sl.start:
-                continue
-            rad = torch.tensor([self._support_radius(bool(p)) for p in polys[b].tolist()],
-                               dtype=points.dtype, device=points.device)          # (n,)
-            disjoint = ((lo[b, :, None, 0] - rad > x1[None, sl]) | (hi[b, :, None, 0] + rad < x0[None, sl]) |
-                        (lo[b, :, None, 1] - rad > y1[None, sl]) | (hi[b, :, None, 1] + rad < y0[None, sl]))
-            out[b] = torch.where(disjoint, 1 - 1 / (mass[None, sl] + 1), torch.zeros_like(disjoint, dtype=points.dtype))
+                rows = cols + sl.start
+                m = box_mass(rows, all_lo[b], all_hi[b], r)[..., 0]                    # (m, Q)
+                if not is_poly:
+                    m = torch.minimum(m, box_mass(rows, seg_lo[b], seg_hi[b], r).sum(-1))
+                m_up[:, cols] = m.transpose(0, 1)
+            g = mass[sl][None, :]
+            m_up = torch.minimum(m_up, g)
+            bound = ((g - m_up) / (m_up + g + 1) - slack).clamp(min=0)
+            out[b] = bound.to(points.dtype)
         return out
 
     # -- the cost terms -----------------------------------------------------------------
@@ -256,14 +245,19 @@ class HungarianMatcher:
             polys.append(self.classes.polygon_mask(labels))
         return points, cheap, bests, polys
 
-    def _gt_masks(self, targets, points, gt_masks):
+    def _gt_masks(self, targets, points, gt_masks, repeat: int = 1):
+        """Ground-truth masks ``(G, H * W)`` and each (stacked) sample's slice of their rows: the
+        batch's ``B`` samples, ``repeat`` times (the decoder layers share the masks)."""
         r = self.recipe
         if gt_masks is None:
-            return render_targets(targets, r.match_render_size, r, self.classes, self.renderer, points.dtype,
-                                  points.device)
-        return gt_masks, np.cumsum([0] + [int(t.shape[0]) for t in targets["labels"]]).tolist()
+            gt_masks, offsets = render_targets(targets, r.match_render_size, r, self.classes, self.renderer,
+                                               points.dtype, points.device)
+        else:
+            offsets = np.cumsum([0] + [int(t.shape[0]) for t in targets["labels"]]).tolist()
+        spans = [slice(offsets[b], offsets[b + 1]) for b in range(len(offsets) - 1)]
+        return gt_masks, spans * repeat
 
-    def _render_jobs(self, points, jobs, gt_masks, offsets, polys, dice, known):
+    def _render_jobs(self, points, jobs, gt_masks, spans, polys, dice, known):
         """Render predictions ``(b, is_poly, q)`` with one geometry and fill their dice costs."""
         if not jobs:
             return
@@ -277,7 +271,7 @@ class HungarianMatcher:
         start = 0
         for b, is_poly, q in jobs:
             sel = (polys[b] == is_poly).nonzero().flatten()
-            g = gt_masks[offsets[b]:offsets[b + 1]][sel]
+            g = gt_masks[spans[b]][sel]
             block = dice_cost(masks[start:start + q.numel()], g)
             start += q.numel()
             dice[b][q[:, None], sel[None, :]] = block
@@ -301,7 +295,7 @@ class HungarianMatcher:
         points, cheap, bests, polys = self._cheap(logits, points, targets)
         if not self.use_dice:
             return list(zip(cheap, bests))
-        gt_masks, offsets = self._gt_masks(targets, points, gt_masks)
+        gt_masks, spans = self._gt_masks(targets, points, gt_masks)
         Q = points.shape[1]
         dice = [torch.ones_like(c) for c in cheap]
         known = [torch.zeros_like(c, dtype=torch.bool) for c in cheap]
@@ -310,19 +304,51 @@ class HungarianMatcher:
             for is_poly in (False, True):
                 if c.shape[1] and bool((polys[b] == is_poly).any()):
                     jobs.append((b, is_poly, torch.arange(Q, device=points.device)))
-        self._render_jobs(points, jobs, gt_masks, offsets, polys, dice, known)
+        self._render_jobs(points, jobs, gt_masks, spans, polys, dice, known)
         w = self.recipe.match_dice_weight
         return [(c + w * d, k) for c, d, k in zip(cheap, dice, bests)]
 
     @torch.no_grad()
     def __call__(self, logits, points, targets, gt_masks=None):
         """See the class docstring."""
+        return self._match(logits, points, targets, gt_masks, 1)
+
+    @torch.no_grad()
+    def match_layers(self, logits, points, targets, gt_masks=None) -> list[list[tuple]]:
+        """Match every decoder layer at once: ``logits [(B, Q, C)] * L``, ``points [(B, Q, N, 2)] * L``.
+
+        The layers are matched as ``L x B`` independent samples of one call (one render call per
+        lazy round for all of them, the ground-truth masks and their bounds computed once), so
+        the result equals ``[matcher(lg, pt, targets) for lg, pt in zip(logits, points)]``.
+
+        Returns:
+            A list over the layers of the per-sample lists of ``__call__``.
+        """
+        if not isinstance(logits, (list, tuple)) or not isinstance(points, (list, tuple)) or len(logits) != len(points) \
+                or not logits:
+            raise ValueError("logits, points: expected two lists of the same length >= 1 (one tensor per layer), "
+                             f"got {type(logits).__name__} and {type(points).__name__}")
+        L = len(logits)
+        if L == 1:
+            return [self(logits[0], points[0], targets, gt_masks)]
+        B = logits[0].shape[0] if isinstance(logits[0], torch.Tensor) else 0
+        stacked = {k: list(v) * L for k, v in targets.items() if isinstance(v, (list, tuple))} \
+            if isinstance(targets, dict) else targets
+        flat = self._match(torch.cat(list(logits)), torch.cat(list(points)), stacked, gt_masks, L, targets)
+        return [flat[layer * B:(layer + 1) * B] for layer in range(L)]
+
+    def _match(self, logits, points, targets, gt_masks, repeat, base_targets=None):
+        """Assignments of the samples of ``logits``/``points``: the ``B`` samples of
+        ``base_targets`` (default ``targets``) stacked ``repeat`` times."""
         points, cheap, bests, polys = self._cheap(logits, points, targets)
         device = points.device
         B = len(cheap)
         result = [None] * B
+        if self.use_dice and gt_masks is None and repeat > 1:  # render the ground truths once, not per layer
+            gt_masks, _ = self._gt_masks(base_targets, points, None)
         if not self.use_dice or not self.recipe.match_dice_pruning:
-            costs = self.cost_matrices(logits, points, targets, gt_masks) if self.use_dice else list(zip(cheap, bests))
+            costs = self.cost_matrices(logits, points, targets, gt_masks if repeat == 1 or gt_masks is None
+                                       else gt_masks.repeat(repeat, 1)) if self.use_dice else list(zip(cheap, bests))
             for b, (c, k) in enumerate(costs):
                 result[b] = _assign(c, k, device)
             return result
@@ -330,11 +356,12 @@ class HungarianMatcher:
         # (upper bound C_up) and at 0 (lower bound C_lo), min C_lo <= min C <= C(s_up) <= C_up(s_up).
         # Equality of the two optimal totals proves s_up optimal for the full matrix; otherwise the
         # unrendered pairs of the lower-bound optimum are rendered and the bounds recomputed.
-        gt_masks, offsets = self._gt_masks(targets, points, gt_masks)
+        gt_masks, spans = self._gt_masks(base_targets if base_targets is not None else targets, points, gt_masks,
+                                         repeat)
         w = self.recipe.match_dice_weight
         dice = [torch.ones_like(c) for c in cheap]
         known = [torch.zeros_like(c, dtype=torch.bool) for c in cheap]
-        lower = self._dice_lower_bounds(points, gt_masks, offsets, polys)
+        lower = self._dice_lower_bounds(points, gt_masks, spans, polys)
         jobs, active = [], []
         for b, c in enumerate(cheap):
             Q, n = c.shape
@@ -347,7 +374,7 @@ class HungarianMatcher:
             gi = torch.arange(n, device=device)[None].expand_as(top)
             jobs += self._jobs_for(b, (top.flatten(), gi.flatten()), polys[b], known[b])
         while active:
-            self._render_jobs(points, jobs, gt_masks, offsets, polys, dice, known)
+            self._render_jobs(points, jobs, gt_masks, spans, polys, dice, known)
             jobs, still = [], []
             for b in active:
                 c_up = (cheap[b] + w * dice[b]).double().cpu()

@@ -329,7 +329,8 @@ def test_pruning_with_real_renderer_is_exact(seed):
     full = matcher.cost_matrices(logits, points, tgt, gt_masks=gt_masks)
     assert pruned < sum(calls)
     _, cheap, _, polys = matcher._cheap(logits, points, tgt)
-    lower = matcher._dice_lower_bounds(points, gt_masks, offsets, polys)
+    spans = [slice(offsets[b], offsets[b + 1]) for b in range(len(offsets) - 1)]
+    lower = matcher._dice_lower_bounds(points, gt_masks, spans, polys)
     for b, ((pred_idx, gt_idx, _), (C, _)) in enumerate(zip(result, full)):
         from scipy.optimize import linear_sum_assignment
         r, c = linear_sum_assignment(C.numpy())
@@ -337,3 +338,69 @@ def test_pruning_with_real_renderer_is_exact(seed):
         # the no-render lower bound never exceeds the exact dice cost, and is used somewhere
         exact_dice = (C - cheap[b]) / recipe.match_dice_weight
         assert bool((lower[b] <= exact_dice + 1e-12).all()) and bool((lower[b] > 0).any())
+
+
+@pytest.mark.parametrize("pruning", [True, False])
+def test_match_layers_equals_layer_by_layer(pruning):
+    from geomap.render.soft import render_elements
+
+    recipe = get_recipe("mapvr", match_render_size=(64, 32), match_dice_pruning=pruning)
+    logits, points, tgt = _local_scene(4)
+    g = torch.Generator().manual_seed(9)
+    logits_l = [logits + torch.randn(logits.shape, generator=g, dtype=logits.dtype) for _ in range(3)]
+    points_l = [points + 0.03 * torch.randn(points.shape, generator=g, dtype=points.dtype) for _ in range(3)]
+    matcher = HungarianMatcher(recipe, renderer=render_elements)
+    for gt_masks in (None, "rendered"):
+        if gt_masks is not None:
+            from geomap.model._targets import render_targets
+            gt_masks, _ = render_targets(tgt, recipe.match_render_size, recipe, DEFAULT_CLASSES, render_elements,
+                                         torch.float64, torch.device("cpu"))
+        together = matcher.match_layers(logits_l, points_l, tgt, gt_masks=gt_masks)
+        assert len(together) == 3
+        for lg, pt, res in zip(logits_l, points_l, together):
+            alone = matcher(lg, pt, tgt, gt_masks=gt_masks)
+            for a, b in zip(res, alone):
+                assert [x.tolist() for x in a] == [x.tolist() for x in b]
+    with pytest.raises(ValueError, match="logits, points"):
+        matcher.match_layers(logits_l, points_l[:2], tgt)
+
+
+def test_mass_lower_bound_against_brute_force():
+    """The dice lower bound from the ground truth's mass inside a prediction's support, against
+    the support and mass computed pixel by pixel."""
+    from geomap.model._targets import render_targets
+    from geomap.render.soft import REACH, render_elements
+
+    recipe = get_recipe("mapvr", match_render_size=(64, 32))
+    logits, points, tgt = _local_scene(1)
+    H, W = recipe.match_render_size
+    matcher = HungarianMatcher(recipe, renderer=render_elements)
+    gt_masks, offsets = render_targets(tgt, recipe.match_render_size, recipe, DEFAULT_CLASSES, render_elements,
+                                       torch.float64, torch.device("cpu"))
+    _, _, _, polys = matcher._cheap(logits, points, tgt)
+    spans = [slice(offsets[b], offsets[b + 1]) for b in range(len(offsets) - 1)]
+    lower = matcher._dice_lower_bounds(points, gt_masks, spans, polys)
+    ys, xs = torch.meshgrid(torch.arange(H, dtype=torch.float64) + 0.5, torch.arange(W, dtype=torch.float64) + 0.5,
+                            indexing="ij")
+    strict = 0
+    for b, sl in enumerate(spans):
+        for q in range(points.shape[1]):
+            px = points[b, q] * torch.tensor([W, H], dtype=torch.float64)
+            for j in range(sl.stop - sl.start):
+                is_poly = bool(polys[b][j])
+                tau = recipe.tau_polygon if is_poly else recipe.tau_line
+                r = math.sqrt(REACH * tau) + 1.0
+                def in_box(lo, hi):
+                    return (xs >= lo[0] - r) & (xs <= hi[0] + r) & (ys >= lo[1] - r) & (ys <= hi[1] + r)
+                whole = in_box(px.min(0).values, px.max(0).values)
+                g = gt_masks[sl.start + j].view(H, W)
+                m = float(g[whole].sum())
+                if not is_poly:
+                    m = min(m, sum(float(g[in_box(torch.minimum(px[s], px[s + 1]), torch.maximum(px[s], px[s + 1]))].sum())
+                                   for s in range(px.shape[0] - 1)))
+                S = float(g.sum())
+                m = min(m, S)
+                expected = max(0.0, (S - m) / (m + S + 1) - 1e-12)
+                assert float(lower[b][q, j]) == pytest.approx(expected, abs=1e-9)
+                strict += 0 < expected < S / (S + 1) - 1e-6  # strictly between "overlaps" and "disjoint"
+    assert strict > 0
