@@ -56,7 +56,6 @@ def worker(args) -> dict:
         torch.cuda.reset_peak_memory_stats()
     step, crit, match = [], [], []
     matcher = tr.criterion.matcher
-    real_match = matcher.__call__
 
     for _ in range(args.steps):
         # time of the criterion (matching + losses) inside the step, measured around its call
@@ -81,8 +80,7 @@ def worker(args) -> dict:
             tg = tr._targets_to_device(targets)
             sync()
             t0 = time.perf_counter()
-            for lg, pt in zip(out["logits"], out["points"]):
-                real_match(lg, pt, tg)
+            matcher.match_layers(list(out["logits"]), list(out["points"]), tg)  # as the criterion does
             sync()
             match.append(time.perf_counter() - t0)
     # inference (what predict runs): forward in eval mode, no grad

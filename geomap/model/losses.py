@@ -223,7 +223,11 @@ class SetCriterion(nn.Module):
         # every layer is matched in one matcher call (HungarianMatcher.match_layers) and every
         # layer's matched predictions are rendered in one call; per element the renderer's values
         # do not depend on the other elements of a call, so this equals layer-by-layer exactly
-        per_layer = self.matcher.match_layers(logits_l, points_l, targets, gt_masks=match_masks)
+        match_layers = getattr(self.matcher, "match_layers", None)
+        if match_layers is not None:
+            per_layer = match_layers(logits_l, points_l, targets, gt_masks=match_masks)
+        else:  # a user's matcher with only __call__
+            per_layer = [self.matcher(lg, pt, targets, gt_masks=match_masks) for lg, pt in zip(logits_l, points_l)]
         self.last_indices = per_layer[-1]
         flat = []
         for indices in per_layer:

@@ -406,10 +406,11 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
     pcol = (loc & ((1 << sh) - 1)) + ec0.index_select(0, el)
     del loc, band
     if need_grad:
-        sf = seg_flt.index_select(0, seg)
-        wyb = prow.to(dtype) + 0.5 - sf[:, 1]
-        dd, t, ex, ey = _distance(pcol, sf[:, 0], sf[:, 2], sf[:, 3], wyb, sf[:, 6], wyb * sf[:, 3] * sf[:, 5],
-                                  dtype, squared)
+        # the six numbers of the nearest segment, gathered as contiguous rows (same arithmetic as
+        # the candidates: c0x, a_y, d_x, d_y, alpha, 1 / |d|^2)
+        sf = seg_flt[:, [0, 1, 2, 3, 6, 5]].t().contiguous().index_select(1, seg)
+        wyb = prow.to(dtype) + 0.5 - sf[1]
+        dd, t, ex, ey = _distance(pcol, sf[0], sf[2], sf[3], wyb, sf[4], wyb * sf[3] * sf[5], dtype, squared)
         del sf, wyb
     key = el * hw + prow * w + pcol
     if mixed:
