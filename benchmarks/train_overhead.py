@@ -54,7 +54,7 @@ def worker(args) -> dict:
         tr.train_step(inputs, targets)
     if tr.device.type == "cuda":
         torch.cuda.reset_peak_memory_stats()
-    step, crit, match = [], [], []
+    step, crit, match, crit_fb = [], [], [], []
     matcher = tr.criterion.matcher
 
     for _ in range(args.steps):
@@ -83,6 +83,18 @@ def worker(args) -> dict:
             matcher.match_layers(list(out["logits"]), list(out["points"]), tg)  # as the criterion does
             sync()
             match.append(time.perf_counter() - t0)
+        # the criterion on its own, forward + backward to the network outputs (the outputs are leaves
+        # here): the network's forward and backward are the same for both recipes, so this isolates
+        # what the recipe adds from the network's timing noise
+        for _ in range(args.crit_repeats):
+            leaves = {"logits": [t.detach().requires_grad_(True) for t in out["logits"]],
+                      "points": [t.detach().requires_grad_(True) for t in out["points"]]}
+            sync()
+            t0 = time.perf_counter()
+            loss, _ = tr.criterion(leaves, tg)
+            loss.backward()
+            sync()
+            crit_fb.append(time.perf_counter() - t0)
     # inference (what predict runs): forward in eval mode, no grad
     tr.net.eval()
     inf = []
@@ -97,7 +109,8 @@ def worker(args) -> dict:
             inf.append(time.perf_counter() - t0)
     peak = (torch.cuda.max_memory_allocated() / 2 ** 20 if tr.device.type == "cuda"
             else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
-    return {"recipe": args.worker, "step_s": step, "criterion_s": crit, "match_s": match, "infer_s": inf,
+    return {"recipe": args.worker, "step_s": step, "criterion_s": crit, "match_s": match, "crit_fb_s": crit_fb,
+            "infer_s": inf,
             "peak_mb": peak, "params": sum(p.numel() for p in tr.net.parameters()),
             "gt_per_sample": [len(x) for x in targets["labels"]]}
 
@@ -109,6 +122,8 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=2, help="alternating rounds per recipe")
     ap.add_argument("--batch", type=int, default=4)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--crit-repeats", type=int, default=3,
+                    help="isolated criterion forward + backward timings per measured step")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--model", default="tiny", choices=["tiny", "maptr_tiny"])
     ap.add_argument("--queries", type=int, default=50, help="instance queries (ModelConfig.tiny: 50)")
@@ -121,11 +136,13 @@ def main(argv=None) -> int:
         print("RESULT " + json.dumps(worker(args)))
         return 0
     runs = {"maptr": [], "mapvr": []}
+    load = os.getloadavg()
     for r in range(args.rounds):
         for recipe in ("maptr", "mapvr"):
             cmd = [sys.executable, __file__, "--worker", recipe] + [f"--{k}={getattr(args, k)}" for k in
                                                                    ("steps", "warmup", "batch", "threads", "device",
-                                                                    "model", "queries", "checkpoint")]
+                                                                    "model", "queries", "checkpoint")] \
+                + [f"--crit-repeats={args.crit_repeats}"]
             env = dict(os.environ, OMP_NUM_THREADS=str(args.threads))
             res = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT)
             if res.returncode:
@@ -143,9 +160,16 @@ def main(argv=None) -> int:
     for key, label in (("step_s", "training step (fwd + criterion + bwd + AdamW)"),
                        ("criterion_s", "criterion inside the step (matching + losses, fwd)"),
                        ("match_s", "Hungarian matching alone, all layers (no grad)"),
+                       ("crit_fb_s", "criterion alone, forward + backward to the outputs"),
                        ("infer_s", "inference forward (eval, no grad)")):
         a, b = med("maptr", key), med("mapvr", key)
         rows.append(f"| {label} | {a * 1000:.1f} | {b * 1000:.1f} | {b / a:.2f}x | {100 * (b / a - 1):+.1f} % |")
+    added = med("mapvr", "crit_fb_s") - med("maptr", "crit_fb_s")
+    step_a, step_b = med("maptr", "step_s"), med("mapvr", "step_s")
+    verdict = (f"**Overhead of the MapVR terms: {1000 * added:.0f} ms per step = {100 * added / step_a:+.1f} % of the "
+               f"maptr step** (the isolated criterion's forward + backward, mapvr minus maptr, over the median maptr "
+               f"step of {step_a:.3f} s; target <= +5 %). The whole steps, timed directly, differ by "
+               f"{100 * (step_b / step_a - 1):+.1f} %, a figure that includes the machine's noise on the network.")
     peak_a = max(r["peak_mb"] for r in runs["maptr"])
     peak_b = max(r["peak_mb"] for r in runs["mapvr"])
     rows.append(f"| peak memory ({'CUDA allocated' if args.device.startswith('cuda') else 'process max RSS'}, MB) "
@@ -159,12 +183,12 @@ def main(argv=None) -> int:
     text = "\n".join([
         "# Training-step overhead of the MapVR recipe (train_overhead.py)",
         "",
-        f"Command: `python benchmarks/train_overhead.py --steps {args.steps} --rounds {args.rounds} "
-        f"--batch {args.batch} --device {args.device} --model {args.model} --queries {args.queries}"
+        f"Command: `python benchmarks/train_overhead.py --steps {args.steps} --warmup {args.warmup} "
+        f"--rounds {args.rounds} --crit-repeats {args.crit_repeats} --threads {args.threads} --batch {args.batch} --device {args.device} --model {args.model} --queries {args.queries}"
         + (f" --checkpoint {args.checkpoint}" if args.checkpoint else "") + "`",
         "",
-        f"Machine: {machine}. The machine is shared with other engineers' jobs while this runs: "
-        "timings are noisy (medians of alternating fresh-process rounds).",
+        f"Machine: {machine}; load average {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} (1 / 5 / 15 min) when it "
+        "started. Medians of alternating fresh-process rounds.",
         "",
         f"Model: ModelConfig.{args.model}(num_queries={args.queries}) ({runs['maptr'][0]['params']:,} parameters, "
         f"{'weights of ' + args.checkpoint if args.checkpoint else 'initial weights'}), batch {args.batch} "
@@ -174,6 +198,8 @@ def main(argv=None) -> int:
         "| median time (ms) | maptr | mapvr | ratio | overhead |",
         "|---|---|---|---|---|",
         *rows,
+        "",
+        verdict,
         "",
         "Target of the issue: the render loss and cost add at most 5 % to a training step; "
         "the paper measures +11 % with a CUDA rasterizer on 8 x A100. Inference runs the same network "

@@ -107,6 +107,7 @@ class TrainSection:
     val_every: int = 100
     ckpt_every: int = 100
     max_bad_steps: int = 20
+    cpu_allocator: Literal["retain", "system"] = "retain"
 
 
 @dataclass

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .allocator import retain_freed_memory
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import TrainConfig, TrainSection
 from .distributed import DistInfo, all_reduce_mean, barrier, cleanup, init_distributed, wrap_model
@@ -221,6 +222,8 @@ class Trainer:
         device = cfg.resolved_device()
         self.dist = dist_info if dist_info is not None else init_distributed(device)
         self.device = self.dist.device if self.dist.enabled else device
+        if self.device.type == "cpu" and cfg.train.cpu_allocator == "retain":
+            retain_freed_memory()  # no page faults on the step's temporaries (see geomap.engine.allocator)
         self.progress = progress and self.dist.is_main
         seed_everything(cfg.seed)
         self.classes = cfg.class_table()
