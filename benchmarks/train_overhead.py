@@ -39,6 +39,8 @@ def worker(args) -> dict:
     over = [f"train.recipe={args.worker}", f"device={args.device}", "out_dir=/tmp/geomap_overhead",
             f"train.batch_size={args.batch}", "train.steps=1000", f"data.train_frames={args.batch}",
             f"model.preset={args.model}", f"model.num_queries={args.queries}"]
+    if args.layers:
+        over.append(f"model.num_decoder_layers={args.layers}")
     if args.model == "maptr_tiny":
         over.append("data.input_size=[200, 100]")
     cfg = TrainConfig.from_dict({}, over)
@@ -127,6 +129,7 @@ def main(argv=None) -> int:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--model", default="tiny", choices=["tiny", "maptr_tiny"])
     ap.add_argument("--queries", type=int, default=50, help="instance queries (ModelConfig.tiny: 50)")
+    ap.add_argument("--layers", type=int, default=0, help="decoder layers (default: the preset's)")
     ap.add_argument("--checkpoint", default="", help="load these weights (same for both recipes); "
                                                      "default: the initial weights of the seed")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "train_overhead.md"))
@@ -141,7 +144,7 @@ def main(argv=None) -> int:
         for recipe in ("maptr", "mapvr"):
             cmd = [sys.executable, __file__, "--worker", recipe] + [f"--{k}={getattr(args, k)}" for k in
                                                                    ("steps", "warmup", "batch", "threads", "device",
-                                                                    "model", "queries", "checkpoint")] \
+                                                                    "model", "queries", "layers", "checkpoint")] \
                 + [f"--crit-repeats={args.crit_repeats}"]
             env = dict(os.environ, OMP_NUM_THREADS=str(args.threads))
             res = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT)
@@ -184,13 +187,17 @@ def main(argv=None) -> int:
         "# Training-step overhead of the MapVR recipe (train_overhead.py)",
         "",
         f"Command: `python benchmarks/train_overhead.py --steps {args.steps} --warmup {args.warmup} "
-        f"--rounds {args.rounds} --crit-repeats {args.crit_repeats} --threads {args.threads} --batch {args.batch} --device {args.device} --model {args.model} --queries {args.queries}"
+        f"--rounds {args.rounds} --crit-repeats {args.crit_repeats} --threads {args.threads} --batch {args.batch} "
+        f"--device {args.device} --model {args.model} --queries {args.queries}"
+        + (f" --layers {args.layers}" if args.layers else "")
         + (f" --checkpoint {args.checkpoint}" if args.checkpoint else "") + "`",
         "",
         f"Machine: {machine}; load average {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} (1 / 5 / 15 min) when it "
         "started. Medians of alternating fresh-process rounds.",
         "",
-        f"Model: ModelConfig.{args.model}(num_queries={args.queries}) ({runs['maptr'][0]['params']:,} parameters, "
+        f"Model: ModelConfig.{args.model}(num_queries={args.queries}"
+        + (f", num_decoder_layers={args.layers}" if args.layers else "") + ") "
+        f"({runs['maptr'][0]['params']:,} parameters, "
         f"{'weights of ' + args.checkpoint if args.checkpoint else 'initial weights'}), batch {args.batch} "
         f"synthetic frames (ground truths per sample: {gts}), noisy BEV-raster input; "
         f"{args.steps} measured steps x {args.rounds} rounds per recipe after {args.warmup} warm-up steps.",
