@@ -1,14 +1,19 @@
 """Training-step and inference cost of the ``mapvr`` recipe against ``maptr``.
 
-Same network (``ModelConfig.tiny()`` unless ``--model``), same batch (``--batch`` synthetic
-frames, noisy BEV-raster input), same optimiser; the only difference is the criterion (MapVR:
-rendered dice in the matching cost at 128 x 64 and in the loss at 256 x 128, self-direction).
-Each measurement runs in a fresh subprocess (so peak RSS is per recipe), recipes alternate over
-``--rounds`` rounds to spread the machine's contention over both, and the table shows medians.
+Same network (``ModelConfig.tiny()`` unless ``--model``; ``--queries``/``--layers`` resize it),
+same batch (``--batch`` synthetic frames, noisy BEV-raster input), same optimiser; the only
+difference is the criterion (MapVR: rendered dice in the matching cost at 128 x 64 and in the
+loss at 256 x 128, self-direction). Each measurement runs in a fresh subprocess (so peak RSS is
+per recipe), recipes alternate over ``--rounds`` rounds to spread the machine's contention over
+both, and the table shows medians. Besides whole steps it times the criterion on its own,
+forward + backward to the network outputs (``--crit-repeats`` times per step): the network's
+share is identical for both recipes, so their difference is the recipe's cost without the
+network's timing noise.
 
     python benchmarks/train_overhead.py [--steps 10] [--rounds 2] [--batch 4] [--device cpu]
+        [--model tiny|maptr_tiny] [--queries 50] [--layers 6] [--checkpoint last.pt]
 
-Writes ``benchmarks/results/train_overhead.md``.
+Writes ``benchmarks/results/train_overhead.md`` (``--out``).
 """
 from __future__ import annotations
 
