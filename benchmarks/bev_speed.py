@@ -39,6 +39,8 @@ import sys
 import time
 from pathlib import Path
 
+from _machine import cpu_name
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "bev_speed.md"
 IMAGE = (448, 800)
@@ -211,14 +213,7 @@ def machine() -> str:
     import kornia
     import torch
 
-    cpu = "unknown CPU"
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_name()
     load = os.getloadavg() if hasattr(os, "getloadavg") else ("?",)
     return (f"{platform.system()} {platform.machine()}, {cpu}, {os.cpu_count()} logical cores; "
             f"Python {platform.python_version()}, torch {torch.__version__}, kornia {kornia.__version__}, "

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from _machine import cpu_name
 from geomap.data import MapElement, MapFrame
 from geomap.metrics import ap_chamfer, ap_raster
 
@@ -110,14 +111,7 @@ def _close(a, b, tol=1e-9):
 
 
 def machine():
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_name()
     return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}"
 
 

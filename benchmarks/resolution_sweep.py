@@ -42,6 +42,7 @@ if str(HERE) not in sys.path:
 
 import torch  # noqa: E402
 
+from _machine import cpu_name  # noqa: E402
 from sweep import studies as S  # noqa: E402
 from sweep.backend import fast_renderer  # noqa: E402
 from sweep.fit import LOSSES, WEIGHTS  # noqa: E402
@@ -51,15 +52,7 @@ DATA_ROOT = HERE.parent / ".." / "shared" / "data"
 
 
 def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
+    cpu = cpu_name()
     return (f"{platform.platform()}; {cpu}; {os.cpu_count()} logical cores; torch {torch.__version__} "
             f"({torch.get_num_threads()} threads); python {platform.python_version()}")
 

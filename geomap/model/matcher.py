@@ -178,7 +178,7 @@ class HungarianMatcher:
         support holds all of the ground truth), less a slack for the rounding of the rendered
         dice (``1e-5`` in float32, ``1e-12`` in float64).
         """
-        B, Q, N = points.shape[:3]
+        Q = points.shape[1]
         H, W = self.recipe.match_render_size
         out = [points.new_zeros((Q, sl.stop - sl.start)) for sl in spans]
         if self.reach is None or gt_masks.shape[0] == 0:
@@ -296,6 +296,10 @@ class HungarianMatcher:
         if not self.use_dice:
             return list(zip(cheap, bests))
         gt_masks, spans = self._gt_masks(targets, points, gt_masks)
+        return self._full_costs(points, cheap, bests, polys, gt_masks, spans)
+
+    def _full_costs(self, points, cheap, bests, polys, gt_masks, spans):
+        """Every prediction rendered with every ground-truth geometry of its sample."""
         Q = points.shape[1]
         dice = [torch.ones_like(c) for c in cheap]
         known = [torch.zeros_like(c, dtype=torch.bool) for c in cheap]
@@ -331,7 +335,12 @@ class HungarianMatcher:
         L = len(logits)
         if L == 1:
             return [self(logits[0], points[0], targets, gt_masks)]
-        B = logits[0].shape[0] if isinstance(logits[0], torch.Tensor) else 0
+        check_outputs({"logits": list(logits), "points": list(points)})
+        if any(lg.shape != logits[0].shape or pt.shape != points[0].shape for lg, pt in zip(logits, points)):
+            raise ValueError("logits, points: expected every layer to have the shapes of the first "
+                             f"{tuple(logits[0].shape)} and {tuple(points[0].shape)}, got "
+                             f"{[tuple(t.shape) for t in logits]} and {[tuple(t.shape) for t in points]}")
+        B = logits[0].shape[0]
         stacked = {k: list(v) * L for k, v in targets.items() if isinstance(v, (list, tuple))} \
             if isinstance(targets, dict) else targets
         flat = self._match(torch.cat(list(logits)), torch.cat(list(points)), stacked, gt_masks, L, targets)
@@ -344,20 +353,18 @@ class HungarianMatcher:
         device = points.device
         B = len(cheap)
         result = [None] * B
-        if self.use_dice and gt_masks is None and repeat > 1:  # render the ground truths once, not per layer
-            gt_masks, _ = self._gt_masks(base_targets, points, None)
-        if not self.use_dice or not self.recipe.match_dice_pruning:
-            costs = self.cost_matrices(logits, points, targets, gt_masks if repeat == 1 or gt_masks is None
-                                       else gt_masks.repeat(repeat, 1)) if self.use_dice else list(zip(cheap, bests))
-            for b, (c, k) in enumerate(costs):
-                result[b] = _assign(c, k, device)
-            return result
-        # Lazy rendering with bounds: the dice cost is in [0, 1), so with the unrendered pairs at 1
-        # (upper bound C_up) and at 0 (lower bound C_lo), min C_lo <= min C <= C(s_up) <= C_up(s_up).
-        # Equality of the two optimal totals proves s_up optimal for the full matrix; otherwise the
-        # unrendered pairs of the lower-bound optimum are rendered and the bounds recomputed.
+        if not self.use_dice:
+            return [_assign(c, k, device) for c, k in zip(cheap, bests)]
+        # the ground truths are rendered once for all stacked layers; each sample's rows by span
         gt_masks, spans = self._gt_masks(base_targets if base_targets is not None else targets, points, gt_masks,
                                          repeat)
+        if not self.recipe.match_dice_pruning:
+            return [_assign(c, k, device) for c, k in self._full_costs(points, cheap, bests, polys, gt_masks, spans)]
+        # Lazy rendering with bounds: the dice cost is in [0, 1), so with the unrendered pairs at 1
+        # (upper bound C_up) and at their no-render lower bound (C_lo, _dice_lower_bounds),
+        # min C_lo <= min C <= C(s_up) <= C_up(s_up). Equality of the two optimal totals proves
+        # s_up optimal for the full matrix; otherwise the unrendered pairs of the lower-bound
+        # optimum are rendered and the bounds recomputed.
         w = self.recipe.match_dice_weight
         dice = [torch.ones_like(c) for c in cheap]
         known = [torch.zeros_like(c, dtype=torch.bool) for c in cheap]

@@ -189,18 +189,19 @@ _CAP_MARGIN = 0.1  # px: end caps are kept this far past the next segment's star
 _IN_PLACE_MIN_FILL = 0.25  # without gradients: candidates per output pixel from which the canvas layout is used
 
 
-def _candidates(pairs, dtype, squared):
-    """Evaluate the candidates of a chunk of (segment, row) pairs: their compact pixel index,
-    segment and ``D``. Candidates a little beyond the reach are kept: their values are exact too."""
+def _candidates(pairs, dtype, squared, with_seg=True):
+    """Evaluate the candidates of a chunk of (segment, row) pairs: their pixel index, segment
+    (``None`` unless ``with_seg``) and ``D``. Candidates a little beyond the reach are kept:
+    their values are exact too."""
     ncol, base, comp_base, pseg, pf = pairs
     dev = ncol.device
     total = int(ncol.sum())
     cpair = torch.repeat_interleave(torch.arange(ncol.numel(), device=dev), ncol, output_size=total)
     ar = torch.arange(total, device=dev)
-    ci = torch.stack([base, comp_base, pseg], 1).index_select(0, cpair)
+    ci = torch.stack([base, comp_base, pseg] if with_seg else [base, comp_base], 1).index_select(0, cpair)
     col = ci[:, 0] + ar
     comp = ci[:, 1] + ar
-    cseg = ci[:, 2]
+    cseg = ci[:, 2] if with_seg else None
     del ci, ar
     cf = pf.index_select(0, cpair)
     del cpair
@@ -359,7 +360,7 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
         # values only: the minimum D per pixel is all that is needed (no segment, no recompute)
         buf = torch.full((n_comp,), math.inf, dtype=dtype, device=dev)
         for ch in chunks():
-            comp, _, dd = _candidates(ch, dtype, squared)
+            comp, _, dd = _candidates(ch, dtype, squared, with_seg=False)
             buf.scatter_reduce_(0, comp, dd, "amin")
             del comp, dd
         if in_place:

@@ -363,6 +363,9 @@ def test_match_layers_equals_layer_by_layer(pruning):
                 assert [x.tolist() for x in a] == [x.tolist() for x in b]
     with pytest.raises(ValueError, match="logits, points"):
         matcher.match_layers(logits_l, points_l[:2], tgt)
+    with pytest.raises(ValueError, match="every layer"):
+        matcher.match_layers(logits_l, [points_l[0], points_l[1][:, :, :-1], points_l[2]],
+                             tgt)
 
 
 def test_mass_lower_bound_against_brute_force():
