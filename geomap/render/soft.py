@@ -245,8 +245,13 @@ def _values_in_place(out, n, seg_n, a, b, is_poly, size, tau_line, tau_poly):
     return out.view(n, h, w)
 
 
-def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_grad):
-    """Render ``points (N, P, 2)``; returns ``out (N, H, W)`` and what backward needs."""
+def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_grad, line_grad="exact"):
+    """Render ``points (N, P, 2)``; returns ``out (N, H, W)`` and what backward needs.
+
+    ``line_grad`` chooses the line coefficient ``dR/dD`` saved for backward: ``"exact"``
+    ``-R / tau``; ``"public"`` the public MapVR kernel's ``s * R * (1 - R) / tau`` with
+    ``s = +1`` where ``R >= 0.5`` and ``-1`` elsewhere (forward values are the same).
+    """
     n, p, _ = points.shape
     h, w = size
     hw = h * w
@@ -437,13 +442,14 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
             pb = is_poly.index_select(0, el)
             r_line = torch.exp(-dd / tau_b)
             val = torch.where(pb, r_poly, r_line)
-            coef = torch.where(pb, csign * r_poly * (1 - r_poly), -r_line) / tau_b if need_grad else None
+            coef = torch.where(pb, csign * r_poly * (1 - r_poly), _line_coef(r_line, line_grad)) / tau_b \
+                if need_grad else None
         else:
             val = r_poly
             coef = csign * r_poly * (1 - r_poly) / tau_b if need_grad else None
     else:
         val = torch.exp(-dd / tau_b)
-        coef = -val / tau_b if need_grad else None
+        coef = _line_coef(val, line_grad) / tau_b if need_grad else None
     out.index_copy_(0, key, val)
     out = out.view(n, h, w)
     if not need_grad:
@@ -457,12 +463,19 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
     return out, saved
 
 
+def _line_coef(r, line_grad):
+    """``tau * dR/dD`` of a line pixel of value ``r``: exact, or the public kernel's formula."""
+    if line_grad == "public":
+        return torch.where(r >= 0.5, 1.0, -1.0).to(r.dtype) * r * (1 - r)
+    return -r
+
+
 class _SoftRaster(torch.autograd.Function):
     """Sparse soft rasterization with a backward that scatters into the two endpoints."""
 
     @staticmethod
-    def forward(ctx, points, lengths, is_poly, size, tau_line, tau_poly, squared):
-        out, saved = _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, True)
+    def forward(ctx, points, lengths, is_poly, size, tau_line, tau_poly, squared, line_grad):
+        out, saved = _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, True, line_grad)
         ctx.save_for_backward(*saved)
         ctx.points_shape = points.shape
         return out
@@ -481,10 +494,19 @@ class _SoftRaster(torch.autograd.Function):
         grad = torch.zeros(n * p, 2, dtype=grad_out.dtype, device=grad_out.device)
         grad.index_add_(0, a_idx, f * (t - 1).unsqueeze(1))
         grad.index_add_(0, b_idx, f * (-t).unsqueeze(1))
-        return grad.view(n, p, 2), None, None, None, None, None, None
+        return grad.view(n, p, 2), None, None, None, None, None, None, None
 
 
-def _render(points, lengths, is_poly, size, tau_line, tau_poly, squared):
+_LINE_GRADS = ("exact", "public")
+
+
+def _check_line_grad(line_grad):
+    if line_grad not in _LINE_GRADS:
+        raise ValueError(f"line_grad: expected one of {_LINE_GRADS}, got {line_grad!r}")
+    return line_grad
+
+
+def _render(points, lengths, is_poly, size, tau_line, tau_poly, squared, line_grad="exact"):
     n, p, _ = points.shape
     h, w = size
     if n == 0 or p == 0:
@@ -495,7 +517,7 @@ def _render(points, lengths, is_poly, size, tau_line, tau_poly, squared):
     if orig not in (torch.float32, torch.float64):
         points = points.float()
     if torch.is_grad_enabled() and points.requires_grad:
-        out = _SoftRaster.apply(points, lengths, is_poly, (h, w), tau_line, tau_poly, bool(squared))
+        out = _SoftRaster.apply(points, lengths, is_poly, (h, w), tau_line, tau_poly, bool(squared), line_grad)
     else:
         with torch.no_grad():
             out, _ = _forward(points.detach(), lengths, is_poly, (h, w), tau_line, tau_poly, bool(squared), False)
@@ -518,7 +540,7 @@ def _prepare(points, size, lengths, name_tau, tau):
 # public API
 # ----------------------------------------------------------------------------------------
 def soft_polyline(points: torch.Tensor, size, tau: float = 2.0, *, lengths: torch.Tensor | None = None,
-                  squared: bool = True) -> torch.Tensor:
+                  squared: bool = True, line_grad: str = "exact") -> torch.Tensor:
     """Soft mask of open polylines: ``exp(-D / tau)`` (MapVR Eq. 3).
 
     Args:
@@ -532,6 +554,10 @@ def soft_polyline(points: torch.Tensor, size, tau: float = 2.0, *, lengths: torc
             all-zero mask, 1 a dot.
         squared: ``D`` is the squared distance to the nearest segment (default, as the public
             MapVR kernel) or the Euclidean distance.
+        line_grad: ``"exact"`` (default): the true gradient ``dR/dD = -R / tau``;
+            ``"public"``: the public MapVR CUDA kernel's backward ``s * R * (1 - R) / tau``
+            (``s = +1`` where ``R >= 0.5``, else ``-1``), which is weaker and points the wrong way
+            on the ridge. The forward values are the same.
 
     Returns:
         ``(..., H, W)`` values in ``[0, 1]``, the dtype and device of ``points``.
@@ -543,8 +569,9 @@ def soft_polyline(points: torch.Tensor, size, tau: float = 2.0, *, lengths: torc
         (torch.Size([3, 8]), 1.0, 0.6065)
     """
     flat, lengths, size, tau, batch = _prepare(points, size, lengths, "tau", tau)
+    line_grad = _check_line_grad(line_grad)
     is_poly = torch.zeros(flat.shape[0], dtype=torch.bool, device=flat.device)
-    out = _render(flat, lengths, is_poly, size, tau, tau, squared)
+    out = _render(flat, lengths, is_poly, size, tau, tau, squared, line_grad)
     return out.reshape(*batch, *size)
 
 
@@ -581,7 +608,7 @@ def soft_polygon(points: torch.Tensor, size, tau: float = 4.0, *, lengths: torch
 
 def render_elements(points: torch.Tensor, labels: torch.Tensor, size, *, classes: ClassTable = DEFAULT_CLASSES,
                     tau_line: float = 2.0, tau_polygon: float = 4.0, lengths: torch.Tensor | None = None,
-                    squared: bool = True) -> torch.Tensor:
+                    squared: bool = True, line_grad: str = "exact") -> torch.Tensor:
     """Render a batch of mixed-class elements, each as a line or a polygon by its class.
 
     One sparse pass over the whole batch: ``classes.geometry(label)`` chooses
@@ -596,6 +623,8 @@ def render_elements(points: torch.Tensor, labels: torch.Tensor, size, *, classes
         tau_polygon: softness of polygon classes, > 0.
         lengths: optional ``(N,)`` integer valid point counts.
         squared: squared (default) or Euclidean distance.
+        line_grad: gradient of the line classes, ``"exact"`` (default) or ``"public"`` (the
+            public MapVR kernel's formula, see :func:`soft_polyline`); polygons are exact.
 
     Returns:
         ``(N, H, W)`` soft masks.
@@ -624,6 +653,7 @@ def render_elements(points: torch.Tensor, labels: torch.Tensor, size, *, classes
     tau_line = check_positive(tau_line, "tau_line")
     tau_polygon = check_positive(tau_polygon, "tau_polygon")
     lengths = check_lengths(lengths, (points.shape[0],), points.shape[1], points.device, "lengths")
+    line_grad = _check_line_grad(line_grad)
     is_poly = classes.polygon_mask(labels)
-    return _render(points, lengths, is_poly, (h, w), tau_line, tau_polygon, squared)
+    return _render(points, lengths, is_poly, (h, w), tau_line, tau_polygon, squared, line_grad)
 

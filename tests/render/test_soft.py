@@ -347,6 +347,40 @@ def test_public_kernel_line_gradient_is_wrong_ours_is_right():
     assert bool(((public * ours) < 0).any())
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_line_grad_public_matches_the_public_formula(seed):
+    size, tau = (23, 19), 2.0
+    gen = torch.Generator().manual_seed(seed)
+    pts = random_walk(gen, 1, 5, 4.0, size)[0].requires_grad_(True)
+    weight = torch.rand(size, generator=gen, dtype=F64)
+    out = soft_polyline(pts, size, tau, line_grad="public")
+    torch.testing.assert_close(out, soft_polyline(pts, size, tau), atol=0, rtol=0)  # forward unchanged
+    (ours,) = torch.autograd.grad((out * weight).sum(), pts)
+    torch.testing.assert_close(ours, public_kernel_line_backward(pts, size, tau, weight), rtol=1e-7, atol=1e-10)
+
+
+def test_line_grad_public_in_render_elements_keeps_polygons_exact():
+    size = (20, 20)
+    pts = torch.tensor([[[2.0, 3.0], [15.0, 4.0], [14.0, 16.0], [3.0, 15.0]]] * 2, dtype=F64, requires_grad=True)
+    labels = torch.tensor([0, 1])
+    gen = torch.Generator().manual_seed(3)
+    weight = torch.rand(2, *size, generator=gen, dtype=F64)
+    (g_pub,) = torch.autograd.grad((render_elements(pts, labels, size, line_grad="public") * weight).sum(), pts)
+    (g_ex,) = torch.autograd.grad((render_elements(pts, labels, size) * weight).sum(), pts)
+    torch.testing.assert_close(g_pub[1], g_ex[1], rtol=0, atol=0)  # the polygon's gradient is exact
+    ref_line = public_kernel_line_backward(pts[0], size, 2.0, weight[0])
+    torch.testing.assert_close(g_pub[0], ref_line, rtol=1e-7, atol=1e-10)
+
+
+@pytest.mark.parametrize("bad", ["Public", "", None, 1])
+def test_line_grad_rejects_unknown_modes(bad):
+    pts = torch.tensor([[1.0, 1.0], [4.0, 4.0]])
+    with pytest.raises(ValueError, match="line_grad"):
+        soft_polyline(pts, (6, 6), line_grad=bad)
+    with pytest.raises(ValueError, match="line_grad"):
+        render_elements(pts[None], torch.tensor([0]), (6, 6), line_grad=bad)
+
+
 # ----------------------------------------------------------------------------------------
 # bad input
 # ----------------------------------------------------------------------------------------
