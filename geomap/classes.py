@@ -20,7 +20,7 @@ from typing import Iterable, Mapping
 
 import torch
 
-__all__ = ["ClassInfo", "ClassTable", "DEFAULT_CLASSES", "LINE", "POLYGON"]
+__all__ = ["ClassInfo", "ClassTable", "DEFAULT_CLASSES", "NUSCENES_EXTENDED_CLASSES", "LINE", "POLYGON"]
 
 LINE = "line"
 POLYGON = "polygon"
@@ -74,6 +74,32 @@ class ClassTable:
         """MapTR's table: 0 divider (line), 1 ped_crossing (polygon), 2 boundary (line)."""
         return cls({0: ("divider", LINE), 1: ("ped_crossing", POLYGON), 2: ("boundary", LINE)})
 
+    @classmethod
+    def nuscenes_extended(cls) -> "ClassTable":
+        """nuScenes Map (extended): MapTR's three classes plus 3 stop_line, 4 intersection and
+        5 carpark_area, all three polygons (the stop-line *areas* of the map expansion).
+
+        Example:
+            >>> t = ClassTable.nuscenes_extended()
+            >>> t.names, t.polygon_ids
+            (('divider', 'ped_crossing', 'boundary', 'stop_line', 'intersection', 'carpark_area'), (1, 3, 4, 5))
+        """
+        return cls.default().extended({3: ("stop_line", POLYGON), 4: ("intersection", POLYGON),
+                                       5: ("carpark_area", POLYGON)})
+
+    @classmethod
+    def named(cls, name: str) -> "ClassTable":
+        """A predefined table by name: ``"default"`` or ``"nuscenes_extended"``.
+
+        Example:
+            >>> len(ClassTable.named("nuscenes_extended"))
+            6
+        """
+        tables = {"default": cls.default, "nuscenes_extended": cls.nuscenes_extended}
+        if name not in tables:
+            raise ValueError(f"classes: expected a table name in {sorted(tables)}, got {name!r}")
+        return tables[name]()
+
     def extended(self, extra: Mapping[int, tuple[str, str]]) -> "ClassTable":
         """A new table with ``extra`` entries added (or replacing entries of the same id)."""
         merged = {i: (c.name, c.geometry) for i, c in self._infos.items()}
@@ -82,12 +108,14 @@ class ClassTable:
 
     @classmethod
     def from_config(cls, value) -> "ClassTable":
-        """Build from ``None`` (default), a ``ClassTable``, or ``{id: [name, geometry]}`` /
+        """Build from ``None`` (default), a ``ClassTable``, a table name (:meth:`named`), or ``{id: [name, geometry]}`` /
         ``[{"id":, "name":, "geometry":}]`` as read from YAML or JSON (string ids accepted)."""
         if value is None:
             return cls.default()
         if isinstance(value, ClassTable):
             return value
+        if isinstance(value, str):
+            return cls.named(value)
         if isinstance(value, Mapping):
             return cls({int(k): tuple(v) for k, v in value.items()})
         if isinstance(value, Iterable):
@@ -180,3 +208,4 @@ class ClassTable:
 
 
 DEFAULT_CLASSES = ClassTable.default()
+NUSCENES_EXTENDED_CLASSES = ClassTable.nuscenes_extended()

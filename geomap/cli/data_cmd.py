@@ -2,7 +2,10 @@
 
 - ``geomap data av2 LOG_DIR --out F.json [--rate HZ] [--virtual N] [--seed S]``
 - ``geomap data synthetic --frames N [--seed S] [--split train|val] --out F.json``
-- ``geomap data nuscenes MAP.json --poses POSES.json --out F.json``
+- ``geomap data nuscenes MAP.json --poses POSES.json --out F.json [--extended]``
+- ``geomap data nuscenes DATAROOT --version v1.0-mini --split val --out F.json [--extended]``
+  (keyframes with their six cameras: ``meta["camera_sample"]`` holds image paths and calibration)
+- ``geomap data av2-sensor LOG_DIR --out F.json [--rate HZ] [--tolerance-ms MS]``
 - ``geomap data show F.json --frame K --out K.png``
 
 Output files use the AP_raster toolkit layout (a JSON list of ``{"gt", "dt": [],
@@ -67,7 +70,26 @@ def _synthetic(args) -> int:
     return 0
 
 
+def _classes(args):
+    from ..classes import ClassTable
+    return ClassTable.nuscenes_extended() if getattr(args, "extended", False) else ClassTable.default()
+
+
+def _write_samples(samples, args, extra: str = "") -> int:
+    from ..data.io import write_frames
+    frames = [s.to_frame() for s in samples]
+    _report(write_frames(frames, args.out), args.out, frames, args.quiet)
+    if extra and not args.quiet:
+        print(extra)
+    return 0
+
+
 def _nuscenes(args) -> int:
+    if args.poses is None:  # a dataroot: the keyframes of a split with their six cameras
+        from ..data.nuscenes_samples import nuscenes_samples
+        samples = nuscenes_samples(args.map_json, args.version, args.split, canvas=_canvas(args),
+                                   classes=_classes(args), progress=not args.quiet)
+        return _write_samples(samples, args)
     from ..data.io import write_frames
     from ..data.nuscenes import load_nuscenes_map, nuscenes_frames
     path = Path(args.poses)
@@ -75,9 +97,18 @@ def _nuscenes(args) -> int:
     if not isinstance(poses, list):
         raise ValueError(f"{path}: expected a JSON list of poses ({{token, translation, rotation}} or "
                          f"{{token, ego_pose}}), got {type(poses).__name__}")
-    frames = nuscenes_frames(load_nuscenes_map(args.map_json), poses, canvas=_canvas(args), progress=not args.quiet)
+    frames = nuscenes_frames(load_nuscenes_map(args.map_json), poses, canvas=_canvas(args), classes=_classes(args),
+                             progress=not args.quiet)
     _report(write_frames(frames, args.out), args.out, frames, args.quiet)
     return 0
+
+
+def _av2_sensor(args) -> int:
+    from ..data.av2_sensor import av2_sensor_samples
+    res = av2_sensor_samples(args.log_dir, rate=args.rate, tolerance_ms=args.tolerance_ms, canvas=_canvas(args),
+                             progress=not args.quiet)
+    return _write_samples(res.samples, args, f"skipped {len(res.skipped)} reference images (cameras or pose "
+                                             f"beyond {args.tolerance_ms} ms)")
 
 
 def _show(args) -> int:
@@ -93,7 +124,7 @@ def _show(args) -> int:
 
 
 def register(subparsers) -> None:
-    """Add ``geomap data {av2,synthetic,nuscenes,show}``."""
+    """Add ``geomap data {av2,av2-sensor,synthetic,nuscenes,show}``."""
     data = subparsers.add_parser("data", help="ground-truth map frames: Argoverse 2, nuScenes, synthetic; plots",
                                  description="Write ground-truth frame files (toolkit JSON layout) and plot them.")
     sub = data.add_subparsers(dest="data_command", metavar="SOURCE")
@@ -119,13 +150,31 @@ def register(subparsers) -> None:
     _add_range(p)
     p.set_defaults(func=_synthetic)
 
-    p = sub.add_parser("nuscenes", help="frames of a nuScenes map expansion JSON at given poses")
-    p.add_argument("map_json", help="maps/expansion/<location>.json")
-    p.add_argument("--poses", required=True,
-                   help="JSON list of {token, translation, rotation (w x y z)} or {token, ego_pose (4x4)}")
+    p = sub.add_parser("nuscenes", help="camera samples of a nuScenes split (DATAROOT), or map frames of a map "
+                                         "expansion JSON at given poses (MAP.json --poses)")
+    p.add_argument("map_json", metavar="DATAROOT|MAP.json",
+                   help="the nuScenes root (<version>/*.json, samples/, maps/expansion/), or with --poses "
+                        "maps/expansion/<location>.json")
+    p.add_argument("--poses", default=None,
+                   help="with MAP.json: JSON list of {token, translation, rotation (w x y z)} or {token, ego_pose}")
+    p.add_argument("--version", default="v1.0-mini", help="table folder of DATAROOT (default v1.0-mini)")
+    p.add_argument("--split", default="val", choices=("train", "val", "mini_train", "mini_val", "all"),
+                   help="MapTR's split by scene name (train/val of v1.0-mini are mini_train/mini_val)")
+    p.add_argument("--extended", action="store_true",
+                   help="nuScenes Map (extended) classes: + stop_line, intersection, carpark_area (ids 3-5)")
     p.add_argument("--out", required=True, help="output JSON (toolkit layout)")
     _add_range(p)
     p.set_defaults(func=_nuscenes)
+
+    p = sub.add_parser("av2-sensor", help="camera samples of an Argoverse 2 sensor log (ring cameras synchronised)")
+    p.add_argument("log_dir", help="log folder (sensors/cameras/ring_*/, calibration/, city_SE3_egovehicle.feather, "
+                                   "map/)")
+    p.add_argument("--out", required=True, help="output JSON (toolkit layout)")
+    p.add_argument("--rate", type=float, default=2.0, help="samples per second of the reference camera (0: all)")
+    p.add_argument("--tolerance-ms", type=float, default=25.0,
+                   help="largest camera/pose time offset to the reference camera (default 25 ms)")
+    _add_range(p)
+    p.set_defaults(func=_av2_sensor)
 
     p = sub.add_parser("show", help="BEV plot of one frame of a frames file (PNG)")
     p.add_argument("frames_json")

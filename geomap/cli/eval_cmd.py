@@ -42,13 +42,16 @@ def _run(args, which):
         raise ValueError(f"--workers: expected an integer >= 1, got {args.workers}")
     frames = _frames(args)
     progress = not args.quiet
+    from ..classes import ClassTable
+    from ..metrics import RasterConfig
+    classes = ClassTable.named(args.classes)
     out = {}
     rev = cev = None
     if which in ("raster", "all"):
-        rev = RasterEvaluator()
+        rev = RasterEvaluator(RasterConfig(classes=classes))
         out["raster"] = ap_raster(frames, progress=progress, workers=args.workers, evaluator=rev)
     if which in ("chamfer", "all"):
-        cev = ChamferEvaluator(ChamferConfig(skip_short_gt=args.skip_short_gt))
+        cev = ChamferEvaluator(ChamferConfig(skip_short_gt=args.skip_short_gt, classes=classes))
         out["chamfer"] = ap_chamfer(frames, progress=progress, workers=args.workers, evaluator=cev)
     if "raster" in out:
         print(raster_table(out["raster"]))
@@ -82,6 +85,9 @@ def register(subparsers) -> None:
         q.add_argument("--out", metavar="RESULTS.json", help="write the results as JSON")
         q.add_argument("--plot", metavar="DIR", help="write precision-recall curves per class as PNG")
         q.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+        q.add_argument("--classes", default="default", choices=("default", "nuscenes_extended"),
+                       help="class table (default: MapTR's 3 classes; nuscenes_extended adds stop_line, "
+                            "intersection, carpark_area)")
         q.add_argument("--quiet", action="store_true", help="no progress bar")
         if name != "raster":
             q.add_argument("--skip-short-gt", action="store_true",

@@ -18,7 +18,9 @@ MapTR's classes (by name in the class table):
   ``lane`` polygons, clipped;
 - extended classes named after a polygon layer (``stop_line``, ``carpark_area``,
   ``walkway``, ``road_block``, ``drivable_area``): clipped polygons (polygon geometry) or
-  their outlines (line geometry).
+  their outlines (line geometry);
+- ``intersection``: the ``road_segment`` polygons flagged ``is_intersection``, united and
+  clipped (nuScenes Map (extended), :meth:`geomap.classes.ClassTable.nuscenes_extended`).
 
 Poses: like MapTR (``patch_angle = quaternion_yaw``) only the ego's position and yaw are used;
 the origin is the given pose (MapTR uses the lidar's; pass the lidar pose for that), x right,
@@ -50,6 +52,9 @@ __all__ = ["NuScenesMapData", "load_nuscenes_map", "nuscenes_frame", "nuscenes_f
 POLYGON_LAYERS = ("road_segment", "lane", "ped_crossing", "walkway", "stop_line", "carpark_area", "road_block",
                   "drivable_area")
 LINE_LAYERS = ("road_divider", "lane_divider")
+UNITED_LAYERS = ("intersection",)
+"""Extended polygon classes whose touching pieces are united into one element (an
+intersection digitized as several flagged road segments is one intersection)."""
 
 
 @dataclass
@@ -138,6 +143,9 @@ def load_nuscenes_map(source) -> NuScenesMapData:
                 pg = polygon(tok, f"{layer} {rec.get('token')}")
                 if pg is not None:
                     out.polygons[layer].append(pg)
+                    if layer == "road_segment" and rec.get("is_intersection"):
+                        out.polygons.setdefault("intersection", []).append(pg)
+    out.polygons.setdefault("intersection", [])
     return out
 
 
@@ -230,7 +238,7 @@ def nuscenes_frame(nmap, pose, *, sample_token: str | None = None, canvas: Canva
             continue
         polys = near_polys(nmap.polygons[info.name])
         if info.geometry == "polygon":
-            gt += [MapElement(info.id, p) for p in clip_polygons(polys, canvas)]
+            gt += [MapElement(info.id, p) for p in clip_polygons(polys, canvas, union=info.name in UNITED_LAYERS)]
         else:
             gt += [MapElement(info.id, p) for p in area_boundaries(polys, canvas)]
     return MapFrame(gt=gt, sample_token=sample_token, ego_pose=pose, meta={"location": nmap.name})

@@ -4,8 +4,9 @@ A config has five sections (see ``configs/*.yaml``):
 
 - ``model``: ``preset`` (``tiny`` | ``maptr_tiny``) and any field of
   :class:`geomap.model.ModelConfig` to override (typed by the preset's value);
-- ``data``: where frames come from (``synthetic``, ``av2`` = an Argoverse 2 log folder, or
-  ``json`` = a toolkit frames file such as ``geomap data nuscenes ... --out F.json`` writes),
+- ``data``: where frames come from (``synthetic``, ``av2`` = an Argoverse 2 log folder,
+  ``json`` = a toolkit frames file such as ``geomap data nuscenes ... --out F.json`` writes,
+  ``nuscenes`` / ``av2_sensor`` = real camera samples under ``data.dataroot``),
   how many, the input option
   (``raster`` = a noisy painted BEV map, ``lift`` = camera images lifted to BEV,
   ``camera`` = the camera images themselves) and the noise of the raster input;
@@ -72,14 +73,17 @@ class NoiseConfig:
 class DataConfig:
     """Where frames come from and what the network sees."""
 
-    source: Literal["synthetic", "av2", "json"] = "synthetic"
+    source: Literal["synthetic", "av2", "json", "nuscenes", "av2_sensor"] = "synthetic"
     av2_log: Optional[str] = None
+    # real camera samples (source nuscenes | av2_sensor): the nuScenes root or an AV2 sensor log
+    dataroot: Optional[str] = None
+    version: str = "v1.0-mini"  # nuScenes table folder
     av2_virtual: int = 64
     train_json: Optional[str] = None
     val_json: Optional[str] = None
     train_frames: int = 256
     val_frames: int = 32
-    val_source: Literal["synthetic", "av2", "json"] = "synthetic"
+    val_source: Literal["synthetic", "av2", "json", "nuscenes", "av2_sensor"] = "synthetic"
     input: Literal["raster", "lift", "camera"] = "raster"
     x_range: tuple[float, float] = (-15.0, 15.0)
     y_range: tuple[float, float] = (-30.0, 30.0)
@@ -217,6 +221,9 @@ class TrainConfig:
             raise ValueError(f"eval.metrics: expected a non-empty list of 'raster'/'chamfer', got {self.eval.metrics}")
         if "av2" in (self.data.source, self.data.val_source) and not self.data.av2_log:
             raise ValueError("data.av2_log: required when data.source or data.val_source is 'av2', got None")
+        if {"nuscenes", "av2_sensor"} & {self.data.source, self.data.val_source} and not self.data.dataroot:
+            raise ValueError("data.dataroot: required when data.source or data.val_source is 'nuscenes' or "
+                             "'av2_sensor' (the nuScenes root or an Argoverse 2 sensor log), got None")
         if self.data.source == "json" and not self.data.train_json:
             raise ValueError("data.train_json: required when data.source is 'json' (a toolkit frames JSON), got None")
         if self.data.val_source == "json" and not self.data.val_json:

@@ -25,7 +25,7 @@ import torch
 
 from geomap.classes import DEFAULT_CLASSES, ClassTable
 
-__all__ = ["noisy_raster", "InputBuilder", "sample_seed", "to_device"]
+__all__ = ["noisy_raster", "InputBuilder", "sample_seed", "to_device", "sample_rig", "sensor_frames"]
 
 _LINE_PX = 2  # painted line thickness in pixels of the input canvas
 
@@ -179,19 +179,27 @@ class InputBuilder:
 
     def sample(self, frame, seed: int) -> dict:
         """Inputs of one frame: ``{"bev": (3, H, W)}`` or ``{"images": (C, 3, h, w),
-        "intrinsics": (C, 3, 3), "cam_to_ego": (C, 4, 4)}`` (float32, CPU)."""
+        "intrinsics": (C, 3, 3), "cam_to_ego": (C, 4, 4)}`` (float32, CPU).
+
+        A frame carrying a real camera sample (``geomap data nuscenes`` / ``av2-sensor``)
+        gives its own images and calibration (:func:`sample_rig`) to the lift and camera options."""
         if self.option == "raster":
             return {"bev": noisy_raster(frame, self.canvas, seed=seed, noise=self.noise, classes=self.classes)}
         from geomap.bev import lift_to_bev, render_views
+        from geomap.data.samples import CameraSample
 
-        views = render_views(frame, self.rig, self.canvas, classes=self.classes, seed=int(seed) % (2 ** 31))
-        images = torch.as_tensor(views["images"], dtype=torch.float32)
+        if CameraSample.has_sample(frame):
+            images, rig = sample_rig(CameraSample.from_frame(frame), self.image_size)
+        else:
+            rig = self.rig
+            views = render_views(frame, rig, self.canvas, classes=self.classes, seed=int(seed) % (2 ** 31))
+            images = torch.as_tensor(views["images"], dtype=torch.float32)
         if self.option == "lift":
-            bev, _coverage = lift_to_bev(images, self.rig, self.canvas)
+            bev, _coverage = lift_to_bev(images, rig, self.canvas)
             return {"bev": bev.float()}
         return {"images": images,
-                "intrinsics": torch.as_tensor(self.rig.intrinsics, dtype=torch.float32),
-                "cam_to_ego": torch.as_tensor(self.rig.cam_to_ego, dtype=torch.float32)}
+                "intrinsics": torch.as_tensor(rig.intrinsics, dtype=torch.float32),
+                "cam_to_ego": torch.as_tensor(rig.cam_to_ego, dtype=torch.float32)}
 
     @staticmethod
     def collate(samples: list[dict]) -> dict:
@@ -223,3 +231,86 @@ def to_device(inputs: dict, device, dtype=None) -> dict:
             v = v.to(dtype)
         out[k] = v
     return out
+
+
+def sample_rig(sample, image_size) -> tuple[torch.Tensor, "CameraRig"]:
+    """A real camera sample's preprocessed images and the camera rig that matches them.
+
+    MapTR's preprocessing (:func:`geomap.data.samples.preprocess_images`) with one scale for
+    all cameras, chosen so that the first camera fits ``image_size`` (``min(h / h0, w / w0)``),
+    padded to a multiple of 32; images in ``[0, 1]`` (the model normalises them), padding at
+    the ImageNet mean (0 once normalised, as MapTR). The rig holds this sample's own intrinsics
+    (updated to the resize) and camera -> ego transforms, so every sample of a batch carries
+    its own calibration.
+
+    Args:
+        sample: a :class:`geomap.data.samples.CameraSample`.
+        image_size: ``(h, w)`` the first camera is scaled to fit.
+
+    Returns:
+        ``(images (C, 3, H, W) float32, rig)`` with ``rig.image_size == (H, W)``.
+
+    Example:
+        >>> import numpy as np, cv2, tempfile, os
+        >>> from geomap.data.samples import CameraSample
+        >>> p = os.path.join(tempfile.mkdtemp(), "cam.jpg")
+        >>> _ = cv2.imwrite(p, np.zeros((90, 160, 3), np.uint8))
+        >>> K = np.array([[[126.6, 0, 79.5], [0, 126.6, 44.5], [0, 0, 1]]])
+        >>> s = CameraSample("t", ["CAM_FRONT"], [p], [[90, 160]], K, np.eye(4)[None], np.eye(4))
+        >>> images, rig = sample_rig(s, (45, 80))
+        >>> tuple(images.shape), rig.image_size, round(float(rig.intrinsics[0, 0, 2]), 2)
+        ((1, 3, 64, 96), (64, 96), 39.5)
+    """
+    from geomap.bev import CameraRig
+    from geomap.data.samples import IMAGENET_MEAN, preprocess_images
+
+    h, w = (int(v) for v in image_size)
+    raw, k = sample.load_images()
+    h0, w0 = raw[0].shape[:2]
+    images, k = preprocess_images(raw, k, scale=min(h / h0, w / w0), normalize=False, mean=IMAGENET_MEAN)
+    rig = CameraRig(sample.cameras, torch.as_tensor(k, dtype=torch.float32),
+                    torch.as_tensor(sample.cam_to_ego, dtype=torch.float32), tuple(images.shape[-2:]))
+    return images, rig
+
+
+def sensor_frames(cfg, split: str) -> list:
+    """Frames of real camera samples (``data.source`` / ``val_source`` ``nuscenes`` or ``av2_sensor``).
+
+    ``nuscenes``: the keyframes of MapTR's ``train`` / ``val`` split of ``data.version`` under
+    ``data.dataroot``. ``av2_sensor``: ``data.dataroot`` is a sensor log (or a folder of logs),
+    sampled at 10 Hz; when both splits read it, val takes the first ``val_frames`` samples and
+    train the rest. At most ``train_frames`` / ``val_frames`` frames.
+
+    Args:
+        cfg: the run's :class:`~geomap.engine.config.TrainConfig`.
+        split: ``"train"`` or ``"val"``.
+
+    Returns:
+        list of :class:`geomap.data.MapFrame` carrying their camera samples.
+
+    Example:
+        >>> # sensor_frames(cfg, "val") with data.source nuscenes and data.dataroot set; see docs/data.md
+    """
+    from pathlib import Path
+
+    source = cfg.data.source if split == "train" else cfg.data.val_source
+    n = cfg.data.train_frames if split == "train" else cfg.data.val_frames
+    root = Path(cfg.data.dataroot)
+    if not root.exists():
+        raise FileNotFoundError(f"data.dataroot: no such directory {str(root)!r}")
+    kw = {"canvas": cfg.canvas(), "classes": cfg.class_table()}
+    if source == "nuscenes":
+        from geomap.data.nuscenes_samples import nuscenes_samples
+
+        samples = nuscenes_samples(root, cfg.data.version, split, **kw)
+    else:
+        from geomap.data.av2_sensor import av2_sensor_samples
+
+        logs = [root] if (root / "city_SE3_egovehicle.feather").is_file() else \
+            sorted(p for p in root.iterdir() if (p / "city_SE3_egovehicle.feather").is_file())
+        samples = [s for log in logs for s in av2_sensor_samples(log, rate=10.0, **kw).samples]
+        if cfg.data.source == cfg.data.val_source == "av2_sensor":
+            samples = samples[:cfg.data.val_frames] if split == "val" else samples[cfg.data.val_frames:]
+    if not samples:
+        raise ValueError(f"data: {source} under {str(root)!r} gave no {split} samples")
+    return [s.to_frame() for s in samples[:n]]

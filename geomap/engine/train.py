@@ -109,6 +109,10 @@ def build_frames(cfg: TrainConfig, split: str):
         from geomap.data import SyntheticWorld
 
         return SyntheticWorld(split=split, seed=cfg.seed, canvas=canvas, classes=classes, length=n)
+    if source in ("nuscenes", "av2_sensor"):
+        from .inputs import sensor_frames
+
+        return sensor_frames(cfg, split)
     if source == "json":
         frames = read_frames_json(cfg.data.train_json if split == "train" else cfg.data.val_json)
         if not frames:

@@ -1,0 +1,181 @@
+"""Argoverse 2 sensor logs -> :class:`~geomap.data.samples.CameraSample` (ring cameras + map frame).
+
+A sensor log folder holds ``sensors/cameras/<camera>/<timestamp_ns>.jpg``,
+``calibration/intrinsics.feather`` (``sensor_name, fx_px, fy_px, cx_px, cy_px, k1, k2, k3,
+height_px, width_px``), ``calibration/egovehicle_SE3_sensor.feather`` (``sensor_name, qw, qx,
+qy, qz, tx_m, ty_m, tz_m``: sensor -> ego), ``city_SE3_egovehicle.feather`` (``timestamp_ns``
+and the same pose columns: ego -> city) and ``map/log_map_archive_*.json``.
+
+Synchronisation: every image of the reference camera (``ring_front_center``) at the chosen
+rate is a sample; each other camera takes its image nearest in time. A sample with a camera
+(or an ego pose) further than ``tolerance_ms`` from the reference timestamp is skipped and
+counted (:attr:`Av2SensorSamples.skipped`). The default tolerance is half the 20 Hz ring
+camera period.
+
+Frames: the sample's ego frame is the ego pose nearest to the reference timestamp, in geomap
+axes (``x = -y_av2``, ``y = x_av2``) and lowered by
+:data:`~geomap.bev.rig.AV2_EGO_HEIGHT` so that ``z = 0`` is the road (as
+:meth:`geomap.bev.CameraRig.from_av2`); camera ``c`` captured at ``t_c`` maps to it through
+the ego motion ``inv(E_ref) @ E(t_c)``. The map frame is :func:`geomap.data.av2.av2_frame` at
+the reference pose. Lens distortion (k1..k3) is ignored, as by ``CameraRig.from_av2``.
+
+>>> from geomap.bev.rig import AV2_RING_CAMERAS
+>>> len(AV2_RING_CAMERAS)
+7
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from ..classes import DEFAULT_CLASSES, ClassTable
+from ..render.canvas import Canvas
+from .av2 import av2_frame, load_av2_log, logged_indices
+from .samples import CameraSample
+
+__all__ = ["Av2SensorSamples", "av2_sensor_samples", "camera_timestamps", "DEFAULT_TOLERANCE_MS"]
+
+DEFAULT_TOLERANCE_MS = 25.0
+"""Half the period of the 20 Hz Argoverse 2 ring cameras."""
+
+
+@dataclass
+class Av2SensorSamples:
+    """The synchronised samples of a log and what was skipped.
+
+    ``samples``: list of :class:`CameraSample`; ``skipped``: ``{reference timestamp_ns:
+    reason}`` for each reference image without a full set of cameras and pose within tolerance.
+    """
+
+    samples: list = field(default_factory=list)
+    skipped: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+
+def camera_timestamps(log_dir, camera: str) -> np.ndarray:
+    """Sorted int64 timestamps (ns) of ``sensors/cameras/<camera>/<timestamp_ns>.jpg``.
+
+    Raises:
+        FileNotFoundError: the camera folder is missing or holds no image (named in the message).
+
+    Example:
+        >>> camera_timestamps("/no/log", "ring_front_center")
+        Traceback (most recent call last):
+        ...
+        FileNotFoundError: camera folder not found: /no/log/sensors/cameras/ring_front_center
+    """
+    folder = Path(log_dir) / "sensors" / "cameras" / camera
+    if not folder.is_dir():
+        raise FileNotFoundError(f"camera folder not found: {folder}")
+    ts = []
+    for p in folder.glob("*.jpg"):
+        try:
+            ts.append(int(p.stem))
+        except ValueError:
+            raise ValueError(f"{p}: expected an image named <timestamp_ns>.jpg") from None
+    if not ts:
+        raise FileNotFoundError(f"{folder}: no <timestamp_ns>.jpg image")
+    return np.sort(np.asarray(ts, dtype=np.int64))
+
+
+def _nearest(ts: np.ndarray, t: int) -> int:
+    i = int(np.clip(np.searchsorted(ts, t), 0, len(ts) - 1))
+    if i > 0 and abs(int(ts[i - 1]) - t) <= abs(int(ts[i]) - t):
+        i -= 1
+    return i
+
+
+def _geomap_from_av2(height: float) -> np.ndarray:
+    """``A_h``: geomap ego (road at z = 0) <- Argoverse 2 ego."""
+    from ..bev.rig import av2_to_geomap
+
+    lift = np.eye(4)
+    lift[2, 3] = height
+    return av2_to_geomap().numpy() @ lift
+
+
+def _calibration(log, cameras, height):
+    """Per camera: native (h, w), K, and T = A_h @ ego_SE3_sensor (from CameraRig.from_av2)."""
+    import torch
+
+    from ..bev.rig import CameraRig
+
+    out = []
+    for c in cameras:
+        rig = CameraRig.from_av2(log.calibration_dir, [c], ego_height=height, dtype=torch.float64)
+        out.append((rig.image_size, rig.intrinsics[0].numpy(), rig.cam_to_ego[0].numpy()))
+    return out
+
+
+def av2_sensor_samples(log_dir, *, cameras: Sequence[str] | None = None, reference: str = "ring_front_center",
+                       rate: float = 2.0, tolerance_ms: float = DEFAULT_TOLERANCE_MS, canvas: Canvas = Canvas(),
+                       classes: ClassTable = DEFAULT_CLASSES, progress: bool = False) -> Av2SensorSamples:
+    """Synchronised ring-camera samples of an Argoverse 2 sensor log (see the module docstring).
+
+    Args:
+        log_dir: the log folder.
+        cameras: camera names (default the 7 ring cameras); must include ``reference``.
+        reference: the camera whose timestamps define the samples.
+        rate: samples per second (reference images nearest to ``t0 + k / rate``); ``0``: all.
+        tolerance_ms: largest allowed time offset of a camera or pose to the reference.
+        canvas: BEV range of the map frames.
+        classes: class table.
+        progress: show a tqdm bar.
+
+    Returns:
+        :class:`Av2SensorSamples`; tokens ``<log_id>_<reference timestamp_ns>``.
+
+    Raises:
+        FileNotFoundError: a calibration, pose, map file or camera folder is missing (named).
+    """
+    from ..bev.rig import AV2_EGO_HEIGHT, AV2_RING_CAMERAS
+
+    cameras = tuple(AV2_RING_CAMERAS if cameras is None else cameras)
+    if reference not in cameras:
+        raise ValueError(f"reference: expected one of the cameras {list(cameras)}, got {reference!r}")
+    if not (isinstance(tolerance_ms, (int, float)) and tolerance_ms >= 0):
+        raise ValueError(f"tolerance_ms: expected a number >= 0, got {tolerance_ms!r}")
+    if not (isinstance(rate, (int, float)) and rate >= 0):
+        raise ValueError(f"rate: expected a number of samples per second >= 0, got {rate!r}")
+    log = load_av2_log(log_dir, require_calibration=True)
+    if log.kind != "sensor":
+        raise ValueError(f"{log.root}: expected a sensor log (city_SE3_egovehicle.feather), got a {log.kind} log")
+    stamps = {c: camera_timestamps(log.root, c) for c in cameras}
+    calib = _calibration(log, cameras, AV2_EGO_HEIGHT)
+    a_h = _geomap_from_av2(AV2_EGO_HEIGHT)
+    a_inv = np.linalg.inv(a_h)
+    tol = int(round(tolerance_ms * 1e6))
+    ref_ts = stamps[reference]
+    refs = ref_ts[logged_indices(ref_ts, rate)] if rate > 0 else ref_ts
+    out = Av2SensorSamples()
+    pts = log.poses.timestamps
+    it = refs
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(refs, desc=f"av2-sensor {log.log_id[:8]}", unit="sample")
+    for t in it:
+        t = int(t)
+        chosen = {c: int(stamps[c][_nearest(stamps[c], t)]) for c in cameras}
+        late = [c for c in cameras if abs(chosen[c] - t) > tol]
+        poses = {c: _nearest(pts, chosen[c]) for c in cameras}
+        far = [c for c in cameras if abs(int(pts[poses[c]]) - chosen[c]) > tol]
+        if late or far:
+            out.skipped[t] = (f"cameras {late} beyond {tolerance_ms} ms" if late else
+                              f"no ego pose within {tolerance_ms} ms for {far}")
+            continue
+        e_ref = log.poses.matrices[poses[reference]]
+        to_ref = a_h @ np.linalg.inv(e_ref)
+        ts_mat = [to_ref @ log.poses.matrices[poses[c]] @ a_inv @ calib[i][2] for i, c in enumerate(cameras)]
+        token = f"{log.log_id}_{t}"
+        frame = av2_frame(log, e_ref, sample_token=token, canvas=canvas, classes=classes)
+        paths = [log.root / "sensors" / "cameras" / c / f"{chosen[c]}.jpg" for c in cameras]
+        out.samples.append(CameraSample(token, cameras, paths, [k[0] for k in calib], np.stack([k[1] for k in calib]),
+                                        np.stack(ts_mat), e_ref, frame,
+                                        {"log_id": log.log_id, "timestamp": t,
+                                         "camera_timestamps": {c: chosen[c] for c in cameras}}))
+    return out
