@@ -2,7 +2,7 @@
 
     geomap eval raster FRAMES.json [--out RESULTS.json]
     geomap eval chamfer FRAMES.json [--out RESULTS.json] [--skip-short-gt]
-    geomap eval all FRAMES.json [--out RESULTS.json]
+    geomap eval all FRAMES.json [--out RESULTS.json] [--classes nuscenes_extended]
     geomap eval chamfer --pred nuscmap_results.json --gt gt_map.json
 
 ``FRAMES.json`` is the AP_raster toolkit layout; ``--pred/--gt`` read MapTR's submission and

@@ -2,7 +2,8 @@
 
 Everything is a :class:`MapFrame` of :class:`MapElement` in the geomap ego BEV frame (x right,
 y forward, metres), clipped to the canvas range; polygon classes (ped_crossing) are closed
-rings, line classes open polylines. See ``docs/data.md``.
+rings, line classes open polylines. Real camera datasets (nuScenes keyframes, Argoverse 2
+sensor logs) give :class:`CameraSample` s: images, calibration and the map frame. See ``docs/data.md``.
 """
 from .av2 import Av2Log, Av2Map, av2_frame, av2_frames, av2_virtual_frame, load_av2_log, load_av2_map, virtual_poses
 from .dataset import MapDataset, collate_maps, frame_targets, pad_targets
@@ -13,6 +14,9 @@ from .geometry import (area_boundaries, city_to_bev, clip_lines, clip_polygons, 
                        extract_local_map, is_closed, num_permutations, resample_polyline)
 from .nuscenes import NuScenesMapData, load_nuscenes_map, nuscenes_frame, nuscenes_frames
 from .synthetic import SyntheticWorld, synthetic_frame
+from .samples import CameraSample, preprocess_images
+from .nuscenes_samples import nuscenes_samples
+from .av2_sensor import Av2SensorSamples, av2_sensor_samples
 
 __all__ = [
     "MapElement", "MapFrame", "read_frames", "write_frames", "plot_frame",
@@ -22,4 +26,5 @@ __all__ = [
     "load_av2_log", "load_av2_map", "av2_frames", "av2_frame", "av2_virtual_frame", "virtual_poses", "Av2Log", "Av2Map",
     "load_nuscenes_map", "nuscenes_frame", "nuscenes_frames", "NuScenesMapData",
     "MapDataset", "collate_maps", "frame_targets", "pad_targets",
+    "CameraSample", "preprocess_images", "nuscenes_samples", "av2_sensor_samples", "Av2SensorSamples",
 ]

@@ -16,7 +16,7 @@ sample's timestamp; ``CAM_FRONT`` when there is no lidar record), position and y
 The map frame is extracted at the same pose, so images and ground truth share one frame.
 (MapTR centres its map on the lidar, about 0.94 m ahead of this ego origin.)
 
-Splits are MapTR's (the devkit's ``splits.py``, by scene name): ``train``/``val`` of
+Splits are MapTR's (the nuscenes-devkit's split lists, by scene name): ``train``/``val`` of
 ``v1.0-trainval`` (700/150 scenes) and ``mini_train``/``mini_val`` of ``v1.0-mini``
 (8/2 scenes); ``--split train|val`` of ``v1.0-mini`` means ``mini_train|mini_val``. The lists
 ship as data in ``geomap/data/splits``.

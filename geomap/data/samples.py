@@ -26,7 +26,7 @@ a pixel and a rounding off); padding leaves them unchanged.
 >>> img = np.zeros((900, 1600, 3), np.uint8)
 >>> K = np.array([[1266.4, 0, 816.3], [0, 1266.4, 491.5], [0, 0, 1]])
 >>> x, K2 = preprocess_images([img], K[None], scale=0.5)
->>> tuple(x.shape), K2[0, 0, 0].round(1), K2[0, 0, 2].round(2)
+>>> tuple(x.shape), round(float(K2[0, 0, 0]), 1), round(float(K2[0, 0, 2]), 2)
 ((1, 3, 480, 800), 633.2, 407.9)
 """
 from __future__ import annotations

@@ -283,3 +283,21 @@ def test_av2_bad_arguments(av2_log):
         av2_sensor_samples(av2_log.log, cameras=["ring_front_left"])
     with pytest.raises(ValueError, match="tolerance_ms"):
         av2_sensor_samples(av2_log.log, tolerance_ms=-1)
+
+
+def test_engine_lift_input_sees_the_ground_points(nuscenes_root, nus_val):
+    """The engine's lift option on a real sample: each camera's drawn ground point lights up its BEV cell."""
+    from geomap.engine.inputs import InputBuilder
+    from geomap.render import Canvas
+
+    canvas = Canvas((-15.0, 15.0), (-30.0, 30.0), 600, 300)  # 0.1 m cells
+    s = nus_val[0]
+    bev = InputBuilder("lift", canvas, image_size=(90, 160)).sample(s.to_frame(), seed=0)["bev"][0].numpy()
+    lit = []
+    for cam in s.cameras:
+        p_glob, _, ref = nuscenes_root.expected[s.sample_token][cam]
+        p = _nus_geomap(p_glob, ref)
+        u, v = canvas.to_pixels(np.array([p[:2]]))[0]
+        lit.append(bev[int(v) - 1:int(v) + 2, int(u) - 1:int(u) + 2].max())
+    assert min(lit) > 0.8, lit  # (0.3 m off, half of them go dark)
+    assert float(np.median(bev)) < 0.01  # everything else is black
