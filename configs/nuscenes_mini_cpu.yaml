@@ -1,6 +1,7 @@
 # nuScenes v1.0-mini on the CPU, nuScenes Map (extended) classes: the six cameras of every
 # keyframe (MapTR's mini_train / mini_val scenes), tiny images (900 x 1600 scaled by 0.1 to
-# 90 x 160, padded to 96 x 160), the tiny camera model. A few minutes for the default steps.
+# 90 x 160, padded to 96 x 160), the tiny camera model. About 2 s per mapvr step on one shared
+# CPU core (measured on the test fixture's images; docs/data.md), so about 4 minutes of training.
 #   geomap train --config configs/nuscenes_mini_cpu.yaml --set data.dataroot=/data/nuscenes
 #   geomap predict --checkpoint runs/nuscenes_mini_cpu/last.pt --out pred.json
 #   geomap eval all pred.json --classes nuscenes_extended

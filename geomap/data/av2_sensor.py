@@ -132,6 +132,11 @@ def av2_sensor_samples(log_dir, *, cameras: Sequence[str] | None = None, referen
 
     Raises:
         FileNotFoundError: a calibration, pose, map file or camera folder is missing (named).
+
+    Example:
+        >>> res = av2_sensor_samples("av2/sensor/val/<log_id>", rate=10.0)  # doctest: +SKIP
+        >>> len(res.samples), len(res.skipped), res.samples[0].cameras[0]  # doctest: +SKIP
+        (155, 1, 'ring_front_center')
     """
     from ..bev.rig import AV2_EGO_HEIGHT, AV2_RING_CAMERAS
 

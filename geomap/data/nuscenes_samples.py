@@ -57,6 +57,10 @@ def split_scenes(version: str, split: str) -> list[str]:
 
     Returns:
         The scene names (``scene.name``).
+
+    Example:
+        >>> split_scenes("v1.0-mini", "train")[:3], len(split_scenes("v1.0-trainval", "val"))
+        (['scene-0061', 'scene-0553', 'scene-0655'], 150)
     """
     if split == "all":
         return []
@@ -79,6 +83,12 @@ def load_nuscenes_tables(dataroot, version: str = "v1.0-mini") -> dict:
     Raises:
         FileNotFoundError: a table file is missing (named in the message).
         ValueError: a table is not a JSON list (named in the message).
+
+    Example:
+        >>> load_nuscenes_tables("/no/nuscenes")
+        Traceback (most recent call last):
+        ...
+        FileNotFoundError: nuScenes table folder not found: /no/nuscenes/v1.0-mini (dataroot /no/nuscenes, version v1.0-mini)
     """
     if not isinstance(dataroot, (str, Path)):  # a devkit NuScenes
         return {name: list(getattr(dataroot, name)) for name in NUSCENES_TABLES}
@@ -171,8 +181,15 @@ def nuscenes_samples(dataroot, version: str = "v1.0-mini", split: str = "val", *
         list of :class:`CameraSample`; image paths are ``<dataroot>/<sample_data.filename>``.
 
     Raises:
-        FileNotFoundError: a table or map expansion file is missing (named in the message).
+        FileNotFoundError: a table, map expansion or image file is missing (named in the message).
         ValueError: a split scene is absent from the tables, or a record is incomplete.
+
+    Example:
+        >>> from geomap.classes import ClassTable
+        >>> samples = nuscenes_samples("data/nuscenes", "v1.0-mini", "val",
+        ...                            classes=ClassTable.nuscenes_extended())  # doctest: +SKIP
+        >>> samples[0].cameras[0], samples[0].intrinsics.shape  # doctest: +SKIP
+        ('CAM_FRONT', (6, 3, 3))
     """
     tables = load_nuscenes_tables(nusc if nusc is not None else dataroot, version)
     wanted = split_scenes(version, split)

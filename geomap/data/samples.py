@@ -89,6 +89,13 @@ class CameraSample:
         frame: the map frame (ground truth in the geomap ego frame).
         tokens: the dataset's identifiers (``scene_token``, ``scene_name``, ``log_id``,
             ``location``, ``timestamp``, per-camera ``sample_data`` tokens, ...).
+
+    Example:
+        >>> s = CameraSample("t0", ["CAM_FRONT"], ["/data/f.jpg"], [[900, 1600]], np.eye(3)[None],
+        ...                  np.eye(4)[None], np.eye(4), tokens={"scene_name": "scene-0103"})
+        >>> f = s.to_frame()
+        >>> sorted(f.meta["camera_sample"]), CameraSample.from_frame(f).tokens
+        (['cam_to_ego', 'cameras', 'image_sizes', 'images', 'intrinsics', 'tokens'], {'scene_name': 'scene-0103'})
     """
 
     sample_token: str

@@ -301,3 +301,14 @@ def test_engine_lift_input_sees_the_ground_points(nuscenes_root, nus_val):
         lit.append(bev[int(v) - 1:int(v) + 2, int(u) - 1:int(u) + 2].max())
     assert min(lit) > 0.8, lit  # (0.3 m off, half of them go dark)
     assert float(np.median(bev)) < 0.01  # everything else is black
+
+
+def test_touching_intersection_segments_are_one_intersection():
+    from geomap.data.nuscenes import NuScenesMapData
+
+    halves = [Polygon([(0, -5), (4, -5), (4, 5), (0, 5)]), Polygon([(4, -5), (8, -5), (8, 5), (4, 5)])]
+    m = NuScenesMapData("toy", polygons={"intersection": halves, "carpark_area": halves})
+    f = nuscenes_frame(m, np.eye(4), classes=EXT)
+    (inter,) = [e.points for e in f.gt if e.class_id == 4]
+    assert is_closed(inter) and Polygon(inter).area == pytest.approx(80.0)  # (x 0..8 -> y_bev 0..8) x 10
+    assert len([e for e in f.gt if e.class_id == 5]) == 2  # carparks stay separate instances
