@@ -12,6 +12,10 @@ Three input options (``data.input`` of a config):
 - ``camera``: the camera images with the rig's intrinsics and camera-to-ego matrices, for the
   model's own camera -> BEV lifting.
 
+Frames of real camera samples (nuScenes, Argoverse 2 sensor logs: :func:`sensor_frames`, or a
+frames file of ``geomap data nuscenes|av2-sensor``) give the lift and camera options their own
+images, preprocessed as MapTR, and their own calibration (:func:`sample_rig`) instead.
+
 Every sample is drawn from an explicit seed, so a training run is reproducible and a resumed
 run sees exactly the inputs it would have seen.
 """
