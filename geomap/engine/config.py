@@ -9,7 +9,9 @@ A config has five sections (see ``configs/*.yaml``):
   ``nuscenes`` / ``av2_sensor`` = real camera samples under ``data.dataroot``),
   how many, the input option
   (``raster`` = a noisy painted BEV map, ``lift`` = camera images lifted to BEV,
-  ``camera`` = the camera images themselves) and the noise of the raster input;
+  ``camera`` = the camera images themselves, ``lidar`` = a synthetic LiDAR sweep, ``fusion`` =
+  camera images and the sweep), the noise of the raster input and ``lidar``, overrides of
+  :class:`geomap.bev.lidar_sim.LidarConfig` for the synthetic sweeps;
 - ``train``: recipe (``maptr`` | ``mapvr``), steps, batch, optimiser, schedule, logging;
 - ``eval``: post-processing and metrics of the periodic validation;
 - top level: ``name``, ``seed``, ``device``, ``out_dir`` and ``classes`` (``None``: MapTR's
@@ -84,13 +86,14 @@ class DataConfig:
     train_frames: int = 256
     val_frames: int = 32
     val_source: Literal["synthetic", "av2", "json", "nuscenes", "av2_sensor"] = "synthetic"
-    input: Literal["raster", "lift", "camera"] = "raster"
+    input: Literal["raster", "lift", "camera", "lidar", "fusion"] = "raster"
     x_range: tuple[float, float] = (-15.0, 15.0)
     y_range: tuple[float, float] = (-30.0, 30.0)
     input_size: tuple[int, int] = (128, 64)
     image_size: tuple[int, int] = (96, 160)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     workers: int = 0
+    lidar: dict = field(default_factory=dict)  # LidarConfig overrides (lidar and fusion inputs)
 
 
 @dataclass
@@ -229,6 +232,7 @@ class TrainConfig:
         if self.data.val_source == "json" and not self.data.val_json:
             raise ValueError("data.val_json: required when data.val_source is 'json' (a toolkit frames JSON), got None")
         self.class_table()  # raises on a malformed table
+        self.lidar_config()  # raises on an unknown or ill-typed LiDAR key
         if self.device not in ("auto", "cpu") and not self.device.startswith("cuda"):
             raise ValueError(f"device: expected 'auto', 'cpu' or 'cuda[:i]', got {self.device!r}")
 
@@ -237,7 +241,8 @@ class TrainConfig:
         """The :class:`geomap.model.ModelConfig`: the preset with the ``model`` overrides.
 
         The input option follows ``data.input`` (``raster``/``lift`` -> ``"bev"``,
-        ``camera`` -> ``"camera"``); override keys are typed by the preset's values.
+        ``camera``, ``lidar``, ``fusion`` -> the same name); override keys are typed by the
+        preset's values.
         """
         from geomap.model import ModelConfig
 
@@ -261,12 +266,28 @@ class TrainConfig:
                                      f"{list(getattr(self.data, k))}; set data.{k} instead")
                 base[k] = tuple(getattr(self.data, k))
         if "input" in base:
-            want = "camera" if self.data.input == "camera" else "bev"
+            want = self.data.input if self.data.input in ("camera", "lidar", "fusion") else "bev"
             if "input" in over and over["input"] != want:
                 raise ValueError(f"model.input: {over['input']!r} does not match data.input={self.data.input!r} "
                                  f"(expected {want!r})")
             base["input"] = want
         return ModelConfig.from_dict(base)
+
+    def lidar_config(self):
+        """The synthetic LiDAR: :class:`geomap.bev.lidar_sim.LidarConfig` with ``data.lidar``'s
+        overrides (typed by the defaults)."""
+        from geomap.bev.lidar_sim import LidarConfig
+
+        base = dataclasses.asdict(LidarConfig())
+        over = {}
+        for k, v in self.data.lidar.items():
+            if k not in base:
+                raise ValueError(f"data.lidar.{k}: unknown key; valid keys of 'data.lidar': {sorted(base)}")
+            over[k] = _coerce_like(v, base[k], f"data.lidar.{k}") if base[k] is not None else v
+        try:
+            return LidarConfig(**over)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"data.lidar: {e}") from None
 
     def class_table(self):
         """The :class:`geomap.classes.ClassTable` (``classes``: ``None`` = the MapTR default,

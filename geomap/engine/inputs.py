@@ -1,6 +1,6 @@
-"""Model inputs from map frames: the noisy BEV-raster option and the camera options.
+"""Model inputs from map frames: the noisy BEV-raster option, the camera and LiDAR options.
 
-Three input options (``data.input`` of a config):
+Input options (``data.input`` of a config):
 
 - ``raster``: a **noisy** rasterized map painted from the ground-truth elements, one channel
   per class (class id modulo 3): elements dropped, shifted, bent, truncated, false fragments
@@ -11,6 +11,11 @@ Three input options (``data.input`` of a config):
   occlusions.
 - ``camera``: the camera images with the rig's intrinsics and camera-to-ego matrices, for the
   model's own camera -> BEV lifting.
+- ``lidar``: a synthetic spinning-LiDAR sweep of the frame's 3D scene
+  (:func:`geomap.bev.lidar_sim.simulate_sweep`: ground, curbs, the camera option's vehicle
+  boxes for the same seed, poles; brighter returns on paint), ``(N, 5)`` points per sample,
+  padded per batch with their counts ``num_points``.
+- ``fusion``: the camera option's inputs and the ``lidar`` option's points of the same scene.
 
 Frames of real camera samples (nuScenes, Argoverse 2 sensor logs: :func:`sensor_frames`, or a
 frames file of ``geomap data nuscenes|av2-sensor``) give the lift and camera options their own
@@ -150,6 +155,8 @@ class InputBuilder:
         noise: :class:`geomap.engine.config.NoiseConfig` of the raster option.
         image_size: ``(h, w)`` of the camera images (lift and camera options).
         classes: the class table.
+        lidar: the :class:`geomap.bev.lidar_sim.LidarConfig` of the lidar and fusion options
+            (``None``: its defaults).
 
     Example:
         >>> from geomap.data import MapElement, MapFrame
@@ -160,9 +167,10 @@ class InputBuilder:
         torch.Size([2, 3, 32, 16])
     """
 
-    OPTIONS = ("raster", "lift", "camera")
+    OPTIONS = ("raster", "lift", "camera", "lidar", "fusion")
 
-    def __init__(self, option: str, canvas, *, noise=None, image_size=(96, 160), classes: ClassTable = DEFAULT_CLASSES):
+    def __init__(self, option: str, canvas, *, noise=None, image_size=(96, 160), classes: ClassTable = DEFAULT_CLASSES,
+                 lidar=None):
         if option not in self.OPTIONS:
             raise ValueError(f"option: expected one of {list(self.OPTIONS)}, got {option!r}")
         self.option = option
@@ -171,6 +179,7 @@ class InputBuilder:
         self.classes = classes
         self.image_size = tuple(int(v) for v in image_size)
         self._rig = None
+        self.lidar = lidar
 
     @property
     def rig(self):
@@ -183,12 +192,25 @@ class InputBuilder:
 
     def sample(self, frame, seed: int) -> dict:
         """Inputs of one frame: ``{"bev": (3, H, W)}`` or ``{"images": (C, 3, h, w),
-        "intrinsics": (C, 3, 3), "cam_to_ego": (C, 4, 4)}`` (float32, CPU).
+        "intrinsics": (C, 3, 3), "cam_to_ego": (C, 4, 4)}``, ``{"points": (N, 5)}`` or both
+        (float32, CPU).
 
         A frame carrying a real camera sample (``geomap data nuscenes`` / ``av2-sensor``)
-        gives its own images and calibration (:func:`sample_rig`) to the lift and camera options."""
+        gives its own images and calibration (:func:`sample_rig`) to the lift and camera options;
+        the lidar and fusion options simulate the synthetic sweep of the frame's map."""
+        if self.option in ("lidar", "fusion"):
+            from geomap.bev.lidar_sim import LidarConfig, simulate_sweep
+
+            pts = simulate_sweep(frame, self.lidar or LidarConfig(), canvas=self.canvas, classes=self.classes,
+                                 seed=int(seed) % (2 ** 31))  # the camera option's seed: the same vehicles
+            if self.option == "lidar":
+                return {"points": torch.from_numpy(pts)}
+            return {**self._camera_sample(frame, seed), "points": torch.from_numpy(pts)}
         if self.option == "raster":
             return {"bev": noisy_raster(frame, self.canvas, seed=seed, noise=self.noise, classes=self.classes)}
+        return self._camera_sample(frame, seed)
+
+    def _camera_sample(self, frame, seed: int) -> dict:
         from geomap.bev import lift_to_bev, render_views
         from geomap.data.samples import CameraSample
 
@@ -207,10 +229,16 @@ class InputBuilder:
 
     @staticmethod
     def collate(samples: list[dict]) -> dict:
-        """Stack per-sample input dicts along a new batch dim 0."""
+        """Stack per-sample input dicts along a new batch dim 0; point clouds ``(N_i, D)`` are
+        zero-padded to ``(B, max N_i, D)`` with their counts in ``num_points`` ``(B,)``."""
         if not samples:
             raise ValueError("samples: expected at least one sample, got an empty list")
-        return {k: torch.stack([s[k] for s in samples]) for k in samples[0]}
+        out = {k: torch.stack([s[k] for s in samples]) for k in samples[0] if k != "points"}
+        if "points" in samples[0]:
+            from geomap.model.pillars import pad_points
+
+            out["points"], out["num_points"] = pad_points([s["points"] for s in samples])
+        return out
 
 
 def to_device(inputs: dict, device, dtype=None) -> dict:

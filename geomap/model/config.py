@@ -19,7 +19,7 @@ from typing import Any, Mapping
 
 __all__ = ["ModelConfig"]
 
-_INPUTS = ("bev", "camera")
+_INPUTS = ("bev", "camera", "lidar", "fusion")
 _SELF_ATTN = ("full", "decoupled")
 _NORMS = ("group", "batch")
 
@@ -42,7 +42,10 @@ class ModelConfig:
     Args:
         input: ``"bev"`` (a ``(B, bev_in_channels, Hr, Wr)`` BEV raster, e.g. a noisy painted
             map or a lifted BEV image) or ``"camera"`` (multi-view images lifted to BEV with
-            :class:`geomap.bev.FeatureLifter`).
+            :class:`geomap.bev.FeatureLifter`), ``"lidar"`` (a padded point batch
+            ``{"points": (B, N, D), "num_points": (B,)}`` through the pillar encoder of
+            :mod:`geomap.model.pillars`) or ``"fusion"`` (camera and LiDAR BEV fused by a
+            ``ConvFuser``).
         x_range: lateral range in metres of the BEV grid (ego frame, x right).
         y_range: longitudinal range in metres (y forward).
         bev_size: ``(Hb, Wb)`` BEV feature grid (rows along y, columns along x).
@@ -72,6 +75,11 @@ class ModelConfig:
         neck_stride: output stride of the neck (8, 16 or 32).
         lift_heights: heights in metres of the BEV sampling points for camera lifting.
         num_cameras: expected number of cameras (informative; any count works).
+        pc_z_range: height range (metres, ego frame) of the LiDAR points kept (x and y
+            follow ``x_range`` / ``y_range``).
+        pillar_size: ``(size_x, size_y)`` metres of a LiDAR pillar (must divide the range).
+        pillar_channels: width of the pillar feature net.
+        lidar_channels: width of the LiDAR BEV map given to the fuser (or the BEV encoder).
     """
 
     input: str = "bev"
@@ -101,6 +109,11 @@ class ModelConfig:
     neck_stride: int = 16
     lift_heights: tuple[float, ...] = (0.0,)
     num_cameras: int = 6
+    # LiDAR branch (input "lidar" or "fusion")
+    pc_z_range: tuple[float, float] = (-5.0, 3.0)
+    pillar_size: tuple[float, float] = (0.3, 0.3)
+    pillar_channels: int = 32
+    lidar_channels: int = 64
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731  (frozen dataclass)
@@ -110,7 +123,7 @@ class ModelConfig:
             raise ValueError(f"self_attn: expected one of {_SELF_ATTN}, got {self.self_attn!r}")
         if self.backbone_norm not in _NORMS:
             raise ValueError(f"backbone_norm: expected one of {_NORMS}, got {self.backbone_norm!r}")
-        for name in ("x_range", "y_range"):
+        for name in ("x_range", "y_range", "pc_z_range"):
             lo, hi = _pair(getattr(self, name), name, float)
             if not hi > lo:
                 raise ValueError(f"{name}: expected (min, max) with min < max, got {(lo, hi)}")
@@ -131,7 +144,7 @@ class ModelConfig:
             raise ValueError(f"image_std: expected positive values, got {self.image_std}")
         positive = ("bev_in_channels", "embed_dims", "num_queries", "num_points", "num_classes",
                     "num_decoder_layers", "num_heads", "num_sampling_points", "ffn_dims",
-                    "bev_stem_channels", "image_channels", "num_cameras")
+                    "bev_stem_channels", "image_channels", "num_cameras", "pillar_channels", "lidar_channels")
         for name in positive:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -151,6 +164,9 @@ class ModelConfig:
             raise ValueError(f"dropout: expected a value in [0, 1), got {self.dropout!r}")
         if not self.lift_heights:
             raise ValueError("lift_heights: expected at least one height")
+        set_("pillar_size", _pair(self.pillar_size, "pillar_size", float))
+        if min(self.pillar_size) <= 0:
+            raise ValueError(f"pillar_size: expected positive sizes, got {self.pillar_size}")
 
     # -- presets --------------------------------------------------------------------------
     @classmethod
@@ -176,7 +192,8 @@ class ModelConfig:
         base = dict(input="camera", bev_size=(200, 100), embed_dims=256, num_decoder_layers=6,
                     num_heads=8, num_sampling_points=4, ffn_dims=512, dropout=0.1, self_attn="full",
                     bev_encoder_blocks=2, bev_stem_channels=64, backbone_widths=(64, 128, 256, 512),
-                    backbone_blocks=(2, 2, 2, 2), backbone_norm="batch", neck_stride=32)
+                    backbone_blocks=(2, 2, 2, 2), backbone_norm="batch", neck_stride=32,
+                    pillar_size=(0.1, 0.1), pillar_channels=64, lidar_channels=256)
         base.update(overrides)
         return cls(**base)
 

@@ -8,6 +8,10 @@ Two input paths, one decoder:
   "cam_to_ego": (B, C, 4, 4)}`` -> ResNet-style backbone + FPN neck per camera ->
   :class:`geomap.bev.FeatureLifter` (BEV grid points projected into every camera, features
   sampled with ``grid_sample``, masked mean) -> BEV encoder (with the coverage channel).
+- ``input="lidar"``: ``{"points": (B, N, D), "num_points": (B,)}`` (x, y, z, intensity, ...
+  in the ego frame, padded) -> pillar encoder (:mod:`geomap.model.pillars`) -> BEV encoder.
+- ``input="fusion"``: the camera inputs and the points; the camera BEV (after its BEV
+  encoder) and the LiDAR BEV are fused by a ``ConvFuser`` (concat, conv, norm, ReLU).
 
 Then hierarchical queries and a deformable-attention decoder (:mod:`geomap.model.decoder`).
 The output is ``{"logits": [(B, Q, num_classes)] * L, "points": [(B, Q, N, 2)] * L}``,
@@ -29,6 +33,7 @@ from .backbone import FPNNeck, ResNetBackbone, load_backbone_weights
 from .bev_encoder import BEVEncoder, BEVRasterStem
 from .config import ModelConfig
 from .decoder import MapDecoder
+from .pillars import ConvFuser, PillarEncoder
 
 __all__ = ["MapVRNet"]
 
@@ -67,7 +72,7 @@ class MapVRNet(nn.Module):
         self.cfg = cfg
         D = cfg.embed_dims
         self.backbone = None
-        if cfg.input == "camera":
+        if cfg.input in ("camera", "fusion"):
             try:
                 from geomap.bev import FeatureLifter
             except ImportError as e:  # pragma: no cover - depends on geomap.bev being built
@@ -84,9 +89,18 @@ class MapVRNet(nn.Module):
             self.register_buffer("image_mean", torch.tensor(cfg.image_mean).view(1, -1, 1, 1), persistent=False)
             self.register_buffer("image_std", torch.tensor(cfg.image_std).view(1, -1, 1, 1), persistent=False)
             self.bev_encoder = BEVEncoder(D + 1, D, cfg.bev_encoder_blocks)
-        else:
+        elif cfg.input == "bev":
             self.stem = BEVRasterStem(cfg.bev_in_channels, cfg.bev_stem_channels, cfg.bev_size)
             self.bev_encoder = BEVEncoder(cfg.bev_stem_channels, D, cfg.bev_encoder_blocks)
+        self.lidar_encoder = self.fuser = None  # LiDAR branch (input "lidar" or "fusion")
+        if cfg.input in ("lidar", "fusion"):
+            self.lidar_encoder = PillarEncoder(cfg.x_range, cfg.y_range, cfg.pc_z_range, cfg.pillar_size,
+                                               pillar_channels=cfg.pillar_channels, out_channels=cfg.lidar_channels,
+                                               bev_size=cfg.bev_size)
+            if cfg.input == "lidar":
+                self.bev_encoder = BEVEncoder(cfg.lidar_channels, D, cfg.bev_encoder_blocks)
+            else:
+                self.fuser = ConvFuser((D, cfg.lidar_channels), D)
         self.decoder = MapDecoder(D, cfg.num_queries, cfg.num_points, cfg.num_classes, cfg.num_decoder_layers,
                                   cfg.num_heads, cfg.num_sampling_points, cfg.ffn_dims, cfg.dropout, cfg.self_attn)
 
@@ -106,6 +120,8 @@ class MapVRNet(nn.Module):
         if not isinstance(inputs, Mapping):
             raise TypeError(f"inputs: expected a dict of tensors, got {type(inputs).__name__}")
         cfg = self.cfg
+        if cfg.input == "lidar":
+            return self.bev_encoder(self.lidar_bev(inputs))
         if cfg.input == "bev":
             if "bev" not in inputs:
                 raise ValueError(f"inputs: the BEV-raster model expects key 'bev' (B, {cfg.bev_in_channels}, Hr, Wr), "
@@ -136,14 +152,26 @@ class MapVRNet(nn.Module):
         feats = self.neck(self.backbone(x))
         feats = feats.view(B, C, *feats.shape[1:])
         bev, coverage = self.lifter(feats, K.to(feats.dtype), T.to(feats.dtype), (h, w))
-        return self.bev_encoder(torch.cat([bev, coverage.to(bev.dtype)], 1))
+        bev = self.bev_encoder(torch.cat([bev, coverage.to(bev.dtype)], 1))
+        return bev if self.fuser is None else self.fuser(bev, self.lidar_bev(inputs).to(bev.dtype))
+
+    def lidar_bev(self, inputs: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """The LiDAR BEV map ``(B, lidar_channels, Hb, Wb)`` of ``inputs["points"]`` (B, N, D)
+        and ``inputs["num_points"]`` (B,) (inputs validated)."""
+        missing = [k for k in ("points", "num_points") if k not in inputs]
+        if missing:
+            raise ValueError(f"inputs: the {self.cfg.input} model expects keys 'points' (B, N, D) and "
+                             f"'num_points' (B,), missing {missing}")
+        _check_tensor(inputs["points"], "points", 3, "(B, N, D)")
+        return self.lidar_encoder(inputs["points"], inputs["num_points"])
 
     def forward(self, inputs: Mapping[str, torch.Tensor]) -> dict[str, list[torch.Tensor]]:
         """Run the network.
 
         Args:
             inputs: ``{"bev": (B, C, Hr, Wr)}`` or ``{"images": (B, C, 3, h, w),
-                "intrinsics": (B, C, 3, 3), "cam_to_ego": (B, C, 4, 4)}`` (images in [0, 1]).
+                "intrinsics": (B, C, 3, 3), "cam_to_ego": (B, C, 4, 4)}`` (images in [0, 1]),
+                or ``{"points": (B, N, D), "num_points": (B,)}``, or both (fusion).
 
         Returns:
             ``{"logits": [(B, Q, num_classes)] * L, "points": [(B, Q, N, 2)] * L}``.

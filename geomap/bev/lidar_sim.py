@@ -1,0 +1,441 @@
+"""A synthetic spinning LiDAR: sweeps ray-cast against a 3D scene built from a frame's map.
+
+:func:`build_lidar_scene` turns a :class:`~geomap.data.MapFrame` (ego BEV frame, x right,
+y forward, z up, road at ``z = 0``) into a triangle mesh (trimesh): a ground plane, raised
+curbs along the ``boundary`` lines (kerbs of ``curb_height`` x ``curb_width``), vehicle boxes
+standing in the lanes (the same :func:`~geomap.bev.views.place_occluders` boxes the synthetic
+cameras see for the same seed) and poles beside the curbs. The ground also carries a painted
+marking raster (``divider`` paint, solid / dashed / double as the frame's meta says, and
+zebra stripes of ``ped_crossing``) so that markings return a higher intensity, as
+retro-reflective paint does on real LiDAR.
+
+:func:`simulate_sweep` casts the rays of a spinning LiDAR (:class:`LidarConfig`: beams at
+fixed elevation angles, an azimuth step, a range limit, per-ray dropout, Gaussian range
+noise) from the sensor position and returns the hits as ``(N, 5)`` float32
+``(x, y, z, intensity, ring)`` in the ego frame, the layout of nuScenes ``.pcd.bin`` sweeps
+(intensity in ``[0, 255]``). Ray casting uses trimesh's Embree intersector when ``embreex``
+is installed and its pure-Python one otherwise (same hits, slower).
+
+>>> from geomap.data import MapElement, MapFrame
+>>> cfg = LidarConfig(beams=4, azimuth_step_deg=10.0, dropout=0.0, range_noise_m=0.0)
+>>> pts = simulate_sweep(MapFrame(gt=[MapElement(2, [[8.0, -30.0], [8.0, 30.0]])]), cfg, seed=0)
+>>> pts.shape[1], pts.dtype, bool((pts[:, 4] < 4).all())
+(5, dtype('float32'), True)
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..classes import DEFAULT_CLASSES, ClassTable
+from ..data.elements import MapFrame
+from ..render.canvas import Canvas
+
+__all__ = ["LidarConfig", "LidarScene", "beam_directions", "marking_mask", "build_lidar_scene", "simulate_sweep",
+           "SURFACES"]
+
+SURFACES = ("ground", "curb", "vehicle", "pole")
+"""Surface kinds of the scene's faces (``LidarScene.face_kind`` indexes this tuple)."""
+
+_REFLECTIVITY = {"ground": 0.08, "paint": 0.55, "curb": 0.22, "vehicle": 0.12, "pole": 0.3}
+_SHIFT = 4  # OpenCV sub-pixel bits
+
+
+@dataclass(frozen=True)
+class LidarConfig:
+    """A spinning LiDAR and the synthetic scene around it.
+
+    Defaults follow nuScenes' ``LIDAR_TOP`` (a 32-beam sensor, elevations -30.67 to +10.67
+    degrees, mounted 1.84 m above the road, 0.94 m ahead of the ego origin).
+
+    Args:
+        beams: number of lasers (rings); ring 0 is the lowest beam.
+        elevation_deg: ``(lowest, highest)`` elevation in degrees, beams evenly spaced; or
+            ``elevations`` gives every beam's angle explicitly.
+        elevations: optional explicit per-beam elevations in degrees (length ``beams``).
+        azimuth_step_deg: horizontal angle between two firings.
+        min_range, max_range: returns outside ``[min_range, max_range]`` metres are dropped.
+        dropout: probability that a return is lost.
+        range_noise_m: standard deviation of the Gaussian range noise.
+        intensity_noise: relative standard deviation of the intensity noise.
+        position: sensor origin ``(x, y, z)`` in the ego frame (metres).
+        curb_height, curb_width: size of the raised curbs along boundaries.
+        num_vehicles: vehicle boxes (``None``: 2 to 6 by seed, as the synthetic cameras).
+        pole_spacing: mean distance between poles along boundaries (``0``: no poles).
+        marking_resolution: metres per pixel of the painted-marking raster.
+
+    Example:
+        >>> LidarConfig().beams, LidarConfig(beams=1, elevation_deg=(-10, -10)).beams
+        (32, 1)
+    """
+
+    beams: int = 32
+    elevation_deg: tuple[float, float] = (-30.67, 10.67)
+    elevations: tuple[float, ...] | None = None
+    azimuth_step_deg: float = 0.4
+    min_range: float = 1.0
+    max_range: float = 70.0
+    dropout: float = 0.05
+    range_noise_m: float = 0.02
+    intensity_noise: float = 0.1
+    position: tuple[float, float, float] = (0.0, 0.94, 1.84)
+    curb_height: float = 0.15
+    curb_width: float = 0.3
+    num_vehicles: int | None = None
+    pole_spacing: float = 20.0
+    marking_resolution: float = 0.05
+
+    def __post_init__(self):
+        if isinstance(self.beams, bool) or not isinstance(self.beams, int) or self.beams < 1:
+            raise ValueError(f"beams: expected a positive int, got {self.beams!r}")
+        if self.elevations is not None:
+            el = tuple(float(e) for e in self.elevations)
+            if len(el) != self.beams:
+                raise ValueError(f"elevations: expected {self.beams} angles (one per beam), got {len(el)}")
+            object.__setattr__(self, "elevations", el)
+        lo, hi = (float(v) for v in self.elevation_deg)
+        if not (-90 < lo <= hi < 90):
+            raise ValueError(f"elevation_deg: expected -90 < lowest <= highest < 90, got {self.elevation_deg!r}")
+        object.__setattr__(self, "elevation_deg", (lo, hi))
+        if not 0 < float(self.azimuth_step_deg) <= 360:
+            raise ValueError(f"azimuth_step_deg: expected a value in (0, 360], got {self.azimuth_step_deg!r}")
+        if not 0 <= float(self.min_range) < float(self.max_range):
+            raise ValueError(f"min_range, max_range: expected 0 <= min_range < max_range, got "
+                             f"{self.min_range!r}, {self.max_range!r}")
+        if not 0 <= float(self.dropout) < 1:
+            raise ValueError(f"dropout: expected a probability in [0, 1), got {self.dropout!r}")
+        for name in ("range_noise_m", "intensity_noise", "pole_spacing", "curb_height"):
+            if not float(getattr(self, name)) >= 0:
+                raise ValueError(f"{name}: expected a value >= 0, got {getattr(self, name)!r}")
+        for name in ("curb_width", "marking_resolution"):
+            if not float(getattr(self, name)) > 0:
+                raise ValueError(f"{name}: expected a value > 0, got {getattr(self, name)!r}")
+        if len(tuple(self.position)) != 3:
+            raise ValueError(f"position: expected (x, y, z), got {self.position!r}")
+        object.__setattr__(self, "position", tuple(float(v) for v in self.position))
+        if self.num_vehicles is not None and (isinstance(self.num_vehicles, bool) or int(self.num_vehicles) < 0):
+            raise ValueError(f"num_vehicles: expected None or an int >= 0, got {self.num_vehicles!r}")
+
+    @property
+    def beam_elevations(self) -> np.ndarray:
+        """``(beams,)`` elevations in degrees, lowest first."""
+        if self.elevations is not None:
+            return np.asarray(self.elevations, dtype=np.float64)
+        return np.linspace(self.elevation_deg[0], self.elevation_deg[1], self.beams)
+
+
+@dataclass
+class LidarScene:
+    """The ray-casting scene of one frame.
+
+    Attributes:
+        mesh: the ``trimesh.Trimesh`` (ego frame, metres).
+        face_kind: ``(F,)`` int8 index into :data:`SURFACES` per mesh face.
+        markings: ``(H, W)`` float32 paint coverage in ``[0, 1]`` of the ground over ``canvas``.
+        canvas: the :class:`~geomap.render.Canvas` of ``markings`` (row 0 = ``y_min``).
+        boxes: ``(K, 6)`` vehicle boxes ``(x, y, yaw, length, width, height)``.
+    """
+
+    mesh: object
+    face_kind: np.ndarray
+    markings: np.ndarray
+    canvas: Canvas
+    boxes: np.ndarray
+
+
+def beam_directions(cfg: LidarConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Unit ray directions of one revolution, ring-major.
+
+    Azimuth 0 looks forward (``+y``), counter-clockwise seen from above (towards ``-x``).
+
+    Args:
+        cfg: the sensor.
+
+    Returns:
+        ``directions`` ``(R, 3)`` float64 and ``ring`` ``(R,)`` int64 with
+        ``R = beams * ceil(360 / azimuth_step_deg)``.
+
+    Example:
+        >>> d, ring = beam_directions(LidarConfig(beams=2, elevation_deg=(0, 0), azimuth_step_deg=90))
+        >>> np.round(d[:4], 6).tolist(), ring.tolist()
+        ([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [-0.0, -1.0, 0.0], [1.0, -0.0, 0.0]], [0, 0, 0, 0, 1, 1, 1, 1])
+    """
+    if not isinstance(cfg, LidarConfig):
+        raise TypeError(f"cfg: expected a LidarConfig, got {type(cfg).__name__}")
+    n_az = int(math.ceil(360.0 / float(cfg.azimuth_step_deg) - 1e-9))
+    az = np.radians(np.arange(n_az) * float(cfg.azimuth_step_deg))
+    el = np.radians(cfg.beam_elevations)
+    e, a = np.meshgrid(el, az, indexing="ij")
+    d = np.stack([-np.cos(e) * np.sin(a), np.cos(e) * np.cos(a), np.sin(e)], axis=-1).reshape(-1, 3)
+    ring = np.repeat(np.arange(cfg.beams, dtype=np.int64), n_az)
+    return d, ring
+
+
+def _check_inputs(frame, canvas, classes):
+    if not isinstance(frame, MapFrame):
+        raise TypeError(f"frame: expected a MapFrame, got {type(frame).__name__}")
+    if not isinstance(canvas, Canvas):
+        raise TypeError(f"canvas: expected a Canvas, got {type(canvas).__name__}")
+    if not isinstance(classes, ClassTable):
+        raise TypeError(f"classes: expected a ClassTable, got {type(classes).__name__}")
+    for k, e in enumerate(frame.gt):
+        if e.class_id not in classes:
+            raise ValueError(f"frame.gt[{k}]: class id {e.class_id} is not in the class table {list(classes.ids)}")
+
+
+def _meta_list(frame, key):
+    v = frame.meta.get(key) if isinstance(frame.meta, dict) else None
+    return v if isinstance(v, list) and len(v) == len(frame.gt) else None
+
+
+def marking_mask(frame: MapFrame, canvas: Canvas, *, classes: ClassTable = DEFAULT_CLASSES,
+                 seed: int = 0) -> np.ndarray:
+    """Where the road is painted: divider lines and crossing stripes, as a coverage raster.
+
+    Dividers are 0.15 m wide, solid, dashed (3 m dash, 5 m gap, phase by seed) or double
+    (two lines 0.3 m apart) as ``frame.meta["divider_style"]`` says (solid when absent);
+    other line classes except ``boundary`` are solid paint; ``ped_crossing`` rings are filled
+    with stripes of 0.5 m every 1 m across their long axis. Curbs are geometry, not paint.
+
+    Args:
+        frame: the frame (ego BEV metres).
+        canvas: the raster's range and size (rows along y, row 0 = ``y_min``).
+        classes: the class table.
+        seed: the dash phase.
+
+    Returns:
+        ``(H, W)`` float32 in ``[0, 1]``.
+
+    Example:
+        >>> from geomap.data import MapElement
+        >>> m = marking_mask(MapFrame(gt=[MapElement(0, [[0.0, -30.0], [0.0, 30.0]])]), Canvas().resized(600, 300))
+        >>> bool(m[300, 150] > 0.5), float(m[300, 140])
+        (True, 0.0)
+    """
+    from .views import _dashes, _offset  # the camera painter's dash and offset geometry
+
+    _check_inputs(frame, canvas, classes)
+    h, w = canvas.size
+    mpp = float(np.mean(canvas.metres_per_pixel))
+    out = np.zeros((h, w), np.uint8)
+    styles = _meta_list(frame, "divider_style")
+    rng = np.random.default_rng(int(seed) + 15485863)
+
+    def px(p):
+        return np.round((canvas.to_pixels(np.asarray(p, np.float64)) - 0.5) * (1 << _SHIFT)).astype(np.int32)
+
+    thick = max(1, int(round(0.15 / mpp)))
+    for k, e in enumerate(frame.gt):
+        if len(e.points) < 2:
+            continue
+        name = classes.name(e.class_id)
+        if classes.is_polygon(e.class_id):
+            if name != "ped_crossing":
+                continue
+            ring = np.zeros((h, w), np.uint8)
+            cv2.fillPoly(ring, [px(e.points)], 255, cv2.LINE_AA, _SHIFT)
+            p = e.points - e.points.mean(0)
+            axis = np.linalg.svd(p, full_matrices=False)[2][0]
+            xy = canvas.pixel_centres().numpy().astype(np.float64)
+            stripes = np.mod((xy - e.points.mean(0)) @ axis, 1.0) < 0.5
+            out = np.maximum(out, (ring * stripes).astype(np.uint8))
+            continue
+        if name == "boundary":
+            continue
+        style = styles[k] if styles and name == "divider" else "solid"
+        if style == "double_solid":
+            pieces = [_offset(e.points, 0.15), _offset(e.points, -0.15)]
+        elif style == "dashed":
+            pieces = _dashes(e.points, 3.0, 5.0, rng.uniform(0, 8.0))
+        else:
+            pieces = [e.points]
+        pieces = [px(p) for p in pieces if len(p) >= 2]
+        if pieces:
+            cv2.polylines(out, pieces, False, 255, thick, cv2.LINE_AA, _SHIFT)
+    return out.astype(np.float32) / 255.0
+
+
+def _segment_boxes(polyline, width, height):
+    """One oriented box per segment of a polyline (a kerb), as trimesh meshes."""
+    import trimesh
+
+    out = []
+    p = np.asarray(polyline, np.float64)
+    for a, b in zip(p[:-1], p[1:]):
+        d = b - a
+        n = float(np.hypot(*d))
+        if n < 1e-6:
+            continue
+        t = np.eye(4)
+        t[:2, 0] = [d[1] / n, -d[0] / n]  # box x: across the segment
+        t[:2, 1] = d / n  # box y: along it
+        t[:3, 3] = [(a[0] + b[0]) / 2, (a[1] + b[1]) / 2, height / 2]
+        out.append(trimesh.creation.box((width, n + width, height), transform=t))
+    return out
+
+
+def _poles(frame, classes, rng, spacing, dividers):
+    """Pole positions beside boundary lines, on the side away from the lane markings."""
+    out = []
+    for e in frame.gt:
+        if classes.name(e.class_id) != "boundary" or len(e.points) < 2 or spacing <= 0:
+            continue
+        p = np.asarray(e.points, np.float64)
+        seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+        s = np.concatenate([[0.0], np.cumsum(seg)])
+        for t in np.arange(rng.uniform(0, spacing), s[-1], spacing * rng.uniform(0.7, 1.3)):
+            i = min(int(np.searchsorted(s, t, side="right")) - 1, len(seg) - 1)
+            if seg[i] < 1e-6:
+                continue
+            d = (p[i + 1] - p[i]) / seg[i]
+            c = p[i] + (t - s[i]) * d
+            nrm = np.array([-d[1], d[0]])
+            cand = [c + 0.8 * nrm, c - 0.8 * nrm]
+            ref = dividers if len(dividers) else np.zeros((1, 2))
+            far = max(cand, key=lambda q: float(np.min(np.linalg.norm(ref - q, axis=1))))
+            out.append(far)
+    return out
+
+
+def build_lidar_scene(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canvas: Canvas = Canvas(),
+                      classes: ClassTable = DEFAULT_CLASSES, seed: int = 0) -> LidarScene:
+    """The 3D scene of a frame: ground, curbs, vehicles and poles, plus the marking raster.
+
+    Args:
+        frame: the frame (ego BEV metres).
+        cfg: sizes of curbs, vehicle count, pole spacing, marking resolution, range (the
+            ground plane extends ``max_range + 10`` m around the ego).
+        canvas: the range vehicles are placed in (and the marking raster covers).
+        classes: the class table.
+        seed: vehicle placement (as :func:`~geomap.bev.views.place_occluders`) and poles.
+
+    Returns:
+        A :class:`LidarScene`.
+
+    Example:
+        >>> from geomap.data import MapElement
+        >>> s = build_lidar_scene(MapFrame(gt=[MapElement(2, [[8.0, -30.0], [8.0, 30.0]])]),
+        ...                       LidarConfig(num_vehicles=0, pole_spacing=0))
+        >>> [SURFACES[k] for k in np.unique(s.face_kind)], round(float(s.mesh.bounds[1, 2]), 2)
+        (['ground', 'curb'], 0.15)
+    """
+    import trimesh
+
+    from .views import place_occluders
+
+    _check_inputs(frame, canvas, classes)
+    if not isinstance(cfg, LidarConfig):
+        raise TypeError(f"cfg: expected a LidarConfig, got {type(cfg).__name__}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise TypeError(f"seed: expected a non-negative int, got {seed!r}")
+    r = float(cfg.max_range) + 10.0
+    ground = trimesh.Trimesh(vertices=[[-r, -r, 0], [r, -r, 0], [r, r, 0], [-r, r, 0]], faces=[[0, 1, 2], [0, 2, 3]],
+                             process=False)
+    parts = {"ground": [ground], "curb": [], "vehicle": [], "pole": []}
+    if cfg.curb_height > 0:
+        for e in frame.gt:
+            if classes.name(e.class_id) == "boundary":
+                parts["curb"] += _segment_boxes(e.points, cfg.curb_width, cfg.curb_height)
+    boxes = place_occluders(frame, canvas, classes=classes, seed=int(seed), count=cfg.num_vehicles).numpy()
+    for x, y, yaw, length, width, height in boxes:
+        t = trimesh.transformations.rotation_matrix(yaw, [0, 0, 1])
+        t[:3, 3] = [x, y, height / 2]
+        parts["vehicle"].append(trimesh.creation.box((width, length, height), transform=t))
+    rng = np.random.default_rng(int(seed) + 32452843)
+    div = [e.points for e in frame.gt if classes.name(e.class_id) == "divider" and len(e.points)]
+    for c in _poles(frame, classes, rng, float(cfg.pole_spacing), np.concatenate(div) if div else np.zeros((0, 2))):
+        height = rng.uniform(4.0, 7.0)
+        t = np.eye(4)
+        t[:3, 3] = [c[0], c[1], height / 2]
+        parts["pole"].append(trimesh.creation.cylinder(0.12, height, sections=8, transform=t))
+    meshes, kinds = [], []
+    for k, name in enumerate(SURFACES):
+        for m in parts[name]:
+            meshes.append(m)
+            kinds.append(np.full(len(m.faces), k, np.int8))
+    mesh = trimesh.util.concatenate(meshes)
+    h = max(1, int(round((canvas.y_range[1] - canvas.y_range[0]) / cfg.marking_resolution)))
+    w = max(1, int(round((canvas.x_range[1] - canvas.x_range[0]) / cfg.marking_resolution)))
+    fine = canvas.resized(h, w)
+    return LidarScene(mesh, np.concatenate(kinds), marking_mask(frame, fine, classes=classes, seed=int(seed)),
+                      fine, boxes)
+
+
+def _cast(mesh, origin, dirs):
+    """First hits: ``(ray index, location (M, 3), triangle index)`` of the rays that hit."""
+    if len(dirs) == 0:
+        return np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0, np.int64)
+    origins = np.broadcast_to(origin, dirs.shape).copy()
+    loc, ray, tri = mesh.ray.intersects_location(origins, dirs, multiple_hits=False)
+    return np.asarray(ray, np.int64), np.asarray(loc, np.float64).reshape(-1, 3), np.asarray(tri, np.int64)
+
+
+def _intensity(scene, kind, loc, dirs, normals, rng, noise):
+    """Return intensity in [0, 255]: reflectivity of the surface (paint on the ground) x
+    (0.5 + 0.5 |cos incidence|), with multiplicative Gaussian noise."""
+    refl = np.array([_REFLECTIVITY[n] for n in SURFACES])[kind]
+    on_ground = kind == SURFACES.index("ground")
+    if on_ground.any():
+        c = scene.canvas
+        uv = c.to_pixels(loc[on_ground, :2])
+        h, w = c.size
+        j, i = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
+        inside = (j >= 0) & (j < w) & (i >= 0) & (i < h)
+        paint = np.zeros(len(j), np.float64)
+        paint[inside] = scene.markings[i[inside], j[inside]]
+        refl[on_ground] = (1 - paint) * _REFLECTIVITY["ground"] + paint * _REFLECTIVITY["paint"]
+    cos = np.abs((dirs * normals).sum(-1))
+    val = 255.0 * refl * (0.5 + 0.5 * cos)
+    if noise > 0:
+        val *= 1.0 + noise * rng.standard_normal(len(val))
+    return np.clip(val, 0.0, 255.0)
+
+
+def simulate_sweep(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canvas: Canvas = Canvas(),
+                   classes: ClassTable = DEFAULT_CLASSES, seed: int = 0, scene: LidarScene | None = None) -> np.ndarray:
+    """One revolution of the spinning LiDAR in the frame's scene.
+
+    Args:
+        frame: the frame (ego BEV metres).
+        cfg: the sensor (:class:`LidarConfig`).
+        canvas: the range of vehicle placement and of the marking raster.
+        classes: the class table.
+        seed: the scene's vehicles and poles and the sensor noise (dropout, range and
+            intensity noise); equal seeds give equal sweeps.
+        scene: a prebuilt :func:`build_lidar_scene` (else built from ``frame`` and ``seed``).
+
+    Returns:
+        ``(N, 5)`` float32 ``(x, y, z, intensity, ring)`` in the ego frame (x right, y
+        forward, z up), intensity in ``[0, 255]``, ring in ``[0, beams)``; rays without a
+        hit within ``[min_range, max_range]`` and dropped returns are absent.
+
+    Example:
+        >>> cfg = LidarConfig(beams=1, elevation_deg=(-10, -10), azimuth_step_deg=90, dropout=0,
+        ...                   range_noise_m=0, num_vehicles=0)
+        >>> pts = simulate_sweep(MapFrame(), cfg)
+        >>> np.round(np.linalg.norm(pts[:, :3] - np.array(cfg.position), axis=1), 3).tolist()
+        [10.596, 10.596, 10.596, 10.596]
+    """
+    if scene is None:
+        scene = build_lidar_scene(frame, cfg, canvas=canvas, classes=classes, seed=seed)
+    elif not isinstance(scene, LidarScene):
+        raise TypeError(f"scene: expected a LidarScene or None, got {type(scene).__name__}")
+    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 86028121])
+    dirs, ring = beam_directions(cfg)
+    keep = rng.random(len(dirs)) >= float(cfg.dropout)
+    dirs, ring = dirs[keep], ring[keep]
+    origin = np.asarray(cfg.position, np.float64)
+    ray, loc, tri = _cast(scene.mesh, origin, dirs)
+    dirs, ring = dirs[ray], ring[ray]
+    rng_m = np.linalg.norm(loc - origin, axis=1)
+    if cfg.range_noise_m > 0:
+        rng_m = rng_m + rng.normal(0.0, float(cfg.range_noise_m), len(rng_m))
+    ok = (rng_m >= cfg.min_range) & (rng_m <= cfg.max_range)
+    dirs, ring, tri, rng_m = dirs[ok], ring[ok], tri[ok], rng_m[ok]
+    xyz = origin + rng_m[:, None] * dirs
+    kind = scene.face_kind[tri]
+    inten = _intensity(scene, kind, xyz, dirs, scene.mesh.face_normals[tri], rng, float(cfg.intensity_noise))
+    return np.concatenate([xyz, inten[:, None], ring[:, None]], axis=1).astype(np.float32)
