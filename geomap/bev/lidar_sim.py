@@ -27,8 +27,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
+import shapely
 
 from ..classes import DEFAULT_CLASSES, ClassTable
 from ..data.elements import MapFrame
@@ -41,7 +41,6 @@ SURFACES = ("ground", "curb", "vehicle", "pole")
 """Surface kinds of the scene's faces (``LidarScene.face_kind`` indexes this tuple)."""
 
 _REFLECTIVITY = {"ground": 0.08, "paint": 0.55, "curb": 0.22, "vehicle": 0.12, "pole": 0.3}
-_SHIFT = 4  # OpenCV sub-pixel bits
 
 
 @dataclass(frozen=True)
@@ -191,9 +190,32 @@ def _meta_list(frame, key):
     return v if isinstance(v, list) and len(v) == len(frame.gt) else None
 
 
+def _fill(img, geom, canvas, keep=None):
+    """Paint ``img`` (uint8, 255) at the pixels whose centre lies in a shapely (multi)polygon
+    (and where ``keep(x, y)`` holds): the pixel centres of the polygon's bounding box are tested
+    exactly with shapely."""
+    if geom.is_empty:
+        return
+    h, w = img.shape
+    x0, y0 = canvas.x_range[0], canvas.y_range[0]
+    sx, sy = canvas.metres_per_pixel
+    bx0, by0, bx1, by1 = geom.bounds
+    j0, j1 = max(0, int(math.floor((bx0 - x0) / sx))), min(w, int(math.ceil((bx1 - x0) / sx)) + 1)
+    i0, i1 = max(0, int(math.floor((by0 - y0) / sy))), min(h, int(math.ceil((by1 - y0) / sy)) + 1)
+    if j0 >= j1 or i0 >= i1:
+        return
+    x = x0 + (np.arange(j0, j1) + 0.5) * sx
+    y = y0 + (np.arange(i0, i1) + 0.5) * sy
+    xx, yy = np.meshgrid(x, y)
+    inside = shapely.contains_xy(geom, xx, yy)
+    if keep is not None:
+        inside &= keep(xx, yy)
+    img[i0:i1, j0:j1][inside] = 255
+
+
 def marking_mask(frame: MapFrame, canvas: Canvas, *, classes: ClassTable = DEFAULT_CLASSES,
                  seed: int = 0) -> np.ndarray:
-    """Where the road is painted: divider lines and crossing stripes, as a coverage raster.
+    """Where the road is painted: divider lines and crossing stripes, as a binary raster.
 
     Dividers are 0.15 m wide, solid, dashed (3 m dash, 5 m gap, phase by seed) or double
     (two lines 0.3 m apart) as ``frame.meta["divider_style"]`` says (solid when absent);
@@ -219,29 +241,20 @@ def marking_mask(frame: MapFrame, canvas: Canvas, *, classes: ClassTable = DEFAU
 
     _check_inputs(frame, canvas, classes)
     h, w = canvas.size
-    mpp = float(np.mean(canvas.metres_per_pixel))
     out = np.zeros((h, w), np.uint8)
     styles = _meta_list(frame, "divider_style")
     rng = np.random.default_rng(int(seed) + 15485863)
 
-    def px(p):
-        return np.round((canvas.to_pixels(np.asarray(p, np.float64)) - 0.5) * (1 << _SHIFT)).astype(np.int32)
-
-    thick = max(1, int(round(0.15 / mpp)))
     for k, e in enumerate(frame.gt):
         if len(e.points) < 2:
             continue
         name = classes.name(e.class_id)
         if classes.is_polygon(e.class_id):
-            if name != "ped_crossing":
-                continue
-            ring = np.zeros((h, w), np.uint8)
-            cv2.fillPoly(ring, [px(e.points)], 255, cv2.LINE_AA, _SHIFT)
-            p = e.points - e.points.mean(0)
-            axis = np.linalg.svd(p, full_matrices=False)[2][0]
-            xy = canvas.pixel_centres().numpy().astype(np.float64)
-            stripes = np.mod((xy - e.points.mean(0)) @ axis, 1.0) < 0.5
-            out = np.maximum(out, (ring * stripes).astype(np.uint8))
+            if name == "ped_crossing":  # stripes 0.5 m wide every 1 m across the long axis
+                c = e.points.mean(0)
+                axis = np.linalg.svd(e.points - c, full_matrices=False)[2][0]
+                _fill(out, shapely.Polygon(e.points).buffer(0),
+                      canvas, lambda x, y: np.mod((x - c[0]) * axis[0] + (y - c[1]) * axis[1], 1.0) < 0.5)
             continue
         if name == "boundary":
             continue
@@ -252,9 +265,9 @@ def marking_mask(frame: MapFrame, canvas: Canvas, *, classes: ClassTable = DEFAU
             pieces = _dashes(e.points, 3.0, 5.0, rng.uniform(0, 8.0))
         else:
             pieces = [e.points]
-        pieces = [px(p) for p in pieces if len(p) >= 2]
-        if pieces:
-            cv2.polylines(out, pieces, False, 255, thick, cv2.LINE_AA, _SHIFT)
+        for piece in pieces:  # paint 0.15 m wide with flat ends
+            if len(piece) >= 2:
+                _fill(out, shapely.LineString(piece).buffer(0.075, cap_style="flat"), canvas)
     return out.astype(np.float32) / 255.0
 
 
