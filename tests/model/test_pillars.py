@@ -1,0 +1,151 @@
+"""Pillar encoder and fusion: indices, scatter reductions against loops, invariances, the network."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from geomap.model import MapVRNet, ModelConfig
+from geomap.model.pillars import (ConvFuser, PillarEncoder, pad_points, pillar_index, scatter_max,
+                                  scatter_mean)
+
+XR, YR, ZR = (-15.0, 15.0), (-30.0, 30.0), (-5.0, 3.0)
+
+
+def _cloud(n, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    lo = torch.tensor([-17.0, -33.0, -6.0, 0.0, 0.0])
+    span = torch.tensor([34.0, 66.0, 10.0, 255.0, 32.0])
+    return torch.rand(n, 5, generator=g, dtype=torch.float64) * span + lo
+
+
+def test_pillar_index_matches_loop():
+    pts = _cloud(500)
+    padded, counts = pad_points([pts, pts[:123]])
+    keep, b, r, c = pillar_index(padded, counts, XR, YR, ZR, (0.5, 0.25))
+    ref = []
+    for bi, n in enumerate(counts.tolist()):
+        for x, y, z, *_ in padded[bi, :n].tolist():
+            if XR[0] <= x < XR[1] and YR[0] <= y < YR[1] and ZR[0] <= z < ZR[1]:
+                ref.append((bi, math.floor((y - YR[0]) / 0.25), math.floor((x - XR[0]) / 0.5)))
+    assert list(zip(b.tolist(), r.tolist(), c.tolist())) == ref
+    assert int(keep.sum()) == len(ref) and not bool(keep[1, 123:].any())
+
+
+def test_scatter_reductions_match_loops():
+    g = torch.Generator().manual_seed(1)
+    src = torch.randn(200, 3, generator=g, dtype=torch.float64)
+    idx = torch.randint(0, 40, (200,), generator=g)
+    idx[idx == 7] = 8  # group 7 empty
+    mean, mx = scatter_mean(src, idx, 40), scatter_max(src, idx, 40)
+    for k in range(40):
+        rows = src[idx == k]
+        want_mean = rows.mean(0) if len(rows) else torch.zeros(3, dtype=torch.float64)
+        want_max = rows.max(0).values if len(rows) else torch.zeros(3, dtype=torch.float64)
+        torch.testing.assert_close(mean[k], want_mean)
+        torch.testing.assert_close(mx[k], want_max)
+    assert mean[7].abs().sum() == 0 and mx[7].abs().sum() == 0
+
+
+def test_scatter_gradcheck():
+    g = torch.Generator().manual_seed(2)
+    src = torch.randn(30, 2, generator=g, dtype=torch.float64, requires_grad=True)
+    idx = torch.randint(0, 6, (30,), generator=g)
+    assert torch.autograd.gradcheck(lambda s: scatter_mean(s, idx, 6), (src,))
+    assert torch.autograd.gradcheck(lambda s: scatter_max(s, idx, 6), (src,))  # distinct values: max is smooth
+
+
+def test_scatter_errors():
+    with pytest.raises(ValueError, match="index: expected values in \\[0, 4\\)"):
+        scatter_mean(torch.zeros(2, 1), torch.tensor([0, 4]), 4)
+    with pytest.raises(ValueError, match="int64 tensor of shape \\(2,\\)"):
+        scatter_max(torch.zeros(2, 1), torch.tensor([0.0, 1.0]), 4)
+
+
+def test_point_lands_in_its_pillar():
+    enc = PillarEncoder(XR, YR, ZR, (0.3, 0.3), bev_size=(50, 25))
+    pts = torch.tensor([[[4.4, -10.1, 0.5, 80.0, 3.0]]])
+    grid = enc.scatter(pts, torch.tensor([1]))
+    assert grid.shape == (1, 32, 200, 100)
+    nz = grid.abs().sum(1)[0].nonzero().tolist()
+    assert nz == [[math.floor((-10.1 + 30) / 0.3), math.floor((4.4 + 15) / 0.3)]]  # row along y, column along x
+
+
+def test_encoder_invariances():
+    torch.manual_seed(0)
+    enc = PillarEncoder(XR, YR, ZR, (0.6, 0.6), pillar_channels=8, out_channels=16, bev_size=(25, 12)).eval()
+    pts = _cloud(300, seed=3).float()
+    out = enc(pts[None], torch.tensor([300]))
+    assert out.shape == (1, 16, 25, 12)
+    perm = torch.randperm(300)
+    torch.testing.assert_close(enc(pts[perm][None], torch.tensor([300])), out)  # order of points
+    inside = ((pts[:, 0] >= -15) & (pts[:, 0] < 15) & (pts[:, 1] >= -30) & (pts[:, 1] < 30)
+              & (pts[:, 2] >= -5) & (pts[:, 2] < 3))
+    torch.testing.assert_close(enc(pts[inside][None], torch.tensor([int(inside.sum())])), out)  # range filter
+    garbage = torch.cat([pts, torch.full((50, 5), 7.0)])
+    torch.testing.assert_close(enc(garbage[None], torch.tensor([300])), out)  # padding ignored
+    empty = enc(torch.zeros(1, 4, 5), torch.tensor([0]))
+    torch.testing.assert_close(empty, enc(torch.zeros(1, 0, 5), torch.tensor([0])))  # no points: a constant map
+
+
+def test_encoder_grid_and_errors():
+    assert PillarEncoder(XR, YR, ZR, (0.1, 0.1), bev_size=(200, 100)).grid == (600, 300)  # MapTR's 0.1 m cells
+    with pytest.raises(ValueError, match="pillar_size"):
+        PillarEncoder(XR, YR, ZR, (0.7, 0.7))
+    enc = PillarEncoder(XR, YR, ZR, (0.6, 0.6))
+    with pytest.raises(ValueError, match="num_points: expected counts in \\[0, 3\\]"):
+        enc(torch.zeros(1, 3, 5), torch.tensor([4]))
+    with pytest.raises(ValueError, match="points: expected shape \\(B, N, D\\)"):
+        enc(torch.zeros(3, 5), torch.tensor([3]))
+
+
+def test_conv_fuser_is_concat_conv_bn_relu():
+    torch.manual_seed(0)
+    fuse = ConvFuser((4, 3), 5).eval()
+    a, b = torch.randn(2, 4, 6, 3), torch.randn(2, 3, 6, 3)
+    conv, bn = fuse.net[0], fuse.net[1]
+    bn.running_mean.uniform_(-1, 1)
+    bn.running_var.uniform_(0.5, 2)
+    x = torch.nn.functional.conv2d(torch.cat([a, b], 1), conv.weight, padding=1)
+    want = torch.relu((x - bn.running_mean[:, None, None]) / torch.sqrt(bn.running_var[:, None, None] + bn.eps)
+                      * bn.weight[:, None, None] + bn.bias[:, None, None])
+    torch.testing.assert_close(fuse(a, b), want)
+    with pytest.raises(ValueError, match="channels \\(4, 3\\)"):
+        fuse(b, a)
+
+
+def _rig_inputs(B=2, size=(48, 80)):
+    from geomap.bev import CameraRig
+
+    rig = CameraRig.nuscenes(size)
+    return {"images": torch.rand(B, 6, 3, *size), "intrinsics": rig.intrinsics.float().expand(B, -1, -1, -1),
+            "cam_to_ego": rig.cam_to_ego.float().expand(B, -1, -1, -1)}
+
+
+@pytest.mark.parametrize("mode", ["lidar", "fusion"])
+def test_network_modes_train(mode):
+    torch.manual_seed(0)
+    net = MapVRNet(ModelConfig.tiny(input=mode, num_queries=4, num_points=5, embed_dims=32, ffn_dims=64,
+                                    pillar_size=(0.6, 0.6)))
+    pts, n = pad_points([_cloud(400, 1).float(), _cloud(100, 2).float()])
+    inputs = {"points": pts, "num_points": n, **(_rig_inputs() if mode == "fusion" else {})}
+    out = net(inputs)
+    assert out["logits"][-1].shape == (2, 4, 3) and out["points"][-1].shape == (2, 4, 5, 2)
+    (out["points"][-1].sum() + out["logits"][-1].sum()).backward()
+    g = net.lidar_encoder.pfn.layer1[0].weight.grad
+    assert g is not None and bool(g.abs().sum() > 0)
+    assert (net.fuser is not None) == (mode == "fusion") and (net.backbone is not None) == (mode == "fusion")
+    with pytest.raises(ValueError, match="missing \\['num_points'\\]"):
+        net({k: v for k, v in inputs.items() if k != "num_points"})
+
+
+def test_lidar_changes_the_fused_features():
+    torch.manual_seed(0)
+    net = MapVRNet(ModelConfig.tiny(input="fusion", num_queries=4, num_points=5, embed_dims=32, ffn_dims=64,
+                                    pillar_size=(0.6, 0.6))).eval()
+    cam = _rig_inputs(1)
+    pts, n = pad_points([_cloud(400, 1).float()])
+    with torch.no_grad():
+        a = net.bev_features({**cam, "points": pts, "num_points": n})
+        b = net.bev_features({**cam, "points": pts, "num_points": torch.tensor([0])})
+    assert not torch.allclose(a, b)
