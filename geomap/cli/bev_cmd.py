@@ -3,7 +3,9 @@
 - ``geomap views --seed S --out DIR`` (a synthetic-world frame) or
   ``geomap views --frames F.json --frame K --out DIR`` (a toolkit frames file): writes
   ``cam_<NAME>.png`` per camera, ``bev_painted.png``, ``bev_lifted.png``, ``coverage.png``
-  (BEV PNGs with forward up) and ``overview.png`` (all of them in one figure).
+  (BEV PNGs with forward up) and ``overview.png`` (all of them in one figure); and the
+  synthetic LiDAR sweep of the same scene: ``lidar_bev.png`` (points by intensity, forward up)
+  and ``lidar_<NAME>.png`` per camera (the points projected into its image, by depth).
 - ``geomap export3d FRAMES.json --frame K --out K.glb [--ground-height NPY --sim2 JSON]``:
   the frame's map as a glb (lines as ribbons, polygons triangulated), on the ground plane or on
   the Argoverse 2 ground-height surface.
@@ -33,6 +35,7 @@ def register(subparsers) -> None:
                    help="BEV texture and lifting grid over the default 60 m x 30 m range (default 0.1 m cells)")
     p.add_argument("--view-seed", type=int, default=None, help="painting/photometry seed (default: --seed or 0)")
     p.add_argument("--no-occluders", action="store_true", help="no vehicle boxes")
+    p.add_argument("--no-lidar", action="store_true", help="no LiDAR sweep PNGs")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run_views)
 
@@ -126,11 +129,39 @@ def run_views(args) -> int:
     _write_png(out / "bev_lifted.png", lifted)
     _write_png(out / "coverage.png", coverage)
     _overview(out / "overview.png", rig, cams, painted, lifted, coverage, canvas, name)
+    n_lidar = 0 if args.no_lidar else _lidar_pngs(out, frame, rig, canvas, view_seed, cams, not args.no_occluders)
     steps.update()
     steps.close()
     if not args.quiet:
         print(f"{name}: {len(rig)} cameras {rig.image_size[0]}x{rig.image_size[1]}, "
-              f"coverage {float(cov.mean()):.1%} of the canvas, wrote {len(rig) + 4} PNGs to {out}")
+              f"coverage {float(cov.mean()):.1%} of the canvas, wrote {len(rig) + 4 + n_lidar} PNGs to {out}")
+
+
+def _lidar_pngs(out, frame, rig, canvas, seed, cams, occluders) -> int:
+    """The scene's synthetic sweep in BEV (intensity) and in every camera (depth); returns the PNG count."""
+    import cv2
+    import torch
+
+    from geomap.bev.lidar_sim import LidarConfig, simulate_sweep
+
+    pts = simulate_sweep(frame, LidarConfig(num_vehicles=None if occluders else 0), canvas=canvas, seed=seed)
+    h, w = canvas.size
+    uv = np.floor(canvas.to_pixels(pts[:, :2].astype(np.float64))).astype(np.int64)
+    ok = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+    lut = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cv2.COLORMAP_TURBO)[:, 0, ::-1]  # RGB
+    bev = np.zeros((h, w, 3), np.uint8)
+    bev[uv[ok, 1], uv[ok, 0]] = lut[np.clip(pts[ok, 3] * 2.0, 0, 255).astype(np.uint8)]
+    _write_png(out / "lidar_bev.png", bev[::-1])
+    puv, valid = rig.project(torch.as_tensor(pts[:, :3], dtype=rig.dtype))
+    depth = np.linalg.norm(pts[:, :3] - rig.centres.cpu().numpy()[:, None], axis=-1)  # (C, N)
+    for c, name in enumerate(rig.names):
+        img = cams[c].copy()
+        sel = valid[c].cpu().numpy()
+        for (u, v), d in zip(puv[c][sel].cpu().numpy(), depth[c][sel]):
+            colour = tuple(int(x) for x in lut[int(np.clip(255 * (1 - d / 50.0), 0, 255))])
+            cv2.circle(img, (int(round(u)), int(round(v))), 1, colour, -1)
+        _write_png(out / f"lidar_{name}.png", img)
+    return len(rig) + 1
     return 0
 
 

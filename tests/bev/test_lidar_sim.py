@@ -156,3 +156,23 @@ def test_errors():
         simulate_sweep(MapFrame(gt=[MapElement(9, [[0, 0], [1, 1]])]))
     with pytest.raises(TypeError, match="scene"):
         simulate_sweep(MapFrame(), scene=3)
+
+
+def test_views_cli_draws_the_sweep(tmp_path):
+    import cv2
+
+    from geomap.cli import main
+
+    out = tmp_path / "views"
+    assert main(["views", "--seed", "3", "--out", str(out), "--image-size", "64", "112",
+                 "--canvas-size", "120", "60", "--quiet"]) == 0
+    bev = cv2.imread(str(out / "lidar_bev.png"))
+    assert bev.shape == (120, 60, 3) and (bev.sum(-1) > 0).mean() > 0.2  # points over much of the canvas
+    # no returns under the sensor (x = 0, y = 0.94: row 57, column 30 of the forward-up image; 0.5 m pixels):
+    assert bev[55:61, 27:33].sum() == 0  # the lowest beam meets the road 3.1 m away
+    for name in ("CAM_FRONT", "CAM_BACK"):
+        lid, cam = cv2.imread(str(out / f"lidar_{name}.png")), cv2.imread(str(out / f"cam_{name}.png"))
+        assert lid.shape == cam.shape and (np.abs(lid.astype(int) - cam).sum(-1) > 0).mean() > 0.02
+    assert main(["views", "--seed", "3", "--out", str(tmp_path / "n"), "--image-size", "64", "112",
+                 "--canvas-size", "120", "60", "--quiet", "--no-lidar"]) == 0
+    assert not (tmp_path / "n" / "lidar_bev.png").exists()
