@@ -73,7 +73,7 @@ class TestInputBuilder:
 
     def test_exception(self):
         with pytest.raises(ValueError, match="option: expected one of"):
-            InputBuilder("lidar", CANVAS)
+            InputBuilder("radar", CANVAS)
         with pytest.raises(ValueError, match="samples: expected at least one"):
             InputBuilder.collate([])
 

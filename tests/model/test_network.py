@@ -199,7 +199,7 @@ class TestExceptions:
 
     def test_config_values(self):
         with pytest.raises(ValueError, match="input"):
-            ModelConfig.tiny(input="lidar")
+            ModelConfig.tiny(input="radar")
         with pytest.raises(ValueError, match="embed_dims"):
             ModelConfig.tiny(embed_dims=30, num_heads=4)
         with pytest.raises(ValueError, match="unknown field"):
