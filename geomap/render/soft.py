@@ -43,6 +43,7 @@ the same gradient). With ``squared=False`` the gradient at ``D = 0`` is 0.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import torch
 
@@ -189,40 +190,326 @@ _CAP_MARGIN = 0.1  # px: end caps are kept this far past the next segment's star
 _IN_PLACE_MIN_FILL = 0.25  # without gradients: candidates per output pixel from which the canvas layout is used
 
 
-def _candidates(pairs, dtype, squared, with_seg=True):
-    """Evaluate the candidates of a chunk of (segment, row) pairs: their pixel index, segment
+class _Kinds(NamedTuple):
+    """Which semantics a batch holds: ``any_poly`` (some polygon), ``mixed`` (lines and polygons)."""
+
+    any_poly: bool
+    mixed: bool
+
+    @staticmethod
+    def of(is_poly):
+        any_poly = bool(is_poly.any())
+        return _Kinds(any_poly, any_poly and not bool(is_poly.all()))
+
+    def tau(self, poly_mask, like, tau_line, tau_poly):
+        """``tau`` per entry of ``poly_mask`` (a tensor when mixed, else one number)."""
+        if self.mixed:
+            return torch.where(poly_mask, torch.tensor(tau_poly, dtype=like.dtype, device=like.device),
+                               torch.tensor(tau_line, dtype=like.dtype, device=like.device))
+        return tau_poly if self.any_poly else tau_line
+
+
+class _SegmentTable(NamedTuple):
+    """The valid segments of a batch (``S`` of them) and their pixel boxes.
+
+    ``geom`` ``(S, 11)`` holds, per segment, the numbers every later stage reads (one gather
+    moves them together): ``0.5 - a_x``, ``a_y``, ``d_x``, ``d_y`` (``d = b - a``), the reach
+    radius in px, ``1 / |d|^2`` (0 for a zero-length segment), ``d_x / |d|^2``, ``|d|^2``,
+    whether it has a start cap (1 or 0) and the next segment's unit direction (2 numbers).
+    """
+
+    elem: torch.Tensor  # (S,) element of each segment
+    a_pt: torch.Tensor  # (S,) flat point index of the start point
+    b_pt: torch.Tensor  # (S,) flat point index of the end point
+    a: torch.Tensor  # (S, 2) start points
+    b: torch.Tensor  # (S, 2) end points
+    geom: torch.Tensor  # (S, 11), see above
+    row_lo: torch.Tensor  # (S,) first canvas row within reach
+    row_hi: torch.Tensor  # (S,) last canvas row within reach
+    col_lo: torch.Tensor  # (S,) first canvas column within reach
+    col_hi: torch.Tensor  # (S,) last canvas column within reach
+    live: torch.Tensor  # (S,) bool: the box holds at least one pixel
+
+
+_OFFSET_X, _A_Y, _D_X, _D_Y, _RADIUS, _INV_LEN2, _ALPHA, _LEN2, _START_CAP, _NEXT_X, _NEXT_Y = range(11)
+
+
+def _segment_table(points, lengths, is_poly, size, tau_line, tau_poly, squared, kinds):
+    """Stage 1: endpoints, reach radius, the numbers of ``_SegmentTable.geom`` and pixel boxes."""
+    h, w = size
+    dtype = points.dtype
+    elem, a_pt, b_pt, first, prev, nxt = _segments(points, lengths, is_poly)
+    flat = points.reshape(-1, 2)
+    a, b = flat[a_pt], flat[b_pt]
+    tau = kinds.tau(is_poly[elem], a, tau_line, tau_poly)
+    if not kinds.mixed:
+        tau = torch.full_like(a[:, 0], tau)
+    cutoff = REACH * tau  # in D units
+    radius = torch.sqrt(cutoff) if squared else cutoff  # in px
+    d = b - a
+    len2 = (d * d).sum(-1)
+    inv_len2 = torch.where(len2 > 0, 1.0 / torch.where(len2 > 0, len2, torch.ones_like(len2)),
+                           torch.zeros_like(len2))
+    # pixel box within reach of each segment (clipped to the canvas)
+    lo = torch.minimum(a, b) - radius[:, None]
+    hi = torch.maximum(a, b) + radius[:, None]
+    col_lo = torch.ceil((lo[:, 0] - 0.5).clamp(-1, w)).long().clamp(min=0)
+    col_hi = torch.floor((hi[:, 0] - 0.5).clamp(-1, w)).long().clamp(max=w - 1)
+    row_lo = torch.ceil((lo[:, 1] - 0.5).clamp(-1, h)).long().clamp(min=0)
+    row_hi = torch.floor((hi[:, 1] - 0.5).clamp(-1, h)).long().clamp(max=h - 1)
+    live = (col_hi >= col_lo) & (row_hi >= row_lo)
+    # the start cap belongs to a line's first segment and to a segment after a zero-length one
+    # (so that exact ties at repeated points go to the smaller segment index, as documented)
+    start_cap = first | (len2 <= 0).index_select(0, prev)
+    # unit direction of the next segment (0 where there is none, or either is zero-length): the
+    # end cap is only needed behind it (see _row_interval)
+    nxt_safe = nxt.clamp(min=0)
+    use_next = (nxt >= 0) & (len2 > 0) & (len2.index_select(0, nxt_safe) > 0)
+    inv_next = torch.rsqrt(len2.index_select(0, nxt_safe).clamp(min=1e-300))
+    next_dir = d.index_select(0, nxt_safe) * torch.where(use_next, inv_next, torch.zeros_like(len2))[:, None]
+    geom = torch.stack([0.5 - a[:, 0], a[:, 1], d[:, 0], d[:, 1], radius, inv_len2, d[:, 0] * inv_len2,
+                        len2, start_cap.to(dtype), next_dir[:, 0], next_dir[:, 1]], 1)
+    return _SegmentTable(elem, a_pt, b_pt, a, b, geom, row_lo, row_hi, col_lo, col_hi, live)
+
+
+class _Pairs(NamedTuple):
+    """(segment, row) pairs: each is one run of candidate pixels ``col_lo .. col_lo + ncol - 1``.
+
+    ``geom`` ``(M, 6)`` holds what the distance needs per pair: ``0.5 - a_x``, ``d_x``, ``d_y``,
+    ``w_y = row + 0.5 - a_y``, ``d_x / |d|^2`` and ``w_y d_y / |d|^2`` (see :func:`_distance`).
+    """
+
+    seg: torch.Tensor  # (M,) segment
+    row: torch.Tensor  # (M,) canvas row
+    col_lo: torch.Tensor  # (M,) first column of the run
+    ncol: torch.Tensor  # (M,) length of the run (0 when the row misses the region)
+    geom: torch.Tensor  # (M, 6), see above
+
+
+def _row_pairs(table, size, dtype):
+    """Stage 2: the (segment, row) pairs of every live segment and, on each row, the column
+    interval of the segment's region.
+
+    The region is the slab (projection inside the segment, within the radius of it) and the end
+    cap (within the radius of the end point, beyond it), plus the start cap where needed (see
+    :func:`_segment_table`). Every pixel within reach is in the region of (one of) its nearest
+    segment(s): where the start point is nearest, the previous segment's end cap holds it. A
+    zero-length segment is a disk.
+    """
+    h, w = size
+    nrow = torch.where(table.live, table.row_hi - table.row_lo + 1, torch.zeros_like(table.row_lo))
+    seg, local = _expand(nrow)
+    row = table.row_lo.index_select(0, seg) + local
+    (offset_x, a_y, dx, dy, radius, inv_len2, alpha, len2, start_cap,
+     next_x, next_y) = table.geom.index_select(0, seg).unbind(1)
+    wy = row.to(dtype) + 0.5 - a_y
+    lo_u, hi_u = _row_interval(wy, dx, dy, radius, len2, start_cap > 0, next_x, next_y)
+    a_x = 0.5 - offset_x
+    col_lo = torch.ceil((a_x + lo_u - 0.5).clamp(-1, w)).long().clamp(min=0)
+    col_hi = torch.floor((a_x + hi_u - 0.5).clamp(-1, w)).long().clamp(max=w - 1)
+    ncol = (col_hi - col_lo + 1).clamp(min=0)
+    geom = torch.stack([offset_x, dx, dy, wy, alpha, wy * dy * inv_len2], 1)
+    return _Pairs(seg, row, col_lo, ncol, geom)
+
+
+class _Layout(NamedTuple):
+    """Where the candidates of each element are reduced (see :func:`_pixel_layout`)."""
+
+    in_place: bool  # the output's own layout (element * H * W + row * W + col)
+    size: int  # length of the reduction buffer
+    seg_base_stride: torch.Tensor  # (S, 2): index = base + row * stride + col
+    elem_offset: torch.Tensor | None  # compact only, (N,): first buffer index of each element
+    elem_base: torch.Tensor | None  # (N,): elem_offset - first row * stride
+    elem_shift: torch.Tensor | None  # (N,): log2 of the element's row stride
+    elem_col0: torch.Tensor | None  # (N,): first column of the element's box
+
+
+def _pixel_layout(table, n, size, in_place):
+    """Stage 3a: the buffer layout of the candidates' pixel index, one of two:
+
+    - "canvas", the output's own (``element * H * W + row * W + col``), when there are no
+      gradients to save and the candidates are dense: the nearest ``D`` is reduced straight into
+      the output and mapped to values in place;
+    - "compact" otherwise: each element's box of live segments, concatenated, rows padded to a
+      power-of-two stride ``2^shift``; only the band (the pixels some segment reaches) is decoded
+      (shifts) and written, so the work follows the ink, not the canvas.
+    """
+    h, w = size
+    if in_place:
+        seg_base_stride = torch.stack([table.elem * (h * w), torch.full_like(table.elem, w)], 1)
+        return _Layout(True, n * h * w, seg_base_stride, None, None, None, None)
+    big = max(h, w)
+    live = table.live
+    seg_box = torch.stack([torch.where(live, table.row_lo, big), torch.where(live, -table.row_hi, 1),
+                           torch.where(live, table.col_lo, big), torch.where(live, -table.col_hi, 1)], 1)
+    box = torch.full((n, 4), big, dtype=torch.long, device=table.elem.device).scatter_reduce_(
+        0, table.elem[:, None].expand(-1, 4), seg_box, "amin")
+    row0, row1, col0, col1 = box[:, 0], -box[:, 1], box[:, 2], -box[:, 3]
+    width = (col1 - col0 + 1).clamp(min=1)
+    shift = torch.where(width > 1, torch.floor(torch.log2((width - 1).double())).long() + 1, torch.zeros_like(width))
+    elem_size = (row1 - row0 + 1).clamp(min=0) << shift
+    elem_offset = torch.cumsum(elem_size, 0) - elem_size
+    elem_base = elem_offset - (row0 << shift)
+    seg_base_stride = torch.stack([elem_base - col0, 1 << shift], 1).index_select(0, table.elem)
+    return _Layout(False, int(elem_size.sum()), seg_base_stride, elem_offset, elem_base, shift, col0)
+
+
+def _candidate_chunks(pairs, layout):
+    """Stage 3b: the pairs in chunks of at most ``_CHUNK`` candidates (a pair has at most ``W``),
+    as a function returning a fresh iterator of ``(ncol, col_base, index_base, seg, geom)``:
+    candidate ``k`` of a chunk (counted over its pairs) is column ``col_base + k`` and buffer
+    index ``index_base + k`` of its pair."""
+    ncol = pairs.ncol
+    run_end = torch.cumsum(ncol, 0)
+    total = int(run_end[-1]) if run_end.numel() else 0
+    base_stride = layout.seg_base_stride.index_select(0, pairs.seg)
+    run_start = run_end - ncol
+    col_base = pairs.col_lo - run_start
+    index_base = base_stride[:, 0] + pairs.row * base_stride[:, 1] + col_base
+    bounds = [0]
+    if total > _CHUNK:
+        cuts = torch.searchsorted(run_end, torch.arange(_CHUNK, total, _CHUNK, device=ncol.device), right=True)
+        bounds += sorted(set(cuts.tolist()))
+    bounds.append(ncol.numel())
+
+    def chunks():
+        for lo, hi in zip(bounds[:-1], bounds[1:]):
+            if hi > lo:
+                first = run_start[lo]
+                yield (ncol[lo:hi], col_base[lo:hi] + first, index_base[lo:hi] + first, pairs.seg[lo:hi],
+                       pairs.geom[lo:hi])
+
+    return chunks, total
+
+
+def _candidates(chunk, dtype, squared, with_seg=True):
+    """Evaluate the candidates of a chunk of (segment, row) pairs: their buffer index, segment
     (``None`` unless ``with_seg``) and ``D``. Candidates a little beyond the reach are kept:
     their values are exact too."""
-    ncol, base, comp_base, pseg, pf = pairs
+    ncol, col_base, index_base, pair_seg, pair_geom = chunk
     dev = ncol.device
     total = int(ncol.sum())
-    cpair = torch.repeat_interleave(torch.arange(ncol.numel(), device=dev), ncol, output_size=total)
-    ar = torch.arange(total, device=dev)
-    ci = torch.stack([base, comp_base, pseg] if with_seg else [base, comp_base], 1).index_select(0, cpair)
-    col = ci[:, 0] + ar
-    comp = ci[:, 1] + ar
-    cseg = ci[:, 2] if with_seg else None
-    del ci, ar
-    cf = pf.index_select(0, cpair)
-    del cpair
-    dd = _distance(col, cf[:, 0], cf[:, 1], cf[:, 2], cf[:, 3], cf[:, 4], cf[:, 5], dtype, squared)[0]
-    return comp, cseg, dd
+    pair = torch.repeat_interleave(torch.arange(ncol.numel(), device=dev), ncol, output_size=total)
+    rank = torch.arange(total, device=dev)
+    ints = torch.stack([col_base, index_base, pair_seg] if with_seg else [col_base, index_base], 1)
+    ints = ints.index_select(0, pair)
+    col = ints[:, 0] + rank
+    index = ints[:, 1] + rank
+    seg = ints[:, 2] if with_seg else None
+    del ints, rank
+    g = pair_geom.index_select(0, pair)
+    del pair
+    dist = _distance(col, g[:, 0], g[:, 1], g[:, 2], g[:, 3], g[:, 4], g[:, 5], dtype, squared)[0]
+    return index, seg, dist
 
 
-def _distance(col, c0, dx, dy, wy, alpha, beta, dtype, squared):
+def _distance(col, offset_x, dx, dy, wy, alpha, beta, dtype, squared):
     """``D``, ``t`` and ``e = p - q`` for pixel columns ``col`` (the same arithmetic everywhere):
     ``w_x = col + (0.5 - a_x)``, ``t = clamp(w_x * d_x / |d|^2 + w_y * d_y / |d|^2, 0, 1)``."""
-    wx = col.to(dtype) + c0
+    wx = col.to(dtype) + offset_x
     t = torch.addcmul(beta, wx, alpha).clamp_(0, 1)
     ex = torch.addcmul(wx, t, dx, value=-1)
     ey = torch.addcmul(wy, t, dy, value=-1)
-    dd = torch.addcmul(ex * ex, ey, ey)
+    dist = torch.addcmul(ex * ex, ey, ey)
     if not squared:
-        dd = torch.sqrt(dd)
-    return dd, t, ex, ey
+        dist = torch.sqrt(dist)
+    return dist, t, ex, ey
 
 
-def _values_in_place(out, n, seg_n, a, b, is_poly, size, tau_line, tau_poly):
+def _min_distance(chunks, size, dtype, squared, dev):
+    """Stage 4, values only: the minimum ``D`` per buffer index (``inf`` where none reaches)."""
+    buf = torch.full((size,), math.inf, dtype=dtype, device=dev)
+    for chunk in chunks():
+        index, _, dist = _candidates(chunk, dtype, squared, with_seg=False)
+        buf.scatter_reduce_(0, index, dist, "amin")
+        del index, dist
+    return buf
+
+
+def _nearest_segment(chunks, size, dtype, squared, dev):
+    """Stage 4, with gradients: the band (buffer indices some segment reaches) and the nearest
+    segment of each; exact ties go to the smaller segment index.
+
+    float32: one pass, the bits of ``D >= 0`` order like ``D``, so ``(bits << 32) | segment``
+    reduced with a minimum gives both. float64: a pass for the minimum ``D``, then one for the
+    smallest segment attaining it.
+    """
+    if dtype == torch.float32:
+        packed_min = torch.full((size,), _INT64_MAX, dtype=torch.int64, device=dev)
+        for chunk in chunks():
+            index, seg, dist = _candidates(chunk, dtype, squared)
+            packed = (dist.view(torch.int32).long() << 32) | seg
+            packed_min.scatter_reduce_(0, index, packed, "amin")
+            del index, seg, dist, packed
+        band = (packed_min != _INT64_MAX).nonzero().squeeze(1)
+        return band, packed_min.index_select(0, band) & 0xFFFFFFFF
+    dist_min = _min_distance(chunks, size, dtype, squared, dev)
+    seg_min = torch.full((size,), _INT64_MAX, dtype=torch.int64, device=dev)
+    for chunk in chunks():
+        index, seg, dist = _candidates(chunk, dtype, squared)
+        hit = (dist == dist_min.index_select(0, index)).nonzero().squeeze(1)
+        seg_min.scatter_reduce_(0, index.index_select(0, hit), seg.index_select(0, hit), "amin")
+        del index, seg, dist, hit
+    del dist_min
+    band = (seg_min != _INT64_MAX).nonzero().squeeze(1)
+    return band, seg_min.index_select(0, band)
+
+
+def _band_pixels(band, elem, layout):
+    """Row and column of the band's buffer indices ``band`` of elements ``elem`` (compact layout)."""
+    local = band - layout.elem_base.index_select(0, elem)
+    shift = layout.elem_shift.index_select(0, elem)
+    row = local >> shift
+    col = (local & ((1 << shift) - 1)) + layout.elem_col0.index_select(0, elem)
+    return row, col
+
+
+def _nearest_geometry(table, seg, row, col, dtype, squared):
+    """``D``, ``t`` and ``e`` of band pixels ``(row, col)`` to their nearest segment ``seg``, by
+    the candidates' arithmetic (so ``D`` is the reduced minimum bit for bit)."""
+    g = table.geom[:, [_OFFSET_X, _A_Y, _D_X, _D_Y, _ALPHA, _INV_LEN2]].t().contiguous().index_select(1, seg)
+    offset_x, a_y, dx, dy, alpha, inv_len2 = g
+    wy = row.to(dtype) + 0.5 - a_y
+    return _distance(col, offset_x, dx, dy, wy, alpha, wy * dy * inv_len2, dtype, squared)
+
+
+def _band_values(dist, elem, key, row, col, table, is_poly, size, taus, kinds, need_grad, line_grad):
+    """Stage 5: the output ``(N * H * W,)`` (band values written over zeros, or over the even-odd
+    parity for polygons) and, with gradients, ``dR/dD`` of each band pixel."""
+    n = is_poly.numel()
+    h, w = size
+    hw = h * w
+    dtype, dev = dist.dtype, dist.device
+    tau = kinds.tau(is_poly.index_select(0, elem), dist, *taus)
+    if not kinds.any_poly:
+        val = torch.exp(-dist / tau)
+        out = torch.zeros(n * hw, dtype=dtype, device=dev).index_copy_(0, key, val)
+        return out, (_line_coef(val, line_grad) / tau if need_grad else None)
+    out = torch.zeros(n * hw, dtype=dtype, device=dev) if kinds.mixed else torch.empty(n * hw, dtype=dtype, device=dev)
+    inside, poly_rank = _parity(table.elem, table.a, table.b, is_poly, size, dtype)
+    if kinds.mixed:
+        out.view(n, hw).index_copy_(0, is_poly.nonzero().squeeze(1), inside.view(-1, hw).to(dtype))
+    else:
+        out.view(n, h, w).copy_(inside)
+    c_in = inside.view(-1).index_select(0, poly_rank.index_select(0, elem).clamp(min=0) * hw + row * w + col)
+    del inside
+    sign = (c_in.to(dtype) * 2 - 1)
+    r_poly = torch.sigmoid(sign * dist / tau)
+    coef = None
+    if kinds.mixed:
+        band_poly = is_poly.index_select(0, elem)
+        r_line = torch.exp(-dist / tau)
+        val = torch.where(band_poly, r_poly, r_line)
+        if need_grad:
+            coef = torch.where(band_poly, sign * r_poly * (1 - r_poly), _line_coef(r_line, line_grad)) / tau
+    else:
+        val = r_poly
+        if need_grad:
+            coef = sign * r_poly * (1 - r_poly) / tau
+    return out.index_copy_(0, key, val), coef
+
+
+def _values_in_place(out, table, is_poly, size, tau_line, tau_poly):
     """Map ``out (N * H * W,)``, the nearest ``D`` of every pixel (``inf`` where no segment
     reaches), in place to the values: ``exp(-D / tau)`` for lines (``exp(-inf) = 0``),
     ``sigmoid(C * D / tau)`` for polygons (``sigmoid(+-inf)`` is exactly the even-odd parity).
@@ -230,227 +517,62 @@ def _values_in_place(out, n, seg_n, a, b, is_poly, size, tau_line, tau_poly):
     last bit (torch's vectorized and scalar exp/sigmoid kernels)."""
     h, w = size
     hw = h * w
-    out = out.view(n, hw)
+    out = out.view(-1, hw)
     if not bool(is_poly.any()):
-        return out.div_(-tau_line).exp_().view(n, h, w)
-    inside, _ = _parity(seg_n, a, b, is_poly, size, out.dtype)
+        return out.div_(-tau_line).exp_().view(-1, h, w)
+    inside, _ = _parity(table.elem, table.a, table.b, is_poly, size, out.dtype)
     sign = inside.view(-1, hw).to(out.dtype).mul_(2).sub_(1)
     if bool(is_poly.all()):
-        return out.mul_(sign).div_(tau_poly).sigmoid_().view(n, h, w)
+        return out.mul_(sign).div_(tau_poly).sigmoid_().view(-1, h, w)
     poly_el = is_poly.nonzero().squeeze(1)
     line_el = (~is_poly).nonzero().squeeze(1)
     poly = out.index_select(0, poly_el).mul_(sign).div_(tau_poly).sigmoid_()
     line = out.index_select(0, line_el).div_(-tau_line).exp_()
     out.index_copy_(0, poly_el, poly).index_copy_(0, line_el, line)
-    return out.view(n, h, w)
+    return out.view(-1, h, w)
 
 
 def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_grad, line_grad="exact"):
     """Render ``points (N, P, 2)``; returns ``out (N, H, W)`` and what backward needs.
 
+    The stages: the segment table, the (segment, row) pairs with their column intervals, the
+    candidates' buffer layout and chunks, the nearest-segment reduction (minimum ``D`` only
+    without gradients, else also the nearest segment), and the band values.
+
     ``line_grad`` chooses the line coefficient ``dR/dD`` saved for backward: ``"exact"``
     ``-R / tau``; ``"public"`` the public MapVR kernel's ``s * R * (1 - R) / tau`` with
     ``s = +1`` where ``R >= 0.5`` and ``-1`` elsewhere (forward values are the same).
     """
-    n, p, _ = points.shape
+    n = points.shape[0]
     h, w = size
-    hw = h * w
     dev, dtype = points.device, points.dtype
-    seg_n, a_pt, b_pt, first, prev, nxt = _segments(points, lengths, is_poly)
-    flat = points.reshape(-1, 2)
-    a, b = flat[a_pt], flat[b_pt]
-    any_poly = bool(is_poly.any())
-    mixed = any_poly and not bool(is_poly.all())
-
-    # per-segment reach: cutoff in D units and radius in px
-    if mixed:
-        tau_s = torch.where(is_poly[seg_n], torch.tensor(tau_poly, dtype=dtype, device=dev),
-                            torch.tensor(tau_line, dtype=dtype, device=dev))
-    else:
-        tau_s = torch.full_like(a[:, 0], tau_poly if any_poly else tau_line)
-    cut_s = REACH * tau_s
-    rad_s = torch.sqrt(cut_s) if squared else cut_s
-    d = b - a
-    len2 = (d * d).sum(-1)
-    inv_len2 = torch.where(len2 > 0, 1.0 / torch.where(len2 > 0, len2, torch.ones_like(len2)),
-                           torch.zeros_like(len2))
-
-    # pixel box within reach of each segment (clipped to the canvas)
-    lo = torch.minimum(a, b) - rad_s[:, None]
-    hi = torch.maximum(a, b) + rad_s[:, None]
-    c0 = torch.ceil((lo[:, 0] - 0.5).clamp(-1, w)).long().clamp(min=0)
-    c1 = torch.floor((hi[:, 0] - 0.5).clamp(-1, w)).long().clamp(max=w - 1)
-    i0 = torch.ceil((lo[:, 1] - 0.5).clamp(-1, h)).long().clamp(min=0)
-    i1 = torch.floor((hi[:, 1] - 0.5).clamp(-1, h)).long().clamp(max=h - 1)
-    live = (c1 >= c0) & (i1 >= i0)
-    nrow = torch.where(live, i1 - i0 + 1, torch.zeros_like(i0))
-
-    # the start cap belongs to a line's first segment and to a segment after a zero-length one
-    # (so that exact ties at repeated points go to the smaller segment index, as documented)
-    start_cap = first | (len2 <= 0).index_select(0, prev)
-    # unit direction of the next segment (0 where there is none, or either is zero-length): the
-    # end cap is only needed behind it (see _row_interval)
-    nx = nxt.clamp(min=0)
-    use_next = (nxt >= 0) & (len2 > 0) & (len2.index_select(0, nx) > 0)
-    e_next = d.index_select(0, nx) * torch.where(use_next, torch.rsqrt(len2.index_select(0, nx).clamp(min=1e-300)),
-                                                 torch.zeros_like(len2))[:, None]
-    seg_flt = torch.stack([0.5 - a[:, 0], a[:, 1], d[:, 0], d[:, 1], rad_s, inv_len2, d[:, 0] * inv_len2,
-                           len2, start_cap.to(dtype), e_next[:, 0], e_next[:, 1]], 1)
-
-    # (segment, row) pairs and the column interval, on that row, of the segment's region: its
-    # slab (projection inside the segment, within `rad` of it) and its end cap (within `rad` of
-    # the end point, beyond it), plus the start cap where needed (see above). Every pixel
-    # within reach is in the region of (one of) its nearest segment(s): where the start point
-    # is nearest, the previous segment's end cap holds it. A zero-length segment is a disk.
-    pseg, local = _expand(nrow)
-    row = i0.index_select(0, pseg) + local
-    c0x, ay, dx, dy, rad, pinv, alpha, plen2, pfirst, enx, eny = seg_flt.index_select(0, pseg).unbind(1)
-    wy = row.to(dtype) + 0.5 - ay
-    lo_x, hi_x = _row_interval(wy, dx, dy, rad, plen2, pfirst > 0, enx, eny)
-    ax = 0.5 - c0x
-    j0 = torch.ceil((ax + lo_x - 0.5).clamp(-1, w)).long().clamp(min=0)
-    j1 = torch.floor((ax + hi_x - 0.5).clamp(-1, w)).long().clamp(max=w - 1)
-    ncol = (j1 - j0 + 1).clamp(min=0)
-    del lo_x, hi_x, ax, plen2, pfirst, rad, local, enx, eny
-    cend = torch.cumsum(ncol, 0)
-    total = int(cend[-1]) if cend.numel() else 0
-
-    # pixel index of the candidates, index = base[segment] + row * stride[segment] + col, in one
-    # of two layouts:
-    # - "canvas", the output's own (element * H * W + row * W + col), when there are no
-    #   gradients to save and the candidates are dense (_IN_PLACE_MIN_FILL per output pixel): the
-    #   nearest D is reduced straight into the output and mapped to values in place;
-    # - "compact" otherwise: each element's box of live segments, concatenated, rows padded to
-    #   a power-of-two stride 2^esh; only the band (the pixels some segment reaches) is decoded
-    #   (shifts) and written, so the work follows the ink, not the canvas.
-    in_place = not need_grad and total >= _IN_PLACE_MIN_FILL * n * hw
-    if in_place:
-        seg_int = torch.stack([seg_n * hw, torch.full_like(seg_n, w)], 1)
-        n_comp = n * hw
-    else:
-        big = max(h, w)
-        el_box = torch.stack([torch.where(live, i0, big), torch.where(live, -i1, 1),
-                              torch.where(live, c0, big), torch.where(live, -c1, 1)], 1)
-        box = torch.full((n, 4), big, dtype=torch.long, device=dev).scatter_reduce_(
-            0, seg_n[:, None].expand(-1, 4), el_box, "amin")
-        er0, er1, ec0, ec1 = box[:, 0], -box[:, 1], box[:, 2], -box[:, 3]
-        ew = (ec1 - ec0 + 1).clamp(min=1)
-        esh = torch.where(ew > 1, torch.floor(torch.log2((ew - 1).double())).long() + 1, torch.zeros_like(ew))
-        esz = (er1 - er0 + 1).clamp(min=0) << esh
-        eoff = torch.cumsum(esz, 0) - esz
-        n_comp = int(esz.sum())
-        ebase = eoff - (er0 << esh)
-        seg_int = torch.stack([ebase - ec0, 1 << esh], 1).index_select(0, seg_n)
-    pi = seg_int.index_select(0, pseg)
-    cstart = cend - ncol
-    base = j0 - cstart
-    comp_base = pi[:, 0] + row * pi[:, 1] + base
-    pf = torch.stack([c0x, dx, dy, wy, alpha, wy * dy * pinv], 1)
-    del pi
-
-    # chunks of pairs with at most _CHUNK candidates each (a pair has at most W)
-    bounds = [0]
-    if total > _CHUNK:
-        cuts = torch.searchsorted(cend, torch.arange(_CHUNK, total, _CHUNK, device=dev), right=True)
-        bounds += sorted(set(cuts.tolist()))
-    bounds.append(ncol.numel())
-
-    def chunks():
-        for lo_, hi_ in zip(bounds[:-1], bounds[1:]):
-            if hi_ > lo_:
-                cs = cstart[lo_]
-                yield (ncol[lo_:hi_], base[lo_:hi_] + cs, comp_base[lo_:hi_] + cs, pseg[lo_:hi_], pf[lo_:hi_])
-
+    kinds = _Kinds.of(is_poly)
+    table = _segment_table(points, lengths, is_poly, size, tau_line, tau_poly, squared, kinds)
+    pairs = _row_pairs(table, size, dtype)
+    in_place = not need_grad and int(pairs.ncol.sum()) >= _IN_PLACE_MIN_FILL * n * h * w
+    layout = _pixel_layout(table, n, size, in_place)
+    chunks, _ = _candidate_chunks(pairs, layout)
+    del pairs
     if not need_grad:
-        # values only: the minimum D per pixel is all that is needed (no segment, no recompute)
-        buf = torch.full((n_comp,), math.inf, dtype=dtype, device=dev)
-        for ch in chunks():
-            comp, _, dd = _candidates(ch, dtype, squared, with_seg=False)
-            buf.scatter_reduce_(0, comp, dd, "amin")
-            del comp, dd
+        buf = _min_distance(chunks, layout.size, dtype, squared, dev)
+        del chunks
         if in_place:
-            return _values_in_place(buf, n, seg_n, a, b, is_poly, size, tau_line, tau_poly), None
+            return _values_in_place(buf, table, is_poly, size, tau_line, tau_poly), None
         band = (buf != math.inf).nonzero().squeeze(1)
-        dd = buf.index_select(0, band)
+        dist = buf.index_select(0, band)
         del buf
-        el = torch.searchsorted(eoff, band, right=True) - 1
+        elem = torch.searchsorted(layout.elem_offset, band, right=True) - 1
+        row, col = _band_pixels(band, elem, layout)
     else:
-        # nearest segment per (element, pixel); ties -> the smaller segment index
-        if dtype == torch.float32:
-            # one pass: the float32 bits of D >= 0 order like D; the low 32 bits hold the segment
-            buf = torch.full((n_comp,), _INT64_MAX, dtype=torch.int64, device=dev)
-            for ch in chunks():
-                comp, cseg, dd = _candidates(ch, dtype, squared)
-                packed = (dd.view(torch.int32).long() << 32) | cseg
-                buf.scatter_reduce_(0, comp, packed, "amin")
-                del comp, cseg, dd, packed
-            band = (buf != _INT64_MAX).nonzero().squeeze(1)
-            seg = buf.index_select(0, band) & 0xFFFFFFFF
-            del buf
-        else:
-            bufd = torch.full((n_comp,), math.inf, dtype=dtype, device=dev)
-            for ch in chunks():
-                comp, cseg, dd = _candidates(ch, dtype, squared)
-                bufd.scatter_reduce_(0, comp, dd, "amin")
-            bufs = torch.full((n_comp,), _INT64_MAX, dtype=torch.int64, device=dev)
-            for ch in chunks():
-                comp, cseg, dd = _candidates(ch, dtype, squared)
-                w1 = (dd == bufd.index_select(0, comp)).nonzero().squeeze(1)
-                bufs.scatter_reduce_(0, comp.index_select(0, w1), cseg.index_select(0, w1), "amin")
-                del comp, cseg, dd, w1
-            del bufd
-            band = (bufs != _INT64_MAX).nonzero().squeeze(1)
-            seg = bufs.index_select(0, band)
-            del bufs
-        el = seg_n.index_select(0, seg)
-    del pf, base, comp_base, ncol, cstart, pseg, row
-
-    # the band pixels: element, row, column (and, for gradients, their nearest segment's geometry)
-    loc = band - ebase.index_select(0, el)
-    sh = esh.index_select(0, el)
-    prow = loc >> sh
-    pcol = (loc & ((1 << sh) - 1)) + ec0.index_select(0, el)
-    del loc, band
-    if need_grad:
-        # the six numbers of the nearest segment, gathered as contiguous rows (same arithmetic as
-        # the candidates: c0x, a_y, d_x, d_y, alpha, 1 / |d|^2)
-        sf = seg_flt[:, [0, 1, 2, 3, 6, 5]].t().contiguous().index_select(1, seg)
-        wyb = prow.to(dtype) + 0.5 - sf[1]
-        dd, t, ex, ey = _distance(pcol, sf[0], sf[2], sf[3], wyb, sf[4], wyb * sf[3] * sf[5], dtype, squared)
-        del sf, wyb
-    key = el * hw + prow * w + pcol
-    if mixed:
-        tau_b = torch.where(is_poly.index_select(0, el), torch.tensor(tau_poly, dtype=dtype, device=dev),
-                            torch.tensor(tau_line, dtype=dtype, device=dev))
-    else:
-        tau_b = tau_poly if any_poly else tau_line
-
-    out = torch.empty(n * hw, dtype=dtype, device=dev) if any_poly and not mixed else \
-        torch.zeros(n * hw, dtype=dtype, device=dev)
-    if any_poly:
-        inside, poly_rank = _parity(seg_n, a, b, is_poly, size, dtype)
-        if mixed:
-            poly_el = is_poly.nonzero().squeeze(1)
-            out.view(n, hw).index_copy_(0, poly_el, inside.view(-1, hw).to(dtype))
-        else:
-            out.view(n, h, w).copy_(inside)
-        c_in = inside.view(-1).index_select(0, poly_rank.index_select(0, el).clamp(min=0) * hw + prow * w + pcol)
-        del inside
-        csign = (c_in.to(dtype) * 2 - 1)
-        r_poly = torch.sigmoid(csign * dd / tau_b)
-        if mixed:
-            pb = is_poly.index_select(0, el)
-            r_line = torch.exp(-dd / tau_b)
-            val = torch.where(pb, r_poly, r_line)
-            coef = torch.where(pb, csign * r_poly * (1 - r_poly), _line_coef(r_line, line_grad)) / tau_b \
-                if need_grad else None
-        else:
-            val = r_poly
-            coef = csign * r_poly * (1 - r_poly) / tau_b if need_grad else None
-    else:
-        val = torch.exp(-dd / tau_b)
-        coef = _line_coef(val, line_grad) / tau_b if need_grad else None
-    out.index_copy_(0, key, val)
+        band, seg = _nearest_segment(chunks, layout.size, dtype, squared, dev)
+        del chunks
+        elem = table.elem.index_select(0, seg)
+        row, col = _band_pixels(band, elem, layout)
+        dist, t, ex, ey = _nearest_geometry(table, seg, row, col, dtype, squared)
+    del band
+    key = elem * (h * w) + row * w + col
+    out, coef = _band_values(dist, elem, key, row, col, table, is_poly, size, (tau_line, tau_poly), kinds,
+                             need_grad, line_grad)
     out = out.view(n, h, w)
     if not need_grad:
         return out, None
@@ -458,9 +580,8 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
     if squared:
         wgt = 2.0 * coef
     else:
-        wgt = torch.where(dd > 0, coef / torch.where(dd > 0, dd, torch.ones_like(dd)), torch.zeros_like(dd))
-    saved = (key, seg, a_pt, b_pt, t, wgt * ex, wgt * ey)
-    return out, saved
+        wgt = torch.where(dist > 0, coef / torch.where(dist > 0, dist, torch.ones_like(dist)), torch.zeros_like(dist))
+    return out, (key, seg, table.a_pt, table.b_pt, t, wgt * ex, wgt * ey)
 
 
 def _line_coef(r, line_grad):
