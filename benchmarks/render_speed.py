@@ -31,7 +31,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import math
 import os
@@ -59,10 +58,9 @@ RESULTS = ROOT / "benchmarks" / "results" / "render_speed.md"
 
 
 def load_reference():
-    spec = importlib.util.spec_from_file_location("_render_reference", ROOT / "tests" / "render" / "reference.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    from geomap.render import reference
+
+    return reference
 
 
 # ----------------------------------------------------------------------------------------
@@ -115,8 +113,8 @@ def implementation(name):
 
         return lambda kind, x, size: (soft_polyline(x, size) if kind == "lines" else soft_polygon(x, size))
     ref = load_reference()
-    return lambda kind, x, size: (ref.dense_batched_polylines(x, size) if kind == "lines"
-                                  else ref.dense_batched_polygons(x, size))
+    return lambda kind, x, size: (ref.batched_polylines(x, size) if kind == "lines"
+                                  else ref.batched_polygons(x, size))
 
 
 def band_pixels(kind, pts, size):

@@ -93,8 +93,12 @@ def _segments(points, lengths, is_poly):
     return seg_n, a_pt, b_pt, first, prev, nxt
 
 
-def _parity(seg_n, a, b, is_poly, size, dtype):
-    """Even-odd inside mask ``(Np, H, W)`` (uint8 0/1) of the polygon elements, and their ranks."""
+def _parity(seg_n, a, b, is_poly, size, dtype, edges=None):
+    """Even-odd inside mask ``(Np, H, W)`` (uint8 0/1) of the polygon elements, and their ranks.
+
+    The signed area (zero: nothing inside) is summed over the segments ``seg_n, a, b``; the
+    crossings are counted over ``edges = (edge_elem, edge_a, edge_b)`` (default: the same
+    segments), which :func:`_crossing_edges` gives for far-off coordinates."""
     h, w = size
     dev = a.device
     n_el = is_poly.numel()
@@ -102,6 +106,8 @@ def _parity(seg_n, a, b, is_poly, size, dtype):
     n_poly = int(is_poly.sum())
     cross = a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1]
     area2 = torch.zeros(n_el, dtype=a.dtype, device=dev).index_add_(0, seg_n, cross)
+    if edges is not None:
+        seg_n, a, b = edges
     use = is_poly[seg_n] & (area2[seg_n] != 0)
     ylo = torch.minimum(a[:, 1], b[:, 1])
     yhi = torch.maximum(a[:, 1], b[:, 1])
@@ -124,6 +130,104 @@ def _parity(seg_n, a, b, is_poly, size, dtype):
     cnt.index_add_(0, idx, torch.ones_like(idx, dtype=cdt))
     inside = torch.cumsum(cnt.view(n_poly, h, w), -1, dtype=cdt).bitwise_and_(1)
     return inside, poly_rank
+
+
+# ----------------------------------------------------------------------------------------
+# far-off coordinates: exact clipping in float64 before the working-dtype arithmetic
+# ----------------------------------------------------------------------------------------
+def _axis_range(p, q, lo, hi):
+    """Parameter interval ``[s0, s1]`` (empty as ``s0 > s1``) of the points ``p + s (q - p)``,
+    ``0 <= s <= 1``, whose coordinate lies in ``[lo, hi]``; float64 ``(K,)`` arguments. Halves
+    keep every step finite for any finite input; an endpoint inside gets exactly 0 or 1."""
+    half = q / 2 - p / 2
+    flat = half == 0
+    safe = torch.where(flat, torch.ones_like(half), half)
+    s_lo = (lo / 2 - p / 2) / safe
+    s_hi = (hi / 2 - p / 2) / safe
+    inside = (p >= lo) & (p <= hi)
+    s0 = torch.where(flat, torch.where(inside, 0.0, 1.0).to(p), torch.minimum(s_lo, s_hi).clamp(min=0))
+    s1 = torch.where(flat, torch.where(inside, 1.0, 0.0).to(p), torch.maximum(s_lo, s_hi).clamp(max=1))
+    return s0, s1, s_lo
+
+
+def _lerp(a, b, s):
+    """``a (1 - s) + b s`` for ``(K, 2)`` points and ``(K,)`` parameters: exactly ``a`` at 0 and
+    ``b`` at 1, finite for finite input."""
+    return a * (1 - s)[:, None] + b * s[:, None]
+
+
+def _far_box(a, b, margin, size):
+    """The box ``[-margin, W + margin] x [-margin, H + margin]`` (``(S,)`` margins) as
+    ``(lo, hi_x, hi_y)`` and which segments leave it."""
+    h, w = size
+    lo, hi_x, hi_y = -margin, w + margin, h + margin
+    out = torch.zeros_like(margin, dtype=torch.bool)
+    for p in (a, b):
+        out |= (p[:, 0] < lo) | (p[:, 0] > hi_x) | (p[:, 1] < lo) | (p[:, 1] > hi_y)
+    return (lo, hi_x, hi_y), out
+
+
+def _clip_far(a, b, margin, size):
+    """Clip the segments ``a, b (S, 2)`` that leave the box :func:`_far_box` to it, in float64.
+
+    The box holds every point within ``margin`` (more than the reach) of the canvas, so each
+    canvas pixel within reach has its nearest point on the clipped part: values are unchanged and
+    the working-dtype arithmetic sees only coordinates near the canvas. Returns the clipped
+    endpoints, ``dead`` (the segment misses the box) and ``(t0, span)`` ``(S,)`` with which a
+    parameter ``t`` on the clipped segment is ``t0 + t * span`` on the original one (``None``
+    when no segment leaves the box; then ``a, b`` are returned as they are)."""
+    (lo, hi_x, hi_y), far = _far_box(a, b, margin, size)
+    if not bool(far.any()):
+        return a, b, None, None
+    f = far.nonzero().squeeze(1)
+    fa, fb, flo = a[f].double(), b[f].double(), lo[f].double()
+    x0, x1, _ = _axis_range(fa[:, 0], fb[:, 0], flo, hi_x[f].double())
+    y0, y1, _ = _axis_range(fa[:, 1], fb[:, 1], flo, hi_y[f].double())
+    t0, t1 = torch.maximum(x0, y0), torch.minimum(x1, y1)
+    miss = t0 > t1
+    t0 = torch.where(miss, torch.zeros_like(t0), t0)
+    t1 = torch.where(miss, torch.zeros_like(t1), t1)  # a dead segment is its start point's clip
+    corner = torch.stack([flo, flo], 1)
+    ca = torch.where(miss[:, None], corner, _lerp(fa, fb, t0)).to(a.dtype)
+    cb = torch.where(miss[:, None], corner, _lerp(fa, fb, t1)).to(a.dtype)
+    dead = torch.zeros_like(far).index_fill_(0, f[miss], True)
+    start = torch.zeros_like(margin).index_copy_(0, f, t0.to(a.dtype))
+    span = torch.ones_like(margin).index_copy_(0, f, (t1 - t0).to(a.dtype))
+    return a.index_copy(0, f, ca), b.index_copy(0, f, cb), dead, (start, span)
+
+
+def _crossing_edges(elem, a, b, is_poly, margin, size):
+    """Edges for the even-odd crossings of the canvas rows, exact for any finite coordinates.
+
+    A polygon edge that leaves the box :func:`_far_box` is cut to the box's rows; its part left
+    of the box becomes a vertical edge on the box's left side (it crosses the same rows, left of
+    every pixel), its part right of the box is dropped (its crossings are right of every pixel),
+    and its part inside is kept. Pieces share their split points, so the half-open crossing rule
+    counts each row once. Returns ``None`` when no polygon edge leaves the box."""
+    (lo, hi_x, hi_y), far = _far_box(a, b, margin, size)
+    far &= is_poly.index_select(0, elem)
+    if not bool(far.any()):
+        return None
+    f = far.nonzero().squeeze(1)
+    fa, fb, flo, fhi = a[f].double(), b[f].double(), lo[f].double(), hi_x[f].double()
+    r0, r1, _ = _axis_range(fa[:, 1], fb[:, 1], flo, hi_y[f].double())
+    x0, x1, s_left = _axis_range(fa[:, 0], fb[:, 0], flo, fhi)
+    mid0, mid1 = torch.maximum(r0, x0), torch.minimum(r1, x1)
+    a_left, b_left = fa[:, 0] < flo, fb[:, 0] < flo
+    left0 = torch.where(a_left, r0, torch.maximum(r0, s_left.clamp(0, 1)))
+    left1 = torch.where(b_left, r1, torch.minimum(r1, s_left.clamp(0, 1)))
+    near = (~far).nonzero().squeeze(1)
+    owners, pieces_a, pieces_b = [elem.index_select(0, near)], [a.index_select(0, near)], [b.index_select(0, near)]
+    for keep, s0, s1, on_left in ((mid0 <= mid1, mid0, mid1, False),
+                                  ((a_left | b_left) & (left0 <= left1), left0, left1, True)):
+        k = keep.nonzero().squeeze(1)
+        ends = [_lerp(fa[k], fb[k], s0[k]), _lerp(fa[k], fb[k], s1[k])]
+        for pt in ends:
+            pt[:, 0] = flo[k] if on_left else torch.minimum(torch.maximum(pt[:, 0], flo[k]), fhi[k])
+        owners.append(elem.index_select(0, f.index_select(0, k)))
+        pieces_a.append(ends[0].to(a.dtype))
+        pieces_b.append(ends[1].to(a.dtype))
+    return torch.cat(owners), torch.cat(pieces_a), torch.cat(pieces_b)
 
 
 def _row_interval(wy, dx, dy, r, len2, first, enx, eny):
@@ -229,6 +333,8 @@ class _SegmentTable(NamedTuple):
     col_lo: torch.Tensor  # (S,) first canvas column within reach
     col_hi: torch.Tensor  # (S,) last canvas column within reach
     live: torch.Tensor  # (S,) bool: the box holds at least one pixel
+    crossing: tuple | None  # polygon edges for the crossings when some leave the far box, else None
+    t_map: tuple | None  # (start, span) (S,): t on the clipped segment -> t0 + t * span; None: unclipped
 
 
 _OFFSET_X, _A_Y, _D_X, _D_Y, _RADIUS, _INV_LEN2, _ALPHA, _LEN2, _START_CAP, _NEXT_X, _NEXT_Y = range(11)
@@ -246,18 +352,24 @@ def _segment_table(points, lengths, is_poly, size, tau_line, tau_poly, squared, 
         tau = torch.full_like(a[:, 0], tau)
     cutoff = REACH * tau  # in D units
     radius = torch.sqrt(cutoff) if squared else cutoff  # in px
-    d = b - a
+    # far-off segments: clipped (exactly, in float64) to a box around the canvas beyond the reach
+    margin = radius + max(h, w)
+    a_near, b_near, dead, t_map = _clip_far(a, b, margin, size)
+    crossing = _crossing_edges(elem, a, b, is_poly, margin, size) if kinds.any_poly else None
+    d = b_near - a_near
     len2 = (d * d).sum(-1)
     inv_len2 = torch.where(len2 > 0, 1.0 / torch.where(len2 > 0, len2, torch.ones_like(len2)),
                            torch.zeros_like(len2))
     # pixel box within reach of each segment (clipped to the canvas)
-    lo = torch.minimum(a, b) - radius[:, None]
-    hi = torch.maximum(a, b) + radius[:, None]
+    lo = torch.minimum(a_near, b_near) - radius[:, None]
+    hi = torch.maximum(a_near, b_near) + radius[:, None]
     col_lo = torch.ceil((lo[:, 0] - 0.5).clamp(-1, w)).long().clamp(min=0)
     col_hi = torch.floor((hi[:, 0] - 0.5).clamp(-1, w)).long().clamp(max=w - 1)
     row_lo = torch.ceil((lo[:, 1] - 0.5).clamp(-1, h)).long().clamp(min=0)
     row_hi = torch.floor((hi[:, 1] - 0.5).clamp(-1, h)).long().clamp(max=h - 1)
     live = (col_hi >= col_lo) & (row_hi >= row_lo)
+    if dead is not None:
+        live &= ~dead
     # the start cap belongs to a line's first segment and to a segment after a zero-length one
     # (so that exact ties at repeated points go to the smaller segment index, as documented)
     start_cap = first | (len2 <= 0).index_select(0, prev)
@@ -267,9 +379,9 @@ def _segment_table(points, lengths, is_poly, size, tau_line, tau_poly, squared, 
     use_next = (nxt >= 0) & (len2 > 0) & (len2.index_select(0, nxt_safe) > 0)
     inv_next = torch.rsqrt(len2.index_select(0, nxt_safe).clamp(min=1e-300))
     next_dir = d.index_select(0, nxt_safe) * torch.where(use_next, inv_next, torch.zeros_like(len2))[:, None]
-    geom = torch.stack([0.5 - a[:, 0], a[:, 1], d[:, 0], d[:, 1], radius, inv_len2, d[:, 0] * inv_len2,
+    geom = torch.stack([0.5 - a_near[:, 0], a_near[:, 1], d[:, 0], d[:, 1], radius, inv_len2, d[:, 0] * inv_len2,
                         len2, start_cap.to(dtype), next_dir[:, 0], next_dir[:, 1]], 1)
-    return _SegmentTable(elem, a_pt, b_pt, a, b, geom, row_lo, row_hi, col_lo, col_hi, live)
+    return _SegmentTable(elem, a_pt, b_pt, a, b, geom, row_lo, row_hi, col_lo, col_hi, live, crossing, t_map)
 
 
 class _Pairs(NamedTuple):
@@ -486,7 +598,7 @@ def _band_values(dist, elem, key, row, col, table, is_poly, size, taus, kinds, n
         out = torch.zeros(n * hw, dtype=dtype, device=dev).index_copy_(0, key, val)
         return out, (_line_coef(val, line_grad) / tau if need_grad else None)
     out = torch.zeros(n * hw, dtype=dtype, device=dev) if kinds.mixed else torch.empty(n * hw, dtype=dtype, device=dev)
-    inside, poly_rank = _parity(table.elem, table.a, table.b, is_poly, size, dtype)
+    inside, poly_rank = _parity(table.elem, table.a, table.b, is_poly, size, dtype, table.crossing)
     if kinds.mixed:
         out.view(n, hw).index_copy_(0, is_poly.nonzero().squeeze(1), inside.view(-1, hw).to(dtype))
     else:
@@ -520,7 +632,7 @@ def _values_in_place(out, table, is_poly, size, tau_line, tau_poly):
     out = out.view(-1, hw)
     if not bool(is_poly.any()):
         return out.div_(-tau_line).exp_().view(-1, h, w)
-    inside, _ = _parity(table.elem, table.a, table.b, is_poly, size, out.dtype)
+    inside, _ = _parity(table.elem, table.a, table.b, is_poly, size, out.dtype, table.crossing)
     sign = inside.view(-1, hw).to(out.dtype).mul_(2).sub_(1)
     if bool(is_poly.all()):
         return out.mul_(sign).div_(tau_poly).sigmoid_().view(-1, h, w)
@@ -569,6 +681,8 @@ def _forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, need_g
         elem = table.elem.index_select(0, seg)
         row, col = _band_pixels(band, elem, layout)
         dist, t, ex, ey = _nearest_geometry(table, seg, row, col, dtype, squared)
+        if table.t_map is not None:  # t on the original segment, for the endpoints' gradients
+            t = table.t_map[0].index_select(0, seg) + t * table.t_map[1].index_select(0, seg)
     del band
     key = elem * (h * w) + row * w + col
     out, coef = _band_values(dist, elem, key, row, col, table, is_poly, size, (tau_line, tau_poly), kinds,

@@ -1,19 +1,14 @@
 """geomap.render.soft against the dense reference: values, gradients, degenerate cases, errors."""
 from __future__ import annotations
 
-import importlib.util
 import math
-from pathlib import Path
 
 import pytest
 import torch
 
 from geomap.classes import ClassTable
+from geomap.render import reference as ref
 from geomap.render import render_elements, soft_polygon, soft_polyline
-
-_spec = importlib.util.spec_from_file_location("_render_reference", Path(__file__).with_name("reference.py"))
-ref = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(ref)
 
 F64 = torch.float64
 CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
@@ -320,7 +315,7 @@ def public_kernel_line_backward(pts, size, tau, weight):
     """The public MapVR kernel's backward for lines: dR/dD = sign(R >= 0.5) * R (1 - R) / tau."""
     pix = ref.pixel_centres(size, pts.dtype, pts.device)
     a, b = ref.segments_of(pts, pts.shape[0], False)
-    d2 = ref.distances(pix, a, b).min(1).values
+    d2 = ref.segment_distances(pix, a, b).min(1).values
     r = torch.exp(-d2 / tau).detach()
     sign = torch.where(r >= 0.5, 1.0, -1.0).to(pts.dtype)
     dr_dd = sign * r * (1 - r) / tau

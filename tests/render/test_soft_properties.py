@@ -2,22 +2,18 @@
 and agreement with the hard (OpenCV) rasterizers away from the edges."""
 from __future__ import annotations
 
-import importlib
 import os
-import importlib.util
-from pathlib import Path
 
 import numpy as np
-import pytest
+import shapely
 import torch
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from geomap.render import hard
+from geomap.render import reference as ref
 from geomap.render import soft_polygon, soft_polyline
 
-_spec = importlib.util.spec_from_file_location("_render_reference", Path(__file__).with_name("reference.py"))
-ref = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(ref)
 
 F64 = torch.float64
 # GEOMAP_HYPOTHESIS_EXAMPLES=500 for a deeper local run; the suite default stays small and fast
@@ -90,24 +86,19 @@ def test_matches_dense_reference(points, size, mode):
 # ----------------------------------------------------------------------------------------
 # soft thresholded at 0.5 vs the hard rasterizers (geomap.render.hard), away from edges
 # ----------------------------------------------------------------------------------------
-def _hard():
-    if importlib.util.find_spec("geomap.render.hard") is None:
-        pytest.skip("geomap.render.hard is not available yet")
-    return importlib.import_module("geomap.render.hard")
-
-
 def _edge_distance(pts, size, polygon):
     """Euclidean distance (H, W) from every pixel centre to the element's segments."""
     pix = ref.pixel_centres(size, F64, "cpu")
     a, b = ref.segments_of(pts, pts.shape[0], polygon)
-    return ref.distances(pix, a, b).min(1).values.sqrt().reshape(size)
+    return ref.segment_distances(pix, a, b).min(1).values.sqrt().reshape(size)
 
 
 @SETTINGS
 @given(points=st.lists(st.tuples(st.floats(1.0, 30.0, width=64), st.floats(1.0, 30.0, width=64)),
                        min_size=3, max_size=7))
 def test_soft_polygon_agrees_with_hard_polygon_except_along_edges(points):
-    hard = _hard()
+    # OpenCV's fillPoly fills self-intersecting rings by its own rule, not even-odd: simple rings only
+    assume(shapely.LinearRing(points).is_simple)
     size = (32, 32)
     pts = torch.tensor(points, dtype=F64)
     soft = (soft_polygon(pts, size) > 0.5).numpy()
@@ -121,7 +112,6 @@ def test_soft_polygon_agrees_with_hard_polygon_except_along_edges(points):
 @given(points=st.lists(st.tuples(st.floats(1.0, 30.0, width=64), st.floats(1.0, 30.0, width=64)),
                        min_size=2, max_size=6))
 def test_soft_polyline_agrees_with_hard_polyline_except_along_edges(points):
-    hard = _hard()
     size = (32, 32)
     pts = torch.tensor(points, dtype=F64)
     # exp(-d^2 / 2) > 0.5  <=>  d < 1.18 px; a 1 px hard line covers d <~ 0.5..1 px
