@@ -43,8 +43,10 @@ the same gradient). With ``squared=False`` the gradient at ``D = 0`` is 0.
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 from typing import NamedTuple
 
+import numpy as np
 import torch
 
 from .._checks import check_lengths, check_points, check_positive, check_same_device, check_size
@@ -133,42 +135,88 @@ def _parity(seg_n, a, b, is_poly, size, dtype, edges=None):
 
 
 # ----------------------------------------------------------------------------------------
-# far-off coordinates: exact clipping in float64 before the working-dtype arithmetic
+# far-off coordinates: exact clipping before the working-dtype arithmetic
 # ----------------------------------------------------------------------------------------
+_EXACT_ABOVE = 2.0 ** 32  # px: segments with a larger coordinate are clipped in exact rationals
+
+
 def _axis_range(p, q, lo, hi):
     """Parameter interval ``[s0, s1]`` (empty as ``s0 > s1``) of the points ``p + s (q - p)``,
-    ``0 <= s <= 1``, whose coordinate lies in ``[lo, hi]``; float64 ``(K,)`` arguments. Halves
-    keep every step finite for any finite input; an endpoint inside gets exactly 0 or 1."""
+    ``0 <= s <= 1``, whose coordinate lies in ``[lo, hi]``, and the parameter of ``lo``. Numpy
+    arrays of float64 or of ``Fraction`` (exact); halves keep float64 finite for finite input,
+    and an endpoint inside gets exactly 0 or 1."""
     half = q / 2 - p / 2
     flat = half == 0
-    safe = torch.where(flat, torch.ones_like(half), half)
+    safe = np.where(flat, 1, half)
     s_lo = (lo / 2 - p / 2) / safe
     s_hi = (hi / 2 - p / 2) / safe
     inside = (p >= lo) & (p <= hi)
-    s0 = torch.where(flat, torch.where(inside, 0.0, 1.0).to(p), torch.minimum(s_lo, s_hi).clamp(min=0))
-    s1 = torch.where(flat, torch.where(inside, 1.0, 0.0).to(p), torch.maximum(s_lo, s_hi).clamp(max=1))
+    s0 = np.where(flat, np.where(inside, 0, 1), np.maximum(np.minimum(s_lo, s_hi), 0))
+    s1 = np.where(flat, np.where(inside, 1, 0), np.minimum(np.maximum(s_lo, s_hi), 1))
     return s0, s1, s_lo
 
 
-def _lerp(a, b, s):
-    """``a (1 - s) + b s`` for ``(K, 2)`` points and ``(K,)`` parameters: exactly ``a`` at 0 and
-    ``b`` at 1, finite for finite input."""
-    return a * (1 - s)[:, None] + b * s[:, None]
+def _lerp(ax, ay, bx, by, s):
+    """``a + s (b - a)`` as ``(x, y)``: exactly ``a`` at 0 and ``b`` at 1."""
+    return ax * (1 - s) + bx * s, ay * (1 - s) + by * s
+
+
+def _clip_math(ax, ay, bx, by, lo, hi_x, hi_y):
+    """:func:`_clip_far`'s arithmetic on numpy columns: ``t0, span, a'x, a'y, b'x, b'y, miss``."""
+    x0, x1, _ = _axis_range(ax, bx, lo, hi_x)
+    y0, y1, _ = _axis_range(ay, by, lo, hi_y)
+    miss = np.maximum(x0, y0) > np.minimum(x1, y1)
+    t0 = np.where(miss, 0, np.maximum(x0, y0))
+    t1 = np.where(miss, 0, np.minimum(x1, y1))  # a dead segment becomes a point (then unused)
+    cax, cay = _lerp(ax, ay, bx, by, t0)
+    cbx, cby = _lerp(ax, ay, bx, by, t1)
+    return t0, t1 - t0, cax, cay, cbx, cby, miss
+
+
+def _crossing_math(ax, ay, bx, by, lo, hi_x, hi_y):
+    """:func:`_crossing_edges`' arithmetic on numpy columns: per edge, whether its inside piece
+    and its left piece exist, and their endpoints (8 columns)."""
+    r0, r1, _ = _axis_range(ay, by, lo, hi_y)
+    x0, x1, s_left = _axis_range(ax, bx, lo, hi_x)
+    mid0, mid1 = np.maximum(r0, x0), np.minimum(r1, x1)
+    a_left, b_left = ax < lo, bx < lo
+    s_left = np.where(a_left == b_left, 0, np.minimum(np.maximum(s_left, 0), 1))
+    left0 = np.where(a_left, r0, np.maximum(r0, s_left))
+    left1 = np.where(b_left, r1, np.minimum(r1, s_left))
+    ends = []
+    for s0, s1, on_left in ((mid0, mid1, False), (left0, left1, True)):
+        for s in (s0, s1):
+            x, y = _lerp(ax, ay, bx, by, s)
+            ends += [lo if on_left else np.minimum(np.maximum(x, lo), hi_x), y]
+    return (mid0 <= mid1, (a_left | b_left) & (left0 <= left1), *ends)
+
+
+def _far_rows(math_fn, cols):
+    """Evaluate ``math_fn`` on float64 numpy columns ``(K,)``, in exact rationals for the rows
+    with a coordinate beyond ``_EXACT_ABOVE`` (float64 would round there); float64 results."""
+    out = [np.asarray(v, dtype=np.float64) * np.ones(cols[0].shape) for v in math_fn(*cols)]
+    huge = np.maximum.reduce([np.abs(c) for c in cols[:4]]) > _EXACT_ABOVE
+    if huge.any():
+        exact = [np.array([Fraction(float(v)) for v in c[huge]], dtype=object) for c in cols]
+        for o, v in zip(out, math_fn(*exact)):
+            o[huge] = np.asarray(v, dtype=object).astype(np.float64)
+    return out
 
 
 def _far_box(a, b, margin, size):
-    """The box ``[-margin, W + margin] x [-margin, H + margin]`` (``(S,)`` margins) as
-    ``(lo, hi_x, hi_y)`` and which segments leave it."""
+    """Which segments leave the box ``[-margin, W + margin] x [-margin, H + margin]``
+    (``(S,)`` margins), and the box's numbers of those as float64 numpy columns."""
     h, w = size
     lo, hi_x, hi_y = -margin, w + margin, h + margin
-    out = torch.zeros_like(margin, dtype=torch.bool)
+    far = torch.zeros_like(margin, dtype=torch.bool)
     for p in (a, b):
-        out |= (p[:, 0] < lo) | (p[:, 0] > hi_x) | (p[:, 1] < lo) | (p[:, 1] > hi_y)
-    return (lo, hi_x, hi_y), out
+        far |= (p[:, 0] < lo) | (p[:, 0] > hi_x) | (p[:, 1] < lo) | (p[:, 1] > hi_y)
+    return far, lambda f: [c.index_select(0, f).double().cpu().numpy() for c in
+                           (a[:, 0], a[:, 1], b[:, 0], b[:, 1], lo, hi_x, hi_y)]
 
 
 def _clip_far(a, b, margin, size):
-    """Clip the segments ``a, b (S, 2)`` that leave the box :func:`_far_box` to it, in float64.
+    """Clip the segments ``a, b (S, 2)`` that leave the box :func:`_far_box` to it, exactly.
 
     The box holds every point within ``margin`` (more than the reach) of the canvas, so each
     canvas pixel within reach has its nearest point on the clipped part: values are unchanged and
@@ -176,24 +224,17 @@ def _clip_far(a, b, margin, size):
     endpoints, ``dead`` (the segment misses the box) and ``(t0, span)`` ``(S,)`` with which a
     parameter ``t`` on the clipped segment is ``t0 + t * span`` on the original one (``None``
     when no segment leaves the box; then ``a, b`` are returned as they are)."""
-    (lo, hi_x, hi_y), far = _far_box(a, b, margin, size)
+    far, columns = _far_box(a, b, margin, size)
     if not bool(far.any()):
         return a, b, None, None
     f = far.nonzero().squeeze(1)
-    fa, fb, flo = a[f].double(), b[f].double(), lo[f].double()
-    x0, x1, _ = _axis_range(fa[:, 0], fb[:, 0], flo, hi_x[f].double())
-    y0, y1, _ = _axis_range(fa[:, 1], fb[:, 1], flo, hi_y[f].double())
-    t0, t1 = torch.maximum(x0, y0), torch.minimum(x1, y1)
-    miss = t0 > t1
-    t0 = torch.where(miss, torch.zeros_like(t0), t0)
-    t1 = torch.where(miss, torch.zeros_like(t1), t1)  # a dead segment is its start point's clip
-    corner = torch.stack([flo, flo], 1)
-    ca = torch.where(miss[:, None], corner, _lerp(fa, fb, t0)).to(a.dtype)
-    cb = torch.where(miss[:, None], corner, _lerp(fa, fb, t1)).to(a.dtype)
-    dead = torch.zeros_like(far).index_fill_(0, f[miss], True)
+    t0, span, cax, cay, cbx, cby, miss = (torch.from_numpy(v).to(a.device) for v in _far_rows(_clip_math, columns(f)))
+    dead = torch.zeros_like(far).index_fill_(0, f[miss > 0], True)
     start = torch.zeros_like(margin).index_copy_(0, f, t0.to(a.dtype))
-    span = torch.ones_like(margin).index_copy_(0, f, (t1 - t0).to(a.dtype))
-    return a.index_copy(0, f, ca), b.index_copy(0, f, cb), dead, (start, span)
+    span = torch.ones_like(margin).index_copy_(0, f, span.to(a.dtype))
+    a = a.index_copy(0, f, torch.stack([cax, cay], 1).to(a.dtype))
+    b = b.index_copy(0, f, torch.stack([cbx, cby], 1).to(a.dtype))
+    return a, b, dead, (start, span)
 
 
 def _crossing_edges(elem, a, b, is_poly, margin, size):
@@ -204,30 +245,20 @@ def _crossing_edges(elem, a, b, is_poly, margin, size):
     every pixel), its part right of the box is dropped (its crossings are right of every pixel),
     and its part inside is kept. Pieces share their split points, so the half-open crossing rule
     counts each row once. Returns ``None`` when no polygon edge leaves the box."""
-    (lo, hi_x, hi_y), far = _far_box(a, b, margin, size)
+    far, columns = _far_box(a, b, margin, size)
     far &= is_poly.index_select(0, elem)
     if not bool(far.any()):
         return None
     f = far.nonzero().squeeze(1)
-    fa, fb, flo, fhi = a[f].double(), b[f].double(), lo[f].double(), hi_x[f].double()
-    r0, r1, _ = _axis_range(fa[:, 1], fb[:, 1], flo, hi_y[f].double())
-    x0, x1, s_left = _axis_range(fa[:, 0], fb[:, 0], flo, fhi)
-    mid0, mid1 = torch.maximum(r0, x0), torch.minimum(r1, x1)
-    a_left, b_left = fa[:, 0] < flo, fb[:, 0] < flo
-    left0 = torch.where(a_left, r0, torch.maximum(r0, s_left.clamp(0, 1)))
-    left1 = torch.where(b_left, r1, torch.minimum(r1, s_left.clamp(0, 1)))
+    res = [torch.from_numpy(v).to(a.device) for v in _far_rows(_crossing_math, columns(f))]
     near = (~far).nonzero().squeeze(1)
-    owners, pieces_a, pieces_b = [elem.index_select(0, near)], [a.index_select(0, near)], [b.index_select(0, near)]
-    for keep, s0, s1, on_left in ((mid0 <= mid1, mid0, mid1, False),
-                                  ((a_left | b_left) & (left0 <= left1), left0, left1, True)):
-        k = keep.nonzero().squeeze(1)
-        ends = [_lerp(fa[k], fb[k], s0[k]), _lerp(fa[k], fb[k], s1[k])]
-        for pt in ends:
-            pt[:, 0] = flo[k] if on_left else torch.minimum(torch.maximum(pt[:, 0], flo[k]), fhi[k])
+    owners, starts, ends = [elem.index_select(0, near)], [a.index_select(0, near)], [b.index_select(0, near)]
+    for keep, cols in ((res[0], res[2:6]), (res[1], res[6:10])):
+        k = (keep > 0).nonzero().squeeze(1)
         owners.append(elem.index_select(0, f.index_select(0, k)))
-        pieces_a.append(ends[0].to(a.dtype))
-        pieces_b.append(ends[1].to(a.dtype))
-    return torch.cat(owners), torch.cat(pieces_a), torch.cat(pieces_b)
+        starts.append(torch.stack(cols[:2], 1).index_select(0, k).to(a.dtype))
+        ends.append(torch.stack(cols[2:], 1).index_select(0, k).to(a.dtype))
+    return torch.cat(owners), torch.cat(starts), torch.cat(ends)
 
 
 def _row_interval(wy, dx, dy, r, len2, first, enx, eny):

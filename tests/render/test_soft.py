@@ -39,11 +39,21 @@ def grads(out, pts, weight):
     return g
 
 
-def compare(fast, dense, pts, gen, atol=1e-6, rtol=1e-4):
-    torch.testing.assert_close(fast, dense, atol=atol, rtol=0)
-    weight = torch.rand(fast.shape, generator=gen, dtype=fast.dtype)
-    ga, gb = grads(fast, pts, weight), grads(dense, pts, weight)
-    torch.testing.assert_close(ga, gb, rtol=rtol, atol=1e-9 * max(1.0, float(gb.abs().max())))
+def compare(fast, dense, pts, gen, atol=1e-6, rtol=1e-4, dense_pts=None):
+    """Values and gradients of ``fast`` against ``dense`` (of ``dense_pts``, default ``pts``);
+    a float32 ``fast`` is held to float32 rounding against a float64 ``dense``."""
+    dense_pts = pts if dense_pts is None else dense_pts
+    single = fast.dtype == torch.float32
+    torch.testing.assert_close(fast.to(dense.dtype), dense, atol=3e-5 if single else atol, rtol=0)
+    weight = torch.rand(fast.shape, generator=gen, dtype=dense.dtype).to(dense.device)
+    ga, gb = grads(fast, pts, weight.to(fast.dtype)), grads(dense, dense_pts, weight)
+    scale = max(1.0, float(gb.abs().max()))
+    torch.testing.assert_close(ga.to(gb.dtype), gb, rtol=1e-3 if single else rtol, atol=(1e-4 if single else 1e-9) * scale)
+
+
+def on(pts, device, dtype=F64):
+    """``pts`` (float64, CPU) as the leaf the renderer gets and the float64 leaf of the reference."""
+    return pts.to(device, dtype).requires_grad_(True), pts.to(device).requires_grad_(True)
 
 
 # ----------------------------------------------------------------------------------------
@@ -60,24 +70,24 @@ CASES = [  # (seed, size, n, p, step, margin)
 
 @pytest.mark.parametrize("squared", [True, False])
 @pytest.mark.parametrize("case", CASES)
-def test_polyline_matches_reference(case, squared):
+def test_polyline_matches_reference(case, squared, device, dtype):
     seed, size, n, p, step, margin = case
     gen = torch.Generator().manual_seed(seed)
-    pts = random_walk(gen, n, p, step, size, margin=margin).requires_grad_(True)
+    pts, pts64 = on(random_walk(gen, n, p, step, size, margin=margin), device, dtype)
     tau = 2.0 if squared else 1.1
-    compare(soft_polyline(pts, size, tau, squared=squared), ref.dense_render(pts, size, tau, False, squared=squared),
-            pts, gen)
+    compare(soft_polyline(pts, size, tau, squared=squared), ref.soft_polyline(pts64, size, tau, squared=squared),
+            pts, gen, dense_pts=pts64)
 
 
 @pytest.mark.parametrize("squared", [True, False])
 @pytest.mark.parametrize("case", CASES)
-def test_polygon_matches_reference(case, squared):
+def test_polygon_matches_reference(case, squared, device, dtype):
     seed, size, n, p, _, _ = case
     gen = torch.Generator().manual_seed(100 + seed)
-    pts = random_rings(gen, n, max(p, 3), size, jitter=0.7).requires_grad_(True)
+    pts, pts64 = on(random_rings(gen, n, max(p, 3), size, jitter=0.7), device, dtype)
     tau = 4.0 if squared else 1.7
-    compare(soft_polygon(pts, size, tau, squared=squared), ref.dense_render(pts, size, tau, True, squared=squared),
-            pts, gen)
+    compare(soft_polygon(pts, size, tau, squared=squared), ref.soft_polygon(pts64, size, tau, squared=squared),
+            pts, gen, dense_pts=pts64)
 
 
 @pytest.mark.parametrize("polygon", [False, True])
@@ -127,19 +137,18 @@ def test_zero_length_segments_match_reference():
 
 
 @pytest.mark.parametrize("squared", [True, False])
-def test_render_elements_matches_reference(squared):
+def test_render_elements_matches_reference(squared, device):
     gen = torch.Generator().manual_seed(3)
     size = (44, 27)
     lines = random_walk(gen, 4, 8, 4.0, size, margin=5.0)
     rings = random_rings(gen, 3, 8, size)
-    pts = torch.cat([lines[:2], rings[:2], lines[2:], rings[2:]]).requires_grad_(True)
-    labels = torch.tensor([0, 2, 1, 1, 2, 0, 1])
-    lengths = torch.tensor([8, 5, 8, 4, 1, 8, 2])
+    pts = torch.cat([lines[:2], rings[:2], lines[2:], rings[2:]]).to(device).requires_grad_(True)
+    labels = torch.tensor([0, 2, 1, 1, 2, 0, 1], device=device)
+    lengths = torch.tensor([8, 5, 8, 4, 1, 8, 2], device=device)
     tl, tp = (2.0, 4.0) if squared else (0.9, 1.6)
-    fast = render_elements(pts, labels, size, lengths=lengths, squared=squared, tau_line=tl, tau_polygon=tp)
-    poly = [bool(v == 1) for v in labels.tolist()]
-    dense = ref.dense_render(pts, size, [tp if q else tl for q in poly], poly, lengths, squared=squared)
-    compare(fast, dense, pts, gen)
+    kw = dict(lengths=lengths, squared=squared, tau_line=tl, tau_polygon=tp)
+    fast = render_elements(pts, labels, size, **kw)
+    compare(fast, ref.render_elements(pts, labels, size, **kw), pts, gen)
     # the same as the single-geometry renderers
     torch.testing.assert_close(fast[2:4], soft_polygon(pts[2:4], size, tp, lengths=lengths[2:4], squared=squared))
     torch.testing.assert_close(fast[:2], soft_polyline(pts[:2], size, tl, lengths=lengths[:2], squared=squared))
@@ -212,6 +221,49 @@ def test_far_off_canvas_points():
     assert torch.isfinite(g).all()
     ring = torch.tensor([[-1e5, -1e5], [1e5, -1e5], [1e5, 1e5], [-1e5, 1e5]], dtype=F64)
     assert torch.equal(soft_polygon(ring, (8, 8)), torch.ones(8, 8, dtype=F64))
+
+
+# elements far off the canvas (20 x 16): (points, polygon); every coordinate is exact in float32
+FAR = [
+    ([[-3e8, 5.3], [3e8, 5.3]], False),                      # a line across, ends at +-3e8 px
+    ([[-3e8, 7.5], [2e8, 7.5], [2e8, 7.5]], False),          # ... ending in a repeated point
+    ([[3.7, -1e9], [3.7, 1e9]], False),                      # vertical
+    ([[-1e9, -50.0], [50.0, -1e9], [8.0, 8.0]], False),      # a segment missing the canvas, then one into it
+    ([[-3e8, 2.0], [3e8, 2.0], [3e8, 9.25], [-3e8, 9.25]], True),  # no exact tie between its edges
+    ([[-1e9, 6.0], [12.0, 1.5], [13.0, 14.0]], True),       # one vertex far left
+    ([[6.0, -1e9], [11.0, 3e8], [14.0, 3e8], [13.0, 7.0]], True),
+]
+
+
+@pytest.mark.parametrize("case", range(len(FAR)))
+def test_far_coordinates_match_the_float64_reference(case, device, dtype):
+    """Far segments are clipped exactly before the working-dtype arithmetic: float32 with ends
+    at 1e9 px renders right (values and gradients), as float64 does."""
+    points, polygon = FAR[case]
+    size = (16, 20)
+    pts, pts64 = on(torch.tensor(points, dtype=torch.float32).double(), device, dtype)
+    fast = (soft_polygon if polygon else soft_polyline)(pts, size)
+    dense = (ref.soft_polygon if polygon else ref.soft_polyline)(pts64, size)
+    assert float(dense.detach().max()) > 0.5  # the element does reach the canvas
+    compare(fast, dense, pts, torch.Generator().manual_seed(case), dense_pts=pts64)
+
+
+@pytest.mark.parametrize("dtype_limit", [(torch.float32, 3e38), (F64, 1e300)])
+def test_coordinates_at_the_dtype_limit_render_like_their_near_part(dtype_limit, device):
+    """Ends near the largest finite value: the pixels are those of the same line (or ring) with
+    ends at 1e4 px (values only: the reference cannot resolve such coordinates itself)."""
+    dtype, big = dtype_limit
+    size = (16, 20)
+    cases = [  # (far points, the same element with near ends)
+        ([[-big, 5.3], [big, 5.3]], [[-1e4, 5.3], [1e4, 5.3]], False),
+        ([[-big, -big], [big, big]], [[-1e4, -1e4], [1e4, 1e4]], False),
+        ([[-big, 2.0], [big, 2.0], [big, 9.0], [-big, 9.0]], [[-1e4, 2.0], [1e4, 2.0], [1e4, 9.0], [-1e4, 9.0]], True),
+    ]
+    for far, near, polygon in cases:
+        fn = soft_polygon if polygon else soft_polyline
+        got = fn(torch.tensor(far, dtype=dtype, device=device), size)
+        want = (ref.soft_polygon if polygon else ref.soft_polyline)(torch.tensor(near, dtype=F64, device=device), size)
+        torch.testing.assert_close(got.double(), want, atol=3e-5 if dtype == torch.float32 else 1e-9, rtol=0)
 
 
 def test_tie_goes_to_the_smaller_segment_index():
