@@ -10,52 +10,7 @@ from geomap.classes import DEFAULT_CLASSES
 from geomap.model import (SetCriterion, dice_loss, get_recipe, gt_direction_loss, self_direction_loss,
                           sigmoid_focal_loss)
 from geomap.render.canvas import Canvas
-
-
-# ------------------------------------------------------------------------------------------
-# an obviously-correct dense renderer (every pixel x every segment, plain autograd)
-# ------------------------------------------------------------------------------------------
-def dense_render(points, labels, size, *, classes=DEFAULT_CLASSES, tau_line=2.0, tau_polygon=4.0, lengths=None,
-                 squared=True):
-    H, W = size
-    out = []
-    ys, xs = torch.meshgrid(torch.arange(H, dtype=points.dtype) + 0.5, torch.arange(W, dtype=points.dtype) + 0.5,
-                            indexing="ij")
-    for k in range(points.shape[0]):
-        L = points.shape[1] if lengths is None else int(lengths[k])
-        p = points[k, :L]
-        poly = classes.is_polygon(int(labels[k]))
-        if L == 0:
-            out.append(points.new_zeros(H, W) + 0 * points[k].sum())
-            continue
-        a, b = (p, torch.roll(p, -1, 0)) if poly else (p[:-1], p[1:])
-        if a.shape[0] == 0:
-            a, b = p, p
-        best = None
-        for s in range(a.shape[0]):
-            ab = b[s] - a[s]
-            denom = (ab * ab).sum()
-            if float(denom.detach()) == 0:
-                t = torch.zeros_like(xs)
-            else:
-                t = (((xs - a[s, 0]) * ab[0] + (ys - a[s, 1]) * ab[1]) / denom).clamp(0, 1)
-            d2 = (xs - a[s, 0] - t * ab[0]) ** 2 + (ys - a[s, 1] - t * ab[1]) ** 2
-            best = d2 if best is None else torch.minimum(best, d2)
-        D = best if squared else best.sqrt()
-        if not poly:
-            out.append(torch.exp(-D / tau_line))
-            continue
-        inside = torch.zeros(H, W, dtype=torch.bool)
-        ad, bd = a.detach(), b.detach()  # the inside test has no gradient
-        for s in range(a.shape[0]):
-            ay, by = float(ad[s, 1]), float(bd[s, 1])
-            cross = (ay > ys) != (by > ys)
-            if ay != by:
-                xc = float(ad[s, 0]) + (ys - ay) * (float(bd[s, 0]) - float(ad[s, 0])) / (by - ay)
-                inside ^= cross & (xc < xs)
-        sign = inside.to(points.dtype) * 2 - 1
-        out.append(torch.sigmoid(sign * D / tau_polygon))
-    return torch.stack(out) if out else points.new_zeros(0, H, W)
+from geomap.render.reference import render_elements as dense_render
 
 
 def make_targets(elements, num_points=None, perms=None):
@@ -266,7 +221,6 @@ def test_criterion_matches_reference(name):
 
 
 def test_criterion_with_real_renderer_agrees_with_dense_reference():
-    pytest.importorskip("geomap.render.soft")
     from geomap.render.soft import render_elements
 
     recipe = get_recipe("mapvr", loss_render_size=(48, 24), match_render_size=(24, 12))

@@ -10,38 +10,7 @@ import torch
 
 from geomap.classes import DEFAULT_CLASSES
 from geomap.model import HungarianMatcher, dice_cost, focal_cost, get_recipe, points_cost
-
-
-def dense_render(points, labels, size, *, classes=DEFAULT_CLASSES, tau_line=2.0, tau_polygon=4.0, lengths=None,
-                 squared=True):
-    """Obviously-correct dense soft renderer (pixel centres at +0.5, even-odd, closing segment)."""
-    H, W = size
-    ys, xs = torch.meshgrid(torch.arange(H, dtype=points.dtype) + 0.5, torch.arange(W, dtype=points.dtype) + 0.5,
-                            indexing="ij")
-    out = []
-    for k in range(points.shape[0]):
-        L = points.shape[1] if lengths is None else int(lengths[k])
-        p = points[k, :L].detach()
-        poly = classes.is_polygon(int(labels[k]))
-        a, b = (p, torch.roll(p, -1, 0)) if poly else (p[:-1], p[1:])
-        best = None
-        for s in range(a.shape[0]):
-            ab = b[s] - a[s]
-            den = float((ab * ab).sum())
-            t = torch.zeros_like(xs) if den == 0 else (((xs - a[s, 0]) * ab[0] + (ys - a[s, 1]) * ab[1]) / den).clamp(0, 1)
-            d2 = (xs - a[s, 0] - t * ab[0]) ** 2 + (ys - a[s, 1] - t * ab[1]) ** 2
-            best = d2 if best is None else torch.minimum(best, d2)
-        if not poly:
-            out.append(torch.exp(-best / tau_line))
-            continue
-        inside = torch.zeros(H, W, dtype=torch.bool)
-        for s in range(a.shape[0]):
-            ay, by = float(a[s, 1]), float(b[s, 1])
-            if ay != by:
-                xc = float(a[s, 0]) + (ys - ay) * (float(b[s, 0]) - float(a[s, 0])) / (by - ay)
-                inside ^= ((ay > ys) != (by > ys)) & (xc < xs)
-        out.append(torch.sigmoid((inside.to(points.dtype) * 2 - 1) * best / tau_polygon))
-    return torch.stack(out) if out else points.new_zeros(0, H, W)
+from geomap.render.reference import render_elements as dense_render
 
 
 def random_case(seed, B=2, Q=5, n=(3, 2), N=4, K=3, dtype=torch.float64):
@@ -211,7 +180,6 @@ def test_dice_cost_uses_gt_geometry():
 
 
 def test_matcher_with_real_renderer():
-    pytest.importorskip("geomap.render.soft")
     from geomap.render.soft import render_elements
 
     recipe = get_recipe("mapvr", match_render_size=(32, 16))
@@ -307,7 +275,6 @@ def _local_scene(seed, B=2, Q=14, n=4, N=20):
 
 @pytest.mark.parametrize("seed", range(3))
 def test_pruning_with_real_renderer_is_exact(seed):
-    pytest.importorskip("geomap.render.soft")
     from geomap.model._targets import render_targets
     from geomap.render.soft import render_elements
 
