@@ -36,17 +36,22 @@ import sys
 import time
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
-if str(HERE) not in sys.path:
-    sys.path.insert(0, str(HERE))
+HERE = Path(__file__).resolve().parent  # on sys.path when run as a script: `sweep` and `_machine` import
 
 import torch  # noqa: E402
 
-from _machine import cpu_name  # noqa: E402
-from sweep import studies as S  # noqa: E402
-from sweep.backend import fast_renderer  # noqa: E402
-from sweep.fit import LOSSES, WEIGHTS  # noqa: E402
-from sweep.geometry import PERTURBATIONS  # noqa: E402
+from geomap.render import render_elements  # noqa: E402
+
+if __package__:  # imported as benchmarks.resolution_sweep (by the tests)
+    from ._machine import cpu_name
+    from .sweep import studies as S
+    from .sweep.fit import LOSSES, WEIGHTS
+    from .sweep.geometry import PERTURBATIONS
+else:  # run as a script: its own folder is on sys.path
+    from _machine import cpu_name
+    from sweep import studies as S
+    from sweep.fit import LOSSES, WEIGHTS
+    from sweep.geometry import PERTURBATIONS
 
 DATA_ROOT = HERE.parent / ".." / "shared" / "data"
 
@@ -369,9 +374,7 @@ def run(args, cfg: S.Config | None = None) -> dict:
             cfg.fit_resolutions = [r for r in cfg.fit_resolutions if r in cfg.resolutions] or cfg.resolutions
     device = torch.device(args.device)
     dtype = {"float32": torch.float32, "float64": torch.float64}[args.dtype]
-    render = fast_renderer()
-    if render is None:
-        raise SystemExit("geomap.render.render_elements is not available: install geomap (pip install -e .)")
+    render = render_elements
 
     t0 = time.perf_counter()
     el, notes = S.load_elements(tuple(args.sources), cfg, DATA_ROOT.resolve())

@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import torch
 
+from geomap.data import equivalent_permutations
+from geomap.model.losses import dice_loss
+
 from .geometry import chamfer
-from .gradients import dice_loss
 
 __all__ = ["LOSSES", "WEIGHTS", "equivalent_orders", "direction_loss", "fit"]
 
@@ -26,10 +28,10 @@ WEIGHTS = {"dice": 15.0, "l1": 1.0, "dir": 0.002}
 
 
 def equivalent_orders(gt: torch.Tensor, closed: torch.Tensor) -> torch.Tensor:
-    """Permutation-equivalent point orders of each ground truth (MapTR's targets).
+    """Permutation-equivalent point orders of each ground truth (MapTR's targets), stacked.
 
-    Open line: the order and its reverse. Closed ring (last point == first): every cyclic
-    shift of the ``P - 1`` distinct points, re-closed (one orientation). Lines are padded to
+    ``geomap.data.equivalent_permutations`` per element (line: the order and its reverse; ring,
+    last point == first: every cyclic shift re-closed, one orientation); lines are padded to
     ``K = P - 1`` variants by repeating their first order (harmless under a minimum).
 
     Args:
@@ -42,17 +44,14 @@ def equivalent_orders(gt: torch.Tensor, closed: torch.Tensor) -> torch.Tensor:
     Example:
         >>> g = torch.tensor([[[0., 0.], [1., 0.], [1., 1.], [0., 0.]]])
         >>> equivalent_orders(g, torch.tensor([True]))[0, 1].tolist()
-        [[1.0, 0.0], [1.0, 1.0], [0.0, 0.0], [1.0, 0.0]]
+        [[1.0, 1.0], [0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]
     """
-    n, p, _ = gt.shape
-    k = max(p - 1, 2)
-    ring = gt[:, :-1]
-    shifts = [torch.roll(ring, -s, dims=1) for s in range(p - 1)]
-    rings = torch.stack([torch.cat([r, r[:, :1]], dim=1) for r in shifts], dim=1)    # (N, P-1, P, 2)
-    if rings.shape[1] < k:
-        rings = torch.cat([rings, rings[:, :1].expand(-1, k - rings.shape[1], -1, -1)], dim=1)
-    lines = torch.stack([gt, gt.flip(1)] + [gt] * (k - 2), dim=1)
-    return torch.where(closed.view(-1, 1, 1, 1), rings, lines)
+    k = max(gt.shape[1] - 1, 2)
+    out = []
+    for points, ring in zip(gt, closed.tolist()):
+        orders = equivalent_permutations(points, closed=bool(ring))
+        out.append(torch.cat([orders, orders[:1].expand(k - orders.shape[0], -1, -1)]))
+    return torch.stack(out) if out else gt.new_zeros(0, k, *gt.shape[1:])
 
 
 def direction_loss(points: torch.Tensor) -> torch.Tensor:

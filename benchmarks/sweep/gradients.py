@@ -27,34 +27,13 @@ import math
 
 import torch
 
+from geomap.model.losses import dice_loss
+
 from .geometry import nearest_on_polyline
 
 __all__ = ["dice_loss", "dice_and_grad", "point_quality", "summarize", "METRIC_NAMES"]
 
 METRIC_NAMES = ("cos", "right", "vanish", "g_med", "spread", "cos_idx", "right_idx", "n")
-
-
-def dice_loss(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
-    """MapVR's per-instance dice loss ``1 - (2 sum(p g) + 1) / (sum(p) + sum(g) + 1)``.
-
-    Args:
-        pred: ``(N, H, W)`` rendered prediction.
-        gt: ``(N, H, W)`` rendered ground truth.
-
-    Returns:
-        ``(N,)``.
-
-    Example:
-        >>> m = torch.zeros(1, 4, 4); m[0, 1:3, 1:3] = 1
-        >>> dice_loss(m, m).tolist()
-        [0.0]
-    """
-    if pred.shape != gt.shape or pred.dim() != 3:
-        raise ValueError(f"pred, gt: expected two (N, H, W) tensors of one shape, got {tuple(pred.shape)} "
-                         f"and {tuple(gt.shape)}")
-    inter = (pred * gt).flatten(1).sum(-1)
-    total = pred.flatten(1).sum(-1) + gt.flatten(1).sum(-1)
-    return 1.0 - (2.0 * inter + 1.0) / (total + 1.0)
 
 
 def dice_and_grad(pred_m: torch.Tensor, gt_m: torch.Tensor, labels: torch.Tensor, canvas, render,
@@ -74,10 +53,10 @@ def dice_and_grad(pred_m: torch.Tensor, gt_m: torch.Tensor, labels: torch.Tensor
 
     Example:
         >>> from geomap.render import Canvas
-        >>> from sweep.backend import dense_render_elements
+        >>> from geomap.render.reference import render_elements
         >>> g = torch.tensor([[[0., -10.], [0., 10.]]], dtype=torch.float64)
         >>> d, gr = dice_and_grad(g + torch.tensor([0.3, 0.]), g, torch.tensor([0]), Canvas().resized(32, 16),
-        ...                       dense_render_elements)
+        ...                       render_elements)
         >>> bool(gr[0, :, 0].gt(0).all())   # the prediction lies right of the GT: pushed left
         True
     """

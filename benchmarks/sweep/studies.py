@@ -27,10 +27,12 @@ import torch
 from geomap.classes import DEFAULT_CLASSES
 from geomap.render.canvas import Canvas
 
-from .backend import dense_render_elements, raster_iou
+from geomap.render import reference
+
+from .backend import raster_iou
 from .fit import LOSSES, fit
 from .geometry import PERTURBATIONS, arc_length, perturb
-from .gradients import dice_and_grad, point_quality, summarize
+from .gradients import dice_and_grad, dice_loss, point_quality, summarize
 
 __all__ = ["Config", "Elements", "load_elements", "grad_study", "reach_study", "polygon_study",
            "awareness_study", "fit_study", "cost_study", "markdown_table", "tau_px", "REF_SIZE"]
@@ -100,8 +102,6 @@ def _frames(source: str, cfg: Config, data_root: Path | None):
         log = None if data_root is None else data_root / "av2" / "7fab2350-7eaf-3b7e-a39d-6937a4c1bede"
         if log is None or not log.is_dir():
             return None, f"Argoverse 2 log not found at {log} (skipped)"
-        if not hasattr(gd, "av2_frames"):
-            return None, "geomap.data.av2_frames is not available yet (skipped)"
         frames = gd.av2_frames(log, rate=2.0, virtual=cfg.av2_virtual, seed=cfg.seed)
         # the logged poses (2 Hz over 16 s) see nearly the same elements: virtual poses first,
         # then every 4th logged frame
@@ -468,7 +468,7 @@ def cost_study(el: Elements, cfg: Config, render, *, device="cpu", dtype=torch.f
     for size in cfg.resolutions:
         canvas = Canvas().resized(*size)
         row = {"res": f"{size[0]}x{size[1]}", "H": size[0], "N": len(idx), "P": gt.shape[1]}
-        for name, fn_render in (("ours", render), ("dense", dense_render_elements)):
+        for name, fn_render in (("ours", render), ("dense", reference.render_elements)):
             # the dense formula holds about a dozen (N, S, H*W) tensors at once
             need_mb = len(idx) * segs * size[0] * size[1] * (torch.finfo(dtype).bits // 8) * 12 / 2 ** 20
             if name == "dense" and need_mb > cfg.dense_budget_mb:
@@ -481,7 +481,6 @@ def cost_study(el: Elements, cfg: Config, render, *, device="cpu", dtype=torch.f
             def step():
                 x = start.clone().requires_grad_(True)
                 r = fn_render(canvas.to_pixels(x), labels, canvas.size)
-                from .gradients import dice_loss
                 dice_loss(r, target).mean().backward()
 
             t, mb = _measure(step, device, cfg.cost_repeats)

@@ -1,35 +1,29 @@
 """Tests of benchmarks/resolution_sweep.py (issue 7): gradient-quality metrics on hand-made
 cases, the geometry helpers against independent references, fitting, and a tiny smoke run.
 
-The sweep's helpers are plain modules under ``benchmarks/sweep`` imported by path insertion.
+The sweep's helpers are imported as the package ``benchmarks.sweep`` (the project root is on
+pytest's ``pythonpath``).
 """
 from __future__ import annotations
 
 import doctest
-import importlib
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-REPO = Path(__file__).resolve().parents[2]
-BENCH = REPO / "benchmarks"
-if str(BENCH) not in sys.path:
-    sys.path.insert(0, str(BENCH))
+from benchmarks import resolution_sweep as rs
+from benchmarks.sweep import backend, fit, geometry, gradients, studies
+from benchmarks.sweep.backend import raster_iou
+from benchmarks.sweep.geometry import chamfer, nearest_on_polyline, perturb, resample
+from benchmarks.sweep.gradients import dice_and_grad, point_quality, summarize
+from geomap.render import reference, render_elements
+from geomap.render.canvas import Canvas
 
-from geomap.render.canvas import Canvas  # noqa: E402
-from sweep import backend, fit, geometry, gradients, studies  # noqa: E402
-from sweep.backend import dense_render_elements, fast_renderer, raster_iou  # noqa: E402
-from sweep.geometry import chamfer, nearest_on_polyline, perturb, resample  # noqa: E402
-from sweep.gradients import dice_and_grad, point_quality, summarize  # noqa: E402
-
-FAST = fast_renderer()
-RENDERERS = [pytest.param(dense_render_elements, id="dense")]
-if FAST is not None:
-    RENDERERS.append(pytest.param(FAST, id="geomap"))
+FAST = render_elements
+RENDERERS = [pytest.param(reference.render_elements, id="dense"), pytest.param(FAST, id="geomap")]
 
 
 def straight_line(n=20, x=0.0, y0=-10.0, y1=10.0, dtype=torch.float64):
@@ -102,7 +96,7 @@ class TestMetricsHandMade:
             point_quality(self.pred, self.pred[:, :3], self.gt)
         with pytest.raises(ValueError, match="gt"):
             point_quality(self.pred, self.pred, self.gt[:, :3])
-        with pytest.raises(ValueError, match="pred, gt"):
+        with pytest.raises(ValueError, match="gt_masks"):
             gradients.dice_loss(torch.zeros(1, 4, 4), torch.zeros(1, 4, 5))
 
 
@@ -174,13 +168,12 @@ class TestDiceGradient:
         assert bool(down[on_h_edge].all())
 
 
-@pytest.mark.skipif(FAST is None, reason="geomap.render.render_elements is not available")
 def test_fast_and_dense_give_the_same_metrics():
     canvas = Canvas().resized(128, 64)
     el = synthetic_like()
     pred = perturb(el.gt, el.closed, "jitter", 0.25, seed=3)
     _, g_fast = dice_and_grad(pred, el.gt, el.labels, canvas, FAST)
-    _, g_dense = dice_and_grad(pred, el.gt, el.labels, canvas, dense_render_elements)
+    _, g_dense = dice_and_grad(pred, el.gt, el.labels, canvas, reference.render_elements)
     # a closed ring repeats its first point: pixels nearest to that vertex tie between segments,
     # and the two renderers split that subgradient differently between points 0 and P - 1
     # (geomap: the smaller segment index; torch.amin: evenly). Compare per physical vertex.
@@ -290,7 +283,7 @@ def test_equivalent_orders_and_direction():
     assert float(straight) == 0.0
 
 
-@pytest.mark.parametrize("render", [RENDERERS[-1]])      # geomap's renderer when present (the dense one is slow)
+@pytest.mark.parametrize("render", [RENDERERS[-1]])      # geomap's renderer (the dense one is slow)
 def test_fit_recovers_a_shift(render):
     canvas = Canvas().resized(64, 32)
     el = synthetic_like().subset(torch.tensor([True, True, False]))
@@ -334,7 +327,6 @@ def test_doctests_of_the_sweep_modules():
 DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
 
 
-@pytest.mark.skipif(FAST is None, reason="geomap.render.render_elements is not available")
 def test_real_av2_elements_one_pixel_shift():
     if not (DATA / "av2" / "7fab2350-7eaf-3b7e-a39d-6937a4c1bede").is_dir():
         pytest.skip(f"Argoverse 2 sample log not found under {DATA.resolve()}")
@@ -354,9 +346,7 @@ def test_real_av2_elements_one_pixel_shift():
 # ----------------------------------------------------------------------------------------
 # smoke: the whole script on a tiny configuration
 # ----------------------------------------------------------------------------------------
-@pytest.mark.skipif(FAST is None, reason="geomap.render.render_elements is not available")
 def test_smoke_tiny_run(tmp_path, monkeypatch):
-    rs = importlib.import_module("resolution_sweep")
     cfg = studies.Config(resolutions=[(32, 16), (64, 32)], taus=[2.0], poly_taus=[4.0], shift_mags=[0.5],
                          lines_per_source=3, polys_per_source=1, synthetic_frames=6, fit_steps=3,
                          dir_resolutions=[(64, 32)], aware_shifts=[2.0], euclid_taus=[2.0], euclid_lines=2,

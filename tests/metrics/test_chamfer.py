@@ -1,9 +1,6 @@
 """AP_Chamfer: the fast metric against the slow spec reference, bit-exact resampling, quirk cases."""
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 import shapely
@@ -12,17 +9,8 @@ from geomap.classes import ClassTable
 from geomap.data import MapFrame
 from geomap.metrics import ChamferConfig, ChamferEvaluator, ap_chamfer, chamfer_scores, resample_polylines
 from geomap.metrics.chamfer import _buffers, _chamfer_blocked, _chamfer_exact, _chunks, _prefilter_sure
-
-
-def _load(name):
-    spec = importlib.util.spec_from_file_location(f"_metrics_{name}", Path(__file__).with_name(f"{name}.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-ref = _load("reference")
-gen = _load("gen")
+from tests.metrics import gen
+from tests.metrics import reference as ref
 
 
 def vline(x, y0=0.0, y1=10.0, score=None, cls=0, n=2):

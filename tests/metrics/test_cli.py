@@ -1,19 +1,14 @@
 """``geomap eval raster|chamfer|all`` through geomap.cli.main on temporary files."""
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
 from geomap.cli import main
 from geomap.data import MapFrame
 from geomap.metrics import ap_chamfer, ap_raster, write_maptr
-
-_spec = importlib.util.spec_from_file_location("_metrics_gen", Path(__file__).with_name("gen.py"))
-gen = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(gen)
+from tests.metrics import gen
 
 
 @pytest.fixture()

@@ -1,9 +1,7 @@
 """Readers and writers of the toolkit and MapTR layouts: round trips and clear errors."""
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,10 +9,7 @@ import pytest
 from geomap.data import MapElement, MapFrame
 from geomap.metrics import ap_chamfer, ap_raster, load_frames, load_maptr, save_frames, write_maptr
 from geomap.metrics.io import write_json
-
-_spec = importlib.util.spec_from_file_location("_metrics_gen", Path(__file__).with_name("gen.py"))
-gen = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(gen)
+from tests.metrics import gen
 
 
 def _frames():

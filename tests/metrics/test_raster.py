@@ -1,26 +1,15 @@
 """AP_raster: the fast metric against the slow spec reference, and hand-computed quirk cases."""
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from geomap.classes import ClassTable
 from geomap.data import MapElement, MapFrame
 from geomap.metrics import RasterConfig, RasterEvaluator, ap_raster, raster_summary
+from tests.metrics import gen
+from tests.metrics import reference as ref
 
-
-def _load(name):
-    spec = importlib.util.spec_from_file_location(f"_metrics_{name}", Path(__file__).with_name(f"{name}.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-ref = _load("reference")
-gen = _load("gen")
 
 PX = 0.125
 
