@@ -213,10 +213,7 @@ def test_real_av2_geometry_with_av2_rig():
     the lifted road matches the painted one near the car."""
     import itertools
 
-    try:
-        from geomap.data import av2_frames
-    except ImportError:
-        pytest.skip("geomap.data.av2_frames not available")
+    from geomap.data import av2_frames
     frame = next(itertools.islice(av2_frames(AV2_LOG), 2, None))
     assert len(frame.gt) > 3
     rig = CameraRig.from_av2(AV2_LOG, image_size=(194, 256))

@@ -1,14 +1,10 @@
 """``geomap train`` -> ``geomap predict`` -> ``geomap eval all`` -> ``geomap viz`` on a tiny config."""
 import json
 
-import pytest
+from geomap.cli import main
+from geomap.data import MapFrame
 
-pytest.importorskip("geomap.model")
-
-from geomap.cli import main  # noqa: E402
-from geomap.data import MapFrame  # noqa: E402
-
-from .conftest import tiny_overrides  # noqa: E402
+from .conftest import tiny_overrides
 
 
 def _config(tmp_path):
@@ -18,8 +14,6 @@ def _config(tmp_path):
 
 
 def test_train_predict_eval_viz(tmp_path, capsys):
-    if not _has_metrics():
-        pytest.skip("geomap.metrics (validation of the run) is not built yet")
     cfg = _config(tmp_path)
     args = ["train", "--config", str(cfg), "--quiet"]
     for o in tiny_overrides(tmp_path, name="cli", steps=3):
@@ -78,12 +72,6 @@ def test_errors_are_one_line(tmp_path, capsys):
     assert "checkpoint: no such file" in capsys.readouterr().err
     assert main(["viz", "--out", str(tmp_path)]) == 2
     assert "expected a predictions JSON" in capsys.readouterr().err
-
-
-def _has_metrics():
-    import geomap.metrics as m
-
-    return hasattr(m, "ap_chamfer")
 
 
 def _has_eval_cli():

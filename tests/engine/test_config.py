@@ -98,7 +98,6 @@ class TestLoadConfig:
 
 class TestModelSection:
     def test_overrides_typed_by_preset(self):
-        pytest.importorskip("geomap.model")
         from geomap.model import ModelConfig
 
         cfg = TrainConfig.from_dict({"model": {"preset": "tiny", "embed_dims": 32}}, ["model.num_queries=10"])
@@ -115,14 +114,12 @@ class TestModelSection:
         ("model.x_range=[-1, 1]", ValueError, r"model.x_range: .* does not match data.x_range"),
     ])
     def test_exception(self, override, exc, msg):
-        pytest.importorskip("geomap.model")
         with pytest.raises(exc, match=msg):
             TrainConfig.from_dict({}, [override]).model_config()
 
 
 class TestClasses:
     def test_extended_table_sets_num_classes(self):
-        pytest.importorskip("geomap.model")
         cfg = TrainConfig.from_dict({"classes": {0: ["divider", "line"], 1: ["ped_crossing", "polygon"],
                                                  2: ["boundary", "line"], 3: ["stop_line", "line"]}})
         assert cfg.class_table().name(3) == "stop_line"

@@ -78,9 +78,7 @@ class TestInputBuilder:
             InputBuilder.collate([])
 
     def test_camera_options(self):
-        bev = pytest.importorskip("geomap.bev")
-        if not hasattr(bev, "render_views"):
-            pytest.skip("geomap.bev.render_views is not built yet")
+        from geomap import bev
         b = InputBuilder("camera", CANVAS, image_size=(32, 56))
         s = b.sample(_frame(), 0)
         assert s["images"].shape[1:] == (3, 32, 56) and s["intrinsics"].shape[-2:] == (3, 3)

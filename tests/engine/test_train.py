@@ -6,8 +6,6 @@ import socket
 import pytest
 import torch
 
-pytest.importorskip("geomap.model")
-
 from geomap.engine.config import NoiseConfig, TrainConfig  # noqa: E402
 from geomap.engine.train import NonFiniteError, Trainer, lr_factor  # noqa: E402
 
@@ -94,9 +92,7 @@ class TestNaNGuard:
 
 class TestOverfit:
     def test_one_batch_loss_falls_and_ap_rises(self, tiny_cfg):
-        metrics = pytest.importorskip("geomap.metrics")
-        if not hasattr(metrics, "ap_raster"):
-            pytest.skip("geomap.metrics.ap_raster is not built yet")
+        from geomap import metrics
         clean = {f"data.noise.{k}": 0 for k in NoiseConfig().__dict__}
         cfg = tiny_cfg(name="overfit", steps=150, **{"data.train_frames": 2, "train.lr": 3e-3,
                                                       "train.warmup_steps": 5, **clean})
@@ -146,9 +142,7 @@ class TestDistributed:
 class TestCameraInputs:
     @pytest.mark.parametrize("option", ["camera", "lift"])
     def test_two_steps_finite(self, tiny_cfg, option):
-        bev = pytest.importorskip("geomap.bev")
-        if not hasattr(bev, "render_views"):
-            pytest.skip("geomap.bev.render_views is not built yet")
+        from geomap import bev
         tr = Trainer(tiny_cfg(name=option, steps=2, **{"data.input": option, "data.image_size": "[48, 80]"}),
                      progress=False)
         assert tr.model_cfg.input == ("camera" if option == "camera" else "bev")

@@ -30,9 +30,7 @@ def test_bev_draws_gt_and_scored_predictions(tmp_path):
 
 
 def test_camera_views(tmp_path):
-    bev = pytest.importorskip("geomap.bev")
-    if not hasattr(bev, "render_views"):
-        pytest.skip("geomap.bev.render_views is not built yet")
+    from geomap import bev
     from geomap.engine.viz import draw_camera_views
 
     rig = bev.CameraRig.nuscenes(image_size=(36, 64))

@@ -196,10 +196,7 @@ def test_on_real_geometry():
     data = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "av2"
     if not data.exists():
         pytest.skip(f"real data not found at {data}")
-    try:
-        from geomap.data import MapDataset, av2_frames, collate_maps
-    except ImportError as e:
-        pytest.skip(f"geomap.data readers not available: {e}")
+    from geomap.data import MapDataset, av2_frames, collate_maps
     logs = sorted(p for p in data.iterdir() if p.is_dir())
     frames = None
     for log in logs:

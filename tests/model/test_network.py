@@ -15,9 +15,7 @@ SMALL = dict(num_queries=6, num_points=5, embed_dims=16, num_heads=2, ffn_dims=3
 
 
 def camera_inputs(B=1, h=48, w=80, dtype=torch.float32):
-    bev = pytest.importorskip("geomap.bev")
-    if not hasattr(bev, "CameraRig"):
-        pytest.skip("geomap.bev.CameraRig not available")
+    from geomap import bev
     rig = bev.CameraRig.nuscenes(image_size=(h, w))
     C = rig.intrinsics.shape[0]
     return {"images": torch.rand(B, C, 3, h, w, dtype=dtype),
