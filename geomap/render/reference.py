@@ -24,8 +24,8 @@ from __future__ import annotations
 
 import torch
 
-from .._checks import check_lengths, check_points, check_positive, check_same_device, check_size
 from ..classes import DEFAULT_CLASSES, ClassTable
+from .soft import _check_elements, _check_line_grad, _prepare
 
 __all__ = ["soft_polyline", "soft_polygon", "render_elements", "dense_render", "pixel_centres", "segments_of",
            "segment_distances", "inside_even_odd", "batched_polylines", "batched_polygons"]
@@ -163,16 +163,6 @@ def dense_render(points, size, tau, polygon, lengths=None, squared=True, line_gr
     return torch.stack(outs).reshape(n, h, w) if outs else points.new_zeros(0, h, w)
 
 
-def _checked(points, size, lengths, tau, name_tau):
-    points = check_points(points, "points", min_points=0)
-    size = check_size(size, "size")
-    tau = check_positive(tau, name_tau)
-    batch = tuple(points.shape[:-2])
-    lengths = check_lengths(lengths, batch, points.shape[-2], points.device, "lengths")
-    flat = points.reshape(-1, *points.shape[-2:])
-    return flat, None if lengths is None else lengths.reshape(-1), size, tau, batch
-
-
 def _as_float(points):
     return points if points.dtype in (torch.float32, torch.float64) else points.float()
 
@@ -197,10 +187,8 @@ def soft_polyline(points: torch.Tensor, size, tau: float = 2.0, *, lengths: torc
         >>> round(float(m[1, 3]), 4), round(float(m[0, 3]), 4)
         (1.0, 0.6065)
     """
-    flat, lengths, size, tau, batch = _checked(points, size, lengths, tau, "tau")
-    if line_grad not in ("exact", "public"):
-        raise ValueError(f"line_grad: expected one of ('exact', 'public'), got {line_grad!r}")
-    out = dense_render(_as_float(flat), size, tau, False, lengths, bool(squared), line_grad)
+    flat, lengths, size, tau, batch = _prepare(points, size, lengths, "tau", tau)
+    out = dense_render(_as_float(flat), size, tau, False, lengths, bool(squared), _check_line_grad(line_grad))
     return out.to(points.dtype).reshape(*batch, *size)
 
 
@@ -224,7 +212,7 @@ def soft_polygon(points: torch.Tensor, size, tau: float = 4.0, *, lengths: torch
         >>> round(float(m[5, 5]), 4), round(float(m[0, 0]), 4)
         (0.8267, 0.2451)
     """
-    flat, lengths, size, tau, batch = _checked(points, size, lengths, tau, "tau")
+    flat, lengths, size, tau, batch = _prepare(points, size, lengths, "tau", tau)
     out = dense_render(_as_float(flat), size, tau, True, lengths, bool(squared))
     return out.to(points.dtype).reshape(*batch, *size)
 
@@ -249,25 +237,15 @@ def render_elements(points: torch.Tensor, labels: torch.Tensor, size, *, classes
         ``(N, H, W)``.
 
     Example:
-        >>> pts = torch.tensor([[[1.0, 1.0], [5.0, 1.0], [5.0, 5.0], [1.0, 5.0]]] * 2)
-        >>> m = render_elements(pts, torch.tensor([0, 1]), (6, 6))
-        >>> round(float(m[0, 3, 3]), 4), round(float(m[1, 3, 3]), 4)
-        (0.3247, 0.637)
+        >>> from geomap.render import render_elements as fast
+        >>> ring = torch.tensor([[[1.0, 1.0], [5.0, 1.0], [5.0, 5.0], [1.0, 5.0]]] * 2, dtype=torch.float64)
+        >>> labels = torch.tensor([0, 1])  # the same ring as a divider line and as a crossing
+        >>> bool(torch.allclose(render_elements(ring, labels, (6, 6)), fast(ring, labels, (6, 6)), atol=1e-12))
+        True
     """
-    points = check_points(points, "points", min_points=0)
-    if points.dim() != 3:
-        raise ValueError(f"points: expected shape (N, P, 2), got shape {tuple(points.shape)}")
-    if not isinstance(labels, torch.Tensor) or labels.dtype.is_floating_point or labels.dtype.is_complex:
-        raise TypeError(f"labels: expected an integer torch.Tensor of shape ({points.shape[0]},), got {labels!r}")
-    if tuple(labels.shape) != (points.shape[0],):
-        raise ValueError(f"labels: expected shape ({points.shape[0]},), got shape {tuple(labels.shape)}")
-    check_same_device(points=points, labels=labels)
-    if not isinstance(classes, ClassTable):
-        raise TypeError(f"classes: expected a ClassTable, got {type(classes).__name__}")
-    size = check_size(size, "size")
-    taus = (check_positive(tau_line, "tau_line"), check_positive(tau_polygon, "tau_polygon"))
-    lengths = check_lengths(lengths, (points.shape[0],), points.shape[1], points.device, "lengths")
-    poly = classes.polygon_mask(labels).tolist()
+    points, is_poly, size, taus, lengths, line_grad = _check_elements(points, labels, size, classes, tau_line,
+                                                                      tau_polygon, lengths, line_grad)
+    poly = is_poly.tolist()
     tau = [taus[1] if q else taus[0] for q in poly]
     out = dense_render(_as_float(points), size, tau, poly, lengths, bool(squared), line_grad)
     return out.to(points.dtype)

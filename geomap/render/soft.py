@@ -802,6 +802,29 @@ def _prepare(points, size, lengths, name_tau, tau):
     return flat, flat_len, (h, w), tau, batch
 
 
+def _check_elements(points, labels, size, classes, tau_line, tau_polygon, lengths, line_grad):
+    """The arguments of :func:`render_elements`, checked: ``points, is_poly, (H, W),
+    (tau_line, tau_polygon), lengths, line_grad``."""
+    points = check_points(points, "points", min_points=0)
+    if points.dim() != 3:
+        raise ValueError(f"points: expected shape (N, P, 2), got shape {tuple(points.shape)}")
+    if not isinstance(labels, torch.Tensor):
+        raise TypeError(f"labels: expected an integer torch.Tensor of shape ({points.shape[0]},), "
+                        f"got {type(labels).__name__}")
+    if labels.dtype.is_floating_point or labels.dtype.is_complex or labels.dtype == torch.bool:
+        raise TypeError(f"labels: expected an integer tensor of shape ({points.shape[0]},), got dtype {labels.dtype}")
+    if tuple(labels.shape) != (points.shape[0],):
+        raise ValueError(f"labels: expected shape ({points.shape[0]},) (one per element of points), "
+                         f"got shape {tuple(labels.shape)}")
+    check_same_device(points=points, labels=labels)
+    if not isinstance(classes, ClassTable):
+        raise TypeError(f"classes: expected a ClassTable, got {type(classes).__name__}")
+    h, w = check_size(size, "size")
+    taus = (check_positive(tau_line, "tau_line"), check_positive(tau_polygon, "tau_polygon"))
+    lengths = check_lengths(lengths, (points.shape[0],), points.shape[1], points.device, "lengths")
+    return points, classes.polygon_mask(labels), (h, w), taus, lengths, _check_line_grad(line_grad)
+
+
 # ----------------------------------------------------------------------------------------
 # public API
 # ----------------------------------------------------------------------------------------
@@ -901,25 +924,6 @@ def render_elements(points: torch.Tensor, labels: torch.Tensor, size, *, classes
         >>> round(float(m[0, 3, 3]), 4), round(float(m[1, 3, 3]), 4)
         (0.3247, 0.637)
     """
-    points = check_points(points, "points", min_points=0)
-    if points.dim() != 3:
-        raise ValueError(f"points: expected shape (N, P, 2), got shape {tuple(points.shape)}")
-    if not isinstance(labels, torch.Tensor):
-        raise TypeError(f"labels: expected an integer torch.Tensor of shape ({points.shape[0]},), "
-                        f"got {type(labels).__name__}")
-    if labels.dtype.is_floating_point or labels.dtype.is_complex or labels.dtype == torch.bool:
-        raise TypeError(f"labels: expected an integer tensor of shape ({points.shape[0]},), got dtype {labels.dtype}")
-    if tuple(labels.shape) != (points.shape[0],):
-        raise ValueError(f"labels: expected shape ({points.shape[0]},) (one per element of points), "
-                         f"got shape {tuple(labels.shape)}")
-    check_same_device(points=points, labels=labels)
-    if not isinstance(classes, ClassTable):
-        raise TypeError(f"classes: expected a ClassTable, got {type(classes).__name__}")
-    h, w = check_size(size, "size")
-    tau_line = check_positive(tau_line, "tau_line")
-    tau_polygon = check_positive(tau_polygon, "tau_polygon")
-    lengths = check_lengths(lengths, (points.shape[0],), points.shape[1], points.device, "lengths")
-    line_grad = _check_line_grad(line_grad)
-    is_poly = classes.polygon_mask(labels)
-    return _render(points, lengths, is_poly, (h, w), tau_line, tau_polygon, squared, line_grad)
-
+    points, is_poly, size, taus, lengths, line_grad = _check_elements(points, labels, size, classes, tau_line,
+                                                                      tau_polygon, lengths, line_grad)
+    return _render(points, lengths, is_poly, size, *taus, squared, line_grad)
