@@ -1,7 +1,7 @@
 """Speed and memory of geomap's soft rasterizers against the dense autograd baseline.
 
 Forward + backward, float32. The baseline is the obviously-correct dense implementation of
-the tests (tests/render/reference.py, loaded by path): every pixel against every segment with
+geomap.render.reference (batched_polylines / batched_polygons): every pixel against every segment with
 plain autograd, i.e. an ``(N, H*W, S)`` distance tensor. Cases (issue 2, section 5):
 
 - ``lines``: N polylines x 20 points, random walks of 8 px steps (target: 50 at 256 x 128,

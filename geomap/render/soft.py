@@ -33,7 +33,10 @@ Degenerate cases:
   nothing is inside (``C = -1`` everywhere), still a soft edge around its segments.
 - self-intersecting rings: even-odd rule (a crossing is counted when
   ``(a_y > y) != (b_y > y)`` and the crossing abscissa is left of the pixel centre).
-- points far off the canvas are fine (their band is clipped to the canvas).
+- points far off the canvas, up to the largest finite value: a segment that leaves a box around
+  the canvas (wider than the reach) is first clipped to it exactly (float64; exact rationals
+  beyond ``2^32`` px), so the working dtype only sees coordinates near the canvas; its endpoints
+  get the gradient of the original segment, and polygon crossings are counted on exact pieces.
 
 Subgradients: where two segments are exactly equally near, the one with the smaller index
 (segment ``k`` joins points ``k`` and ``k + 1``; the polygon's closing segment has index
