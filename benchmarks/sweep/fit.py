@@ -15,7 +15,7 @@ from __future__ import annotations
 import torch
 
 from geomap.data import equivalent_permutations
-from geomap.model.losses import dice_loss
+from geomap.model.losses import dice_loss, self_direction_loss
 
 from .geometry import chamfer
 
@@ -55,7 +55,8 @@ def equivalent_orders(gt: torch.Tensor, closed: torch.Tensor) -> torch.Tensor:
 
 
 def direction_loss(points: torch.Tensor) -> torch.Tensor:
-    """``mean(1 - cos(P_i P_{i+1}, P_{i+1} P_{i+2}))`` over consecutive segments, per element.
+    """``mean(1 - cos(P_i P_{i+1}, P_{i+1} P_{i+2}))`` over consecutive segments, per element:
+    geomap's ``self_direction_loss`` averaged instead of summed.
 
     Args:
         points: ``(N, P, 2)``, P >= 3.
@@ -67,9 +68,7 @@ def direction_loss(points: torch.Tensor) -> torch.Tensor:
         >>> direction_loss(torch.tensor([[[0., 0.], [1., 0.], [2., 0.]], [[0., 0.], [1., 0.], [1., 1.]]])).tolist()
         [0.0, 1.0]
     """
-    seg = points[:, 1:] - points[:, :-1]
-    cos = torch.nn.functional.cosine_similarity(seg[:, :-1], seg[:, 1:], dim=-1, eps=1e-8)
-    return (1.0 - cos).mean(-1)
+    return self_direction_loss(points) / (points.shape[1] - 2)
 
 
 def fit(start: torch.Tensor, gt: torch.Tensor, labels: torch.Tensor, closed: torch.Tensor, canvas, render, *,

@@ -10,6 +10,8 @@ import math
 
 import torch
 
+from geomap.metrics import resample_polylines
+
 __all__ = [
     "resample",
     "arc_length",
@@ -60,17 +62,15 @@ def _interp(points: torch.Tensor, t: torch.Tensor, extrapolate: bool = False) ->
 
 
 def resample(points: torch.Tensor, n: int) -> torch.Tensor:
-    """Resample polylines to ``n`` points evenly spaced by arc length (ends kept).
-
-    This is the resampling of the AP_Chamfer protocol (``linspace(0, length, n)``); a
-    zero-length polyline gives ``n`` copies of its first point.
+    """Resample polylines to ``n`` points evenly spaced by arc length (ends kept): the AP_Chamfer
+    protocol's resampling, ``geomap.metrics.resample_polylines`` (no gradient).
 
     Args:
         points: ``(N, P, 2)``, P >= 2.
         n: number of output points, >= 2.
 
     Returns:
-        ``(N, n, 2)``.
+        ``(N, n, 2)``, the dtype and device of ``points``.
 
     Example:
         >>> resample(torch.tensor([[[0., 0.], [4., 0.]]]), 5)[0, :, 0].tolist()
@@ -80,9 +80,8 @@ def resample(points: torch.Tensor, n: int) -> torch.Tensor:
         raise ValueError(f"points: expected shape (N, P, 2) with P >= 2, got shape {tuple(points.shape)}")
     if n < 2:
         raise ValueError(f"n: expected an integer >= 2, got {n!r}")
-    total = arc_length(points).unsqueeze(-1)                                  # (N, 1)
-    u = torch.linspace(0.0, 1.0, n, dtype=points.dtype, device=points.device)
-    return _interp(points, total * u)
+    out = resample_polylines(points.detach().cpu().double().numpy(), num=n)
+    return torch.as_tensor(out, dtype=points.dtype, device=points.device)
 
 
 def nearest_on_polyline(query: torch.Tensor, polyline: torch.Tensor) -> torch.Tensor:
