@@ -1,19 +1,7 @@
 """Session fixtures: the nuScenes and Argoverse 2 sensor-log layouts of ``sensor_fixtures.py``."""
-import importlib.util
-from pathlib import Path
-
 import pytest
 
-
-def load_sensor_fixtures():
-    """The ``sensor_fixtures`` helper module (tests are imported by path, not as a package)."""
-    spec = importlib.util.spec_from_file_location("_data_sensor_fixtures", Path(__file__).with_name("sensor_fixtures.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-_fx = load_sensor_fixtures()
+from tests.data import sensor_fixtures as _fx
 
 
 @pytest.fixture(scope="session")

@@ -21,20 +21,8 @@ from geomap.data.nuscenes import load_nuscenes_map, nuscenes_frame
 from geomap.data.nuscenes_samples import nuscenes_samples, split_scenes
 from geomap.data.samples import CameraSample, preprocess_images, scale_intrinsics
 from geomap.engine.inputs import sample_rig
+from tests.data import sensor_fixtures as _fx
 
-
-
-def _load_fixtures():
-    import importlib.util
-    from pathlib import Path
-
-    spec = importlib.util.spec_from_file_location("_data_sensor_fixtures", Path(__file__).with_name("sensor_fixtures.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-_fx = _load_fixtures()
 CAMS, map_expansion, matrix = _fx.CAMS, _fx.map_expansion, _fx.matrix
 
 EXT = ClassTable.nuscenes_extended()

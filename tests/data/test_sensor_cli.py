@@ -58,7 +58,6 @@ def test_missing_table_is_one_clear_cli_error(nuscenes_root, tmp_path, capsys):
 
 
 def test_train_predict_eval_on_nuscenes(nuscenes_root, tmp_path, capsys):
-    pytest.importorskip("geomap.model")
     run = tmp_path / "run"
     args = ["train", "--config", str(CONFIGS / "nuscenes_mini_cpu.yaml"), "--quiet", "--out-dir", str(run)]
     assert main(args + _sets(TINY + [f"data.dataroot={nuscenes_root.root}"])) == 0
@@ -113,7 +112,6 @@ def test_eval_extended_ground_truth_as_predictions(nuscenes_root, tmp_path):
 
 def test_train_from_frames_file_and_av2_sensor(nuscenes_root, av2_log, tmp_path):
     """The frames file alone is enough (data.source json, camera input); AV2 trains from its log."""
-    pytest.importorskip("geomap.model")
     frames = tmp_path / "train.json"
     assert main(["data", "nuscenes", str(nuscenes_root.root), "--split", "train", "--out", str(frames),
                  "--quiet"]) == 0
