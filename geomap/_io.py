@@ -1,15 +1,58 @@
-"""Reading JSON files with errors that name the file (one place for that message style)."""
+"""File I/O in one place: strict JSON reading, atomic writes, the toolkit frames file.
+
+- :func:`read_json` parses strictly: a duplicate key inside an object is an error, and every
+  error names the file (``NaN``/``Infinity`` are parsed; the readers of each layout reject
+  them in the fields where they are wrong, naming the field).
+- :func:`atomic_path` (and :func:`write_json`, :func:`write_bytes` on top of it) never leaves a
+  partial file: the content goes to a temporary file next to the target, moved over it with
+  ``os.replace`` once complete. Frames, results, plots, glb scenes and checkpoints use it.
+- :func:`read_frames` / :func:`write_frames`: the toolkit frames file (a JSON list of
+  ``{"gt", "dt", "sample_token", "ego_pose", "meta"}``), re-exported by ``geomap.data`` and
+  ``geomap.metrics`` (as ``load_frames`` / ``save_frames``).
+- :class:`FileFormatError`: a file's content is wrong (a ``ValueError`` and a ``TypeError``,
+  so that either ``except`` catches it); the message names the file and the field.
+
+>>> import tempfile, os
+>>> p = os.path.join(tempfile.mkdtemp(), "x.json")
+>>> write_json({"a": [1, 2]}, p); read_json(p)
+{'a': [1, 2]}
+"""
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable, Iterator
 
-__all__ = ["read_json"]
+__all__ = ["FileFormatError", "read_json", "atomic_path", "write_json", "write_bytes", "check_not_input",
+           "read_frames", "write_frames", "TMP_GLOB"]
+
+TMP_GLOB = ".*.tmp*"  # the temporary files of atomic_path (a crash may leave one behind)
+
+
+class FileFormatError(ValueError, TypeError):
+    """The content of an input file is malformed; the message names the file and the field."""
+
+
+class _Strict(Exception):
+    pass
+
+
+def _pairs(pairs):
+    d = dict(pairs)
+    if len(d) != len(pairs):
+        seen = set()
+        for k, _ in pairs:
+            if k in seen:
+                raise _Strict(f"duplicate key {k!r} in an object")
+            seen.add(k)
+    return d
 
 
 def read_json(path, what: str = "JSON file") -> Any:
-    """Parse the JSON file at ``path``.
+    """Parse the JSON file at ``path`` strictly.
 
     Args:
         path: file path.
@@ -20,7 +63,8 @@ def read_json(path, what: str = "JSON file") -> Any:
 
     Raises:
         FileNotFoundError: ``"<what> not found: <path>"`` when there is no such file.
-        ValueError: ``"<path>: not valid JSON (...)"`` for undecodable or malformed content.
+        FileFormatError: ``"<path>: not valid JSON (...)"`` for undecodable or malformed
+            content, or a duplicate key inside an object.
 
     Example:
         >>> read_json("/no/such/file.json", "frames file")
@@ -29,9 +73,203 @@ def read_json(path, what: str = "JSON file") -> Any:
         FileNotFoundError: frames file not found: /no/such/file.json
     """
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise FileNotFoundError(f"{what} not found: {path}")
+    if not path.is_file():
+        raise FileFormatError(f"{path}: expected a {what}, got a directory or special file")
     try:
-        return json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ValueError(f"{path}: not valid JSON ({e})") from None
+        return json.loads(path.read_bytes(), object_pairs_hook=_pairs)
+    except (json.JSONDecodeError, UnicodeDecodeError, _Strict, RecursionError) as e:
+        raise FileFormatError(f"{path}: not valid JSON ({e})") from None
+
+
+@contextlib.contextmanager
+def atomic_path(path) -> Iterator[Path]:
+    """A temporary path to write ``path``'s content to; moved over ``path`` on success.
+
+    The temporary file sits in the target's folder (created if needed) and keeps its suffix
+    (writers that pick the format by extension still work). On any error it is removed and
+    the target is left as it was.
+
+    Args:
+        path: the final file.
+
+    Yields:
+        The temporary ``Path`` to write.
+
+    Example:
+        >>> import tempfile, os
+        >>> p = os.path.join(tempfile.mkdtemp(), "a.txt")
+        >>> with atomic_path(p) as tmp:
+        ...     _ = tmp.write_text("done")
+        >>> open(p).read(), os.listdir(os.path.dirname(p))
+        ('done', ['a.txt'])
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"{path}: is a directory (expected a file path)")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        yield tmp
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)  # as a plain open() would create it (mkstemp makes 0600)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+
+
+def write_bytes(data: bytes, path) -> Path:
+    """Write ``data`` to ``path`` atomically; returns the path.
+
+    Example:
+        >>> import tempfile, os
+        >>> p = write_bytes(b"ab", os.path.join(tempfile.mkdtemp(), "b.bin")); p.read_bytes()
+        b'ab'
+    """
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+    return Path(path)
+
+
+def _json_default(o):
+    import numpy as np
+
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    raise TypeError(f"not JSON serializable: {type(o).__name__}")
+
+
+def write_json(obj, path) -> None:
+    """Write ``obj`` as JSON atomically (numpy arrays and scalars are converted).
+
+    Non-finite floats are refused (they are not JSON). The folder is created.
+
+    Args:
+        obj: JSON-serializable object.
+        path: the file to write.
+
+    Example:
+        >>> import tempfile, os
+        >>> write_json({"x": float("nan")}, os.path.join(tempfile.mkdtemp(), "n.json"))
+        Traceback (most recent call last):
+        ...
+        ValueError: ...: refusing to write a non-finite number (not valid JSON): ...
+    """
+    try:
+        text = json.dumps(obj, default=_json_default, allow_nan=False)
+    except ValueError as e:  # NaN / inf
+        raise ValueError(f"{path}: refusing to write a non-finite number (not valid JSON): {e}") from None
+    write_bytes(text.encode(), path)
+
+
+def check_not_input(out, inputs: Iterable, what: str = "--out") -> None:
+    """Refuse an output path that is one of the input files (it would be overwritten).
+
+    Args:
+        out: the output path (``None``: nothing to check).
+        inputs: the input paths (``None`` entries ignored).
+        what: the option name, for the message.
+
+    Example:
+        >>> check_not_input("a.json", ["./a.json"])
+        Traceback (most recent call last):
+        ...
+        ValueError: --out: a.json is also an input file (refusing to overwrite it; write elsewhere)
+    """
+    if out is None:
+        return
+    o = Path(out)
+    for i in inputs:
+        if i is None:
+            continue
+        i = Path(i)
+        same = o.resolve() == i.resolve()
+        if not same and o.exists() and i.exists():
+            with contextlib.suppress(OSError):
+                same = os.path.samefile(o, i)
+        if same:
+            raise ValueError(f"{what}: {out} is also an input file (refusing to overwrite it; write elsewhere)")
+
+
+def read_frames(path, *, allow_empty: bool = False) -> list:
+    """Read a toolkit frames file: a JSON list of ``{"gt": [...], "dt": [...]}`` (or ``{"frames": [...]}``).
+
+    Every frame needs ``gt`` and ``dt`` (``[]`` for ground truth only); sample tokens, when
+    given, must be unique.
+
+    Args:
+        path: the file.
+        allow_empty: accept a file with no frames (default: an error).
+
+    Returns:
+        The list of :class:`geomap.data.MapFrame`, in file order.
+
+    Raises:
+        FileNotFoundError: no such file.
+        FileFormatError: malformed content (the message names the file, frame, instance and field).
+
+    Example:
+        >>> import tempfile, os
+        >>> from geomap.data import synthetic_frame
+        >>> p = os.path.join(tempfile.mkdtemp(), "frames.json")
+        >>> write_frames([synthetic_frame(0)], p)
+        1
+        >>> read_frames(p)[0].sample_token
+        'synthetic_0'
+    """
+    from .data.elements import MapFrame
+
+    data = read_json(path, "frames file")
+    if isinstance(data, dict) and set(data) == {"frames"}:
+        data = data["frames"]
+    if not isinstance(data, list):
+        raise FileFormatError(f"{path}: expected a list of frames {{\"gt\": [...], \"dt\": [...]}}, "
+                              f"got {type(data).__name__}")
+    if not data and not allow_empty:
+        raise FileFormatError(f"{path}: no frames (an empty list)")
+    out, tokens = [], {}
+    for i, d in enumerate(data):
+        try:
+            if isinstance(d, dict) and ("gt" not in d or "dt" not in d):
+                raise ValueError(f"frame {i}: missing field '{'gt' if 'gt' not in d else 'dt'}'")
+            f = MapFrame.from_toolkit(d, i)
+        except (TypeError, ValueError) as e:
+            raise FileFormatError(f"{path}: {e}") from None
+        if f.sample_token is not None:
+            if f.sample_token in tokens:
+                raise FileFormatError(f"{path}: frame {i}, field 'sample_token': {f.sample_token!r} is also "
+                                      f"frame {tokens[f.sample_token]}'s (tokens must be unique)")
+            tokens[f.sample_token] = i
+        out.append(f)
+    return out
+
+
+def write_frames(frames: Iterable, path) -> int:
+    """Write frames atomically in the toolkit layout (readable by the public AP_raster toolkit).
+
+    Args:
+        frames: iterable of :class:`geomap.data.MapFrame` (or toolkit dicts).
+        path: the file to write; its folder is created.
+
+    Returns:
+        The number of frames written.
+    """
+    from .data.elements import MapFrame
+
+    rows = []
+    for i, f in enumerate(frames):
+        if isinstance(f, dict):
+            f = MapFrame.from_toolkit(f, i)
+        elif not isinstance(f, MapFrame):
+            raise TypeError(f"frames[{i}]: expected a MapFrame or a toolkit dict, got {type(f).__name__}")
+        rows.append(f.to_toolkit())
+    write_json(rows, path)
+    return len(rows)

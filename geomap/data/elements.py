@@ -19,12 +19,66 @@ The JSON layout is the AP_raster toolkit's (``{"gt": [{"class", "pts"}], "dt": [
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 __all__ = ["MapElement", "MapFrame"]
+
+
+def _as_points(points) -> np.ndarray:
+    """``points`` as a finite ``(P, 2)`` float64 array; real numbers only (no strings, complex, bool)."""
+    if isinstance(points, (str, bytes)):
+        raise TypeError(f"points: expected a (P, 2) array of numbers, got {type(points).__name__} {points!r}")
+    if hasattr(points, "detach") and hasattr(points, "device"):  # a torch tensor
+        if points.device.type == "meta":
+            raise ValueError("points: expected a tensor with values, got one on the 'meta' device")
+        points = points.detach().cpu().numpy()
+    try:
+        arr = np.asarray(points)
+    except ValueError:
+        raise ValueError("points: expected a (P, 2) array of numbers, got a ragged sequence "
+                         "(rows of different lengths)") from None
+    if arr.size == 0 and arr.dtype.kind in "fO":
+        arr = arr.astype(np.float64)
+    if arr.dtype.kind not in "iuf":
+        raise TypeError(f"points: expected real numbers, got {_kind(arr)}")
+    pts = arr.astype(np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        if pts.size:
+            raise ValueError(f"points: expected shape (P, 2), got shape {pts.shape}")
+        pts = pts.reshape(0, 2)
+    if not np.isfinite(pts).all():
+        raise ValueError("points: expected finite values, got NaN or inf")
+    return pts
+
+
+def _as_array(value, what) -> np.ndarray:
+    try:
+        arr = np.asarray(value)
+    except ValueError:
+        raise ValueError(f"{what}: expected an array of numbers, got a ragged sequence") from None
+    if arr.dtype.kind not in "iuf":
+        raise TypeError(f"{what}: expected real numbers, got {_kind(arr)}")
+    return arr.astype(np.float64)
+
+
+def _field_name(msg: str) -> str:
+    """A MapElement message in the toolkit's field names (``pts``, ``class``, ``score``)."""
+    for arg, key in (("points: ", "pts"), ("class_id: ", "class"), ("score: ", "score")):
+        if msg.startswith(arg):
+            return f"field '{key}': {msg[len(arg):]}"
+    return msg
+
+
+def _kind(arr) -> str:
+    names = {"U": "strings", "S": "bytes", "c": "complex numbers", "b": "booleans"}
+    if arr.dtype.kind in names:
+        return names[arr.dtype.kind]
+    kinds = sorted({type(v).__name__ for v in arr.ravel().tolist()}) if arr.dtype.kind == "O" else [str(arr.dtype)]
+    return f"values of type {', '.join(kinds)}"
 
 
 @dataclass
@@ -45,16 +99,10 @@ class MapElement:
         if isinstance(self.class_id, bool) or not isinstance(self.class_id, (int, np.integer)):
             raise TypeError(f"class_id: expected an int, got {type(self.class_id).__name__} {self.class_id!r}")
         self.class_id = int(self.class_id)
-        pts = np.asarray(self.points, dtype=np.float64)
-        if pts.ndim != 2 or pts.shape[1] != 2:
-            if pts.size == 0:
-                pts = pts.reshape(0, 2)
-            else:
-                raise ValueError(f"points: expected shape (P, 2), got shape {pts.shape}")
-        if not np.isfinite(pts).all():
-            raise ValueError("points: expected finite values, got NaN or inf")
-        self.points = pts
+        self.points = _as_points(self.points)
         if self.score is not None:
+            if isinstance(self.score, (bool, np.bool_)) or not isinstance(self.score, (numbers.Real, np.floating)):
+                raise TypeError(f"score: expected a real number, got {type(self.score).__name__} {self.score!r}")
             s = float(self.score)
             if not math.isfinite(s):
                 raise ValueError(f"score: expected a finite number, got {self.score!r}")
@@ -76,6 +124,26 @@ class MapFrame:
     sample_token: str | None = None
     ego_pose: np.ndarray | None = None
     meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        for key in ("gt", "dt"):
+            items = getattr(self, key)
+            if not isinstance(items, (list, tuple)):
+                raise TypeError(f"{key}: expected a list of MapElement, got {type(items).__name__} {items!r}")
+            for k, e in enumerate(items):
+                if not isinstance(e, MapElement):
+                    raise TypeError(f"{key}[{k}]: expected a MapElement, got {type(e).__name__}")
+            setattr(self, key, list(items))
+        if self.sample_token is not None and not isinstance(self.sample_token, str):
+            raise TypeError(f"sample_token: expected a string or None, got {type(self.sample_token).__name__} "
+                            f"{self.sample_token!r}")
+        if self.ego_pose is not None:
+            pose = _as_array(self.ego_pose, "ego_pose")
+            if pose.shape != (4, 4) or not np.isfinite(pose).all():
+                raise ValueError(f"ego_pose: expected a finite 4 x 4 matrix, got shape {pose.shape}")
+            self.ego_pose = pose
+        if not isinstance(self.meta, dict):
+            raise TypeError(f"meta: expected a dict, got {type(self.meta).__name__}")
 
     def to_toolkit(self) -> dict:
         """The AP_raster toolkit's frame dict (plus ``sample_token``/``ego_pose`` when set)."""
@@ -112,9 +180,12 @@ class MapFrame:
                         raise ValueError("missing field 'score'")
                     out.append(MapElement(it["class"], it["pts"], it.get("score") if need_score else None))
                 except (TypeError, ValueError) as e:
-                    raise type(e)(f"{where}, {key}[{k}]: {e}") from None
+                    raise type(e)(f"{where}, {key}[{k}]: {_field_name(str(e))}") from None
             return out
 
-        pose = d.get("ego_pose")
-        return cls(gt=parse("gt", False), dt=parse("dt", True), sample_token=d.get("sample_token"),
-                   ego_pose=None if pose is None else np.asarray(pose, dtype=np.float64), meta=d.get("meta", {}))
+        gt, dt = parse("gt", False), parse("dt", True)
+        try:
+            return cls(gt=gt, dt=dt, sample_token=d.get("sample_token"), ego_pose=d.get("ego_pose"),
+                       meta=d.get("meta", {}))
+        except (TypeError, ValueError) as e:
+            raise type(e)(f"{where}, field {e}") from None

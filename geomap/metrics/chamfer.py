@@ -486,8 +486,9 @@ def _evaluate_chunk(args):
                 mat = chamfer_scores(P[di], Gt[gi], cfg.buffer)
                 b, a = mat.max(1), mat.argmax(1)
             else:
-                b = best[di]
-                a = np.where(arg[di] >= 0, g_local[np.maximum(arg[di], 0)], 0)
+                b, ai = best[di], arg[di]
+                a = np.zeros(len(di), np.int64)  # unmatched: 0 (no ground truth in the chunk is valid)
+                a[ai >= 0] = g_local[ai[ai >= 0]]
             tp, fp = _match_group(scores, b, a, ng, cfg.thresholds)
             res[cid] = (ng, scores, tp, fp)
         out.append(res)

@@ -7,13 +7,16 @@
   "vectors": [{"pts", "pts_num", "cls_name", "type"}]}]}``; frames are paired by sample token.
 
 Errors name the file, the frame (index or token), the instance and the field. Writers never
-leave a half-written file: they write a temporary file next to the target and ``os.replace`` it.
+leave a half-written file (:func:`geomap._io.atomic_path`). The toolkit reader and writer are
+:func:`geomap._io.read_frames` / :func:`geomap._io.write_frames`, re-exported here as
+``load_frames`` / ``save_frames`` (and in ``geomap.data`` as ``read_frames`` / ``write_frames``).
 
 >>> import tempfile, os
 >>> from geomap.data import MapElement, MapFrame
 >>> d = tempfile.mkdtemp()
 >>> f = MapFrame(gt=[MapElement(0, [[0, 0], [1, 1]])], dt=[MapElement(0, [[0, 0], [1, 1]], 0.5)], sample_token="t0")
 >>> save_frames([f], os.path.join(d, "frames.json"))
+1
 >>> load_frames(os.path.join(d, "frames.json"))[0].dt[0].score
 0.5
 >>> write_maptr([f], os.path.join(d, "pred.json"), os.path.join(d, "gt.json"))
@@ -22,106 +25,15 @@ leave a half-written file: they write a temporary file next to the target and ``
 """
 from __future__ import annotations
 
-import json
 import math
-import os
-import tempfile
-from pathlib import Path
 
-import numpy as np
-
+from .._io import FileFormatError, read_json, write_json
+from .._io import read_frames as load_frames
+from .._io import write_frames as save_frames
 from ..classes import DEFAULT_CLASSES, ClassTable
 from ..data.elements import MapElement, MapFrame
 
 __all__ = ["load_frames", "save_frames", "load_maptr", "write_maptr", "write_json", "read_json"]
-
-
-def write_json(obj, path) -> None:
-    """Write ``obj`` as JSON atomically (temporary file + ``os.replace``).
-
-    Args:
-        obj: JSON-serializable object (numpy arrays and scalars are converted).
-        path: the file to write; its folder is created.
-
-    Example:
-        >>> import tempfile, os
-        >>> p = os.path.join(tempfile.mkdtemp(), "x.json"); write_json({"a": 1}, p); read_json(p)
-        {'a': 1}
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(obj, fh, default=_json_default)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-
-
-def _json_default(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    raise TypeError(f"not JSON serializable: {type(o).__name__}")
-
-
-def read_json(path):
-    """Read a JSON file.
-
-    Args:
-        path: the file.
-
-    Returns:
-        The decoded object. A missing file raises ``FileNotFoundError``, malformed JSON ``ValueError``.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such file")
-    try:
-        with open(path) as fh:
-            return json.load(fh)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: malformed JSON ({e})") from None
-
-
-def load_frames(path) -> list[MapFrame]:
-    """Read a toolkit JSON file into :class:`~geomap.data.MapFrame` objects.
-
-    Args:
-        path: the ``FRAMES.json`` file (a list of ``{"gt": [...], "dt": [...]}``).
-
-    Returns:
-        The frames, in file order.
-    """
-    data = read_json(path)
-    if not isinstance(data, list):
-        raise TypeError(f"{path}: expected a list of frames {{\"gt\": [...], \"dt\": [...]}}, got {type(data).__name__}")
-    out = []
-    for i, d in enumerate(data):
-        try:
-            if isinstance(d, dict) and ("gt" not in d or "dt" not in d):
-                missing = "gt" if "gt" not in d else "dt"
-                raise ValueError(f"frame {i}: missing field '{missing}'")
-            out.append(MapFrame.from_toolkit(d, i))
-        except (TypeError, ValueError) as e:
-            raise type(e)(f"{path}: {e}") from None
-    return out
-
-
-def save_frames(frames, path) -> None:
-    """Write frames in the toolkit JSON layout (readable by the public AP_raster toolkit).
-
-    Args:
-        frames: iterable of :class:`~geomap.data.MapFrame` or toolkit dicts.
-        path: the file to write (atomically).
-    """
-    write_json([_as_frame(f, i).to_toolkit() for i, f in enumerate(frames)], path)
 
 
 def _as_frame(f, i):
@@ -137,36 +49,48 @@ def _as_frame(f, i):
 # ---------------------------------------------------------------------------------------------
 def _vector(v, where, table, need_score):
     if not isinstance(v, dict):
-        raise TypeError(f"{where}: expected an object, got {type(v).__name__}")
+        raise FileFormatError(f"{where}: expected an object, got {type(v).__name__}")
     if "pts" not in v:
-        raise ValueError(f"{where}: missing field 'pts'")
+        raise FileFormatError(f"{where}: missing field 'pts'")
     if "type" in v:
         cid = v["type"]
         if isinstance(cid, bool) or not isinstance(cid, int):
-            raise TypeError(f"{where}, field 'type': expected an int class id, got {cid!r}")
+            raise FileFormatError(f"{where}, field 'type': expected an int class id, got {cid!r}")
         if cid not in table:
-            raise ValueError(f"{where}, field 'type': unknown class id {cid} (the class table has {list(table.ids)})")
+            raise FileFormatError(f"{where}, field 'type': unknown class id {cid} (the class table has {list(table.ids)})")
         if "cls_name" in v and v["cls_name"] != table.name(cid):
-            raise ValueError(f"{where}, field 'cls_name': {v['cls_name']!r} does not match type {cid} "
+            raise FileFormatError(f"{where}, field 'cls_name': {v['cls_name']!r} does not match type {cid} "
                              f"({table.name(cid)!r})")
     elif "cls_name" in v:
         try:
             cid = table.id_of(v["cls_name"])
         except ValueError:
-            raise ValueError(f"{where}, field 'cls_name': unknown class {v['cls_name']!r}") from None
+            raise FileFormatError(f"{where}, field 'cls_name': unknown class {v['cls_name']!r}") from None
     else:
-        raise ValueError(f"{where}: missing field 'type' (or 'cls_name')")
+        raise FileFormatError(f"{where}: missing field 'type' (or 'cls_name')")
     score = None
     if need_score:
         if "confidence_level" not in v:
-            raise ValueError(f"{where}: missing field 'confidence_level'")
+            raise FileFormatError(f"{where}: missing field 'confidence_level'")
         score = v["confidence_level"]
         if isinstance(score, bool) or not isinstance(score, (int, float)) or not math.isfinite(score):
-            raise ValueError(f"{where}, field 'confidence_level': expected a finite number, got {score!r}")
+            raise FileFormatError(f"{where}, field 'confidence_level': expected a finite number, got {score!r}")
     try:
-        return MapElement(cid, v["pts"], score)
+        el = MapElement(cid, v["pts"], score)
     except (TypeError, ValueError) as e:
-        raise type(e)(f"{where}, field 'pts': {e}") from None
+        raise FileFormatError(f"{where}, field 'pts': {e}") from None
+    if "pts_num" in v:
+        n = v["pts_num"]
+        if isinstance(n, bool) or not isinstance(n, int) or n != len(el.points):
+            raise FileFormatError(f"{where}, field 'pts_num': {n!r} does not match the {len(el.points)} points "
+                                  f"of 'pts'")
+    return el
+
+
+def _token(tok, where):
+    if not isinstance(tok, str):
+        raise FileFormatError(f"{where}, field 'sample_token': expected a string, got {type(tok).__name__} {tok!r}")
+    return tok
 
 
 def _records(results, path):
@@ -181,10 +105,10 @@ def _records(results, path):
         items = []
         for i, rec in enumerate(results):
             if not isinstance(rec, dict) or "sample_token" not in rec:
-                raise ValueError(f"{path}: results[{i}]: missing field 'sample_token'")
-            items.append((rec["sample_token"], rec.get("vectors")))
+                raise FileFormatError(f"{path}: results[{i}]: missing field 'sample_token'")
+            items.append((_token(rec["sample_token"], f"{path}: results[{i}]"), rec.get("vectors")))
         return items
-    raise TypeError(f"{path}: field 'results' must be an object or a list, got {type(results).__name__}")
+    raise FileFormatError(f"{path}: field 'results' must be an object or a list, got {type(results).__name__}")
 
 
 def load_maptr(pred_path, gt_path, classes: ClassTable | None = None) -> list[MapFrame]:
@@ -205,38 +129,38 @@ def load_maptr(pred_path, gt_path, classes: ClassTable | None = None) -> list[Ma
     pred = read_json(pred_path)
     gt = read_json(gt_path)
     if not isinstance(pred, dict) or "results" not in pred:
-        raise ValueError(f"{pred_path}: missing field 'results' (MapTR's submission layout)")
+        raise FileFormatError(f"{pred_path}: missing field 'results' (MapTR's submission layout)")
     if not isinstance(gt, dict) or "GTs" not in gt:
-        raise ValueError(f"{gt_path}: missing field 'GTs' (MapTR's ground-truth layout)")
+        raise FileFormatError(f"{gt_path}: missing field 'GTs' (MapTR's ground-truth layout)")
     if not isinstance(gt["GTs"], list):
-        raise TypeError(f"{gt_path}: field 'GTs' must be a list, got {type(gt['GTs']).__name__}")
+        raise FileFormatError(f"{gt_path}: field 'GTs' must be a list, got {type(gt['GTs']).__name__}")
     preds = {}
     for tok, vec in _records(pred["results"], pred_path):
         if tok in preds:
-            raise ValueError(f"{pred_path}: duplicated sample_token {tok!r}")
+            raise FileFormatError(f"{pred_path}: duplicated sample_token {tok!r}")
         preds[tok] = vec
     frames = []
     seen = set()
     for i, rec in enumerate(gt["GTs"]):
         if not isinstance(rec, dict) or "sample_token" not in rec:
-            raise ValueError(f"{gt_path}: GTs[{i}]: missing field 'sample_token'")
-        tok = rec["sample_token"]
+            raise FileFormatError(f"{gt_path}: GTs[{i}]: missing field 'sample_token'")
+        tok = _token(rec["sample_token"], f"{gt_path}: GTs[{i}]")
         if tok in seen:
-            raise ValueError(f"{gt_path}: duplicated sample_token {tok!r}")
+            raise FileFormatError(f"{gt_path}: duplicated sample_token {tok!r}")
         seen.add(tok)
         if tok not in preds:
-            raise ValueError(f"{pred_path}: no predictions for sample_token {tok!r} (GTs[{i}] of {gt_path})")
+            raise FileFormatError(f"{pred_path}: no predictions for sample_token {tok!r} (GTs[{i}] of {gt_path})")
         gvec, pvec = rec.get("vectors", []), preds[tok]
         if not isinstance(gvec, list):
-            raise TypeError(f"{gt_path}: frame {i} ({tok}): field 'vectors' must be a list")
+            raise FileFormatError(f"{gt_path}: frame {i} ({tok}): field 'vectors' must be a list")
         if not isinstance(pvec, list):
-            raise TypeError(f"{pred_path}: frame {tok}: field 'vectors' must be a list")
+            raise FileFormatError(f"{pred_path}: frame {tok}: field 'vectors' must be a list")
         g = [_vector(v, f"{gt_path}: frame {i} ({tok}), vectors[{k}]", table, False) for k, v in enumerate(gvec)]
         d = [_vector(v, f"{pred_path}: frame {tok}, vectors[{k}]", table, True) for k, v in enumerate(pvec)]
         frames.append(MapFrame(gt=g, dt=d, sample_token=tok))
     extra = [t for t in preds if t not in seen]
     if extra:
-        raise ValueError(f"{pred_path}: sample_token {extra[0]!r} has no ground truth in {gt_path} "
+        raise FileFormatError(f"{pred_path}: sample_token {extra[0]!r} has no ground truth in {gt_path} "
                          f"({len(extra)} unmatched)")
     return frames
 

@@ -83,7 +83,7 @@ def test_maptr_errors(tmp_path, pred, message):
 def test_toolkit_errors(tmp_path):
     with pytest.raises(FileNotFoundError):
         load_frames(tmp_path / "missing.json")
-    with pytest.raises(ValueError, match="malformed JSON"):
+    with pytest.raises(ValueError, match="not valid JSON"):
         load_frames(_write(tmp_path, "a.json", "[{"))
     with pytest.raises(TypeError, match="expected a list of frames"):
         load_frames(_write(tmp_path, "b.json", {"gt": []}))
