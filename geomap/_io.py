@@ -26,7 +26,7 @@ import tempfile
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
-__all__ = ["FileFormatError", "read_json", "atomic_path", "write_json", "write_bytes", "check_not_input",
+__all__ = ["FileFormatError", "read_json", "atomic_path", "write_json", "write_bytes", "save_figure", "check_not_input",
            "read_frames", "write_frames", "TMP_GLOB"]
 
 TMP_GLOB = ".*.tmp*"  # the temporary files of atomic_path (a crash may leave one behind)
@@ -134,6 +134,22 @@ def write_bytes(data: bytes, path) -> Path:
     """
     with atomic_path(path) as tmp:
         tmp.write_bytes(data)
+    return Path(path)
+
+
+def save_figure(fig, path, **savefig_kwargs) -> Path:
+    """``fig.savefig`` atomically (the format follows ``path``'s suffix); returns the path.
+
+    Example:
+        >>> import tempfile, os, matplotlib
+        >>> matplotlib.use("Agg")
+        >>> import matplotlib.pyplot as plt
+        >>> fig = plt.figure(); p = save_figure(fig, os.path.join(tempfile.mkdtemp(), "f.png")); plt.close(fig)
+        >>> p.read_bytes()[:4]
+        b'\\x89PNG'
+    """
+    with atomic_path(path) as tmp:
+        fig.savefig(str(tmp), **savefig_kwargs)
     return Path(path)
 
 

@@ -2,8 +2,11 @@
 
 Each module in :data:`COMMAND_MODULES` defines ``register(subparsers)``, which adds its
 sub-commands with ``parser.set_defaults(func=handler)``; ``handler(args) -> int`` is the exit
-code. Errors of bad input (``ValueError``, ``TypeError``, ``FileNotFoundError``) are printed as
-one line ``geomap: error: ...`` with exit code 2, never as a traceback (``--debug`` shows it).
+code. Expected user errors -- bad values or files (``ValueError``, which includes
+``geomap._io.FileFormatError``) and file-system errors on the paths given (``OSError``: missing,
+a directory, read-only, ...) -- are printed as one line ``geomap: error: ...`` with exit code 2
+(``--debug`` shows the traceback). Anything else (a ``TypeError`` or ``KeyError`` from inside is
+a bug) keeps its traceback.
 """
 from __future__ import annotations
 
@@ -45,11 +48,25 @@ def main(argv=None) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
-    except (ValueError, TypeError, FileNotFoundError, KeyError) as e:
+    except (ValueError, OSError) as e:
         if args.debug:
             raise
-        print(f"geomap: error: {e}", file=sys.stderr)
+        print(f"geomap: error: {error_line(e)}", file=sys.stderr)
         return 2
+
+
+def error_line(e: BaseException) -> str:
+    """One line for an expected error: ``OSError`` as ``<path>: <reason>``, newlines folded.
+
+    Example:
+        >>> error_line(PermissionError(13, "Permission denied", "/ro/x.json"))
+        '/ro/x.json: Permission denied'
+    """
+    if isinstance(e, OSError) and e.strerror and e.filename is not None:
+        msg = f"{e.filename}: {e.strerror}"
+    else:
+        msg = str(e) or type(e).__name__
+    return " ".join(part.strip() for part in msg.splitlines() if part.strip())
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -9,15 +9,17 @@
 - ``geomap data show F.json --frame K --out K.png``
 
 Output files use the AP_raster toolkit layout (a JSON list of ``{"gt", "dt": [],
-"sample_token", "ego_pose", "meta"}``); progress bars go to stderr (``--quiet`` hides them).
+"sample_token", "ego_pose", "meta"}``), written atomically; progress bars go to stderr
+(``--quiet`` hides them, and only them).
 """
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
-from .._io import read_json
+from .._io import FileFormatError, read_json
 
 __all__ = ["register"]
 
@@ -35,39 +37,74 @@ def _add_range(p):
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def _report(n, out, frames, quiet):
-    if not quiet:
-        counts = {}
-        for f in frames:
-            for e in f.gt:
-                counts[e.class_id] = counts.get(e.class_id, 0) + 1
-        print(f"wrote {n} frames to {out} (elements per class id: {dict(sorted(counts.items()))})")
+def _write(frames, args, source: str, inputs=()) -> int:
+    """Write the frames (atomically) and say so; ``--quiet`` hides only progress bars."""
+    from .._io import write_frames
+
+    frames = list(frames)
+    if not frames:
+        raise ValueError(f"{source}: no frames to write ({_why_empty(args)}); nothing written to {args.out}")
+    n = write_frames(frames, args.out)
+    counts = {}
+    for f in frames:
+        for e in f.gt:
+            counts[e.class_id] = counts.get(e.class_id, 0) + 1
+    print(f"wrote {n} frames to {args.out} (elements per class id: {dict(sorted(counts.items()))})")
+    return 0
+
+
+def _why_empty(args) -> str:
+    if hasattr(args, "virtual"):
+        return f"--rate {args.rate} and --virtual {args.virtual} select no pose of the log"
+    return "the input selects none"
+
+
+def _check(args, inputs) -> None:
+    """Values that enter here: checked before any work; the output may not be an input."""
+    from .._io import check_not_input
+
+    check_not_input(args.out, inputs)
+    if Path(args.out).is_dir():
+        raise IsADirectoryError(f"--out: {args.out} is a folder (expected a file path)")
+    for k in ("x_range", "y_range"):
+        lo, hi = getattr(args, k)
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise ValueError(f"--{k.replace('_', '-')}: expected finite MIN < MAX, got {lo} {hi}")
 
 
 def _av2(args) -> int:
     from ..data.av2 import av2_frames, load_av2_log
-    from ..data.io import write_frames
+    if not (math.isfinite(args.rate) and args.rate >= 0):
+        raise ValueError(f"--rate: expected a finite number of frames per second >= 0, got {args.rate}")
+    if args.virtual < 0:
+        raise ValueError(f"--virtual: expected an integer >= 0, got {args.virtual}")
+    if args.rate == 0 and args.virtual == 0:
+        raise ValueError("--rate: 0 (no logged poses) needs --virtual N > 0, else no frames are written")
+    if args.seed < 0:
+        raise ValueError(f"--seed: expected an integer >= 0, got {args.seed}")
+    _check(args, [])
     log = load_av2_log(args.log_dir)
     frames = av2_frames(log, rate=args.rate, virtual=args.virtual, seed=args.seed, canvas=_canvas(args),
                         progress=not args.quiet)
-    _report(write_frames(frames, args.out), args.out, frames, args.quiet)
-    return 0
+    return _write(frames, args, f"Argoverse 2 log {args.log_dir}")
 
 
 def _synthetic(args) -> int:
-    from ..data.io import write_frames
     from ..data.synthetic import SyntheticWorld
-    if args.frames < 0:
-        raise ValueError(f"--frames: expected a non-negative int, got {args.frames}")
+    if args.frames < 1:
+        raise ValueError(f"--frames: expected an integer >= 1, got {args.frames}")
+    if args.seed < 0:
+        raise ValueError(f"--seed: expected an integer >= 0, got {args.seed}")
+    if not 0.0 <= args.real_fraction <= 1.0:
+        raise ValueError(f"--real-fraction: expected a value in [0, 1], got {args.real_fraction}")
+    _check(args, [])
     world = SyntheticWorld(args.split, seed=args.seed, canvas=_canvas(args), length=args.frames,
                            real_maps=args.real_map or (), real_fraction=args.real_fraction)
     it = range(len(world))
     if not args.quiet:
         from tqdm import tqdm
         it = tqdm(it, desc="synthetic", unit="frame", file=sys.stderr)
-    frames = [world[i] for i in it]
-    _report(write_frames(frames, args.out), args.out, frames, args.quiet)
-    return 0
+    return _write([world[i] for i in it], args, "synthetic")
 
 
 def _classes(args):
@@ -76,10 +113,8 @@ def _classes(args):
 
 
 def _write_samples(samples, args, extra: str = "") -> int:
-    from ..data.io import write_frames
-    frames = [s.to_frame() for s in samples]
-    _report(write_frames(frames, args.out), args.out, frames, args.quiet)
-    if extra and not args.quiet:
+    _write([s.to_frame() for s in samples], args, args.map_json if hasattr(args, "map_json") else args.log_dir)
+    if extra:
         print(extra)
     return 0
 
@@ -87,24 +122,27 @@ def _write_samples(samples, args, extra: str = "") -> int:
 def _nuscenes(args) -> int:
     if args.poses is None:  # a dataroot: the keyframes of a split with their six cameras
         from ..data.nuscenes_samples import nuscenes_samples
+        _check(args, [])
         samples = nuscenes_samples(args.map_json, args.version, args.split, canvas=_canvas(args),
                                    classes=_classes(args), progress=not args.quiet)
         return _write_samples(samples, args)
-    from ..data.io import write_frames
     from ..data.nuscenes import load_nuscenes_map, nuscenes_frames
+    _check(args, [args.map_json, args.poses])
     path = Path(args.poses)
     poses = read_json(path, "--poses file")
     if not isinstance(poses, list):
-        raise ValueError(f"{path}: expected a JSON list of poses ({{token, translation, rotation}} or "
-                         f"{{token, ego_pose}}), got {type(poses).__name__}")
+        raise FileFormatError(f"{path}: expected a JSON list of poses ({{token, translation, rotation}} or "
+                              f"{{token, ego_pose}}), got {type(poses).__name__}")
+    if not poses:
+        raise FileFormatError(f"{path}: no poses (an empty list)")
     frames = nuscenes_frames(load_nuscenes_map(args.map_json), poses, canvas=_canvas(args), classes=_classes(args),
-                             progress=not args.quiet)
-    _report(write_frames(frames, args.out), args.out, frames, args.quiet)
-    return 0
+                             progress=not args.quiet, where=str(path))
+    return _write(frames, args, f"nuScenes map {args.map_json}")
 
 
 def _av2_sensor(args) -> int:
     from ..data.av2_sensor import av2_sensor_samples
+    _check(args, [])
     res = av2_sensor_samples(args.log_dir, rate=args.rate, tolerance_ms=args.tolerance_ms, canvas=_canvas(args),
                              progress=not args.quiet)
     return _write_samples(res.samples, args, f"skipped {len(res.skipped)} reference images (cameras or pose "
@@ -112,14 +150,14 @@ def _av2_sensor(args) -> int:
 
 
 def _show(args) -> int:
-    from ..data.io import read_frames
+    from .._io import read_frames
     from ..data.plot import plot_frame
+    _check(args, [args.frames_json])
     frames = read_frames(args.frames_json)
-    if not -len(frames) <= args.frame < len(frames):
+    if not 0 <= args.frame < len(frames):
         raise ValueError(f"--frame: expected an index in [0, {len(frames)}), got {args.frame}")
     plot_frame(frames[args.frame], args.out, canvas=_canvas(args))
-    if not args.quiet:
-        print(f"wrote {args.out}")
+    print(f"wrote {args.out}")
     return 0
 
 

@@ -13,6 +13,7 @@ ground-truth files instead (paired by sample token). ``raster`` writes exactly t
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 __all__ = ["register"]
 
@@ -33,13 +34,22 @@ def _frames(args):
 
 def _run(args, which):
     from ..metrics import ChamferConfig, ChamferEvaluator, RasterEvaluator, ap_chamfer, ap_raster
-    from ..metrics.io import write_json
+    from .._io import write_json
     from ..metrics.plots import plot_pr_curves
     from ..metrics.raster import raster_summary
     from ..metrics.report import chamfer_table, raster_table
 
+    from .._io import check_not_input
+
     if args.workers < 1:
         raise ValueError(f"--workers: expected an integer >= 1, got {args.workers}")
+    inputs = (args.frames, args.pred, args.gt)
+    check_not_input(args.out, inputs)
+    check_not_input(args.plot, inputs, "--plot")
+    if args.plot is not None and Path(args.plot).exists() and not Path(args.plot).is_dir():
+        raise NotADirectoryError(f"--plot: {args.plot} exists and is not a folder")
+    if args.out is not None and Path(args.out).is_dir():
+        raise IsADirectoryError(f"--out: {args.out} is a folder (expected a file path)")
     frames = _frames(args)
     progress = not args.quiet
     from ..classes import ClassTable

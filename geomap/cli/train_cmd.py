@@ -20,6 +20,10 @@ def register(subparsers) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value, e.g. --set train.steps=100 (repeatable)")
     p.add_argument("--resume", default=None, help="continue exactly from a checkpoint")
+    p.add_argument("--force", action="store_true",
+                   help="train into an out_dir that holds an earlier run, replacing it")
+    p.add_argument("--allow-changes", action="store_true",
+                   help="with --resume: continue although seed, recipe, data or schedule differ (not exact)")
     p.add_argument("--out-dir", default=None, help="output folder (default: the config's out_dir)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_train)
@@ -49,19 +53,22 @@ def register(subparsers) -> None:
 
 
 def _train(args) -> int:
+    from geomap._io import write_bytes
     from geomap.engine.config import load_config
-    from geomap.engine.train import train
+    from geomap.engine.train import prepare_out_dir, train
 
     overrides = list(args.overrides)
     if args.out_dir:
         overrides.append(f"out_dir={args.out_dir}")
     cfg = load_config(args.config, overrides)
-    out = Path(cfg.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if args.resume is not None and not Path(args.resume).is_file():
+        raise FileNotFoundError(f"--resume: no such checkpoint file {args.resume!r}")
+    out = prepare_out_dir(cfg.out_dir, resume=args.resume, force=args.force)
     import yaml
 
-    (out / "config.yaml").write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
-    result = train(cfg, resume=args.resume, progress=not args.quiet)
+    write_bytes(yaml.safe_dump(cfg.to_dict(), sort_keys=False).encode(), out / "config.yaml")
+    result = train(cfg, resume=args.resume, progress=not args.quiet, force=args.force,
+                   allow_changes=args.allow_changes)
     val = result.get("last_val") or {}
     summary = {"step": result["step"], "checkpoint": result["checkpoint"], "step_time_s": result["step_time_s"],
                **{k: val[k] for k in ("ap_raster", "ap_chamfer") if k in val}}
@@ -70,11 +77,11 @@ def _train(args) -> int:
 
 
 def _load_frames(spec: str, cfg, n):
-    from geomap.engine.train import read_frames_json
+    from geomap._io import read_frames
 
     path = Path(spec)
     if path.is_file():
-        frames = read_frames_json(path)
+        frames = read_frames(path)
         return frames[:n] if n else frames
     if path.is_dir():
         from geomap.data import av2_frames
@@ -88,6 +95,26 @@ def _load_frames(spec: str, cfg, n):
     raise FileNotFoundError(f"--data: expected 'val', 'synthetic', a frames JSON or an AV2 log folder, got {spec!r}")
 
 
+def _device(spec):
+    """``--device`` as a ``torch.device`` (``None``: the config's); CUDA must be available."""
+    import torch
+
+    if spec is None:
+        return None
+    try:
+        device = torch.device(spec)
+    except RuntimeError:
+        raise ValueError(f"--device: expected 'cpu' or 'cuda[:i]', got {spec!r}") from None
+    if device.type not in ("cpu", "cuda"):
+        raise ValueError(f"--device: expected 'cpu' or 'cuda[:i]', got {spec!r}")
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"--device: {spec!r} requested but CUDA is not available (this torch build or machine "
+                         f"has no GPU); use --device cpu")
+    if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
+        raise ValueError(f"--device: {spec!r}: there are {torch.cuda.device_count()} CUDA device(s)")
+    return device
+
+
 def _predict(args) -> int:
     import torch
 
@@ -95,8 +122,21 @@ def _predict(args) -> int:
     from geomap.engine.predict import load_model, predict_frames, write_predictions
     from geomap.engine.train import VAL_SEED_OFFSET, build_frames
 
+    from geomap._io import check_not_input
+
+    if args.frames is not None and args.frames < 1:
+        raise ValueError(f"--frames: expected an integer >= 1, got {args.frames}")
+    if args.batch_size < 1:
+        raise ValueError(f"--batch-size: expected an integer >= 1, got {args.batch_size}")
+    inputs = [args.checkpoint, args.data if Path(args.data).is_file() else None]
+    check_not_input(args.out, inputs)
+    if args.maptr_layout:
+        from geomap.engine.predict import maptr_gt_path
+
+        check_not_input(maptr_gt_path(args.out), inputs, "--out (its ground-truth file)")
+    device = _device(args.device)
     net, cfg = load_model(args.checkpoint)
-    device = torch.device(args.device) if args.device else cfg.resolved_device()
+    device = device or cfg.resolved_device()
     net.to(device)
     if args.data == "val":
         frames = build_frames(cfg, "val")
@@ -128,29 +168,31 @@ def _viz(args) -> int:
         for item in args.log:
             label, _, path = item.rpartition("=")
             runs[label or Path(path).parent.name] = path
+        from geomap._io import check_not_input
+
+        check_not_input(args.out, runs.values())
         out = plot_learning_curves(runs, args.out)
         print(f"wrote {out}")
         return 0
     if not args.predictions:
         raise ValueError("viz: expected a predictions JSON (or --log LOG)")
-    from geomap.data import MapFrame
+    import math
+
+    from geomap._io import read_frames
     from geomap.render import Canvas
 
-    path = Path(args.predictions)
-    if not path.is_file():
-        raise FileNotFoundError(f"predictions: no such file {str(path)!r}")
-    data = json.loads(path.read_text())
-    if not isinstance(data, list) or not data:
-        raise ValueError(f"predictions {str(path)!r}: expected a non-empty JSON list of toolkit frames")
+    if not math.isfinite(args.score):
+        raise ValueError(f"--score: expected a finite number, got {args.score}")
+    data = read_frames(args.predictions)
     indices = args.frame or [0]
     for k in indices:
         if not 0 <= k < len(data):
-            raise ValueError(f"--frame: expected an index in [0, {len(data) - 1}], got {k}")
+            raise ValueError(f"--frame: expected an index in [0, {len(data)}), got {k}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     canvas = Canvas()
     for k in indices:
-        frame = MapFrame.from_toolkit(data[k], k)
+        frame = data[k]
         png = save_bev(frame, out / f"frame_{k:04d}_bev.png", canvas, score_threshold=args.score,
                        titles=[frame.sample_token or f"frame {k}"])
         print(f"wrote {png}")

@@ -98,12 +98,25 @@ def load_nuscenes_map(source) -> NuScenesMapData:
     for key in ("node", "line", "polygon"):
         if (isinstance(data, dict) and key not in data) or (not isinstance(data, dict) and not hasattr(data, key)):
             raise ValueError(f"{where}: missing table {key!r}")
+    try:
+        return _parse_tables(data, where, name)
+    except KeyError as e:
+        raise ValueError(f"{where}: a record misses field {e}") from None
+    except (TypeError, AttributeError) as e:
+        raise ValueError(f"{where}: a malformed record ({e})") from None
+
+
+def _parse_tables(data, where: str, name: str) -> NuScenesMapData:
     nodes = {}
     for n in _table(data, "node", where):
         try:
-            nodes[n["token"]] = (float(n["x"]), float(n["y"]))
+            xy = (float(n["x"]), float(n["y"]))
         except (KeyError, TypeError, ValueError):
             raise ValueError(f"{where}: malformed node record {n!r}") from None
+        if isinstance(n["x"], (bool, str)) or isinstance(n["y"], (bool, str)) or not all(map(math.isfinite, xy)):
+            raise ValueError(f"{where}: node {n['token']!r}, fields 'x', 'y': expected finite numbers, got "
+                             f"{n['x']!r}, {n['y']!r}")
+        nodes[n["token"]] = xy
 
     def pts(tokens, what):
         try:
@@ -161,11 +174,15 @@ def pose_from_record(record) -> np.ndarray:
         if "ego_pose" in record:
             return pose_from_record(record["ego_pose"])
         try:
-            t = np.asarray(record["translation"], dtype=np.float64).reshape(3)
-            w, x, y, z = (float(v) for v in record["rotation"])
-        except (KeyError, TypeError, ValueError):
-            raise ValueError(f"pose: expected {{'translation': [x, y, z], 'rotation': [w, x, y, z]}} or a 4 x 4 "
-                             f"matrix, got {record!r}") from None
+            t = _reals(record["translation"], 3, "translation")
+            w, x, y, z = _reals(record["rotation"], 4, "rotation")
+        except KeyError as e:
+            raise ValueError(f"pose: missing field {e} (expected {{'translation': [x, y, z], "
+                             f"'rotation': [w, x, y, z]}} or a 4 x 4 matrix)") from None
+        norm = math.sqrt(w * w + x * x + y * y + z * z)
+        if not norm > 1e-9:
+            raise ValueError(f"pose, field 'rotation': a zero quaternion {[w, x, y, z]} is no rotation")
+        w, x, y, z = w / norm, x / norm, y / norm, z / norm
         # quaternion_yaw: the x axis rotated by q, projected on the ground plane
         yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     else:
@@ -177,6 +194,17 @@ def pose_from_record(record) -> np.ndarray:
     pose[:2, :2] = [[c, -s], [s, c]]
     pose[:3, 3] = t
     return pose
+
+
+def _reals(value, n: int, field: str) -> np.ndarray:
+    """``n`` finite real numbers, or ValueError naming the field."""
+    if isinstance(value, (str, bytes, dict)) or not hasattr(value, "__len__") or len(value) != n or \
+            any(isinstance(v, (bool, str)) or not isinstance(v, (int, float, np.integer, np.floating)) for v in value):
+        raise ValueError(f"pose, field {field!r}: expected {n} numbers, got {value!r}")
+    arr = np.asarray(value, dtype=np.float64)
+    if not np.isfinite(arr).all():
+        raise ValueError(f"pose, field {field!r}: expected finite numbers, got {value!r}")
+    return arr
 
 
 def _move(poly: Polygon, pose) -> Polygon:
@@ -245,9 +273,12 @@ def nuscenes_frame(nmap, pose, *, sample_token: str | None = None, canvas: Canva
 
 
 def nuscenes_frames(nmap, poses: Sequence, *, canvas: Canvas = Canvas(), classes: ClassTable = DEFAULT_CLASSES,
-                    progress: bool = False) -> list[MapFrame]:
+                    progress: bool = False, where: str = "poses") -> list[MapFrame]:
     """Frames for a list of poses: 4 x 4 matrices or records ``{"token", "translation", "rotation"}``
     (or ``{"token", "ego_pose": 4 x 4}``); tokens default to ``"<location>_<k>"``.
+
+    A malformed pose (a NaN translation, a zero quaternion, a missing field) raises
+    ``ValueError`` naming ``where``, the record's index and token.
 
     Example:
         >>> import numpy as np
@@ -265,6 +296,13 @@ def nuscenes_frames(nmap, poses: Sequence, *, canvas: Canvas = Canvas(), classes
     out = []
     for k, rec in it:
         tok = rec.get("token", rec.get("sample_token")) if isinstance(rec, dict) else None
-        out.append(nuscenes_frame(nmap, rec, sample_token=tok if tok is not None else f"{nmap.name}_{k}",
+        name = f"{where}[{k}]" + (f" ({tok})" if tok is not None else "")
+        if tok is not None and not isinstance(tok, str):
+            raise ValueError(f"{name}, field 'token': expected a string, got {type(tok).__name__}")
+        try:
+            pose = pose_from_record(rec)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{name}: {e}") from None
+        out.append(nuscenes_frame(nmap, pose, sample_token=tok if tok is not None else f"{nmap.name}_{k}",
                                   canvas=canvas, classes=classes))
     return out

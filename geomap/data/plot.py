@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._io import save_figure
 from ..classes import DEFAULT_CLASSES, ClassTable
 from ..render.canvas import Canvas
 from .elements import MapFrame
@@ -90,7 +91,7 @@ def plot_frame(frame: MapFrame, path, *, canvas: Canvas = Canvas(), classes: Cla
         draw_frame(ax, frame, canvas=canvas, classes=classes, show_dt=show_dt, score_threshold=score_threshold)
         ax.legend(fontsize=6, loc="upper right")
         fig.tight_layout()
-        fig.savefig(str(path), dpi=dpi)
+        save_figure(fig, path, dpi=dpi)
     finally:
         plt.close(fig)
     return str(path)
@@ -118,7 +119,7 @@ def plot_grid(frames, path, *, canvas: Canvas = Canvas(), classes: ClassTable = 
             ax.set_xlabel("")
             ax.set_ylabel("")
         fig.tight_layout()
-        fig.savefig(str(path), dpi=dpi)
+        save_figure(fig, path, dpi=dpi)
     finally:
         plt.close(fig)
     return str(path)

@@ -1,20 +1,28 @@
 """Checkpoints: model, optimizer, scheduler, AMP scaler, RNG states and step, written atomically.
 
-A checkpoint is one ``torch.save`` dict written to ``<path>.tmp`` and moved over ``path`` with
-``os.replace`` (atomic on POSIX): a crash never leaves a half-written file behind. It also
-stores the run's config (``config``) and the model config (``model_config``) so that
-``geomap predict --checkpoint C`` rebuilds the network without the YAML file.
+A checkpoint is a ``torch.save`` file ``{"format": "geomap-checkpoint-2", "sha256": hex,
+"payload": bytes}`` whose payload is the ``torch.save`` bytes of the training state; loading
+checks the digest, so a file with flipped bytes is refused (naming the file) instead of
+restoring silently wrong weights or optimizer moments. It is written with
+:func:`geomap._io.atomic_path` (temporary file + ``os.replace``): a crash never leaves a
+half-written file behind. The state also stores the run's config (``config``) and the model
+config (``model_config``) so that ``geomap predict --checkpoint C`` rebuilds the network
+without the YAML file. Files of the earlier format ``geomap-checkpoint-1`` (no digest) still load.
 """
 from __future__ import annotations
 
-import os
+import hashlib
+import io
 import random
 from pathlib import Path
 
 import numpy as np
 import torch
 
-__all__ = ["save_checkpoint", "load_checkpoint", "rng_state", "set_rng_state"]
+from geomap._io import atomic_path
+
+FORMAT = "geomap-checkpoint-2"
+__all__ = ["save_checkpoint", "load_checkpoint", "read_checkpoint", "rng_state", "set_rng_state"]
 
 
 def rng_state() -> dict:
@@ -78,7 +86,7 @@ def save_checkpoint(path, *, model, optimizer=None, scheduler=None, scaler=None,
         raise ValueError(f"step: expected an integer >= 0, got {step!r}")
     net = getattr(model, "module", model)
     state = {
-        "format": "geomap-checkpoint-1",
+        "format": FORMAT,
         "step": step,
         "model": net.state_dict(),
         "optimizer": optimizer.state_dict() if optimizer is not None else None,
@@ -89,12 +97,59 @@ def save_checkpoint(path, *, model, optimizer=None, scheduler=None, scaler=None,
         "model_config": model_config,
         "extra": extra or {},
     }
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    payload = buf.getvalue()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        torch.save({"format": FORMAT, "sha256": hashlib.sha256(payload).hexdigest(), "payload": payload}, tmp)
     return path
+
+
+def read_checkpoint(path, map_location="cpu") -> dict:
+    """The verified training state of a checkpoint file (nothing restored).
+
+    Args:
+        path: a file written by :func:`save_checkpoint`.
+        map_location: passed to ``torch.load``.
+
+    Returns:
+        The state dict (``step``, ``model``, ``config``, ...).
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: not a geomap checkpoint, unreadable, or its digest does not match (corrupted).
+
+    Example:
+        >>> import tempfile, os
+        >>> p = os.path.join(tempfile.mkdtemp(), "c.pt")
+        >>> _ = save_checkpoint(p, model=torch.nn.Linear(2, 1), step=5)
+        >>> data = bytearray(open(p, "rb").read()); data[len(data) // 2] ^= 0xFF; _ = open(p, "wb").write(data)
+        >>> read_checkpoint(p)
+        Traceback (most recent call last):
+        ...
+        ValueError: checkpoint '...c.pt': ...
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint: no such file {str(path)!r}")
+    name = str(path)
+    try:
+        outer = torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as e:  # corrupt or foreign file
+        msg = " ".join(str(e).split())[:200]
+        raise ValueError(f"checkpoint {name!r}: cannot be read ({type(e).__name__}: {msg})") from None
+    if isinstance(outer, dict) and outer.get("format") == FORMAT:
+        payload = outer.get("payload")
+        if not isinstance(payload, bytes) or hashlib.sha256(payload).hexdigest() != outer.get("sha256"):
+            raise ValueError(f"checkpoint {name!r}: corrupted (its content does not match the stored sha256 digest)")
+        try:
+            outer = torch.load(io.BytesIO(payload), map_location=map_location, weights_only=False)
+        except Exception as e:  # written by a foreign tool with a matching digest
+            raise ValueError(f"checkpoint {name!r}: cannot be read ({type(e).__name__})") from None
+    if not isinstance(outer, dict) or outer.get("format") not in (FORMAT, "geomap-checkpoint-1"):
+        raise ValueError(f"checkpoint {name!r}: not a geomap checkpoint (missing format tag)")
+    return outer
 
 
 def load_checkpoint(path, *, model=None, optimizer=None, scheduler=None, scaler=None, restore_rng: bool = False,
@@ -118,15 +173,7 @@ def load_checkpoint(path, *, model=None, optimizer=None, scheduler=None, scaler=
         >>> bool(torch.equal(m.weight, m2.weight))
         True
     """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint: no such file {str(path)!r}")
-    try:
-        state = torch.load(path, map_location=map_location, weights_only=False)
-    except Exception as e:  # corrupt or foreign file
-        raise ValueError(f"checkpoint {str(path)!r}: cannot be read ({type(e).__name__}: {e})") from None
-    if not isinstance(state, dict) or state.get("format") != "geomap-checkpoint-1":
-        raise ValueError(f"checkpoint {str(path)!r}: not a geomap checkpoint (missing format tag)")
+    state = read_checkpoint(path, map_location)
     if model is not None:
         getattr(model, "module", model).load_state_dict(state["model"])
     for obj, key in ((optimizer, "optimizer"), (scheduler, "scheduler"), (scaler, "scaler")):

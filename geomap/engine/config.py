@@ -32,6 +32,7 @@ Example:
 from __future__ import annotations
 
 import copy
+import math
 import dataclasses
 import types
 import typing
@@ -182,6 +183,9 @@ class TrainConfig:
     # -- checks across fields ----------------------------------------------------------
     def validate(self) -> None:
         """Check cross-field constraints; raises ``ValueError`` naming the key."""
+        for k, v in _numbers(self.to_dict()):
+            if not math.isfinite(v):
+                raise ValueError(f"{k}: expected a finite number, got {v}")
         preset = self.model.get("preset", "tiny")
         if preset not in _MODEL_PRESETS:
             raise ValueError(f"model.preset: expected one of {list(_MODEL_PRESETS)}, got {preset!r}")
@@ -315,6 +319,17 @@ class TrainConfig:
         if self.device.startswith("cuda") and not torch.cuda.is_available():
             raise ValueError(f"device: {self.device!r} requested but CUDA is not available")
         return torch.device(self.device)
+
+
+def _numbers(d, prefix=""):
+    """``(dotted key, value)`` of every float in a nested dict/list config."""
+    items = d.items() if isinstance(d, dict) else enumerate(d) if isinstance(d, (list, tuple)) else ()
+    for k, v in items:
+        key = f"{prefix}.{k}" if isinstance(d, dict) and prefix else (f"{prefix}[{k}]" if prefix else str(k))
+        if isinstance(v, float):
+            yield key, v
+        elif isinstance(v, (dict, list, tuple)):
+            yield from _numbers(v, key)
 
 
 def load_config(path, overrides: list[str] | tuple[str, ...] = ()) -> TrainConfig:

@@ -28,6 +28,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from geomap._io import read_frames
+
 from .allocator import retain_freed_memory
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import TrainConfig, TrainSection
@@ -36,7 +38,8 @@ from .inputs import InputBuilder, to_device
 from .stream import StepBatchSampler, TrainSamples, collate_train
 
 __all__ = ["Trainer", "NonFiniteError", "lr_factor", "build_frames", "seed_everything", "train",
-           "evaluate_frames", "read_frames_json"]
+           "evaluate_frames", "read_frames_json", "prepare_out_dir", "config_differences", "truncate_log",
+           "remove_stale_temporaries"]
 
 VAL_SEED_OFFSET = 1_000_003  # validation input noise is seeded apart from training samples
 
@@ -114,7 +117,7 @@ def build_frames(cfg: TrainConfig, split: str):
 
         return sensor_frames(cfg, split)
     if source == "json":
-        frames = read_frames_json(cfg.data.train_json if split == "train" else cfg.data.val_json)
+        frames = read_frames(cfg.data.train_json if split == "train" else cfg.data.val_json)
         if not frames:
             raise ValueError(f"data: the {split} frames file has no frames")
         return frames[:n]
@@ -133,26 +136,7 @@ def build_frames(cfg: TrainConfig, split: str):
     return frames[:n]
 
 
-def read_frames_json(path) -> list:
-    """Frames of a toolkit JSON file (``[{"gt": [...], "dt": [...], ...}]`` or ``{"frames": [...]}``;
-    ``dt`` ignored by training), read with :func:`geomap.data.io.read_frames`.
-
-    Args:
-        path: the file (e.g. written by ``geomap data nuscenes ... --out F.json``).
-
-    Returns:
-        The list of :class:`geomap.data.MapFrame`.
-
-    Example:
-        >>> import tempfile, os, json
-        >>> p = os.path.join(tempfile.mkdtemp(), "f.json")
-        >>> json.dump([{"gt": [{"class": 0, "pts": [[0, 0], [1, 1]]}], "dt": []}], open(p, "w"))
-        >>> len(read_frames_json(p)[0].gt)
-        1
-    """
-    from geomap.data.io import read_frames
-
-    return read_frames(path)
+read_frames_json = read_frames  # the one frames reader (geomap._io.read_frames), under its older name
 
 
 def evaluate_frames(frames, metrics=("raster", "chamfer"), *, canvas=None, classes=None, workers: int = 1) -> dict:
@@ -279,22 +263,41 @@ class Trainer:
                                scaler=self.scaler, step=self.step, config=self.cfg.to_dict(),
                                model_config=self.model_cfg.to_dict(), extra={"bad_steps": self.bad_steps})
 
-    def resume(self, path) -> int:
-        """Restore a state written by :meth:`save` (RNG included); returns the step reached."""
+    def resume(self, path, *, allow_changes: bool = False) -> int:
+        """Restore a state written by :meth:`save` (RNG included); returns the step reached.
+
+        The run must be the checkpoint's: the same model config (always), and the same seed,
+        recipe, data and schedule (unless ``allow_changes``; settings that do not change the
+        trained weights, such as ``out_dir`` or ``eval``, may differ). ``train.steps`` below the
+        checkpoint's step is refused. The log is cut back to the checkpoint's step (steps redone
+        after a crash are not logged twice) and stale temporary files are removed.
+        """
         from .checkpoint import set_rng_state
 
         state = load_checkpoint(path, map_location=self.device)
         if state.get("model_config") and state["model_config"] != self.model_cfg.to_dict():
             diff = sorted(k for k, v in self.model_cfg.to_dict().items() if state["model_config"].get(k) != v)
             raise ValueError(f"checkpoint {str(path)!r}: its model config differs from this run's in {diff}")
+        step = int(state["step"])
+        if self.cfg.train.steps < step:
+            raise ValueError(f"train.steps: {self.cfg.train.steps} is below the step of checkpoint "
+                             f"{str(path)!r} ({step})")
+        diff = config_differences(state.get("config") or {}, self.cfg.to_dict())
+        if diff and not allow_changes:
+            raise ValueError(f"checkpoint {str(path)!r}: this run differs from the checkpoint's in "
+                             f"{'; '.join(diff)} (an exact resume needs the same settings; pass --allow-changes "
+                             f"to continue anyway)")
         self.net.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
         if self.scaler is not None and state.get("scaler") is not None:
             self.scaler.load_state_dict(state["scaler"])
         set_rng_state(state["rng"])
-        self.step = int(state["step"])
+        self.step = step
         self.bad_steps = int(state.get("extra", {}).get("bad_steps", 0))
+        if self.dist.is_main:
+            truncate_log(self.log_path, step)
+            remove_stale_temporaries(self.out_dir)
         return self.step
 
     # -- one step ------------------------------------------------------------------------
@@ -469,13 +472,120 @@ def _val_line(rec: dict) -> str:
     return "  ".join(parts)
 
 
-def train(cfg: TrainConfig, *, resume=None, progress: bool = True) -> dict:
+# settings that an exact resume may change: where things go and how often they are evaluated
+RESUME_FREE = ("name", "out_dir", "eval", "device", "train.val_every", "train.ckpt_every", "data.workers",
+               "train.cpu_allocator")
+
+
+def _flatten(d, prefix=""):
+    out = {}
+    for k, v in (d.items() if isinstance(d, dict) else ()):
+        key = f"{prefix}.{k}" if prefix else str(k)
+        if isinstance(v, dict) and v:
+            out.update(_flatten(v, key))
+        else:
+            out[key] = v
+    return out
+
+
+def config_differences(saved: dict, current: dict) -> list[str]:
+    """``"key: checkpoint A, this run B"`` for each setting of a resumed run that differs.
+
+    Keys under :data:`RESUME_FREE` are ignored.
+
+    Example:
+        >>> config_differences({"seed": 0, "out_dir": "a"}, {"seed": 1, "out_dir": "b"})
+        ['seed: checkpoint 0, this run 1']
+    """
+    a, b = _flatten(saved), _flatten(current)
+    free = tuple(RESUME_FREE)
+    out = []
+    for k in sorted(set(a) | set(b)):
+        if k in free or k.startswith(tuple(f + "." for f in free)):
+            continue
+        va, vb = a.get(k), b.get(k)
+        if isinstance(va, tuple) or isinstance(vb, tuple):
+            va, vb = (list(v) if isinstance(v, tuple) else v for v in (va, vb))
+        if va != vb:
+            out.append(f"{k}: checkpoint {va!r}, this run {vb!r}")
+    return out
+
+
+def truncate_log(path, step: int) -> None:
+    """Keep the records of a ``log.jsonl`` up to ``step`` (atomically); a missing log is fine.
+
+    Example:
+        >>> import tempfile, os
+        >>> p = os.path.join(tempfile.mkdtemp(), "log.jsonl")
+        >>> _ = open(p, "w").write("".join(json.dumps({"kind": "train", "step": s}) + "\\n" for s in (1, 2, 3)))
+        >>> truncate_log(p, 2); [json.loads(x)["step"] for x in open(p)]
+        [1, 2]
+    """
+    from geomap._io import write_bytes
+
+    path = Path(path)
+    if not path.is_file():
+        return
+    keep = []
+    for line in path.read_text().splitlines():
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:  # a line cut by a crash
+            continue
+        if isinstance(rec, dict) and isinstance(rec.get("step"), int) and rec["step"] <= step:
+            keep.append(line + "\n")
+    write_bytes("".join(keep).encode(), path)
+
+
+def remove_stale_temporaries(out_dir) -> list[Path]:
+    """Remove the temporary files an interrupted atomic write left in ``out_dir``; returns them."""
+    from geomap._io import TMP_GLOB
+
+    out = Path(out_dir)
+    stale = sorted(set(out.glob(TMP_GLOB)) | set(out.glob("*.pt.tmp"))) if out.is_dir() else []
+    for p in stale:
+        p.unlink(missing_ok=True)
+    return stale
+
+
+def prepare_out_dir(out_dir, *, resume=None, force: bool = False) -> Path:
+    """Refuse to train into a folder holding an earlier run unless resuming it or ``force``.
+
+    With ``force`` (and no resume) the earlier run's ``last.pt``, ``log.jsonl`` and
+    ``curves.png`` are removed; stale temporaries are always removed.
+
+    Example:
+        >>> import tempfile, os
+        >>> d = tempfile.mkdtemp(); _ = open(os.path.join(d, "last.pt"), "w")
+        >>> prepare_out_dir(d)
+        Traceback (most recent call last):
+        ...
+        ValueError: out_dir ...: holds an earlier run (last.pt); ...
+    """
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"out_dir {out}: exists and is not a folder")
+    earlier = [n for n in ("last.pt", "log.jsonl") if (out / n).exists()]
+    if earlier and resume is None:
+        if not force:
+            raise ValueError(f"out_dir {out}: holds an earlier run ({', '.join(earlier)}); continue it with "
+                             f"--resume {out / 'last.pt'}, overwrite it with --force, or choose another --out-dir")
+        for n in ("last.pt", "log.jsonl", "curves.png"):
+            (out / n).unlink(missing_ok=True)
+    remove_stale_temporaries(out)
+    return out
+
+
+def train(cfg: TrainConfig, *, resume=None, progress: bool = True, force: bool = False,
+          allow_changes: bool = False) -> dict:
     """Train a config to the end (resuming from a checkpoint when given).
 
     Args:
         cfg: the run config.
         resume: a checkpoint to continue from (exact: same data stream, RNG and schedule).
         progress: show the progress bar.
+        force: train into an ``out_dir`` that holds an earlier run (it is replaced).
+        allow_changes: resume although seed, recipe, data or schedule differ (not exact).
 
     Returns:
         What :meth:`Trainer.fit` returns, plus ``"checkpoint"`` (the last checkpoint path).
@@ -483,10 +593,11 @@ def train(cfg: TrainConfig, *, resume=None, progress: bool = True) -> dict:
     Example:
         >>> # train(load_config("configs/quick_cpu.yaml")) trains for minutes; see docs/training.md.
     """
+    prepare_out_dir(cfg.out_dir, resume=resume, force=force)
     trainer = Trainer(cfg, progress=progress)
     try:
         if resume is not None:
-            trainer.resume(resume)
+            trainer.resume(resume, allow_changes=allow_changes)
         result = trainer.fit()
         result["checkpoint"] = str(trainer.out_dir / "last.pt")
         return result

@@ -15,6 +15,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from geomap._io import FileFormatError, save_figure  # noqa: E402
 from geomap.classes import DEFAULT_CLASSES  # noqa: E402
 
 __all__ = ["draw_bev", "save_bev", "draw_camera_views", "plot_learning_curves", "read_log", "CLASS_COLOURS"]
@@ -25,11 +26,10 @@ CLASS_COLOURS = ("tab:orange", "tab:blue", "tab:green", "tab:red", "tab:purple",
 def _save(fig, path) -> Path:
     """Lay out, write (parents created) and close a figure."""
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    try:
+        return save_figure(fig, path, dpi=110)  # atomic; parents created
+    finally:
+        plt.close(fig)
 
 
 def _colour(cid: int) -> str:
@@ -222,7 +222,36 @@ def read_log(path) -> list[dict]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"log: no such file {str(path)!r}")
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    out = []
+    try:
+        lines = path.read_text().splitlines()
+    except UnicodeDecodeError:
+        raise FileFormatError(f"{path}: not a training log (not text)") from None
+    for n, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError as e:
+            raise FileFormatError(f"{path}, line {n}: not a JSON record ({e})") from None
+        out.append(_check_record(rec, f"{path}, line {n}"))
+    return out
+
+
+def _check_record(rec, where) -> dict:
+    """A log record: ``{"kind": "train", "step", "loss"}`` or ``{"kind": "val", "step", ...}``."""
+    if not isinstance(rec, dict) or rec.get("kind") not in ("train", "val"):
+        raise FileFormatError(f"{where}: expected a training-log record {{\"kind\": \"train\"|\"val\", \"step\", ...}}, "
+                              f"got {type(rec).__name__} (is this a log.jsonl written by geomap train?)")
+    step = rec.get("step")
+    if isinstance(step, bool) or not isinstance(step, int):
+        raise FileFormatError(f"{where}, field 'step': expected an integer, got {step!r}")
+    if rec["kind"] == "train" and (isinstance(rec.get("loss"), bool) or not isinstance(rec.get("loss"), (int, float))):
+        raise FileFormatError(f"{where}, field 'loss': expected a number, got {rec.get('loss')!r}")
+    for key in ("ap_raster", "ap_chamfer"):
+        if key in rec and not (isinstance(rec[key], dict) and isinstance(rec[key].get("mean"), (int, float))):
+            raise FileFormatError(f"{where}, field '{key}': expected {{'mean': number, ...}}, got {rec[key]!r}")
+    return rec
 
 
 def _smooth(y: np.ndarray, k: int) -> np.ndarray:

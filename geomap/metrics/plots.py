@@ -5,6 +5,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .._io import save_figure
+
 __all__ = ["plot_pr_curves"]
 
 
@@ -47,7 +49,7 @@ def plot_pr_curves(raster=None, chamfer=None, out_dir=".") -> list[Path]:
                 ax.legend(fontsize=7)
                 fig.tight_layout()
                 path = out / f"pr_raster_{name}.png"
-                fig.savefig(path, dpi=100)
+                save_figure(fig, path, dpi=100)
                 plt.close(fig)
                 written.append(path)
     if chamfer is not None:
@@ -61,7 +63,7 @@ def plot_pr_curves(raster=None, chamfer=None, out_dir=".") -> list[Path]:
             ax.legend(fontsize=7)
             fig.tight_layout()
             path = out / f"pr_chamfer_{name}.png"
-            fig.savefig(path, dpi=100)
+            save_figure(fig, path, dpi=100)
             plt.close(fig)
             written.append(path)
     return written

@@ -134,8 +134,24 @@ def test_errors(tmp_path):
     bad.write_text(json.dumps(d))
     with pytest.raises(ValueError, match="missing table 'node'"):
         load_nuscenes_map(bad)
-    with pytest.raises(ValueError, match="pose: expected"):
-        pose_from_record({"translation": [0, 0]})
+    with pytest.raises(ValueError, match="pose, field 'translation': expected 3 numbers"):
+        pose_from_record({"translation": [0, 0], "rotation": [1, 0, 0, 0]})
+
+
+def test_bad_poses_are_refused_naming_the_record(nmap):
+    """A NaN translation used to give a frame with 0 elements (and NaN in the JSON); a zero
+    quaternion was taken as the identity."""
+    good = {"token": "a", "translation": [0.0, 0.0, 0.0], "rotation": [1.0, 0.0, 0.0, 0.0]}
+    cases = [({**good, "token": "nan_t", "translation": [float("nan"), 0.0, 0.0]}, r"poses\[1\] \(nan_t\): pose, field 'translation': expected finite"),
+             ({**good, "token": "zero_q", "rotation": [0.0, 0.0, 0.0, 0.0]}, r"poses\[1\] \(zero_q\): pose, field 'rotation': a zero quaternion"),
+             ({**good, "token": "str_q", "rotation": ["1", 0, 0, 0]}, r"poses\[1\] \(str_q\): pose, field 'rotation': expected 4 numbers"),
+             ({"token": "no_t", "rotation": [1, 0, 0, 0]}, r"poses\[1\] \(no_t\): pose: missing field 'translation'")]
+    for bad, msg in cases:
+        with pytest.raises(ValueError, match=msg):
+            nuscenes_frames(nmap, [good, bad])
+    # a non-unit quaternion is normalized: the same yaw as the unit one
+    a = pose_from_record({"translation": [1, 2, 0], "rotation": [0.0, 0.0, 0.0, 3.0]})
+    np.testing.assert_allclose(a, pose_from_record({"translation": [1, 2, 0], "rotation": [0.0, 0.0, 0.0, 1.0]}))
 
 
 def test_against_nuscenes_devkit(tmp_path, nmap):
