@@ -20,7 +20,6 @@ frame (x right, y forward, z up); :func:`build_scene` returns the scene in the g
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,6 +38,8 @@ Y_UP = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, -1.0, 0.0, 0.
 _COLOURS = {"divider": (255, 160, 0), "ped_crossing": (40, 90, 255), "boundary": (220, 30, 30)}
 _PALETTE = [(30, 180, 60), (170, 60, 200), (0, 190, 190), (200, 200, 0), (120, 120, 120)]
 _WIDTHS = {"divider": 0.15, "boundary": 0.3}
+MAX_SAMPLES = 20_000  # ribbon samples per element at most (the step grows for longer elements)
+MAX_COORD = 1e12  # metres: beyond, float64 cannot place centimetre ribbons reliably
 
 
 @dataclass
@@ -52,12 +53,20 @@ class GroundSurface:
         rotation: ``(2, 2)``.
         translation: ``(2,)``.
         scale: pixels per metre.
+        log_id: the Argoverse 2 log the raster belongs to (from its file name), if known.
     """
 
     heights: np.ndarray
     rotation: np.ndarray
     translation: np.ndarray
     scale: float
+    log_id: str | None = None
+
+    def covers(self, city_xy) -> bool:
+        """Whether the city point ``(2,)`` lies on the raster (within one cell)."""
+        u, v = self.scale * (self.rotation @ np.asarray(city_xy, dtype=np.float64) + self.translation)
+        rows, cols = self.heights.shape
+        return bool(-1 <= u <= cols and -1 <= v <= rows)
 
     @classmethod
     def load(cls, npy, sim2) -> "GroundSurface":
@@ -86,14 +95,19 @@ class GroundSurface:
             p = Path(sim2)
             if not p.is_file():
                 raise FileNotFoundError(f"sim2: no such file {str(p)!r}")
-            sim2 = json.loads(p.read_text())
+            from geomap._io import read_json
+
+            sim2 = read_json(p, "sim2 file")
         try:
             rot = np.asarray(sim2["R"], dtype=np.float64).reshape(2, 2)
             t = np.asarray(sim2["t"], dtype=np.float64).reshape(2)
             s = float(sim2["s"])
         except (KeyError, ValueError, TypeError) as e:
             raise ValueError(f"sim2: expected {{'R': [4 numbers], 't': [2 numbers], 's': number}}, got {sim2!r}") from e
-        h = np.load(npy).astype(np.float64)
+        try:
+            h = np.load(npy, allow_pickle=False).astype(np.float64)
+        except (ValueError, OSError, EOFError) as e:
+            raise ValueError(f"ground height {str(npy)!r}: not a readable .npy raster ({e})") from None
         if h.ndim != 2:
             raise ValueError(f"ground height: expected a 2D raster, got shape {h.shape}")
         bad = ~np.isfinite(h)
@@ -102,7 +116,8 @@ class GroundSurface:
         if bad.any():
             idx = distance_transform_edt(bad, return_distances=False, return_indices=True)
             h = h[tuple(idx)]
-        return cls(h, rot, t, s)
+        log_id = npy.name.split("_ground_height_surface")[0] if "_ground_height_surface" in npy.name else None
+        return cls(h, rot, t, s, log_id)
 
     def __call__(self, city_xy: np.ndarray) -> np.ndarray:
         """Bilinear heights ``(N,)`` at city points ``(N, 2)`` (clamped to the raster)."""
@@ -147,6 +162,13 @@ def _height_fn(frame, ground):
     pose = np.asarray(frame.ego_pose, dtype=np.float64)
     if pose.shape != (4, 4) or not np.isfinite(pose).all():
         raise ValueError(f"frame.ego_pose: expected a finite 4 x 4 matrix, got shape {pose.shape}")
+    log = frame.meta.get("log_id") if isinstance(frame.meta, dict) else None
+    if ground.log_id is not None and log is not None and log != ground.log_id:
+        raise ValueError(f"ground: the surface is of Argoverse 2 log {ground.log_id}, the frame of log {log}")
+    if not ground.covers(pose[:2, 3]):
+        raise ValueError(f"ground: the frame's ego position {pose[:2, 3].round(1).tolist()} (city) is not on the "
+                         f"ground-height raster{' of log ' + ground.log_id if ground.log_id else ''}: the frame "
+                         f"and the surface are not of the same log/city")
     inv = np.linalg.inv(pose)
 
     def fn(xy):
@@ -171,6 +193,7 @@ def _resample(points, step):
         return p
     seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
+    step = max(step, s[-1] / MAX_SAMPLES)  # bounded work for any finite length
     extra = np.arange(0.0, s[-1], step)
     ts = np.unique(np.concatenate([s, extra]))
     return np.stack([np.interp(ts, s, p[:, 0]), np.interp(ts, s, p[:, 1])], axis=1)
@@ -251,6 +274,10 @@ def build_scene(frame: MapFrame, *, classes: ClassTable = DEFAULT_CLASSES, canva
     for k, e in enumerate(frame.gt):
         if e.class_id not in classes:
             raise ValueError(f"frame.gt[{k}]: class id {e.class_id} is not in the class table {list(classes.ids)}")
+        big = float(np.abs(e.points).max(initial=0.0))
+        if big > MAX_COORD:
+            raise ValueError(f"frame.gt[{k}]: points: coordinates up to {big:.3g} m from the ego, beyond the "
+                             f"{MAX_COORD:.0g} m a scene can hold")
         name = classes.name(e.class_id)
         colour = _COLOURS.get(name, _PALETTE[e.class_id % len(_PALETTE)])
         if classes.is_polygon(e.class_id):
@@ -299,7 +326,6 @@ def export_glb(frame: MapFrame, path, **kwargs) -> Path:
     """
     scene = build_scene(frame, **kwargs)
     scene.apply_transform(Y_UP)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(scene.export(file_type="glb"))
-    return path
+    from geomap._io import write_bytes
+
+    return write_bytes(scene.export(file_type="glb"), path)  # atomic

@@ -16,8 +16,6 @@ from pathlib import Path
 
 import numpy as np
 
-from .._io import read_json
-
 NUSCENES_LAYOUT = ("CAM_FRONT_LEFT", "CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_LEFT", "CAM_BACK", "CAM_BACK_RIGHT")
 
 
@@ -50,18 +48,12 @@ def register(subparsers) -> None:
 
 
 def _read_frame(path: Path, index: int):
-    from geomap.data.elements import MapFrame
+    from geomap._io import read_frames
 
-    data = read_json(path, "frames file")
-    if isinstance(data, dict) and "frames" in data:
-        data = data["frames"]
-    if isinstance(data, dict) and "gt" in data:
-        data = [data]
-    if not isinstance(data, list) or not data:
-        raise ValueError(f"frames {str(path)!r}: expected a non-empty JSON list of toolkit frames")
-    if not 0 <= index < len(data):
-        raise ValueError(f"--frame: expected an index in [0, {len(data) - 1}], got {index}")
-    return MapFrame.from_toolkit(data[index], index)
+    frames = read_frames(path)
+    if not 0 <= index < len(frames):
+        raise ValueError(f"--frame: expected an index in [0, {len(frames)}), got {index}")
+    return frames[index]
 
 
 def _rig(spec, image_size):
@@ -84,10 +76,13 @@ def _to_u8(img) -> np.ndarray:
 def _write_png(path: Path, rgb: np.ndarray) -> None:
     import cv2
 
+    from geomap._io import atomic_path
+
     if rgb.ndim == 3:
         rgb = rgb[..., ::-1]
-    if not cv2.imwrite(str(path), np.ascontiguousarray(rgb)):
-        raise ValueError(f"--out: could not write {str(path)!r}")
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), np.ascontiguousarray(rgb)):
+            raise OSError(f"--out: could not write {str(path)!r}")
 
 
 def run_views(args) -> int:
@@ -98,6 +93,15 @@ def run_views(args) -> int:
     from geomap.render.canvas import Canvas
 
     out = Path(args.out)
+    for name, size in (("--image-size", args.image_size), ("--canvas-size", args.canvas_size)):
+        if min(size) < 1:
+            raise ValueError(f"{name}: expected positive H W, got {size[0]} {size[1]}")
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"--out: {out} exists and is not a folder")
+    if args.frames is not None:
+        from geomap._io import check_not_input
+
+        check_not_input(out, [args.frames])
     canvas = Canvas(height=args.canvas_size[0], width=args.canvas_size[1])
     steps = tqdm(total=4, desc="views", disable=args.quiet, unit="step")
     if args.seed is not None:
@@ -191,13 +195,20 @@ def _overview(path, rig, cams, painted, lifted, coverage, canvas, title):
         ax.set_ylabel("y (m)")
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
+    from geomap._io import save_figure
+
+    try:
+        save_figure(fig, path, dpi=80)
+    finally:
+        plt.close(fig)
 
 
 def run_export3d(args) -> int:
     from geomap.bev import GroundSurface, export_glb
 
+    from geomap._io import check_not_input
+
+    check_not_input(args.out, [args.frames, args.ground_height, args.sim2])
     frame = _read_frame(args.frames, args.frame)
     ground = None
     if (args.ground_height is None) != (args.sim2 is None):
