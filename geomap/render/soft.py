@@ -776,6 +776,8 @@ def _check_line_grad(line_grad):
 
 
 def _render(points, lengths, is_poly, size, tau_line, tau_poly, squared, line_grad="exact"):
+    if not isinstance(squared, bool):  # "no" would be truthy
+        raise TypeError(f"squared: expected True or False, got {type(squared).__name__} {squared!r}")
     n, p, _ = points.shape
     h, w = size
     if n == 0 or p == 0:

@@ -1,0 +1,283 @@
+"""Bad or unusual input through the CLI and the API: a clear one-line error (exit 2) or the
+right result, never a traceback, a partial file, an overwritten input or a silent wrong value.
+
+Each test names the defect class it closes; each failed on the code before the fix.
+"""
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from geomap.cli import main
+from geomap.data import MapElement, MapFrame, synthetic_frame, write_frames
+
+AV2 = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "av2" / "7fab2350-7eaf-3b7e-a39d-6937a4c1bede"
+
+
+def run(argv, capsys):
+    """``geomap ARGV`` in process: (exit code, stdout, stderr)."""
+    rc = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def one_error_line(err: str, *needles) -> str:
+    lines = [ln for ln in err.splitlines() if ln.strip() and not ln.startswith(("synthetic:", "predict"))]
+    assert len(lines) == 1 and lines[0].startswith("geomap: error: "), err
+    assert "Traceback" not in err
+    for n in needles:
+        assert n in lines[0], (n, lines[0])
+    return lines[0]
+
+
+@pytest.fixture
+def frames_file(tmp_path):
+    """Two frames with ground truth and predictions (a toolkit file)."""
+    frames = []
+    for k in range(2):
+        f = synthetic_frame(k)
+        f.dt = [MapElement(e.class_id, e.points + 0.1, 0.9 - 0.1 * i) for i, e in enumerate(f.gt)]
+        frames.append(f)
+    path = tmp_path / "frames.json"
+    write_frames(frames, path)
+    return path
+
+
+# -- crashes on valid data --------------------------------------------------------------------
+def test_chamfer_chunk_without_ground_truth():
+    """A 32-frame chunk with predictions and no ground truth of any class raised IndexError.
+    Frames 0-3: one divider each, predicted exactly (score 0.9); frames 4-43: one false
+    positive each (score 0.5). By hand: 4 TPs ranked first, then 40 FPs -> AP 1."""
+    from geomap.metrics import ap_chamfer
+
+    line = [[0.0, -10.0], [0.0, 10.0]]
+    frames = [MapFrame(gt=[MapElement(0, line)], dt=[MapElement(0, line, 0.9)]) for _ in range(4)]
+    frames += [MapFrame(dt=[MapElement(0, [[5.0, -10.0], [5.0, 10.0]], 0.5)]) for _ in range(40)]
+    res = ap_chamfer(frames, progress=False)
+    assert res["divider"] == pytest.approx(1.0)
+
+
+# -- tracebacks instead of clear errors: output paths ------------------------------------------
+def _bad_outputs(tmp_path):
+    afile = tmp_path / "a_file"
+    afile.write_text("x")
+    return {"a directory": tmp_path, "under a file": afile / "x.out", "read-only fs": Path("/proc/geomap_x.out")}
+
+
+@pytest.mark.parametrize("kind", ["a directory", "under a file", "read-only fs"])
+def test_output_path_errors_are_one_line(tmp_path, frames_file, capsys, kind):
+    """21 OSError tracebacks (directory, under a file, read-only) became one line, exit 2."""
+    bad = _bad_outputs(tmp_path)[kind]
+    commands = [["eval", "raster", frames_file, "--quiet", "--out", bad],
+                ["data", "synthetic", "--frames", "1", "--quiet", "--out", bad],
+                ["data", "show", frames_file, "--out", bad],
+                ["export3d", frames_file, "--out", bad, "--quiet"]]
+    if kind != "a directory":  # these write into a folder
+        commands += [["eval", "raster", frames_file, "--quiet", "--plot", bad],
+                     ["views", "--seed", "1", "--quiet", "--out", bad, "--image-size", "18", "32",
+                      "--canvas-size", "20", "10"],
+                     ["viz", frames_file, "--out", bad]]
+    before = frames_file.read_bytes()
+    for argv in commands:
+        rc, _, err = run(argv, capsys)
+        assert rc == 2, argv
+        one_error_line(err)
+    assert frames_file.read_bytes() == before
+    assert not [p for p in tmp_path.rglob(".*.tmp*")]  # no temporary left behind
+
+
+def test_bug_keeps_its_traceback(monkeypatch):
+    """A TypeError/KeyError from inside is a bug: it is not hidden behind exit 2."""
+    import geomap.cli.eval_cmd as ec
+
+    def broken(args, which):
+        raise KeyError("internal")
+
+    monkeypatch.setattr(ec, "_run", broken)
+    with pytest.raises(KeyError):
+        main(["eval", "raster", "x.json"])
+
+
+def test_eval_refuses_to_overwrite_its_input(frames_file, capsys):
+    before = frames_file.read_bytes()
+    rc, _, err = run(["eval", "all", frames_file, "--out", frames_file, "--quiet"], capsys)
+    assert rc == 2
+    one_error_line(err, "also an input file")
+    assert frames_file.read_bytes() == before
+    rc, _, err = run(["data", "show", frames_file, "--out", frames_file], capsys)
+    assert rc == 2 and frames_file.read_bytes() == before
+
+
+# -- eval files: strict types ------------------------------------------------------------------
+def _toolkit(tmp_path, frames, name="bad.json"):
+    p = tmp_path / name
+    p.write_text(frames if isinstance(frames, str) else json.dumps(frames))
+    return p
+
+
+GT = {"class": 0, "pts": [[0, 0], [1, 1]]}
+
+
+@pytest.mark.parametrize("content, needles", [
+    ([{"gt": [{"class": 0, "pts": [["0", "1"], ["1", "1"]]}], "dt": []}], ["gt[0]", "field 'pts'", "strings"]),
+    ([{"gt": [GT], "dt": [{**GT, "score": "0.9"}]}], ["dt[0]", "field 'score'"]),
+    ([{"gt": [GT], "dt": [{**GT, "score": "high"}]}], ["dt[0]", "field 'score'"]),
+    ([{"gt": [{"class": 0, "pts": [[0, 0], [1]]}], "dt": []}], ["gt[0]", "field 'pts'", "ragged"]),
+    ([{"gt": [GT], "dt": [], "sample_token": "a"}, {"gt": [GT], "dt": [], "sample_token": "a"}],
+     ["frame 1", "sample_token", "unique"]),
+    ('[{"gt": [], "dt": [], "gt": []}]', ["duplicate key 'gt'"]),
+    ([], ["no frames"]),
+])
+def test_toolkit_eval_file_errors(tmp_path, capsys, content, needles):
+    p = _toolkit(tmp_path, content)
+    rc, out, err = run(["eval", "all", p, "--quiet"], capsys)
+    assert rc == 2 and "mAP" not in out
+    one_error_line(err, str(p), *needles)
+
+
+def test_maptr_eval_file_errors(tmp_path, capsys):
+    vec = {"pts": [[0, 0], [1, 1]], "pts_num": 2, "cls_name": "divider", "type": 0}
+    gt = _toolkit(tmp_path, {"GTs": [{"sample_token": "a", "vectors": [vec]}]}, "gt.json")
+    dup = '{"results": {"a": {"vectors": []}, "a": {"vectors": [%s]}}}' % json.dumps({**vec, "confidence_level": 1})
+    for pred, needles in [(dup, ["duplicate key 'a'"]),
+                          ({"results": {"a": {"vectors": [{**vec, "pts_num": 3, "confidence_level": 1}]}}},
+                           ["field 'pts_num'", "3 does not match the 2 points"]),
+                          ({"results": {"a": {"vectors": [{**vec, "confidence_level": "0.9"}]}}},
+                           ["field 'confidence_level'"])]:
+        p = _toolkit(tmp_path, pred, "pred.json")
+        rc, _, err = run(["eval", "chamfer", "--pred", p, "--gt", gt, "--quiet"], capsys)
+        assert rc == 2
+        one_error_line(err, "pred.json", *needles)
+
+
+# -- values validated where they enter ---------------------------------------------------------
+def test_cli_values(tmp_path, frames_file, capsys):
+    out = tmp_path / "o.json"
+    for argv, needle in [(["data", "show", frames_file, "--frame", "-1", "--out", tmp_path / "k.png"], "--frame"),
+                         (["data", "synthetic", "--frames", "0", "--out", out], "--frames"),
+                         (["data", "av2", tmp_path, "--rate", "0", "--out", out], "--rate"),
+                         (["data", "av2", tmp_path, "--rate", "nan", "--out", out], "--rate"),
+                         (["predict", "--checkpoint", frames_file, "--frames", "0", "--out", out], "--frames"),
+                         (["viz", frames_file, "--frame", "-1", "--out", tmp_path / "v"], "--frame"),
+                         (["export3d", frames_file, "--frame", "-1", "--out", tmp_path / "k.glb"], "--frame")]:
+        rc, _, err = run(argv, capsys)
+        assert rc == 2, argv
+        one_error_line(err, needle)
+    assert not out.exists()
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the message of a CPU-only machine")
+def test_predict_cuda_without_gpu(tmp_path, frames_file, capsys):
+    """Was an AssertionError from torch (train already gave a clear error)."""
+    rc, _, err = run(["predict", "--checkpoint", frames_file, "--device", "cuda", "--out", tmp_path / "p.json"],
+                     capsys)
+    assert rc == 2
+    one_error_line(err, "--device", "CUDA is not available")
+
+
+def test_viz_log_given_a_frames_file(tmp_path, frames_file, capsys):
+    """Was an AttributeError: a frames file is not a training log."""
+    rc, _, err = run(["viz", "--log", frames_file, "--out", tmp_path / "c.png"], capsys)
+    assert rc == 2
+    one_error_line(err, str(frames_file), "line 1", "training-log record")
+    assert not (tmp_path / "c.png").exists()
+
+
+def test_quiet_hides_only_the_progress_bar(tmp_path, capsys):
+    rc, out, err = run(["data", "synthetic", "--frames", "2", "--quiet", "--out", tmp_path / "s.json"], capsys)
+    assert rc == 0 and "wrote 2 frames" in out and err == ""
+
+
+def test_config_values_enter_validated():
+    from geomap.engine.config import TrainConfig
+
+    with pytest.raises(ValueError, match="train.lr: expected a finite number, got inf"):
+        TrainConfig.from_dict({}, ["train.lr=.inf"])
+    with pytest.raises(ValueError, match="data.train_frames: expected an integer > 0"):
+        TrainConfig.from_dict({}, ["data.train_frames=0"])
+
+
+def test_squared_must_be_a_bool():
+    from geomap.render import soft_polyline
+
+    with pytest.raises(TypeError, match="squared: expected True or False, got str 'no'"):
+        soft_polyline(torch.zeros(1, 2, 2), (8, 8), squared="no")
+
+
+# -- export3d ----------------------------------------------------------------------------------
+def test_export3d_huge_coordinates(tmp_path, capsys):
+    """1e12 m used to try a 29 TiB allocation: the ribbon work is bounded for any finite input."""
+    p = tmp_path / "f.json"
+    write_frames([MapFrame(gt=[MapElement(0, [[-1e12, 0.0], [1e12, 0.0]]), MapElement(2, [[0, -5], [0, 5]])],
+                           dt=[])], p)
+    rc, out, _ = run(["export3d", p, "--out", tmp_path / "k.glb"], capsys)
+    assert rc == 0 and "2 elements" in out
+    import trimesh
+
+    scene = trimesh.load(tmp_path / "k.glb")
+    assert len(scene.geometry["000_divider"].vertices) <= 2 * 20_002
+    write_frames([MapFrame(gt=[MapElement(0, [[-1e200, 0.0], [1e200, 0.0]])], dt=[])], p)
+    rc, _, err = run(["export3d", p, "--out", tmp_path / "k2.glb"], capsys)
+    assert rc == 2 and not (tmp_path / "k2.glb").exists()
+    one_error_line(err, "gt[0]", "coordinates")
+
+
+@pytest.mark.skipif(not AV2.is_dir(), reason="Argoverse 2 sample log not available")
+def test_export3d_ground_of_another_log(tmp_path, capsys):
+    """A synthetic frame on an AV2 surface was placed 63 m up, labelled 'AV2 ground surface'."""
+    npy = next((AV2 / "map").glob("*ground_height*.npy"))
+    sim2 = next((AV2 / "map").glob("*Sim2_city.json"))
+    p = tmp_path / "f.json"
+    f = synthetic_frame(0)
+    f.ego_pose = np.eye(4)
+    write_frames([f], p)
+    rc, _, err = run(["export3d", p, "--out", tmp_path / "k.glb", "--ground-height", npy, "--sim2", sim2], capsys)
+    assert rc == 2 and not (tmp_path / "k.glb").exists()
+    one_error_line(err, "not of the same log/city")
+    f.meta = {"log_id": "another-log"}
+    write_frames([f], p)
+    rc, _, err = run(["export3d", p, "--out", tmp_path / "k.glb", "--ground-height", npy, "--sim2", sim2], capsys)
+    assert rc == 2
+    one_error_line(err, "another-log")
+
+
+# -- atomic writes -----------------------------------------------------------------------------
+def test_atomic_writers_leave_nothing_partial(tmp_path):
+    from geomap._io import atomic_path, write_json
+
+    target = tmp_path / "r.json"
+    target.write_text('{"old": 1}')
+    with pytest.raises(ValueError, match="non-finite"):
+        write_json({"x": float("nan")}, target)
+    with pytest.raises(RuntimeError):
+        with atomic_path(target) as tmp:
+            tmp.write_text('{"half')
+            raise RuntimeError("killed")
+    assert json.loads(target.read_text()) == {"old": 1}
+    assert sorted(os.listdir(tmp_path)) == ["r.json"]
+    write_json({"new": 2}, target)
+    assert json.loads(target.read_text()) == {"new": 2}
+    assert oct(target.stat().st_mode & 0o777) == oct(0o666 & ~_umask())
+
+
+def _umask():
+    m = os.umask(0)
+    os.umask(m)
+    return m
+
+
+def test_one_frame_reader():
+    """geomap.data and geomap.metrics give the same reader and writer objects."""
+    import importlib
+
+    import geomap._io as io
+    import geomap.data as gd
+    import geomap.metrics as gm
+
+    tr = importlib.import_module("geomap.engine.train")
+
+    assert gd.read_frames is gm.load_frames is tr.read_frames_json is io.read_frames
+    assert gd.write_frames is gm.save_frames is io.write_frames
