@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ._values import check_index
+
 NUSCENES_LAYOUT = ("CAM_FRONT_LEFT", "CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_LEFT", "CAM_BACK", "CAM_BACK_RIGHT")
 
 
@@ -51,8 +53,7 @@ def _read_frame(path: Path, index: int):
     from geomap._io import read_frames
 
     frames = read_frames(path)
-    if not 0 <= index < len(frames):
-        raise ValueError(f"--frame: expected an index in [0, {len(frames)}), got {index}")
+    check_index(index, len(frames), "--frame", path)
     return frames[index]
 
 

@@ -21,6 +21,8 @@ from pathlib import Path
 
 from .._io import FileFormatError, read_json
 
+from ._values import check_index
+
 __all__ = ["register"]
 
 
@@ -154,8 +156,7 @@ def _show(args) -> int:
     from ..data.plot import plot_frame
     _check(args, [args.frames_json])
     frames = read_frames(args.frames_json)
-    if not 0 <= args.frame < len(frames):
-        raise ValueError(f"--frame: expected an index in [0, {len(frames)}), got {args.frame}")
+    check_index(args.frame, len(frames), "--frame", args.frames_json)
     plot_frame(frames[args.frame], args.out, canvas=_canvas(args))
     print(f"wrote {args.out}")
     return 0

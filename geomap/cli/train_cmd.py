@@ -12,6 +12,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from ._values import check_index
+
 
 def register(subparsers) -> None:
     """Add ``train``, ``predict`` and ``viz`` to the ``geomap`` dispatcher."""
@@ -186,8 +188,7 @@ def _viz(args) -> int:
     data = read_frames(args.predictions)
     indices = args.frame or [0]
     for k in indices:
-        if not 0 <= k < len(data):
-            raise ValueError(f"--frame: expected an index in [0, {len(data)}), got {k}")
+        check_index(k, len(data), "--frame", args.predictions)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     canvas = Canvas()

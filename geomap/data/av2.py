@@ -189,6 +189,8 @@ def load_av2_map(path) -> Av2Map:
             lmark, rmark = str(seg["left_lane_mark_type"]), str(seg["right_lane_mark_type"])
         except KeyError as e:
             raise ValueError(f"{where}: missing key {e}") from None
+        except (TypeError, AttributeError):
+            raise ValueError(f"{where}: expected an object, got {type(seg).__name__} {seg!r:.60}") from None
         for line, mark in ((left, lmark), (right, rmark)):
             if mark in _NO_MARK:
                 continue
@@ -210,6 +212,8 @@ def load_av2_map(path) -> Av2Map:
             e1, e2 = _xyz(pc["edge1"], where + ".edge1"), _xyz(pc["edge2"], where + ".edge2")
         except KeyError as e:
             raise ValueError(f"{where}: missing key {e}") from None
+        except (TypeError, AttributeError):
+            raise ValueError(f"{where}: expected an object, got {type(pc).__name__} {pc!r:.60}") from None
         ring = np.array([e1[0], e1[-1], e2[-1], e2[0], e1[0]])
         if not Polygon(ring[:, :2]).is_valid:  # edges in opposite directions: a bow tie
             ring = np.array([e1[0], e1[-1], e2[0], e2[-1], e1[0]])
@@ -221,6 +225,8 @@ def load_av2_map(path) -> Av2Map:
             ring = _xyz(da["area_boundary"], where + ".area_boundary")
         except KeyError as e:
             raise ValueError(f"{where}: missing key {e}") from None
+        except (TypeError, AttributeError):
+            raise ValueError(f"{where}: expected an object, got {type(da).__name__} {da!r:.60}") from None
         if ring.shape[0] >= 3:
             areas.append(ring)
     return Av2Map(path, dividers, marks, crossings, areas, centerlines, len(data["lane_segments"]))
@@ -268,16 +274,33 @@ def _columns(table, path, names):
     return [np.asarray(table.column(n).to_numpy(zero_copy_only=False)) for n in names]
 
 
+def _check_timestamps(ts, path, name) -> None:
+    """Integer nanoseconds, unique, spanning at most a day (one log)."""
+    if ts.dtype.kind not in "iu":
+        raise ValueError(f"{path}, column {name!r}: expected integer nanoseconds, got {ts.dtype}")
+    if len(np.unique(ts)) != len(ts):
+        raise ValueError(f"{path}, column {name!r}: duplicate timestamps")
+    span = (int(ts.max()) - int(ts.min())) / 1e9
+    if span > 86400:
+        raise ValueError(f"{path}, column {name!r}: the timestamps span {span:.3g} s (one log is under a day)")
+
+
 def _sensor_poses(path: Path) -> Av2Poses:
     t = _read_table(path, "feather")
-    ts, qw, qx, qy, qz, tx, ty, tz = _columns(t, path, ["timestamp_ns", "qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m"])
+    names = ["timestamp_ns", "qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m"]
+    ts, qw, qx, qy, qz, tx, ty, tz = cols = _columns(t, path, names)
     if len(ts) == 0:
         raise ValueError(f"{path}: no poses")
+    for name, c in zip(names[1:], cols[1:]):
+        if c.dtype.kind not in "iuf":
+            raise ValueError(f"{path}, column {name!r}: expected numbers, got {c.dtype}")
+    _check_timestamps(ts, path, "timestamp_ns")
     m = np.tile(np.eye(4), (len(ts), 1, 1))
     m[:, :3, :3] = quat_to_matrix(qw, qx, qy, qz)
     m[:, :3, 3] = np.stack([tx, ty, tz], axis=1)
     if not np.isfinite(m).all():
-        raise ValueError(f"{path}: non-finite pose values")
+        bad = [n for n, c in zip(names[1:], cols[1:]) if not np.isfinite(c).all()] or ["qw, qx, qy, qz (a zero quaternion)"]
+        raise ValueError(f"{path}, column {bad[0]!r}: non-finite pose values")
     order = np.argsort(ts, kind="stable")
     return Av2Poses(ts.astype(np.int64)[order], m[order])
 
@@ -470,7 +493,11 @@ def logged_indices(timestamps: np.ndarray, rate: float) -> np.ndarray:
     if not ts.size:
         return np.zeros(0, dtype=np.int64)
     step = 1e9 / rate
-    targets = ts[0] + np.arange(0, int((ts[-1] - ts[0]) // step) + 1) * step
+    count = int((ts[-1] - ts[0]) // step) + 1
+    if count > 100 * len(ts) + 1000:  # more targets than poses to take them from: bounded work
+        raise ValueError(f"rate: {rate} Hz over {(ts[-1] - ts[0]) / 1e9:.3g} s of {len(ts)} poses asks for {count} "
+                         f"frames")
+    targets = ts[0] + np.arange(0, count) * step
     idx = np.clip(np.searchsorted(ts, targets), 0, len(ts) - 1)
     prev = np.clip(idx - 1, 0, len(ts) - 1)
     idx = np.where(np.abs(ts[prev] - targets) <= np.abs(ts[idx] - targets), prev, idx)

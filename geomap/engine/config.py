@@ -352,11 +352,27 @@ def load_config(path, overrides: list[str] | tuple[str, ...] = ()) -> TrainConfi
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"config: no such file {str(path)!r}")
+    from geomap._io import FileFormatError
+
     try:
-        d = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as e:
-        raise ValueError(f"config {str(path)!r}: invalid YAML: {e}") from None
-    return TrainConfig.from_dict(d or {}, overrides)
+        d = yaml.load(path.read_text(), Loader=_StrictLoader)
+    except (yaml.YAMLError, UnicodeDecodeError) as e:
+        raise FileFormatError(f"config {str(path)!r}: invalid YAML: {' '.join(str(e).split())}") from None
+    try:
+        return TrainConfig.from_dict(d or {}, overrides)
+    except (TypeError, ValueError) as e:
+        raise FileFormatError(f"config {str(path)!r}: {e}") from None
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """``yaml.safe_load`` that refuses a key given twice in one mapping (YAML keeps the last)."""
+
+    def construct_mapping(self, node, deep=False):
+        keys = [self.construct_object(k, deep=True) for k, _ in node.value]
+        dup = next((k for i, k in enumerate(keys) if isinstance(k, (str, int, float)) and k in keys[:i]), None)
+        if dup is not None:
+            raise yaml.constructor.ConstructorError(None, None, f"duplicate key {dup!r}", node.start_mark)
+        return super().construct_mapping(node, deep=deep)
 
 
 def parse_override(item: str) -> tuple[str, Any]:

@@ -173,10 +173,15 @@ def load_model(checkpoint, device=None):
     from .config import TrainConfig
 
     state = load_checkpoint(checkpoint)
-    if not state.get("model_config") or state.get("config") is None:
+    if not isinstance(state.get("model_config"), dict) or not isinstance(state.get("config"), dict):
         raise ValueError(f"checkpoint {str(checkpoint)!r}: has no model/run config (not written by geomap train)")
-    net = MapVRNet(ModelConfig.from_dict(state["model_config"]))
-    net.load_state_dict(state["model"])
-    cfg = TrainConfig.from_dict(state["config"])
+    try:
+        net = MapVRNet(ModelConfig.from_dict(state["model_config"]))
+        net.load_state_dict(state["model"])
+        cfg = TrainConfig.from_dict(state["config"])
+    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as e:  # content, not code
+        msg = " ".join(str(e).split())[:300]
+        raise ValueError(f"checkpoint {str(checkpoint)!r}: does not hold a usable model "
+                         f"({type(e).__name__}: {msg})") from None
     net.to(device or "cpu").eval()
     return net, cfg

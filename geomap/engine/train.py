@@ -278,7 +278,9 @@ class Trainer:
         if state.get("model_config") and state["model_config"] != self.model_cfg.to_dict():
             diff = sorted(k for k, v in self.model_cfg.to_dict().items() if state["model_config"].get(k) != v)
             raise ValueError(f"checkpoint {str(path)!r}: its model config differs from this run's in {diff}")
-        step = int(state["step"])
+        step = state.get("step")
+        if isinstance(step, bool) or not isinstance(step, int) or step < 0:
+            raise ValueError(f"checkpoint {str(path)!r}: field 'step': expected an integer >= 0, got {step!r}")
         if self.cfg.train.steps < step:
             raise ValueError(f"train.steps: {self.cfg.train.steps} is below the step of checkpoint "
                              f"{str(path)!r} ({step})")
@@ -287,12 +289,16 @@ class Trainer:
             raise ValueError(f"checkpoint {str(path)!r}: this run differs from the checkpoint's in "
                              f"{'; '.join(diff)} (an exact resume needs the same settings; pass --allow-changes "
                              f"to continue anyway)")
-        self.net.load_state_dict(state["model"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        self.scheduler.load_state_dict(state["scheduler"])
-        if self.scaler is not None and state.get("scaler") is not None:
-            self.scaler.load_state_dict(state["scaler"])
-        set_rng_state(state["rng"])
+        try:
+            self.net.load_state_dict(state["model"])
+            self.optimizer.load_state_dict(state["optimizer"])
+            self.scheduler.load_state_dict(state["scheduler"])
+            if self.scaler is not None and state.get("scaler") is not None:
+                self.scaler.load_state_dict(state["scaler"])
+            set_rng_state(state["rng"])
+        except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as e:  # content, not code
+            raise ValueError(f"checkpoint {str(path)!r}: cannot restore the training state "
+                             f"({type(e).__name__}: {' '.join(str(e).split())[:300]})") from None
         self.step = step
         self.bad_steps = int(state.get("extra", {}).get("bad_steps", 0))
         if self.dist.is_main:

@@ -82,7 +82,7 @@ def test_views_with_av2_rig(tmp_path):
 
 def test_views_errors(tmp_path, capsys):
     assert main(["views", "--frames", str(frames_file(tmp_path)), "--frame", "5", "--out", str(tmp_path)]) == 2
-    assert "--frame: expected an index in [0, 2), got 5" in capsys.readouterr().err
+    assert "--frame: expected an index in [0, 2) ("  in capsys.readouterr().err
     assert main(["views", "--frames", str(tmp_path / "nope.json"), "--out", str(tmp_path)]) == 2
     assert main(["views", "--seed", "1", "--rig", str(tmp_path / "nope"), "--out", str(tmp_path)]) == 2
 
