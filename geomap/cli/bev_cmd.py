@@ -137,9 +137,8 @@ def run_views(args) -> int:
     n_lidar = 0 if args.no_lidar else _lidar_pngs(out, frame, rig, canvas, view_seed, cams, not args.no_occluders)
     steps.update()
     steps.close()
-    if not args.quiet:
-        print(f"{name}: {len(rig)} cameras {rig.image_size[0]}x{rig.image_size[1]}, "
-              f"coverage {float(cov.mean()):.1%} of the canvas, wrote {len(rig) + 4 + n_lidar} PNGs to {out}")
+    print(f"{name}: {len(rig)} cameras {rig.image_size[0]}x{rig.image_size[1]}, "  # --quiet: only the bar
+          f"coverage {float(cov.mean()):.1%} of the canvas, wrote {len(rig) + 4 + n_lidar} PNGs to {out}")
 
 
 def _lidar_pngs(out, frame, rig, canvas, seed, cams, occluders) -> int:

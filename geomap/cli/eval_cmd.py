@@ -33,13 +33,8 @@ def _frames(args):
 
 
 def _run(args, which):
-    from ..metrics import ChamferConfig, ChamferEvaluator, RasterEvaluator, ap_chamfer, ap_raster
-    from .._io import write_json
+    from .._io import check_not_input, write_json
     from ..metrics.plots import plot_pr_curves
-    from ..metrics.raster import raster_summary
-    from ..metrics.report import chamfer_table, raster_table
-
-    from .._io import check_not_input
 
     if args.workers < 1:
         raise ValueError(f"--workers: expected an integer >= 1, got {args.workers}")
@@ -51,6 +46,24 @@ def _run(args, which):
     if args.out is not None and Path(args.out).is_dir():
         raise IsADirectoryError(f"--out: {args.out} is a folder (expected a file path)")
     frames = _frames(args)
+    try:
+        out, rev, cev = _metrics(args, which, frames)
+    except ValueError as e:  # a frame the metric refuses: name the file it came from
+        raise ValueError(f"{args.frames or args.pred}: {e}") from None
+    _print(out)
+    result = out[which] if which != "all" else out
+    if args.out:
+        write_json(result, args.out)
+        print(f"written {args.out}")
+    if args.plot:
+        paths = plot_pr_curves(raster=rev, chamfer=cev, out_dir=args.plot)
+        print(f"{len(paths)} PR curve(s) written to {args.plot}")
+    return 0
+
+
+def _metrics(args, which, frames):
+    from ..metrics import ChamferConfig, ChamferEvaluator, RasterEvaluator, ap_chamfer, ap_raster
+
     progress = not args.quiet
     from ..classes import ClassTable
     from ..metrics import RasterConfig
@@ -63,6 +76,13 @@ def _run(args, which):
     if which in ("chamfer", "all"):
         cev = ChamferEvaluator(ChamferConfig(skip_short_gt=args.skip_short_gt, classes=classes))
         out["chamfer"] = ap_chamfer(frames, progress=progress, workers=args.workers, evaluator=cev)
+    return out, rev, cev
+
+
+def _print(out) -> None:
+    from ..metrics.raster import raster_summary
+    from ..metrics.report import chamfer_table, raster_table
+
     if "raster" in out:
         print(raster_table(out["raster"]))
         summ = raster_summary(out["raster"])
@@ -71,14 +91,6 @@ def _run(args, which):
         if "raster" in out:
             print()
         print(chamfer_table(out["chamfer"]))
-    result = out[which] if which != "all" else out
-    if args.out:
-        write_json(result, args.out)
-        print(f"written {args.out}")
-    if args.plot:
-        paths = plot_pr_curves(raster=rev, chamfer=cev, out_dir=args.plot)
-        print(f"{len(paths)} PR curve(s) written to {args.plot}")
-    return 0
 
 
 def register(subparsers) -> None:

@@ -149,7 +149,8 @@ def load_maptr(pred_path, gt_path, classes: ClassTable | None = None) -> list[Ma
             raise FileFormatError(f"{gt_path}: duplicated sample_token {tok!r}")
         seen.add(tok)
         if tok not in preds:
-            raise FileFormatError(f"{pred_path}: no predictions for sample_token {tok!r} (GTs[{i}] of {gt_path})")
+            raise FileFormatError(f"{pred_path}: field 'results' has no predictions for sample_token {tok!r} "
+                                  f"(GTs[{i}] of {gt_path})")
         gvec, pvec = rec.get("vectors", []), preds[tok]
         if not isinstance(gvec, list):
             raise FileFormatError(f"{gt_path}: frame {i} ({tok}): field 'vectors' must be a list")
