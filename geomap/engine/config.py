@@ -361,6 +361,9 @@ def load_config(path, overrides: list[str] | tuple[str, ...] = ()) -> TrainConfi
     try:
         return TrainConfig.from_dict(d or {}, overrides)
     except (TypeError, ValueError) as e:
+        keys = [str(o).split("=", 1)[0].strip() for o in overrides]
+        if any(str(e).startswith((k + ":", k + "[", k + ".")) or str(e).startswith("--set") for k in keys):
+            raise ValueError(str(e)) from None  # an override's value, not the file's
         raise FileFormatError(f"config {str(path)!r}: {e}") from None
 
 
