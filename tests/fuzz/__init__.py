@@ -1,0 +1,1 @@
+"""Fuzz tests of the CLI inputs."""
