@@ -183,9 +183,25 @@ def _fillet(poly, r):
     return poly.buffer(r, quad_segs=3, join_style="round").buffer(-r, quad_segs=3, join_style="round")
 
 
-def _scene(rng):
-    """Draw one scene: returns dividers [(pts, style, colour)], crossings [ring], area polygon,
-    and candidate ego poses [(road, s, d, direction)]."""
+@dataclass
+class _Layout:
+    """The roads of one scene and what the later stages cut from or add to them."""
+    kind: str  # "straight", "curve", "T" or "X"
+    main: _Road
+    main_cs: dict  # the main road's cross-section (:func:`_cross_section`)
+    cross: _Road | None  # the crossing road of a junction
+    roads: list  # [(road, cross-section)]
+    line_ivals: dict  # id(road) -> [(s0, s1)]: where its lane lines run
+    crossings: list = field(default_factory=list)  # crosswalk rings
+    islands: list = field(default_factory=list)  # polygons cut out of the drivable area
+    turn_segments: dict = field(default_factory=dict)  # id(road) -> [(s0, s1)]: solid turn-lane stretches
+    centre_cuts: list = field(default_factory=list)  # (s0, s1, half width): lines within it removed there
+    ego_from: dict = field(default_factory=dict)  # smallest ego s per road (a T's side road: outside the through road)
+    fillet: float = 0.0  # curb fillet radius at a junction
+
+
+def _draw_roads(rng) -> _Layout:
+    """The layout kind, the main road (straight or curved) and a junction's crossing road."""
     kind = rng.choice(["straight", "curve", "T", "X"], p=[0.25, 0.25, 0.22, 0.28])
     main_cs = _cross_section(rng)
     heading = _uniform(rng, -math.pi, math.pi)
@@ -210,94 +226,117 @@ def _scene(rng):
                 cross.heading += math.pi
             cross.s_range = (0.0, _HALF_LENGTH)
         roads.append((cross, cs))
-
-    dividers, crossings, islands = [], [], []
     line_ivals = {id(r): [(r.s_range[0], r.s_range[1])] for r, _ in roads}
-    candidates = []
-    turn_segments: dict = {}
-    centre_cuts = []  # (s0, s1, half width): lines within the half width are removed there
-    ego_from: dict = {}  # smallest ego s per road (a T's side road: outside the through road)
-    cw_probability = 0.75
-    if cross is not None:
-        # junction half-extent along each road: the other road's half width over sin(angle)
-        sin_a = abs(math.sin(cross.heading - main.heading)) or 1.0
-        half_main = max(cross.left, cross.right) / sin_a  # along the main road
-        half_cross = max(main.left, main.right) / sin_a  # along the cross road
-        fillet = _uniform(rng, 3.0, 10.0)
-        if kind == "T":
-            ego_from[id(cross)] = half_cross + 1.0
-        for road, half, arms in ((main, half_main, (-1, 1)), (cross, half_cross, (1,) if kind == "T" else (-1, 1))):
-            if road is main and kind == "T":
-                # a T's through road keeps its lines on the side opposite the side road half the time
-                keep_through = rng.random() < 0.5
-            else:
-                keep_through = False
-            for arm in arms:
-                gap = _uniform(rng, 0.5, 2.5) + fillet * 0.3
-                cw_w = _uniform(rng, 3.0, 5.0)
-                has_cw = rng.random() < cw_probability and not (road is main and kind == "T" and keep_through)
-                s_cw = arm * (half + gap + cw_w / 2.0)
-                stop = half + gap + (cw_w + _uniform(rng, 1.0, 3.0) if has_cw else _uniform(rng, 0.0, 2.0))
-                if has_cw:
-                    crossings.append(_crosswalk(road, s_cw, cw_w))
-                if not keep_through:
-                    lo, hi = (-stop, 0.0) if arm < 0 else (0.0, stop)
-                    if road is cross and kind == "T":
-                        lo, hi = road.s_range[0], stop
-                    line_ivals[id(road)] = _cut(line_ivals[id(road)], lo, hi)
-                # clutter: a short solid stretch of a lane line before the stop region (turn lane)
-                if rng.random() < 0.3:
-                    length = _uniform(rng, 8.0, 25.0)
-                    s0, s1 = sorted((arm * stop, arm * (stop + length)))
-                    turn_segments.setdefault(id(road), []).append((s0, s1))
-    else:
-        fillet = 0.0
-        if rng.random() < 0.35:  # mid-block crosswalk
-            s_c = _uniform(rng, -25.0, 25.0)
-            cw_w = _uniform(rng, 3.0, 5.0)
-            crossings.append(_crosswalk(main, s_c, cw_w))
-            stop = cw_w / 2.0 + _uniform(rng, 1.0, 3.0)
-            line_ivals[id(main)] = _cut(line_ivals[id(main)], s_c - stop, s_c + stop)
-            if main_cs["island"] == 0.0 and main_cs["lanes"][-1][1] < 0 and rng.random() < 0.5:
-                # a pedestrian refuge island in the middle: an interior ring of the drivable area
-                rw = _uniform(rng, 1.2, 2.5)
-                i0, i1 = s_c + cw_w / 2 + 0.5, s_c + cw_w / 2 + _uniform(rng, 5.0, 12.0)
-                islands.append(main.strip(-rw / 2, rw / 2, i0, i1))
-                centre_cuts.append((i0 - 1.0, i1 + 1.0, rw / 2 + 0.3))  # the centre line goes around
+    return _Layout(kind, main, main_cs, cross, roads, line_ivals)
 
-    # clutter: random gaps in the lane lines (short dividers)
+
+def _junction_arms(rng, lay: _Layout) -> None:
+    """On each arm of a junction: a crosswalk (probability 0.75), the stop region where the lane
+    lines end, and sometimes a solid turn-lane stretch before it; also the curb fillet radius."""
+    main, cross, kind = lay.main, lay.cross, lay.kind
+    # junction half-extent along each road: the other road's half width over sin(angle)
+    sin_a = abs(math.sin(cross.heading - main.heading)) or 1.0
+    half_main = max(cross.left, cross.right) / sin_a  # along the main road
+    half_cross = max(main.left, main.right) / sin_a  # along the cross road
+    lay.fillet = fillet = _uniform(rng, 3.0, 10.0)
+    if kind == "T":
+        lay.ego_from[id(cross)] = half_cross + 1.0
+    for road, half, arms in ((main, half_main, (-1, 1)), (cross, half_cross, (1,) if kind == "T" else (-1, 1))):
+        # a T's through road keeps its lines on the side opposite the side road half the time
+        keep_through = rng.random() < 0.5 if road is main and kind == "T" else False
+        for arm in arms:
+            gap = _uniform(rng, 0.5, 2.5) + fillet * 0.3
+            cw_w = _uniform(rng, 3.0, 5.0)
+            has_cw = rng.random() < 0.75 and not (road is main and kind == "T" and keep_through)
+            s_cw = arm * (half + gap + cw_w / 2.0)
+            stop = half + gap + (cw_w + _uniform(rng, 1.0, 3.0) if has_cw else _uniform(rng, 0.0, 2.0))
+            if has_cw:
+                lay.crossings.append(_crosswalk(road, s_cw, cw_w))
+            if not keep_through:
+                lo, hi = (-stop, 0.0) if arm < 0 else (0.0, stop)
+                if road is cross and kind == "T":
+                    lo, hi = road.s_range[0], stop
+                lay.line_ivals[id(road)] = _cut(lay.line_ivals[id(road)], lo, hi)
+            # clutter: a short solid stretch of a lane line before the stop region (turn lane)
+            if rng.random() < 0.3:
+                length = _uniform(rng, 8.0, 25.0)
+                s0, s1 = sorted((arm * stop, arm * (stop + length)))
+                lay.turn_segments.setdefault(id(road), []).append((s0, s1))
+
+
+def _mid_block(rng, lay: _Layout) -> None:
+    """Without a junction: sometimes (probability 0.35) a mid-block crosswalk, and on a two-way
+    road without a median half of those get a pedestrian refuge island (a hole in the area)."""
+    main, main_cs = lay.main, lay.main_cs
+    if rng.random() < 0.35:
+        s_c = _uniform(rng, -25.0, 25.0)
+        cw_w = _uniform(rng, 3.0, 5.0)
+        lay.crossings.append(_crosswalk(main, s_c, cw_w))
+        stop = cw_w / 2.0 + _uniform(rng, 1.0, 3.0)
+        lay.line_ivals[id(main)] = _cut(lay.line_ivals[id(main)], s_c - stop, s_c + stop)
+        if main_cs["island"] == 0.0 and main_cs["lanes"][-1][1] < 0 and rng.random() < 0.5:
+            # a pedestrian refuge island in the middle: an interior ring of the drivable area
+            rw = _uniform(rng, 1.2, 2.5)
+            i0, i1 = s_c + cw_w / 2 + 0.5, s_c + cw_w / 2 + _uniform(rng, 5.0, 12.0)
+            lay.islands.append(main.strip(-rw / 2, rw / 2, i0, i1))
+            lay.centre_cuts.append((i0 - 1.0, i1 + 1.0, rw / 2 + 0.3))  # the centre line goes around
+
+
+def _lane_lines(rng, lay: _Layout) -> list:
+    """Every lane marking as ``(points, style, colour)`` where its road's line intervals allow,
+    with clutter: random gaps in dashed lines (short dividers) and the solid turn-lane stretches."""
     gaps = rng.random() < 0.3
-    for road, cs in roads:
-        ivals = line_ivals[id(road)]
+    dividers = []
+    for road, cs in lay.roads:
         for d, style, colour in cs["lines"]:
-            mine = list(ivals)
+            mine = list(lay.line_ivals[id(road)])
             if gaps and style == "dashed" and rng.random() < 0.5:
                 g0 = _uniform(rng, -30.0, 30.0)
                 mine = _cut(mine, g0, g0 + _uniform(rng, 5.0, 25.0))
-            if road is main:
-                for s0, s1, hw in centre_cuts:
+            if road is lay.main:
+                for s0, s1, hw in lay.centre_cuts:
                     if abs(d) < hw:
                         mine = _cut(mine, s0, s1)
             if style == "dashed" and colour == "white":
-                for s0, s1 in turn_segments.get(id(road), ()):
+                for s0, s1 in lay.turn_segments.get(id(road), ()):
                     mine = _cut(mine, s0, s1)
                     dividers.append((road.offset_line(d, s0, s1), "solid", "white"))
             for a, b in mine:
                 if b - a > 0.5:
                     dividers.append((road.offset_line(d, a, b), style, colour))
-        if cs["island"] > 0:
-            for a, b in ivals:
-                if b - a > 2.0:
-                    islands.append(road.strip(-cs["island"] / 2, cs["island"] / 2, a, b).buffer(
-                        0.4, quad_segs=2).buffer(-0.4, quad_segs=2))
-        for d, direction in cs["lanes"]:
-            candidates.append((road, d, direction, ego_from.get(id(road), road.s_range[0])))
+    return dividers
 
-    area = ops.unary_union([r.strip(-r.right, r.left) for r, _ in roads])
-    area = _fillet(area, fillet)
-    if islands:
-        area = area.difference(ops.unary_union(islands))
-    return kind, dividers, crossings, area, candidates, cross is not None
+
+def _drivable_area(lay: _Layout):
+    """Union of the road strips with rounded curb fillets, minus the median and refuge islands
+    (a median runs where its road's lane lines do)."""
+    for road, cs in lay.roads:
+        if cs["island"] > 0:
+            for a, b in lay.line_ivals[id(road)]:
+                if b - a > 2.0:
+                    lay.islands.append(road.strip(-cs["island"] / 2, cs["island"] / 2, a, b).buffer(
+                        0.4, quad_segs=2).buffer(-0.4, quad_segs=2))
+    area = ops.unary_union([r.strip(-r.right, r.left) for r, _ in lay.roads])
+    area = _fillet(area, lay.fillet)
+    if lay.islands:
+        area = area.difference(ops.unary_union(lay.islands))
+    return area
+
+
+def _scene(rng):
+    """Draw one scene: returns the layout kind, dividers [(pts, style, colour)], crossings [ring],
+    the drivable area polygon, candidate ego lanes [(road, d, direction, smallest s)] and whether
+    it has a junction."""
+    lay = _draw_roads(rng)
+    if lay.cross is not None:
+        _junction_arms(rng, lay)
+    else:
+        _mid_block(rng, lay)
+    dividers = _lane_lines(rng, lay)
+    area = _drivable_area(lay)
+    candidates = [(road, d, direction, lay.ego_from.get(id(road), road.s_range[0]))
+                  for road, cs in lay.roads for d, direction in cs["lanes"]]
+    return lay.kind, dividers, lay.crossings, area, candidates, lay.cross is not None
 
 
 def _ego_pose(rng, candidates, junction: bool):
