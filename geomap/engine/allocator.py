@@ -3,13 +3,11 @@
 PyTorch's CPU tensors come from the C library's ``malloc``. glibc serves large blocks with
 ``mmap`` and gives them back on ``free`` (and trims the top of its heap), so a training step
 that allocates and frees hundreds of MB of temporaries touches fresh pages every step, and the
-kernel zero-fills each one. Measured on the development machine (MapTR-tiny-sized model,
-batch 4, one thread): one criterion call inside the step took 186,000 minor page faults and
-2.8 s of kernel time (4.6 s in all against 1.3 s with the setting below, after its first
-step), the network's backward 11.3 s against 9.6 s. :func:`retain_freed_memory` sets
-``M_MMAP_MAX = 0`` (no ``mmap`` blocks: large blocks come from the heap too) and
-``M_TRIM_THRESHOLD`` to its maximum (freed memory stays in the process), through ``mallopt``:
-after the first steps a step allocates without page faults.
+kernel zero-fills each one: on CPU training that kernel time can be a large share of a step
+(the measured figures are in ``docs/training.md``, "CPU memory allocator").
+:func:`retain_freed_memory` sets ``M_MMAP_MAX = 0`` (no ``mmap`` blocks: large blocks come from
+the heap too) and ``M_TRIM_THRESHOLD`` to its maximum (freed memory stays in the process),
+through ``mallopt``: after the first steps a step allocates without page faults.
 The process keeps its peak memory (as PyTorch's CUDA caching allocator does on a GPU).
 
 It changes the whole process, so only :class:`~geomap.engine.train.Trainer` calls it (CPU

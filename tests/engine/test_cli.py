@@ -3,6 +3,7 @@ import json
 
 from geomap.cli import main
 from geomap.data import MapFrame
+from geomap.metrics import ap_chamfer
 
 from .conftest import tiny_overrides
 
@@ -38,22 +39,19 @@ def test_train_predict_eval_viz(tmp_path, capsys):
     scores = [e.score for e in frames[0].dt]
     assert scores == sorted(scores, reverse=True)
 
-    if _has_eval_cli():
-        res = tmp_path / "res.json"
-        assert main(["eval", "all", str(pred), "--quiet", "--out", str(res)]) == 0
-        assert res.exists()
-        # MapTR's layout, scored from the pair of files, gives the same AP_Chamfer
-        mp = tmp_path / "pred_maptr.json"
-        assert main(["predict", "--checkpoint", str(run / "last.pt"), "--out", str(mp), "--maptr-layout",
-                     "--quiet"]) == 0
-        assert (tmp_path / "pred_maptr_gt.json").exists()
-        assert main(["eval", "chamfer", "--pred", str(mp), "--gt", str(tmp_path / "pred_maptr_gt.json"),
-                     "--quiet", "--out", str(tmp_path / "res_maptr.json")]) == 0
-        from geomap.metrics import ap_chamfer
-
-        want = ap_chamfer(frames)
-        got = json.loads((tmp_path / "res_maptr.json").read_text())
-        assert abs(_find(got, "mAP") - want["mAP"]) < 1e-9
+    res = tmp_path / "res.json"
+    assert main(["eval", "all", str(pred), "--quiet", "--out", str(res)]) == 0
+    assert res.exists()
+    # MapTR's layout, scored from the pair of files, gives the same AP_Chamfer
+    mp = tmp_path / "pred_maptr.json"
+    assert main(["predict", "--checkpoint", str(run / "last.pt"), "--out", str(mp), "--maptr-layout",
+                 "--quiet"]) == 0
+    assert (tmp_path / "pred_maptr_gt.json").exists()
+    assert main(["eval", "chamfer", "--pred", str(mp), "--gt", str(tmp_path / "pred_maptr_gt.json"),
+                 "--quiet", "--out", str(tmp_path / "res_maptr.json")]) == 0
+    want = ap_chamfer(frames)
+    got = json.loads((tmp_path / "res_maptr.json").read_text())
+    assert abs(_find(got, "mAP") - want["mAP"]) < 1e-9
 
     out = tmp_path / "viz"
     assert main(["viz", str(pred), "--out", str(out), "--frame", "0", "--frame", "1", "--score", "0"]) == 0
@@ -72,12 +70,6 @@ def test_errors_are_one_line(tmp_path, capsys):
     assert "checkpoint: no such file" in capsys.readouterr().err
     assert main(["viz", "--out", str(tmp_path)]) == 2
     assert "expected a predictions JSON" in capsys.readouterr().err
-
-
-def _has_eval_cli():
-    import importlib.util
-
-    return importlib.util.find_spec("geomap.cli.eval_cmd") is not None
 
 
 def _find(d, key):
