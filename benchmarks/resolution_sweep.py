@@ -75,105 +75,128 @@ def cell_quality(r):
 
 
 # ----------------------------------------------------------------------------------------
-def build_report(res, cfg, args, notes, elapsed, device_desc) -> tuple[str, list]:
-    """Markdown sections (also printed) and a list of automatically derived findings."""
-    out = []
-    findings = []
-    grad, metres, euclid = res["grad_px"], res["grad_m"], res["grad_euclid"]
-    pooled = lambda rows: [r for r in rows if r["kind"] == "all"]
+def _pooled(rows):
+    """The rows pooled over the perturbations (``kind == "all"``)."""
+    return [r for r in rows if r["kind"] == "all"]
 
-    out.append("## 1. Gradient quality vs resolution and line tau (fixed tau in px^2, squared distance)\n")
-    out.append("Lines (dividers and boundaries), pooled over the perturbations shift, rotate, bend and jitter "
-               "(slide is reported apart: its true correction is zero). Cells are over displaced points "
-               "(true correction >= 5 cm).\n")
+
+def _idx_cell(r):
+    """Cosine / right way towards the same-index ground-truth point."""
+    return f"{_f(r['cos_idx'])} / {_pct(r['right_idx'])}"
+
+
+def _section_grad_px(res) -> list[str]:
+    grad = res["grad_px"]
+    out = ["## 1. Gradient quality vs resolution and line tau (fixed tau in px^2, squared distance)\n",
+           "Lines (dividers and boundaries), pooled over the perturbations shift, rotate, bend and jitter "
+           "(slide is reported apart: its true correction is zero). Cells are over displaced points "
+           "(true correction >= 5 cm).\n"]
     for key, title, spec in (("cos", "mean cosine(-grad, true correction)", ".3f"),
                              ("right", "share of points pushed the right way", ".2f"),
                              ("vanish", "share with a vanishing gradient (|g| < 1e-4 / m)", ".2f"),
                              ("g_med", "median |d dice / d point| (1/m)", ".2e"),
                              ("spread", "magnitude spread p90/p10 of |g| (non-vanishing points)", ".1f")):
         out.append(f"**{title}** (rows: H x W, columns: tau in px^2; kernel sigma = sqrt(tau/2) px)\n")
-        out.append(S.pivot(pooled(grad), "res", "tau", key, spec, "res \\ tau", lambda c: f"{c:g}") + "\n")
-
+        out.append(S.pivot(_pooled(grad), "res", "tau", key, spec, "res \\ tau", lambda c: f"{c:g}") + "\n")
+    at2 = [r for r in grad if r["tau"] == 2.0]
     out.append("**Per perturbation at tau = 2 px^2: cosine / right way / vanishing** (rows: perturbation, "
                "columns: resolution)\n")
-    out.append(S.pivot([r for r in grad if r["tau"] == 2.0], "kind", "res", cell_quality, "", "perturbation")
-               + "\n")
+    out.append(S.pivot(at2, "kind", "res", cell_quality, "", "perturbation") + "\n")
     out.append("**Towards the same-index ground-truth point (the target of points L1), tau = 2: cosine / right "
                "way.** Slide moves points along the element: the render loss is blind to it.\n")
-    out.append(S.pivot([r for r in grad if r["tau"] == 2.0], "kind", "res",
-                       lambda r: f"{_f(r['cos_idx'])} / {_pct(r['right_idx'])}", "", "perturbation") + "\n")
+    out.append(S.pivot(at2, "kind", "res", _idx_cell, "", "perturbation") + "\n")
+    return out
 
-    out.append("## 2. Tau scaled to metres (kernel width fixed in metres, that of tau at 256 x 128)\n")
-    out.append("tau_px = tau_ref * (mpp_ref / mpp)^2; columns: tau_ref (sigma in metres). Cells: cosine / right "
-               "way / vanishing, pooled.\n")
-    sig = {r["tau"]: r["sigma_m"] for r in metres if r["res"] == "256x128"}
-    out.append(S.pivot(pooled(metres), "res", "tau", cell_quality, "", "res \\ tau_ref",
-                       lambda c: f"{c:g} ({sig.get(c, math.nan):.2f} m)") + "\n")
-    out.append("tau actually used (px^2) per resolution:\n")
-    out.append(S.pivot(pooled(metres), "res", "tau", "tau_px", ".3g", "res \\ tau_ref", lambda c: f"{c:g}") + "\n")
 
-    out.append("## 3. Squared vs Euclidean distance\n")
-    out.append("Euclidean `exp(-d / tau)` with tau in px, chosen as sqrt(tau_squared) so that both kernels fall to "
-               f"1/e at the same distance. Euclidean on {cfg.euclid_lines} of the lines (evenly picked over the sources) only (its kernel reaches "
-               "28 tau px, which makes it costly); the squared columns repeat section 1 (all lines). "
-               "Cells: cosine / right way / vanishing, pooled.\n")
-    both = [dict(r, dist="squared", tau_eq=r["tau"]) for r in pooled(grad) if r["tau"] in res["euclid_pairs"]]
-    both += [dict(r, dist="euclid", tau_eq=res["euclid_pairs_inv"][r["tau"]]) for r in pooled(euclid)]
-    out.append(S.pivot(both, "res", lambda_key(both), cell_quality, "", "res \\ distance, tau") + "\n")
+def _section_grad_m(res) -> list[str]:
+    metres = _pooled(res["grad_m"])
+    sig = {r["tau"]: r["sigma_m"] for r in res["grad_m"] if r["res"] == "256x128"}
+    return ["## 2. Tau scaled to metres (kernel width fixed in metres, that of tau at 256 x 128)\n",
+            "tau_px = tau_ref * (mpp_ref / mpp)^2; columns: tau_ref (sigma in metres). Cells: cosine / right "
+            "way / vanishing, pooled.\n",
+            S.pivot(metres, "res", "tau", cell_quality, "", "res \\ tau_ref",
+                    lambda c: f"{c:g} ({sig.get(c, math.nan):.2f} m)") + "\n",
+            "tau actually used (px^2) per resolution:\n",
+            S.pivot(metres, "res", "tau", "tau_px", ".3g", "res \\ tau_ref", lambda c: f"{c:g}") + "\n"]
 
-    out.append("## 4. Reach: lateral shift of growing size (tau = 2 px^2)\n")
-    out.append("Cells: cosine / right way / vanishing.\n")
-    out.append(S.pivot(res["reach"], "res", "shift_m", cell_quality, "", "res \\ shift (m)", lambda c: f"{c:g} m")
-               + "\n")
 
-    out.append("## 5. Polygon softness (crossings rendered as polygons)\n")
-    out.append("Cells: cosine / right way / vanishing, pooled over shift, rotate, bend, jitter; columns: tau_polygon "
-               "(px^2).\n")
-    out.append(S.pivot([r for r in res["poly"] if r["kind"] == "all"], "res", "tau", cell_quality, "",
-                       "res \\ tau_polygon", lambda c: f"{c:g}") + "\n")
-    out.append("Towards the same-index point (for a rigid shift or rotation of a ring this is the exact inverse "
-               "motion; the nearest boundary point is not, when the motion runs along an edge): cosine / right way, "
-               "pooled.\n")
-    out.append(S.pivot([r for r in res["poly"] if r["kind"] == "all"], "res", "tau",
-                       lambda r: f"{_f(r['cos_idx'])} / {_pct(r['right_idx'])}", "", "res \\ tau_polygon",
-                       lambda c: f"{c:g}") + "\n")
-    out.append("Per perturbation at tau_polygon = 4 (cosine / right way / vanishing):\n")
-    out.append(S.pivot([r for r in res["poly"] if r["tau"] == 4.0], "kind", "res", cell_quality, "", "perturbation")
-               + "\n")
+def _section_euclid(res, cfg) -> list[str]:
+    both = [dict(r, dist="squared", tau_eq=r["tau"]) for r in _pooled(res["grad_px"]) if r["tau"] in res["euclid_pairs"]]
+    both += [dict(r, dist="euclid", tau_eq=res["euclid_pairs_inv"][r["tau"]]) for r in _pooled(res["grad_euclid"])]
+    return ["## 3. Squared vs Euclidean distance\n",
+            "Euclidean `exp(-d / tau)` with tau in px, chosen as sqrt(tau_squared) so that both kernels fall to "
+            f"1/e at the same distance. Euclidean on {cfg.euclid_lines} of the lines (evenly picked over the sources) "
+            "only (its kernel reaches 28 tau px, which makes it costly); the squared columns repeat section 1 (all "
+            "lines). Cells: cosine / right way / vanishing, pooled.\n",
+            S.pivot(both, "res", _distance_key(both), cell_quality, "", "res \\ distance, tau") + "\n"]
 
-    out.append("## 6. Geometry awareness: crossings as polygons vs as closed lines\n")
-    out.append(f"Gradient quality pooled (cos / right / vanish) and a fit with the render loss alone ({cfg.fit_steps} "
-               f"Adam steps, lr {cfg.fit_lr} m); IoU on the AP_raster canvas with fillPoly (polygon masks), Chamfer "
-               "in metres.\n")
-    out.append(S.markdown_table(
+
+def _section_reach(res) -> list[str]:
+    return ["## 4. Reach: lateral shift of growing size (tau = 2 px^2)\n",
+            "Cells: cosine / right way / vanishing.\n",
+            S.pivot(res["reach"], "res", "shift_m", cell_quality, "", "res \\ shift (m)", lambda c: f"{c:g} m") + "\n"]
+
+
+def _section_polygon(res) -> list[str]:
+    pooled = _pooled(res["poly"])
+    tau_label = lambda c: f"{c:g}"  # noqa: E731
+    return ["## 5. Polygon softness (crossings rendered as polygons)\n",
+            "Cells: cosine / right way / vanishing, pooled over shift, rotate, bend, jitter; columns: tau_polygon "
+            "(px^2).\n",
+            S.pivot(pooled, "res", "tau", cell_quality, "", "res \\ tau_polygon", tau_label) + "\n",
+            "Towards the same-index point (for a rigid shift or rotation of a ring this is the exact inverse "
+            "motion; the nearest boundary point is not, when the motion runs along an edge): cosine / right way, "
+            "pooled.\n",
+            S.pivot(pooled, "res", "tau", _idx_cell, "", "res \\ tau_polygon", tau_label) + "\n",
+            "Per perturbation at tau_polygon = 4 (cosine / right way / vanishing):\n",
+            S.pivot([r for r in res["poly"] if r["tau"] == 4.0], "kind", "res", cell_quality, "", "perturbation")
+            + "\n"]
+
+
+def _section_awareness(res, cfg) -> list[str]:
+    shift_cols = [(f"{m:g} m shift: right / vanish",
+                   (lambda r, m=m: f"{_pct(r[f'right_idx@{m:g}'])} / {_pct(r[f'vanish@{m:g}'])}"), "")
+                  for m in cfg.aware_shifts]
+    table = S.markdown_table(
         [("res", "res", ""), ("rendered as", "render_as", ""), ("cos / right / vanish", cell_quality, ""),
          ("Chamfer start (m)", "chamfer0", ".3f"), ("Chamfer end (m)", "chamfer", ".3f"),
-         ("IoU start", "iou0", ".3f"), ("IoU end", "iou", ".3f")]
-        + [(f"{m:g} m shift: right / vanish", (lambda r, m=m: f"{_pct(r[f'right_idx@{m:g}'])} / "
-                                                             f"{_pct(r[f'vanish@{m:g}'])}"), "")
-           for m in cfg.aware_shifts], res["aware"]) + "\n")
-    out.append("The last columns: crossings shifted rigidly by a larger distance (random direction); right way is "
-               "measured towards the same-index point (the exact inverse shift).\n")
+         ("IoU start", "iou0", ".3f"), ("IoU end", "iou", ".3f")] + shift_cols, res["aware"])
+    return ["## 6. Geometry awareness: crossings as polygons vs as closed lines\n",
+            f"Gradient quality pooled (cos / right / vanish) and a fit with the render loss alone ({cfg.fit_steps} "
+            f"Adam steps, lr {cfg.fit_lr} m); IoU on the AP_raster canvas with fillPoly (polygon masks), Chamfer "
+            "in metres.\n",
+            table + "\n",
+            "The last columns: crossings shifted rigidly by a larger distance (random direction); right way is "
+            "measured towards the same-index point (the exact inverse shift).\n"]
 
-    out.append("## 7. Fitting by gradient descent\n")
-    out.append(f"All elements (lines and crossings, geometry-aware rendering, tau 2 / 4) x all perturbations, Adam "
-               f"lr {cfg.fit_lr} m for {cfg.fit_steps} steps from the perturbed start. Loss weights: dice "
-               f"{WEIGHTS['dice']}, points L1 {WEIGHTS['l1']} (normalized coordinates, best of the "
-               f"permutation-equivalent orders), direction {WEIGHTS['dir']}. Tolerance: Chamfer < {cfg.fit_tol} m. "
-               "`l1` does not render and does not depend on the resolution; `l1+render+dir` runs at "
-               + ", ".join(f"{h}x{w}" for h, w in cfg.dir_resolutions) + ". Rows average over the perturbed starts; "
-               "the start `none` (the ground truth itself) is reported per perturbation below: its drift measures "
-               "how far the optimum of the loss lies from the ground truth.\n")
+
+def _fit_groups(res):
+    """The fit rows pooled over the perturbations, and those started at the ground truth itself
+    (lines, crossings) keyed by (resolution, loss)."""
     fit_all = [r for r in res["fit"] if r["kind"] == "all"]
-    out.append(S.markdown_table(
-        [("res", "res", ""), ("loss", "loss", ""), ("Chamfer start (m)", "chamfer0", ".3f"),
-         ("Chamfer end (m)", "chamfer", ".3f"), ("IoU start", "iou0", ".3f"), ("IoU end", "iou", ".3f"),
-         ("reached tol", "reached", ".2f"), ("median steps to tol (reached)", "steps_med", ".0f"),
-         ("fit time (s)", "time_s", ".1f")], fit_all) + "\n")
-    out.append("**Bias of the optimum: Chamfer (m) reached from the ground truth itself (start `none`)**, lines / "
-               "crossings. Zero for an unbiased loss; soft-vs-soft dice is not minimal at the ground truth.\n")
     nl = {(r["res"], r["loss"]): r for r in res["fit"] if r["kind"] == "none-lines"}
     nr = {(r["res"], r["loss"]): r for r in res["fit"] if r["kind"] == "none-rings"}
+    return fit_all, nl, nr
+
+
+def _section_fit(res, cfg) -> list[str]:
+    fit_all, nl, nr = _fit_groups(res)
+    out = ["## 7. Fitting by gradient descent\n",
+           f"All elements (lines and crossings, geometry-aware rendering, tau 2 / 4) x all perturbations, Adam "
+           f"lr {cfg.fit_lr} m for {cfg.fit_steps} steps from the perturbed start. Loss weights: dice "
+           f"{WEIGHTS['dice']}, points L1 {WEIGHTS['l1']} (normalized coordinates, best of the "
+           f"permutation-equivalent orders), direction {WEIGHTS['dir']}. Tolerance: Chamfer < {cfg.fit_tol} m. "
+           "`l1` does not render and does not depend on the resolution; `l1+render+dir` runs at "
+           + ", ".join(f"{h}x{w}" for h, w in cfg.dir_resolutions) + ". Rows average over the perturbed starts; "
+           "the start `none` (the ground truth itself) is reported per perturbation below: its drift measures "
+           "how far the optimum of the loss lies from the ground truth.\n",
+           S.markdown_table(
+               [("res", "res", ""), ("loss", "loss", ""), ("Chamfer start (m)", "chamfer0", ".3f"),
+                ("Chamfer end (m)", "chamfer", ".3f"), ("IoU start", "iou0", ".3f"), ("IoU end", "iou", ".3f"),
+                ("reached tol", "reached", ".2f"), ("median steps to tol (reached)", "steps_med", ".0f"),
+                ("fit time (s)", "time_s", ".1f")], fit_all) + "\n",
+           "**Bias of the optimum: Chamfer (m) reached from the ground truth itself (start `none`)**, lines / "
+           "crossings. Zero for an unbiased loss; soft-vs-soft dice is not minimal at the ground truth.\n"]
     bias = [dict(r, _cell=f"{r['chamfer']:.3f} / " + (f"{nr[(r['res'], r['loss'])]['chamfer']:.3f}"
                                                       if (r["res"], r["loss"]) in nr else "-"))
             for r in nl.values()]
@@ -185,42 +208,46 @@ def build_report(res, cfg, args, notes, elapsed, device_desc) -> tuple[str, list
         r["_col"] = r["loss"] if r["res"] == "-" else f"{r['loss']} @ {r['res']}"
     out.append(S.pivot(sel, "kind", "_col", lambda r: f"{r['chamfer']:.3f} / {r['iou']:.2f}", "", "perturbation")
                + "\n")
+    return out
 
-    out.append("## 8. Cost per step (forward + backward of the rendered dice loss)\n")
+
+def _section_cost(res, cfg, args, device_desc) -> list[str]:
     c0 = res["cost"][0]
-    out.append(f"{c0['N']} elements x {c0['P']} points (a frame's worth of matched predictions), {args.dtype}, "
-               f"{device_desc}. `ours` = geomap.render.render_elements, `dense` = the dense formula with plain "
-               "autograd (every pixel x every segment; skipped where it would need more than "
-               f"{cfg.dense_budget_mb:.0f} MB). Time: median of {cfg.cost_repeats} runs after a warm-up. Peak memory: "
-               + ("`torch.cuda.max_memory_allocated` above the memory held before the step."
-                  if device_desc.startswith("cuda") else
-                  "the peak of the running sum of the CPU allocations recorded by `torch.profiler` "
-                  "(op granularity), i.e. the extra memory of one step.")
-               + " `out` = size of the (N, H, W) output.\n")
-    out.append(S.markdown_table(
-        [("res", "res", ""), ("ours (ms)", "ours_ms", ".1f"), ("dense (ms)", "dense_ms", ".1f"),
-         ("speed-up", "ratio", ".1f"), ("ours peak (MB)", "ours_mb", ".1f"), ("dense peak (MB)", "dense_mb", ".0f"),
-         ("out (MB)", "out_mb", ".1f")], res["cost"]) + "\n")
+    peak = ("`torch.cuda.max_memory_allocated` above the memory held before the step."
+            if device_desc.startswith("cuda") else
+            "the peak of the running sum of the CPU allocations recorded by `torch.profiler` "
+            "(op granularity), i.e. the extra memory of one step.")
+    return ["## 8. Cost per step (forward + backward of the rendered dice loss)\n",
+            f"{c0['N']} elements x {c0['P']} points (a frame's worth of matched predictions), {args.dtype}, "
+            f"{device_desc}. `ours` = geomap.render.render_elements, `dense` = the dense formula with plain "
+            "autograd (every pixel x every segment; skipped where it would need more than "
+            f"{cfg.dense_budget_mb:.0f} MB). Time: median of {cfg.cost_repeats} runs after a warm-up. Peak memory: "
+            + peak + " `out` = size of the (N, H, W) output.\n",
+            S.markdown_table(
+                [("res", "res", ""), ("ours (ms)", "ours_ms", ".1f"), ("dense (ms)", "dense_ms", ".1f"),
+                 ("speed-up", "ratio", ".1f"), ("ours peak (MB)", "ours_mb", ".1f"),
+                 ("dense peak (MB)", "dense_mb", ".0f"), ("out (MB)", "out_mb", ".1f")], res["cost"]) + "\n"]
 
-    # ---- automatically derived findings --------------------------------------------------
-    g2 = {r["res"]: r for r in pooled(grad) if r["tau"] == 2.0}
+
+def _findings(res, cfg) -> list[str]:
+    """Findings derived automatically from the figures of this run."""
+    findings = []
+    g2 = {r["res"]: r for r in _pooled(res["grad_px"]) if r["tau"] == 2.0}
     best = max(g2.values(), key=lambda r: r["cos"])
     worst = min(g2.values(), key=lambda r: r["cos"])
     findings.append(f"At tau = 2 px^2 the pooled cosine is highest at {best['res']} ({best['cos']:.3f}) and lowest "
                     f"at {worst['res']} ({worst['cos']:.3f}).")
-    low = min(pooled(grad), key=lambda r: r["cos"])
+    low = min(_pooled(res["grad_px"]), key=lambda r: r["cos"])
     findings.append(f"Lowest pooled cosine of the px sweep: {low['cos']:.3f} at {low['res']}, tau {low['tau']:g} "
                     f"(sigma {low['sigma_m']:.3f} m), vanishing share {_pct(low['vanish'])}.")
-    for r in S_reach_breaks(res["reach"]):
-        findings.append(r)
-    fb = {(r["res"], r["loss"]): r for r in fit_all}
-    l1 = fb.get(("-", "l1"))
-    if l1:
-        cand = [r for r in fit_all if r["loss"] == "l1+render"]
-        if cand:
-            b = min(cand, key=lambda r: r["chamfer"])
-            findings.append(f"Fit: points L1 alone ends at Chamfer {l1['chamfer']:.3f} m / IoU {l1['iou']:.3f}; "
-                            f"L1 + render is best at {b['res']} ({b['chamfer']:.3f} m / IoU {b['iou']:.3f}).")
+    findings += _reach_breaks(res["reach"])
+    fit_all, nl, nr = _fit_groups(res)
+    l1 = {(r["res"], r["loss"]): r for r in fit_all}.get(("-", "l1"))
+    cand = [r for r in fit_all if r["loss"] == "l1+render"]
+    if l1 and cand:
+        b = min(cand, key=lambda r: r["chamfer"])
+        findings.append(f"Fit: points L1 alone ends at Chamfer {l1['chamfer']:.3f} m / IoU {l1['iou']:.3f}; "
+                        f"L1 + render is best at {b['res']} ({b['chamfer']:.3f} m / IoU {b['iou']:.3f}).")
     for rr in ("64x32", "256x128", "512x256"):
         a, b = nl.get((rr, "render")), nr.get((rr, "render"))
         if a:
@@ -229,20 +256,31 @@ def build_report(res, cfg, args, notes, elapsed, device_desc) -> tuple[str, list
                             + f" in {cfg.fit_steps} steps.")
     aw = {(r["res"], r["render_as"]): r for r in res["aware"]}
     for rr in sorted({r["res"] for r in res["aware"]}, key=lambda s: int(s.split("x")[0])):
-        p, l = aw.get((rr, "polygon")), aw.get((rr, "line")),
+        p, l = aw.get((rr, "polygon")), aw.get((rr, "line"))
         if p and l:
             findings.append(f"Crossings at {rr}: IoU after a render-only fit {p['iou']:.3f} as polygons vs "
                             f"{l['iou']:.3f} as lines.")
-    return "\n".join(out), findings
+    return findings
 
 
-def lambda_key(rows):
+def build_report(res, cfg, args, notes, elapsed, device_desc) -> tuple[str, list]:
+    """Markdown sections (also printed) and a list of automatically derived findings."""
+    out = (_section_grad_px(res) + _section_grad_m(res) + _section_euclid(res, cfg) + _section_reach(res)
+           + _section_polygon(res) + _section_awareness(res, cfg) + _section_fit(res, cfg)
+           + _section_cost(res, cfg, args, device_desc))
+    return "\n".join(out), _findings(res, cfg)
+
+
+def _distance_key(rows):
+    """Tag each row with its distance and tau (column key ``_dk``) and return that key."""
     for r in rows:
-        r["_dk"] = f"{'sq' if r['dist'] == 'squared' else 'euc'} {r['tau'] if r['dist'] == 'squared' else r['tau']:.3g}"
+        r["_dk"] = f"{'sq' if r['dist'] == 'squared' else 'euc'} {r['tau']:.3g}"
     return "_dk"
 
 
-def S_reach_breaks(rows):
+def _reach_breaks(rows):
+    """One finding per resolution: the smallest shift from which fewer than half of the points
+    are pushed the right way."""
     out = []
     by_res = {}
     for r in rows:
@@ -256,44 +294,40 @@ def S_reach_breaks(rows):
 
 
 # ----------------------------------------------------------------------------------------
-def plots(res, out_dir: Path, suffix: str) -> list[str]:
-    import matplotlib
-    matplotlib.use("Agg")
+def _save(fig, out_dir: Path, name: str, suffix: str) -> str:
+    """Lay out, write ``<out_dir>/<name><suffix>.png`` and close ``fig``; returns the file name."""
     import matplotlib.pyplot as plt
 
-    written = []
-    grad = [r for r in res["grad_px"] if r["kind"] == "all"]
-    metres = [r for r in res["grad_m"] if r["kind"] == "all"]
-    taus = sorted({r["tau"] for r in grad})
-    res_names = []
-    for r in grad:
-        if r["res"] not in res_names:
-            res_names.append(r["res"])
-    hs = {r["res"]: r["H"] for r in grad}
+    fig.tight_layout()
+    p = out_dir / f"{name}{suffix}.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p.name
 
+
+def _plot_grad_vs_resolution(plt, grad, metres, res_names, hs):
+    taus = sorted({r["tau"] for r in grad})
+    xs = [hs[n] for n in res_names]
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     for key, ax, title in zip(("cos", "right", "vanish"), axes,
                               ("mean cosine(-grad, correction)", "share pushed the right way", "share vanishing")):
         for i, tau in enumerate(taus):
             col = plt.cm.viridis(i / max(len(taus) - 1, 1))
-            xs = [hs[n] for n in res_names]
             ax.plot(xs, [next(r[key] for r in grad if r["res"] == n and r["tau"] == tau) for n in res_names], "o-",
                     color=col, label=f"tau {tau:g} px^2")
             if any(r["tau"] == tau for r in metres):
                 ax.plot(xs, [next(r[key] for r in metres if r["res"] == n and r["tau"] == tau) for n in res_names],
                         "s--", color=col, alpha=0.6, label=f"tau {tau:g} @256x128, in metres")
         ax.set_xscale("log", base=2)
-        ax.set_xticks([hs[n] for n in res_names], res_names, rotation=30)
+        ax.set_xticks(xs, res_names, rotation=30)
         ax.set_title(title)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
     fig.suptitle("Dice-loss gradient quality vs resolution (lines; solid: tau fixed in px^2, dashed: fixed in metres)")
-    fig.tight_layout()
-    p = out_dir / f"resolution_sweep_grad_vs_resolution{suffix}.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    written.append(p.name)
+    return fig
 
+
+def _plot_grad_vs_tau(plt, grad, res_names):
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     for i, n in enumerate(res_names):
         col = plt.cm.plasma(i / max(len(res_names) - 1, 1))
@@ -306,13 +340,10 @@ def plots(res, out_dir: Path, suffix: str) -> list[str]:
         ax.set_xlabel("tau (px^2)")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
-    fig.tight_layout()
-    p = out_dir / f"resolution_sweep_grad_vs_tau{suffix}.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    written.append(p.name)
+    return fig
 
-    fit_all = [r for r in res["fit"] if r["kind"] == "all"]
+
+def _plot_fit(plt, fit_all, res_names, hs):
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     fres = [n for n in res_names if any(r["res"] == n for r in fit_all)]
     for loss in LOSSES:
@@ -332,14 +363,11 @@ def plots(res, out_dir: Path, suffix: str) -> list[str]:
         ax.set_xticks([hs[n] for n in fres], fres, rotation=30)
         ax.grid(alpha=0.3)
     axes[1].legend(fontsize=8)
-    fig.tight_layout()
-    p = out_dir / f"resolution_sweep_fit{suffix}.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    written.append(p.name)
+    return fig
 
+
+def _plot_cost(plt, cost):
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    cost = res["cost"]
     for name in ("ours", "dense"):
         rs = [r for r in cost if not math.isnan(r[f"{name}_ms"])]
         axes[0].plot([r["H"] * r["H"] // 2 for r in rs], [r[f"{name}_ms"] for r in rs], "o-", label=name)
@@ -352,12 +380,24 @@ def plots(res, out_dir: Path, suffix: str) -> list[str]:
         ax.set_xlabel("pixels (H x W)")
         ax.grid(alpha=0.3)
         ax.legend()
-    fig.tight_layout()
-    p = out_dir / f"resolution_sweep_cost{suffix}.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    written.append(p.name)
-    return written
+    return fig
+
+
+def plots(res, out_dir: Path, suffix: str) -> list[str]:
+    """Write the four PNG plots of the sweep into ``out_dir``; returns their file names."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    grad = _pooled(res["grad_px"])
+    metres = _pooled(res["grad_m"])
+    res_names = list(dict.fromkeys(r["res"] for r in grad))
+    hs = {r["res"]: r["H"] for r in grad}
+    return [_save(_plot_grad_vs_resolution(plt, grad, metres, res_names, hs), out_dir,
+                  "resolution_sweep_grad_vs_resolution", suffix),
+            _save(_plot_grad_vs_tau(plt, grad, res_names), out_dir, "resolution_sweep_grad_vs_tau", suffix),
+            _save(_plot_fit(plt, _pooled(res["fit"]), res_names, hs), out_dir, "resolution_sweep_fit", suffix),
+            _save(_plot_cost(plt, res["cost"]), out_dir, "resolution_sweep_cost", suffix)]
 
 
 # ----------------------------------------------------------------------------------------
