@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
+import torch
 
 from ..classes import DEFAULT_CLASSES, ClassTable
 from ..data.elements import MapFrame
@@ -204,9 +205,8 @@ def _fill(img, geom, canvas, keep=None):
     i0, i1 = max(0, int(math.floor((by0 - y0) / sy))), min(h, int(math.ceil((by1 - y0) / sy)) + 1)
     if j0 >= j1 or i0 >= i1:
         return
-    x = x0 + (np.arange(j0, j1) + 0.5) * sx
-    y = y0 + (np.arange(i0, i1) + 0.5) * sy
-    xx, yy = np.meshgrid(x, y)
+    centres = canvas.pixel_centres(torch.float64)[i0:i1, j0:j1].numpy()
+    xx, yy = centres[..., 0], centres[..., 1]
     inside = shapely.contains_xy(geom, xx, yy)
     if keep is not None:
         inside &= keep(xx, yy)

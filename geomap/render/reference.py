@@ -25,6 +25,7 @@ from __future__ import annotations
 import torch
 
 from ..classes import DEFAULT_CLASSES, ClassTable
+from .canvas import Canvas
 from .soft import _check_elements, _check_line_grad, _prepare
 
 __all__ = ["soft_polyline", "soft_polygon", "render_elements", "dense_render", "pixel_centres", "segments_of",
@@ -39,10 +40,8 @@ def pixel_centres(size, dtype=torch.float64, device=None) -> torch.Tensor:
         [[0.5, 0.5], [1.5, 0.5], [2.5, 0.5], [0.5, 1.5]]
     """
     h, w = size
-    ys = torch.arange(h, dtype=dtype, device=device) + 0.5
-    xs = torch.arange(w, dtype=dtype, device=device) + 0.5
-    yy, xx = torch.meshgrid(ys, xs, indexing="ij")
-    return torch.stack([xx, yy], -1).reshape(-1, 2)
+    in_pixels = Canvas(x_range=(0.0, float(w)), y_range=(0.0, float(h)), height=h, width=w)  # 1 unit per pixel
+    return in_pixels.pixel_centres(dtype, device).reshape(-1, 2)
 
 
 def segments_of(points: torch.Tensor, length: int, polygon: bool):
