@@ -1,7 +1,7 @@
 """Speed and memory of geomap.bev: camera rendering and ground lifting for one frame.
 
-Cases (issue 5: "rendering and lifting 6 views of 448 x 800 for one frame in well under a
-second on one core"), nuScenes rig at 448 x 800, BEV canvas 600 x 300 (0.1 m) over the default
+Cases (the target: rendering and lifting 6 views of 448 x 800 for one frame in well under a
+second on one core), nuScenes rig at 448 x 800, BEV canvas 600 x 300 (0.1 m) over the default
 60 m x 30 m range, float32:
 
 - ``render_ground``: BEV texture -> 6 camera images. Baseline: OpenCV ``cv2.warpPerspective``

@@ -1,4 +1,4 @@
-"""Gradient quality of rendered supervision across resolutions and softness (issue 7).
+"""Gradient quality of rendered supervision across resolutions and softness.
 
 MapVR supervises a vectorized prediction with a dice loss between the soft rendering of the
 prediction and that of the ground truth. This study measures, without training a network,
@@ -17,8 +17,8 @@ predicted points, and what that does to a direct fit by gradient descent:
 
 Usage::
 
-    python benchmarks/resolution_sweep.py            # default study, ~10 min on 2 CPU cores
-    python benchmarks/resolution_sweep.py --quick    # < 1 min
+    python benchmarks/resolution_sweep.py            # the default study
+    python benchmarks/resolution_sweep.py --quick    # a small one (run times: docs/resolution_sweep.md)
     python benchmarks/resolution_sweep.py --device cuda --out benchmarks/results
 
 Writes ``<out>/resolution_sweep.md`` (``resolution_sweep_quick.md`` with ``--quick``) and
@@ -499,7 +499,7 @@ def write_results(res, args) -> Path:
 
 def build_argparser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--quick", action="store_true", help="small study, < 1 minute on 2 CPU cores")
+    p.add_argument("--quick", action="store_true", help="small study: fewer taus, shifts, elements and fit steps")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     p.add_argument("--dtype", default="float32", choices=("float32", "float64"))
     p.add_argument("--out", default=str(HERE / "results"), help="results folder (default benchmarks/results)")

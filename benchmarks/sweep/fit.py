@@ -3,8 +3,8 @@
 No network: the predicted points themselves (metres) are the parameters, optimised with Adam
 at a fixed learning rate in metres (default 0.02 m; Adam's step per coordinate is about
 ``lr`` whatever the gradient's scale, so what decides the outcome is the gradient's
-*direction*, as measured by :mod:`sweep.gradients`). The losses use MapVR's weights
-(spec/mapvr.md): rendered dice 15.0 (mean over elements), points L1 1.0 on normalized
+*direction*, as measured by :mod:`sweep.gradients`). The losses use MapVR's loss
+weights: rendered dice 15.0 (mean over elements), points L1 1.0 on normalized
 coordinates (mean over points and coordinates, minimum over the permutation-equivalent orders
 of the ground truth: 2 for a line, every cyclic shift for a ring), direction regularization
 0.002 x mean(1 - cos) between consecutive predicted segments (the public code's

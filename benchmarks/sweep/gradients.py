@@ -1,4 +1,4 @@
-"""The dice loss of rendered supervision and the gradient-quality metrics of issue 7.
+"""The dice loss of rendered supervision and the gradient-quality metrics of the resolution sweep.
 
 Units: predicted points are in metres, so every gradient here is ``d dice / d point`` in
 ``1/m`` (the dice of one element is dimensionless, in ``[0, 1]``). The elements of a batch are

@@ -1,4 +1,4 @@
-"""The studies of the resolution sweep (issue 7) and their tables.
+"""The studies of the resolution sweep (``benchmarks/resolution_sweep.py``) and their tables.
 
 Each study returns a list of row dicts; :func:`markdown_table` formats rows. Conventions:
 
@@ -43,7 +43,7 @@ LINE_KINDS = tuple(k for k in PERTURBATIONS if k != "slide")   # pooled "all" ex
 
 @dataclass
 class Config:
-    """What a run covers (``default`` ~10 min and ``quick`` < 1 min on 2 CPU cores)."""
+    """What a run covers: the default study, or the small one of :meth:`quick`."""
 
     resolutions: list = field(default_factory=lambda: [(64, 32), (128, 64), (180, 90), (256, 128), (320, 160),
                                                        (512, 256)])
@@ -149,8 +149,8 @@ def load_elements(sources=("synthetic", "av2"), cfg: Config | None = None, data_
     Args:
         sources: ``"synthetic"`` and/or ``"av2"``.
         cfg: how many frames and elements per source.
-        data_root: the folder holding ``av2/`` (the repository's ``../shared/data``); a missing
-            log is skipped with a note.
+        data_root: the folder holding ``av2/<log id>/`` (Argoverse 2 logs); a missing log is
+            skipped with a note.
         classes: the class table (line or polygon per class).
         num_points: resampling size.
 

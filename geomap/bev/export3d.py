@@ -80,11 +80,12 @@ class GroundSurface:
             The surface; NaN cells are filled with the nearest valid height.
 
         Example:
-            >>> import glob
-            >>> f = sorted(glob.glob("../shared/data/av2/*/map/*ground_height*.npy"))
-            >>> s = GroundSurface.load(f[0], f[0].replace("_ground_height_surface____PIT.npy", "___img_Sim2_city.json")) if f else None
-            >>> s.scale if s else 3.3333333333333335
-            3.3333333333333335
+            >>> import tempfile
+            >>> with tempfile.TemporaryDirectory() as d:
+            ...     np.save(f"{d}/h.npy", np.array([[0.0, 1.0, np.nan]]))
+            ...     s = GroundSurface.load(f"{d}/h.npy", {"R": [1, 0, 0, 1], "t": [0, 0], "s": 3.0})
+            >>> s.heights.tolist(), s.scale  # the NaN cell takes the height of its nearest valid cell
+            ([[0.0, 1.0, 1.0]], 3.0)
         """
         from scipy.ndimage import distance_transform_edt
 

@@ -1,6 +1,6 @@
 """Camera rigs: named pinhole cameras around the ego vehicle, batched on kornia.
 
-Frames (DESIGN.md): the geomap ego frame has ``x`` right, ``y`` forward, ``z`` up, metres,
+Frames: the geomap ego frame has ``x`` right, ``y`` forward, ``z`` up, metres,
 origin on the ground under the vehicle reference point (``z = 0`` is the road). Cameras use
 the OpenCV frame (``x`` right, ``y`` down, ``z`` forward). ``cam_to_ego`` (C, 4, 4) maps
 camera coordinates to ego coordinates; kornia's ``PinholeCamera`` stores the inverse
@@ -11,7 +11,7 @@ Image pixel convention: kornia's and OpenCV's, **integer pixel centres**. Pixel 
 width ``w`` spans ``u`` in ``[-0.5, w - 0.5]``. Resizing an image by ``s`` maps
 ``u -> s (u + 0.5) - 0.5``, so :meth:`CameraRig.resized` sets ``fx' = s fx`` and
 ``cx' = s (cx + 0.5) - 0.5`` (kornia's own ``PinholeCamera.scale`` uses ``cx' = s cx``,
-half a pixel off in this convention, kornia issue #4263, so it is not used).
+half a pixel off in this convention, so it is not used).
 
 >>> rig = CameraRig.nuscenes(image_size=(90, 160))
 >>> rig.names[:3]
@@ -43,9 +43,10 @@ AV2_RING_CAMERAS = ("ring_front_center", "ring_front_left", "ring_front_right", 
 """Argoverse 2 ring cameras, the 7 of MapTR's Argoverse 2 setting."""
 
 AV2_EGO_HEIGHT = 0.33
-"""Height (m) of the Argoverse 2 ego origin (rear axle centre) above the road. Measured on the
-sample log of ../shared/data/av2: the ego pose's z minus the ground-height surface under it
-is 0.29 to 0.37 m along the 16 s drive (float16 surface, 0.06 m steps)."""
+"""Height (m) of the Argoverse 2 ego origin (rear axle centre) above the road. Measured on an
+Argoverse 2 sensor log (7fab2350-7eaf-3b7e-a39d-6937a4c1bede): the ego pose's z minus the
+ground-height surface under it is 0.29 to 0.37 m along its 16 s drive (float16 surface,
+0.06 m steps)."""
 
 # Real nuScenes calibration (scene-0061, rounded): position (m) in the nuScenes ego frame
 # (x forward, y left, z up, rear axle on the ground), yaw (deg, counter-clockwise from
@@ -221,11 +222,25 @@ class CameraRig:
             The rig, cameras in the order of ``cameras``.
 
         Example:
-            >>> from pathlib import Path
-            >>> d = Path("../shared/data/av2/7fab2350-7eaf-3b7e-a39d-6937a4c1bede/calibration")
-            >>> rig = CameraRig.from_av2(d) if d.exists() else None
-            >>> rig.names[0] if rig else "ring_front_center"
-            'ring_front_center'
+            A forward camera (OpenCV axes in AV2 ego: x -> -y, y -> -z, z -> x) 1.6 m ahead of
+            the rear axle and 1.4 m above it; a point 10 m in front of it at its height lands on
+            the principal point, one metre to the right 100 px (fx / 10) to the right of it:
+
+            >>> import tempfile, pyarrow as pa, pyarrow.feather as feather
+            >>> with tempfile.TemporaryDirectory() as d:
+            ...     feather.write_feather(pa.table({
+            ...         "sensor_name": ["ring_front_center"], "fx_px": [1000.0], "fy_px": [1000.0],
+            ...         "cx_px": [775.0], "cy_px": [1023.0], "width_px": [1550], "height_px": [2048]}),
+            ...         f"{d}/intrinsics.feather")
+            ...     feather.write_feather(pa.table({
+            ...         "sensor_name": ["ring_front_center"], "qw": [0.5], "qx": [-0.5], "qy": [0.5], "qz": [-0.5],
+            ...         "tx_m": [1.6], "ty_m": [0.0], "tz_m": [1.4]}), f"{d}/egovehicle_SE3_sensor.feather")
+            ...     rig = CameraRig.from_av2(d, cameras=["ring_front_center"])
+            >>> rig.names, rig.image_size
+            (('ring_front_center',), (2048, 1550))
+            >>> uv, valid = rig.project(torch.tensor([[0.0, 11.6, 1.4 + AV2_EGO_HEIGHT], [1.0, 11.6, 1.4 + AV2_EGO_HEIGHT]]))
+            >>> [[round(v, 1) for v in p] for p in uv[0].tolist()], valid.tolist()
+            ([[775.0, 1023.0], [875.0, 1023.0]], [[True, True]])
         """
         import pyarrow.feather as feather
 

@@ -1,4 +1,4 @@
-"""Tests of benchmarks/resolution_sweep.py (issue 7): gradient-quality metrics on hand-made
+"""Tests of benchmarks/resolution_sweep.py: gradient-quality metrics on hand-made
 cases, the geometry helpers against independent references, fitting, and a tiny smoke run.
 
 The sweep's helpers are imported as the package ``benchmarks.sweep`` (the project root is on
