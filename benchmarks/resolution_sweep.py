@@ -121,7 +121,8 @@ def _section_grad_m(res) -> list[str]:
 
 
 def _section_euclid(res, cfg) -> list[str]:
-    both = [dict(r, dist="squared", tau_eq=r["tau"]) for r in _pooled(res["grad_px"]) if r["tau"] in res["euclid_pairs"]]
+    both = [dict(r, dist="squared", tau_eq=r["tau"]) for r in _pooled(res["grad_px"])
+            if r["tau"] in res["euclid_pairs"]]
     both += [dict(r, dist="euclid", tau_eq=res["euclid_pairs_inv"][r["tau"]]) for r in _pooled(res["grad_euclid"])]
     return ["## 3. Squared vs Euclidean distance\n",
             "Euclidean `exp(-d / tau)` with tau in px, chosen as sqrt(tau_squared) so that both kernels fall to "

@@ -113,6 +113,21 @@ def _check_matrix(x, name, tail, batch=None):
     return x
 
 
+def _read_av2_calibration(calibration_dir):
+    """The ``intrinsics`` and ``egovehicle_SE3_sensor`` tables of an Argoverse 2 log's
+    ``calibration/`` folder (or of the log folder holding it), as column dicts."""
+    import pyarrow.feather as feather
+
+    d = Path(calibration_dir)
+    if (d / "calibration").is_dir():
+        d = d / "calibration"
+    for f in ("intrinsics.feather", "egovehicle_SE3_sensor.feather"):
+        if not (d / f).is_file():
+            raise FileNotFoundError(f"calibration_dir: expected {f} in {d}, not found")
+    return (feather.read_table(d / "intrinsics.feather").to_pydict(),
+            feather.read_table(d / "egovehicle_SE3_sensor.feather").to_pydict())
+
+
 class CameraRig:
     """A batch of ``C`` named pinhole cameras sharing one image size.
 
@@ -227,31 +242,21 @@ class CameraRig:
             the principal point, one metre to the right 100 px (fx / 10) to the right of it:
 
             >>> import tempfile, pyarrow as pa, pyarrow.feather as feather
+            >>> cam = {"sensor_name": ["ring_front_center"]}
             >>> with tempfile.TemporaryDirectory() as d:
-            ...     feather.write_feather(pa.table({
-            ...         "sensor_name": ["ring_front_center"], "fx_px": [1000.0], "fy_px": [1000.0],
-            ...         "cx_px": [775.0], "cy_px": [1023.0], "width_px": [1550], "height_px": [2048]}),
-            ...         f"{d}/intrinsics.feather")
-            ...     feather.write_feather(pa.table({
-            ...         "sensor_name": ["ring_front_center"], "qw": [0.5], "qx": [-0.5], "qy": [0.5], "qz": [-0.5],
-            ...         "tx_m": [1.6], "ty_m": [0.0], "tz_m": [1.4]}), f"{d}/egovehicle_SE3_sensor.feather")
+            ...     feather.write_feather(pa.table(dict(cam, fx_px=[1e3], fy_px=[1e3], cx_px=[775.0], cy_px=[1023.0],
+            ...                                         width_px=[1550], height_px=[2048])), f"{d}/intrinsics.feather")
+            ...     feather.write_feather(pa.table(dict(cam, qw=[0.5], qx=[-0.5], qy=[0.5], qz=[-0.5], tx_m=[1.6],
+            ...                                         ty_m=[0.0], tz_m=[1.4])), f"{d}/egovehicle_SE3_sensor.feather")
             ...     rig = CameraRig.from_av2(d, cameras=["ring_front_center"])
             >>> rig.names, rig.image_size
             (('ring_front_center',), (2048, 1550))
-            >>> uv, valid = rig.project(torch.tensor([[0.0, 11.6, 1.4 + AV2_EGO_HEIGHT], [1.0, 11.6, 1.4 + AV2_EGO_HEIGHT]]))
+            >>> z = 1.4 + AV2_EGO_HEIGHT  # the camera's height above the road
+            >>> uv, valid = rig.project(torch.tensor([[0.0, 11.6, z], [1.0, 11.6, z]]))
             >>> [[round(v, 1) for v in p] for p in uv[0].tolist()], valid.tolist()
             ([[775.0, 1023.0], [875.0, 1023.0]], [[True, True]])
         """
-        import pyarrow.feather as feather
-
-        d = Path(calibration_dir)
-        if (d / "calibration").is_dir():
-            d = d / "calibration"
-        for f in ("intrinsics.feather", "egovehicle_SE3_sensor.feather"):
-            if not (d / f).is_file():
-                raise FileNotFoundError(f"calibration_dir: expected {f} in {d}, not found")
-        intr = feather.read_table(d / "intrinsics.feather").to_pydict()
-        extr = feather.read_table(d / "egovehicle_SE3_sensor.feather").to_pydict()
+        intr, extr = _read_av2_calibration(calibration_dir)
         cameras = tuple(AV2_RING_CAMERAS if cameras is None else cameras)
         if not cameras:
             raise ValueError("cameras: expected at least one camera name, got none")
