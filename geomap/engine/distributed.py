@@ -92,16 +92,16 @@ def wrap_model(model: torch.nn.Module, info: DistInfo) -> torch.nn.Module:
 
 
 def barrier(info: DistInfo) -> None:
-    """Synchronise all ranks (no-op in a single process).
+    """Wait until every rank has reached this call (no-op in a single process).
+
+    The trainer calls it after the steps at which rank 0 validates or writes a checkpoint, so
+    that the other ranks do not run ahead of it.
 
     Args:
         info: the :class:`DistInfo` of this process.
 
-    Returns:
-        None.
-
     Example:
-        >>> barrier(DistInfo())
+        >>> barrier(DistInfo())  # one process: returns at once
     """
     if info.enabled:
         dist.barrier()
@@ -129,16 +129,19 @@ def all_reduce_mean(value: torch.Tensor, info: DistInfo) -> torch.Tensor:
 
 
 def cleanup(info: DistInfo) -> None:
-    """Leave the process group (if any).
+    """Leave the process group, if any (the trainer's ``close``).
+
+    Afterwards ``info.enabled`` is ``False``: the helpers of this module act as in a single
+    process again.
 
     Args:
         info: the :class:`DistInfo` of this process.
 
-    Returns:
-        None.
-
     Example:
-        >>> cleanup(DistInfo())
+        >>> info = DistInfo()
+        >>> cleanup(info)
+        >>> info.enabled
+        False
     """
     if info.enabled:
         dist.destroy_process_group()
