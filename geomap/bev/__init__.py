@@ -3,7 +3,8 @@
 Camera rigs on kornia ``PinholeCamera`` (:class:`CameraRig`, nuScenes layout and Argoverse 2
 calibration), ground-plane homographies (:func:`ground_homographies`), inverse perspective
 mapping (:func:`lift_to_bev`, :func:`render_ground`), the model's differentiable
-:class:`FeatureLifter`, synthetic camera views painted from map elements (:func:`paint_bev`,
+:class:`FeatureLifter` (parameter-free IPM) and the learned lifters :class:`GKTLifter`
+(geometry-guided kernel attention) and :class:`SCALifter` (BEVFormer-style deformable), synthetic camera views painted from map elements (:func:`paint_bev`,
 :func:`render_views`) and the 3D export of a frame's map (:func:`export_glb`).
 """
 from .homography import canvas_to_metres, ground_homographies, ground_points
@@ -15,6 +16,10 @@ __all__ = [
     "ground_homographies", "canvas_to_metres", "ground_points",
     "lift_to_bev", "render_ground", "ground_visibility", "ground_hits", "pixel_rays", "FeatureLifter",
 ]
+from .gkt import GKTLifter, attention_weights, camera_attention, kernel_offsets
+from .sca import SCALifter
+
+__all__ += ["GKTLifter", "SCALifter", "camera_attention", "attention_weights", "kernel_offsets"]
 from .views import paint_bev, place_occluders, render_views
 
 __all__ += ["paint_bev", "render_views", "place_occluders"]

@@ -35,7 +35,8 @@ from ..render.canvas import Canvas
 from .homography import _check_height, _check_rig_canvas, ground_homographies
 from .rig import CameraRig
 
-__all__ = ["lift_to_bev", "render_ground", "ground_visibility", "ground_hits", "pixel_rays", "FeatureLifter"]
+__all__ = ["lift_to_bev", "render_ground", "ground_visibility", "ground_hits", "pixel_rays", "FeatureLifter",
+           "check_lift_inputs"]
 
 
 def _check_image_batch(x, name, expected_batch, expected_hw):
@@ -230,6 +231,44 @@ def _render_ground(bev_image, rig, canvas, height):
     return out, vis
 
 
+def check_lift_inputs(features, intrinsics, cam_to_ego, image_size):
+    """Validate the inputs of a feature lifter; returns the matrices in the features' dtype.
+
+    Args:
+        features: ``(B, C, F, hf, wf)`` float per-camera feature maps.
+        intrinsics: ``(B, C, 3, 3)`` on the device of ``features``.
+        cam_to_ego: ``(B, C, 4, 4)`` on the device of ``features``.
+        image_size: ``(h, w)``.
+
+    Returns:
+        ``(intrinsics, cam_to_ego, image_size)``, matrices cast to ``features.dtype``.
+
+    Example:
+        >>> k, t, size = check_lift_inputs(torch.zeros(1, 2, 4, 3, 5), torch.eye(3).expand(1, 2, 3, 3),
+        ...                                torch.eye(4).expand(1, 2, 4, 4), (48, 80))
+        >>> k.shape, size
+        (torch.Size([1, 2, 3, 3]), (48, 80))
+    """
+    if not isinstance(features, torch.Tensor) or not features.dtype.is_floating_point:
+        raise TypeError(f"features: expected a float torch.Tensor of shape (B, C, F, hf, wf), got "
+                        f"{getattr(features, 'dtype', type(features).__name__)}")
+    if features.dim() != 5:
+        raise ValueError(f"features: expected shape (B, C, F, hf, wf), got shape {tuple(features.shape)}")
+    b, c = features.shape[:2]
+    for name, x, tail in (("intrinsics", intrinsics, (3, 3)), ("cam_to_ego", cam_to_ego, (4, 4))):
+        if not isinstance(x, torch.Tensor) or not x.dtype.is_floating_point:
+            raise TypeError(f"{name}: expected a float torch.Tensor of shape ({b}, {c}, {tail[0]}, {tail[1]}), "
+                            f"got {getattr(x, 'dtype', type(x).__name__)}")
+        if tuple(x.shape) != (b, c, *tail):
+            raise ValueError(f"{name}: expected shape ({b}, {c}, {tail[0]}, {tail[1]}) (B, C of features), "
+                             f"got shape {tuple(x.shape)}")
+        if x.device != features.device:
+            raise ValueError(f"{name}: expected a tensor on {features.device} (the device of features), "
+                             f"got {x.device}")
+    image_size = check_size(image_size, "image_size")
+    return intrinsics.to(features.dtype), cam_to_ego.to(features.dtype), image_size
+
+
 class FeatureLifter(nn.Module):
     """Differentiable lifting of multi-camera image features onto a BEV grid (no parameters).
 
@@ -331,25 +370,8 @@ class FeatureLifter(nn.Module):
             ``bev`` ``(B, F, H, W)`` (masked mean, 0 where unseen) and ``coverage``
             ``(B, 1, H, W)`` in ``{0, 1}`` (seen by at least one camera at one height).
         """
-        if not isinstance(features, torch.Tensor) or not features.dtype.is_floating_point:
-            raise TypeError(f"features: expected a float torch.Tensor of shape (B, C, F, hf, wf), got "
-                            f"{getattr(features, 'dtype', type(features).__name__)}")
-        if features.dim() != 5:
-            raise ValueError(f"features: expected shape (B, C, F, hf, wf), got shape {tuple(features.shape)}")
-        b, c, f, hf, wf = features.shape
-        for name, x, tail in (("intrinsics", intrinsics, (3, 3)), ("cam_to_ego", cam_to_ego, (4, 4))):
-            if not isinstance(x, torch.Tensor) or not x.dtype.is_floating_point:
-                raise TypeError(f"{name}: expected a float torch.Tensor of shape ({b}, {c}, {tail[0]}, {tail[1]}), "
-                                f"got {getattr(x, 'dtype', type(x).__name__)}")
-            if tuple(x.shape) != (b, c, *tail):
-                raise ValueError(f"{name}: expected shape ({b}, {c}, {tail[0]}, {tail[1]}) (B, C of features), "
-                                 f"got shape {tuple(x.shape)}")
-            if x.device != features.device:
-                raise ValueError(f"{name}: expected a tensor on {features.device} (the device of features), "
-                                 f"got {x.device}")
-        image_size = check_size(image_size, "image_size")
-        k = intrinsics.to(features.dtype)
-        tr = cam_to_ego.to(features.dtype)
+        k, tr, image_size = check_lift_inputs(features, intrinsics, cam_to_ego, image_size)
+        b, c, f = features.shape[:3]
         grid, valid = self.sampling_grid(k, tr, image_size)
         z_n = len(self.heights)
         hh, ww = self.canvas.size
