@@ -18,8 +18,9 @@ __all__ = [
 ]
 from .gkt import GKTLifter, attention_weights, camera_attention, kernel_offsets
 from .sca import SCALifter
+from .augment import resize_crop
 
-__all__ += ["GKTLifter", "SCALifter", "camera_attention", "attention_weights", "kernel_offsets"]
+__all__ += ["GKTLifter", "SCALifter", "camera_attention", "attention_weights", "kernel_offsets", "resize_crop"]
 from .views import paint_bev, place_occluders, render_views
 
 __all__ += ["paint_bev", "render_views", "place_occluders"]

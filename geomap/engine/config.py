@@ -92,6 +92,8 @@ class DataConfig:
     y_range: tuple[float, float] = (-30.0, 30.0)
     input_size: tuple[int, int] = (128, 64)
     image_size: tuple[int, int] = (96, 160)
+    image_scale: tuple[float, float] = (1.0, 1.0)  # camera: training resize range (intrinsics follow)
+    rig_jitter: tuple[float, float] = (0.0, 0.0)  # camera/lift: per-sample body pitch/roll (deg), height (m)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     workers: int = 0
     lidar: dict = field(default_factory=dict)  # LidarConfig overrides (lidar and fusion inputs)
@@ -176,7 +178,7 @@ class TrainConfig:
     def to_dict(self) -> dict:
         """Plain nested dict (YAML/JSON-serialisable); inverse of :meth:`from_dict`."""
         d = dataclasses.asdict(self)
-        for k in ("x_range", "y_range", "input_size", "image_size"):
+        for k in ("x_range", "y_range", "input_size", "image_size", "image_scale", "rig_jitter"):
             d["data"][k] = list(d["data"][k])
         return d
 
@@ -496,6 +498,13 @@ def _coerce_like(value, like, key: str):
     """Type ``value`` like the preset's ``like`` (used for the free-form ``model`` section)."""
     if like is None:
         return value
+    if isinstance(like, dict):  # a sub-config (model.backbone, model.lifting): merged key by key
+        if not isinstance(value, dict):
+            raise TypeError(f"{key}: expected a mapping with keys of {sorted(like)}, got {value!r}")
+        unknown = sorted(set(value) - set(like))
+        if unknown:
+            raise ValueError(f"{key}: unknown key(s) {unknown}; valid keys: {sorted(like)}")
+        return {**like, **{k: _coerce_like(v, like[k], f"{key}.{k}") for k, v in value.items()}}
     if isinstance(like, bool):
         return _coerce(value, bool, key)
     if isinstance(like, int):

@@ -9,8 +9,11 @@ Input options (``data.input`` of a config):
 - ``lift``: synthetic camera images (:func:`geomap.bev.render_views`) lifted back to the BEV
   plane (:func:`geomap.bev.lift_to_bev`): a (3, H, W) BEV image with the projection's blur and
   occlusions.
-- ``camera``: the camera images with the rig's intrinsics and camera-to-ego matrices, for the
-  model's own camera -> BEV lifting.
+- ``camera``: the camera images with each sample's own intrinsics and camera-to-ego matrices,
+  for the model's own camera -> BEV lifting. Optional per-sample rig jitter (a body pitch /
+  roll and height change: the images are rendered with, and the model receives, the jittered
+  rig) and, for training, a random resize + crop of the images whose intrinsics follow
+  (:func:`geomap.bev.resize_crop`).
 - ``lidar``: a synthetic spinning-LiDAR sweep of the frame's 3D scene
   (:func:`geomap.bev.lidar_sim.simulate_sweep`: ground, curbs, the camera option's vehicle
   boxes for the same seed, poles; brighter returns on paint), ``(N, 5)`` points per sample,
@@ -26,6 +29,7 @@ run sees exactly the inputs it would have seen.
 """
 from __future__ import annotations
 
+import copy
 import math
 
 import cv2
@@ -157,6 +161,11 @@ class InputBuilder:
         classes: the class table.
         lidar: the :class:`geomap.bev.lidar_sim.LidarConfig` of the lidar and fusion options
             (``None``: its defaults).
+        image_scale: ``(lo, hi)`` range of the random resize factor of the camera option
+            (training augmentation; the images are cropped or zero-padded back to
+            ``image_size`` at a random offset). ``(1, 1)``: none.
+        rig_jitter: ``(degrees, metres)``: per-sample uniform body pitch and roll in
+            ``+-degrees`` and height change in ``+-metres`` of the rig (lift and camera options).
 
     Example:
         >>> from geomap.data import MapElement, MapFrame
@@ -170,7 +179,7 @@ class InputBuilder:
     OPTIONS = ("raster", "lift", "camera", "lidar", "fusion")
 
     def __init__(self, option: str, canvas, *, noise=None, image_size=(96, 160), classes: ClassTable = DEFAULT_CLASSES,
-                 lidar=None):
+                 lidar=None, image_scale=(1.0, 1.0), rig_jitter=(0.0, 0.0)):
         if option not in self.OPTIONS:
             raise ValueError(f"option: expected one of {list(self.OPTIONS)}, got {option!r}")
         self.option = option
@@ -178,6 +187,12 @@ class InputBuilder:
         self.noise = noise
         self.classes = classes
         self.image_size = tuple(int(v) for v in image_size)
+        self.image_scale = tuple(float(v) for v in image_scale)
+        self.rig_jitter = tuple(float(v) for v in rig_jitter)
+        if len(self.image_scale) != 2 or not 0 < self.image_scale[0] <= self.image_scale[1]:
+            raise ValueError(f"image_scale: expected (lo, hi) with 0 < lo <= hi, got {image_scale!r}")
+        if len(self.rig_jitter) != 2 or min(self.rig_jitter) < 0:
+            raise ValueError(f"rig_jitter: expected (degrees, metres) >= 0, got {rig_jitter!r}")
         self._rig = None
         self.lidar = lidar
 
@@ -189,6 +204,29 @@ class InputBuilder:
 
             self._rig = CameraRig.nuscenes(image_size=self.image_size)
         return self._rig
+
+    def without_augmentation(self) -> "InputBuilder":
+        """The same builder without the training augmentation (``image_scale``), for evaluation."""
+        out = copy.copy(self)
+        out.image_scale = (1.0, 1.0)
+        return out
+
+    def jittered_rig(self, rng: np.random.Generator):
+        """The rig of one sample: :attr:`rig` with a random body pitch / roll / height (``rig_jitter``)."""
+        deg, metres = self.rig_jitter
+        if deg == 0 and metres == 0:
+            return self.rig
+        from geomap.bev import CameraRig
+
+        pitch, roll = np.radians(rng.uniform(-deg, deg, size=2))
+        cp, sp, cr, sr = math.cos(pitch), math.sin(pitch), math.cos(roll), math.sin(roll)
+        rx = torch.tensor([[1.0, 0, 0], [0, cp, -sp], [0, sp, cp]])  # pitch: about the lateral x axis
+        ry = torch.tensor([[cr, 0, sr], [0, 1.0, 0], [-sr, 0, cr]])  # roll: about the forward y axis
+        body = torch.eye(4)
+        body[:3, :3] = rx @ ry
+        body[2, 3] = rng.uniform(-metres, metres)
+        r = self.rig
+        return CameraRig(r.names, r.intrinsics, body.to(r.dtype) @ r.cam_to_ego, r.image_size)
 
     def sample(self, frame, seed: int) -> dict:
         """Inputs of one frame: ``{"bev": (3, H, W)}`` or ``{"images": (C, 3, h, w),
@@ -211,20 +249,29 @@ class InputBuilder:
         return self._camera_sample(frame, seed)
 
     def _camera_sample(self, frame, seed: int) -> dict:
-        from geomap.bev import lift_to_bev, render_views
+        from geomap.bev import lift_to_bev, render_views, resize_crop
         from geomap.data.samples import CameraSample
 
+        rng = np.random.default_rng(sample_seed(seed, 0x5CA1E))
         if CameraSample.has_sample(frame):
             images, rig = sample_rig(CameraSample.from_frame(frame), self.image_size)
         else:
-            rig = self.rig
+            rig = self.jittered_rig(rng)
             views = render_views(frame, rig, self.canvas, classes=self.classes, seed=int(seed) % (2 ** 31))
             images = torch.as_tensor(views["images"], dtype=torch.float32)
         if self.option == "lift":
             bev, _coverage = lift_to_bev(images, rig, self.canvas)
             return {"bev": bev.float()}
-        return {"images": images,
-                "intrinsics": torch.as_tensor(rig.intrinsics, dtype=torch.float32),
+        k = torch.as_tensor(rig.intrinsics, dtype=torch.float32)
+        lo, hi = self.image_scale
+        if (lo, hi) != (1.0, 1.0):
+            s = float(rng.uniform(lo, hi))
+            h, w = self.image_size
+            dx, dy = round(w * s) - w, round(h * s) - h
+            x0 = int(rng.integers(min(0, dx), max(0, dx) + 1))
+            y0 = int(rng.integers(min(0, dy), max(0, dy) + 1))
+            images, k = resize_crop(images, k, s, (x0, y0), self.image_size)
+        return {"images": images, "intrinsics": k,
                 "cam_to_ego": torch.as_tensor(rig.cam_to_ego, dtype=torch.float32)}
 
     @staticmethod

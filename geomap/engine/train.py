@@ -237,7 +237,8 @@ class Trainer:
         self.use_amp = bool(t.amp and self.device.type == "cuda")
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.use_amp) if self.use_amp else None
         self.builder = InputBuilder(cfg.data.input, self.canvas, noise=cfg.data.noise,
-                                    image_size=cfg.data.image_size, classes=self.classes, lidar=cfg.lidar_config())
+                                    image_size=cfg.data.image_size, classes=self.classes, lidar=cfg.lidar_config(),
+                                    image_scale=cfg.data.image_scale, rig_jitter=cfg.data.rig_jitter)
         self.train_frames = build_frames(cfg, "train")
         self._val_frames = None
         self.train_set = TrainSamples(MapDataset(self.train_frames, canvas=self.canvas, classes=self.classes,
@@ -378,7 +379,7 @@ class Trainer:
         from .predict import predict_frames
 
         frames = self.val_frames if frames is None else frames
-        return predict_frames(self.net, frames, self.builder, self.canvas, batch_size=self.cfg.train.batch_size,
+        return predict_frames(self.net, frames, self.builder.without_augmentation(), self.canvas, batch_size=self.cfg.train.batch_size,
                               max_det=self.cfg.eval.max_det, score_threshold=self.cfg.eval.score_threshold,
                               device=self.device, seed=self.cfg.seed + VAL_SEED_OFFSET, progress=progress)
 

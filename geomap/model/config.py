@@ -14,14 +14,15 @@ True
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any, Mapping
 
-__all__ = ["ModelConfig"]
+from .camera_config import BackboneConfig, LiftingConfig
+
+__all__ = ["ModelConfig", "BackboneConfig", "LiftingConfig"]
 
 _INPUTS = ("bev", "camera", "lidar", "fusion")
 _SELF_ATTN = ("full", "decoupled")
-_NORMS = ("group", "batch")
 
 
 def _pair(value, name, kind=int):
@@ -41,11 +42,11 @@ class ModelConfig:
 
     Args:
         input: ``"bev"`` (a ``(B, bev_in_channels, Hr, Wr)`` BEV raster, e.g. a noisy painted
-            map or a lifted BEV image) or ``"camera"`` (multi-view images lifted to BEV with
-            :class:`geomap.bev.FeatureLifter`), ``"lidar"`` (a padded point batch
-            ``{"points": (B, N, D), "num_points": (B,)}`` through the pillar encoder of
-            :mod:`geomap.model.pillars`) or ``"fusion"`` (camera and LiDAR BEV fused by a
-            ``ConvFuser``).
+            map or a lifted BEV image), ``"camera"`` (multi-view images, an image backbone and
+            a camera -> BEV lifting, see ``backbone`` and ``lifting``), ``"lidar"`` (a padded
+            point batch ``{"points": (B, N, D), "num_points": (B,)}`` through the pillar
+            encoder of :mod:`geomap.model.pillars`) or ``"fusion"`` (camera and LiDAR BEV fused
+            by a ``ConvFuser``).
         x_range: lateral range in metres of the BEV grid (ego frame, x right).
         y_range: longitudinal range in metres (y forward).
         bev_size: ``(Hb, Wb)`` BEV feature grid (rows along y, columns along x).
@@ -66,14 +67,10 @@ class ModelConfig:
         bev_stem_channels: width of the BEV-raster stem.
         image_channels: channels of camera images.
         image_mean, image_std: per-channel normalization of camera images in ``[0, 1]``.
-        backbone_widths: stage widths of the ResNet-style image backbone (4 stages).
-        backbone_blocks: basic blocks per stage.
-        backbone_norm: ``"group"`` (batch-size independent, default) or ``"batch"``
-            (torchvision-compatible, so a local ResNet-18/34 state dict can be loaded).
-        backbone_pretrained: path of a LOCAL state dict for the backbone (never downloaded);
-            ``None`` trains from scratch.
-        neck_stride: output stride of the neck (8, 16 or 32).
-        lift_heights: heights in metres of the BEV sampling points for camera lifting.
+        backbone: :class:`~geomap.model.camera_config.BackboneConfig` (camera path; a dict
+            is accepted): ResNet depth, widths, norm, LOCAL ``weights``, frozen stages, neck.
+        lifting: :class:`~geomap.model.camera_config.LiftingConfig` (camera path; a dict is
+            accepted): ``ipm`` | ``gkt`` | ``sca`` and their sizes.
         num_cameras: expected number of cameras (informative; any count works).
         pc_z_range: height range (metres, ego frame) of the LiDAR points kept (x and y
             follow ``x_range`` / ``y_range``).
@@ -102,12 +99,8 @@ class ModelConfig:
     image_channels: int = 3
     image_mean: tuple[float, ...] = (0.485, 0.456, 0.406)
     image_std: tuple[float, ...] = (0.229, 0.224, 0.225)
-    backbone_widths: tuple[int, int, int, int] = (16, 32, 64, 128)
-    backbone_blocks: tuple[int, int, int, int] = (1, 1, 1, 1)
-    backbone_norm: str = "group"
-    backbone_pretrained: str | None = None
-    neck_stride: int = 16
-    lift_heights: tuple[float, ...] = (0.0,)
+    backbone: BackboneConfig = field(default_factory=BackboneConfig)
+    lifting: LiftingConfig = field(default_factory=LiftingConfig)
     num_cameras: int = 6
     # LiDAR branch (input "lidar" or "fusion")
     pc_z_range: tuple[float, float] = (-5.0, 3.0)
@@ -121,20 +114,14 @@ class ModelConfig:
             raise ValueError(f"input: expected one of {_INPUTS}, got {self.input!r}")
         if self.self_attn not in _SELF_ATTN:
             raise ValueError(f"self_attn: expected one of {_SELF_ATTN}, got {self.self_attn!r}")
-        if self.backbone_norm not in _NORMS:
-            raise ValueError(f"backbone_norm: expected one of {_NORMS}, got {self.backbone_norm!r}")
+        set_("backbone", BackboneConfig.from_dict(self.backbone))
+        set_("lifting", LiftingConfig.from_dict(self.lifting))
         for name in ("x_range", "y_range", "pc_z_range"):
             lo, hi = _pair(getattr(self, name), name, float)
             if not hi > lo:
                 raise ValueError(f"{name}: expected (min, max) with min < max, got {(lo, hi)}")
             set_(name, (lo, hi))
         set_("bev_size", _pair(self.bev_size, "bev_size"))
-        for name in ("backbone_widths", "backbone_blocks"):
-            v = tuple(int(x) for x in getattr(self, name))
-            if len(v) != 4 or min(v) < 1:
-                raise ValueError(f"{name}: expected 4 positive integers, got {getattr(self, name)!r}")
-            set_(name, v)
-        set_("lift_heights", tuple(float(h) for h in self.lift_heights))
         set_("image_mean", tuple(float(x) for x in self.image_mean))
         set_("image_std", tuple(float(x) for x in self.image_std))
         if len(self.image_mean) != self.image_channels or len(self.image_std) != self.image_channels:
@@ -158,12 +145,11 @@ class ModelConfig:
         if self.embed_dims % self.num_heads:
             raise ValueError(f"embed_dims: expected a multiple of num_heads={self.num_heads}, "
                              f"got {self.embed_dims}")
-        if self.neck_stride not in (8, 16, 32):
-            raise ValueError(f"neck_stride: expected 8, 16 or 32, got {self.neck_stride!r}")
         if not 0.0 <= float(self.dropout) < 1.0:
             raise ValueError(f"dropout: expected a value in [0, 1), got {self.dropout!r}")
-        if not self.lift_heights:
-            raise ValueError("lift_heights: expected at least one height")
+        if self.lifting.kind != "ipm" and (self.embed_dims % self.lifting.num_heads or self.embed_dims % 2):
+            raise ValueError(f"embed_dims: expected an even multiple of lifting.num_heads={self.lifting.num_heads}, "
+                             f"got {self.embed_dims}")
         set_("pillar_size", _pair(self.pillar_size, "pillar_size", float))
         if min(self.pillar_size) <= 0:
             raise ValueError(f"pillar_size: expected positive sizes, got {self.pillar_size}")
@@ -181,8 +167,10 @@ class ModelConfig:
 
     @classmethod
     def maptr_tiny(cls, **overrides) -> "ModelConfig":
-        """MapTR-tiny-like GPU size: 256-d, 8 heads, 6 layers, FFN 512, BEV 200 x 100,
-        full self-attention over 50 x 20 point queries, ResNet-18-like backbone at stride 32.
+        """MapTR-tiny's sizes: 256-d, 8 heads, 6 layers, FFN 512, BEV 200 x 100, full
+        self-attention over 50 x 20 point queries; ResNet-50 (frozen stem and stage 1, frozen
+        BatchNorm statistics) with the one-level FPN at stride 32; GKT lifting (3 x 5 kernel,
+        4 heads, 4 pillar heights over MapTR's 4 m z range, from the road up).
 
         Example:
             >>> c = ModelConfig.maptr_tiny()
@@ -191,8 +179,11 @@ class ModelConfig:
         """
         base = dict(input="camera", bev_size=(200, 100), embed_dims=256, num_decoder_layers=6,
                     num_heads=8, num_sampling_points=4, ffn_dims=512, dropout=0.1, self_attn="full",
-                    bev_encoder_blocks=2, bev_stem_channels=64, backbone_widths=(64, 128, 256, 512),
-                    backbone_blocks=(2, 2, 2, 2), backbone_norm="batch", neck_stride=32,
+                    bev_encoder_blocks=2, bev_stem_channels=64,
+                    backbone=BackboneConfig(depth=50, widths=(64, 128, 256, 512), blocks=None, norm="batch",
+                                            frozen_stages=1, norm_eval=True, neck_stride=32),
+                    lifting=LiftingConfig(kind="gkt", heights=(0.0, 1.0, 2.0, 3.0), kernel=(3, 5), num_heads=4,
+                                          ffn_dims=512, dropout=0.1),
                     pillar_size=(0.1, 0.1), pillar_channels=64, lidar_channels=256)
         base.update(overrides)
         return cls(**base)
@@ -203,7 +194,7 @@ class ModelConfig:
         out = {}
         for f in fields(self):
             v = getattr(self, f.name)
-            out[f.name] = list(v) if isinstance(v, tuple) else v
+            out[f.name] = v.to_dict() if hasattr(v, "to_dict") else list(v) if isinstance(v, tuple) else v
         return out
 
     @classmethod

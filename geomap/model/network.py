@@ -5,9 +5,11 @@ Two input paths, one decoder:
 - ``input="bev"``: a BEV raster ``{"bev": (B, C, Hr, Wr)}`` (a noisy painted map, or the
   lifted BEV image of geomap.bev) -> conv stem -> BEV encoder.
 - ``input="camera"``: ``{"images": (B, C, 3, h, w), "intrinsics": (B, C, 3, 3),
-  "cam_to_ego": (B, C, 4, 4)}`` -> ResNet-style backbone + FPN neck per camera ->
-  :class:`geomap.bev.FeatureLifter` (BEV grid points projected into every camera, features
-  sampled with ``grid_sample``, masked mean) -> BEV encoder (with the coverage channel).
+  "cam_to_ego": (B, C, 4, 4)}``, calibration per sample -> ResNet-18/34/50 + one-level FPN
+  neck per camera -> camera -> BEV lifting (``cfg.lifting.kind``: ``ipm``
+  :class:`geomap.bev.FeatureLifter`, parameter-free masked mean; ``gkt``
+  :class:`geomap.bev.GKTLifter`; ``sca`` :class:`geomap.bev.SCALifter`) -> BEV encoder (with
+  the coverage channel).
 - ``input="lidar"``: ``{"points": (B, N, D), "num_points": (B,)}`` (x, y, z, intensity, ...
   in the ego frame, padded) -> pillar encoder (:mod:`geomap.model.pillars`) -> BEV encoder.
 - ``input="fusion"``: the camera inputs and the points; the camera BEV (after its BEV
@@ -49,6 +51,27 @@ def _check_tensor(x, name, ndim, desc, last=None):
         raise ValueError(f"inputs[{name!r}]: expected finite values, got NaN or inf")
 
 
+def _camera_modules(cfg: ModelConfig) -> tuple[nn.Module, nn.Module, nn.Module]:
+    """The image backbone (with its LOCAL weights, if any), the neck and the BEV lifter."""
+    from geomap.bev import FeatureLifter, GKTLifter, SCALifter
+    from geomap.render.canvas import Canvas
+
+    bb, lift, D = cfg.backbone, cfg.lifting, cfg.embed_dims
+    backbone = ResNetBackbone(bb.depth, cfg.image_channels, bb.widths, bb.blocks, bb.norm, bb.frozen_stages,
+                              bb.norm_eval)
+    if bb.weights:
+        load_backbone_weights(backbone, bb.weights)
+    neck = FPNNeck(backbone.out_channels, D, bb.neck_stride)
+    canvas = Canvas(cfg.x_range, cfg.y_range, cfg.bev_size[0], cfg.bev_size[1])
+    if lift.kind == "ipm":
+        lifter = FeatureLifter(canvas, heights=lift.heights)
+    elif lift.kind == "gkt":
+        lifter = GKTLifter(canvas, D, D, lift.heights, lift.kernel, lift.num_heads, lift.ffn_dims, lift.dropout)
+    else:
+        lifter = SCALifter(canvas, D, D, lift.heights, lift.num_points, lift.num_heads, lift.ffn_dims, lift.dropout)
+    return backbone, neck, lifter
+
+
 class MapVRNet(nn.Module):
     """The network (see the module docstring for the data flow).
 
@@ -73,19 +96,7 @@ class MapVRNet(nn.Module):
         D = cfg.embed_dims
         self.backbone = None
         if cfg.input in ("camera", "fusion"):
-            try:
-                from geomap.bev import FeatureLifter
-            except ImportError as e:  # pragma: no cover - depends on geomap.bev being built
-                raise ImportError(f"MapVRNet(input='camera') needs geomap.bev.FeatureLifter: {e}") from e
-            from geomap.render.canvas import Canvas
-
-            self.backbone = ResNetBackbone(cfg.image_channels, cfg.backbone_widths, cfg.backbone_blocks,
-                                           cfg.backbone_norm)
-            if cfg.backbone_pretrained:
-                load_backbone_weights(self.backbone, cfg.backbone_pretrained)
-            self.neck = FPNNeck(cfg.backbone_widths, D, cfg.neck_stride)
-            canvas = Canvas(cfg.x_range, cfg.y_range, cfg.bev_size[0], cfg.bev_size[1])
-            self.lifter = FeatureLifter(canvas, heights=cfg.lift_heights)
+            self.backbone, self.neck, self.lifter = _camera_modules(cfg)
             self.register_buffer("image_mean", torch.tensor(cfg.image_mean).view(1, -1, 1, 1), persistent=False)
             self.register_buffer("image_std", torch.tensor(cfg.image_std).view(1, -1, 1, 1), persistent=False)
             self.bev_encoder = BEVEncoder(D + 1, D, cfg.bev_encoder_blocks)

@@ -87,6 +87,37 @@ class TestInputBuilder:
         assert lift["bev"].shape == (3, 64, 32) and torch.isfinite(lift["bev"]).all()
 
 
+def test_camera_augmentation_and_rig_jitter_keep_calibration():
+    """Per-sample calibration: a jittered rig stays rigid, resize/crop moves the intrinsics as the
+    image (a ground point projects to the same image content: tests/bev/test_augment.py)."""
+    pytest.importorskip("geomap.bev")
+    from geomap.bev import CameraRig, render_views, resize_crop
+
+    b = InputBuilder("camera", CANVAS, image_size=(32, 56), image_scale=(0.8, 1.25), rig_jitter=(2.0, 0.1))
+    s1, s2 = b.sample(_frame(), 3), b.sample(_frame(), 4)
+    assert not torch.equal(s1["intrinsics"], s2["intrinsics"]) and not torch.equal(s1["cam_to_ego"], s2["cam_to_ego"])
+    for key in s1:  # reproducible from the seed
+        assert torch.equal(s1[key], b.sample(_frame(), 3)[key])
+    nominal = b.rig
+    dz = s1["cam_to_ego"][:, 2, 3] - nominal.cam_to_ego[:, 2, 3]
+    assert float(dz.abs().max()) < 0.1 + 0.3  # height jitter plus the pitch/roll lever arm (< 2 m x 2 deg)
+    # the images are the renders of the jittered rig, resized and cropped with the returned intrinsics
+    rig = CameraRig(nominal.names, nominal.intrinsics, s1["cam_to_ego"], nominal.image_size)
+    views = torch.as_tensor(render_views(_frame(), rig, CANVAS, seed=3)["images"], dtype=torch.float32)
+    k = s1["intrinsics"]
+    sx = float(k[0, 0, 0] / nominal.intrinsics[0, 0, 0])
+    x0 = round(sx * (float(nominal.intrinsics[0, 0, 2]) + 0.5) - 0.5 - float(k[0, 0, 2]))
+    y0 = round(sx * (float(nominal.intrinsics[0, 1, 2]) + 0.5) - 0.5 - float(k[0, 1, 2]))
+    ref, k_ref = resize_crop(views, nominal.intrinsics, sx, (x0, y0), (32, 56))
+    torch.testing.assert_close(s1["images"], ref)
+    torch.testing.assert_close(k, k_ref)
+    plain = b.without_augmentation().sample(_frame(), 3)
+    torch.testing.assert_close(plain["intrinsics"], nominal.intrinsics)
+    assert torch.equal(plain["cam_to_ego"], s1["cam_to_ego"])  # the rig jitter is not an augmentation
+    with pytest.raises(ValueError, match="image_scale"):
+        InputBuilder("camera", CANVAS, image_scale=(1.2, 0.8))
+
+
 def test_sample_seed_mixes():
     seeds = {sample_seed(s, k) for s in range(3) for k in range(100)}
     assert len(seeds) == 300 and all(0 <= v < 2 ** 63 for v in seeds)

@@ -11,7 +11,7 @@ from geomap.model.attention import DeformableAttention, inverse_sigmoid
 from geomap.model.backbone import ResNetBackbone, load_backbone_weights
 
 SMALL = dict(num_queries=6, num_points=5, embed_dims=16, num_heads=2, ffn_dims=32, bev_size=(16, 8),
-             bev_stem_channels=8, backbone_widths=(8, 8, 16, 16))
+             bev_stem_channels=8, backbone={"widths": (8, 8, 16, 16)})
 
 
 def camera_inputs(B=1, h=48, w=80, dtype=torch.float32):
@@ -172,12 +172,12 @@ def test_deformable_attention_gradcheck():
 
 
 def test_pretrained_backbone_roundtrip(tmp_path):
-    src = ResNetBackbone(widths=(8, 8, 16, 16), blocks=(1, 1, 1, 1))
+    src = ResNetBackbone(18, widths=(8, 8, 16, 16), blocks=(1, 1, 1, 1), norm="group")
     state = {f"module.{k}": v for k, v in src.state_dict().items()}
     state["fc.weight"] = torch.zeros(10, 16)  # a classifier head is ignored
     path = tmp_path / "backbone.pt"
     torch.save({"state_dict": state}, path)
-    cfg = ModelConfig.tiny(input="camera", backbone_pretrained=str(path), **SMALL)
+    cfg = ModelConfig.tiny(input="camera", **{**SMALL, "backbone": {"widths": (8, 8, 16, 16), "weights": str(path)}})
     try:
         net = MapVRNet(cfg)
     except ImportError as e:
@@ -186,7 +186,8 @@ def test_pretrained_backbone_roundtrip(tmp_path):
         torch.testing.assert_close(net.backbone.state_dict()[k], v)
     with pytest.raises(FileNotFoundError, match="never downloaded"):
         load_backbone_weights(src, tmp_path / "missing.pt")
-    torch.save(ResNetBackbone(widths=(8, 8, 8, 8)).state_dict(), tmp_path / "other.pt")
+    torch.save(ResNetBackbone(18, widths=(8, 8, 8, 8), blocks=(1, 1, 1, 1), norm="group").state_dict(),
+               tmp_path / "other.pt")
     with pytest.raises(ValueError, match="shape mismatch"):
         load_backbone_weights(src, tmp_path / "other.pt")
 

@@ -1,0 +1,138 @@
+"""The camera sub-configs of :class:`~geomap.model.ModelConfig`: ``backbone`` and ``lifting``.
+
+Both are frozen dataclasses that round-trip through plain dicts, so a YAML config writes
+
+.. code-block:: yaml
+
+    model:
+      backbone: {depth: 50, weights: /path/resnet50.pth, frozen_stages: 1, norm_eval: true}
+      lifting: {kind: gkt, heights: [0.0, 1.0, 2.0, 3.0], kernel: [3, 5]}
+
+>>> BackboneConfig.from_dict({"depth": 50}).depth, LiftingConfig().kind
+(50, 'ipm')
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, fields
+from typing import Any, Mapping
+
+__all__ = ["BackboneConfig", "LiftingConfig"]
+
+_LIFTINGS = ("ipm", "gkt", "sca")
+
+
+def _positive(obj, names):
+    for name in names:
+        v = getattr(obj, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ValueError(f"{name}: expected a positive integer, got {v!r}")
+
+
+class _DictMixin:
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-Python dict (lists for tuples)."""
+        return {f.name: list(v) if isinstance(v := getattr(self, f.name), tuple) else v for f in fields(self)}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]):
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them."""
+        if isinstance(data, cls):
+            return data
+        if not isinstance(data, Mapping):
+            raise TypeError(f"{cls.__name__}: expected a mapping of fields, got {type(data).__name__}")
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"{cls.__name__}: unknown field(s) {unknown}; known: {sorted(names)}")
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+
+    def replace(self, **changes):
+        """A copy with some fields changed (validated)."""
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class BackboneConfig(_DictMixin):
+    """Image backbone (:class:`~geomap.model.backbone.ResNetBackbone`) and neck.
+
+    Args:
+        depth: 18, 34 (basic blocks) or 50 (bottleneck).
+        widths: stage ``planes`` (torchvision: 64, 128, 256, 512).
+        blocks: blocks per stage; ``None`` = the depth's (ResNet-50: 3, 4, 6, 3).
+        norm: ``"group"`` (batch independent) or ``"batch"`` (torchvision's).
+        weights: path of a LOCAL state dict in torchvision's layout (never downloaded).
+        frozen_stages: ``-1`` none; ``k`` freezes the stem and stages ``1..k``.
+        norm_eval: BatchNorms stay in eval mode while training.
+        neck_stride: output stride of the one-level FPN neck (8, 16 or 32).
+    """
+
+    depth: int = 18
+    widths: tuple[int, int, int, int] = (16, 32, 64, 128)
+    blocks: tuple[int, int, int, int] | None = (1, 1, 1, 1)
+    norm: str = "group"
+    weights: str | None = None
+    frozen_stages: int = -1
+    norm_eval: bool = False
+    neck_stride: int = 16
+
+    def __post_init__(self):
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731  (frozen dataclass)
+        if self.depth not in (18, 34, 50):
+            raise ValueError(f"backbone.depth: expected 18, 34 or 50, got {self.depth!r}")
+        for name in ("widths", "blocks"):
+            v = getattr(self, name)
+            if v is None and name == "blocks":
+                continue
+            v = tuple(int(x) for x in v)
+            if len(v) != 4 or min(v) < 1:
+                raise ValueError(f"backbone.{name}: expected 4 positive integers, got {getattr(self, name)!r}")
+            set_(name, v)
+        if self.norm not in ("group", "batch"):
+            raise ValueError(f"backbone.norm: expected 'group' or 'batch', got {self.norm!r}")
+        if not -1 <= int(self.frozen_stages) <= 4:
+            raise ValueError(f"backbone.frozen_stages: expected -1..4, got {self.frozen_stages!r}")
+        if self.neck_stride not in (8, 16, 32):
+            raise ValueError(f"backbone.neck_stride: expected 8, 16 or 32, got {self.neck_stride!r}")
+        if self.weights is not None and not isinstance(self.weights, str):
+            raise TypeError(f"backbone.weights: expected a path string or None, got {type(self.weights).__name__}")
+
+
+@dataclass(frozen=True)
+class LiftingConfig(_DictMixin):
+    """Camera -> BEV lifting.
+
+    Args:
+        kind: ``"ipm"`` (:class:`geomap.bev.FeatureLifter`, parameter free), ``"gkt"``
+            (:class:`geomap.bev.GKTLifter`) or ``"sca"`` (:class:`geomap.bev.SCALifter`).
+        heights: pillar heights (metres above the road) projected into the cameras.
+        kernel: GKT's ``(k_h, k_w)`` kernel in feature pixels.
+        num_heads: attention heads of GKT / SCA.
+        num_points: SCA's learned samples per head and height.
+        ffn_dims: feed-forward width of the GKT / SCA encoder layer.
+        dropout: dropout of the GKT / SCA encoder layer.
+    """
+
+    kind: str = "ipm"
+    heights: tuple[float, ...] = (0.0,)
+    kernel: tuple[int, int] = (3, 5)
+    num_heads: int = 4
+    num_points: int = 2
+    ffn_dims: int = 128
+    dropout: float = 0.0
+
+    def __post_init__(self):
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731  (frozen dataclass)
+        if self.kind not in _LIFTINGS:
+            raise ValueError(f"lifting.kind: expected one of {_LIFTINGS}, got {self.kind!r}")
+        heights = (self.heights,) if isinstance(self.heights, (int, float)) else self.heights
+        set_("heights", tuple(float(h) for h in heights))
+        if not self.heights:
+            raise ValueError("lifting.heights: expected at least one height")
+        kernel = tuple(int(v) for v in self.kernel)
+        if len(kernel) != 2 or min(kernel) < 1:
+            raise ValueError(f"lifting.kernel: expected (k_h, k_w) positive integers, got {self.kernel!r}")
+        set_("kernel", kernel)
+        _positive(self, ("num_heads", "num_points", "ffn_dims"))
+        if not 0.0 <= float(self.dropout) < 1.0:
+            raise ValueError(f"lifting.dropout: expected a value in [0, 1), got {self.dropout!r}")
