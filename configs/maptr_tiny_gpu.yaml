@@ -1,6 +1,7 @@
-# The MapTR-tiny-sized GPU setting: 256-d, 6 decoder layers, BEV 200 x 100, 50 x 20 queries,
-# six synthetic camera images, AdamW 6e-4 (backbone x 0.1), wd 0.01, clip 35, cosine with 500
-# warm-up steps, batch 4 per GPU; 24 "epochs" of a nuScenes-train-sized synthetic set
+# The MapTR-tiny-sized GPU setting: ResNet-50 (frozen stem + stage 1, frozen BatchNorm
+# statistics, one-level FPN at stride 32), GKT lifting (3 x 5 kernel, 4 heads, 4 pillar heights),
+# 256-d, 6 decoder layers, BEV 200 x 100, 50 x 20 queries, six synthetic camera images,
+# AdamW 6e-4 (backbone x 0.1), wd 0.01, clip 35, cosine with 500 warm-up steps, batch 4 per GPU; 24 "epochs" of a nuScenes-train-sized synthetic set
 # (28,130 frames) on 8 GPUs = 21,098 steps. AMP on.
 #   torchrun --nproc_per_node 8 -m geomap train --config configs/maptr_tiny_gpu.yaml
 #   geomap train --config configs/maptr_tiny_gpu.yaml --set train.recipe=maptr   (one GPU)
@@ -10,6 +11,9 @@ device: cuda
 out_dir: runs/maptr_tiny_gpu
 model:
   preset: maptr_tiny
+  # a LOCAL torchvision ResNet-50 state dict (e.g. torchvision's resnet50 checkpoint file); never
+  # downloaded. null: trained from scratch.
+  backbone: {weights: null}
 data:
   source: synthetic
   val_source: synthetic

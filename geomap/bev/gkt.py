@@ -26,7 +26,6 @@ from __future__ import annotations
 from typing import Sequence
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from .._checks import check_size
@@ -87,7 +86,9 @@ def camera_attention(values: torch.Tensor, grid: torch.Tensor, valid: torch.Tens
     For query ``q`` and head ``m`` (channels ``m D/M .. (m+1) D/M``):
     ``out[q] = sum_{c, z, k} w[q, m, c, z, k] * bilinear(values[c], grid[c, z, q] + offsets[q, m, z, k])``
     with the weights of :func:`attention_weights`. Each camera only processes the queries it
-    sees (compacted per camera), so the cost grows with the coverage, not with ``C * Q``.
+    sees (compacted per camera), so the cost grows with the coverage, not with ``C * Q``; per
+    camera the weighted bilinear taps form a ``(queries x feature pixels)`` matrix that
+    multiplies the values (no ``queries x samples x D`` tensor, forward or backward).
 
     Args:
         values: ``(B, C, D, hf, wf)`` per-camera feature maps covering the whole image.
@@ -116,6 +117,8 @@ def camera_attention(values: torch.Tensor, grid: torch.Tensor, valid: torch.Tens
     w_shared, count = attention_weights(logits, valid)
     scale = torch.tensor([2.0 / wf, 2.0 / hf], dtype=values.dtype, device=values.device)
     offsets = offsets.expand(b, q, m, z, k, 2)
+    # (B, M, hf wf, D/M): each head's values as the rows of a matrix
+    v_rows = values.reshape(b, c, m, d // m, hf * wf).transpose(-1, -2)
     out = values.new_zeros(b, q, d)
     for ci in range(c):
         seen = valid[:, ci].any(1)  # (B, Q)
@@ -130,12 +133,32 @@ def camera_attention(values: torch.Tensor, grid: torch.Tensor, valid: torch.Tens
         idx6 = order[:, :, None, None, None, None]
         loc = g[:, :, None, :, None, :] + offsets.gather(1, idx6.expand(-1, -1, m, z, k, 2)) * scale
         w = w_shared.gather(1, idx6[..., 0].expand(-1, -1, m, z, k)) * vz[:, :, None, :, None]
-        s = F.grid_sample(values[:, ci].reshape(b * m, d // m, hf, wf),
-                          loc.transpose(1, 2).reshape(b * m, length, z * k, 2),
-                          mode="bilinear", padding_mode="border", align_corners=False)  # (B M, D/M, L, Z K)
-        contrib = (s * w.transpose(1, 2).reshape(b * m, 1, length, z * k)).sum(-1)
-        out = out.scatter_add(1, order[..., None].expand(-1, -1, d), contrib.view(b, d, length).transpose(1, 2))
+        mat = _bilinear_matrix(loc.transpose(1, 2).reshape(b, m, length, z * k, 2),
+                               w.transpose(1, 2).reshape(b, m, length, z * k), hf, wf)  # (B, M, L, hf wf)
+        contrib = (mat @ v_rows[:, ci]).transpose(1, 2).reshape(b, length, d)  # (B, L, D)
+        out = out.scatter_add(1, order[..., None].expand(-1, -1, d), contrib)
     return out, count
+
+
+def _bilinear_matrix(loc: torch.Tensor, weights: torch.Tensor, hf: int, wf: int) -> torch.Tensor:
+    """The linear map of weighted bilinear samples: ``(..., L, S, 2)`` normalized locations
+    (``align_corners=False``, border padding as ``grid_sample``) and ``(..., L, S)`` weights ->
+    ``(..., L, hf * wf)`` with ``mat @ rows == sum_s weights * bilinear(map, loc_s)``.
+
+    Building the (small: one camera's feature pixels) matrix and multiplying it with the value
+    rows is exact and avoids materializing ``L x S x D`` samples, in the forward and the backward.
+    """
+    x = (((loc[..., 0] + 1.0) * wf - 1.0) * 0.5).clamp(0.0, wf - 1.0)
+    y = (((loc[..., 1] + 1.0) * hf - 1.0) * 0.5).clamp(0.0, hf - 1.0)
+    x0, y0 = x.detach().floor(), y.detach().floor()
+    fx, fy = x - x0, y - y0
+    x0, y0 = x0.long(), y0.long()
+    x1, y1 = (x0 + 1).clamp(max=wf - 1), (y0 + 1).clamp(max=hf - 1)
+    idx = torch.cat([y0 * wf + x0, y0 * wf + x1, y1 * wf + x0, y1 * wf + x1], -1)  # (..., L, 4 S)
+    tap = torch.cat([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], -1) * weights.repeat(
+        *([1] * (weights.dim() - 1)), 4)
+    mat = tap.new_zeros(*tap.shape[:-1], hf * wf)
+    return mat.scatter_add(-1, idx, tap)
 
 
 class GKTLifter(nn.Module):

@@ -514,8 +514,10 @@ def _coerce_like(value, like, key: str):
     if isinstance(like, str):
         return _coerce(value, str, key)
     if isinstance(like, (list, tuple)):
-        if not isinstance(value, (list, tuple)) or len(value) != len(like):
+        if not isinstance(value, (list, tuple)) or (len(value) != len(like) and not like):
             raise TypeError(f"{key}: expected a list of {len(like)} values like {list(like)}, got {value!r}")
-        out = [_coerce_like(v, l, f"{key}[{i}]") for i, (v, l) in enumerate(zip(value, like))]
+        # another length (e.g. lifting.heights): typed like the first item; ModelConfig checks the length
+        likes = like if len(value) == len(like) else [like[0]] * len(value)
+        out = [_coerce_like(v, l, f"{key}[{i}]") for i, (v, l) in enumerate(zip(value, likes))]
         return type(like)(out)
     return value

@@ -1,0 +1,55 @@
+"""The shipped camera configs: ``camera_cpu.yaml`` trains with GKT lifting; ``maptr_tiny_gpu.yaml``
+builds MapTR-tiny (ResNet-50, GKT, 200 x 100 BEV) and runs a training step on CPU at a tiny image size."""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+import torch
+
+from geomap.cli import main
+from geomap.engine.config import load_config
+from geomap.engine.train import Trainer
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+def test_camera_cpu_trains_with_gkt(tmp_path, capsys):
+    cfg = load_config(CONFIGS / "camera_cpu.yaml")
+    mc = cfg.model_config()
+    assert mc.input == "camera" and mc.lifting.kind == "gkt" and mc.lifting.kernel == (3, 5)
+    assert cfg.data.image_scale != (1.0, 1.0) and cfg.data.rig_jitter != (0.0, 0.0) and cfg.data.workers >= 1
+    args = ["train", "--config", str(CONFIGS / "camera_cpu.yaml"), "--quiet"]
+    for o in (f"out_dir={tmp_path / 'cam'}", "train.steps=3", "data.train_frames=4", "data.val_frames=2",
+              "train.val_every=3", "train.ckpt_every=3", "model.num_queries=6"):
+        args += ["--set", o]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    summary = json.loads(printed[printed.index("{"):])
+    assert summary["step"] == 3 and "ap_raster" in summary
+    log = [json.loads(line) for line in (tmp_path / "cam" / "log.jsonl").read_text().splitlines()]
+    train = [r for r in log if r["kind"] == "train"]
+    assert [r["step"] for r in train] == [1, 2, 3] and all(math.isfinite(r["loss"]) for r in train)
+
+
+@pytest.mark.slow
+def test_maptr_tiny_gpu_config_builds_and_steps_on_cpu(tmp_path):
+    cfg = load_config(CONFIGS / "maptr_tiny_gpu.yaml",
+                      ["device=cpu", "data.image_size=[64, 112]", "data.train_frames=1", "data.val_frames=1",
+                       "data.workers=0", "train.batch_size=1", "train.steps=1", "train.warmup_steps=1",
+                       "train.recipe=maptr", f"out_dir={tmp_path / 'mt'}"])
+    mc = cfg.model_config()
+    assert (mc.embed_dims, mc.bev_size, mc.num_decoder_layers) == (256, (200, 100), 6)
+    assert (mc.backbone.depth, mc.backbone.frozen_stages, mc.backbone.norm_eval, mc.backbone.neck_stride) == (
+        50, 1, True, 32)
+    assert (mc.lifting.kind, mc.lifting.kernel, mc.lifting.num_heads, len(mc.lifting.heights)) == ("gkt", (3, 5), 4, 4)
+    tr = Trainer(cfg, progress=False)
+    assert tr.net.backbone.out_channels[-1] == 2048 and tr.net.lifter.bev_embed.weight.shape == (20000, 256)
+    stem = tr.net.backbone.conv1.weight.detach().clone()
+    l4 = tr.net.backbone.layer4[0].conv1.weight.detach().clone()
+    tr.fit(validate=False, curves=False)
+    assert tr.step == 1 and math.isfinite(tr.history[-1]["loss"])
+    assert torch.equal(stem, tr.net.backbone.conv1.weight)  # frozen stage
+    assert not torch.equal(l4, tr.net.backbone.layer4[0].conv1.weight)
