@@ -430,8 +430,11 @@ class Trainer:
         last_val = None
         times = []
         try:
+            t_data = time.perf_counter()
             for inputs, targets in loader:
+                data_s = time.perf_counter() - t_data  # waiting for the batch (input building / workers)
                 rec = self.train_step(inputs, targets)
+                rec["data_time_s"] = data_s
                 times.append(rec["step_time_s"])
                 self._log(rec)
                 bar.update(1)
@@ -447,6 +450,7 @@ class Trainer:
                     self.save()
                 if do_val or do_ckpt:  # the other ranks wait for rank 0 only at these steps
                     barrier(self.dist)
+                t_data = time.perf_counter()
         finally:
             bar.close()
         if self.dist.is_main:
