@@ -46,6 +46,32 @@ class TestSmoke:
         assert all(id(p) not in ids for p in net.head_parameters())
         assert len(net.backbone_parameters()) + len(net.head_parameters()) == len(list(net.parameters()))
 
+    @pytest.mark.parametrize("kind", ["ipm", "gkt", "sca"])
+    def test_camera_lifting_kinds_per_sample_calibration(self, kind):
+        """Each lifting trains end to end, and the calibration is read per sample: changing sample 1's
+        matrices changes only sample 1's output."""
+        torch.manual_seed(0)
+        cfg = ModelConfig.tiny(input="camera", lifting={"kind": kind, "heights": (0.0, 1.0), "num_heads": 2,
+                                                       "ffn_dims": 16}, **SMALL)
+        net = MapVRNet(cfg).eval()
+        inputs = camera_inputs(B=2)
+        inputs = {k: v.clone() for k, v in inputs.items()}
+        inputs["images"][1] = inputs["images"][0]
+        with torch.no_grad():
+            bev = net.bev_features(inputs)
+            torch.testing.assert_close(bev[0], bev[1])  # same images, same rig
+            moved = dict(inputs, cam_to_ego=inputs["cam_to_ego"].clone())
+            moved["cam_to_ego"][1, :, 2, 3] += 0.5  # sample 1's cameras 0.5 m higher
+            bev2 = net.bev_features(moved)
+        torch.testing.assert_close(bev2[0], bev[0])
+        assert float((bev2[1] - bev[1]).abs().max()) > 1e-3
+        net.train()
+        out = net(inputs)
+        (out["points"][-1].sum() + out["logits"][-1].sum()).backward()
+        assert net.backbone.conv1.weight.grad.abs().sum() > 0
+        if kind != "ipm":
+            assert net.lifter.value_proj.weight.grad.abs().sum() > 0
+
     def test_any_raster_size(self):
         net = MapVRNet(ModelConfig.tiny(**SMALL))
         for size in ((16, 8), (50, 25), (200, 100)):
