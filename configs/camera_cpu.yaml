@@ -1,8 +1,9 @@
 # Camera input on CPU: six synthetic camera views (64 x 112) -> tiny ResNet-18-shaped backbone
 # (GroupNorm, trained from scratch) -> GKT lifting (BEV queries, pillars at 0 and 1 m projected
 # with each sample's own calibration, 3 x 5 kernel, 4 heads) -> 50 x 25 BEV -> decoder.
-# Per-sample rig jitter (body pitch/roll +-1 degree, height +-5 cm) and a training resize /
-# crop of the images (intrinsics follow); the views are rendered in a DataLoader worker.
+# A non-flat ground (grades up to 4 %, hills up to 0.6 m, a road crown: flat-ground lifting is
+# wrong), per-sample rig jitter (body pitch/roll +-1 degree, height +-5 cm) and a training
+# resize / crop of the images (intrinsics follow); the views are rendered in a DataLoader worker.
 #   geomap train --config configs/camera_cpu.yaml [--set model.lifting.kind=ipm]
 name: camera_cpu
 seed: 0
@@ -22,6 +23,7 @@ data:
   image_size: [64, 112]
   image_scale: [0.9, 1.1]
   rig_jitter: [1.0, 0.05]
+  relief: 1.0
   workers: 1
 train:
   recipe: mapvr

@@ -21,9 +21,10 @@ from .sca import SCALifter
 from .augment import resize_crop
 
 __all__ += ["GKTLifter", "SCALifter", "camera_attention", "attention_weights", "kernel_offsets", "resize_crop"]
+from .relief import GroundRelief, relief_hits, render_relief_ground
 from .views import paint_bev, place_occluders, render_views
 
-__all__ += ["paint_bev", "render_views", "place_occluders"]
+__all__ += ["paint_bev", "render_views", "place_occluders", "GroundRelief", "relief_hits", "render_relief_ground"]
 from .export3d import GroundSurface, build_scene, export_glb, ground_heights
 
 __all__ += ["GroundSurface", "ground_heights", "build_scene", "export_glb"]

@@ -33,6 +33,7 @@ from ..classes import DEFAULT_CLASSES, ClassTable
 from ..data.elements import MapFrame
 from ..render.canvas import Canvas
 from .lift import _render_ground, ground_hits, pixel_rays
+from .relief import GroundRelief, render_relief_ground
 from .rig import CameraRig
 
 __all__ = ["paint_bev", "render_views", "place_occluders"]
@@ -305,7 +306,7 @@ def _box_corners(box, margin=0.0):
 
 def render_views(frame: MapFrame, rig: CameraRig, canvas: Canvas, *, classes: ClassTable = DEFAULT_CLASSES,
                  seed: int = 0, occluders: bool = True, num_occluders: int | None = None,
-                 noise: bool = True) -> dict:
+                 noise: bool = True, relief: float = 0.0) -> dict:
     """Synthetic camera images of a frame's map, painted road plus distractions.
 
     Args:
@@ -317,13 +318,16 @@ def render_views(frame: MapFrame, rig: CameraRig, canvas: Canvas, *, classes: Cl
         occluders: add vehicle-like boxes.
         num_occluders: number of boxes (default 2 to 6 by seed).
         noise: add per-camera exposure, colour cast, vignetting and sensor noise.
+        relief: strength of a non-flat ground (:meth:`GroundRelief.from_seed` of ``seed``:
+            grades, hills, crown); the map is draped on it and the boxes stand on it. 0: flat.
 
     Returns:
         dict with ``images`` ``(C, 3, h, w)`` in ``[0, 1]``; ``bev_texture`` ``(3, H, W)`` (the
         painted ground, :func:`paint_bev`); ``ground`` ``(C, 3, h, w)`` the plain
         :func:`~geomap.bev.lift.render_ground` of it; ``ground_mask`` ``(C, 1, h, w)`` bool,
         pixels showing the canvas ground unoccluded; ``occluder_mask`` ``(C, 1, h, w)`` bool;
-        ``occluders`` ``(K, 6)`` boxes of :func:`place_occluders`.
+        ``occluders`` ``(K, 6)`` boxes of :func:`place_occluders`; ``relief`` the
+        :class:`GroundRelief` (flat when ``relief=0``).
 
     Example:
         >>> from geomap.data import MapElement
@@ -343,9 +347,13 @@ def render_views(frame: MapFrame, rig: CameraRig, canvas: Canvas, *, classes: Cl
 
     tex = paint_bev(frame, canvas, classes=classes, seed=seed, dtype=dt, device=dev)
     # (C, 3, h, w) ground image, (C, h, w, 3) rays, (C, h, w) ground depth, (C, h, w, 2) hits
-    ground, on_canvas = _render_ground(tex, rig, canvas, 0.0)
     rays = pixel_rays(rig)
-    t_ground, xy = ground_hits(rig, 0.0, rays)
+    surface = GroundRelief.from_seed(seed, relief)
+    if relief > 0:
+        ground, on_canvas, t_ground, xy = render_relief_ground(tex, rig, canvas, surface, rays)
+    else:
+        ground, on_canvas = _render_ground(tex, rig, canvas, 0.0)
+        t_ground, xy = ground_hits(rig, 0.0, rays)
 
     def col(v):
         return torch.tensor(np.asarray(v, dtype=np.float64), dtype=dt, device=dev)[:, None, None]
@@ -354,14 +362,15 @@ def render_views(frame: MapFrame, rig: CameraRig, canvas: Canvas, *, classes: Cl
     horizon = col(np.clip(rng.uniform(0.75, 0.92) + rng.normal(0, 0.02, 3), 0, 1))
     zenith = col(np.clip(np.array([0.35, 0.55, 0.85]) * rng.uniform(0.8, 1.1) + rng.normal(0, 0.03, 3), 0, 1))
     dz = rays[..., 2]
+    to_ground = ((dz < 0) | torch.isfinite(t_ground))[:, None]  # rays that meet the road (uphill too)
     sky_t = (dz * torch.rsqrt((rays * rays).sum(-1))).mul_(1 / 0.55).clamp_(0, 1)[:, None]  # (C, 1, h, w)
     far = tex.mean(dim=(1, 2))[:, None, None]
     img = torch.where(on_canvas[:, None], ground, far.expand(c_n, 3, h, w))
     # haze: towards the horizon colour with the distance (fully at t = inf); above it the sky
     fog = torch.exp(t_ground * (-1.0 / rng.uniform(150.0, 400.0)))[:, None].neg_().add_(1.0)
-    fog = torch.where((dz < 0)[:, None], fog, torch.ones_like(fog))
+    fog = torch.where(to_ground, fog, torch.ones_like(fog))
     img.mul_(1.0 - fog).add_(fog * horizon)
-    img.add_(sky_t * (1.0 - (dz < 0)[:, None].to(dt)) * (zenith - horizon))
+    img.add_(sky_t * (1.0 - to_ground.to(dt)) * (zenith - horizon))
 
     boxes = (place_occluders(frame, canvas, classes=classes, seed=seed, count=num_occluders) if occluders
              else torch.zeros(0, 6, dtype=torch.float64))
@@ -381,8 +390,10 @@ def render_views(frame: MapFrame, rig: CameraRig, canvas: Canvas, *, classes: Cl
             # box frame: columns u (width), v (length), z
             rot = torch.tensor([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]], dtype=dt, device=dev)
             half = torch.tensor([width / 2, length / 2, height / 2], dtype=dt, device=dev)
-            centre = torch.tensor([x, y, height / 2], dtype=dt, device=dev)
+            base = float(surface.height(torch.tensor([x, y], dtype=torch.float64)))  # stands on the relief
+            centre = torch.tensor([x, y, height / 2 + base], dtype=dt, device=dev)
             corners = torch.tensor(_box_corners(box, margin=0.4), dtype=dt, device=dev)
+            corners[:, 2] += base
             uv, _ = rig.project(corners)
             cdepth = corners @ e[:, 2, :3].T + e[:, 2, 3]  # (8, C)
             for ci in range(c_n):
@@ -444,4 +455,5 @@ def render_views(frame: MapFrame, rig: CameraRig, canvas: Canvas, *, classes: Cl
         img.add_(torch.randn((c_n, 1, h, w), generator=gen, dtype=dt).to(dev), alpha=sigma)
     img = img.clamp_(0, 1)
     return {"images": img, "bev_texture": tex, "ground": ground,
-            "ground_mask": (on_canvas & ~occ)[:, None], "occluder_mask": occ[:, None], "occluders": boxes}
+            "ground_mask": (on_canvas & ~occ)[:, None], "occluder_mask": occ[:, None], "occluders": boxes,
+            "relief": surface}

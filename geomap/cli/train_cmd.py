@@ -148,7 +148,8 @@ def _predict(args) -> int:
         frames = _load_frames(args.data, cfg, args.frames)
     canvas = cfg.canvas()
     builder = InputBuilder(cfg.data.input, canvas, noise=cfg.data.noise, image_size=cfg.data.image_size,
-                           classes=cfg.class_table(), lidar=cfg.lidar_config(), rig_jitter=cfg.data.rig_jitter)
+                           classes=cfg.class_table(), lidar=cfg.lidar_config(), rig_jitter=cfg.data.rig_jitter,
+                           relief=cfg.data.relief)
     preds = predict_frames(net, frames, builder, canvas, batch_size=args.batch_size, max_det=cfg.eval.max_det,
                            score_threshold=cfg.eval.score_threshold, device=device,
                            seed=cfg.seed + VAL_SEED_OFFSET, progress=not args.quiet)

@@ -94,6 +94,7 @@ class DataConfig:
     image_size: tuple[int, int] = (96, 160)
     image_scale: tuple[float, float] = (1.0, 1.0)  # camera: training resize range (intrinsics follow)
     rig_jitter: tuple[float, float] = (0.0, 0.0)  # camera/lift: per-sample body pitch/roll (deg), height (m)
+    relief: float = 0.0  # camera/lift: strength of the non-flat synthetic ground (0: flat)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     workers: int = 0
     lidar: dict = field(default_factory=dict)  # LidarConfig overrides (lidar and fusion inputs)

@@ -10,10 +10,11 @@ Input options (``data.input`` of a config):
   plane (:func:`geomap.bev.lift_to_bev`): a (3, H, W) BEV image with the projection's blur and
   occlusions.
 - ``camera``: the camera images with each sample's own intrinsics and camera-to-ego matrices,
-  for the model's own camera -> BEV lifting. Optional per-sample rig jitter (a body pitch /
-  roll and height change: the images are rendered with, and the model receives, the jittered
-  rig) and, for training, a random resize + crop of the images whose intrinsics follow
-  (:func:`geomap.bev.resize_crop`).
+  for the model's own camera -> BEV lifting. Optional: a non-flat synthetic ground (``relief``:
+  grades, hills, crown; flat-ground lifting is then wrong), per-sample rig jitter (a body
+  pitch / roll and height change: the images are rendered with, and the model receives, the
+  jittered rig) and, for training, a random resize + crop of the images whose intrinsics
+  follow (:func:`geomap.bev.resize_crop`).
 - ``lidar``: a synthetic spinning-LiDAR sweep of the frame's 3D scene
   (:func:`geomap.bev.lidar_sim.simulate_sweep`: ground, curbs, the camera option's vehicle
   boxes for the same seed, poles; brighter returns on paint), ``(N, 5)`` points per sample,
@@ -166,6 +167,8 @@ class InputBuilder:
             ``image_size`` at a random offset). ``(1, 1)``: none.
         rig_jitter: ``(degrees, metres)``: per-sample uniform body pitch and roll in
             ``+-degrees`` and height change in ``+-metres`` of the rig (lift and camera options).
+        relief: strength of the non-flat ground of the synthetic views (grades, hills, crown;
+            :class:`geomap.bev.GroundRelief`); 0: flat.
 
     Example:
         >>> from geomap.data import MapElement, MapFrame
@@ -179,7 +182,7 @@ class InputBuilder:
     OPTIONS = ("raster", "lift", "camera", "lidar", "fusion")
 
     def __init__(self, option: str, canvas, *, noise=None, image_size=(96, 160), classes: ClassTable = DEFAULT_CLASSES,
-                 lidar=None, image_scale=(1.0, 1.0), rig_jitter=(0.0, 0.0)):
+                 lidar=None, image_scale=(1.0, 1.0), rig_jitter=(0.0, 0.0), relief: float = 0.0):
         if option not in self.OPTIONS:
             raise ValueError(f"option: expected one of {list(self.OPTIONS)}, got {option!r}")
         self.option = option
@@ -193,6 +196,9 @@ class InputBuilder:
             raise ValueError(f"image_scale: expected (lo, hi) with 0 < lo <= hi, got {image_scale!r}")
         if len(self.rig_jitter) != 2 or min(self.rig_jitter) < 0:
             raise ValueError(f"rig_jitter: expected (degrees, metres) >= 0, got {rig_jitter!r}")
+        self.relief = float(relief)
+        if not self.relief >= 0:
+            raise ValueError(f"relief: expected a strength >= 0, got {relief!r}")
         self._rig = None
         self.lidar = lidar
 
@@ -257,7 +263,8 @@ class InputBuilder:
             images, rig = sample_rig(CameraSample.from_frame(frame), self.image_size)
         else:
             rig = self.jittered_rig(rng)
-            views = render_views(frame, rig, self.canvas, classes=self.classes, seed=int(seed) % (2 ** 31))
+            views = render_views(frame, rig, self.canvas, classes=self.classes, seed=int(seed) % (2 ** 31),
+                                 relief=self.relief)
             images = torch.as_tensor(views["images"], dtype=torch.float32)
         if self.option == "lift":
             bev, _coverage = lift_to_bev(images, rig, self.canvas)

@@ -21,6 +21,7 @@ def test_camera_cpu_trains_with_gkt(tmp_path, capsys):
     mc = cfg.model_config()
     assert mc.input == "camera" and mc.lifting.kind == "gkt" and mc.lifting.kernel == (3, 5)
     assert cfg.data.image_scale != (1.0, 1.0) and cfg.data.rig_jitter != (0.0, 0.0) and cfg.data.workers >= 1
+    assert cfg.data.relief > 0  # the non-flat world
     args = ["train", "--config", str(CONFIGS / "camera_cpu.yaml"), "--quiet"]
     for o in (f"out_dir={tmp_path / 'cam'}", "train.steps=3", "data.train_frames=4", "data.val_frames=2",
               "train.val_every=3", "train.ckpt_every=3", "model.num_queries=6"):

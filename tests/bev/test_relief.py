@@ -1,0 +1,59 @@
+"""The non-flat synthetic ground: ray hits on the height field, and flat-ground lifting becomes wrong."""
+from __future__ import annotations
+
+import pytest
+import torch
+
+from geomap.bev import CameraRig, GroundRelief, lift_to_bev, pixel_rays, relief_hits, render_views
+from geomap.bev.lift import ground_hits
+from geomap.data import MapElement, MapFrame
+from geomap.render.canvas import Canvas
+
+
+def test_hits_lie_on_the_surface_and_are_the_first_crossing():
+    rig = CameraRig.nuscenes((24, 40), dtype=torch.float64)
+    relief = GroundRelief.from_seed(5, strength=2.0)
+    rays = pixel_rays(rig)
+    t, xyz = relief_hits(rig, relief, rays)
+    hit = torch.isfinite(t)
+    assert hit.float().mean() > 0.4 and (~hit).any()  # road below, sky above
+    z = relief.height(xyz[..., :2])
+    assert float((xyz[..., 2] - z)[hit].abs().max()) < 1e-3
+    # brute force: dense samples along each ray; no crossing before the returned hit
+    c = rig.centres[:, None, None, :]
+    ts = torch.linspace(0.3, 150.0, 3000, dtype=torch.float64)
+    for s in ts[::7]:
+        p = c + s * rays
+        before = hit & (s < t - 1e-6)
+        assert not bool(((p[..., 2] - relief.height(p[..., :2])) < -1e-3)[before].any())
+    # a hit must exist wherever the dense march finds one within range
+    p = c[..., None, :] + ts[:, None] * rays[..., None, :]
+    below = (p[..., 2] - relief.height(p[..., :2])) < -1e-3
+    assert bool((hit | ~below.any(-1)).all())
+
+
+def test_flat_relief_is_the_plane():
+    rig = CameraRig.nuscenes((12, 20), dtype=torch.float64)
+    t, xyz = relief_hits(rig, GroundRelief(), pixel_rays(rig))
+    t0, xy0 = ground_hits(rig, 0.0)
+    near = torch.isfinite(t0) & (t0 < 250)
+    torch.testing.assert_close(t[near], t0[near], rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(xyz[..., :2][near], xy0[near], rtol=1e-4, atol=1e-3)
+    with pytest.raises(ValueError, match="strength"):
+        GroundRelief.from_seed(0, strength=-1.0)
+
+
+def test_flat_ground_lifting_is_wrong_on_the_relief():
+    """IPM of the clean rendered ground matches the texture on the flat world, not on the relief."""
+    canvas = Canvas(height=120, width=60)
+    rig = CameraRig.nuscenes((180, 320))
+    frame = MapFrame(gt=[MapElement(0, [[-1.75, -30], [-1.75, 30]]), MapElement(0, [[1.75, -30], [1.75, 30]]),
+                         MapElement(2, [[-5.5, -30], [-5.5, 30]]), MapElement(2, [[5.5, -30], [5.5, 30]])])
+    err = {}
+    for rel in (0.0, 1.5):
+        out = render_views(frame, rig, canvas, seed=2, occluders=False, noise=False, relief=rel)
+        bev, cov = lift_to_bev(out["ground"], rig, canvas)
+        m = cov.bool().expand_as(bev)
+        err[rel] = float((bev - out["bev_texture"])[m].abs().mean())
+        assert out["relief"].crown == pytest.approx(0.0) if rel == 0 else out["relief"].crown > 0
+    assert err[1.5] > 3 * err[0.0]
