@@ -90,7 +90,6 @@ class TestInputBuilder:
 def test_camera_augmentation_and_rig_jitter_keep_calibration():
     """Per-sample calibration: a jittered rig stays rigid, resize/crop moves the intrinsics as the
     image (a ground point projects to the same image content: tests/bev/test_augment.py)."""
-    pytest.importorskip("geomap.bev")
     from geomap.bev import CameraRig, render_views, resize_crop
 
     b = InputBuilder("camera", CANVAS, image_size=(32, 56), image_scale=(0.8, 1.25), rig_jitter=(2.0, 0.1))
