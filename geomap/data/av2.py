@@ -299,7 +299,8 @@ def _sensor_poses(path: Path) -> Av2Poses:
     m[:, :3, :3] = quat_to_matrix(qw, qx, qy, qz)
     m[:, :3, 3] = np.stack([tx, ty, tz], axis=1)
     if not np.isfinite(m).all():
-        bad = [n for n, c in zip(names[1:], cols[1:]) if not np.isfinite(c).all()] or ["qw, qx, qy, qz (a zero quaternion)"]
+        bad = [n for n, c in zip(names[1:], cols[1:]) if not np.isfinite(c).all()]
+        bad = bad or ["qw, qx, qy, qz (a zero quaternion)"]
         raise ValueError(f"{path}, column {bad[0]!r}: non-finite pose values")
     order = np.argsort(ts, kind="stable")
     return Av2Poses(ts.astype(np.int64)[order], m[order])
@@ -444,7 +445,7 @@ def virtual_poses(log, n: int, *, seed: int = 0, min_distance: float = 2.0, min_
         raise ValueError(f"n: expected a non-negative int, got {n!r}")
     m = log.map
     if n and not m.centerlines:
-        raise ValueError(f"{m.path}: no driving lane to place virtual poses on")
+        raise ValueError(f"{m.path}: no driving lane in lane_segments to place virtual poses on")
     lengths = np.array([np.hypot(*np.diff(c[:, :2], axis=0).T).sum() for c in m.centerlines]) if m.centerlines \
         else np.zeros(0)
     rng = np.random.default_rng(seed)

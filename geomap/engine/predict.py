@@ -176,10 +176,12 @@ def load_model(checkpoint, device=None):
     if not isinstance(state.get("model_config"), dict) or not isinstance(state.get("config"), dict):
         raise ValueError(f"checkpoint {str(checkpoint)!r}: has no model/run config (not written by geomap train)")
     try:
-        net = MapVRNet(ModelConfig.from_dict(state["model_config"]))
+        cfg = TrainConfig.from_dict(state["config"])  # typed and validated
+        if cfg.model_config().to_dict() != ModelConfig.from_dict(state["model_config"]).to_dict():
+            raise ValueError("its model_config is not the one its run config gives")
+        net = MapVRNet(cfg.model_config())
         net.load_state_dict(state["model"])
-        cfg = TrainConfig.from_dict(state["config"])
-    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as e:  # content, not code
+    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError, ArithmeticError) as e:  # content
         msg = " ".join(str(e).split())[:300]
         raise ValueError(f"checkpoint {str(checkpoint)!r}: does not hold a usable model "
                          f"({type(e).__name__}: {msg})") from None

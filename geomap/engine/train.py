@@ -298,7 +298,7 @@ class Trainer:
             if self.scaler is not None and state.get("scaler") is not None:
                 self.scaler.load_state_dict(state["scaler"])
             set_rng_state(state["rng"])
-        except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as e:  # content, not code
+        except (KeyError, TypeError, ValueError, RuntimeError, AttributeError, ArithmeticError) as e:  # content
             raise ValueError(f"checkpoint {str(path)!r}: cannot restore the training state "
                              f"({type(e).__name__}: {' '.join(str(e).split())[:300]})") from None
         self.step = step

@@ -241,7 +241,8 @@ def read_log(path) -> list[dict]:
 def _check_record(rec, where) -> dict:
     """A log record: ``{"kind": "train", "step", "loss"}`` or ``{"kind": "val", "step", ...}``."""
     if not isinstance(rec, dict) or rec.get("kind") not in ("train", "val"):
-        raise FileFormatError(f"{where}: expected a training-log record {{\"kind\": \"train\"|\"val\", \"step\", ...}}, "
+        raise FileFormatError(f"{where}: expected a training-log record {{\"kind\": \"train\"|\"val\", "
+                              f"\"step\", ...}}, "
                               f"got {type(rec).__name__} (is this a log.jsonl written by geomap train?)")
     step = rec.get("step")
     if isinstance(step, bool) or not isinstance(step, int):

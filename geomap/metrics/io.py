@@ -57,7 +57,8 @@ def _vector(v, where, table, need_score):
         if isinstance(cid, bool) or not isinstance(cid, int):
             raise FileFormatError(f"{where}, field 'type': expected an int class id, got {cid!r}")
         if cid not in table:
-            raise FileFormatError(f"{where}, field 'type': unknown class id {cid} (the class table has {list(table.ids)})")
+            raise FileFormatError(f"{where}, field 'type': unknown class id {cid} "
+                                  f"(the class table has {list(table.ids)})")
         if "cls_name" in v and v["cls_name"] != table.name(cid):
             raise FileFormatError(f"{where}, field 'cls_name': {v['cls_name']!r} does not match type {cid} "
                              f"({table.name(cid)!r})")

@@ -25,7 +25,8 @@ from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 
 # GEOMAP_FUZZ_EXAMPLES=500 for a long hunt; the default keeps the suite's run short
-FUZZ = settings(max_examples=int(os.environ.get("GEOMAP_FUZZ_EXAMPLES", "12")), deadline=None, derandomize=True, database=None,
+FUZZ = settings(max_examples=int(os.environ.get("GEOMAP_FUZZ_EXAMPLES", "12")), deadline=None, derandomize=True,
+                database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
                                        HealthCheck.function_scoped_fixture])
 

@@ -350,3 +350,33 @@ def test_checkpoints(data):
         rc = check_run(_predict_argv(ckpt, out), inputs=[ckpt], outputs=[out], corrupted=ckpt, path=None, op=op)
         if kind == "benign":
             assert rc == 0 and _result(out) == _clean_predictions()
+
+
+# -- training logs (geomap viz --log) ---------------------------------------------------------
+LOG = [{"kind": "train", "step": s, "loss": 2.0 / s, "lr": 1e-3} for s in range(1, 6)] + \
+      [{"kind": "val", "step": 5, "ap_raster": {"divider": 10.0, "mean": 10.0}, "ap_chamfer": {"mean": 5.0}}]
+
+
+@FUZZ
+@given(data=st.data())
+def test_training_logs(data):
+    with tempfile.TemporaryDirectory() as d:
+        d = Path(d)
+        log = d / "log.jsonl"
+        records = [dict(r) for r in LOG]
+        kind = data.draw(st.sampled_from(("bytes", "tree", "benign")), label="kind")
+        path = op = None
+        if kind == "tree":
+            k = data.draw(st.integers(0, len(records) - 1), label="record")
+            new, path, op = mutate_tree(data, records[k])
+            records[k] = new
+        log.write_text("".join((dumps(r) if kind != "benign" else json.dumps(r, indent=None, separators=(" , ", " : ")))
+                               + "\n" for r in records))
+        if kind == "bytes":
+            new_bytes, op = mutate_bytes(data, log.read_bytes())
+            log.write_bytes(new_bytes)
+        out = d / "out" / "c.png"
+        rc = check_run(["viz", "--log", log, "--out", out], inputs=[log], outputs=[out], corrupted=log, path=path,
+                       op=op)
+        if kind == "benign":
+            assert rc == 0 and out.read_bytes()[:4] == b"\x89PNG"
