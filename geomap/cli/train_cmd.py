@@ -132,6 +132,8 @@ def _predict(args) -> int:
         raise ValueError(f"--batch-size: expected an integer >= 1, got {args.batch_size}")
     inputs = [args.checkpoint, args.data if Path(args.data).is_file() else None]
     check_not_input(args.out, inputs)
+    if Path(args.out).is_dir():
+        raise IsADirectoryError(f"--out: {args.out} is a folder (expected a file path)")
     if args.maptr_layout:
         from geomap.engine.predict import maptr_gt_path
 

@@ -135,6 +135,8 @@ def load_maptr(pred_path, gt_path, classes: ClassTable | None = None) -> list[Ma
         raise FileFormatError(f"{gt_path}: missing field 'GTs' (MapTR's ground-truth layout)")
     if not isinstance(gt["GTs"], list):
         raise FileFormatError(f"{gt_path}: field 'GTs' must be a list, got {type(gt['GTs']).__name__}")
+    if not gt["GTs"]:
+        raise FileFormatError(f"{gt_path}: field 'GTs': no frames (an empty list)")
     preds = {}
     for tok, vec in _records(pred["results"], pred_path):
         if tok in preds:
@@ -162,8 +164,8 @@ def load_maptr(pred_path, gt_path, classes: ClassTable | None = None) -> list[Ma
         frames.append(MapFrame(gt=g, dt=d, sample_token=tok))
     extra = [t for t in preds if t not in seen]
     if extra:
-        raise FileFormatError(f"{pred_path}: sample_token {extra[0]!r} has no ground truth in {gt_path} "
-                         f"({len(extra)} unmatched)")
+        raise FileFormatError(f"{pred_path}: sample_token {extra[0]!r} has no ground truth in field 'GTs' of "
+                              f"{gt_path} ({len(extra)} unmatched)")
     return frames
 
 

@@ -101,3 +101,22 @@ def test_corrupted_checkpoint_is_refused(tmp_path, capsys):
     rc = main(["predict", "--checkpoint", str(p), "--out", str(tmp_path / "o.json"), "--quiet"])
     assert rc == 2 and "c.pt" in capsys.readouterr().err
     assert not (tmp_path / "o.json").exists()
+
+
+def test_train_and_predict_output_paths(tmp_path, config_file, capsys):
+    """OSError on output paths (a folder, under a file) is one line, exit 2, for train and predict."""
+    afile = tmp_path / "a_file"
+    afile.write_text("x")
+    assert main(_train_argv(tmp_path, steps=1) + ["--out-dir", str(afile / "run")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("geomap: error:") and err.count("\n") == 1 and "a_file" in err
+    assert main(_train_argv(tmp_path, steps=1)) == 0
+    ckpt = tmp_path / "r" / "last.pt"
+    capsys.readouterr()
+    for out in (tmp_path, afile / "p.json"):
+        rc = main(["predict", "--checkpoint", str(ckpt), "--data", "synthetic", "--frames", "1", "--quiet",
+                   "--out", str(out)])
+        err = capsys.readouterr().err
+        assert rc == 2 and err.startswith("geomap: error:") and err.count("\n") == 1, err
+    assert main(["predict", "--checkpoint", str(ckpt), "--out", str(ckpt), "--quiet"]) == 2
+    assert "also an input file" in capsys.readouterr().err
