@@ -5,7 +5,8 @@ calibration), ground-plane homographies (:func:`ground_homographies`), inverse p
 mapping (:func:`lift_to_bev`, :func:`render_ground`), the model's differentiable
 :class:`FeatureLifter` (parameter-free IPM) and the learned lifters :class:`GKTLifter`
 (geometry-guided kernel attention) and :class:`SCALifter` (BEVFormer-style deformable), synthetic camera views painted from map elements (:func:`paint_bev`,
-:func:`render_views`) and the 3D export of a frame's map (:func:`export_glb`).
+:func:`render_views`), a synthetic spinning LiDAR (:func:`simulate_sweep`) and the 3D export
+of a frame's map (:func:`export_glb`).
 """
 from .homography import canvas_to_metres, ground_homographies, ground_points
 from .lift import FeatureLifter, ground_hits, ground_visibility, lift_to_bev, pixel_rays, render_ground
@@ -28,3 +29,6 @@ __all__ += ["paint_bev", "render_views", "place_occluders", "GroundRelief", "rel
 from .export3d import GroundSurface, build_scene, export_glb, ground_heights
 
 __all__ += ["GroundSurface", "ground_heights", "build_scene", "export_glb"]
+from .lidar_sim import LidarConfig, build_lidar_scene, simulate_sweep
+
+__all__ += ["LidarConfig", "build_lidar_scene", "simulate_sweep"]

@@ -28,3 +28,6 @@ __all__ = [
     "MapDataset", "collate_maps", "frame_targets", "pad_targets",
     "CameraSample", "preprocess_images", "nuscenes_samples", "av2_sensor_samples", "Av2SensorSamples",
 ]
+from .lidar import LidarSweep, NuScenesLidar, av2_sweep_paths, read_av2_sweep, read_pcd_bin
+
+__all__ += ["NuScenesLidar", "LidarSweep", "read_pcd_bin", "read_av2_sweep", "av2_sweep_paths"]

@@ -19,3 +19,6 @@ __all__ = [
     "sigmoid_focal_loss", "dice_loss", "self_direction_loss", "gt_direction_loss",
     "focal_cost", "points_cost", "dice_cost",
 ]
+from .pillars import ConvFuser, PillarEncoder, pad_points
+
+__all__ += ["PillarEncoder", "ConvFuser", "pad_points"]
