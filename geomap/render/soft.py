@@ -775,11 +775,45 @@ def _check_line_grad(line_grad):
     return line_grad
 
 
-def _render(points, lengths, is_poly, size, tau_line, tau_poly, squared, line_grad="exact"):
+_BACKENDS = ("auto", "torch", "kernel")
+_KERNEL = None  # the fused CPU kernel module once imported, False where numba is unavailable
+
+
+def _kernel_module():
+    """The fused CPU kernel (:mod:`geomap.render._kernel_cpu`), or ``None`` without numba."""
+    global _KERNEL
+    if _KERNEL is None:
+        try:
+            from . import _kernel_cpu
+            _KERNEL = _kernel_cpu
+        except ImportError:
+            _KERNEL = False
+    return _KERNEL or None
+
+
+def _check_backend(backend, device):
+    """``True`` where the fused kernel renders: ``"auto"`` on CPU when numba imports, ``"kernel"``
+    (CPU only), never for ``"torch"``."""
+    if backend not in _BACKENDS:
+        raise ValueError(f"backend: expected one of {_BACKENDS}, got {backend!r}")
+    if backend == "torch":
+        return False
+    on_cpu = device.type == "cpu"
+    if backend == "kernel":
+        if not on_cpu:
+            raise ValueError(f"backend: 'kernel' renders CPU tensors only, got a tensor on {device}")
+        if _kernel_module() is None:
+            raise RuntimeError("backend: 'kernel' needs numba, which could not be imported")
+        return True
+    return on_cpu and _kernel_module() is not None
+
+
+def _render(points, lengths, is_poly, size, tau_line, tau_poly, squared, line_grad="exact", backend="auto"):
     if not isinstance(squared, bool):  # "no" would be truthy
         raise TypeError(f"squared: expected True or False, got {type(squared).__name__} {squared!r}")
     n, p, _ = points.shape
     h, w = size
+    use_kernel = _check_backend(backend, points.device)
     if n == 0 or p == 0:
         return points.new_zeros((n, h, w))
     if lengths is None:
@@ -787,7 +821,15 @@ def _render(points, lengths, is_poly, size, tau_line, tau_poly, squared, line_gr
     orig = points.dtype
     if orig not in (torch.float32, torch.float64):
         points = points.float()
-    if torch.is_grad_enabled() and points.requires_grad:
+    if use_kernel:
+        kern = _kernel_module()
+        if torch.is_grad_enabled() and points.requires_grad:
+            out = kern.KernelRaster.apply(points, lengths, is_poly, (h, w), tau_line, tau_poly, bool(squared),
+                                          line_grad, REACH, _CAP_MARGIN)
+        else:
+            out, _ = kern.forward(points, lengths, is_poly, (h, w), tau_line, tau_poly, bool(squared), False,
+                                  REACH, _CAP_MARGIN)
+    elif torch.is_grad_enabled() and points.requires_grad:
         out = _SoftRaster.apply(points, lengths, is_poly, (h, w), tau_line, tau_poly, bool(squared), line_grad)
     else:
         with torch.no_grad():
@@ -834,7 +876,7 @@ def _check_elements(points, labels, size, classes, tau_line, tau_polygon, length
 # public API
 # ----------------------------------------------------------------------------------------
 def soft_polyline(points: torch.Tensor, size, tau: float = 2.0, *, lengths: torch.Tensor | None = None,
-                  squared: bool = True, line_grad: str = "exact") -> torch.Tensor:
+                  squared: bool = True, line_grad: str = "exact", backend: str = "auto") -> torch.Tensor:
     """Soft mask of open polylines: ``exp(-D / tau)`` (MapVR Eq. 3).
 
     Args:
@@ -852,6 +894,9 @@ def soft_polyline(points: torch.Tensor, size, tau: float = 2.0, *, lengths: torc
             ``"public"``: the public MapVR CUDA kernel's backward ``s * R * (1 - R) / tau``
             (``s = +1`` where ``R >= 0.5``, else ``-1``), which is weaker and points the wrong way
             on the ridge. The forward values are the same.
+        backend: ``"auto"`` (default): the fused CPU kernel for CPU tensors where numba imports,
+            else the torch path; ``"torch"``: always the torch path; ``"kernel"``: the fused
+            kernel (CPU tensors only). The backends agree to rounding.
 
     Returns:
         ``(..., H, W)`` values in ``[0, 1]``, the dtype and device of ``points``.
@@ -865,12 +910,12 @@ def soft_polyline(points: torch.Tensor, size, tau: float = 2.0, *, lengths: torc
     flat, lengths, size, tau, batch = _prepare(points, size, lengths, "tau", tau)
     line_grad = _check_line_grad(line_grad)
     is_poly = torch.zeros(flat.shape[0], dtype=torch.bool, device=flat.device)
-    out = _render(flat, lengths, is_poly, size, tau, tau, squared, line_grad)
+    out = _render(flat, lengths, is_poly, size, tau, tau, squared, line_grad, backend)
     return out.reshape(*batch, *size)
 
 
 def soft_polygon(points: torch.Tensor, size, tau: float = 4.0, *, lengths: torch.Tensor | None = None,
-                 squared: bool = True) -> torch.Tensor:
+                 squared: bool = True, backend: str = "auto") -> torch.Tensor:
     """Soft mask of closed rings: ``sigmoid(C * D / tau)`` (MapVR Eq. 4).
 
     The ring is closed from the last (valid) point to the first; ``C = +1`` inside and ``-1``
@@ -884,6 +929,9 @@ def soft_polygon(points: torch.Tensor, size, tau: float = 4.0, *, lengths: torch
         lengths: optional integer tensor of shape ``(...)``: element ``k`` uses its first
             ``lengths[k]`` points; 0 gives an all-zero mask.
         squared: squared (default) or Euclidean distance to the nearest boundary segment.
+        backend: ``"auto"`` (default): the fused CPU kernel for CPU tensors where numba imports,
+            else the torch path; ``"torch"``: always the torch path; ``"kernel"``: the fused
+            kernel (CPU tensors only). The backends agree to rounding.
 
     Returns:
         ``(..., H, W)`` values in ``[0, 1]``, the dtype and device of ``points``.
@@ -896,13 +944,13 @@ def soft_polygon(points: torch.Tensor, size, tau: float = 4.0, *, lengths: torch
     """
     flat, lengths, size, tau, batch = _prepare(points, size, lengths, "tau", tau)
     is_poly = torch.ones(flat.shape[0], dtype=torch.bool, device=flat.device)
-    out = _render(flat, lengths, is_poly, size, tau, tau, squared)
+    out = _render(flat, lengths, is_poly, size, tau, tau, squared, backend=backend)
     return out.reshape(*batch, *size)
 
 
 def render_elements(points: torch.Tensor, labels: torch.Tensor, size, *, classes: ClassTable = DEFAULT_CLASSES,
                     tau_line: float = 2.0, tau_polygon: float = 4.0, lengths: torch.Tensor | None = None,
-                    squared: bool = True, line_grad: str = "exact") -> torch.Tensor:
+                    squared: bool = True, line_grad: str = "exact", backend: str = "auto") -> torch.Tensor:
     """Render a batch of mixed-class elements, each as a line or a polygon by its class.
 
     One sparse pass over the whole batch: ``classes.geometry(label)`` chooses
@@ -919,6 +967,9 @@ def render_elements(points: torch.Tensor, labels: torch.Tensor, size, *, classes
         squared: squared (default) or Euclidean distance.
         line_grad: gradient of the line classes, ``"exact"`` (default) or ``"public"`` (the
             public MapVR kernel's formula, see :func:`soft_polyline`); polygons are exact.
+        backend: ``"auto"`` (default): the fused CPU kernel for CPU tensors where numba imports,
+            else the torch path; ``"torch"``: always the torch path; ``"kernel"``: the fused
+            kernel (CPU tensors only). The backends agree to rounding.
 
     Returns:
         ``(N, H, W)`` soft masks.
@@ -931,4 +982,4 @@ def render_elements(points: torch.Tensor, labels: torch.Tensor, size, *, classes
     """
     points, is_poly, size, taus, lengths, line_grad = _check_elements(points, labels, size, classes, tau_line,
                                                                       tau_polygon, lengths, line_grad)
-    return _render(points, lengths, is_poly, size, *taus, squared, line_grad)
+    return _render(points, lengths, is_poly, size, *taus, squared, line_grad, backend)
