@@ -143,6 +143,36 @@ def _element_box(box, ns):
     return r0, r1, c0, c1
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _span_min(drow, j0, c0x, beta, alpha, dx, dy, wy, squared):
+    """``drow[j] = min(drow[j], D)`` of the columns ``j0 + j`` of one row span (no segment tracking)."""
+    for j in range(drow.shape[0]):
+        wx = (j0 + j) + c0x
+        t = min(max(beta + wx * alpha, 0.0), 1.0)
+        ex = wx - t * dx
+        ey = wy - t * dy
+        dd = ex * ex + ey * ey
+        if not squared:
+            dd = math.sqrt(dd)
+        drow[j] = min(drow[j], dd)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _span_track(drow, srow, j0, c0x, beta, alpha, dx, dy, wy, squared, s):
+    """As :func:`_span_min`, and ``srow[j] = s`` where ``D`` is strictly smaller."""
+    for j in range(drow.shape[0]):
+        wx = (j0 + j) + c0x
+        t = min(max(beta + wx * alpha, 0.0), 1.0)
+        ex = wx - t * dx
+        ey = wy - t * dy
+        dd = ex * ex + ey * ey
+        if not squared:
+            dd = math.sqrt(dd)
+        better = dd < drow[j]
+        drow[j] = dd if better else drow[j]
+        srow[j] = s if better else srow[j]
+
+
 @numba.njit(cache=True, nogil=True)
 def _min_distance(tab, box, ns, rad, squared, margin, w, r0, c0, dmin, smin, track):
     """Scan every segment's (row, column span) once: ``dmin`` (box-shaped) gets the nearest ``D``,
@@ -155,23 +185,17 @@ def _min_distance(tab, box, ns, rad, squared, margin, w, r0, c0, dmin, smin, tra
         for i in range(box[s, 0], box[s, 1] + 1):
             wy = (i + 0.5) - ay
             lo, hi = _row_interval(wy, dx, dy, rad, len2, first, enx, eny, margin)
-            j0 = max(int(math.ceil(_clip(axr + lo - 0.5, -1.0, w))), 0)
-            j1 = min(int(math.floor(_clip(axr + hi - 0.5, -1.0, w))), w - 1)
+            # (clipped to the segment's box: beyond it a pixel is out of reach)
+            j0 = max(int(math.ceil(_clip(axr + lo - 0.5, -1.0, w))), box[s, 2])
+            j1 = min(int(math.floor(_clip(axr + hi - 0.5, -1.0, w))), box[s, 3])
+            if j1 < j0:
+                continue
             beta = wy * dy * inv
-            drow = dmin[i - r0]
-            srow = smin[i - r0]
-            for j in range(j0, j1 + 1):
-                wx = j + c0x
-                t = min(max(beta + wx * alpha, 0.0), 1.0)
-                ex = wx - t * dx
-                ey = wy - t * dy
-                dd = ex * ex + ey * ey
-                if not squared:
-                    dd = math.sqrt(dd)
-                if dd < drow[j - c0]:
-                    drow[j - c0] = dd
-                    if track:
-                        srow[j - c0] = s
+            drow = dmin[i - r0, j0 - c0:j1 + 1 - c0]
+            if track:
+                _span_track(drow, smin[i - r0, j0 - c0:j1 + 1 - c0], j0, c0x, beta, alpha, dx, dy, wy, squared, s)
+            else:
+                _span_min(drow, j0, c0x, beta, alpha, dx, dy, wy, squared)
 
 
 @numba.njit(cache=True, nogil=True)
