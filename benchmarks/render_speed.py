@@ -41,11 +41,19 @@ import sys
 import time
 from pathlib import Path
 
-import numba
-import numpy as np
-import torch
+# OpenMP's wait policy matters for the torch path's ~150 mid-size ops at 2 threads (spinning
+# workers take the main thread's core on a loaded machine). It must be set before torch loads
+# OpenMP, so `--omp-wait-policy` is applied here, ahead of the import (inherited by the children).
+if "--omp-wait-policy" in sys.argv[:-1]:
+    _policy = sys.argv[sys.argv.index("--omp-wait-policy") + 1].upper()
+    if _policy in ("ACTIVE", "PASSIVE"):
+        os.environ["OMP_WAIT_POLICY"] = _policy
 
-from _machine import cpu_name
+import numba  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from _machine import cpu_name  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "render_speed.md"
@@ -469,6 +477,9 @@ def main(argv=None):
     parser.add_argument("--device", default="cpu", help="cpu or cuda (cuda: the torch path against dense only)")
     parser.add_argument("--repeat", type=int, default=0, help="timed runs per case (default 9, quick 5)")
     parser.add_argument("--output", default=str(RESULTS), help="markdown results file")
+    parser.add_argument("--omp-wait-policy", default="env", choices=["env", "active", "passive", "ACTIVE", "PASSIVE"],
+                        help="OpenMP wait policy of the measuring processes (default: the environment's / "
+                             "OpenMP's default; 'passive' helps the torch path on a loaded machine)")
     parser.add_argument("--child", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
@@ -503,7 +514,7 @@ def main(argv=None):
 Command: `{cmd.strip()}`
 
 Machine: {cpu_name()}, {os.cpu_count()} logical cores, python {sys.version.split()[0]}, torch {torch.__version__},
-numba {numba.__version__}, device {dev}. Load average at the end: {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f}
+numba {numba.__version__}, device {dev}, OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset (OpenMP default)')}. Load average at the end: {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f}
 (the machine is shared: timings are best-of-{repeat} runs and noisy). Total time {time.time() - t_start:.0f} s.
 
 float32. `kernel`: geomap's fused CPU kernel; `torch`: geomap's torch path; `fused`: the fused

@@ -269,6 +269,8 @@ def _forward_range(pts, lengths, is_poly, tau_line, tau_poly, squared, reach, ma
     tab = np.empty((max(p, 1), _NF))
     box = np.empty((max(p, 1), 4), np.int64)
     inside = np.zeros((h, w), np.uint8)
+    dbuf = np.empty(h * w)  # scratch of the element boxes (reused)
+    sbuf = np.empty(h * w if track else 1, np.int32)
     for k in range(k0, k1):
         length, poly = lengths[k], is_poly[k]
         tau = tau_poly if poly else tau_line
@@ -276,8 +278,9 @@ def _forward_range(pts, lengths, is_poly, tau_line, tau_poly, squared, reach, ma
         ns = _segment_table(pts, k, length, poly, rad, h, w, tab, box)
         r0, r1, c0, c1 = _element_box(box, ns)
         bh, bw = max(r1 - r0 + 1, 0), max(c1 - c0 + 1, 0)
-        dmin = np.full((bh, bw), math.inf)
-        smin = np.empty((bh, bw) if track else (1, 1), np.int32)
+        dmin = dbuf[:bh * bw].reshape((bh, bw))
+        dmin[:, :] = math.inf
+        smin = sbuf[:bh * bw].reshape((bh, bw)) if track else sbuf[:1].reshape((1, 1))
         _min_distance(tab, box, ns, rad, squared, margin, w, r0, c0, dmin, smin, track)
         has_inside = _parity(pts, k, length, ns, h, w, inside) if poly else False
         cb = 0
@@ -366,7 +369,19 @@ _THREADS = 1
 
 
 def set_threads(n: int) -> int:
-    """Set the number of threads the kernel splits elements over; returns the previous value."""
+    """Set the number of threads the kernel splits the elements over.
+
+    Args:
+        n: a positive thread count.
+
+    Returns:
+        The previous count.
+
+    Example:
+        >>> old = set_threads(2)
+        >>> set_threads(old)
+        2
+    """
     global _THREADS
     if not isinstance(n, int) or n < 1:
         raise ValueError(f"n: expected a positive int, got {n!r}")
@@ -391,8 +406,19 @@ def _run(fn, ranges, *args):
 
 
 def forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, track, reach, margin):
-    """Render ``points (N, P, 2)`` (CPU, float32/float64); returns ``out (N, H, W)`` and, with
-    ``track``, ``(code, code_off, bbox)`` for :func:`backward`."""
+    """Render ``points (N, P, 2)`` (CPU, float32/float64) with ``lengths (N,)`` valid points and
+    ``is_poly (N,)`` bool (ring or line); ``reach`` in units of tau, ``margin`` the end-cap margin.
+
+    Returns:
+        ``out (N, H, W)`` and, with ``track``, ``(code, code_off, bbox)`` for :func:`backward`
+        (``None`` otherwise).
+
+    Example:
+        >>> pts = torch.tensor([[[1.0, 1.5], [6.0, 1.5]]])
+        >>> out, _ = forward(pts, torch.tensor([2]), torch.tensor([False]), (3, 8), 2.0, 4.0, True, False, 28.0, 0.1)
+        >>> round(float(out[0, 1, 3]), 4), round(float(out[0, 0, 3]), 4)
+        (1.0, 0.6065)
+    """
     h, w = size
     pts = points.detach().contiguous().numpy()
     ln = lengths.detach().to(torch.int64).contiguous().numpy()
@@ -413,7 +439,17 @@ def forward(points, lengths, is_poly, size, tau_line, tau_poly, squared, track, 
 
 
 def backward(points, lengths, is_poly, tau_line, tau_poly, squared, line_grad, saved, grad_out):
-    """Gradient ``(N, P, 2)`` of ``sum(grad_out * out)`` w.r.t. ``points``."""
+    """Gradient ``(N, P, 2)`` of ``sum(grad_out * out)`` w.r.t. ``points``; ``saved`` is what
+    :func:`forward` returned with ``track``, ``grad_out`` is ``(N, H, W)``.
+
+    Example:
+        >>> pts = torch.tensor([[[1.0, 1.5], [6.0, 1.5]]])
+        >>> args = (pts, torch.tensor([2]), torch.tensor([False]))
+        >>> out, saved = forward(*args, (3, 8), 2.0, 4.0, True, True, 28.0, 0.1)
+        >>> g = backward(*args, 2.0, 4.0, True, "exact", saved, torch.ones_like(out))
+        >>> g.shape, abs(float(g[0, :, 1].sum())) < 1e-6  # the canvas is symmetric about y = 1.5
+        (torch.Size([1, 2, 2]), True)
+    """
     code, code_off, bbox = saved
     pts = points.detach().contiguous().numpy()
     ln = lengths.detach().to(torch.int64).contiguous().numpy()
@@ -445,7 +481,12 @@ class KernelRaster(torch.autograd.Function):
 
 
 def default_threads() -> int:
-    """Threads from ``GEOMAP_KERNEL_THREADS`` (default 1)."""
+    """Threads from the environment variable ``GEOMAP_KERNEL_THREADS`` (default 1).
+
+    Example:
+        >>> default_threads() >= 1
+        True
+    """
     try:
         return max(1, int(os.environ.get("GEOMAP_KERNEL_THREADS", "1")))
     except ValueError:

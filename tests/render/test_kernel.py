@@ -338,3 +338,14 @@ def test_device_check_exits_zero_without_cuda(tmp_path):
                          capture_output=True, text=True, cwd=str(ROOT), timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
     assert "no CUDA" in res.stdout
+
+
+def test_float32_far_off_endpoints_are_rendered_right():
+    """A float32 horizontal line with its ends at +-3e8 px: the kernel's float64 arithmetic renders
+    the canvas as the float64 reference does (a ridge on row 5), with finite gradients."""
+    pts = torch.tensor([[[-3e8, 5.5], [3e8, 5.5]]], dtype=F32)
+    size = (11, 12)
+    out, g = render_with_grad(lambda x: soft_polyline(x, size, backend="kernel"), pts, 1.0)
+    dense = ref.dense_render(pts.double(), size, 2.0, False)
+    torch.testing.assert_close(out.double(), dense, atol=1e-6, rtol=0)
+    assert float(out[0, 5].min()) == 1.0 and torch.isfinite(g).all()
