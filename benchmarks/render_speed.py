@@ -9,7 +9,7 @@ Implementations (float32):
   kernel): per element, per segment and row its whole capsule's column span (no end-cap cut), the
   minimum ``D`` and nearest segment per pixel of a full-canvas buffer, values in place; backward
   recomputes each band pixel from its nearest segment. It is the yardstick of the kernel's cost
-  per band pixel (target: within 1.5x). It is checked against geomap's output in every run;
+  per band pixel (target: within 1.5x). Its values are compared with geomap's in every run;
 - ``dense``: the obviously-correct dense reference (every pixel x every segment, plain autograd).
 
 Modes: ``fwd+bwd`` (``out.backward(weight)``, the loss) and ``no-grad`` (values only, the Hungarian
@@ -18,7 +18,8 @@ Threads: torch ``set_num_threads`` for the torch path, the kernel's element spli
 (``geomap.render._kernel_cpu.set_threads``) for the two numba kernels.
 
 Timing: best (and median) of ``--repeat`` runs in a fresh process per case (the machine may be
-shared: the best run is the least disturbed). Memory: the extra peak of one call in that process
+shared: the best run is the least disturbed); in the kernel table torch, kernel and fused run
+interleaved in one process per row, so that the machine's load falls on all three alike. Memory: the extra peak of one call in that process
 (CPU: the resident set's high-water mark ``VmHWM``, reset through ``/proc/self/clear_refs`` just
 before the call, minus the resident set before it; ``ru_maxrss`` where that is unavailable;
 CUDA: ``max_memory_allocated`` growth), the output included.
@@ -349,9 +350,6 @@ def measure_child(spec):
         extra = (_status_bytes("VmHWM") if reset else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024) - before
     times = [first]
     res = {"out_bytes": out.numel() * out.element_size(), "extra_bytes": int(extra)}
-    if spec.get("check"):  # the fused reference against geomap's kernel, values
-        mine, _ = run_once(implementation("kernel", 1), spec["kind"], pts, size, weight, False)
-        res["max_diff_vs_kernel"] = float((mine - out).abs().max())
     del out
     for _ in range(spec["repeat"] - 1):
         times.append(run_once(impl, spec["kind"], pts, size, weight, grad)[1])
@@ -359,15 +357,46 @@ def measure_child(spec):
     return res
 
 
-def measure(impl, kind, n, size, args, repeat, threads=1, grad=True, check=False):
-    spec = {"impl": impl, "kind": kind, "n": n, "size": list(size), "device": args.device, "threads": threads,
-            "repeat": repeat, "grad": grad, "check": check}
+def interleaved_child(spec):
+    """Several implementations on one case in one process, their runs interleaved (so that the
+    machine's load falls on all of them alike); best and median seconds of each."""
+    torch.set_num_threads(spec["threads"])
+    size, grad, kind = tuple(spec["size"]), spec["grad"], spec["kind"]
+    impls = {name: implementation(name, spec["threads"]) for name in spec["impls"]}
+    pts = make_inputs(kind, spec["n"], size)
+    weight = torch.rand(spec["n"], *size, generator=torch.Generator().manual_seed(1))
+    outs, times = {}, {name: [] for name in impls}
+    for name, impl in impls.items():
+        outs[name] = run_once(impl, kind, pts, size, weight, grad)[0]
+    res = {"max_diff_vs_kernel": max(float((o - outs["kernel"]).abs().max()) for o in outs.values())}
+    del outs
+    for _ in range(spec["repeat"]):
+        for name, impl in impls.items():
+            times[name].append(run_once(impl, kind, pts, size, weight, grad)[1])
+    for name, ts in times.items():
+        res[name] = {"best_s": min(ts), "median_s": sorted(ts)[len(ts) // 2]}
+    return res
+
+
+def _child(spec, threads):
     env = dict(os.environ, OMP_NUM_THREADS=str(threads), NUMBA_NUM_THREADS=str(threads))
     res = subprocess.run([sys.executable, __file__, "--child", json.dumps(spec)], capture_output=True, text=True,
                          env=env, cwd=str(ROOT))
     if res.returncode != 0:
         raise RuntimeError(f"child failed for {spec}:\n{res.stderr[-2000:]}")
     return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def measure(impl, kind, n, size, args, repeat, threads=1, grad=True):
+    spec = {"impl": impl, "kind": kind, "n": n, "size": list(size), "device": args.device, "threads": threads,
+            "repeat": repeat, "grad": grad}
+    return _child(spec, threads)
+
+
+def measure_interleaved(impls, kind, n, size, repeat, threads, grad):
+    spec = {"interleaved": True, "impls": list(impls), "kind": kind, "n": n, "size": list(size), "threads": threads,
+            "repeat": repeat, "grad": grad}
+    return _child(spec, threads)
 
 
 def dense_bytes(n, size, segments):
@@ -399,9 +428,8 @@ def kernel_table(args, repeat, cases, max_diffs):
     for label, kind, n, size, grad in cases:
         ink = band_pixels(kind, make_inputs(kind, n, size), size)
         for threads in (1, 2):
-            r = {impl: measure(impl, kind, n, size, args, repeat, threads, grad, check=impl == "fused")
-                 for impl in ("torch", "kernel", "fused")}
-            max_diffs.append(r["fused"]["max_diff_vs_kernel"])
+            r = measure_interleaved(("torch", "kernel", "fused"), kind, n, size, repeat, threads, grad)
+            max_diffs.append(r["max_diff_vs_kernel"])
             by[label, threads] = r
             ratio = r["kernel"]["best_s"] / r["fused"]["best_s"]
             rows.append([label, n, f"{size[0]}x{size[1]}", "fwd+bwd" if grad else "no-grad", threads, ink,
@@ -483,11 +511,12 @@ def main(argv=None):
     parser.add_argument("--child", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
-        print(json.dumps(measure_child(json.loads(args.child))))
+        spec = json.loads(args.child)
+        print(json.dumps(interleaved_child(spec) if spec.get("interleaved") else measure_child(spec)))
         return 0
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         parser.error("--device cuda: no CUDA device is available")
-    repeat = args.repeat or (5 if args.quick else 9)
+    repeat = args.repeat or (5 if args.quick else 7)
     t_start = time.time()
     sections = []
     max_diffs = []
@@ -506,8 +535,9 @@ def main(argv=None):
     cmd = "python benchmarks/render_speed.py " + " ".join(argv if argv is not None else sys.argv[1:])
     dev = args.device + (f" ({torch.cuda.get_device_name()})" if args.device.startswith("cuda") else "")
     load = os.getloadavg()
-    check = (f"The fused reference's values equal the kernel's to {max(max_diffs):.1e} (max abs difference, all "
-             "kernel-table cases).\n\n") if max_diffs else ""
+    check = (f"In the kernel table the three implementations run interleaved in one process per row; their "
+             f"values agree to {max(max_diffs):.1e} (max abs difference from the kernel's, all rows).\n\n"
+             ) if max_diffs else ""
     body = "\n\n".join(f"## {title}\n\n{text}" for title, text in sections)
     text = f"""# render speed: fused kernel, torch path, fused reference kernel, dense baseline
 
