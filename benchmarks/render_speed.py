@@ -370,9 +370,10 @@ def interleaved_child(spec):
         outs[name] = run_once(impl, kind, pts, size, weight, grad)[0]
     res = {"max_diff_vs_kernel": max(float((o - outs["kernel"]).abs().max()) for o in outs.values())}
     del outs
-    for _ in range(spec["repeat"]):
-        for name, impl in impls.items():
-            times[name].append(run_once(impl, kind, pts, size, weight, grad)[1])
+    names = list(impls)
+    for rep in range(spec["repeat"]):  # the order rotates: none always follows the torch path's threads
+        for name in names[rep % len(names):] + names[:rep % len(names)]:
+            times[name].append(run_once(impls[name], kind, pts, size, weight, grad)[1])
     for name, ts in times.items():
         res[name] = {"best_s": min(ts), "median_s": sorted(ts)[len(ts) // 2]}
     return res
@@ -430,7 +431,7 @@ def kernel_table(args, repeat, cases, max_diffs):
         for threads in (1, 2):
             r = measure_interleaved(("torch", "kernel", "fused"), kind, n, size, repeat, threads, grad)
             max_diffs.append(r["max_diff_vs_kernel"])
-            by[label, threads] = r
+            by[label, n, threads] = r
             ratio = r["kernel"]["best_s"] / r["fused"]["best_s"]
             rows.append([label, n, f"{size[0]}x{size[1]}", "fwd+bwd" if grad else "no-grad", threads, ink,
                          ms(r["torch"]), ms(r["kernel"]), ms(r["fused"]),
@@ -439,11 +440,11 @@ def kernel_table(args, repeat, cases, max_diffs):
                          f"{ratio:.2f}x", "yes" if ratio <= 1.5 else "NO"])
             print(fmt_row(rows[-1]), flush=True)
     thread_rows = []
-    for label, *_ in cases:
-        one, two = by[label, 1], by[label, 2]
-        thread_rows.append([label] + [f"{one[i]['best_s'] / two[i]['best_s']:.2f}x" for i in ("torch", "kernel", "fused")])
+    for label, _, n, *_ in cases:
+        one, two = by[label, n, 1], by[label, n, 2]
+        thread_rows.append([label, n] + [f"{one[i]['best_s'] / two[i]['best_s']:.2f}x" for i in ("torch", "kernel", "fused")])
     return (table(KERNEL_HEADER, rows),
-            table(["case", "torch 1 -> 2 threads", "kernel 1 -> 2 threads", "fused 1 -> 2 threads"], thread_rows))
+            table(["case", "N", "torch 1 -> 2 threads", "kernel 1 -> 2 threads", "fused 1 -> 2 threads"], thread_rows))
 
 
 def target_table(args, repeat, base_repeat):
