@@ -62,19 +62,10 @@ REACH = 28.0
 
 
 def dense_impl():
-    """The dense batched baselines (``lines``, ``polygons``) of the library reference, or of the
-    test reference where the library has none."""
-    try:
-        from geomap.render import reference
+    """The dense batched baselines ``(lines, polygons)`` of :mod:`geomap.render.reference`."""
+    from geomap.render import reference
 
-        return reference.batched_polylines, reference.batched_polygons
-    except ImportError:
-        import importlib.util
-
-        spec = importlib.util.spec_from_file_location("_render_reference", ROOT / "tests" / "render" / "reference.py")
-        mod = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mod)
-        return mod.dense_batched_polylines, mod.dense_batched_polygons
+    return reference.batched_polylines, reference.batched_polygons
 
 
 # ----------------------------------------------------------------------------------------

@@ -808,6 +808,17 @@ def _check_backend(backend, device):
     return on_cpu and _kernel_module() is not None
 
 
+def _near_canvas(points, size, tau_line, tau_poly, squared):
+    """Whether every point lies in the box that :func:`_clip_far` leaves alone (the canvas widened
+    by its size and the reach); the kernel does not clip, so ``"auto"`` leaves the other inputs to
+    the torch path, which clips far-off segments exactly."""
+    h, w = size
+    cutoff = REACH * min(tau_line, tau_poly)
+    margin = (math.sqrt(cutoff) if squared else cutoff) + max(h, w)
+    x, y = points[..., 0], points[..., 1]
+    return bool(((x >= -margin) & (x <= w + margin) & (y >= -margin) & (y <= h + margin)).all())
+
+
 def _render(points, lengths, is_poly, size, tau_line, tau_poly, squared, line_grad="exact", backend="auto"):
     if not isinstance(squared, bool):  # "no" would be truthy
         raise TypeError(f"squared: expected True or False, got {type(squared).__name__} {squared!r}")
@@ -821,6 +832,8 @@ def _render(points, lengths, is_poly, size, tau_line, tau_poly, squared, line_gr
     orig = points.dtype
     if orig not in (torch.float32, torch.float64):
         points = points.float()
+    if use_kernel and backend == "auto":
+        use_kernel = _near_canvas(points, (h, w), tau_line, tau_poly, squared)
     if use_kernel:
         kern = _kernel_module()
         if torch.is_grad_enabled() and points.requires_grad:
@@ -894,9 +907,12 @@ def soft_polyline(points: torch.Tensor, size, tau: float = 2.0, *, lengths: torc
             ``"public"``: the public MapVR CUDA kernel's backward ``s * R * (1 - R) / tau``
             (``s = +1`` where ``R >= 0.5``, else ``-1``), which is weaker and points the wrong way
             on the ridge. The forward values are the same.
-        backend: ``"auto"`` (default): the fused CPU kernel for CPU tensors where numba imports,
-            else the torch path; ``"torch"``: always the torch path; ``"kernel"``: the fused
-            kernel (CPU tensors only). The backends agree to rounding.
+        backend: ``"auto"`` (default): the fused CPU kernel for CPU tensors where numba imports
+            and every point lies within the canvas widened by its size and the reach, else the
+            torch path (which clips far-off segments exactly); ``"torch"``: always the torch
+            path; ``"kernel"``: the fused kernel (CPU tensors only; it does not clip, so its
+            float64 arithmetic rounds at coordinates far beyond the canvas). The backends agree
+            to rounding.
 
     Returns:
         ``(..., H, W)`` values in ``[0, 1]``, the dtype and device of ``points``.
@@ -929,9 +945,12 @@ def soft_polygon(points: torch.Tensor, size, tau: float = 4.0, *, lengths: torch
         lengths: optional integer tensor of shape ``(...)``: element ``k`` uses its first
             ``lengths[k]`` points; 0 gives an all-zero mask.
         squared: squared (default) or Euclidean distance to the nearest boundary segment.
-        backend: ``"auto"`` (default): the fused CPU kernel for CPU tensors where numba imports,
-            else the torch path; ``"torch"``: always the torch path; ``"kernel"``: the fused
-            kernel (CPU tensors only). The backends agree to rounding.
+        backend: ``"auto"`` (default): the fused CPU kernel for CPU tensors where numba imports
+            and every point lies within the canvas widened by its size and the reach, else the
+            torch path (which clips far-off segments exactly); ``"torch"``: always the torch
+            path; ``"kernel"``: the fused kernel (CPU tensors only; it does not clip, so its
+            float64 arithmetic rounds at coordinates far beyond the canvas). The backends agree
+            to rounding.
 
     Returns:
         ``(..., H, W)`` values in ``[0, 1]``, the dtype and device of ``points``.
@@ -967,9 +986,12 @@ def render_elements(points: torch.Tensor, labels: torch.Tensor, size, *, classes
         squared: squared (default) or Euclidean distance.
         line_grad: gradient of the line classes, ``"exact"`` (default) or ``"public"`` (the
             public MapVR kernel's formula, see :func:`soft_polyline`); polygons are exact.
-        backend: ``"auto"`` (default): the fused CPU kernel for CPU tensors where numba imports,
-            else the torch path; ``"torch"``: always the torch path; ``"kernel"``: the fused
-            kernel (CPU tensors only). The backends agree to rounding.
+        backend: ``"auto"`` (default): the fused CPU kernel for CPU tensors where numba imports
+            and every point lies within the canvas widened by its size and the reach, else the
+            torch path (which clips far-off segments exactly); ``"torch"``: always the torch
+            path; ``"kernel"``: the fused kernel (CPU tensors only; it does not clip, so its
+            float64 arithmetic rounds at coordinates far beyond the canvas). The backends agree
+            to rounding.
 
     Returns:
         ``(N, H, W)`` soft masks.

@@ -2,7 +2,6 @@
 degenerate cases, both gradient modes, both distances, float32 and float64, dispatch."""
 from __future__ import annotations
 
-import importlib.util
 import math
 import subprocess
 import sys
@@ -11,14 +10,12 @@ from pathlib import Path
 import pytest
 import torch
 
+from geomap.render import reference as ref
 from geomap.render import render_elements, soft, soft_polygon, soft_polyline
 
 pytest.importorskip("numba")
 
 ROOT = Path(__file__).resolve().parents[2]
-_spec = importlib.util.spec_from_file_location("_render_reference", Path(__file__).with_name("reference.py"))
-ref = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(ref)
 
 F64, F32 = torch.float64, torch.float32
 
@@ -349,3 +346,17 @@ def test_float32_far_off_endpoints_are_rendered_right():
     dense = ref.dense_render(pts.double(), size, 2.0, False)
     torch.testing.assert_close(out.double(), dense, atol=1e-6, rtol=0)
     assert float(out[0, 5].min()) == 1.0 and torch.isfinite(g).all()
+
+
+def test_auto_leaves_far_off_points_to_the_clipping_torch_path(monkeypatch):
+    kern = soft._kernel_module()
+    calls = []
+    real = kern.forward
+    monkeypatch.setattr(kern, "forward", lambda *a, **k: calls.append(1) or real(*a, **k))
+    size = (16, 20)
+    with torch.no_grad():
+        near = soft_polyline(torch.tensor([[-20.0, 5.3], [40.0, 5.3]]), size)  # inside the box
+        assert calls == [1]
+        far = soft_polyline(torch.tensor([[-3e8, 5.3], [3e8, 5.3]]), size)
+        assert calls == [1]  # the torch path, which clips far-off segments exactly
+    torch.testing.assert_close(far, near, atol=1e-6, rtol=0)
