@@ -6,10 +6,13 @@ received, e.g. ``points: expected a float tensor of shape (..., P, 2), got shape
 """
 from __future__ import annotations
 
-from typing import Sequence
+import sys
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
-import torch
+
+if TYPE_CHECKING:  # imported where a tensor is checked: the canvas and the metrics need no torch
+    import torch
 
 __all__ = [
     "check_points",
@@ -17,7 +20,19 @@ __all__ = [
     "check_positive",
     "check_lengths",
     "check_same_device",
+    "is_tensor",
 ]
+
+
+def is_tensor(x) -> bool:
+    """``isinstance(x, torch.Tensor)`` without importing torch (no tensor exists before it is).
+
+    Example:
+        >>> is_tensor([1.0, 2.0])
+        False
+    """
+    torch = sys.modules.get("torch")
+    return torch is not None and isinstance(x, torch.Tensor)
 
 
 def _shape(x) -> tuple:
@@ -37,9 +52,12 @@ def check_points(points, name: str = "points", *, min_points: int = 1, allow_emp
         The same tensor (unchanged).
 
     Example:
+        >>> import torch
         >>> check_points(torch.zeros(4, 3, 2)).shape
         torch.Size([4, 3, 2])
     """
+    import torch
+
     if not isinstance(points, torch.Tensor):
         raise TypeError(f"{name}: expected a torch.Tensor of shape (..., P, 2), got {type(points).__name__}")
     if points.dtype not in (torch.float32, torch.float64, torch.float16, torch.bfloat16):
@@ -68,9 +86,7 @@ def check_size(size, name: str = "size") -> tuple[int, int]:
         >>> check_size((256, 128))
         (256, 128)
     """
-    if isinstance(size, torch.Size):
-        size = tuple(size)
-    if not isinstance(size, Sequence) or len(size) != 2:
+    if not isinstance(size, Sequence) or len(size) != 2:  # a torch.Size is a tuple
         raise ValueError(f"{name}: expected a pair (H, W) of positive integers, got {size!r}")
     out = []
     for v in size:
@@ -105,11 +121,14 @@ def check_lengths(lengths, batch_shape: tuple, num_points: int, device: torch.de
         ``None`` when ``lengths`` is ``None``, else an int64 tensor on ``device``.
 
     Example:
+        >>> import torch
         >>> check_lengths(torch.tensor([3, 1]), (2,), 4, torch.device("cpu")).tolist()
         [3, 1]
     """
     if lengths is None:
         return None
+    import torch
+
     if not isinstance(lengths, torch.Tensor):
         raise TypeError(f"{name}: expected an integer torch.Tensor of shape {tuple(batch_shape)}, "
                         f"got {type(lengths).__name__}")
@@ -131,9 +150,12 @@ def check_same_device(**tensors: torch.Tensor) -> torch.device:
     """Check that all given tensors live on one device and return it.
 
     Example:
+        >>> import torch
         >>> check_same_device(a=torch.zeros(1), b=torch.ones(2))
         device(type='cpu')
     """
+    import torch
+
     devices = {k: v.device for k, v in tensors.items() if isinstance(v, torch.Tensor)}
     if len(set(devices.values())) > 1:
         desc = ", ".join(f"{k} on {d}" for k, d in devices.items())

@@ -16,9 +16,10 @@ of a table, not code:
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Iterable, Mapping
+from typing import TYPE_CHECKING, Iterable, Mapping
 
-import torch
+if TYPE_CHECKING:  # torch is imported where a tensor is used: the class table itself needs none
+    import torch
 
 __all__ = ["ClassInfo", "ClassTable", "DEFAULT_CLASSES", "NUSCENES_EXTENDED_CLASSES", "LINE", "POLYGON"]
 
@@ -191,9 +192,12 @@ class ClassTable:
         Raises ``ValueError`` for an id that is not in the table.
 
         Example:
+            >>> import torch
             >>> ClassTable.default().polygon_mask(torch.tensor([0, 1, 2])).tolist()
             [False, True, False]
         """
+        import torch
+
         if not isinstance(labels, torch.Tensor) or labels.dtype.is_floating_point:
             raise TypeError(f"labels: expected an integer tensor, got {getattr(labels, 'dtype', type(labels))}")
         if labels.numel():

@@ -5,18 +5,24 @@ y forward, metres), clipped to the canvas range; polygon classes (ped_crossing) 
 rings, line classes open polylines. Real camera datasets (nuScenes keyframes, Argoverse 2
 sensor logs) give :class:`CameraSample` s: images, calibration and the map frame. See ``docs/data.md``.
 """
-from .av2 import Av2Log, Av2Map, av2_frame, av2_frames, av2_virtual_frame, load_av2_log, load_av2_map, virtual_poses
-from .dataset import MapDataset, collate_maps, frame_targets, pad_targets
-from .elements import MapElement, MapFrame
-from .io import read_frames, write_frames
-from .plot import plot_frame
-from .geometry import (area_boundaries, city_to_bev, clip_lines, clip_polygons, equivalent_permutations,
-                       extract_local_map, is_closed, num_permutations, resample_polyline)
-from .nuscenes import NuScenesMapData, load_nuscenes_map, nuscenes_frame, nuscenes_frames
-from .synthetic import SyntheticWorld, synthetic_frame
-from .samples import CameraSample, preprocess_images
-from .nuscenes_samples import nuscenes_samples
-from .av2_sensor import Av2SensorSamples, av2_sensor_samples
+from .._lazy import lazy_exports
+
+_MODULES = {  # submodule -> its public names, imported on first use (frames and elements need no torch)
+    ".av2": ("Av2Log", "Av2Map", "av2_frame", "av2_frames", "av2_virtual_frame", "load_av2_log", "load_av2_map",
+             "virtual_poses"),
+    ".dataset": ("MapDataset", "collate_maps", "frame_targets", "pad_targets"),
+    ".elements": ("MapElement", "MapFrame"),
+    ".io": ("read_frames", "write_frames"),
+    ".plot": ("plot_frame",),
+    ".geometry": ("area_boundaries", "city_to_bev", "clip_lines", "clip_polygons", "equivalent_permutations",
+                  "extract_local_map", "is_closed", "num_permutations", "resample_polyline"),
+    ".nuscenes": ("NuScenesMapData", "load_nuscenes_map", "nuscenes_frame", "nuscenes_frames"),
+    ".synthetic": ("SyntheticWorld", "synthetic_frame"),
+    ".samples": ("CameraSample", "preprocess_images"),
+    ".nuscenes_samples": ("nuscenes_samples",),
+    ".av2_sensor": ("Av2SensorSamples", "av2_sensor_samples"),
+}
+__getattr__, __dir__ = lazy_exports(__name__, _MODULES)
 
 __all__ = [
     "MapElement", "MapFrame", "read_frames", "write_frames", "plot_frame",

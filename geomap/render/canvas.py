@@ -15,6 +15,7 @@ The AP_raster toolkit's mapping (:meth:`Canvas.toolkit_pixels`) uses the same sc
 rounds with ``numpy.around`` (half to even) and treats integer coordinates as pixel centres
 (OpenCV's convention), i.e. it has no ``+0.5`` centre offset.
 
+>>> import torch
 >>> c = Canvas()
 >>> c.size, c.metres_per_pixel
 ((256, 128), (0.234375, 0.234375))
@@ -25,10 +26,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-import torch
+from typing import TYPE_CHECKING
 
-from .._checks import check_size
+import numpy as np
+
+from .._checks import check_size, is_tensor
+
+if TYPE_CHECKING:  # imported for tensor inputs only: metres <-> pixels of numpy arrays need no torch
+    import torch
 
 __all__ = ["Canvas", "AP_RASTER_CANVAS"]
 
@@ -45,8 +50,10 @@ def _check_range(value, name):
 
 def _as_points(points, name="points"):
     """Return (array_module_tensor, is_torch); accepts torch tensors, numpy arrays, lists."""
-    if isinstance(points, torch.Tensor):
+    if is_tensor(points):
         if not points.dtype.is_floating_point:
+            import torch
+
             points = points.to(torch.get_default_dtype())
         return points, True
     arr = np.asarray(points, dtype=np.float64)
@@ -127,9 +134,18 @@ class Canvas:
         off = (self.x_range[0], self.y_range[0])
         span = (self.x_range[1] - self.x_range[0], self.y_range[1] - self.y_range[0])
         if is_torch:
+            import torch
+
             return (torch.tensor(off, dtype=like.dtype, device=like.device),
                     torch.tensor(span, dtype=like.dtype, device=like.device))
         return np.array(off), np.array(span)
+
+    def _size_wh(self, like, is_torch):
+        if is_torch:
+            import torch
+
+            return torch.tensor([self.width, self.height], dtype=like.dtype, device=like.device)
+        return np.array([self.width, self.height], dtype=np.float64)
 
     def normalize(self, points):
         """Metres ``(..., 2)`` -> normalized ``[0, 1]`` coordinates (what a model predicts).
@@ -154,17 +170,13 @@ class Canvas:
         """Normalized ``[0, 1]`` -> continuous pixel coordinates ``(u, v)`` of this canvas."""
         p, t = _as_points(points)
         _check_last_dim(p, "points")
-        wh = torch.tensor([self.width, self.height], dtype=p.dtype, device=p.device) if t \
-            else np.array([self.width, self.height], dtype=np.float64)
-        return p * wh
+        return p * self._size_wh(p, t)
 
     def pixels_to_normalized(self, pixels):
         """Continuous pixel coordinates -> normalized ``[0, 1]``."""
         p, t = _as_points(pixels)
         _check_last_dim(p, "pixels")
-        wh = torch.tensor([self.width, self.height], dtype=p.dtype, device=p.device) if t \
-            else np.array([self.width, self.height], dtype=np.float64)
-        return p / wh
+        return p / self._size_wh(p, t)
 
     def to_pixels(self, points):
         """Metres ``(..., 2)`` -> continuous pixel coordinates ``(u, v)`` (see module doc)."""
@@ -187,7 +199,7 @@ class Canvas:
             >>> Canvas.ap_raster().toolkit_pixels([[0.0625, 0.0], [0.1875, 0.0]]).tolist()
             [[120, 240], [122, 240]]
         """
-        if isinstance(points, torch.Tensor):
+        if is_tensor(points):
             points = points.detach().cpu().double().numpy()
         p = np.asarray(points, dtype=np.float64)
         _check_last_dim(p, "points")
@@ -195,13 +207,17 @@ class Canvas:
         y = (p[..., 1] - self.y_range[0]) / (self.y_range[1] - self.y_range[0]) * self.height
         return np.stack([np.around(x), np.around(y)], axis=-1).astype(np.int64)
 
-    def pixel_centres(self, dtype=torch.float32, device=None) -> torch.Tensor:
-        """Metre coordinates of every pixel centre, shape ``(H, W, 2)`` as ``(x, y)``.
+    def pixel_centres(self, dtype=None, device=None) -> torch.Tensor:
+        """Metre coordinates of every pixel centre, shape ``(H, W, 2)`` as ``(x, y)``
+        (``dtype`` default ``torch.float32``).
 
         Example:
             >>> Canvas(height=2, width=2).pixel_centres()[0, 0].tolist()
             [-7.5, -15.0]
         """
+        import torch
+
+        dtype = torch.float32 if dtype is None else dtype
         sx, sy = self.metres_per_pixel
         xs = self.x_range[0] + (torch.arange(self.width, dtype=dtype, device=device) + 0.5) * sx
         ys = self.y_range[0] + (torch.arange(self.height, dtype=dtype, device=device) + 0.5) * sy
