@@ -26,6 +26,8 @@ import tempfile
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
+from ._fastjson import gc_paused
+
 __all__ = ["FileFormatError", "read_json", "atomic_path", "write_json", "write_bytes", "save_figure", "check_not_input",
            "read_frames", "write_frames", "TMP_GLOB"]
 
@@ -78,7 +80,8 @@ def read_json(path, what: str = "JSON file") -> Any:
     if not path.is_file():
         raise FileFormatError(f"{path}: expected a {what}, got a directory or special file")
     try:
-        return json.loads(path.read_bytes(), object_pairs_hook=_pairs)
+        with gc_paused():  # millions of new lists: the collector's passes would cost more than the parse
+            return json.loads(path.read_bytes(), object_pairs_hook=_pairs)
     except (json.JSONDecodeError, UnicodeDecodeError, _Strict, RecursionError) as e:
         raise FileFormatError(f"{path}: not valid JSON ({e})") from None
 
@@ -215,6 +218,7 @@ def check_not_input(out, inputs: Iterable, what: str = "--out") -> None:
             raise ValueError(f"{what}: {out} is also an input file (refusing to overwrite it; write elsewhere)")
 
 
+@gc_paused()  # building hundreds of thousands of elements: no collector passes meanwhile
 def read_frames(path, *, allow_empty: bool = False) -> list:
     """Read a toolkit frames file: a JSON list of ``{"gt": [...], "dt": [...]}`` (or ``{"frames": [...]}``).
 

@@ -1,12 +1,15 @@
 """The ``geomap`` command line: one dispatcher, one small module per command family.
 
-Each module in :data:`COMMAND_MODULES` defines ``register(subparsers)``, which adds its
-sub-commands with ``parser.set_defaults(func=handler)``; ``handler(args) -> int`` is the exit
-code. Expected user errors -- bad values or files (``ValueError``, which includes
-``geomap._io.FileFormatError``) and file-system errors on the paths given (``OSError``: missing,
-a directory, read-only, ...) -- are printed as one line ``geomap: error: ...`` with exit code 2
-(``--debug`` shows the traceback). Anything else (a ``TypeError`` or ``KeyError`` from inside is
-a bug) keeps its traceback.
+:data:`COMMANDS` names every command, its module and its one-line help. A module is imported
+only when one of its commands runs (``geomap --help`` imports none), and its
+``register(subparsers)`` adds its commands with :func:`add_command` and
+``parser.set_defaults(func=handler)``; ``handler(args) -> int`` is the exit code. Sub-command
+groups use ``add_subparsers(required=True)``; numeric ranges are checked by argparse through
+:func:`int_range` (usage errors exit with code 2, as argparse does). Expected user errors --
+bad values or files (``ValueError``, which includes ``geomap._io.FileFormatError``) and
+file-system errors on the paths given (``OSError``: missing, a directory, read-only, ...) -- are
+printed as one line ``geomap: error: ...`` with exit code 2 (``--debug`` shows the traceback).
+Anything else (a ``TypeError`` or ``KeyError`` from inside is a bug) keeps its traceback.
 """
 from __future__ import annotations
 
@@ -14,38 +17,90 @@ import argparse
 import importlib
 import sys
 
-COMMAND_MODULES = (
-    "geomap.cli.eval_cmd",    # geomap eval raster|chamfer|all
-    "geomap.cli.data_cmd",    # geomap data av2|synthetic|nuscenes|show
-    "geomap.cli.bev_cmd",     # geomap views, geomap export3d
-    "geomap.cli.train_cmd",   # geomap train, predict, viz
-)
+__all__ = ["COMMANDS", "add_command", "build_parser", "error_line", "int_range", "main"]
+
+COMMANDS = {  # command -> (module, one-line help)
+    "eval": ("geomap.cli.eval_cmd", "AP_raster / AP_Chamfer of predictions (the public evaluators' numbers)"),
+    "data": ("geomap.cli.data_cmd", "ground-truth map frames: Argoverse 2, nuScenes, synthetic; plots"),
+    "views": ("geomap.cli.bev_cmd", "synthetic camera images, painted and lifted BEV of a frame (PNGs)"),
+    "export3d": ("geomap.cli.bev_cmd", "a frame's map as a 3D glb scene (trimesh)"),
+    "train": ("geomap.cli.train_cmd", "train a MapTR/MapVR model from a YAML config"),
+    "predict": ("geomap.cli.train_cmd", "predict map elements with a trained checkpoint"),
+    "viz": ("geomap.cli.train_cmd", "draw predictions and ground truth (BEV, cameras) or learning curves"),
+}
 
 
-def build_parser() -> argparse.ArgumentParser:
+def add_command(subparsers, name: str, **kwargs) -> argparse.ArgumentParser:
+    """``subparsers.add_parser(name, help=<its line in COMMANDS>, **kwargs)``."""
+    return subparsers.add_parser(name, help=COMMANDS[name][1], **kwargs)
+
+
+def int_range(lo: int, hi: int | None = None):
+    """An argparse ``type``: an integer in ``[lo, hi]`` (no upper bound when ``hi`` is None).
+
+    Example:
+        >>> int_range(1)("2")
+        2
+        >>> int_range(1)("0")
+        Traceback (most recent call last):
+        ...
+        argparse.ArgumentTypeError: expected an integer >= 1, got 0
+    """
+    want = f"an integer >= {lo}" if hi is None else f"an integer in [{lo}, {hi}]"
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {want}, got {text!r}") from None
+        if value < lo or (hi is not None and value > hi):
+            raise argparse.ArgumentTypeError(f"expected {want}, got {value}")
+        return value
+
+    parse.__name__ = "integer"  # argparse's "invalid <name> value" wording
+    return parse
+
+
+def _command_of(argv) -> str | None:
+    """The command named in ``argv`` (the first argument that is not an option), if any."""
+    for a in argv:
+        if not a.startswith("-"):
+            return a if a in COMMANDS else None
+    return None
+
+
+def build_parser(command: str | None = "all") -> argparse.ArgumentParser:
+    """The parser, with the arguments of ``command``'s module (``"all"``: of every module;
+    ``None``: of none, for the command list)."""
+    from .. import __version__
+
     parser = argparse.ArgumentParser(
         prog="geomap",
         description="Online HD-map vectorization from the rasterization side (MapVR): evaluate maps "
                     "(AP_raster, AP_Chamfer), build ground truth, render camera views, train and predict.")
+    parser.add_argument("--version", action="version", version=f"geomap {__version__}")
     parser.add_argument("--debug", action="store_true", help="show full tracebacks on errors")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as e:  # a command family not built yet
-            if e.name != name:
-                raise
-            continue
-        module.register(sub)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    wanted = {m for m, _ in COMMANDS.values()} if command == "all" else \
+        {COMMANDS[command][0]} if command in COMMANDS else set()
+    registered = set()
+    for name, (module, help_) in COMMANDS.items():
+        if module in wanted:
+            if module not in registered:
+                importlib.import_module(module).register(sub)
+                registered.add(module)
+        else:  # listed in the help; its arguments are added when it runs
+            sub.add_parser(name, help=help_, add_help=False)
     return parser
 
 
 def main(argv=None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return 2
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(_command_of(argv))
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help, --version, usage errors (printed by argparse): the exit code
+        return int(e.code or 0)
     try:
         return int(args.func(args) or 0)
     except (ValueError, OSError) as e:

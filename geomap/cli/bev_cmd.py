@@ -16,15 +16,16 @@ from pathlib import Path
 
 import numpy as np
 
+from . import add_command, int_range
 from ._values import check_index
 
 NUSCENES_LAYOUT = ("CAM_FRONT_LEFT", "CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_LEFT", "CAM_BACK", "CAM_BACK_RIGHT")
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("views", help="synthetic camera images, painted and lifted BEV of a frame (PNGs)")
+    p = add_command(subparsers, "views")
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--seed", type=int, help="a synthetic-world frame (geomap.data.synthetic_frame)")
+    src.add_argument("--seed", type=int_range(0), help="a synthetic-world frame (geomap.data.synthetic_frame)")
     src.add_argument("--frames", type=Path, help="a toolkit frames JSON file (list of frames)")
     p.add_argument("--frame", type=int, default=0, help="frame index in --frames (default 0)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
@@ -39,7 +40,7 @@ def register(subparsers) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run_views)
 
-    e = subparsers.add_parser("export3d", help="a frame's map as a 3D glb scene (trimesh)")
+    e = add_command(subparsers, "export3d")
     e.add_argument("frames", type=Path, help="toolkit frames JSON file")
     e.add_argument("--frame", type=int, default=0, help="frame index (default 0)")
     e.add_argument("--out", type=Path, required=True, help="output .glb")
@@ -108,8 +109,6 @@ def run_views(args) -> int:
     if args.seed is not None:
         from geomap.data import synthetic_frame
 
-        if args.seed < 0:
-            raise ValueError(f"--seed: expected a non-negative int, got {args.seed}")
         frame = synthetic_frame(args.seed)
         name = f"synthetic seed {args.seed}"
     else:

@@ -20,7 +20,7 @@ import sys
 from pathlib import Path
 
 from .._io import FileFormatError, read_json
-
+from . import add_command, int_range
 from ._values import check_index
 
 __all__ = ["register"]
@@ -93,8 +93,6 @@ def _av2(args) -> int:
 
 def _synthetic(args) -> int:
     from ..data.synthetic import SyntheticWorld
-    if args.frames < 1:
-        raise ValueError(f"--frames: expected an integer >= 1, got {args.frames}")
     if args.seed < 0:
         raise ValueError(f"--seed: expected an integer >= 0, got {args.seed}")
     if not 0.0 <= args.real_fraction <= 1.0:
@@ -164,9 +162,9 @@ def _show(args) -> int:
 
 def register(subparsers) -> None:
     """Add ``geomap data {av2,av2-sensor,synthetic,nuscenes,show}``."""
-    data = subparsers.add_parser("data", help="ground-truth map frames: Argoverse 2, nuScenes, synthetic; plots",
-                                 description="Write ground-truth frame files (toolkit JSON layout) and plot them.")
-    sub = data.add_subparsers(dest="data_command", metavar="SOURCE")
+    data = add_command(subparsers, "data",
+                       description="Write ground-truth frame files (toolkit JSON layout) and plot them.")
+    sub = data.add_subparsers(dest="data_command", metavar="SOURCE", required=True)
 
     p = sub.add_parser("av2", help="frames of an Argoverse 2 log folder (logged poses + virtual poses)")
     p.add_argument("log_dir", help="log folder (map/log_map_archive_*.json + city_SE3_egovehicle.feather, "
@@ -179,7 +177,7 @@ def register(subparsers) -> None:
     p.set_defaults(func=_av2)
 
     p = sub.add_parser("synthetic", help="frames of the procedural synthetic world")
-    p.add_argument("--frames", type=int, required=True, help="number of frames")
+    p.add_argument("--frames", type=int_range(1), required=True, help="number of frames")
     p.add_argument("--seed", type=int, default=0, help="world seed")
     p.add_argument("--split", choices=("train", "val"), default="train")
     p.add_argument("--real-map", action="append", metavar="LOG_DIR",
@@ -221,9 +219,3 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, help="output PNG")
     _add_range(p)
     p.set_defaults(func=_show)
-
-    def _help(args, parser=data):
-        parser.print_help()
-        return 2
-
-    data.set_defaults(func=_help)

@@ -15,6 +15,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from . import add_command, int_range
+
 __all__ = ["register"]
 
 
@@ -32,12 +34,11 @@ def _frames(args):
     return load_frames(args.frames)
 
 
-def _run(args, which):
+def _run(args):
     from .._io import check_not_input, write_json
     from ..metrics.plots import plot_pr_curves
 
-    if args.workers < 1:
-        raise ValueError(f"--workers: expected an integer >= 1, got {args.workers}")
+    which = args.metric
     inputs = (args.frames, args.pred, args.gt)
     check_not_input(args.out, inputs)
     check_not_input(args.plot, inputs, "--plot")
@@ -95,9 +96,8 @@ def _print(out) -> None:
 
 def register(subparsers) -> None:
     """Add ``geomap eval raster|chamfer|all`` to the dispatcher."""
-    p = subparsers.add_parser("eval", help="AP_raster / AP_Chamfer of predictions (the public evaluators' numbers)",
-                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = p.add_subparsers(dest="metric", metavar="METRIC")
+    p = add_command(subparsers, "eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="metric", metavar="METRIC", required=True)
     for name, desc in (("raster", "AP_raster (MapVR toolkit)"), ("chamfer", "AP_Chamfer (MapTR)"),
                        ("all", "both metrics")):
         q = sub.add_parser(name, help=desc, description=desc)
@@ -106,7 +106,7 @@ def register(subparsers) -> None:
         q.add_argument("--gt", metavar="GT.json", help="MapTR ground-truth file (with --pred)")
         q.add_argument("--out", metavar="RESULTS.json", help="write the results as JSON")
         q.add_argument("--plot", metavar="DIR", help="write precision-recall curves per class as PNG")
-        q.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+        q.add_argument("--workers", type=int_range(1), default=1, help="worker processes (default 1)")
         q.add_argument("--classes", default="default", choices=("default", "nuscenes_extended"),
                        help="class table (default: MapTR's 3 classes; nuscenes_extended adds stop_line, "
                             "intersection, carpark_area)")
@@ -116,5 +116,4 @@ def register(subparsers) -> None:
                            help="skip ground truths with < 2 points (default: error, as MapTR crashes)")
         else:
             q.set_defaults(skip_short_gt=False)
-        q.set_defaults(func=lambda a, _w=name: _run(a, _w))
-    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
+        q.set_defaults(func=_run)

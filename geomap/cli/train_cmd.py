@@ -12,12 +12,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from . import add_command, int_range
 from ._values import check_index
 
 
 def register(subparsers) -> None:
     """Add ``train``, ``predict`` and ``viz`` to the ``geomap`` dispatcher."""
-    p = subparsers.add_parser("train", help="train a MapTR/MapVR model from a YAML config")
+    p = add_command(subparsers, "train")
     p.add_argument("--config", required=True, help="YAML config (see configs/)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value, e.g. --set train.steps=100 (repeatable)")
@@ -30,7 +31,7 @@ def register(subparsers) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_train)
 
-    p = subparsers.add_parser("predict", help="predict map elements with a trained checkpoint")
+    p = add_command(subparsers, "predict")
     p.add_argument("--checkpoint", required=True, help="a checkpoint written by geomap train")
     p.add_argument("--data", default="val",
                    help="'val' (the run's validation frames), 'synthetic', a toolkit FRAMES.json, or an AV2 log dir")
@@ -39,11 +40,11 @@ def register(subparsers) -> None:
     p.add_argument("--maptr-layout", action="store_true",
                    help="write MapTR's submission layout instead (ground truth to <stem>_gt.json)")
     p.add_argument("--device", default=None, help="cpu / cuda (default: the config's)")
-    p.add_argument("--batch-size", type=int, default=4)
+    p.add_argument("--batch-size", type=int_range(1), default=4)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_predict)
 
-    p = subparsers.add_parser("viz", help="draw predictions and ground truth (BEV, cameras) or learning curves")
+    p = add_command(subparsers, "viz")
     p.add_argument("predictions", nargs="?", default=None, help="a predictions JSON (toolkit layout)")
     p.add_argument("--out", required=True, help="output folder (frames) or PNG (with --log)")
     p.add_argument("--frame", type=int, action="append", default=None, help="frame index (repeatable; default 0)")

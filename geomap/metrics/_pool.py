@@ -8,12 +8,16 @@ pytest). Each worker runs single-threaded so ``workers`` processes use ``workers
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
+import sys
 
 
 def _init_worker():
-    import torch
-
-    torch.set_num_threads(1)
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        os.environ[var] = "1"  # for thread pools started later in this process
+    torch = sys.modules.get("torch")  # the metrics need no torch: set it only where it is loaded
+    if torch is not None:
+        torch.set_num_threads(1)
 
 
 def worker_pool(workers: int):

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import numpy as np
 import shapely
-import torch
 from tqdm.auto import tqdm
 
 from ._pool import worker_pool
@@ -39,6 +38,23 @@ _MARGIN = 1e-6
 # ---------------------------------------------------------------------------------------------
 # resampling: GEOS LengthIndexedLine.extractPoint, vectorized and bit-exact
 # ---------------------------------------------------------------------------------------------
+def _searchsorted_rows(a: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Row-wise ``np.searchsorted(a[r], v[r], side="right")`` for rows ``a`` (N, M) and ``v``
+    (N, K), each sorted (non-decreasing): one stable sort per row of ``[a[r], v[r]]``, where an
+    entry of ``a`` equal to one of ``v`` sorts first, so ``v[r, j]`` lands at ``j`` + the count
+    of ``a[r] <= v[r, j]``.
+
+    Example:
+        >>> _searchsorted_rows(np.array([[0.0, 1.0, 1.0, 3.0]]), np.array([[-1.0, 1.0, 2.0, 5.0]])).tolist()
+        [[0, 3, 3, 4]]
+    """
+    n, m = a.shape
+    order = np.argsort(np.concatenate([a, v], axis=1), axis=1, kind="stable")
+    pos = np.empty_like(order)
+    np.put_along_axis(pos, order, np.broadcast_to(np.arange(order.shape[1]), order.shape), axis=1)
+    return pos[:, m:] - np.arange(v.shape[1])
+
+
 def resample_polylines(points, lengths=None, num: int = 100) -> np.ndarray:
     """Resample polylines to ``num`` points evenly spaced by arc length, as shapely does.
 
@@ -88,7 +104,7 @@ def resample_polylines(points, lengths=None, num: int = 100) -> np.ndarray:
     dist = np.arange(num, dtype=np.float64)[None, :] * step[:, None]
     dist[:, -1] = total
     # first segment whose cumulative length exceeds the distance (strict, as GEOS)
-    k = torch.searchsorted(torch.from_numpy(cum), torch.from_numpy(dist), right=True).numpy()
+    k = _searchsorted_rows(cum, dist)
     rows = np.arange(n)[:, None]
     nseg = (lengths - 1)[:, None]
     kc = np.minimum(k, nseg - 1)

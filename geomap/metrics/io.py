@@ -30,6 +30,7 @@ import math
 from .._io import FileFormatError, read_json, write_json
 from .._io import read_frames as load_frames
 from .._io import write_frames as save_frames
+from .._fastjson import gc_paused
 from ..classes import DEFAULT_CLASSES, ClassTable
 from ..data.elements import MapElement, MapFrame
 
@@ -112,6 +113,7 @@ def _records(results, path):
     raise FileFormatError(f"{path}: field 'results' must be an object or a list, got {type(results).__name__}")
 
 
+@gc_paused()  # building frames creates hundreds of thousands of objects, none garbage
 def load_maptr(pred_path, gt_path, classes: ClassTable | None = None) -> list[MapFrame]:
     """Read MapTR's submission and ground-truth files into frames paired by sample token.
 
