@@ -1,43 +1,47 @@
-"""Speed of geomap.metrics against the slow spec references, on a nuScenes-validation-sized set.
+"""``geomap eval raster|chamfer`` against the public evaluators, end to end from the shell.
 
-A synthetic set of map-like frames (default 6,019 frames, ~12 ground truths and ~40
-predictions each: random-walk dividers and boundaries, quadrilateral crossings; predictions
-are MapTR-like 20-point perturbed ground truths plus false positives, random scores) is
-evaluated with ``ap_raster`` and ``ap_chamfer``; the slow references of ``tests/metrics``
-(full-canvas masks, shapely per instance, Python loops) run on a subset in the same run, and
-the results are checked to agree there. Frames are generated lazily (streamed), so memory
-stays bounded.
+A synthetic set of map-like frames (default 6,019 frames, the size of nuScenes' validation set:
+~12 ground truths and ~40 predictions each: random-walk dividers and boundaries, quadrilateral
+crossings; predictions are MapTR-like 20-point perturbed ground truths plus false positives,
+random scores) is written once as files, coordinates in centimetres: the toolkit layout
+(``FRAMES.json``) and MapTR's submission + ground-truth layout. Each evaluator then runs as a
+separate process, timed from start to exit (interpreter start, imports, parsing, computing,
+writing its results file):
 
-    python benchmarks/metric_speed.py                 # full set, writes benchmarks/results/metric_speed.md
-    python benchmarks/metric_speed.py --quick         # 300 frames, reference on 30
-    python benchmarks/metric_speed.py --frames 1000 --workers 2
+- ``python -m geomap eval raster FRAMES.json --out R.json --quiet`` (and ``chamfer``), with
+  ``--workers 1`` and ``2``;
+- the AP_raster toolkit (single process) and MapTR's Chamfer evaluation (2 processes), run as
+  published by ``benchmarks/public_evaluators.py`` (see there for the copies it needs).
+
+The public evaluators take minutes per thousand frames; ``--public-frames N`` runs them on the
+first N frames and scales their time linearly to the full set (both are per-frame loops), and
+geomap is timed on the same N-frame file too, so one row compares equal inputs. Results are
+asserted equal (to 1e-12) wherever both ran on the same file. Peak memory is the maximum
+resident set of the timed process (its workers not included).
+
+    python benchmarks/metric_speed.py                       # 6,019 frames, public tools on all of them
+    python benchmarks/metric_speed.py --public-frames 1000  # public tools on 1,000, scaled
+    python benchmarks/metric_speed.py --quick               # 300 frames, public tools on 60
 """
 from __future__ import annotations
 
 import argparse
-import importlib.util
+import json
 import os
 import platform
-import resource
+import subprocess
 import sys
+import tempfile
 import time
-import tracemalloc
 from pathlib import Path
 
 import numpy as np
 
+import public_evaluators
 from _machine import cpu_name
 from geomap.data import MapElement, MapFrame
-from geomap.metrics import ap_chamfer, ap_raster
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _load_reference():
-    spec = importlib.util.spec_from_file_location("_metrics_reference", ROOT / "tests" / "metrics" / "reference.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 # ---------------------------------------------------------------------------------------------
@@ -90,24 +94,70 @@ def frames(n, seed=0):
 
 
 # ---------------------------------------------------------------------------------------------
-def _timed(fn, *a, **k):
+# files and timed processes
+# ---------------------------------------------------------------------------------------------
+NAMES = ("divider", "ped_crossing", "boundary")
+
+
+def _cm(pts):
+    return [[round(float(x), 2), round(float(y), 2)] for x, y in pts]
+
+
+def write_files(n, folder: Path, seed=0):
+    """The toolkit file and MapTR's two files of the first ``n`` generated frames."""
+    import orjson
+
+    toolkit, results, gts = [], [], []
+    for f in frames(n, seed=seed):
+        gt = [{"class": e.class_id, "pts": _cm(e.points)} for e in f.gt]
+        dt = [{"class": e.class_id, "pts": _cm(e.points), "score": round(e.score, 4)} for e in f.dt]
+        toolkit.append({"gt": gt, "dt": dt, "sample_token": f.sample_token})
+        results.append({"sample_token": f.sample_token, "vectors": [
+            {"pts": d["pts"], "pts_num": len(d["pts"]), "cls_name": NAMES[d["class"]], "type": d["class"],
+             "confidence_level": d["score"]} for d in dt]})
+        gts.append({"sample_token": f.sample_token, "vectors": [
+            {"pts": g["pts"], "pts_num": len(g["pts"]), "cls_name": NAMES[g["class"]], "type": g["class"]}
+            for g in gt]})
+    paths = {"frames": folder / f"frames_{n}.json", "pred": folder / f"maptr_pred_{n}.json",
+             "gt": folder / f"maptr_gt_{n}.json"}
+    paths["frames"].write_bytes(orjson.dumps(toolkit))
+    paths["pred"].write_bytes(orjson.dumps({"meta": {"use_camera": True}, "results": results}))
+    paths["gt"].write_bytes(orjson.dumps({"GTs": gts}))
+    return paths
+
+
+def run_timed(cmd, env=None):
+    """Run ``cmd`` as a process: (wall seconds, max RSS MiB of that process)."""
     t = time.perf_counter()
-    out = fn(*a, **k)
-    return out, time.perf_counter() - t
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env, cwd=ROOT)
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t
+    err = proc.stderr.read().decode(errors="replace")
+    proc.stderr.close()
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(map(str, cmd))} failed ({proc.returncode}):\n{err[-2000:]}")
+    return wall, usage.ru_maxrss / 1024
 
 
-def _peak_mib(fn, *a, **k):
-    tracemalloc.start()
-    fn(*a, **k)
-    peak = tracemalloc.get_traced_memory()[1] / 2**20
-    tracemalloc.stop()
-    return peak
-
-
-def _close(a, b, tol=1e-9):
+def _close(a, b, tol=1e-12):
     if isinstance(a, dict):
-        return all(_close(a[k], b[k], tol) for k in b) and a.keys() == b.keys()
+        return a.keys() == b.keys() and all(_close(a[k], b[k], tol) for k in a)
     return abs(a - b) <= tol
+
+
+def _geomap(metric, files, out, workers):
+    cmd = [sys.executable, "-m", "geomap", "eval", metric, str(files["frames"]), "--out", str(out), "--quiet",
+           "--workers", str(workers)]
+    return run_timed(cmd, env={**os.environ, "PYTHONPATH": str(ROOT)})
+
+
+def _public(metric, files, out):
+    script = str(ROOT / "benchmarks" / "public_evaluators.py")
+    if metric == "raster":
+        return run_timed([sys.executable, script, "toolkit", str(files["frames"]), str(out)])
+    return run_timed([sys.executable, script, "maptr", str(files["pred"]), str(files["gt"]), str(out),
+                      "--nproc", "2"])
 
 
 def machine():
@@ -118,66 +168,77 @@ def machine():
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=6019, help="frames of the full set (default 6019)")
-    ap.add_argument("--ref-frames", type=int, default=60, help="subset for the slow references (default 60)")
-    ap.add_argument("--workers", type=int, default=2,
-                    help="worker processes for the second full-set timing (the first uses 1); default 2")
-    ap.add_argument("--quick", action="store_true", help="300 frames, references on 30")
+    ap.add_argument("--public-frames", type=int, default=None,
+                    help="frames for the public evaluators (default: all), their time scaled to the full set")
+    ap.add_argument("--quick", action="store_true", help="300 frames, public evaluators on 60")
+    ap.add_argument("--tmp", default=None, help="folder for the generated files (default: a temporary one)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "metric_speed.md"))
     args = ap.parse_args(argv)
     if args.quick:
-        args.frames, args.ref_frames = 300, 30
-    ref = _load_reference()
-
-    sub = [f.to_toolkit() for f in frames(args.ref_frames, seed=1)]
+        args.frames, args.public_frames = 300, 60
+    n_pub = min(args.public_frames or args.frames, args.frames)
+    if not public_evaluators.available():
+        raise SystemExit("the public evaluators' files are missing: see benchmarks/public_evaluators.py (setup)")
+    tmp = Path(args.tmp or tempfile.mkdtemp(prefix="metric_speed_"))
+    tmp.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    full = list(frames(args.frames, seed=0))
-    t_gen = time.perf_counter() - t0
-    n_gt = sum(len(f.gt) for f in full) / len(full)
-    n_dt = sum(len(f.dt) for f in full) / len(full)
-    print(f"generated {args.frames} frames in {t_gen:.1f} s: {n_gt:.1f} ground truths and {n_dt:.1f} predictions "
-          "per frame", flush=True)
+    full = write_files(args.frames, tmp)
+    sub = full if n_pub == args.frames else write_files(n_pub, tmp)
+    size = full["frames"].stat().st_size / 1e6
+    print(f"wrote {args.frames} frames in {time.perf_counter() - t0:.0f} s: {full['frames'].name} {size:.1f} MB, "
+          f"MapTR files {full['pred'].stat().st_size / 1e6:.1f} + {full['gt'].stat().st_size / 1e6:.1f} MB", flush=True)
     rows = []
-    for name, fast, slow in (("AP_raster", ap_raster, ref.ap_raster_reference),
-                             ("AP_Chamfer", ap_chamfer, ref.ap_chamfer_reference)):
-        r_ref, t_ref = _timed(slow, sub)
-        r_fast, t_fast = _timed(fast, sub, workers=1)
-        agree = _close(r_fast, r_ref)
-        _, t_full1 = _timed(fast, full, workers=1)
-        t_fullw = _timed(fast, full, workers=args.workers)[1] if args.workers > 1 else t_full1
-        # traced peak of the streamed evaluation (frames come from a generator: nothing is kept)
-        peak = _peak_mib(fast, frames(min(args.frames, 300), seed=2), workers=1)
-        rows.append((name, args.ref_frames, t_ref, t_fast, t_ref / t_fast, agree, args.frames, t_full1, t_fullw,
-                     t_ref / args.ref_frames * args.frames, peak))
-        print(f"{name}: subset {args.ref_frames} frames: reference {t_ref:.2f} s, geomap {t_fast:.3f} s "
-              f"({t_ref / t_fast:.0f}x), agree to 1e-9: {agree}; full {args.frames} frames: {t_full1:.2f} s "
-              f"(1 process), {t_fullw:.2f} s ({args.workers} workers), traced peak {peak:.1f} MiB", flush=True)
+    for metric, public_name in (("raster", "AP_raster toolkit, 1 process"), ("chamfer", "MapTR, 2 processes")):
+        t_pub, m_pub = _public(metric, sub, tmp / f"public_{metric}.json")
+        pub_res = json.loads((tmp / f"public_{metric}.json").read_text())
+        print(f"{metric}: public on {n_pub} frames {t_pub:.1f} s ({m_pub:.0f} MiB)", flush=True)
+        same = {}
+        if sub is not full:
+            t_s, m_s = _geomap(metric, sub, tmp / f"geomap_{metric}_sub.json", 1)
+            assert _close(json.loads((tmp / f"geomap_{metric}_sub.json").read_text()), pub_res), metric
+            same = {"t": t_s, "mem": m_s}
+            print(f"{metric}: geomap on {n_pub} frames {t_s:.2f} s ({t_pub / t_s:.1f}x)", flush=True)
+        ours = {}
+        for w in (1, 2):
+            ours[w] = _geomap(metric, full, tmp / f"geomap_{metric}_{w}.json", w)
+            res = json.loads((tmp / f"geomap_{metric}_{w}.json").read_text())
+            if sub is full:
+                assert _close(res, pub_res), (metric, w)
+            else:
+                assert res == json.loads((tmp / f"geomap_{metric}_1.json").read_text()), (metric, w)
+            print(f"{metric}: geomap --workers {w} on {args.frames} frames {ours[w][0]:.2f} s ({ours[w][1]:.0f} MiB)",
+                  flush=True)
+        t_full_pub = t_pub * args.frames / n_pub
+        rows.append((metric, public_name, n_pub, t_pub, m_pub, same, t_full_pub, ours))
 
-    head = ("| metric | subset frames | reference s | geomap s | ratio | agree (1e-9) | full-set frames | "
-            f"geomap full s (1 process) | geomap full s ({args.workers} workers) | reference full s (extrapolated) | "
-            "traced peak MiB (300 streamed frames) |")
-    sep = "|" + "---|" * 11
-    lines = [head, sep] + [
-        f"| {r[0]} | {r[1]} | {r[2]:.2f} | {r[3]:.3f} | {r[4]:.0f}x | {r[5]} | {r[6]} | {r[7]:.2f} | {r[8]:.2f} | "
-        f"{r[9]:.0f} | {r[10]:.1f} |"
-        for r in rows]
+    head = ("| metric | baseline | baseline frames | baseline s | baseline MiB | geomap s, same frames (ratio) | "
+            f"baseline s, {args.frames} frames | geomap s, --workers 1 (ratio) | geomap s, --workers 2 (ratio) | "
+            "geomap MiB (w1) |")
+    lines = [head, "|" + "---|" * 10]
+    for metric, pname, n, t_pub, m_pub, same, t_fp, ours in rows:
+        s_same = f"{same['t']:.2f} ({t_pub / same['t']:.1f}x)" if same else "(same run below)"
+        scaled = f"{t_fp:.0f}" + (" (scaled)" if n != args.frames else "")
+        lines.append(f"| {metric} | {pname} | {n} | {t_pub:.1f} | {m_pub:.0f} | {s_same} | {scaled} | "
+                     f"{ours[1][0]:.2f} ({t_fp / ours[1][0]:.1f}x) | {ours[2][0]:.2f} ({t_fp / ours[2][0]:.1f}x) | "
+                     f"{ours[1][1]:.0f} |")
     table = "\n".join(lines)
     print(table)
-    load = os.getloadavg() if hasattr(os, "getloadavg") else ("?",) * 3
+    load = os.getloadavg()
     text = (f"# metric speed\n\nMachine: {machine()}; load average at the end {load[0]:.1f} / {load[1]:.1f} / "
-            f"{load[2]:.1f} (other jobs share the cores); "
-            f"max RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB.\n"
+            f"{load[2]:.1f} (other jobs share the cores, so wall times are noisy).\n"
             f"Command: `python benchmarks/metric_speed.py {' '.join(argv if argv is not None else sys.argv[1:])}`\n\n"
-            "Reference = the slow spec implementations in tests/metrics/reference.py (full-canvas masks, "
-            "per-instance shapely, Python loops), timed on the subset in the same run; its full-set time is "
-            "extrapolated linearly from the subset. 'geomap full s' is the fast metric on the whole set (frames "
-            "generated beforehand, not timed). Public tools on this "
-            "class of machine (from the issue): 171 s (AP_raster) and 205 s (AP_Chamfer) for 6,019 frames. "
-            "Timings are noisy: the machine is shared.\n\n" + table + "\n")
+            f"Files: {args.frames} frames, toolkit layout {size:.1f} MB (coordinates in cm); MapTR's layout for "
+            "its evaluator. Every time is one process from start to exit, run from the shell (imports, "
+            "parsing, computing, writing the results file); results asserted equal to the public "
+            "evaluators' to 1e-12 on the same file. Baselines: the public evaluators run as published "
+            "(`benchmarks/public_evaluators.py`)" + (f", on the first {n_pub} frames and scaled linearly to "
+                                                     f"{args.frames}" if n_pub != args.frames else "") +
+            ".\n\n" + table + "\n")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, out)
+    tmp_out = out.with_suffix(".tmp")
+    tmp_out.write_text(text)
+    os.replace(tmp_out, out)
     print(f"written {out}")
 
 

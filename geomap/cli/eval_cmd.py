@@ -35,8 +35,9 @@ def _frames(args):
 
 
 def _run(args):
+    import gc
+
     from .._io import check_not_input, write_json
-    from ..metrics.plots import plot_pr_curves
 
     which = args.metric
     inputs = (args.frames, args.pred, args.gt)
@@ -47,6 +48,7 @@ def _run(args):
     if args.out is not None and Path(args.out).is_dir():
         raise IsADirectoryError(f"--out: {args.out} is a folder (expected a file path)")
     frames = _frames(args)
+    gc.freeze()  # the frames live until exit: keep them out of the collector's passes
     try:
         out, rev, cev = _metrics(args, which, frames)
     except ValueError as e:  # a frame the metric refuses: name the file it came from
@@ -57,24 +59,29 @@ def _run(args):
         write_json(result, args.out)
         print(f"written {args.out}")
     if args.plot:
+        from ..metrics.plots import plot_pr_curves
+
         paths = plot_pr_curves(raster=rev, chamfer=cev, out_dir=args.plot)
         print(f"{len(paths)} PR curve(s) written to {args.plot}")
     return 0
 
 
 def _metrics(args, which, frames):
-    from ..metrics import ChamferConfig, ChamferEvaluator, RasterEvaluator, ap_chamfer, ap_raster
+    from ..classes import ClassTable
 
     progress = not args.quiet
-    from ..classes import ClassTable
-    from ..metrics import RasterConfig
     classes = ClassTable.named(args.classes)
     out = {}
     rev = cev = None
-    if which in ("raster", "all"):
+    if which in ("raster", "all"):  # each metric's modules only when it runs (AP_raster needs no shapely)
+        from ..metrics.config import RasterConfig
+        from ..metrics.raster import RasterEvaluator, ap_raster
+
         rev = RasterEvaluator(RasterConfig(classes=classes))
         out["raster"] = ap_raster(frames, progress=progress, workers=args.workers, evaluator=rev)
     if which in ("chamfer", "all"):
+        from ..metrics.chamfer import ChamferConfig, ChamferEvaluator, ap_chamfer
+
         cev = ChamferEvaluator(ChamferConfig(skip_short_gt=args.skip_short_gt, classes=classes))
         out["chamfer"] = ap_chamfer(frames, progress=progress, workers=args.workers, evaluator=cev)
     return out, rev, cev

@@ -6,15 +6,14 @@
 >>> ap_raster(frames)["line"]["AP,0.25:0.50,divider,100"], ap_chamfer(frames)["divider"]
 (1.0, 1.0)
 """
-from .chamfer import ChamferEvaluator, ap_chamfer, chamfer_scores, resample_polylines, voc_ap
-from .config import ChamferConfig, RasterConfig, toolkit_thresholds
-from .io import load_frames, load_maptr, save_frames, write_maptr
-from .raster import RasterEvaluator, ap_raster, raster_summary
-from .report import chamfer_table, raster_table
+from .._lazy import lazy_exports
 
-__all__ = [
-    "ap_raster", "raster_summary", "RasterConfig", "RasterEvaluator",
-    "ap_chamfer", "ChamferConfig", "ChamferEvaluator", "resample_polylines", "chamfer_scores", "voc_ap",
-    "toolkit_thresholds", "load_frames", "save_frames", "load_maptr", "write_maptr", "raster_table",
-    "chamfer_table",
-]
+_MODULES = {  # submodule -> its public names, imported on first use (AP_raster needs no shapely)
+    ".raster": ("ap_raster", "raster_summary", "RasterEvaluator"),
+    ".chamfer": ("ap_chamfer", "ChamferEvaluator", "resample_polylines", "chamfer_scores", "voc_ap"),
+    ".config": ("RasterConfig", "ChamferConfig", "toolkit_thresholds"),
+    ".io": ("load_frames", "save_frames", "load_maptr", "write_maptr"),
+    ".report": ("raster_table", "chamfer_table"),
+}
+__all__ = [n for names in _MODULES.values() for n in names]
+__getattr__, __dir__ = lazy_exports(__name__, _MODULES)

@@ -20,8 +20,13 @@ def _init_worker():
         torch.set_num_threads(1)
 
 
-def worker_pool(workers: int):
-    """A ``multiprocessing.Pool`` of ``workers`` fresh, single-threaded processes."""
+def worker_pool(workers: int, preload: tuple[str, ...] = ()):
+    """A ``multiprocessing.Pool`` of ``workers`` fresh, single-threaded processes.
+
+    ``preload`` names modules the fork server imports once, before it forks the workers
+    (so each worker starts with them loaded)."""
     methods = mp.get_all_start_methods()
     ctx = mp.get_context("forkserver" if "forkserver" in methods else "spawn")
+    if preload and "forkserver" in methods:
+        ctx.set_forkserver_preload(list(preload))
     return ctx.Pool(workers, initializer=_init_worker)

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 import shapely
-from tqdm.auto import tqdm
+from tqdm import tqdm  # tqdm.auto would import asyncio; the same bar in a terminal
 
 from ._pool import worker_pool
 from ._frames import PackedFrame, chunked, frame_count, iter_packed, pack_frame
@@ -673,7 +673,7 @@ def ap_chamfer(frames, config: ChamferConfig | None = None, *, progress: bool = 
                 ev.add_results(r)
                 bar.update(len(r))
         else:
-            with worker_pool(workers) as pool:
+            with worker_pool(workers, preload=("geomap.metrics.chamfer",)) as pool:
                 for r in pool.imap(_evaluate_chunk, jobs):
                     ev.add_results(r)
                     bar.update(len(r))

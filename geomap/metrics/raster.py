@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from tqdm.auto import tqdm
+from tqdm import tqdm  # tqdm.auto would import asyncio; the same bar in a terminal
 
 from ._pool import worker_pool
 from ._frames import PackedFrame, chunked, frame_count, iter_packed
@@ -446,7 +446,7 @@ def ap_raster(frames, config: RasterConfig | None = None, *, progress: bool = Fa
                 ev.add_result(_evaluate_frame(f, ev._comp))
                 bar.update(1)
         else:
-            with worker_pool(workers) as pool:
+            with worker_pool(workers, preload=("geomap.metrics.raster",)) as pool:
                 jobs = ((chunk, ev._comp) for chunk in chunked(packed, 64))
                 for results in pool.imap(_evaluate_chunk, jobs):
                     for r in results:

@@ -1,0 +1,124 @@
+"""A fast ``geomap`` command line: what it imports, and the fast paths equal the plain ones.
+
+The import checks run the command in a fresh interpreter (``python -X importtime``), so they see
+exactly what a user's shell sees.
+"""
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from geomap import _fastjson
+from geomap.cli import COMMANDS, int_range, main
+from geomap.metrics.chamfer import _searchsorted_rows
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _imported(*args):
+    """Top-level module names imported by ``python -m geomap ARGS`` (and its exit code)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    r = subprocess.run([sys.executable, "-X", "importtime", "-m", "geomap", *args], capture_output=True,
+                       text=True, env=env, cwd=ROOT)
+    names = {line.split("|")[-1].strip().split(".")[0] for line in r.stderr.splitlines()
+             if line.startswith("import time:") and "|" in line}
+    return names, r.returncode
+
+
+def test_help_and_version_import_no_torch_and_no_command_module():
+    names, rc = _imported("--help")
+    assert rc == 0 and "geomap" in names and "torch" not in names and "numpy" not in names
+    names, rc = _imported("eval", "--help")
+    assert rc == 0 and "torch" not in names
+
+
+def test_eval_imports_no_torch(tmp_path):
+    p = tmp_path / "f.json"
+    p.write_text(json.dumps([{"gt": [{"class": 0, "pts": [[0, 0], [0, 9]]}, {"class": 1, "pts": [[0, 0], [3, 0], [3, 3]]}],
+                              "dt": [{"class": 0, "pts": [[0.2, 0], [0.2, 9]], "score": 0.7}]}]))
+    names, rc = _imported("eval", "raster", str(p), "--quiet")
+    assert rc == 0 and "torch" not in names and "shapely" not in names and "cv2" in names
+    names, rc = _imported("eval", "chamfer", str(p), "--quiet")
+    assert rc == 0 and "torch" not in names and "shapely" in names
+
+
+def test_version_and_required_subcommands(capsys):
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == "geomap 0.1.0"
+    assert main([]) == 2 and "required: COMMAND" in capsys.readouterr().err
+    assert main(["eval"]) == 2 and "required: METRIC" in capsys.readouterr().err
+    assert main(["data"]) == 2 and "required: SOURCE" in capsys.readouterr().err
+    assert main(["eval", "raster", "x.json", "--workers", "0"]) == 2
+    assert "--workers: expected an integer >= 1, got 0" in capsys.readouterr().err
+
+
+def test_every_command_has_a_module_that_registers_it():
+    import importlib
+
+    for name, (module, help_) in COMMANDS.items():
+        sub = argparse.ArgumentParser().add_subparsers()
+        importlib.import_module(module).register(sub)
+        assert name in sub.choices and help_
+
+
+def test_int_range():
+    assert int_range(0)("0") == 0 and int_range(1, 3)("3") == 3
+    for text in ("-1", "x", "4"):
+        with pytest.raises(argparse.ArgumentTypeError, match="expected an integer in \\[0, 3\\]"):
+            int_range(0, 3)(text)
+
+
+def test_searchsorted_rows_equals_numpy_per_row():
+    rng = np.random.default_rng(0)
+    for trial in range(200):
+        n, m, k = int(rng.integers(1, 30)), int(rng.integers(1, 25)), int(rng.integers(1, 110))
+        if trial % 2:  # integer values: many ties between and within rows
+            a = np.sort(rng.integers(0, 6, (n, m)).astype(float), axis=1)
+            v = np.sort(rng.integers(-1, 7, (n, k)).astype(float), axis=1)
+        else:
+            a = np.cumsum(rng.uniform(0, 2, (n, m)), axis=1)
+            v = np.sort(rng.uniform(-1, a[:, -1:] + 1, (n, k)), axis=1)
+        want = np.stack([np.searchsorted(a[r], v[r], side="right") for r in range(n)])
+        assert np.array_equal(_searchsorted_rows(a, v), want)
+
+
+@pytest.mark.parametrize("doc", [
+    '[{"gt": [{"class": 0, "pts": [[0.1, -2e-3], [1e15, 3]]}], "dt": []}]',
+    '{"a": [1, 2.5, -0.0, 1E+2, "\\u00e9", null, true, false], "a": 3}',
+    "[NaN, Infinity, -Infinity]",                     # written by Python's json: stdlib path
+    '[123456789012345678901234567890, "\\ud800"]',    # beyond orjson: stdlib path
+])
+def test_fastjson_decodes_as_the_standard_library(doc):
+    got, want = _fastjson.loads(doc.encode()), json.loads(doc)
+    assert repr(got) == repr(want)  # same values and types (nan, big ints, surrogates included)
+
+
+def test_fastjson_errors_and_collector_state():
+    with pytest.raises(ValueError):
+        _fastjson.loads(b"[1, 2")
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        with _fastjson.gc_paused():
+            pass
+        assert not gc.isenabled()  # a paused collector is not switched on by the block
+    finally:
+        gc.enable()
+
+
+def test_lazy_packages():
+    import geomap
+    import geomap.render
+
+    assert "soft_polyline" in dir(geomap.render) and geomap.render.soft_polyline.__name__ == "soft_polyline"
+    assert geomap.Canvas().size == (256, 128) and geomap.data.MapFrame is not None
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        geomap.render.nope  # noqa: B018
