@@ -234,36 +234,63 @@ def _chamfer_blocked(P, G, Pc, Pr, Gc, Gr, out_score, out_mins):
     computed exactly as :func:`_chamfer_exact` does, so the minima (and the scores) are bit-equal."""
     K, n = P.shape[:2]
     c = n // _CHUNK
+    need = _needed_blocks(Pc, Pr, Gc, Gr)
+    k, a, b = np.nonzero(need)  # blocks in (k, a, b) order
+    rmin, cmin = _block_minima(P.reshape(K * c, _CHUNK, 2), G.reshape(K * c, _CHUNK, 2), k * c + a, k * c + b)
+    # rows: every (k, a) has a block (its nearest chunk), and the blocks come sorted by (k, a)
+    grp = k * c + a
+    starts = np.flatnonzero(np.r_[True, grp[1:] != grp[:-1]])
+    rows = np.minimum.reduceat(rmin, starts, axis=1).T.reshape(K, n)
+    # columns: the same blocks in (k, b, a) order (every (k, b) has a block too)
+    index = np.empty(need.shape, np.int64)
+    index[k, a, b] = np.arange(len(k))
+    order = index.transpose(0, 2, 1)[need.transpose(0, 2, 1)]
+    grp2 = (k * c + b)[order]
+    starts2 = np.flatnonzero(np.r_[True, grp2[1:] != grp2[:-1]])
+    cols = np.minimum.reduceat(cmin[:, order], starts2, axis=1).T.reshape(K, n)
+    ab = np.sqrt(rows)
+    ba = np.sqrt(cols)
+    out_score[:] = -(ba.mean(-1) + ab.mean(-1)) / 2
+    out_mins[:] = ab
+
+
+def _needed_blocks(Pc, Pr, Gc, Gr):
+    """``(K, c, c)`` bool: the blocks that can hold a row or a column minimum (see above)."""
     dx = Pc[:, :, None, 0] - Gc[:, None, :, 0]
     dy = Pc[:, :, None, 1] - Gc[:, None, :, 1]
     D = np.sqrt(dx * dx + dy * dy)  # (K, c, c) float32
     lb = D - Pr[:, :, None] - Gr[:, None, :]
     ub_rows = D.min(2) + Pr  # (K, c)
     ub_cols = D.min(1) + Gr  # (K, c)
-    need = (lb <= ub_rows[:, :, None]) | (lb <= ub_cols[:, None, :])
-    k, a, b = np.nonzero(need)
-    Pb = P.reshape(K, c, _CHUNK, 2)[k, a]  # (nb, 5, 2)
-    Gb = G.reshape(K, c, _CHUNK, 2)[k, b]
-    ex = Pb[:, :, None, 0] - Gb[:, None, :, 0]
-    ex *= ex
-    ey = Pb[:, :, None, 1] - Gb[:, None, :, 1]
-    ey *= ey
-    ex += ey  # (nb, 5, 5) squared distances, same arithmetic as the dense kernel
-    rmin = ex.min(2)  # (nb, 5): per block, each row's minimum
-    cmin = ex.min(1)  # (nb, 5)
-    # rows: blocks are sorted by (k, a) already
-    grp = k * c + a
-    starts = np.flatnonzero(np.r_[True, grp[1:] != grp[:-1]])
-    rows = np.minimum.reduceat(rmin, starts, axis=0)  # every (k, a) has a block (its nearest)
-    rows = rows.reshape(K, n)
-    order = np.lexsort((a, b, k))
-    grp2 = (k * c + b)[order]
-    starts2 = np.flatnonzero(np.r_[True, grp2[1:] != grp2[:-1]])
-    cols = np.minimum.reduceat(cmin[order], starts2, axis=0).reshape(K, n)
-    ab = np.sqrt(rows)
-    ba = np.sqrt(cols)
-    out_score[:] = -(ba.mean(-1) + ab.mean(-1)) / 2
-    out_mins[:] = ab
+    return (lb <= ub_rows[:, :, None]) | (lb <= ub_cols[:, None, :])
+
+
+def _block_minima(Pch, Gch, pi, gj):
+    """Row and column minima ``(5, nb)`` of the squared distances of blocks ``(Pch[pi], Gch[gj])``.
+
+    The 25 point pairs of a block are 25 operations over all blocks at once (long loops for
+    NumPy), each the dense kernel's arithmetic ``(px - gx)^2 + (py - gy)^2``."""
+    px, py = Pch[pi, :, 0].T.copy(), Pch[pi, :, 1].T.copy()  # (5, nb)
+    gx, gy = Gch[gj, :, 0].T.copy(), Gch[gj, :, 1].T.copy()
+    rmin = np.empty_like(px)
+    cmin = np.empty_like(px)
+    e, f = np.empty(px.shape[1]), np.empty(px.shape[1])
+    for i in range(_CHUNK):
+        for j in range(_CHUNK):
+            np.subtract(px[i], gx[j], out=e)
+            np.multiply(e, e, out=e)
+            np.subtract(py[i], gy[j], out=f)
+            np.multiply(f, f, out=f)
+            np.add(e, f, out=e)
+            if j == 0:
+                rmin[i] = e
+            else:
+                np.minimum(rmin[i], e, out=rmin[i])
+            if i == 0:
+                cmin[j] = e
+            else:
+                np.minimum(cmin[j], e, out=cmin[j])
+    return rmin, cmin
 
 
 def _prefilter_sure(P, G, mins, width, min_len=5.0, margin=0.5):
