@@ -16,8 +16,8 @@ writing its results file):
 The public evaluators take minutes per thousand frames; ``--public-frames N`` runs them on the
 first N frames and scales their time linearly to the full set (both are per-frame loops), and
 geomap is timed on the same N-frame file too, so one row compares equal inputs. Results are
-asserted equal (to 1e-12) wherever both ran on the same file. Peak memory is the maximum
-resident set of the timed process (its workers not included).
+asserted equal (to 1e-12) wherever both ran on the same file. Peak memory is the resident-set
+high-water mark of the timed process (its workers not included).
 
     python benchmarks/metric_speed.py                       # 6,019 frames, public tools on all of them
     python benchmarks/metric_speed.py --public-frames 1000  # public tools on 1,000, scaled
@@ -104,9 +104,14 @@ def _cm(pts):
 
 
 def write_files(n, folder: Path, seed=0):
-    """The toolkit file and MapTR's two files of the first ``n`` generated frames."""
+    """The toolkit file and MapTR's two files of the first ``n`` generated frames (reused when
+    ``folder`` has them)."""
     import orjson
 
+    paths = {"frames": folder / f"frames_{n}.json", "pred": folder / f"maptr_pred_{n}.json",
+             "gt": folder / f"maptr_gt_{n}.json"}
+    if all(p.is_file() for p in paths.values()):  # written by an earlier run (the frames are seeded)
+        return paths
     toolkit, results, gts = [], [], []
     for f in frames(n, seed=seed):
         gt = [{"class": e.class_id, "pts": _cm(e.points)} for e in f.gt]
@@ -118,26 +123,46 @@ def write_files(n, folder: Path, seed=0):
         gts.append({"sample_token": f.sample_token, "vectors": [
             {"pts": g["pts"], "pts_num": len(g["pts"]), "cls_name": NAMES[g["class"]], "type": g["class"]}
             for g in gt]})
-    paths = {"frames": folder / f"frames_{n}.json", "pred": folder / f"maptr_pred_{n}.json",
-             "gt": folder / f"maptr_gt_{n}.json"}
     paths["frames"].write_bytes(orjson.dumps(toolkit))
     paths["pred"].write_bytes(orjson.dumps({"meta": {"use_camera": True}, "results": results}))
     paths["gt"].write_bytes(orjson.dumps({"GTs": gts}))
     return paths
 
 
+def _peak_mib(pid, fallback_kib):
+    """The process's resident-set high-water mark (``VmHWM``; its workers not included)."""
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return fallback_kib / 1024
+
+
 def run_timed(cmd, env=None):
-    """Run ``cmd`` as a process: (wall seconds, max RSS MiB of that process)."""
+    """Run ``cmd`` as a process: (wall seconds, peak RSS MiB of that process).
+
+    The peak is read from ``/proc`` while the process runs (every 50 ms, and the high-water
+    mark only grows): ``wait4``'s ``ru_maxrss`` would include this (large) parent's RSS, which a
+    child inherits at fork."""
     t = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env, cwd=ROOT)
-    _, status, usage = os.wait4(proc.pid, 0)
+    peak = 0.0
+    while True:
+        pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+        if pid:
+            break
+        peak = max(peak, _peak_mib(proc.pid, 0))
+        time.sleep(0.05)
     wall = time.perf_counter() - t
     err = proc.stderr.read().decode(errors="replace")
     proc.stderr.close()
     proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(map(str, cmd))} failed ({proc.returncode}):\n{err[-2000:]}")
-    return wall, usage.ru_maxrss / 1024
+    return wall, peak or usage.ru_maxrss / 1024
 
 
 def _close(a, b, tol=1e-12):
@@ -163,6 +188,39 @@ def _public(metric, files, out):
 def machine():
     cpu = cpu_name()
     return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}"
+
+
+def _write_results(args, argv, rows, n_pub, size):
+    """Print the table and write it, with the machine and the command, to ``args.out``."""
+    head = ("| metric | baseline | baseline frames | baseline s | baseline MiB | geomap s, same frames (ratio) | "
+            f"baseline s, {args.frames} frames | geomap s, --workers 1 (ratio) | geomap s, --workers 2 (ratio) | "
+            "geomap MiB (w1) |")
+    lines = [head, "|" + "---|" * 10]
+    for metric, pname, n, t_pub, m_pub, same, t_fp, ours in rows:
+        s_same = f"{same['t']:.2f} ({t_pub / same['t']:.1f}x)" if same else "(same run below)"
+        scaled = f"{t_fp:.0f}" + (" (scaled)" if n != args.frames else "")
+        lines.append(f"| {metric} | {pname} | {n} | {t_pub:.1f} | {m_pub:.0f} | {s_same} | {scaled} | "
+                     f"{ours[1][0]:.2f} ({t_fp / ours[1][0]:.1f}x) | {ours[2][0]:.2f} ({t_fp / ours[2][0]:.1f}x) | "
+                     f"{ours[1][1]:.0f} |")
+    table = "\n".join(lines)
+    print(table)
+    load = os.getloadavg()
+    text = (f"# metric speed\n\nMachine: {machine()}; load average at the end {load[0]:.1f} / {load[1]:.1f} / "
+            f"{load[2]:.1f} (other jobs share the cores, so wall times are noisy).\n"
+            f"Command: `python benchmarks/metric_speed.py {' '.join(argv if argv is not None else sys.argv[1:])}`\n\n"
+            f"Files: {args.frames} frames, toolkit layout {size:.1f} MB (coordinates in cm); MapTR's layout for "
+            "its evaluator. Every time is one process from start to exit, run from the shell (imports, "
+            "parsing, computing, writing the results file); results asserted equal to the public "
+            "evaluators' to 1e-12 on the same file. Baselines: the public evaluators run as published "
+            "(`benchmarks/public_evaluators.py`)" + (f", on the first {n_pub} frames and scaled linearly to "
+                                                     f"{args.frames}" if n_pub != args.frames else "") +
+            ".\n\n" + table + "\n")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp_out = out.with_suffix(".tmp")
+    tmp_out.write_text(text)
+    os.replace(tmp_out, out)
+    print(f"written {out}")
 
 
 def main(argv=None):
@@ -211,35 +269,7 @@ def main(argv=None):
         t_full_pub = t_pub * args.frames / n_pub
         rows.append((metric, public_name, n_pub, t_pub, m_pub, same, t_full_pub, ours))
 
-    head = ("| metric | baseline | baseline frames | baseline s | baseline MiB | geomap s, same frames (ratio) | "
-            f"baseline s, {args.frames} frames | geomap s, --workers 1 (ratio) | geomap s, --workers 2 (ratio) | "
-            "geomap MiB (w1) |")
-    lines = [head, "|" + "---|" * 10]
-    for metric, pname, n, t_pub, m_pub, same, t_fp, ours in rows:
-        s_same = f"{same['t']:.2f} ({t_pub / same['t']:.1f}x)" if same else "(same run below)"
-        scaled = f"{t_fp:.0f}" + (" (scaled)" if n != args.frames else "")
-        lines.append(f"| {metric} | {pname} | {n} | {t_pub:.1f} | {m_pub:.0f} | {s_same} | {scaled} | "
-                     f"{ours[1][0]:.2f} ({t_fp / ours[1][0]:.1f}x) | {ours[2][0]:.2f} ({t_fp / ours[2][0]:.1f}x) | "
-                     f"{ours[1][1]:.0f} |")
-    table = "\n".join(lines)
-    print(table)
-    load = os.getloadavg()
-    text = (f"# metric speed\n\nMachine: {machine()}; load average at the end {load[0]:.1f} / {load[1]:.1f} / "
-            f"{load[2]:.1f} (other jobs share the cores, so wall times are noisy).\n"
-            f"Command: `python benchmarks/metric_speed.py {' '.join(argv if argv is not None else sys.argv[1:])}`\n\n"
-            f"Files: {args.frames} frames, toolkit layout {size:.1f} MB (coordinates in cm); MapTR's layout for "
-            "its evaluator. Every time is one process from start to exit, run from the shell (imports, "
-            "parsing, computing, writing the results file); results asserted equal to the public "
-            "evaluators' to 1e-12 on the same file. Baselines: the public evaluators run as published "
-            "(`benchmarks/public_evaluators.py`)" + (f", on the first {n_pub} frames and scaled linearly to "
-                                                     f"{args.frames}" if n_pub != args.frames else "") +
-            ".\n\n" + table + "\n")
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp_out = out.with_suffix(".tmp")
-    tmp_out.write_text(text)
-    os.replace(tmp_out, out)
-    print(f"written {out}")
+    _write_results(args, argv, rows, n_pub, size)
 
 
 if __name__ == "__main__":
