@@ -63,10 +63,13 @@ def test_version_and_required_subcommands(capsys):
 def test_every_command_has_a_module_that_registers_it():
     import importlib
 
-    for name, (module, help_) in COMMANDS.items():
+    registered = set()
+    for module in {m for m, _ in COMMANDS.values()}:
         sub = argparse.ArgumentParser().add_subparsers()
         importlib.import_module(module).register(sub)
-        assert name in sub.choices and help_
+        assert all(COMMANDS[name][0] == module for name in sub.choices)  # each in the table, with its module
+        registered |= set(sub.choices)
+    assert registered == set(COMMANDS)
 
 
 def test_int_range():
