@@ -179,10 +179,12 @@ def _geomap(metric, files, out, workers):
 
 def _public(metric, files, out):
     script = str(ROOT / "benchmarks" / "public_evaluators.py")
+    folder = public_evaluators.PUBLIC / ("toolkit" if metric == "raster" else "maptr")
+    env = {**os.environ, "PYTHONPATH": str(folder)}
     if metric == "raster":
-        return run_timed([sys.executable, script, "toolkit", str(files["frames"]), str(out)])
+        return run_timed([sys.executable, script, "toolkit", str(files["frames"]), str(out)], env=env)
     return run_timed([sys.executable, script, "maptr", str(files["pred"]), str(files["gt"]), str(out),
-                      "--nproc", "2"])
+                      "--nproc", "2"], env=env)
 
 
 def machine():

@@ -28,8 +28,8 @@ needs mmdet3d: :func:`maptr_evaluate` repeats its steps (``json.load`` of both f
 ``format_res_gt_by_classes``, ``eval_map`` at 0.5 / 1.0 / 1.5 m, means over thresholds), with
 ``nproc`` processes (default 2).
 
-    python benchmarks/public_evaluators.py toolkit FRAMES.json OUT.json
-    python benchmarks/public_evaluators.py maptr PRED.json GT.json OUT.json [--nproc 2]
+    PYTHONPATH=benchmarks/public/toolkit python benchmarks/public_evaluators.py toolkit FRAMES.json OUT.json
+    PYTHONPATH=benchmarks/public/maptr python benchmarks/public_evaluators.py maptr PRED.json GT.json OUT.json
 """
 from __future__ import annotations
 
@@ -150,11 +150,22 @@ def _shapely18_strtree():
 
 
 # ---------------------------------------------------------------------------------------------
+def _import(name, folder):
+    """Import a module of the public copies (their folder must be on ``PYTHONPATH``)."""
+    import importlib
+
+    try:
+        return importlib.import_module(name)
+    except ModuleNotFoundError as e:
+        if e.name != name:
+            raise
+        raise SystemExit(f"{name}: not importable; run with PYTHONPATH={folder} (see 'setup')") from None
+
+
 def toolkit_evaluate(frames_json, out_json) -> None:
     """Run the toolkit's ``demo.py`` on a toolkit frames file; its results go to ``out_json``."""
     _install_stand_ins()
-    sys.path.insert(0, str(PUBLIC / "toolkit"))
-    import demo
+    demo = _import("demo", PUBLIC / "toolkit")
 
     with tempfile.TemporaryDirectory() as tmp:
         os.symlink(Path(frames_json).resolve(), Path(tmp) / "sample_data.json")
@@ -173,8 +184,8 @@ def toolkit_evaluate(frames_json, out_json) -> None:
 def maptr_evaluate(pred_json, gt_json, out_json, nproc: int = 2) -> dict:
     """MapTR's ``_evaluate_single`` (metric 'chamfer') on its submission and ground-truth files."""
     _install_stand_ins()
-    sys.path.insert(0, str(PUBLIC / "maptr"))
-    from map_utils import mean_ap, tpfp_chamfer
+    mean_ap = _import("map_utils.mean_ap", PUBLIC / "maptr")
+    tpfp_chamfer = _import("map_utils.tpfp_chamfer", PUBLIC / "maptr")
 
     tpfp_chamfer.STRtree = _shapely18_strtree()
     with open(pred_json) as f:
