@@ -106,8 +106,6 @@ def _cm(pts):
 def write_files(n, folder: Path, seed=0):
     """The toolkit file and MapTR's two files of the first ``n`` generated frames (reused when
     ``folder`` has them)."""
-    import orjson
-
     paths = {"frames": folder / f"frames_{n}.json", "pred": folder / f"maptr_pred_{n}.json",
              "gt": folder / f"maptr_gt_{n}.json"}
     if all(p.is_file() for p in paths.values()):  # written by an earlier run (the frames are seeded)
@@ -123,9 +121,10 @@ def write_files(n, folder: Path, seed=0):
         gts.append({"sample_token": f.sample_token, "vectors": [
             {"pts": g["pts"], "pts_num": len(g["pts"]), "cls_name": NAMES[g["class"]], "type": g["class"]}
             for g in gt]})
-    paths["frames"].write_bytes(orjson.dumps(toolkit))
-    paths["pred"].write_bytes(orjson.dumps({"meta": {"use_camera": True}, "results": results}))
-    paths["gt"].write_bytes(orjson.dumps({"GTs": gts}))
+    compact = {"separators": (",", ":")}
+    paths["frames"].write_text(json.dumps(toolkit, **compact))
+    paths["pred"].write_text(json.dumps({"meta": {"use_camera": True}, "results": results}, **compact))
+    paths["gt"].write_text(json.dumps({"GTs": gts}, **compact))
     return paths
 
 

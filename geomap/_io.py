@@ -9,6 +9,7 @@
 - :func:`read_frames` / :func:`write_frames`: the toolkit frames file (a JSON list of
   ``{"gt", "dt", "sample_token", "ego_pose", "meta"}``), re-exported by ``geomap.data`` and
   ``geomap.metrics`` (as ``load_frames`` / ``save_frames``).
+- :func:`gc_paused`: reading and building frames runs with the garbage collector paused.
 - :class:`FileFormatError`: a file's content is wrong (a ``ValueError`` and a ``TypeError``,
   so that either ``except`` catches it); the message names the file and the field.
 
@@ -20,15 +21,14 @@
 from __future__ import annotations
 
 import contextlib
+import gc
 import json
 import os
 import tempfile
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
-from ._fastjson import gc_paused
-
-__all__ = ["FileFormatError", "read_json", "atomic_path", "write_json", "write_bytes", "save_figure", "check_not_input",
+__all__ = ["FileFormatError", "gc_paused", "read_json", "atomic_path", "write_json", "write_bytes", "save_figure", "check_not_input",
            "read_frames", "write_frames", "TMP_GLOB"]
 
 TMP_GLOB = ".*.tmp*"  # the temporary files of atomic_path (a crash may leave one behind)
@@ -36,6 +36,29 @@ TMP_GLOB = ".*.tmp*"  # the temporary files of atomic_path (a crash may leave on
 
 class FileFormatError(ValueError, TypeError):
     """The content of an input file is malformed; the message names the file and the field."""
+
+
+@contextlib.contextmanager
+def gc_paused():
+    """Suspend Python's cyclic garbage collector inside the block (back on only if it was on).
+
+    Parsing a large frames file creates millions of lists, and building frames hundreds of
+    thousands of objects; none of them can be garbage, but the collector's full passes over
+    them while they are created cost several times the parse itself. Usable as a decorator.
+
+    Example:
+        >>> import gc
+        >>> with gc_paused():
+        ...     gc.isenabled()
+        False
+    """
+    was_on = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_on:
+            gc.enable()
 
 
 class _Strict(Exception):

@@ -5,7 +5,7 @@ only when one of its commands runs (``geomap --help`` imports none), and its
 ``register(subparsers)`` adds its commands with :func:`add_command` and
 ``parser.set_defaults(func=handler)``; ``handler(args) -> int`` is the exit code. Sub-command
 groups use ``add_subparsers(required=True)``; numeric ranges are checked by argparse through
-:func:`int_range` (usage errors exit with code 2, as argparse does). Expected user errors --
+:func:`geomap.cli._values.int_range` (usage errors exit with code 2, as argparse does). Expected user errors --
 bad values or files (``ValueError``, which includes ``geomap._io.FileFormatError``) and
 file-system errors on the paths given (``OSError``: missing, a directory, read-only, ...) -- are
 printed as one line ``geomap: error: ...`` with exit code 2 (``--debug`` shows the traceback).
@@ -17,7 +17,7 @@ import argparse
 import importlib
 import sys
 
-__all__ = ["COMMANDS", "add_command", "build_parser", "error_line", "int_range", "main"]
+__all__ = ["COMMANDS", "add_command", "build_parser", "error_line", "main"]
 
 COMMANDS = {  # command -> (module, one-line help)
     "eval": ("geomap.cli.eval_cmd", "AP_raster / AP_Chamfer of predictions (the public evaluators' numbers)"),
@@ -33,32 +33,6 @@ COMMANDS = {  # command -> (module, one-line help)
 def add_command(subparsers, name: str, **kwargs) -> argparse.ArgumentParser:
     """``subparsers.add_parser(name, help=<its line in COMMANDS>, **kwargs)``."""
     return subparsers.add_parser(name, help=COMMANDS[name][1], **kwargs)
-
-
-def int_range(lo: int, hi: int | None = None):
-    """An argparse ``type``: an integer in ``[lo, hi]`` (no upper bound when ``hi`` is None).
-
-    Example:
-        >>> int_range(1)("2")
-        2
-        >>> int_range(1)("0")
-        Traceback (most recent call last):
-        ...
-        argparse.ArgumentTypeError: expected an integer >= 1, got 0
-    """
-    want = f"an integer >= {lo}" if hi is None else f"an integer in [{lo}, {hi}]"
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {want}, got {text!r}") from None
-        if value < lo or (hi is not None and value > hi):
-            raise argparse.ArgumentTypeError(f"expected {want}, got {value}")
-        return value
-
-    parse.__name__ = "integer"  # argparse's "invalid <name> value" wording
-    return parse
 
 
 def _command_of(argv) -> str | None:

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import add_command, int_range
-from ._values import check_index
+from . import add_command
+from ._values import check_index, int_range
 
 NUSCENES_LAYOUT = ("CAM_FRONT_LEFT", "CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_LEFT", "CAM_BACK", "CAM_BACK_RIGHT")
 

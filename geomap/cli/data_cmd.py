@@ -20,8 +20,8 @@ import sys
 from pathlib import Path
 
 from .._io import FileFormatError, read_json
-from . import add_command, int_range
-from ._values import check_index
+from . import add_command
+from ._values import check_index, int_range
 
 __all__ = ["register"]
 

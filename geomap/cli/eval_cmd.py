@@ -15,7 +15,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from . import add_command, int_range
+from . import add_command
+from ._values import int_range
 
 __all__ = ["register"]
 

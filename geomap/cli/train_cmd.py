@@ -12,8 +12,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from . import add_command, int_range
-from ._values import check_index
+from . import add_command
+from ._values import check_index, int_range
 
 
 def register(subparsers) -> None:

@@ -27,10 +27,9 @@ from __future__ import annotations
 
 import math
 
-from .._io import FileFormatError, read_json, write_json
+from .._io import FileFormatError, gc_paused, read_json, write_json
 from .._io import read_frames as load_frames
 from .._io import write_frames as save_frames
-from .._fastjson import gc_paused
 from ..classes import DEFAULT_CLASSES, ClassTable
 from ..data.elements import MapElement, MapFrame
 

@@ -16,8 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from geomap import _fastjson
-from geomap.cli import COMMANDS, int_range, main
+from geomap._io import gc_paused, read_frames
+from geomap.cli import COMMANDS, main
+from geomap.cli._values import int_range
+from geomap.data import MapFrame
 from geomap.metrics.chamfer import _searchsorted_rows
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -93,26 +95,27 @@ def test_searchsorted_rows_equals_numpy_per_row():
         assert np.array_equal(_searchsorted_rows(a, v), want)
 
 
-@pytest.mark.parametrize("doc", [
-    '[{"gt": [{"class": 0, "pts": [[0.1, -2e-3], [1e15, 3]]}], "dt": []}]',
-    '{"a": [1, 2.5, -0.0, 1E+2, "\\u00e9", null, true, false], "a": 3}',
-    "[NaN, Infinity, -Infinity]",                     # written by Python's json: stdlib path
-    '[123456789012345678901234567890, "\\ud800"]',    # beyond orjson: stdlib path
-])
-def test_fastjson_decodes_as_the_standard_library(doc):
-    got, want = _fastjson.loads(doc.encode()), json.loads(doc)
-    assert repr(got) == repr(want)  # same values and types (nan, big ints, surrogates included)
+def test_collector_paused_while_reading_and_restored(tmp_path):
+    p = tmp_path / "f.json"
+    p.write_text(json.dumps([{"gt": [], "dt": []}]))
+    seen = []
+    real = MapFrame.from_toolkit.__func__
 
+    def spy(cls, d, index=None):
+        seen.append(gc.isenabled())
+        return real(cls, d, index)
 
-def test_fastjson_errors_and_collector_state():
-    with pytest.raises(ValueError):
-        _fastjson.loads(b"[1, 2")
-    assert gc.isenabled()
+    MapFrame.from_toolkit = classmethod(spy)
+    try:
+        assert len(read_frames(p)) == 1
+    finally:
+        MapFrame.from_toolkit = classmethod(real)
+    assert seen == [False] and gc.isenabled()
     gc.disable()
     try:
-        with _fastjson.gc_paused():
+        with gc_paused():
             pass
-        assert not gc.isenabled()  # a paused collector is not switched on by the block
+        assert not gc.isenabled()  # a collector that was off stays off
     finally:
         gc.enable()
 
