@@ -93,10 +93,10 @@ def test_bug_keeps_its_traceback(monkeypatch):
     """A TypeError/KeyError from inside is a bug: it is not hidden behind exit 2."""
     import geomap.cli.eval_cmd as ec
 
-    def broken(args, which):
+    def broken(args):
         raise KeyError("internal")
 
-    monkeypatch.setattr(ec, "_run", broken)
+    monkeypatch.setattr(ec, "_frames", broken)
     with pytest.raises(KeyError):
         main(["eval", "raster", "x.json"])
 

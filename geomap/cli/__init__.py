@@ -5,8 +5,8 @@ only when one of its commands runs (``geomap --help`` imports none), and its
 ``register(subparsers)`` adds its commands with :func:`add_command` and
 ``parser.set_defaults(func=handler)``; ``handler(args) -> int`` is the exit code. Sub-command
 groups use ``add_subparsers(required=True)``; numeric ranges are checked by argparse through
-:func:`geomap.cli._values.int_range` (usage errors exit with code 2, as argparse does). Expected user errors --
-bad values or files (``ValueError``, which includes ``geomap._io.FileFormatError``) and
+:func:`geomap.cli._values.int_range`, and usage errors are one line too (exit code 2). Expected
+user errors -- bad values or files (``ValueError``, which includes ``geomap._io.FileFormatError``) and
 file-system errors on the paths given (``OSError``: missing, a directory, read-only, ...) -- are
 printed as one line ``geomap: error: ...`` with exit code 2 (``--debug`` shows the traceback).
 Anything else (a ``TypeError`` or ``KeyError`` from inside is a bug) keeps its traceback.
@@ -35,6 +35,13 @@ def add_command(subparsers, name: str, **kwargs) -> argparse.ArgumentParser:
     return subparsers.add_parser(name, help=COMMANDS[name][1], **kwargs)
 
 
+class _Parser(argparse.ArgumentParser):
+    """Usage errors in the one-line style of every other error (sub-parsers inherit it)."""
+
+    def error(self, message):
+        self.exit(2, f"geomap: error: {' '.join(message.split())} (see '{self.prog} --help')\n")
+
+
 def _command_of(argv) -> str | None:
     """The command named in ``argv`` (the first argument that is not an option), if any."""
     for a in argv:
@@ -48,7 +55,7 @@ def build_parser(command: str | None = "all") -> argparse.ArgumentParser:
     ``None``: of none, for the command list)."""
     from .. import __version__
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="geomap",
         description="Online HD-map vectorization from the rasterization side (MapVR): evaluate maps "
                     "(AP_raster, AP_Chamfer), build ground truth, render camera views, train and predict.")
