@@ -21,6 +21,7 @@ _MODULES = {  # submodule -> its public names, imported on first use (frames and
     ".samples": ("CameraSample", "preprocess_images"),
     ".nuscenes_samples": ("nuscenes_samples",),
     ".av2_sensor": ("Av2SensorSamples", "av2_sensor_samples"),
+    ".lidar": ("LidarSweep", "NuScenesLidar", "av2_sweep_paths", "read_av2_sweep", "read_pcd_bin"),
 }
 __getattr__, __dir__ = lazy_exports(__name__, _MODULES)
 
@@ -34,6 +35,4 @@ __all__ = [
     "MapDataset", "collate_maps", "frame_targets", "pad_targets",
     "CameraSample", "preprocess_images", "nuscenes_samples", "av2_sensor_samples", "Av2SensorSamples",
 ]
-from .lidar import LidarSweep, NuScenesLidar, av2_sweep_paths, read_av2_sweep, read_pcd_bin
-
 __all__ += ["NuScenesLidar", "LidarSweep", "read_pcd_bin", "read_av2_sweep", "av2_sweep_paths"]
