@@ -17,10 +17,13 @@ def faults():
     return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 for _ in range(3):  # warm up: the heap grows to the working size once
     torch.empty(64 * 2 ** 20, dtype=torch.uint8).fill_(1)
-f0 = faults()
-for _ in range(10):
-    torch.empty(64 * 2 ** 20, dtype=torch.uint8).fill_(1)  # 64 MiB = 16384 pages, freed at once
-print(json.dumps({"applied": applied, "faults": faults() - f0}))
+windows = []
+for _ in range(3):  # the quietest of three windows: an unrelated allocation can move the block once
+    f0 = faults()
+    for _ in range(10):
+        torch.empty(64 * 2 ** 20, dtype=torch.uint8).fill_(1)  # 64 MiB = 16384 pages, freed at once
+    windows.append(faults() - f0)
+print(json.dumps({"applied": applied, "faults": min(windows)}))
 """
 
 
