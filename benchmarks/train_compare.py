@@ -36,7 +36,7 @@ def run_recipe(recipe: str, args, av2_frames_list):
     from geomap.engine.config import load_config
     from geomap.engine.train import Trainer, evaluate_frames
 
-    over = [f"train.recipe={recipe}", f"train.steps={args.steps}", f"train.batch_size={args.batch}",
+    over = [f"recipe.name={recipe}", f"train.steps={args.steps}", f"train.batch_size={args.batch}",
             f"train.val_every={args.val_every}", f"train.ckpt_every={args.steps}", f"seed={args.seed}",
             f"data.train_frames={args.train_frames}", f"data.val_frames={args.val_frames}",
             f"train.warmup_steps={max(1, args.steps // 20)}", f"out_dir={args.runs / recipe}", f"name={recipe}",

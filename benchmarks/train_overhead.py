@@ -41,7 +41,7 @@ def worker(args) -> dict:
     from geomap.engine.train import Trainer
     from geomap.engine.config import TrainConfig
 
-    over = [f"train.recipe={args.worker}", f"device={args.device}", "out_dir=/tmp/geomap_overhead",
+    over = [f"recipe.name={args.worker}", f"device={args.device}", "out_dir=/tmp/geomap_overhead",
             f"train.batch_size={args.batch}", "train.steps=1000", f"data.train_frames={args.batch}",
             f"model.preset={args.model}", f"model.num_queries={args.queries}"]
     if args.layers:

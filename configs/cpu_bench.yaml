@@ -2,7 +2,7 @@
 # maptr about 0.3 s/step on one core): tiny model with 30 instance queries, noisy BEV-raster
 # input, synthetic world, validated on synthetic frames. benchmarks/train_compare.py trains
 # both recipes with a shorter budget of its own; this config is the longer single-recipe run.
-#   geomap train --config configs/cpu_bench.yaml --set train.recipe=maptr
+#   geomap train --config configs/cpu_bench.yaml --set recipe.name=maptr
 name: cpu_bench
 seed: 0
 device: cpu
@@ -17,8 +17,9 @@ data:
   val_frames: 64
   input: raster
   input_size: [128, 64]
+recipe:
+  name: mapvr      # maptr | mapvr, plus any Recipe field, e.g. line_grad: public
 train:
-  recipe: mapvr
   steps: 1500
   batch_size: 4
   warmup_steps: 75

@@ -1,7 +1,7 @@
 # A quick CPU run (about 5 minutes with mapvr, 2 with maptr, on one core): tiny model with 30
 # instance queries (synthetic frames hold about 5-20 elements), noisy BEV-raster input,
 # synthetic world. benchmarks/train_compare.py starts from this config.
-#   geomap train --config configs/quick_cpu.yaml [--set train.recipe=maptr]
+#   geomap train --config configs/quick_cpu.yaml [--set recipe.name=maptr]
 name: quick_cpu
 seed: 0
 device: cpu
@@ -16,8 +16,9 @@ data:
   val_frames: 32
   input: raster
   input_size: [128, 64]
+recipe:
+  name: mapvr      # maptr | mapvr, plus any Recipe field, e.g. line_grad: public
 train:
-  recipe: mapvr
   steps: 300
   batch_size: 4
   lr: 6.0e-4

@@ -33,7 +33,8 @@ from torch.utils.data import Dataset
 from ..classes import DEFAULT_CLASSES, ClassTable
 from ..render.canvas import Canvas
 from .elements import MapFrame
-from .geometry import _check_n, equivalent_permutations, num_permutations, resample_polyline
+from .geometry import PERM_PATTERNS, _check_n, equivalent_permutations, num_permutations, resample_polyline, \
+    shifted_variants
 
 __all__ = ["MapDataset", "collate_maps", "frame_targets", "pad_targets"]
 
@@ -41,7 +42,8 @@ _KEYS = ("labels", "points", "perms", "perm_mask", "dense", "dense_lengths")
 
 
 def frame_targets(frame: MapFrame, *, canvas: Canvas = Canvas(), classes: ClassTable = DEFAULT_CLASSES,
-                  num_points: int = 20, both_orientations: bool = False) -> dict:
+                  num_points: int = 20, both_orientations: bool = False, perm_pattern: str = "resampled",
+                  rng=None) -> dict:
     """The target tensors of one frame (see the module docstring for keys and shapes).
 
     Polygon elements are resampled as closed rings; a polygon element that is not closed
@@ -52,7 +54,12 @@ def frame_targets(frame: MapFrame, *, canvas: Canvas = Canvas(), classes: ClassT
         canvas: normalization range.
         classes: class table (decides line vs polygon per id).
         num_points: ``N``, points per element after resampling (``>= 2``; ``>= 3`` for rings).
-        both_orientations: include reversed rings among polygon variants.
+        both_orientations: include reversed rings among polygon variants (``resampled`` only).
+        perm_pattern: polygon variants: ``"v2"`` / ``"v3"`` (MapTR's, from the original ring
+            vertices, :func:`~geomap.data.shifted_variants`), ``"resampled"`` /
+            ``"resampled_both"`` (shifts of the resampled ring,
+            :func:`~geomap.data.equivalent_permutations`).
+        rng: ``numpy.random.Generator`` for the random subset of ``v2`` / ``v3`` variants.
 
     Returns:
         dict with ``labels, points, perms, perm_mask, dense, dense_lengths``.
@@ -65,8 +72,11 @@ def frame_targets(frame: MapFrame, *, canvas: Canvas = Canvas(), classes: ClassT
     """
     if not isinstance(frame, MapFrame):
         raise TypeError(f"frame: expected a MapFrame, got {type(frame).__name__}")
+    if perm_pattern not in PERM_PATTERNS:
+        raise ValueError(f"perm_pattern: expected one of {PERM_PATTERNS}, got {perm_pattern!r}")
+    both = both_orientations or perm_pattern in ("v3", "resampled_both")
     has_poly = bool(classes.polygon_ids)
-    k_max = num_permutations(num_points, closed=has_poly, both_orientations=both_orientations) if has_poly else 2
+    k_max = num_permutations(num_points, closed=has_poly, both_orientations=both) if has_poly else 2
     k_max = max(k_max, 2)
     labels, pts, perms, masks, dense = [], [], [], [], []
     for j, el in enumerate(frame.gt):
@@ -84,7 +94,10 @@ def frame_targets(frame: MapFrame, *, canvas: Canvas = Canvas(), classes: ClassT
             if p.shape[0] < 3:  # a 1-point "ring": repeat it so it is a valid degenerate ring
                 p = np.repeat(p[:1], 3, axis=0)
         fixed = resample_polyline(p, num_points)
-        var = equivalent_permutations(fixed, closed=closed, both_orientations=both_orientations)
+        if perm_pattern in ("v2", "v3"):
+            var = shifted_variants(p, num_points, closed=closed, pattern=perm_pattern, rng=rng)
+        else:
+            var = equivalent_permutations(fixed, closed=closed, both_orientations=both)
         mask = np.zeros(k_max, dtype=bool)
         mask[: var.shape[0]] = True
         if var.shape[0] < k_max:
@@ -124,6 +137,9 @@ class MapDataset(Dataset):
         classes: class table (line vs polygon per class id).
         num_points: ``N``, points per resampled element (default 20 as MapTR).
         both_orientations: polygon variants include the reversed ring.
+        perm_pattern: see :func:`frame_targets` (default ``"resampled"``).
+        seed: seeds the random subset of ``v2`` / ``v3`` variants: item ``i`` draws with
+            ``(seed, i)``; :meth:`get` takes another seed (a training stream's draw).
 
     Example:
         >>> from geomap.data import SyntheticWorld
@@ -134,7 +150,8 @@ class MapDataset(Dataset):
     """
 
     def __init__(self, frames: Sequence[MapFrame], *, canvas: Canvas = Canvas(),
-                 classes: ClassTable = DEFAULT_CLASSES, num_points: int = 20, both_orientations: bool = False):
+                 classes: ClassTable = DEFAULT_CLASSES, num_points: int = 20, both_orientations: bool = False,
+                 perm_pattern: str = "resampled", seed: int = 0):
         if not hasattr(frames, "__len__") or not hasattr(frames, "__getitem__"):
             raise TypeError(f"frames: expected a sequence of MapFrame, got {type(frames).__name__}")
         if not isinstance(canvas, Canvas):
@@ -146,18 +163,26 @@ class MapDataset(Dataset):
         self.canvas = canvas
         self.classes = classes
         self.both_orientations = bool(both_orientations)
+        if perm_pattern not in PERM_PATTERNS:
+            raise ValueError(f"perm_pattern: expected one of {PERM_PATTERNS}, got {perm_pattern!r}")
+        self.perm_pattern, self.seed = perm_pattern, int(seed)
 
     @property
     def num_variants(self) -> int:
         """``K``, the padded number of permutation variants per element."""
         if not self.classes.polygon_ids:
             return 2
-        return max(2, num_permutations(self.num_points, True, self.both_orientations))
+        both = self.both_orientations or self.perm_pattern in ("v3", "resampled_both")
+        return max(2, num_permutations(self.num_points, True, both))
 
     def __len__(self) -> int:
         return len(self.frames)
 
     def __getitem__(self, index: int) -> dict:
+        return self.get(index)
+
+    def get(self, index: int, seed=None) -> dict:
+        """Item ``index``; ``seed`` (default ``(self.seed, index)``) seeds its random variants."""
         if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
             raise TypeError(f"index: expected an int, got {type(index).__name__}")
         if not -len(self) <= index < len(self):
@@ -166,8 +191,9 @@ class MapDataset(Dataset):
         frame = self.frames[index]
         if not isinstance(frame, MapFrame):
             raise TypeError(f"frames[{index}]: expected a MapFrame, got {type(frame).__name__}")
+        rng = np.random.default_rng([self.seed, index] if seed is None else seed)
         item = frame_targets(frame, canvas=self.canvas, classes=self.classes, num_points=self.num_points,
-                             both_orientations=self.both_orientations)
+                             both_orientations=self.both_orientations, perm_pattern=self.perm_pattern, rng=rng)
         item["frame"] = frame
         item["token"] = frame.sample_token if frame.sample_token is not None else str(index)
         return item

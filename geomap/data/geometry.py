@@ -5,10 +5,14 @@ Three groups of functions, all on one element's points ``(P, 2)``:
 - :func:`resample_polyline`: ``n`` points equally spaced by arc length (MapTR's
   ``fixed_num_sampled_points``: ``LineString.interpolate`` at ``linspace(0, length, n)``),
   first and last point kept, so a closed ring stays closed.
-- :func:`equivalent_permutations`: the orderings of one ground truth that describe the same
-  element (MapTR's ``shift_fixed_num_sampled_points_v2``): an open line has 2 (both
-  directions), a closed ring of ``n`` points (last == first) has the ``n - 1`` cyclic shifts
-  of its distinct points, re-closed (and their reverses with ``both_orientations=True``).
+- :func:`equivalent_permutations`: the orderings of one resampled ground truth that describe
+  the same element: an open line has 2 (both directions), a closed ring of ``n`` points
+  (last == first) has the ``n - 1`` cyclic shifts of its distinct resampled points, re-closed
+  (and their reverses with ``both_orientations=True``) (geomap's ``resampled`` pattern).
+- :func:`shifted_variants`: MapTR's own variants (``shift_fixed_num_sampled_points_v2`` /
+  ``_v3``, the ``v2`` / ``v3`` patterns): the ring's ORIGINAL vertices are the start points,
+  each shifted ring is resampled to ``n`` points, and a random subset of ``n - 1`` is kept
+  when there are more.
 - Local-map extraction with shapely, shared by every source (Argoverse 2, nuScenes, the
   synthetic world): :func:`city_to_bev` moves source coordinates into the geomap ego BEV frame
   (x right, y forward) and :func:`extract_local_map` clips them to the canvas range as MapTR
@@ -41,6 +45,8 @@ __all__ = [
     "resample_polyline",
     "equivalent_permutations",
     "num_permutations",
+    "shifted_variants",
+    "PERM_PATTERNS",
     "is_closed",
     "city_to_bev",
     "bev_from_city_matrix",
@@ -51,6 +57,9 @@ __all__ = [
 ]
 
 _CLOSE_TOL = 1e-9
+PERM_PATTERNS = ("v2", "v3", "resampled", "resampled_both")
+"""The polygon permutation patterns: MapTR's ``v2`` / ``v3`` (:func:`shifted_variants`) and
+geomap's ``resampled`` / ``resampled_both`` (:func:`equivalent_permutations`)."""
 
 
 def _as_array(points, name: str) -> tuple[np.ndarray, bool, torch.Tensor | None]:
@@ -152,9 +161,11 @@ def equivalent_permutations(points, closed: bool, both_orientations: bool = Fals
 
     - Open line: ``[points, points[::-1]]`` (``K = 2``).
     - Closed ring (``points[-1] == points[0]``, ``n >= 3``): the ``n - 1`` distinct points
-      rolled by ``0 .. n-2`` and re-closed with their first point, as MapTR's
-      ``shift_fixed_num_sampled_points_v2`` (``K = n - 1``). With ``both_orientations`` the
-      reversed ring's shifts follow (``K = 2 (n - 1)``; variant ``n - 1`` is the reversed ring).
+      rolled by ``0 .. n-2`` and re-closed with their first point (``K = n - 1``). With
+      ``both_orientations`` the reversed ring's shifts follow (``K = 2 (n - 1)``; variant
+      ``n - 1`` is the reversed ring). These roll the RESAMPLED points (geomap's ``resampled``
+      pattern, as MapTR's ``shift_fixed_num_sampled_points_v1``); MapTR's configs use ``v2``,
+      which starts at the original vertices instead (:func:`shifted_variants`).
 
     Args:
         points: ``(n, 2)`` numpy array, list or torch tensor (typically the output of
@@ -193,6 +204,58 @@ def equivalent_permutations(points, closed: bool, both_orientations: bool = Fals
     if was_torch:  # index the original tensor: dtype, device and autograd are kept
         return tensor[torch.as_tensor(idx, device=tensor.device)]
     return arr[idx]
+
+
+def shifted_variants(points, n: int = 20, closed: bool = True, pattern: str = "v2", rng=None) -> np.ndarray:
+    """MapTR's permutation variants of one ground truth, from its ORIGINAL points.
+
+    - Open line: ``[resampled, resampled[::-1]]`` (``K = 2``), as every pattern.
+    - Closed ring of ``m + 1`` points (last == first): ``v2`` rolls the ``m`` distinct
+      vertices by ``0 .. m-1`` (one orientation), re-closes each rotated ring and resamples it
+      to ``n`` points by arc length (:func:`resample_polyline`: the same perimeter, a different
+      start vertex); when ``m > n - 1``, ``n - 1`` of them are kept at random (without
+      replacement, in the random order). ``v3`` adds the reversed ring ``distinct[::-1]``
+      rolled the same way (``2 m`` variants; when ``m > n - 1`` the same random ``n - 1``
+      shifts of both orientations). This is MapTR's ``shift_fixed_num_sampled_points_v2`` /
+      ``_v3`` (without its clamping to the range).
+
+    Args:
+        points: ``(P, 2)`` original points (numpy, list or tensor).
+        n: points per variant (``>= 2``).
+        closed: whether the element is a ring (then ``points[-1] == points[0]``, ``P >= 3``).
+        pattern: ``"v2"`` or ``"v3"``.
+        rng: a ``numpy.random.Generator`` for the subsampling (default: a fresh unseeded one).
+
+    Returns:
+        ``(K, n, 2)`` float64: ``K = 2`` for a line, ``min(m, n - 1)`` (v2) or
+        ``2 min(m, n - 1)`` (v3) for a ring.
+
+    Example:
+        >>> rect = [[0.0, 0.0], [3.0, 0.0], [3.0, 6.0], [0.0, 6.0], [0.0, 0.0]]
+        >>> v = shifted_variants(rect, n=5)
+        >>> v.shape, v[:, 0].tolist()
+        ((4, 5, 2), [[0.0, 0.0], [0.0, 6.0], [3.0, 6.0], [3.0, 0.0]])
+    """
+    arr = _as_array(points, "points")[0]
+    n = _check_n(n, minimum=2)
+    if pattern not in ("v2", "v3"):
+        raise ValueError(f"pattern: expected 'v2' or 'v3', got {pattern!r}")
+    if not closed:
+        fixed = resample_polyline(arr, n)
+        return np.stack([fixed, fixed[::-1]])
+    if arr.shape[0] < 3 or np.abs(arr[0] - arr[-1]).max() > _CLOSE_TOL:
+        raise ValueError(f"points: closed=True expects a ring of shape (P >= 3, 2) with last point == first "
+                         f"point, got shape {tuple(arr.shape)}")
+    distinct = arr[:-1]
+    m = distinct.shape[0]
+    rings = [distinct] + ([distinct[::-1]] if pattern == "v3" else [])
+    out = [[resample_polyline(np.concatenate([r := np.roll(ring, s, axis=0), r[:1]]), n) for s in range(m)]
+           for ring in rings]
+    out = np.asarray(out)                                                     # (orientations, m, n, 2)
+    if m > n - 1:
+        rng = np.random.default_rng() if rng is None else rng
+        out = out[:, rng.choice(m, n - 1, replace=False)]
+    return out.reshape(-1, n, 2)
 
 
 # ------------------------------------------------------------------------------------------

@@ -1,7 +1,7 @@
 """The training engine on top of geomap.model: configs, inputs, training, prediction, viz.
 
 >>> from geomap.engine import TrainConfig
->>> TrainConfig.from_dict({"train": {"recipe": "maptr"}}).train.recipe
+>>> TrainConfig.from_dict({"recipe": {"name": "maptr"}}).recipe.name
 'maptr'
 """
 from .checkpoint import load_checkpoint, save_checkpoint

@@ -1,24 +1,30 @@
-"""Training configs: YAML files plus ``--set key=value`` overrides, validated by type.
+"""Training configs: structured (OmegaConf) dataclasses, YAML files and ``--set`` overrides.
 
-A config has five sections (see ``configs/*.yaml``):
+A config has six sections (see ``configs/*.yaml``), each a dataclass, nested all the way down:
 
 - ``model``: ``preset`` (``tiny`` | ``maptr_tiny``) and any field of
-  :class:`geomap.model.ModelConfig` to override (typed by the preset's value);
+  :class:`geomap.model.ModelConfig` to override (``null``: the preset's value); the BEV range,
+  the input option and the number of classes are not set here: they follow ``data.x_range``,
+  ``data.y_range``, ``data.input`` and ``classes`` (one place each);
+- ``recipe``: ``name`` (``maptr`` | ``mapvr``) and any field of :class:`geomap.model.Recipe`
+  to override (``null``: the named recipe's value), e.g. ``--set recipe.line_grad=public``;
 - ``data``: where frames come from (``synthetic``, ``av2`` = an Argoverse 2 log folder,
   ``json`` = a toolkit frames file such as ``geomap data nuscenes ... --out F.json`` writes,
-  ``nuscenes`` / ``av2_sensor`` = real camera samples under ``data.dataroot``),
-  how many, the input option
-  (``raster`` = a noisy painted BEV map, ``lift`` = camera images lifted to BEV,
-  ``camera`` = the camera images themselves, ``lidar`` = a synthetic LiDAR sweep, ``fusion`` =
-  camera images and the sweep), the noise of the raster input and ``lidar``, overrides of
-  :class:`geomap.bev.lidar_sim.LidarConfig` for the synthetic sweeps;
-- ``train``: recipe (``maptr`` | ``mapvr``), steps, batch, optimiser, schedule, logging;
+  ``nuscenes`` / ``av2_sensor`` = real camera samples under ``data.dataroot``), how many, the
+  BEV range, the input option (``raster`` = a noisy painted BEV map, ``lift`` = camera images
+  lifted to BEV, ``camera`` = the camera images themselves, ``lidar`` = a synthetic LiDAR sweep,
+  ``fusion`` = camera images and the sweep), the noise of the raster input, overrides of
+  :class:`geomap.bev.lidar_sim.LidarConfig` for the synthetic sweeps (``data.lidar``) and the
+  polygon permutation variants (``perm_pattern``);
+- ``train``: steps, batch, optimiser, schedule, logging;
 - ``eval``: post-processing and metrics of the periodic validation;
 - top level: ``name``, ``seed``, ``device``, ``out_dir`` and ``classes`` (``None``: MapTR's
   three classes; or ``{id: [name, "line"|"polygon"]}`` for extended tables).
 
-Every key is checked: an unknown key names the section and lists the valid keys, a value of
-the wrong type names the key, the expected type and the value received.
+OmegaConf merges the YAML and the overrides into the schema (:class:`TrainConfig`): an unknown
+key or a value of the wrong type is an error naming the key's path; ranges and cross-field
+constraints are checked afterwards. ``train.recipe`` (the earlier spelling) is read as
+``recipe.name``.
 
 Example:
     >>> cfg = TrainConfig.from_dict({"train": {"steps": 10}}, overrides=["train.lr=1e-3"])
@@ -31,26 +37,37 @@ Example:
 """
 from __future__ import annotations
 
-import copy
-import math
 import dataclasses
-import types
+import math
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Optional, Union
+from typing import Any, Dict, List, Literal, Optional
 
 import yaml
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
+
+from geomap.bev.lidar_sim import LidarConfig
+from geomap.model.config import ModelConfig
+from geomap.model.recipes import Recipe, get_recipe
 
 __all__ = [
     "DataConfig",
     "TrainSection",
     "EvalConfig",
     "NoiseConfig",
+    "ModelSection",
+    "RecipeSection",
     "TrainConfig",
     "load_config",
     "parse_override",
 ]
+
+
+def _num(default, *, gt=None, ge=None, le=None):
+    """A dataclass field with a range, checked by :meth:`TrainConfig.validate`."""
+    return field(default=default, metadata={"gt": gt, "ge": ge, "le": le})
 
 
 @dataclass
@@ -63,29 +80,55 @@ class NoiseConfig:
     ``blur_px``: Gaussian blur sigma in pixels; ``pixel_noise``: std of additive noise.
     """
 
-    dropout: float = 0.15
-    jitter_m: float = 0.4
-    point_noise_m: float = 0.15
-    truncate: float = 0.2
-    clutter: float = 2.0
-    blur_px: float = 1.0
-    pixel_noise: float = 0.05
+    dropout: float = _num(0.15, ge=0.0, le=1.0)
+    jitter_m: float = _num(0.4, ge=0.0)
+    point_noise_m: float = _num(0.15, ge=0.0)
+    truncate: float = _num(0.2, ge=0.0, le=1.0)
+    clutter: float = _num(2.0, ge=0.0)
+    blur_px: float = _num(1.0, ge=0.0)
+    pixel_noise: float = _num(0.05, ge=0.0)
+
+
+# keys set elsewhere, one place each
+_DERIVED_MODEL = {"x_range": "data.x_range", "y_range": "data.y_range", "input": "data.input",
+                  "num_classes": "classes"}
+
+
+def _override_section(name: str, source, first: tuple | None = None, exclude=()):
+    """A dataclass with ``first`` then every field of ``source`` as ``Optional`` (``None``: keep)."""
+    hints = {k: (Dict[str, Any] if dataclasses.is_dataclass(t) else t)  # sub-configs: merged key by key
+             for k, t in typing.get_type_hints(source).items()}
+    rest = [(f.name, Optional[hints[f.name]], None) for f in dataclasses.fields(source)
+            if f.name not in exclude and (first is None or f.name != first[0])]
+    cls = dataclasses.make_dataclass(name, ([first] if first else []) + rest)
+    cls.__module__ = __name__
+    return cls
+
+
+LidarSection = _override_section("LidarSection", LidarConfig)
+LidarSection.__doc__ = """``data.lidar``: :class:`geomap.bev.lidar_sim.LidarConfig` fields to override."""
 
 
 @dataclass
 class DataConfig:
-    """Where frames come from and what the network sees."""
+    """Where frames come from, the BEV range (the one place for it) and what the network sees.
+
+    ``perm_pattern``: the permutation-equivalent variants of a polygon ground truth: ``v2``
+    (MapTR's configs: shifts of the original ring vertices, resampled; at most ``N - 1``),
+    ``v3`` (``v2`` and the reversed ring), ``resampled`` (cyclic shifts of the resampled ring,
+    ``N - 1``) or ``resampled_both`` (and their reverses).
+    """
 
     source: Literal["synthetic", "av2", "json", "nuscenes", "av2_sensor"] = "synthetic"
     av2_log: Optional[str] = None
     # real camera samples (source nuscenes | av2_sensor): the nuScenes root or an AV2 sensor log
     dataroot: Optional[str] = None
     version: str = "v1.0-mini"  # nuScenes table folder
-    av2_virtual: int = 64
+    av2_virtual: int = _num(64, ge=0)
     train_json: Optional[str] = None
     val_json: Optional[str] = None
-    train_frames: int = 256
-    val_frames: int = 32
+    train_frames: int = _num(256, gt=0)
+    val_frames: int = _num(32, gt=0)
     val_source: Literal["synthetic", "av2", "json", "nuscenes", "av2_sensor"] = "synthetic"
     input: Literal["raster", "lift", "camera", "lidar", "fusion"] = "raster"
     x_range: tuple[float, float] = (-15.0, 15.0)
@@ -96,28 +139,28 @@ class DataConfig:
     rig_jitter: tuple[float, float] = (0.0, 0.0)  # camera/lift: per-sample body pitch/roll (deg), height (m)
     relief: float = 0.0  # camera/lift: strength of the non-flat synthetic ground (0: flat)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
-    workers: int = 0
-    lidar: dict = field(default_factory=dict)  # LidarConfig overrides (lidar and fusion inputs)
+    perm_pattern: Literal["v2", "v3", "resampled", "resampled_both"] = "v2"
+    workers: int = _num(0, ge=0)
+    lidar: LidarSection = field(default_factory=LidarSection)  # LidarConfig overrides (lidar, fusion inputs)
 
 
 @dataclass
 class TrainSection:
     """Optimisation, schedule and logging."""
 
-    recipe: Literal["maptr", "mapvr"] = "mapvr"
-    steps: int = 200
-    batch_size: int = 2
-    lr: float = 6e-4
-    backbone_lr_mult: float = 0.1
-    weight_decay: float = 0.01
-    grad_clip: float = 35.0
-    warmup_steps: int = 20
-    warmup_ratio: float = 1.0 / 3.0
-    min_lr_ratio: float = 1e-3
+    steps: int = _num(200, gt=0)
+    batch_size: int = _num(2, gt=0)
+    lr: float = _num(6e-4, gt=0.0)
+    backbone_lr_mult: float = _num(0.1, ge=0.0)
+    weight_decay: float = _num(0.01, ge=0.0)
+    grad_clip: float = _num(35.0, gt=0.0)
+    warmup_steps: int = _num(20, ge=0)
+    warmup_ratio: float = _num(1.0 / 3.0, ge=0.0, le=1.0)
+    min_lr_ratio: float = _num(1e-3, ge=0.0, le=1.0)
     amp: bool = True
-    val_every: int = 100
-    ckpt_every: int = 100
-    max_bad_steps: int = 20
+    val_every: int = _num(100, gt=0)
+    ckpt_every: int = _num(100, gt=0)
+    max_bad_steps: int = _num(20, gt=0)
     cpu_allocator: Literal["retain", "system"] = "retain"
 
 
@@ -125,13 +168,17 @@ class TrainSection:
 class EvalConfig:
     """Post-processing (MapTR's: sigmoid, top-k over queries x classes) and metrics."""
 
-    max_det: int = 50
+    max_det: int = _num(50, gt=0)
     score_threshold: float = 0.0
-    metrics: list[str] = field(default_factory=lambda: ["raster", "chamfer"])
+    metrics: List[Literal["raster", "chamfer"]] = field(default_factory=lambda: ["raster", "chamfer"])
     workers: int = 1
 
 
-_MODEL_PRESETS = ("tiny", "maptr_tiny")
+ModelSection = _override_section("ModelSection", ModelConfig,
+                                 ("preset", Literal["tiny", "maptr_tiny"], "tiny"), tuple(_DERIVED_MODEL))
+ModelSection.__doc__ = """``model``: a preset and :class:`geomap.model.ModelConfig` fields to override."""
+RecipeSection = _override_section("RecipeSection", Recipe, ("name", Literal["maptr", "mapvr"], "mapvr"))
+RecipeSection.__doc__ = """``recipe``: a named recipe and :class:`geomap.model.Recipe` fields to override."""
 
 
 @dataclass
@@ -142,8 +189,9 @@ class TrainConfig:
     seed: int = 0
     device: str = "auto"
     out_dir: str = "runs/run"
-    classes: Optional[dict] = None
-    model: dict = field(default_factory=lambda: {"preset": "tiny"})
+    classes: Optional[Dict[Any, Any]] = None
+    model: ModelSection = field(default_factory=ModelSection)
+    recipe: RecipeSection = field(default_factory=RecipeSection)
     data: DataConfig = field(default_factory=DataConfig)
     train: TrainSection = field(default_factory=TrainSection)
     eval: EvalConfig = field(default_factory=EvalConfig)
@@ -161,64 +209,44 @@ class TrainConfig:
             The validated :class:`TrainConfig`.
 
         Example:
-            >>> TrainConfig.from_dict({"model": {"preset": "tiny"}}).model["preset"]
+            >>> TrainConfig.from_dict({"model": {"preset": "tiny"}}).model.preset
             'tiny'
+            >>> TrainConfig.from_dict({}, ["recipe.name=maptr", "recipe.l1_weight=2"]).make_recipe().l1_weight
+            2.0
         """
         if d is None:
             d = {}
+        if isinstance(d, DictConfig):
+            d = OmegaConf.to_container(d)
         if not isinstance(d, dict):
             raise TypeError(f"config: expected a mapping at the top level, got {type(d).__name__}")
-        d = copy.deepcopy(d)
+        cfg = _merge(OmegaConf.structured(cls), _legacy(d))
         for item in overrides:
             key, value = parse_override(item)
-            _set_path(d, key, value)
-        cfg = _build(cls, d, "")
-        cfg.validate()
-        return cfg
+            key = "recipe.name" if key == "train.recipe" else key
+            cfg = _merge(cfg, OmegaConf.from_dotlist([f"{key}={_dotlist_value(item)}"]))
+        out = OmegaConf.to_object(cfg)
+        out.validate()
+        return out
 
     def to_dict(self) -> dict:
-        """Plain nested dict (YAML/JSON-serialisable); inverse of :meth:`from_dict`."""
-        d = dataclasses.asdict(self)
-        for k in ("x_range", "y_range", "input_size", "image_size", "image_scale", "rig_jitter"):
-            d["data"][k] = list(d["data"][k])
+        """Plain nested dict (YAML/JSON-serialisable; the override fields of ``model``,
+        ``recipe`` and ``data.lidar`` left at ``None`` omitted); inverse of :meth:`from_dict`."""
+        d = _plain(OmegaConf.to_container(OmegaConf.structured(self)))
+        for part in (d["model"], d["recipe"], d["data"]["lidar"]):
+            for f in [f for f, v in part.items() if v is None]:
+                del part[f]
         return d
 
     # -- checks across fields ----------------------------------------------------------
     def validate(self) -> None:
-        """Check cross-field constraints; raises ``ValueError`` naming the key."""
+        """Check ranges and cross-field constraints; raises ``ValueError`` naming the key."""
         for k, v in _numbers(self.to_dict()):
             if not math.isfinite(v):
                 raise ValueError(f"{k}: expected a finite number, got {v}")
-        preset = self.model.get("preset", "tiny")
-        if preset not in _MODEL_PRESETS:
-            raise ValueError(f"model.preset: expected one of {list(_MODEL_PRESETS)}, got {preset!r}")
-        positive_int = {"train.steps": self.train.steps, "train.batch_size": self.train.batch_size,
-                        "train.val_every": self.train.val_every,
-                        "train.ckpt_every": self.train.ckpt_every, "data.train_frames": self.data.train_frames,
-                        "data.val_frames": self.data.val_frames, "eval.max_det": self.eval.max_det,
-                        "train.max_bad_steps": self.train.max_bad_steps}
-        for k, v in positive_int.items():
-            if v <= 0:
-                raise ValueError(f"{k}: expected an integer > 0, got {v}")
-        for k, v in {"train.warmup_steps": self.train.warmup_steps, "data.workers": self.data.workers,
-                     "data.av2_virtual": self.data.av2_virtual}.items():
-            if v < 0:
-                raise ValueError(f"{k}: expected an integer >= 0, got {v}")
-        for k, v in {"train.lr": self.train.lr, "train.grad_clip": self.train.grad_clip}.items():
-            if not v > 0:
-                raise ValueError(f"{k}: expected a value > 0, got {v}")
-        for k, v in {"train.backbone_lr_mult": self.train.backbone_lr_mult,
-                     "train.weight_decay": self.train.weight_decay}.items():
-            if v < 0:
-                raise ValueError(f"{k}: expected a value >= 0, got {v}")
-        for k, v in {"train.warmup_ratio": self.train.warmup_ratio, "train.min_lr_ratio": self.train.min_lr_ratio,
-                     "data.noise.dropout": self.data.noise.dropout,
-                     "data.noise.truncate": self.data.noise.truncate}.items():
-            if not 0.0 <= v <= 1.0:
-                raise ValueError(f"{k}: expected a value in [0, 1], got {v}")
-        for k, v in dataclasses.asdict(self.data.noise).items():
-            if v < 0:
-                raise ValueError(f"data.noise.{k}: expected a value >= 0, got {v}")
+        for path, section in (("data", self.data), ("data.noise", self.data.noise), ("train", self.train),
+                              ("eval", self.eval)):
+            _check_ranges(section, path)
         for k in ("input_size", "image_size"):
             if min(getattr(self.data, k)) <= 0:
                 raise ValueError(f"data.{k}: expected positive (H, W), got {getattr(self.data, k)}")
@@ -226,8 +254,7 @@ class TrainConfig:
             lo, hi = getattr(self.data, k)
             if not lo < hi:
                 raise ValueError(f"data.{k}: expected (min, max) with min < max, got {(lo, hi)}")
-        bad = [m for m in self.eval.metrics if m not in ("raster", "chamfer")]
-        if bad or not self.eval.metrics:
+        if not self.eval.metrics:
             raise ValueError(f"eval.metrics: expected a non-empty list of 'raster'/'chamfer', got {self.eval.metrics}")
         if "av2" in (self.data.source, self.data.val_source) and not self.data.av2_log:
             raise ValueError("data.av2_log: required when data.source or data.val_source is 'av2', got None")
@@ -238,63 +265,61 @@ class TrainConfig:
             raise ValueError("data.train_json: required when data.source is 'json' (a toolkit frames JSON), got None")
         if self.data.val_source == "json" and not self.data.val_json:
             raise ValueError("data.val_json: required when data.val_source is 'json' (a toolkit frames JSON), got None")
-        self.class_table()  # raises on a malformed table
-        self.lidar_config()  # raises on an unknown or ill-typed LiDAR key
         if self.device not in ("auto", "cpu") and not self.device.startswith("cuda"):
             raise ValueError(f"device: expected 'auto', 'cpu' or 'cuda[:i]', got {self.device!r}")
+        self.class_table()  # each raises ValueError naming the key on a bad value
+        self.lidar_config()
+        self.model_config()
+        self.make_recipe()
 
     # -- derived objects ---------------------------------------------------------------
-    def model_config(self):
-        """The :class:`geomap.model.ModelConfig`: the preset with the ``model`` overrides.
+    def model_config(self) -> ModelConfig:
+        """The :class:`geomap.model.ModelConfig`: the preset with the ``model`` overrides, the
+        BEV range of ``data``, the input of ``data.input`` (``raster``/``lift`` -> ``"bev"``,
+        ``camera``, ``lidar``, ``fusion`` -> the same name) and the classifier width of the class
+        table.
 
-        The input option follows ``data.input`` (``raster``/``lift`` -> ``"bev"``,
-        ``camera``, ``lidar``, ``fusion`` -> the same name); override keys are typed by the
-        preset's values.
+        Example:
+            >>> TrainConfig.from_dict({}, ["data.x_range=[-10, 10]"]).model_config().x_range
+            (-10.0, 10.0)
         """
-        from geomap.model import ModelConfig
-
-        over = dict(self.model)
-        preset = over.pop("preset", "tiny")
-        base = (ModelConfig.tiny() if preset == "tiny" else ModelConfig.maptr_tiny()).to_dict()
-        for k, v in over.items():
-            if k not in base:
-                raise ValueError(f"model.{k}: unknown key; valid keys of 'model': {['preset'] + sorted(base)}")
-            base[k] = _coerce_like(v, base[k], f"model.{k}")
-        if "num_classes" in base:  # the class table decides the classifier width
-            n = len(self.class_table())
-            if "num_classes" in over and over["num_classes"] != n:
-                raise ValueError(f"model.num_classes: {over['num_classes']} does not match the {n} classes of "
-                                 f"the class table; set classes instead")
-            base["num_classes"] = n
-        for k in ("x_range", "y_range"):  # one range for data, model and metrics
-            if k in base:
-                if k in over and tuple(base[k]) != tuple(getattr(self.data, k)):
-                    raise ValueError(f"model.{k}: {list(base[k])} does not match data.{k}="
-                                     f"{list(getattr(self.data, k))}; set data.{k} instead")
-                base[k] = tuple(getattr(self.data, k))
-        if "input" in base:
-            want = self.data.input if self.data.input in ("camera", "lidar", "fusion") else "bev"
-            if "input" in over and over["input"] != want:
-                raise ValueError(f"model.input: {over['input']!r} does not match data.input={self.data.input!r} "
-                                 f"(expected {want!r})")
-            base["input"] = want
-        return ModelConfig.from_dict(base)
-
-    def lidar_config(self):
-        """The synthetic LiDAR: :class:`geomap.bev.lidar_sim.LidarConfig` with ``data.lidar``'s
-        overrides (typed by the defaults)."""
-        from geomap.bev.lidar_sim import LidarConfig
-
-        base = dataclasses.asdict(LidarConfig())
-        over = {}
-        for k, v in self.data.lidar.items():
-            if k not in base:
-                raise ValueError(f"data.lidar.{k}: unknown key; valid keys of 'data.lidar': {sorted(base)}")
-            over[k] = _coerce_like(v, base[k], f"data.lidar.{k}") if base[k] is not None else v
+        over = _set_fields(self.model, "preset")
+        preset = ModelConfig.tiny() if self.model.preset == "tiny" else ModelConfig.maptr_tiny()
+        for k, v in over.items():  # a sub-config (model.backbone, model.lifting): merged key by key
+            if isinstance(v, dict):
+                over[k] = {**getattr(preset, k).to_dict(), **v}
+        derived = {"x_range": tuple(self.data.x_range), "y_range": tuple(self.data.y_range),
+                   "input": self.data.input if self.data.input in ("camera", "lidar", "fusion") else "bev",
+                   "num_classes": len(self.class_table())}
         try:
-            return LidarConfig(**over)
+            return preset.replace(**over, **derived)
+        except (TypeError, ValueError) as e:
+            raise type(e)(f"model.{e}") from None
+
+    def lidar_config(self) -> LidarConfig:
+        """The synthetic LiDAR: :class:`geomap.bev.lidar_sim.LidarConfig` with the fields set in
+        ``data.lidar``.
+
+        Example:
+            >>> TrainConfig.from_dict({}, ["data.lidar.beams=16"]).lidar_config().beams
+            16
+        """
+        try:
+            return LidarConfig(**_set_fields(self.data.lidar))
         except (TypeError, ValueError) as e:
             raise ValueError(f"data.lidar: {e}") from None
+
+    def make_recipe(self) -> Recipe:
+        """The :class:`geomap.model.Recipe`: ``recipe.name`` with the fields set in ``recipe``.
+
+        Example:
+            >>> TrainConfig.from_dict({}, ["recipe.line_grad=public"]).make_recipe().line_grad
+            'public'
+        """
+        try:
+            return get_recipe(self.recipe.name, **_set_fields(self.recipe, "name"))
+        except (TypeError, ValueError) as e:
+            raise type(e)(f"recipe.{e}") from None
 
     def class_table(self):
         """The :class:`geomap.classes.ClassTable` (``classes``: ``None`` = the MapTR default,
@@ -324,17 +349,6 @@ class TrainConfig:
         return torch.device(self.device)
 
 
-def _numbers(d, prefix=""):
-    """``(dotted key, value)`` of every float in a nested dict/list config."""
-    items = d.items() if isinstance(d, dict) else enumerate(d) if isinstance(d, (list, tuple)) else ()
-    for k, v in items:
-        key = f"{prefix}.{k}" if isinstance(d, dict) and prefix else (f"{prefix}[{k}]" if prefix else str(k))
-        if isinstance(v, float):
-            yield key, v
-        elif isinstance(v, (dict, list, tuple)):
-            yield from _numbers(v, key)
-
-
 def load_config(path, overrides: list[str] | tuple[str, ...] = ()) -> TrainConfig:
     """Read a YAML config file and apply ``key=value`` overrides.
 
@@ -357,7 +371,7 @@ def load_config(path, overrides: list[str] | tuple[str, ...] = ()) -> TrainConfi
         raise FileNotFoundError(f"config: no such file {str(path)!r}")
     from geomap._io import FileFormatError
 
-    try:
+    try:  # PyYAML's YAML 1.1 reads 3e-4 as a string; the schema's float fields convert it
         d = yaml.load(path.read_text(), Loader=_StrictLoader)
     except (yaml.YAMLError, UnicodeDecodeError) as e:
         raise FileFormatError(f"config {str(path)!r}: invalid YAML: {' '.join(str(e).split())}") from None
@@ -365,6 +379,7 @@ def load_config(path, overrides: list[str] | tuple[str, ...] = ()) -> TrainConfi
         return TrainConfig.from_dict(d or {}, overrides)
     except (TypeError, ValueError) as e:
         keys = [str(o).split("=", 1)[0].strip() for o in overrides]
+        keys += ["recipe.name" for k in keys if k == "train.recipe"]
         if any(str(e).startswith((k + ":", k + "[", k + ".")) or str(e).startswith("--set") for k in keys):
             raise ValueError(str(e)) from None  # an override's value, not the file's
         raise FileFormatError(f"config {str(path)!r}: {e}") from None
@@ -382,7 +397,8 @@ class _StrictLoader(yaml.SafeLoader):
 
 
 def parse_override(item: str) -> tuple[str, Any]:
-    """Split ``"a.b=value"`` into ``("a.b", parsed value)``; the value is parsed as YAML.
+    """Split ``"a.b=value"`` into ``("a.b", parsed value)``; the value is parsed as OmegaConf
+    parses a dotlist (YAML, with ``3e-4`` read as a float).
 
     Example:
         >>> parse_override("train.lr=3e-4")
@@ -392,133 +408,115 @@ def parse_override(item: str) -> tuple[str, Any]:
     """
     if not isinstance(item, str) or "=" not in item:
         raise ValueError(f"--set: expected key=value (e.g. train.lr=3e-4), got {item!r}")
-    key, raw = item.split("=", 1)
-    key = key.strip()
+    key = item.split("=", 1)[0].strip()
     if not key or any(not part for part in key.split(".")):
         raise ValueError(f"--set: expected a dotted key like train.lr, got {key!r}")
-    try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
-    except yaml.YAMLError:
-        value = raw
-    # YAML 1.1 reads "3e-4" as a string; accept plain floats written that way.
-    if isinstance(value, str):
-        try:
-            value = float(value) if any(c in value for c in ".eE") else value
-        except ValueError:
-            pass
-    return key, value
+    value = OmegaConf.select(OmegaConf.from_dotlist([f"{key}={_dotlist_value(item)}"]), key)
+    return key, OmegaConf.to_container(value) if OmegaConf.is_config(value) else value
 
 
 # -- internals ---------------------------------------------------------------------------
-def _set_path(d: dict, key: str, value) -> None:
-    parts = key.split(".")
-    cur = d
-    for i, p in enumerate(parts[:-1]):
-        nxt = cur.get(p)
-        if nxt is None:
-            nxt = cur[p] = {}
-        if not isinstance(nxt, dict):
-            raise ValueError(f"--set {key}: {'.'.join(parts[:i + 1])} is not a section")
-        cur = nxt
-    cur[parts[-1]] = value
+def _dotlist_value(item: str) -> str:
+    raw = item.split("=", 1)[1]
+    return raw if raw.strip() else "''"
 
 
-def _build(cls, d, prefix: str):
-    if not isinstance(d, dict):
-        raise TypeError(f"{prefix.rstrip('.') or 'config'}: expected a mapping, got {type(d).__name__} {d!r}")
-    hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
-    kwargs = {}
-    for k, v in d.items():
-        if k not in names:
-            section = prefix.rstrip(".") or "config"
-            raise ValueError(f"{prefix}{k}: unknown key; valid keys of '{section}': {names}")
-        kwargs[k] = _coerce(v, hints[k], f"{prefix}{k}")
-    return cls(**kwargs)
+def _legacy(d: dict) -> dict:
+    """The earlier spelling ``train.recipe`` read as ``recipe.name``."""
+    train = d.get("train")
+    if not isinstance(train, dict) or "recipe" not in train:
+        return d
+    d = {**d, "train": {k: v for k, v in train.items() if k != "recipe"}}
+    recipe = d.get("recipe") or {}
+    if not isinstance(recipe, dict):
+        return d
+    if recipe.get("name", train["recipe"]) != train["recipe"]:
+        raise ValueError(f"train.recipe: {train['recipe']!r} contradicts recipe.name={recipe['name']!r}; "
+                         f"set recipe.name only")
+    d["recipe"] = {**recipe, "name": train["recipe"]}
+    return d
 
 
-def _type_name(tp) -> str:
-    return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
+def _merge(base, update):
+    """``OmegaConf.merge`` with errors that name the key's path (ValueError / TypeError)."""
+    try:
+        return OmegaConf.merge(base, update)
+    except OmegaConfBaseException as e:
+        if OmegaConf.is_config(update):
+            update = OmegaConf.to_container(update)
+        key = getattr(e, "full_key", None) or _locate(base, update) or "config"
+        raise _error(base, key, e, update) from None
 
 
-def _coerce(value, tp, key: str):
-    origin = typing.get_origin(tp)
-    args = typing.get_args(tp)
-    if dataclasses.is_dataclass(tp):
-        return _build(tp, value, key + ".")
-    if origin in (Union, types.UnionType):
-        if value is None and type(None) in args:
-            return None
-        errors = []
-        for a in args:
-            if a is type(None):
-                continue
-            try:
-                return _coerce(value, a, key)
-            except (TypeError, ValueError) as e:
-                errors.append(str(e))
-        raise TypeError(errors[0] if errors else f"{key}: unexpected value {value!r}")
-    if origin is Literal:
-        if value not in args:
-            raise ValueError(f"{key}: expected one of {list(args)}, got {value!r}")
-        return value
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise TypeError(f"{key}: expected a bool (true/false), got {type(value).__name__} {value!r}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            if isinstance(value, float) and value.is_integer():
-                return int(value)
-            raise TypeError(f"{key}: expected an int, got {type(value).__name__} {value!r}")
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise TypeError(f"{key}: expected a float, got {type(value).__name__} {value!r}")
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise TypeError(f"{key}: expected a string, got {type(value).__name__} {value!r}")
-        return value
-    if origin is tuple:
-        if not isinstance(value, (list, tuple)) or len(value) != len(args):
-            raise TypeError(f"{key}: expected a list of {len(args)} values {_type_name(tp)}, got {value!r}")
-        return tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
-    if origin is list:
-        if not isinstance(value, (list, tuple)):
-            raise TypeError(f"{key}: expected a list, got {type(value).__name__} {value!r}")
-        return [_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value)]
-    if tp is dict or origin is dict:
-        if not isinstance(value, dict):
-            raise TypeError(f"{key}: expected a mapping, got {type(value).__name__} {value!r}")
-        return dict(value)
-    return value  # pragma: no cover - no other field types are declared
+def _locate(base, update, prefix: str = "") -> str | None:
+    """The first leaf key of ``update`` that does not merge into ``base`` (for the message)."""
+    if not isinstance(update, dict):
+        return None
+    for k, v in update.items():
+        path = f"{prefix}{k}"
+        node = {}
+        for part in reversed(path.split(".")):
+            node = {part: node} if node != {} else {part: v}
+        try:
+            OmegaConf.merge(base, node)
+        except OmegaConfBaseException:
+            return _locate(base, v, path + ".") or path
+    return None
 
 
-def _coerce_like(value, like, key: str):
-    """Type ``value`` like the preset's ``like`` (used for the free-form ``model`` section)."""
-    if like is None:
-        return value
-    if isinstance(like, dict):  # a sub-config (model.backbone, model.lifting): merged key by key
-        if not isinstance(value, dict):
-            raise TypeError(f"{key}: expected a mapping with keys of {sorted(like)}, got {value!r}")
-        unknown = sorted(set(value) - set(like))
-        if unknown:
-            raise ValueError(f"{key}: unknown key(s) {unknown}; valid keys: {sorted(like)}")
-        return {**like, **{k: _coerce_like(v, like[k], f"{key}.{k}") for k, v in value.items()}}
-    if isinstance(like, bool):
-        return _coerce(value, bool, key)
-    if isinstance(like, int):
-        return _coerce(value, int, key)
-    if isinstance(like, float):
-        return _coerce(value, float, key)
-    if isinstance(like, str):
-        return _coerce(value, str, key)
-    if isinstance(like, (list, tuple)):
-        if not isinstance(value, (list, tuple)) or (len(value) != len(like) and not like):
-            raise TypeError(f"{key}: expected a list of {len(like)} values like {list(like)}, got {value!r}")
-        # another length (e.g. lifting.heights): typed like the first item; ModelConfig checks the length
-        likes = like if len(value) == len(like) else [like[0]] * len(value)
-        out = [_coerce_like(v, l, f"{key}[{i}]") for i, (v, l) in enumerate(zip(value, likes))]
-        return type(like)(out)
-    return value
+def _error(base, key: str, e: Exception, update) -> Exception:
+    first = str(e).splitlines()[0]
+    if "$VALUE" in first:  # an element of a list or tuple: say which value
+        value = OmegaConf.select(OmegaConf.create(update), key) if isinstance(update, dict) else update
+        value = OmegaConf.to_container(value) if OmegaConf.is_config(value) else value
+        first = f"an element of {value!r} could not be converted to" + first.split("converted to")[-1]
+    if isinstance(e, ConfigKeyError):
+        parent, _, leaf = key.rpartition(".")
+        if parent == "model" and leaf in _DERIVED_MODEL:
+            return ValueError(f"{key}: not a model key; it follows {_DERIVED_MODEL[leaf]} (set it there)")
+        node = OmegaConf.select(base, parent) if parent else base
+        valid = list(node.keys()) if isinstance(node, DictConfig) else []
+        return ValueError(f"{key}: unknown key; valid keys of '{parent or 'config'}': {valid}")
+    if "Invalid value" in first and "expected one of" in first:
+        return ValueError(f"{key}: {first}")
+    return TypeError(f"{key}: {first}")
+
+
+def _check_ranges(section, path: str) -> None:
+    for f in dataclasses.fields(section):
+        meta = f.metadata
+        if not meta:
+            continue
+        v = getattr(section, f.name)
+        what = "an integer" if isinstance(v, int) else "a value"
+        if meta.get("le") is not None and not meta["ge"] <= v <= meta["le"]:
+            raise ValueError(f"{path}.{f.name}: expected {what} in [{meta['ge']:g}, {meta['le']:g}], got {v}")
+        for op, ok in (("gt", lambda a, b: a > b), ("ge", lambda a, b: a >= b)):
+            if meta.get(op) is not None and not ok(v, meta[op]):
+                sign = ">" if op == "gt" else ">="
+                raise ValueError(f"{path}.{f.name}: expected {what} {sign} {meta[op]:g}, got {v}")
+
+
+def _set_fields(section, skip: str | None = None) -> dict:
+    """The fields of an override section that are set (not ``None``), tuples for lists."""
+    return {f.name: (tuple(v) if isinstance(v, list) else v) for f in dataclasses.fields(section)
+            if f.name != skip and (v := getattr(section, f.name)) is not None}
+
+
+def _numbers(d, prefix=""):
+    """``(dotted key, value)`` of every float in a nested dict/list config."""
+    items = d.items() if isinstance(d, dict) else enumerate(d) if isinstance(d, (list, tuple)) else ()
+    for k, v in items:
+        key = f"{prefix}.{k}" if isinstance(d, dict) and prefix else (f"{prefix}[{k}]" if prefix else str(k))
+        if isinstance(v, float):
+            yield key, v
+        elif isinstance(v, (dict, list, tuple)):
+            yield from _numbers(v, key)
+
+
+def _plain(x):
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    return x

@@ -84,7 +84,8 @@ class TrainSamples(Dataset):
 
     def __getitem__(self, key):
         k, i = key if isinstance(key, tuple) else (key, key)
-        item = dict(self.dataset[i])
+        get = getattr(self.dataset, "get", None)  # MapDataset: a fresh draw of random variants per k
+        item = dict(get(i, seed=sample_seed(self.seed, k)) if get is not None else self.dataset[i])
         item["input"] = self.builder.sample(item["frame"], sample_seed(self.seed, k))
         return item
 

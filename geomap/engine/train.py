@@ -202,7 +202,7 @@ class Trainer:
 
     def __init__(self, cfg: TrainConfig, *, progress: bool = True, dist_info: DistInfo | None = None):
         from geomap.data import MapDataset
-        from geomap.model import MapVRNet, SetCriterion, get_recipe
+        from geomap.model import MapVRNet, SetCriterion
 
         if not isinstance(cfg, TrainConfig):
             raise TypeError(f"cfg: expected a TrainConfig, got {type(cfg).__name__}")
@@ -219,7 +219,7 @@ class Trainer:
         self.model_cfg = cfg.model_config()
         self.net = MapVRNet(self.model_cfg).to(self.device)
         self.model = wrap_model(self.net, self.dist)
-        self.recipe = get_recipe(cfg.train.recipe)
+        self.recipe = cfg.make_recipe()  # recipe.name with the recipe fields set in the config
         # with DDP, the loss normalizer (number of ground truths) is the mean over ranks, as MapTR
         reducer = (lambda n: all_reduce_mean(n, self.dist)) if self.dist.enabled else None
         self.criterion = SetCriterion(self.recipe, classes=self.classes, canvas=self.canvas, num_gts_reducer=reducer)
@@ -243,7 +243,9 @@ class Trainer:
         self.train_frames = build_frames(cfg, "train")
         self._val_frames = None
         self.train_set = TrainSamples(MapDataset(self.train_frames, canvas=self.canvas, classes=self.classes,
-                                                 num_points=self.model_cfg.num_points), self.builder, seed=cfg.seed)
+                                                 num_points=self.model_cfg.num_points,
+                                                 perm_pattern=cfg.data.perm_pattern, seed=cfg.seed),
+                                      self.builder, seed=cfg.seed)
         self.step = 0
         self.bad_steps = 0
         self.out_dir = Path(cfg.out_dir)

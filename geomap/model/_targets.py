@@ -83,8 +83,10 @@ def render_normalized(renderer, points, labels, size, recipe, classes, lengths=N
     if points.shape[0] == 0:
         return points.new_zeros((0, H, W))
     scale = torch.tensor([W, H], dtype=points.dtype, device=points.device)
+    # a renderer needs the line_grad keyword only for the public backward
+    extra = {} if recipe.line_grad == "exact" else {"line_grad": recipe.line_grad}
     return renderer(points * scale, labels, (H, W), classes=classes, tau_line=recipe.tau_line,
-                    tau_polygon=recipe.tau_polygon, lengths=lengths, squared=recipe.squared)
+                    tau_polygon=recipe.tau_polygon, lengths=lengths, squared=recipe.squared, **extra)
 
 
 @torch.no_grad()

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field, fields
-from typing import Any, Mapping
+from typing import Any, Literal, Mapping
 
 from .camera_config import BackboneConfig, LiftingConfig
 
@@ -60,6 +60,9 @@ class ModelConfig:
         num_sampling_points: deformable-attention sampling points per head.
         ffn_dims: hidden width of the decoder feed-forward blocks.
         dropout: dropout in the decoder.
+        reg_init: last layer of each point-regression branch: ``"zero"`` (every layer starts
+            at its reference points) or ``"default"`` (PyTorch's ``Linear`` initialisation, as
+            MapTR, whose zero-initialisation line is commented out).
         self_attn: ``"full"`` (MapTR: one attention over all ``Q * N`` point queries) or
             ``"decoupled"`` (across instances per point index, then within each instance:
             ``O(Q^2 N + N^2 Q)`` instead of ``O(Q^2 N^2)``).
@@ -93,6 +96,7 @@ class ModelConfig:
     num_sampling_points: int = 4
     ffn_dims: int = 128
     dropout: float = 0.0
+    reg_init: Literal["zero", "default"] = "zero"
     self_attn: str = "decoupled"
     bev_encoder_blocks: int = 2
     bev_stem_channels: int = 32
@@ -150,6 +154,8 @@ class ModelConfig:
         if self.lifting.kind != "ipm" and (self.embed_dims % self.lifting.num_heads or self.embed_dims % 2):
             raise ValueError(f"embed_dims: expected an even multiple of lifting.num_heads={self.lifting.num_heads}, "
                              f"got {self.embed_dims}")
+        if self.reg_init not in ("zero", "default"):
+            raise ValueError(f"reg_init: expected 'zero' or 'default', got {self.reg_init!r}")
         set_("pillar_size", _pair(self.pillar_size, "pillar_size", float))
         if min(self.pillar_size) <= 0:
             raise ValueError(f"pillar_size: expected positive sizes, got {self.pillar_size}")
@@ -170,7 +176,8 @@ class ModelConfig:
         """MapTR-tiny's sizes: 256-d, 8 heads, 6 layers, FFN 512, BEV 200 x 100, full
         self-attention over 50 x 20 point queries; ResNet-50 (frozen stem and stage 1, frozen
         BatchNorm statistics) with the one-level FPN at stride 32; GKT lifting (3 x 5 kernel,
-        4 heads, 4 pillar heights over MapTR's 4 m z range, from the road up).
+        4 heads, 4 pillar heights over MapTR's 4 m z range, from the road up); as the public
+        configs: no decoder dropout, MapTR's (default) regression-branch initialisation.
 
         Example:
             >>> c = ModelConfig.maptr_tiny()
@@ -178,8 +185,8 @@ class ModelConfig:
             (256, 6, (200, 100))
         """
         base = dict(input="camera", bev_size=(200, 100), embed_dims=256, num_decoder_layers=6,
-                    num_heads=8, num_sampling_points=4, ffn_dims=512, dropout=0.1, self_attn="full",
-                    bev_encoder_blocks=2, bev_stem_channels=64,
+                    num_heads=8, num_sampling_points=4, ffn_dims=512, dropout=0.0, reg_init="default",
+                    self_attn="full", bev_encoder_blocks=2, bev_stem_channels=64,
                     backbone=BackboneConfig(depth=50, widths=(64, 128, 256, 512), blocks=None, norm="batch",
                                             frozen_stages=1, norm_eval=True, neck_stride=32),
                     lifting=LiftingConfig(kind="gkt", heights=(0.0, 1.0, 2.0, 3.0), kernel=(3, 5), num_heads=4,

@@ -98,6 +98,7 @@ class MapDecoder(nn.Module):
         num_classes: class logits per instance (sigmoid).
         num_layers: ``L``.
         num_heads, num_sampling_points, ffn_dims, dropout, self_attn: see :class:`DecoderLayer`.
+        reg_init: ``"zero"`` or ``"default"`` last point layer (see :meth:`reset_parameters`).
 
     Returns (forward):
         ``(logits, points)``: lists of ``L`` tensors ``(B, Q, num_classes)`` and
@@ -105,9 +106,10 @@ class MapDecoder(nn.Module):
     """
 
     def __init__(self, embed_dims, num_queries=50, num_points=20, num_classes=3, num_layers=6, num_heads=8,
-                 num_sampling_points=4, ffn_dims=512, dropout=0.0, self_attn="full"):
+                 num_sampling_points=4, ffn_dims=512, dropout=0.0, self_attn="full", reg_init="zero"):
         super().__init__()
         self.Q, self.N, self.D = num_queries, num_points, embed_dims
+        self.reg_init = reg_init
         self.instance_embedding = nn.Embedding(num_queries, 2 * embed_dims)
         self.point_embedding = nn.Embedding(num_points, 2 * embed_dims)
         self.reference_points = nn.Linear(embed_dims, 2)
@@ -118,13 +120,14 @@ class MapDecoder(nn.Module):
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
-        """Focal-loss prior 0.01 on the class bias; xavier reference projection; zero last point layer."""
+        """Focal-loss prior 0.01 on the class bias; xavier reference projection; last point layer
+        zero (``reg_init="zero"``) or PyTorch's default (``"default"``, MapTR's)."""
         bias = -math.log((1 - 0.01) / 0.01)
         for branch in self.cls_branches:
             nn.init.constant_(branch[-1].bias, bias)
         nn.init.xavier_uniform_(self.reference_points.weight)
         nn.init.zeros_(self.reference_points.bias)
-        for branch in self.reg_branches:  # layer 0 starts at its reference points
+        for branch in self.reg_branches if self.reg_init == "zero" else ():  # start at the references
             nn.init.zeros_(branch[-1].weight)
             nn.init.zeros_(branch[-1].bias)
 

@@ -113,7 +113,8 @@ class MapVRNet(nn.Module):
             else:
                 self.fuser = ConvFuser((D, cfg.lidar_channels), D)
         self.decoder = MapDecoder(D, cfg.num_queries, cfg.num_points, cfg.num_classes, cfg.num_decoder_layers,
-                                  cfg.num_heads, cfg.num_sampling_points, cfg.ffn_dims, cfg.dropout, cfg.self_attn)
+                                  cfg.num_heads, cfg.num_sampling_points, cfg.ffn_dims, cfg.dropout, cfg.self_attn,
+                                  reg_init=cfg.reg_init)
 
     # -- parameter groups -----------------------------------------------------------------
     def backbone_parameters(self) -> list[nn.Parameter]:

@@ -1,6 +1,6 @@
 """The two training recipes of the MapVR paper: ``maptr`` (baseline) and ``mapvr``.
 
-Weights are those of ``spec/mapvr.md``:
+Weights are the paper's (MapVR, NeurIPS 2023) and its public code's:
 
 ========== ============================== ==================================
 recipe     loss                           Hungarian matching cost
@@ -11,7 +11,9 @@ mapvr      focal 2, L1 1, dice 15,        focal 2, L1 1, dice 10
 ========== ============================== ==================================
 
 Soft rendering uses ``tau_line = 2``, ``tau_polygon = 4`` (squared pixel distance), masks at
-256 x 128 for the loss and 128 x 64 for the matching cost.
+256 x 128 for the loss and 128 x 64 for the matching cost. ``mapvr`` renders the ground truth
+from its fixed-N resampled points in the loss and in the matching cost (``gt_render="fixed"``),
+as the public code does.
 
 >>> r = get_recipe("mapvr")
 >>> r.dice_weight, r.match_dice_weight, r.dir_mode
@@ -23,12 +25,13 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, fields
-from typing import Any, Mapping
+from typing import Any, Literal, Mapping
 
 __all__ = ["Recipe", "get_recipe", "RECIPES"]
 
 _DIR_MODES = ("none", "gt", "self")
 _GT_RENDER = ("dense", "fixed")
+_LINE_GRADS = ("exact", "public")
 
 
 @dataclass(frozen=True)
@@ -55,6 +58,9 @@ class Recipe:
         match_render_size: ``(H, W)`` of the dice-cost masks.
         gt_render: ``"dense"`` (GT masks from the original geometry) or ``"fixed"``
             (from the fixed-N resampled points, the public code's choice).
+        line_grad: backward of the rendered lines, in the loss and the matching cost:
+            ``"exact"`` (the true derivative ``-R / tau``) or ``"public"`` (the public CUDA
+            kernel's ``s R (1 - R) / tau``, a weaker pull); the forward is the same.
         match_dice_pruning: render, for the matching cost, only the predictions needed to prove
             the assignment optimal (lazy bounds, exact: see :class:`HungarianMatcher`);
             ``False`` renders every prediction with every geometry of its sample.
@@ -65,7 +71,7 @@ class Recipe:
     l1_weight: float = 5.0
     dice_weight: float = 0.0
     dir_weight: float = 0.005
-    dir_mode: str = "gt"
+    dir_mode: Literal["none", "gt", "self"] = "gt"
     match_cls_weight: float = 2.0
     match_l1_weight: float = 5.0
     match_dice_weight: float = 0.0
@@ -76,7 +82,8 @@ class Recipe:
     squared: bool = True
     loss_render_size: tuple[int, int] = (256, 128)
     match_render_size: tuple[int, int] = (128, 64)
-    gt_render: str = "dense"
+    gt_render: Literal["dense", "fixed"] = "dense"
+    line_grad: Literal["exact", "public"] = "exact"
     match_dice_pruning: bool = True
 
     def __post_init__(self):
@@ -110,6 +117,8 @@ class Recipe:
             raise TypeError(f"match_dice_pruning: expected a bool, got {self.match_dice_pruning!r}")
         if self.gt_render not in _GT_RENDER:
             raise ValueError(f"gt_render: expected one of {_GT_RENDER}, got {self.gt_render!r}")
+        if self.line_grad not in _LINE_GRADS:
+            raise ValueError(f"line_grad: expected one of {_LINE_GRADS}, got {self.line_grad!r}")
 
     @property
     def renders(self) -> bool:
@@ -143,9 +152,10 @@ RECIPES: dict[str, Recipe] = {
     "maptr": Recipe(name="maptr", cls_weight=2.0, l1_weight=5.0, dice_weight=0.0, dir_weight=0.005,
                     dir_mode="gt", match_cls_weight=2.0, match_l1_weight=5.0, match_dice_weight=0.0),
     "mapvr": Recipe(name="mapvr", cls_weight=2.0, l1_weight=1.0, dice_weight=15.0, dir_weight=0.002,
-                    dir_mode="self", match_cls_weight=2.0, match_l1_weight=1.0, match_dice_weight=10.0),
+                    dir_mode="self", match_cls_weight=2.0, match_l1_weight=1.0, match_dice_weight=10.0,
+                    gt_render="fixed"),
 }
-"""The named recipes of ``spec/mapvr.md``."""
+"""The named recipes (the paper's weights)."""
 
 
 def get_recipe(name: str, **overrides) -> Recipe:

@@ -262,7 +262,7 @@ def test_dice_gradient_reaches_points():
 
 def test_gt_render_dense_vs_fixed():
     """dense renders the original geometry, fixed the N resampled points."""
-    recipe_dense = get_recipe("mapvr", loss_render_size=(40, 20), match_render_size=(20, 10))
+    recipe_dense = get_recipe("mapvr", loss_render_size=(40, 20), match_render_size=(20, 10), gt_render="dense")
     recipe_fixed = recipe_dense.replace(gt_render="fixed")
     gts, logits, points, _ = _scene()
     targets = make_targets(gts)
@@ -370,7 +370,7 @@ class TestExceptions:
         assert (m.cls_weight, m.l1_weight, m.dice_weight, m.dir_weight, m.dir_mode) == (2.0, 5.0, 0.0, 0.005, "gt")
         assert (m.match_cls_weight, m.match_l1_weight, m.match_dice_weight) == (2.0, 5.0, 0.0)
         assert r.loss_render_size == (256, 128) and r.match_render_size == (128, 64)
-        assert (r.tau_line, r.tau_polygon, r.gt_render) == (2.0, 4.0, "dense")
+        assert (r.tau_line, r.tau_polygon, r.gt_render) == (2.0, 4.0, "fixed")  # the public code renders the 20 GT points
         with pytest.raises(ValueError, match="name"):
             get_recipe("detr")
         with pytest.raises(ValueError, match="dice_weight"):
