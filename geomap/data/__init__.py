@@ -15,7 +15,7 @@ _MODULES = {  # submodule -> its public names, imported on first use (frames and
     ".io": ("read_frames", "write_frames"),
     ".plot": ("plot_frame",),
     ".geometry": ("area_boundaries", "city_to_bev", "clip_lines", "clip_polygons", "equivalent_permutations",
-                  "extract_local_map", "is_closed", "num_permutations", "resample_polyline"),
+                  "extract_local_map", "is_closed", "num_permutations", "resample_polyline", "shifted_variants"),
     ".nuscenes": ("NuScenesMapData", "load_nuscenes_map", "nuscenes_frame", "nuscenes_frames"),
     ".synthetic": ("SyntheticWorld", "synthetic_frame"),
     ".samples": ("CameraSample", "preprocess_images"),
@@ -27,7 +27,7 @@ __getattr__, __dir__ = lazy_exports(__name__, _MODULES)
 
 __all__ = [
     "MapElement", "MapFrame", "read_frames", "write_frames", "plot_frame",
-    "resample_polyline", "equivalent_permutations", "num_permutations", "is_closed",
+    "resample_polyline", "equivalent_permutations", "shifted_variants", "num_permutations", "is_closed",
     "city_to_bev", "clip_lines", "clip_polygons", "area_boundaries", "extract_local_map",
     "synthetic_frame", "SyntheticWorld",
     "load_av2_log", "load_av2_map", "av2_frames", "av2_frame", "av2_virtual_frame", "virtual_poses", "Av2Log", "Av2Map",

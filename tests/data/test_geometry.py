@@ -3,11 +3,12 @@ import math
 
 import numpy as np
 import pytest
+import shapely
 import torch
 from shapely.geometry import LinearRing, LineString, Polygon
 
 from geomap.data import (area_boundaries, city_to_bev, clip_lines, clip_polygons, equivalent_permutations,
-                         extract_local_map, is_closed, num_permutations, resample_polyline)
+                         extract_local_map, is_closed, num_permutations, resample_polyline, shifted_variants)
 from geomap.render.canvas import Canvas
 
 
@@ -73,8 +74,9 @@ class TestResample:
             resample_polyline([[0, 0], [1, 1]], 2.5)
 
 
-def _maptr_v2_shifts(pts):
-    """MapTR's shift_fixed_num_sampled_points_v2 loop on already-sampled points."""
+def _roll_resampled_shifts(pts):
+    """Cyclic shifts of already-resampled ring points (MapTR's shift_..._v1 loop; geomap's
+    ``resampled`` pattern), written as that loop."""
     if (pts[0] == pts[-1]).all():
         to_shift = pts[:-1]
         out = []
@@ -85,26 +87,107 @@ def _maptr_v2_shifts(pts):
     return np.stack([pts, pts[::-1]])
 
 
+def _maptr_shifts_shapely(ring, n, reverse=False):
+    """MapTR's shift_fixed_num_sampled_points_v2 / _v3 (before its random subset), written as
+    its loop: roll the original distinct vertices, re-close, shapely interpolate at
+    linspace(0, length, n)."""
+    distinct = np.asarray(ring, dtype=float)[:-1]
+    length = LineString(ring).length
+    out = []
+    for base in ([distinct] + ([distinct[::-1]] if reverse else [])):
+        for i in range(len(distinct)):
+            s = np.roll(base, i, axis=0)
+            line = LineString(np.concatenate([s, s[:1]]))
+            out.append([line.interpolate(d).coords[0] for d in np.linspace(0, length, n)])
+    return np.asarray(out)
+
+
+class TestShiftedVariants:
+    RECT = [[0.0, 0.0], [3.0, 0.0], [3.0, 6.0], [0.0, 6.0], [0.0, 0.0]]  # 3 x 6 m, 4 vertices
+
+    def test_rectangle_v2_has_four_start_points(self):
+        out = shifted_variants(self.RECT, 20, closed=True, pattern="v2")
+        assert out.shape == (4, 20, 2)
+        np.testing.assert_allclose(out, _maptr_shifts_shapely(self.RECT, 20), atol=1e-12)
+        # the variants start at the four corners ...
+        assert sorted(map(tuple, out[:, 0])) == [(0, 0), (0, 6), (3, 0), (3, 6)]
+        # ... three of which are not among the starts of the resampled-ring shifts
+        ours = equivalent_permutations(resample_polyline(self.RECT, 20), closed=True)
+        starts = {tuple(np.round(p, 9)) for p in ours[:, 0]}
+        assert sum(tuple(np.round(c, 9)) not in starts for c in out[:, 0]) == 3
+        ring = LinearRing(self.RECT)
+        for v in out:  # closed, every point on the rectangle, 18 / 19 m apart along it from the corner
+            assert is_closed(v) and max(ring.distance(shapely.Point(p)) for p in v) < 1e-12
+            start = ring.project(shapely.Point(v[0]))
+            arc = [(ring.project(shapely.Point(p)) - start) % 18.0 for p in v[1:-1]]
+            np.testing.assert_allclose(arc, np.arange(1, 19) * 18.0 / 19, atol=1e-9)
+
+    def test_rectangle_v3_adds_reversed_ring(self):
+        out = shifted_variants(self.RECT, 20, closed=True, pattern="v3")
+        assert out.shape == (8, 20, 2)
+        np.testing.assert_allclose(out, _maptr_shifts_shapely(self.RECT, 20, reverse=True), atol=1e-12)
+        # the second half runs the other way round (signed area of opposite sign); MapTR's
+        # reversed ring distinct[::-1] starts at the last distinct vertex
+        area = lambda v: 0.5 * float(np.sum(v[:-1, 0] * v[1:, 1] - v[1:, 0] * v[:-1, 1]))  # noqa: E731
+        assert all(area(v) > 0 for v in out[:4]) and all(area(v) < 0 for v in out[4:])
+        np.testing.assert_allclose(out[4, 0], [0.0, 6.0])
+
+    def test_many_vertices_random_subset(self):
+        ang = np.linspace(0, 2 * np.pi, 26)[:-1]
+        ring = np.concatenate([np.stack([np.cos(ang), 2 * np.sin(ang)], 1), [[1.0, 0.0]]])  # 25 vertices
+        full = _maptr_shifts_shapely(ring, 20, reverse=True)                                # (50, 20, 2)
+        v2 = shifted_variants(ring, 20, closed=True, pattern="v2", rng=np.random.default_rng(3))
+        assert v2.shape == (19, 20, 2)
+        idx = np.random.default_rng(3).choice(25, 19, replace=False)  # MapTR: np.random.choice(m, 19, False)
+        np.testing.assert_allclose(v2, full[idx], atol=1e-12)
+        v3 = shifted_variants(ring, 20, closed=True, pattern="v3", rng=np.random.default_rng(3))
+        assert v3.shape == (38, 20, 2)
+        np.testing.assert_allclose(v3, np.concatenate([full[idx], full[25 + idx]]), atol=1e-12)
+        assert len({v.tobytes() for v in v2}) == 19
+
+    def test_open_line_and_exceptions(self):
+        line = [[0.0, 0.0], [4.0, 0.0], [4.0, 4.0]]
+        out = shifted_variants(line, 3, closed=False)
+        np.testing.assert_allclose(out, [[[0, 0], [4, 0], [4, 4]], [[4, 4], [4, 0], [0, 0]]])
+        with pytest.raises(ValueError, match="pattern: expected 'v2' or 'v3'"):
+            shifted_variants(self.RECT, 20, pattern="v4")
+        with pytest.raises(ValueError, match="closed=True expects a ring"):
+            shifted_variants(line, 20, closed=True)
+
+    def test_dataset_v2_targets(self):
+        from geomap.data import MapElement, MapFrame, MapDataset
+        from geomap.render.canvas import Canvas
+
+        canvas = Canvas()
+        frame = MapFrame(gt=[MapElement(1, self.RECT), MapElement(0, [[0.0, -5.0], [0.0, 5.0]])])
+        item = MapDataset([frame], perm_pattern="v2")[0]
+        assert item["perms"].shape == (2, 19, 20, 2)
+        assert item["perm_mask"][0].tolist() == [True] * 4 + [False] * 15
+        assert item["perm_mask"][1].tolist() == [True] * 2 + [False] * 17
+        ref = canvas.normalize(_maptr_shifts_shapely(self.RECT, 20))
+        np.testing.assert_allclose(item["perms"][0, :4].numpy(), ref, atol=1e-6)
+
+
 class TestEquivalentPermutations:
     def test_open_line(self):
         pts = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 1.0]])
         out = equivalent_permutations(pts, closed=False)
         np.testing.assert_array_equal(out, [pts, pts[::-1]])
 
-    def test_matches_maptr_loop(self):
+    def test_matches_roll_loop(self):
         rng = np.random.default_rng(1)
         ring = resample_polyline(np.concatenate([rng.normal(size=(5, 2)), np.zeros((1, 2))])[[0, 1, 2, 3, 4, 0]], 20)
         out = equivalent_permutations(ring, closed=True)
         assert out.shape == (19, 20, 2)
-        np.testing.assert_array_equal(out, _maptr_v2_shifts(ring))
+        np.testing.assert_array_equal(out, _roll_resampled_shifts(ring))
 
     def test_both_orientations(self):
         ring = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0, 0]], dtype=float)
         out = equivalent_permutations(ring, closed=True, both_orientations=True)
         assert out.shape == (8, 5, 2) == (num_permutations(5, True, True), 5, 2)
-        np.testing.assert_array_equal(out[:4], _maptr_v2_shifts(ring))
+        np.testing.assert_array_equal(out[:4], _roll_resampled_shifts(ring))
         np.testing.assert_array_equal(out[4], ring[::-1])
-        np.testing.assert_array_equal(out[4:], _maptr_v2_shifts(ring[::-1].copy()))
+        np.testing.assert_array_equal(out[4:], _roll_resampled_shifts(ring[::-1].copy()))
         # every variant is the same set of directed edges, reversed for the second half
         for v in out:
             assert is_closed(v) and {tuple(p) for p in v} == {tuple(p) for p in ring}
@@ -121,7 +204,7 @@ class TestEquivalentPermutations:
         ring = torch.tensor([[0, 0], [1, 0], [1, 1], [0, 0]], dtype=dtype, requires_grad=True)
         out = equivalent_permutations(ring, closed=True)
         assert out.dtype == dtype and out.shape == (3, 4, 2)
-        np.testing.assert_array_equal(out.detach().double().numpy(), _maptr_v2_shifts(ring.detach().double().numpy()))
+        np.testing.assert_array_equal(out.detach().double().numpy(), _roll_resampled_shifts(ring.detach().double().numpy()))
         out.sum().backward()
         # each distinct point appears once per variant, the re-closing point once more
         assert ring.grad is not None and float(ring.grad.sum()) > 0

@@ -300,3 +300,21 @@ def test_overfit_one_batch(name):
     final = net(x)["points"][-1][0, pred_idx].detach()
     err = (final - perms[gt_idx, perm_idx]).abs().mean()
     assert float(err) < (0.02 if name == "maptr" else 0.08)  # mapvr: L1 weight 1 instead of 5, slower
+
+
+def test_maptr_tiny_preset_as_public_configs():
+    from geomap.model.decoder import MapDecoder
+
+    c = ModelConfig.maptr_tiny()
+    assert (c.dropout, c.reg_init) == (0.0, "default") and ModelConfig.tiny().reg_init == "zero"
+    torch.manual_seed(0)
+    zero = MapDecoder(32, num_queries=3, num_points=4, num_layers=2, num_heads=4, ffn_dims=64)
+    default = MapDecoder(32, num_queries=3, num_points=4, num_layers=2, num_heads=4, ffn_dims=64, reg_init="default")
+    for a, b in zip(zero.reg_branches, default.reg_branches):
+        assert float(a[-1].weight.abs().max()) == 0.0 and float(a[-1].bias.abs().max()) == 0.0
+        # PyTorch's Linear init: U(-1/sqrt(fan_in), 1/sqrt(fan_in)), not zero
+        w = b[-1].weight
+        bound = 1.0 / math.sqrt(w.shape[1])
+        assert 0.5 * bound < float(w.abs().max()) <= bound
+    with pytest.raises(ValueError, match="reg_init: expected 'zero' or 'default'"):
+        ModelConfig.tiny(reg_init="ones")
