@@ -87,17 +87,7 @@ def frame_targets(frame: MapFrame, *, canvas: Canvas = Canvas(), classes: ClassT
         if p.shape[0] == 0:
             raise ValueError(f"frame {frame.sample_token!r}, gt[{j}]: expected points of shape (P >= 1, 2), "
                              f"got shape {p.shape}")
-        closed = classes.is_polygon(el.class_id)
-        if closed:
-            if p.shape[0] < 2 or np.abs(p[0] - p[-1]).max() > 1e-9:
-                p = np.concatenate([p, p[:1]], axis=0)
-            if p.shape[0] < 3:  # a 1-point "ring": repeat it so it is a valid degenerate ring
-                p = np.repeat(p[:1], 3, axis=0)
-        fixed = resample_polyline(p, num_points)
-        if perm_pattern in ("v2", "v3"):
-            var = shifted_variants(p, num_points, closed=closed, pattern=perm_pattern, rng=rng)
-        else:
-            var = equivalent_permutations(fixed, closed=closed, both_orientations=both)
+        fixed, var = _element_variants(p, classes.is_polygon(el.class_id), num_points, perm_pattern, both, rng)
         mask = np.zeros(k_max, dtype=bool)
         mask[: var.shape[0]] = True
         if var.shape[0] < k_max:
@@ -126,6 +116,19 @@ def frame_targets(frame: MapFrame, *, canvas: Canvas = Canvas(), classes: ClassT
         "dense": norm(dense_arr, (n, m, 2)),
         "dense_lengths": torch.tensor([d.shape[0] for d in dense], dtype=torch.long),
     }
+
+
+def _element_variants(p, closed: bool, num_points: int, perm_pattern: str, both: bool, rng):
+    """``(fixed (N, 2), variants (K, N, 2))`` of one element's points (rings closed first)."""
+    if closed:
+        if p.shape[0] < 2 or np.abs(p[0] - p[-1]).max() > 1e-9:
+            p = np.concatenate([p, p[:1]], axis=0)
+        if p.shape[0] < 3:  # a 1-point "ring": repeat it so it is a valid degenerate ring
+            p = np.repeat(p[:1], 3, axis=0)
+    fixed = resample_polyline(p, num_points)
+    if perm_pattern in ("v2", "v3"):
+        return fixed, shifted_variants(p, num_points, closed=closed, pattern=perm_pattern, rng=rng)
+    return fixed, equivalent_permutations(fixed, closed=closed, both_orientations=both)
 
 
 class MapDataset(Dataset):

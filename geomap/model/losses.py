@@ -21,6 +21,7 @@ reused by every layer.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Callable
 
 import torch
@@ -188,88 +189,144 @@ class SetCriterion(nn.Module):
         self.num_gts_reducer = num_gts_reducer
         self.last_indices = None
 
+    #: the loss terms, in the order of :attr:`terms`; each has a ``loss_<term>`` method
+    TERMS = ("focal", "l1", "dice", "dir")
+
+    def weights(self) -> dict:
+        """The recipe's weight of each term."""
+        r = self.recipe
+        return {"focal": r.cls_weight, "l1": r.l1_weight, "dice": r.dice_weight, "dir": r.dir_weight}
+
     def forward(self, outputs, targets):
         """See the class docstring."""
         logits_l, points_l = check_outputs(outputs)
+        batch = self._prepare(logits_l, points_l, targets)
+        # every layer is matched in one matcher call (HungarianMatcher.match_layers)
+        match_layers = getattr(self.matcher, "match_layers", None)
+        if match_layers is not None:
+            per_layer = match_layers(logits_l, points_l, targets, gt_masks=batch.match_masks)
+        else:  # a user's matcher with only __call__
+            per_layer = [self.matcher(lg, pt, targets, gt_masks=batch.match_masks) for lg, pt in zip(logits_l, points_l)]
+        self.last_indices = per_layer[-1]
+        matched = [_flat_indices(indices, batch.offsets) for indices in per_layer]
+        batch.dice = self._matched_dice(points_l, matched, batch)
+        total = points_l[-1].new_zeros(())
+        sums = dict.fromkeys(self.TERMS, 0.0)
+        weights = self.weights()
+        for layer, (logits, points) in enumerate(zip(logits_l, points_l)):
+            for term in self.TERMS:
+                v = weights[term] * self.get_loss(term, layer, logits, points, matched[layer], batch)
+                total = total + v
+                sums[term] = sums[term] + v.detach()
+        return total, {k: float(v) for k, v in sums.items()}  # one device sync per term, not per layer
+
+    def get_loss(self, term: str, layer: int, logits, points, matched, batch) -> torch.Tensor:
+        """The unweighted ``term`` (``focal``, ``l1``, ``dice``, ``dir``) of one decoder layer.
+
+        Args:
+            term: a name of :attr:`TERMS`.
+            layer: the decoder layer (its rendered dice is precomputed in ``batch``).
+            logits: ``(B, Q, C)``; points: ``(B, Q, N, 2)`` of that layer.
+            matched: ``(batch_idx, query_idx, gt_idx, variant_idx)`` of the layer's matching
+                (``gt_idx`` into the batch's concatenated ground truths).
+            batch: the per-call context of :meth:`forward`.
+        """
+        losses = {"focal": self.loss_focal, "l1": self.loss_l1, "dice": self.loss_dice, "dir": self.loss_dir}
+        if term not in losses:
+            raise ValueError(f"term: expected one of {list(losses)}, got {term!r}")
+        return losses[term](layer, logits, points, matched, batch)
+
+    # -- the terms (DETR's loss_labels / loss_boxes style) --------------------------------
+    def loss_focal(self, layer, logits, points, matched, batch) -> torch.Tensor:
+        """Sigmoid focal loss over all ``B x Q x C`` logits, targets one-hot at the matched classes."""
+        b_idx, q_idx, g_idx, _ = matched
+        cls_target = torch.zeros_like(logits)
+        if g_idx.numel():
+            cls_target[b_idx, q_idx, batch.labels[g_idx]] = 1.0
         r = self.recipe
-        B, Q, N = points_l[-1].shape[:3]
+        return sigmoid_focal_loss(logits, cls_target, r.focal_alpha, r.focal_gamma).sum() / batch.num_gts
+
+    def loss_l1(self, layer, logits, points, matched, batch) -> torch.Tensor:
+        """``sum |P - G^k|`` over the matched points (normalized), ``k`` the matched variant."""
+        b_idx, q_idx, g_idx, k_idx = matched
+        if not g_idx.numel():
+            return points.sum() * 0.0
+        return (points[b_idx, q_idx] - batch.perms[g_idx, k_idx]).abs().sum() / batch.num_gts
+
+    def loss_dice(self, layer, logits, points, matched, batch) -> torch.Tensor:
+        """Dice of the matched predictions' renders against their ground truths' masks."""
+        if batch.dice is None or not matched[2].numel():
+            return points.sum() * 0.0
+        return batch.dice[layer].sum() / batch.num_gts
+
+    def loss_dir(self, layer, logits, points, matched, batch) -> torch.Tensor:
+        """Direction term in metres: ``self`` (MapVR) or ``gt`` (MapTR) mode."""
+        b_idx, q_idx, g_idx, k_idx = matched
+        r = self.recipe
+        if not g_idx.numel() or r.dir_weight == 0 or r.dir_mode == "none":
+            return points.sum() * 0.0
+        pred = points[b_idx, q_idx] * batch.span
+        if r.dir_mode == "self":
+            return self_direction_loss(pred).sum() / batch.num_gts
+        return gt_direction_loss(pred, batch.perms[g_idx, k_idx] * batch.span).sum() / batch.num_gts
+
+    # -- per call ----------------------------------------------------------------------------
+    def _prepare(self, logits_l, points_l, targets) -> "_Batch":
+        """Validate the targets; concatenate labels and variants; render the GT masks once."""
+        r = self.recipe
+        B, N = points_l[-1].shape[0], points_l[-1].shape[2]
         C = logits_l[-1].shape[-1]
         if C != self.classes.num_classes:
             raise ValueError(f"outputs['logits']: expected {self.classes.num_classes} classes (the class table), got {C}")
-        need_dense = r.renders and r.gt_render == "dense"
-        check_targets(targets, B, N, self.classes, need_dense)
+        check_targets(targets, B, N, self.classes, r.renders and r.gt_render == "dense")
         device, dtype = points_l[-1].device, points_l[-1].dtype
-
-        labels_all = torch.cat([t.to(device) for t in targets["labels"]]).long() if B else torch.zeros(0, dtype=torch.long)
-        num_gts = float(labels_all.numel())
+        labels = torch.cat([t.to(device) for t in targets["labels"]]).long() if B else torch.zeros(0, dtype=torch.long)
+        num_gts = float(labels.numel())
         if self.num_gts_reducer is not None:  # e.g. the mean over DDP ranks, as MapTR's reduce_mean
             num_gts = float(self.num_gts_reducer(torch.tensor([num_gts], dtype=torch.float64, device=device)))
-        num_gts = max(num_gts, 1.0)
         offsets = [0]
         for t in targets["labels"]:
             offsets.append(offsets[-1] + int(t.shape[0]))
         K = max([int(p.shape[1]) for p in targets["perms"]], default=1)  # samples may pad to different K
-        perms_all = torch.cat([torch.cat([p, p.new_zeros(p.shape[0], K - p.shape[1], *p.shape[2:])], 1)
-                               .to(device=device, dtype=dtype) for p in targets["perms"]]) if B else None
-
-        match_masks = loss_masks = None
-        if r.match_dice_weight > 0:
-            match_masks, _ = render_targets(targets, r.match_render_size, r, self.classes, self.renderer, dtype, device)
-        if r.dice_weight > 0:
-            loss_masks, _ = render_targets(targets, r.loss_render_size, r, self.classes, self.renderer, dtype, device)
+        perms = torch.cat([F.pad(p, (0, 0, 0, 0, 0, K - p.shape[1])).to(device=device, dtype=dtype)
+                           for p in targets["perms"]]) if B else None
+        render = lambda size: render_targets(targets, size, r, self.classes, self.renderer, dtype, device)[0]  # noqa: E731
         span = torch.tensor([self.canvas.x_range[1] - self.canvas.x_range[0],
                              self.canvas.y_range[1] - self.canvas.y_range[0]], dtype=dtype, device=device)
+        return _Batch(labels=labels, num_gts=max(num_gts, 1.0), offsets=offsets, perms=perms, span=span,
+                      match_masks=render(r.match_render_size) if r.match_dice_weight > 0 else None,
+                      loss_masks=render(r.loss_render_size) if r.dice_weight > 0 else None)
 
-        # every layer is matched in one matcher call (HungarianMatcher.match_layers) and every
-        # layer's matched predictions are rendered in one call; per element the renderer's values
-        # do not depend on the other elements of a call, so this equals layer-by-layer exactly
-        match_layers = getattr(self.matcher, "match_layers", None)
-        if match_layers is not None:
-            per_layer = match_layers(logits_l, points_l, targets, gt_masks=match_masks)
-        else:  # a user's matcher with only __call__
-            per_layer = [self.matcher(lg, pt, targets, gt_masks=match_masks) for lg, pt in zip(logits_l, points_l)]
-        self.last_indices = per_layer[-1]
-        flat = []
-        for indices in per_layer:
-            b_idx = torch.cat([torch.full_like(p, b) for b, (p, _, _) in enumerate(indices)])
-            q_idx = torch.cat([p for p, _, _ in indices])
-            g_idx = torch.cat([g + offsets[b] for b, (_, g, _) in enumerate(indices)])
-            k_idx = torch.cat([k for _, _, k in indices])
-            flat.append((b_idx, q_idx, g_idx, k_idx))
-        dice_all = None
-        if r.dice_weight > 0 and any(f[2].numel() for f in flat):
-            pred_all = torch.cat([points[b_idx, q_idx] for points, (b_idx, q_idx, _, _) in zip(points_l, flat)])
-            g_all = torch.cat([f[2] for f in flat])
-            masks = render_normalized(self.renderer, pred_all, labels_all[g_all], r.loss_render_size, r, self.classes)
-            dice_all = dice_loss(masks.flatten(1), loss_masks[g_all]).split([f[2].numel() for f in flat])
+    def _matched_dice(self, points_l, matched, batch):
+        """Per layer the ``(M,)`` dice of its matched predictions, all layers rendered in one call
+        (per element the renderer's values do not depend on the other elements of a call)."""
+        r = self.recipe
+        if r.dice_weight == 0 or not any(m[2].numel() for m in matched):
+            return None
+        pred = torch.cat([points[b_idx, q_idx] for points, (b_idx, q_idx, _, _) in zip(points_l, matched)])
+        g_all = torch.cat([m[2] for m in matched])
+        masks = render_normalized(self.renderer, pred, batch.labels[g_all], r.loss_render_size, r, self.classes)
+        return dice_loss(masks.flatten(1), batch.loss_masks[g_all]).split([m[2].numel() for m in matched])
 
-        total = points_l[-1].new_zeros(())
-        sums = {"focal": 0.0, "l1": 0.0, "dice": 0.0, "dir": 0.0}
-        for layer, (logits, points) in enumerate(zip(logits_l, points_l)):
-            b_idx, q_idx, g_idx, k_idx = flat[layer]
-            cls_target = torch.zeros_like(logits)
-            if g_idx.numel():
-                cls_target[b_idx, q_idx, labels_all[g_idx]] = 1.0
-            l_focal = sigmoid_focal_loss(logits, cls_target, r.focal_alpha, r.focal_gamma).sum() / num_gts
 
-            pred = points[b_idx, q_idx]                                     # (M, N, 2)
-            zero = points.sum() * 0.0
-            if g_idx.numel():
-                tgt = perms_all[g_idx, k_idx]                               # (M, N, 2)
-                l_l1 = (pred - tgt).abs().sum() / num_gts
-                l_dice = dice_all[layer].sum() / num_gts if r.dice_weight > 0 else zero
-                if r.dir_mode == "self" and r.dir_weight > 0:
-                    l_dir = self_direction_loss(pred * span).sum() / num_gts
-                elif r.dir_mode == "gt" and r.dir_weight > 0:
-                    l_dir = gt_direction_loss(pred * span, tgt * span).sum() / num_gts
-                else:
-                    l_dir = zero
-            else:
-                l_l1 = l_dice = l_dir = zero
-            parts = {"focal": r.cls_weight * l_focal, "l1": r.l1_weight * l_l1,
-                     "dice": r.dice_weight * l_dice, "dir": r.dir_weight * l_dir}
-            for k, v in parts.items():
-                total = total + v
-                sums[k] = sums[k] + v.detach()
-        terms = {k: float(v) for k, v in sums.items()}  # one device sync per term, not per layer
-        return total, terms
+@dataclass
+class _Batch:
+    """What every layer's terms share in one :class:`SetCriterion` call."""
+
+    labels: torch.Tensor          # (G,) the batch's ground-truth classes, concatenated
+    num_gts: float                # the normalizer max(G, 1) (reduced over ranks)
+    offsets: list                 # sample b's ground truths are rows offsets[b]:offsets[b + 1]
+    perms: torch.Tensor | None    # (G, K, N, 2) their variants (padded to the batch's K)
+    span: torch.Tensor            # (2,) metres per normalized unit
+    match_masks: torch.Tensor | None
+    loss_masks: torch.Tensor | None
+    dice: tuple | None = None     # per layer (M,) dice of the matched predictions
+
+
+def _flat_indices(indices, offsets):
+    """Per-sample ``(pred, gt, variant)`` matches as flat ``(batch, query, gt, variant)`` indices."""
+    b_idx = torch.cat([torch.full_like(p, b) for b, (p, _, _) in enumerate(indices)])
+    q_idx = torch.cat([p for p, _, _ in indices])
+    g_idx = torch.cat([g + offsets[b] for b, (_, g, _) in enumerate(indices)])
+    k_idx = torch.cat([k for _, _, k in indices])
+    return b_idx, q_idx, g_idx, k_idx

@@ -350,22 +350,26 @@ class HungarianMatcher:
         """Assignments of the samples of ``logits``/``points``: the ``B`` samples of
         ``base_targets`` (default ``targets``) stacked ``repeat`` times."""
         points, cheap, bests, polys = self._cheap(logits, points, targets)
-        device = points.device
-        B = len(cheap)
-        result = [None] * B
         if not self.use_dice:
-            return [_assign(c, k, device) for c, k in zip(cheap, bests)]
-        # the ground truths are rendered once for all stacked layers; each sample's rows by span
-        gt_masks, spans = self._gt_masks(base_targets if base_targets is not None else targets, points, gt_masks,
-                                         repeat)
-        if not self.recipe.match_dice_pruning:
-            return [_assign(c, k, device) for c, k in self._full_costs(points, cheap, bests, polys, gt_masks, spans)]
-        # Lazy rendering with bounds: the dice cost is in [0, 1), so with the unrendered pairs at 1
-        # (upper bound C_up) and at their no-render lower bound (C_lo, _dice_lower_bounds),
-        # min C_lo <= min C <= C(s_up) <= C_up(s_up). Equality of the two optimal totals proves
-        # s_up optimal for the full matrix; otherwise the unrendered pairs of the lower-bound
-        # optimum are rendered and the bounds recomputed.
-        w = self.recipe.match_dice_weight
+            costs = list(zip(cheap, bests))                                  # C = w_cls C_cls + w_l1 C_l1
+        else:
+            # the ground truths are rendered once for all stacked layers; each sample's rows by span
+            gt_masks, spans = self._gt_masks(base_targets if base_targets is not None else targets, points,
+                                             gt_masks, repeat)
+            if self.recipe.match_dice_pruning:  # the same assignment, rendering only what proves it
+                return self._match_pruned(points, cheap, bests, polys, gt_masks, spans)
+            costs = self._full_costs(points, cheap, bests, polys, gt_masks, spans)  # ... + w_dice C_dice
+        return [_assign(c, k, points.device) for c, k in costs]
+
+    # -- the exact lazy pruning (``recipe.match_dice_pruning``) ----------------------------
+    def _match_pruned(self, points, cheap, bests, polys, gt_masks, spans):
+        """Lazy rendering with bounds: the dice cost is in ``[0, 1)``, so with the unrendered
+        pairs at 1 (upper bound ``C_up``) and at their no-render lower bound (``C_lo``,
+        :meth:`_dice_lower_bounds`), ``min C_lo <= min C <= C(s_up) <= C_up(s_up)``. Equality of
+        the two optimal totals proves ``s_up`` optimal for the full matrix; otherwise more pairs
+        are rendered (:meth:`_prune_round`) and the bounds recomputed."""
+        device = points.device
+        result = [None] * len(cheap)
         dice = [torch.ones_like(c) for c in cheap]
         known = [torch.zeros_like(c, dtype=torch.bool) for c in cheap]
         lower = self._dice_lower_bounds(points, gt_masks, spans, polys)
@@ -384,28 +388,37 @@ class HungarianMatcher:
             self._render_jobs(points, jobs, gt_masks, spans, polys, dice, known)
             jobs, still = [], []
             for b in active:
-                c_up = (cheap[b] + w * dice[b]).double().cpu()
-                c_lo = (cheap[b] + w * torch.where(known[b], dice[b], lower[b])).double().cpu()
-                r_up, k_up = _lsa(c_up)
-                r_lo, k_lo = _lsa(c_lo)
-                total_up, total_lo = float(c_up[r_up, k_up].sum()), float(c_lo[r_lo, k_lo].sum())
-                if total_lo >= total_up - 1e-9 * (1.0 + abs(total_up)):
-                    rows = torch.as_tensor(r_up, dtype=torch.long, device=device)
-                    cols = torch.as_tensor(k_up, dtype=torch.long, device=device)
-                    result[b] = (rows, cols, bests[b][rows, cols].long())
-                    continue
-                # render the lower-bound optimum's unknown pairs and every unknown pair whose lower
-                # bound beats the current cost of its ground truth's match (fewer rounds)
-                current = torch.full((c_up.shape[1],), float("inf"), dtype=torch.float64)
-                current[torch.as_tensor(k_up)] = c_up[r_up, k_up]
-                beats = (c_lo < current[None, :]) & ~known[b].cpu()
-                q_more, g_more = beats.nonzero(as_tuple=True)
-                pairs = (torch.cat([torch.as_tensor(r_lo), q_more]).to(device),
-                         torch.cat([torch.as_tensor(k_lo), g_more]).to(device))
-                jobs += self._jobs_for(b, pairs, polys[b], known[b])
-                still.append(b)
+                done, more = self._prune_round(cheap[b], dice[b], known[b], lower[b], bests[b], polys[b], b)
+                if done is not None:
+                    result[b] = done
+                else:
+                    jobs += more
+                    still.append(b)
             active = still
         return result
+
+    def _prune_round(self, cheap, dice, known, lower, best, polys, b):
+        """One sample's bound check: ``(assignment, [])`` when proven optimal, else
+        ``(None, jobs)`` rendering the lower-bound optimum's unknown pairs and every unknown pair
+        whose lower bound beats the current cost of its ground truth's match (fewer rounds)."""
+        w = self.recipe.match_dice_weight
+        device = cheap.device
+        c_up = (cheap + w * dice).double().cpu()
+        c_lo = (cheap + w * torch.where(known, dice, lower)).double().cpu()
+        r_up, k_up = _lsa(c_up)
+        r_lo, k_lo = _lsa(c_lo)
+        total_up, total_lo = float(c_up[r_up, k_up].sum()), float(c_lo[r_lo, k_lo].sum())
+        if total_lo >= total_up - 1e-9 * (1.0 + abs(total_up)):
+            rows = torch.as_tensor(r_up, dtype=torch.long, device=device)
+            cols = torch.as_tensor(k_up, dtype=torch.long, device=device)
+            return (rows, cols, best[rows, cols].long()), []
+        current = torch.full((c_up.shape[1],), float("inf"), dtype=torch.float64)
+        current[torch.as_tensor(k_up)] = c_up[r_up, k_up]
+        beats = (c_lo < current[None, :]) & ~known.cpu()
+        q_more, g_more = beats.nonzero(as_tuple=True)
+        pairs = (torch.cat([torch.as_tensor(r_lo), q_more]).to(device),
+                 torch.cat([torch.as_tensor(k_lo), g_more]).to(device))
+        return None, self._jobs_for(b, pairs, polys, known)
 
 
 def _renderer_reach(renderer) -> float | None:
@@ -426,10 +439,11 @@ def _lsa(cost: torch.Tensor):
 
 
 def _assign(cost: torch.Tensor, best: torch.Tensor, device):
+    """``(pred_idx, gt_idx, variant_idx)`` of the optimal assignment of one sample's ``cost``."""
     if cost.shape[1] == 0 or cost.shape[0] == 0:
         e = torch.zeros(0, dtype=torch.long, device=device)
         return e, e, e
-    rows, cols = _lsa(cost.detach().double().cpu())
+    rows, cols = _lsa(cost.detach().double().cpu())  # scipy's linear_sum_assignment
     rows_t = torch.as_tensor(rows, dtype=torch.long, device=device)
     cols_t = torch.as_tensor(cols, dtype=torch.long, device=device)
     return rows_t, cols_t, best[rows_t, cols_t].long()

@@ -9,6 +9,7 @@ import torch
 from geomap.classes import DEFAULT_CLASSES
 from geomap.model import (SetCriterion, dice_loss, get_recipe, gt_direction_loss, self_direction_loss,
                           sigmoid_focal_loss)
+from geomap.model.losses import _flat_indices
 from geomap.render.canvas import Canvas
 from geomap.render.reference import render_elements as dense_render
 
@@ -436,3 +437,31 @@ def test_all_layers_at_once_equals_layer_by_layer():
     crit({"logits": logits_l, "points": points_l}, targets)
     for (p, gi, k), (rp, rg, rk) in zip(crit.last_indices, ref_idx):
         assert p.tolist() == rp.tolist() and gi.tolist() == rg.tolist() and k.tolist() == rk.tolist()
+
+
+@pytest.mark.parametrize("name", ["maptr", "mapvr"])
+def test_get_loss_dispatch_sums_to_forward(name):
+    """One method per term: the weighted get_loss of every layer and term adds up to forward."""
+    recipe = get_recipe(name, loss_render_size=(40, 20), match_render_size=(20, 10))
+    gts, logits, points, _ = _scene()
+    targets = make_targets(gts)
+    crit = SetCriterion(recipe, renderer=dense_render)
+    out = {"logits": [logits, logits * 0.5], "points": [points, points.flip(2)]}
+    loss, terms = crit(out, targets)
+    batch = crit._prepare(out["logits"], out["points"], targets)
+    per_layer = crit.matcher.match_layers(out["logits"], out["points"], targets)
+    matched = [_flat_indices(ix, batch.offsets) for ix in per_layer]
+    batch.dice = crit._matched_dice(out["points"], matched, batch)
+    w = crit.weights()
+    again = {t: sum(w[t] * float(crit.get_loss(t, i, lg, pt, matched[i], batch))
+                    for i, (lg, pt) in enumerate(zip(out["logits"], out["points"])))
+             for t in SetCriterion.TERMS}
+    assert again == pytest.approx(terms, rel=1e-12)
+    assert float(loss) == pytest.approx(sum(terms.values()), rel=1e-12)
+    # the L1 term by hand: sum |P - G^k| over the final layer's matches / G
+    b, q, g, k = matched[1]
+    l1 = sum(float((out["points"][1][bi, qi] - targets["perms"][bi][gi - batch.offsets[bi], ki]).abs().sum())
+             for bi, qi, gi, ki in zip(b.tolist(), q.tolist(), g.tolist(), k.tolist())) / batch.num_gts
+    assert float(crit.loss_l1(1, None, out["points"][1], matched[1], batch)) == pytest.approx(l1, rel=1e-12)
+    with pytest.raises(ValueError, match="term: expected one of"):
+        crit.get_loss("giou", 0, logits, points, matched[0], batch)
