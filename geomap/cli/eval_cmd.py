@@ -8,7 +8,9 @@
 ``FRAMES.json`` is the AP_raster toolkit layout; ``--pred/--gt`` read MapTR's submission and
 ground-truth files instead (paired by sample token). ``raster`` writes exactly the toolkit's
 ``{"line": {...}, "polygon": {...}}``, ``chamfer`` writes ``{"divider": ap, ..., "mAP": m}``,
-``all`` writes ``{"raster": ..., "chamfer": ...}``.
+``all`` writes ``{"raster": ..., "chamfer": ...}``. Every command also prints the polyline
+quality (:func:`geomap.metrics.polyline_quality`: jaggedness and spacing CV of the predictions
+scoring >= 0.3, and of the ground truth as the floor).
 """
 from __future__ import annotations
 
@@ -52,9 +54,11 @@ def _run(args):
     gc.freeze()  # the frames live until exit: keep them out of the collector's passes
     try:
         out, rev, cev = _metrics(args, which, frames)
+        quality = _quality(args, frames)
     except ValueError as e:  # a frame the metric refuses: name the file it came from
         raise ValueError(f"{args.frames or args.pred}: {e}") from None
     _print(out)
+    print(quality)
     result = out[which] if which != "all" else out
     if args.out:
         write_json(result, args.out)
@@ -88,6 +92,15 @@ def _metrics(args, which, frames):
     return out, rev, cev
 
 
+def _quality(args, frames) -> str:
+    """The polyline-quality line: jaggedness and spacing CV of predictions and ground truth."""
+    from ..classes import ClassTable
+    from ..metrics.quality import format_quality, polyline_quality
+
+    q = polyline_quality(frames, score_threshold=args.quality_score, classes=ClassTable.named(args.classes))
+    return format_quality(q)
+
+
 def _print(out) -> None:
     from ..metrics.raster import raster_summary
     from ..metrics.report import chamfer_table, raster_table
@@ -119,6 +132,8 @@ def register(subparsers) -> None:
                        help="class table (default: MapTR's 3 classes; nuscenes_extended adds stop_line, "
                             "intersection, carpark_area)")
         q.add_argument("--quiet", action="store_true", help="no progress bar")
+        q.add_argument("--quality-score", type=float, default=0.3, metavar="S",
+                       help="polyline quality (jaggedness, spacing CV) of predictions scoring >= S (default 0.3)")
         if name != "raster":
             q.add_argument("--skip-short-gt", action="store_true",
                            help="skip ground truths with < 2 points (default: error, as MapTR crashes)")

@@ -387,13 +387,18 @@ class Trainer:
                               device=self.device, seed=self.cfg.seed + VAL_SEED_OFFSET, progress=progress)
 
     def validate(self, frames=None) -> dict:
-        """AP_raster and AP_Chamfer (points 0-100) on ``frames`` (default: validation frames)."""
+        """AP_raster and AP_Chamfer (points 0-100) and the polyline quality (jaggedness, spacing
+        CV of predictions scoring >= 0.3 and of the ground truth) on ``frames`` (default:
+        validation frames)."""
         t0 = time.perf_counter()
         preds = self.predict(frames)
         res = evaluate_frames(preds, self.cfg.eval.metrics, canvas=self.canvas, classes=self.classes,
                               workers=self.cfg.eval.workers)
-        return {"kind": "val", "step": self.step, **res, "val_time_s": time.perf_counter() - t0,
-                "frames": len(preds)}
+        from geomap.metrics.quality import polyline_quality
+
+        quality = polyline_quality(preds, classes=self.classes)  # jaggedness of predictions scoring >= 0.3
+        return {"kind": "val", "step": self.step, **res, "quality": quality,
+                "val_time_s": time.perf_counter() - t0, "frames": len(preds)}
 
     # -- the loop ------------------------------------------------------------------------
     def _log(self, record: dict) -> None:
@@ -483,6 +488,10 @@ def _val_line(rec: dict) -> str:
     for key in ("ap_raster", "ap_chamfer"):
         if key in rec:
             parts.append(f"{key} " + " ".join(f"{k}={v:.1f}" for k, v in rec[key].items()))
+    if "quality" in rec:
+        q = rec["quality"]
+        parts.append(f"jaggedness {q['pred']['jaggedness']:.3f} (gt {q['gt']['jaggedness']:.3f}) "
+                     f"spacing_cv {q['pred']['spacing_cv']:.3f} (gt {q['gt']['spacing_cv']:.3f})")
     return "  ".join(parts)
 
 

@@ -14,6 +14,7 @@ _MODULES = {  # submodule -> its public names, imported on first use (AP_raster 
     ".config": ("RasterConfig", "ChamferConfig", "toolkit_thresholds"),
     ".io": ("load_frames", "save_frames", "load_maptr", "write_maptr"),
     ".report": ("raster_table", "chamfer_table"),
+    ".quality": ("polyline_quality", "format_quality", "jaggedness", "spacing_cv", "turning_angles"),
 }
 __all__ = [n for names in _MODULES.values() for n in names]
 __getattr__, __dir__ = lazy_exports(__name__, _MODULES)

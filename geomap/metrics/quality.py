@@ -1,0 +1,149 @@
+"""Polyline quality: how jagged predicted map elements are, against the ground truth as the floor.
+
+Two figures per polyline (its points as given, consecutive duplicates dropped):
+
+- **jaggedness**: the share of interior points where the polyline turns by more than
+  ``max_turn`` degrees (default 90: the direction reverses more than it continues), pooled
+  over all interior points of the elements;
+- **spacing CV**: the coefficient of variation (population std / mean) of the segment lengths
+  of an element, averaged over the elements (0 for equally spaced points).
+
+:func:`polyline_quality` computes both for the predictions scoring at least
+``score_threshold`` (0.3 by default) and for the ground truth resampled to the predictions'
+point count (the fixed-N targets a network is trained on), so the ground truth's value is the
+floor to compare with.
+
+>>> zigzag = np.array([[0.0, 0.0], [1.0, 0.0], [0.2, 0.1], [1.2, 0.1]])
+>>> jaggedness(zigzag), round(spacing_cv(zigzag), 3)
+(1.0, 0.098)
+"""
+from __future__ import annotations
+
+import math
+from typing import Iterable
+
+import numpy as np
+
+from ..classes import DEFAULT_CLASSES, ClassTable
+from ._frames import iter_packed
+from .chamfer import resample_polylines
+
+__all__ = ["turning_angles", "jaggedness", "spacing_cv", "polyline_quality", "format_quality"]
+
+
+def _segments(points) -> np.ndarray:
+    """``(S, 2)`` non-zero segment vectors of a ``(P, 2)`` polyline."""
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[-1] != 2:
+        raise ValueError(f"points: expected an array of shape (P, 2), got shape {p.shape}")
+    if not np.isfinite(p).all():
+        raise ValueError("points: expected finite coordinates, got NaN or inf")
+    d = np.diff(p, axis=0)
+    return d[np.hypot(d[:, 0], d[:, 1]) > 0]
+
+
+def turning_angles(points) -> np.ndarray:
+    """Turning angle in degrees at each interior point (0: straight on, 180: straight back).
+
+    Args:
+        points: ``(P, 2)`` polyline; repeated consecutive points are dropped first.
+
+    Returns:
+        ``(max(S - 1, 0),)`` float64 for the ``S`` non-zero segments.
+
+    Example:
+        >>> turning_angles([[0, 0], [1, 0], [1, 1], [1, 1], [0, 1]]).round(6).tolist()
+        [90.0, 90.0]
+    """
+    d = _segments(points)
+    if d.shape[0] < 2:
+        return np.zeros(0)
+    a, b = d[:-1], d[1:]
+    cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    dot = (a * b).sum(-1)
+    return np.degrees(np.abs(np.arctan2(cross, dot)))
+
+
+def jaggedness(points, max_turn: float = 90.0) -> float:
+    """Share of interior points turning by more than ``max_turn`` degrees (``nan`` without any).
+
+    Example:
+        >>> jaggedness([[0, 0], [1, 0], [2, 0]]), jaggedness([[0, 0], [1, 0], [0, 0.5]])
+        (0.0, 1.0)
+    """
+    t = turning_angles(points)
+    return float((t > max_turn).mean()) if t.size else math.nan
+
+
+def spacing_cv(points) -> float:
+    """Coefficient of variation (population std / mean) of the non-zero segment lengths
+    (``nan`` for a polyline without any).
+
+    Example:
+        >>> spacing_cv([[0, 0], [1, 0], [2, 0]]), spacing_cv([[0, 0], [1, 0], [4, 0]])
+        (0.0, 0.5)
+    """
+    d = _segments(points)
+    if d.shape[0] == 0:
+        return math.nan
+    s = np.hypot(d[:, 0], d[:, 1])
+    return float(s.std() / s.mean())
+
+
+def _summary(polylines: list[np.ndarray], max_turn: float) -> dict:
+    turns = [turning_angles(p) for p in polylines]
+    n_turns = sum(t.size for t in turns)
+    cvs = [c for c in (spacing_cv(p) for p in polylines) if not math.isnan(c)]
+    return {"jaggedness": float(sum(int((t > max_turn).sum()) for t in turns) / n_turns) if n_turns else math.nan,
+            "spacing_cv": float(np.mean(cvs)) if cvs else math.nan,
+            "elements": len(polylines)}
+
+
+def polyline_quality(frames: Iterable, *, score_threshold: float = 0.3, classes: ClassTable = DEFAULT_CLASSES,
+                     max_turn: float = 90.0, gt_points: int | None = None) -> dict:
+    """Jaggedness and spacing CV of the predictions and of the ground truth (the floor).
+
+    Args:
+        frames: :class:`~geomap.data.MapFrame` or toolkit dicts with ``gt`` and ``dt``.
+        score_threshold: predictions scoring at least this are measured.
+        classes: the class table of the frames.
+        max_turn: turning angle (degrees) above which an interior point counts as jagged.
+        gt_points: resample each ground truth to this many points before measuring; default
+            the predictions' most common point count (20 for MapTR-style models), or 20 when
+            there are none; ``0`` measures the ground truth as given.
+
+    Returns:
+        ``{"pred": {"jaggedness", "spacing_cv", "elements"}, "gt": {...}, "score_threshold"}``
+        (``nan`` where there is nothing to measure).
+
+    Example:
+        >>> f = {"gt": [{"class": 0, "pts": [[0, 0], [0, 9]]}],
+        ...      "dt": [{"class": 0, "pts": [[0, 0], [0.5, 1], [0, 2], [0.5, 3]], "score": 0.9}]}
+        >>> q = polyline_quality([f])
+        >>> q["pred"]["jaggedness"], q["gt"]["jaggedness"], q["gt"]["elements"]
+        (0.0, 0.0, 1)
+    """
+    if isinstance(score_threshold, bool) or not isinstance(score_threshold, (int, float)):
+        raise TypeError(f"score_threshold: expected a number, got {type(score_threshold).__name__}")
+    if not 0.0 < float(max_turn) < 180.0:
+        raise ValueError(f"max_turn: expected degrees in (0, 180), got {max_turn!r}")
+    preds, gts = [], []
+    for pf in iter_packed(frames, classes):
+        preds += [pf.dt_points(k) for k in range(len(pf.dt_cls)) if pf.dt_score[k] >= score_threshold]
+        gts += [pf.gt_points(k) for k in range(len(pf.gt_cls))]
+    if gt_points is None:
+        counts = [len(p) for p in preds]
+        gt_points = max(set(counts), key=counts.count) if counts else 20
+    if gt_points and gts:
+        keep = [g for g in gts if len(g) >= 2]
+        gts = list(resample_polylines(keep, num=int(gt_points))) if keep else []
+    return {"pred": _summary(preds, max_turn), "gt": _summary(gts, max_turn),
+            "score_threshold": float(score_threshold)}
+
+
+def format_quality(q: dict) -> str:
+    """One line for logs: ``jaggedness pred / gt, spacing CV pred / gt``."""
+    return (f"polyline quality (score >= {q['score_threshold']:g}; ground truth as the floor): "
+            f"jaggedness {q['pred']['jaggedness']:.3f} / {q['gt']['jaggedness']:.3f}, "
+            f"spacing CV {q['pred']['spacing_cv']:.3f} / {q['gt']['spacing_cv']:.3f} "
+            f"({q['pred']['elements']} / {q['gt']['elements']} elements)")

@@ -1,0 +1,84 @@
+"""Polyline quality (jaggedness, spacing CV) on hand-made lines with known answers."""
+import math
+
+import numpy as np
+import pytest
+
+from geomap.data import MapElement, MapFrame
+from geomap.metrics import jaggedness, polyline_quality, spacing_cv, turning_angles
+
+
+def test_turning_angles_known():
+    # straight, 90 left, 135 right, reversal
+    pts = [[0, 0], [1, 0], [2, 0], [2, 1], [3, 0], [2, 0]]
+    np.testing.assert_allclose(turning_angles(pts), [0.0, 90.0, 135.0, 135.0], atol=1e-12)
+    assert turning_angles([[0, 0], [1, 0], [0, 0]]).tolist() == [180.0]
+    assert turning_angles([[0, 0], [1, 0]]).size == 0
+
+
+def test_zigzag_and_straight():
+    n = 20
+    straight = np.stack([np.zeros(n), np.linspace(-10, 10, n)], 1)
+    assert jaggedness(straight) == 0.0 and spacing_cv(straight) == pytest.approx(0.0, abs=1e-12)
+    # back-and-forth along a line: every interior point reverses (turn 180 > 90)
+    back = np.stack([np.zeros(n), np.where(np.arange(n) % 2, 1.0, 0.0) + 0.01 * np.arange(n)], 1)
+    assert jaggedness(back) == 1.0
+    # a gentle sideways zig-zag (+-0.2 m every 1 m): turns about 43.6 deg, not jagged at 90
+    side = np.stack([np.where(np.arange(n) % 2, 0.2, -0.2), np.arange(n, dtype=float)], 1)
+    assert jaggedness(side) == 0.0 and jaggedness(side, max_turn=40.0) == 1.0
+    np.testing.assert_allclose(turning_angles(side), 2 * math.degrees(math.atan(0.4)), atol=1e-9)
+
+
+def test_spacing_cv_known():
+    # lengths 1, 1, 2, 4: mean 2, population std sqrt(1.5)
+    pts = [[0, 0], [1, 0], [2, 0], [4, 0], [8, 0]]
+    assert spacing_cv(pts) == pytest.approx(math.sqrt(1.5) / 2, rel=1e-12)
+    # repeated points are dropped, not zero-length segments
+    assert spacing_cv([[0, 0], [1, 0], [1, 0], [2, 0]]) == 0.0
+    assert math.isnan(spacing_cv([[1, 1], [1, 1]])) and math.isnan(jaggedness([[0, 0], [1, 0]]))
+
+
+def test_polyline_quality_frames():
+    line = [[0.0, -10.0], [0.0, 10.0]]
+    # one jagged prediction (all 4 of its interior points reverse), one straight, one below 0.3
+    jag = [[0, 0], [0, 2], [0, 1], [0, 3], [0, 2.5], [0, 4]]
+    dt = [MapElement(0, jag, 0.9), MapElement(0, [[1, 0], [1, 1], [1, 2]], 0.5),
+          MapElement(0, [[5, 0], [5, 1], [5, 0]], 0.29)]
+    f = MapFrame(gt=[MapElement(0, line)], dt=dt)
+    q = polyline_quality([f])
+    # pooled over interior points: 4 reversals of the jagged one + 0 of the straight one, 4 + 1 points
+    assert q["pred"]["elements"] == 2 and q["pred"]["jaggedness"] == pytest.approx(4 / 5)
+    lengths = np.array([2, 1, 2, 0.5, 1.5])
+    assert q["pred"]["spacing_cv"] == pytest.approx((lengths.std() / lengths.mean() + 0.0) / 2)
+    # the ground truth is resampled to the predictions' most common point count (here 6 and 3: tie
+    # resolved to one of them) and is straight: the floor is 0
+    assert q["gt"]["elements"] == 1 and q["gt"]["jaggedness"] == 0.0 and q["gt"]["spacing_cv"] < 1e-12
+    assert polyline_quality([f], score_threshold=0.2)["pred"]["elements"] == 3
+    assert polyline_quality([f], gt_points=0)["gt"]["elements"] == 1
+
+
+def test_exceptions():
+    with pytest.raises(ValueError, match=r"points: expected an array of shape \(P, 2\)"):
+        turning_angles([1, 2, 3])
+    with pytest.raises(ValueError, match="points: expected finite"):
+        spacing_cv([[0, 0], [np.nan, 1]])
+    with pytest.raises(ValueError, match="max_turn: expected degrees in"):
+        polyline_quality([], max_turn=180)
+    with pytest.raises(TypeError, match="score_threshold: expected a number"):
+        polyline_quality([], score_threshold="0.3")
+    q = polyline_quality([])
+    assert math.isnan(q["pred"]["jaggedness"]) and q["gt"]["elements"] == 0
+
+
+def test_eval_cli_prints_quality(tmp_path, capsys):
+    import json
+
+    from geomap.cli import main
+
+    f = {"gt": [{"class": 0, "pts": [[0.0, -10.0], [0.0, 10.0]]}],
+         "dt": [{"class": 0, "pts": [[0, 0], [0, 2], [0, 1], [0, 3]], "score": 0.9}]}
+    p = tmp_path / "f.json"
+    p.write_text(json.dumps([f]))
+    assert main(["eval", "chamfer", str(p), "--quiet"]) == 0
+    line = [s for s in capsys.readouterr().out.splitlines() if s.startswith("polyline quality")]
+    assert line and "jaggedness 1.000 / 0.000" in line[0]
