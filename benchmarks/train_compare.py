@@ -1,46 +1,65 @@
-"""Train ``maptr`` and ``mapvr`` with the same model, data, seed and budget; compare both metrics.
+"""Train ``maptr`` and ``mapvr`` with the same model, data, seeds and budget; compare both metrics.
 
 Both recipes train the same tiny network (``configs/quick_cpu.yaml`` with the overrides below)
 on the same synthetic-world frames with the noisy BEV-raster input, for the same number of
-steps and samples, from the same seed (same initial weights, same sample stream). Both are then
-scored with AP_raster and AP_Chamfer per class on the same validation frames:
+steps and samples, from the same seeds (same initial weights, same sample stream per seed).
+Each run is scored with AP_raster and AP_Chamfer per class and the polyline quality
+(jaggedness, spacing CV of predictions scoring >= 0.3) on the same validation frames:
 
 - ``synthetic``: held-out synthetic-world frames (disjoint seeds);
 - ``av2``: real Argoverse 2 map geometry (``geomap.data.av2_frames`` with virtual ego poses along
   the lanes of the shipped log), painted as the same noisy BEV raster (a geometry shift: the
   network never saw real map layouts).
 
-Validation runs every ``--val-every`` steps on the synthetic frames for the learning curves.
+Every (recipe, seed) run writes its own file, ``benchmarks/results/train_runs/<tag>/<recipe>_seed<k>.json``,
+so seeds may run in separate sessions (``--jobs 2`` runs two at once, one thread each) and be
+committed as they finish; ``--aggregate`` (also done after every run) reads them all and writes
 
-    python benchmarks/train_compare.py [--steps 1000] [--batch 4] [--quick]
+- tag ``compare``: ``benchmarks/results/train_compare.{json,md}``,
+- any other tag (an ablation, e.g. ``--tag line_grad_public --set recipe.line_grad=public``):
+  ``benchmarks/results/train_ablations.{json,md}``, one entry per tag,
 
-Writes ``benchmarks/results/train_compare.{md,json}`` and ``train_compare_curves.png`` (plus
-one curve PNG per recipe).
+with the layout ``recipes.<recipe>.<val>.<metric>.{mean, std, seeds, <class>...}`` (``<val>``
+in ``synthetic, av2``, ``<metric>`` in ``ap_raster, ap_chamfer``, points 0-100; ``mean``/``std``
+over the seeds of the class-mean AP, ``seeds`` its per-seed values, ``<class>`` the per-class
+mean over seeds), ``recipes.<recipe>.jaggedness`` / ``spacing_cv`` (the same statistics, plus
+the ground truth's ``gt`` floor), ``recipes.<recipe>.step_time_s``, the paired difference
+``difference.<val>.<metric>.{mean, std, seeds}`` (mapvr - maptr, paired by seed) and ``budget``.
+
+    python benchmarks/train_compare.py [--steps 1000] [--seeds 0 1 2] [--jobs 2] [--quick]
+    python benchmarks/train_compare.py --tag dice5 --recipes mapvr --set recipe.dice_weight=5
+    python benchmarks/train_compare.py --aggregate
 """
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
+import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 AV2_LOG = ROOT / ".." / "shared" / "data" / "av2" / "7fab2350-7eaf-3b7e-a39d-6937a4c1bede"
 CLASSES = ("divider", "ped_crossing", "boundary")
+VALS, METRICS = ("synthetic", "av2"), ("ap_raster", "ap_chamfer")
 
 
-def run_recipe(recipe: str, args, av2_frames_list):
+def run_one(recipe: str, seed: int, args, av2_frames_list) -> dict:
+    """Train one recipe from one seed; its metrics, polyline quality, step time and budget."""
     from geomap.engine.config import load_config
     from geomap.engine.train import Trainer, evaluate_frames
+    from geomap.metrics.quality import polyline_quality
 
     over = [f"recipe.name={recipe}", f"train.steps={args.steps}", f"train.batch_size={args.batch}",
-            f"train.val_every={args.val_every}", f"train.ckpt_every={args.steps}", f"seed={args.seed}",
+            f"train.val_every={args.val_every}", f"train.ckpt_every={args.steps}", f"seed={seed}",
             f"data.train_frames={args.train_frames}", f"data.val_frames={args.val_frames}",
-            f"train.warmup_steps={max(1, args.steps // 20)}", f"out_dir={args.runs / recipe}", f"name={recipe}",
-            f"train.lr={args.lr}", f"model.num_queries={args.queries}"]
+            f"train.warmup_steps={max(1, args.steps // 20)}", f"out_dir={args.runs / args.tag / f'{recipe}_seed{seed}'}",
+            f"name={recipe}", f"train.lr={args.lr}", f"model.num_queries={args.queries}", *args.set]
     cfg = load_config(ROOT / "configs" / "quick_cpu.yaml", over)
     tr = Trainer(cfg, progress=not args.quiet)
     if tr.log_path.exists():
@@ -48,78 +67,157 @@ def run_recipe(recipe: str, args, av2_frames_list):
     t0 = time.perf_counter()
     result = tr.fit()
     wall = time.perf_counter() - t0
-    synthetic = {k: result["last_val"][k] for k in ("ap_raster", "ap_chamfer")}
-    av2 = None
+    val = result["last_val"]
+    out = {"recipe": recipe, "seed": seed, "tag": args.tag, "overrides": list(args.set),
+           "synthetic": {k: val[k] for k in METRICS}, "quality": {"synthetic": val["quality"]}, "av2": None}
     if av2_frames_list:
         preds = tr.predict(av2_frames_list)
-        av2 = evaluate_frames(preds, ("raster", "chamfer"), canvas=tr.canvas, classes=tr.classes)
+        out["av2"] = evaluate_frames(preds, ("raster", "chamfer"), canvas=tr.canvas, classes=tr.classes)
+        out["quality"]["av2"] = polyline_quality(preds, classes=tr.classes)
     train_recs = [r for r in tr.history if r["kind"] == "train"]
-    return {
-        "recipe": recipe,
-        "synthetic": synthetic,
-        "av2": av2,
-        "step_time_s": result["step_time_s"],
-        "wall_s": wall,
-        "budget": {"steps": cfg.train.steps, "batch_size": cfg.train.batch_size,
-                   "samples": cfg.train.steps * cfg.train.batch_size, "train_frames": cfg.data.train_frames},
-        "final_loss": train_recs[-1]["loss"] if train_recs else None,
-        "log": str(tr.log_path),
-        "curves": str(tr.out_dir / "curves.png"),
-    }
+    out.update({"step_time_s": result["step_time_s"], "wall_s": wall,
+                "budget": {"steps": cfg.train.steps, "batch_size": cfg.train.batch_size,
+                           "samples": cfg.train.steps * cfg.train.batch_size, "train_frames": cfg.data.train_frames,
+                           "val_frames": cfg.data.val_frames, "queries": args.queries, "lr": args.lr},
+                "final_loss": train_recs[-1]["loss"] if train_recs else None,
+                "curve": [{"step": r["step"], **{k: r[k]["mean"] for k in METRICS if k in r},
+                           "jaggedness": r["quality"]["pred"]["jaggedness"]}
+                          for r in tr.history if r["kind"] == "val"],
+                "command": args.command, "machine": args.machine})
+    return out
 
 
-def _fmt(d):
-    return " / ".join(f"{d[c]:.1f}" if d.get(c, -100) >= 0 else "n/a" for c in CLASSES) + f" / **{d['mean']:.1f}**"
+# -- aggregation ---------------------------------------------------------------------------
+def _stats(values: list) -> dict:
+    v = [float(x) for x in values if x is not None and not (isinstance(x, float) and math.isnan(x))]
+    if not v:
+        return {"mean": None, "std": None, "seeds": list(values)}
+    m = sum(v) / len(v)
+    std = math.sqrt(sum((x - m) ** 2 for x in v) / (len(v) - 1)) if len(v) > 1 else 0.0
+    return {"mean": m, "std": std, "seeds": [float(x) for x in values]}
 
 
-def write_outputs(results: dict, args, av2_info: str, out: Path) -> None:
-    from geomap.engine.viz import plot_learning_curves
-
-    out.mkdir(parents=True, exist_ok=True)
-    payload = {"command": args.command, "machine": args.machine, "seed": args.seed, "queries": args.queries,
-               "lr": args.lr,
-               "val_frames": {"synthetic": args.val_frames, "av2": av2_info},
-               "units": "AP in points (0-100); per class and mean",
-               "recipes": {r: {k: v for k, v in res.items() if k not in ("log", "curves")}
-                           for r, res in results.items()}}
-    (out / "train_compare.json").write_text(json.dumps(payload, indent=1))
-    runs = {r: res["log"] for r, res in results.items()}
-    plot_learning_curves(runs, out / "train_compare_curves.png",
-                         title=f"maptr vs mapvr, same model/data/seed, {args.steps} steps x batch {args.batch}")
-    for r, res in results.items():
-        src = Path(res["curves"])
-        if src.exists():
-            (out / f"train_compare_{r}_curves.png").write_bytes(src.read_bytes())
-    lines = ["# maptr vs mapvr: same model, data, seed and budget (train_compare.py)", "",
-             f"Command: `{args.command}`", "",
-             f"Machine: {args.machine}. Shared with other engineers' jobs during the run: times are noisy.", "",
-             f"Budget per recipe: {args.steps} steps x batch {args.batch} = {args.steps * args.batch} samples "
-             f"from {args.train_frames} synthetic frames; tiny model (`configs/quick_cpu.yaml`, "
-             f"{args.queries} instance queries x 20 points), noisy "
-             f"BEV-raster input at 128 x 64 px (H x W), seed {args.seed}, lr {args.lr}.", "",
-             "AP in points (0-100), `divider / ped_crossing / boundary / **mean**`:", "",
-             "| recipe | val set | AP_raster | AP_Chamfer | median step (s) | wall (s) |", "|---|---|---|---|---|---|"]
-    for r, res in results.items():
-        lines.append(f"| {r} | synthetic ({args.val_frames} frames) | {_fmt(res['synthetic']['ap_raster'])} | "
-                     f"{_fmt(res['synthetic']['ap_chamfer'])} | {res['step_time_s']:.3f} | {res['wall_s']:.0f} |")
-        if res["av2"]:
-            lines.append(f"| {r} | Argoverse 2 geometry ({av2_info}) | {_fmt(res['av2']['ap_raster'])} | "
-                         f"{_fmt(res['av2']['ap_chamfer'])} | | |")
-    if set(results) == {"maptr", "mapvr"}:
-        a, b = results["maptr"], results["mapvr"]
-        lines += ["", "Difference mapvr - maptr (points):", ""]
-        for split in ("synthetic", "av2"):
-            if a[split] and b[split]:
-                dr = b[split]["ap_raster"]["mean"] - a[split]["ap_raster"]["mean"]
-                dc = b[split]["ap_chamfer"]["mean"] - a[split]["ap_chamfer"]["mean"]
-                lines.append(f"- {split}: AP_raster {dr:+.1f}, AP_Chamfer {dc:+.1f}; step time x"
-                             f"{b['step_time_s'] / a['step_time_s']:.2f}")
-    lines += ["", "Curves: `train_compare_curves.png` (loss and synthetic-val metrics vs step, both recipes).",
-              "The paper (nuScenes, ResNet-50, 24 epochs): AP_raster 24.3 -> 31.2, AP_Chamfer 50.3 -> 51.2.", ""]
-    (out / "train_compare.md").write_text("\n".join(lines))
+def aggregate_runs(runs: list[dict]) -> dict:
+    """The per-seed run records of one tag in the results layout (see the module docstring)."""
+    recipes, seeds_of = {}, {}
+    for rec in sorted(runs, key=lambda r: (r["recipe"], r["seed"])):
+        seeds_of.setdefault(rec["recipe"], []).append(rec)
+    for recipe, recs in seeds_of.items():
+        entry = {"seeds": [r["seed"] for r in recs]}
+        for val in VALS:
+            if any(r[val] is None for r in recs):
+                continue
+            entry[val] = {}
+            for metric in METRICS:
+                s = _stats([r[val][metric]["mean"] for r in recs])
+                for c in CLASSES:
+                    per = [r[val][metric].get(c) for r in recs]
+                    if all(p is not None for p in per):
+                        s[c] = sum(per) / len(per)
+                entry[val][metric] = s
+        for fig in ("jaggedness", "spacing_cv"):
+            entry[fig] = {val: {**_stats([r["quality"][val]["pred"][fig] for r in recs]),
+                                "gt": recs[0]["quality"][val]["gt"][fig]}
+                          for val in VALS if all(val in r["quality"] for r in recs)}
+        entry["step_time_s"] = _stats([r["step_time_s"] for r in recs])
+        recipes[recipe] = entry
+    first = runs[0]
+    out = {"command": first["command"], "machine": first["machine"], "overrides": first["overrides"],
+           "units": "AP in points (0-100); per class and mean; std over seeds (n - 1)",
+           "budget": first["budget"], "recipes": recipes}
+    if {"maptr", "mapvr"} <= set(seeds_of):
+        a = {r["seed"]: r for r in seeds_of["maptr"]}
+        b = {r["seed"]: r for r in seeds_of["mapvr"]}
+        paired = sorted(set(a) & set(b))
+        out["difference"] = {"paired_seeds": paired, **{
+            val: {m: _stats([b[s][val][m]["mean"] - a[s][val][m]["mean"] for s in paired]) for m in METRICS}
+            for val in VALS if paired and all(a[s][val] and b[s][val] for s in paired)}}
+    return out
 
 
-def main(argv=None) -> int:
+def _pm(s: dict | None) -> str:
+    if not s or s.get("mean") is None:
+        return "n/a"
+    return f"{s['mean']:.1f} ± {s['std']:.1f}" if len(s["seeds"]) > 1 else f"{s['mean']:.1f}"
+
+
+def _table(agg: dict) -> list[str]:
+    lines = ["| recipe | seeds | val set | AP_raster div / ped / bnd / **mean** | AP_Chamfer div / ped / bnd / **mean**"
+             " | jaggedness (gt) | step (s) |", "|---|---|---|---|---|---|---|"]
+    for r, e in agg["recipes"].items():
+        for val in VALS:
+            if val not in e:
+                continue
+            cells = []
+            for m in METRICS:
+                s = e[val][m]
+                cells.append(" / ".join(f"{s[c]:.1f}" for c in CLASSES if c in s) + f" / **{_pm(s)}**")
+            j = e["jaggedness"].get(val, {})
+            jag = f"{j['mean']:.3f} ({j['gt']:.3f})" if j.get("mean") is not None else "n/a"
+            lines.append(f"| {r} | {len(e['seeds'])} | {val} | {cells[0]} | {cells[1]} | {jag} | "
+                         f"{e['step_time_s']['mean']:.3f} |")
+    if "difference" in agg:
+        lines += ["", f"Paired difference mapvr - maptr (seeds {agg['difference']['paired_seeds']}; mean ± std "
+                      "over seeds; per-seed values in the JSON):", ""]
+        for val in VALS:
+            if val in agg["difference"]:
+                d = agg["difference"][val]
+                lines.append(f"- {val}: AP_raster {_pm(d['ap_raster'])}, AP_Chamfer {_pm(d['ap_chamfer'])} "
+                             f"(per seed: {', '.join(f'{x:+.1f}' for x in d['ap_raster']['seeds'])} / "
+                             f"{', '.join(f'{x:+.1f}' for x in d['ap_chamfer']['seeds'])})")
+    return lines
+
+
+def _keep_analysis(path: Path, lines: list[str]) -> None:
+    """Write ``lines``, keeping a hand-written ``## Analysis`` section of the existing file."""
+    old = path.read_text() if path.exists() else ""
+    tail = old[old.index("## Analysis"):] if "## Analysis" in old else ""
+    path.write_text("\n".join(lines) + ("\n" + tail if tail else "\n"))
+
+
+def write_aggregates(results_dir: Path, runs_dir: Path) -> list[Path]:
+    """Aggregate every tag under ``runs_dir``; write the compare and ablation files."""
+    tags = {}
+    for p in sorted(runs_dir.glob("*/*_seed*.json")):
+        tags.setdefault(p.parent.name, []).append(json.loads(p.read_text()))
+    written = []
+    if "compare" in tags:
+        agg = aggregate_runs(tags["compare"])
+        (results_dir / "train_compare.json").write_text(json.dumps(agg, indent=1))
+        b = agg["budget"]
+        lines = ["# maptr vs mapvr: same model, data, seeds and budget (train_compare.py)", "",
+                 f"Command: `{agg['command']}`", "", f"Machine: {agg['machine']}. Shared with other jobs: times "
+                 "are noisy.", "", f"Budget per run: {b['steps']} steps x batch {b['batch_size']} = {b['samples']} "
+                 f"samples from {b['train_frames']} synthetic frames; tiny model ({b['queries']} queries), lr "
+                 f"{b['lr']}; {b['val_frames']} synthetic val frames. AP in points (0-100), mean ± std over "
+                 "seeds; jaggedness of predictions scoring >= 0.3 (the ground truth's in brackets).", ""]
+        _keep_analysis(results_dir / "train_compare.md", lines + _table(agg) + [""])
+        written += [results_dir / "train_compare.json", results_dir / "train_compare.md"]
+    ablations = {t: aggregate_runs(r) for t, r in tags.items() if t != "compare"}
+    if ablations:
+        (results_dir / "train_ablations.json").write_text(json.dumps({"ablations": ablations}, indent=1))
+        lines = ["# Ablations at the comparison's scale (train_compare.py --tag ...)", ""]
+        for t, agg in ablations.items():
+            lines += [f"## {t}", "", f"Overrides: `{' '.join(agg['overrides']) or '(none)'}`; command "
+                      f"`{agg['command']}`", ""] + _table(agg) + [""]
+        _keep_analysis(results_dir / "train_ablations.md", lines)
+        written += [results_dir / "train_ablations.json", results_dir / "train_ablations.md"]
+    return written
+
+
+# -- driver --------------------------------------------------------------------------------
+def _child_argv(args, recipe: str, seed: int) -> list[str]:
+    argv = [sys.executable, __file__, "--recipes", recipe, "--seeds", str(seed), "--jobs", "1", "--tag", args.tag,
+            "--steps", str(args.steps), "--batch", str(args.batch), "--lr", str(args.lr), "--queries",
+            str(args.queries), "--train-frames", str(args.train_frames), "--val-frames", str(args.val_frames),
+            "--av2-frames", str(args.av2_frames), "--val-every", str(args.val_every), "--threads",
+            str(args.threads), "--runs", str(args.runs), "--out", str(args.out), "--quiet"]
+    for s in args.set:
+        argv += ["--set", s]
+    return argv
+
+
+def _parse(argv):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--batch", type=int, default=4)
@@ -130,9 +228,14 @@ def main(argv=None) -> int:
     ap.add_argument("--val-frames", type=int, default=64)
     ap.add_argument("--av2-frames", type=int, default=48)
     ap.add_argument("--val-every", type=int, default=100)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--recipes", nargs="+", default=["maptr", "mapvr"], choices=["maptr", "mapvr"])
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="config override for every run (an ablation; use with --tag)")
+    ap.add_argument("--tag", default="compare", help="'compare' (the study) or an ablation's name")
+    ap.add_argument("--jobs", type=int, default=1, help="runs at once (separate processes, one thread each)")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--aggregate", action="store_true", help="only aggregate the per-seed files")
     ap.add_argument("--quick", action="store_true", help="a smoke run: 12 steps, 8 val frames")
     ap.add_argument("--quiet", action="store_true")
     ap.add_argument("--runs", type=Path, default=ROOT / "runs" / "train_compare")
@@ -140,29 +243,48 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.quick:
         args.steps, args.val_frames, args.av2_frames, args.val_every, args.train_frames = 12, 8, 8, 6, 64
+    if args.tag != "compare" and not args.set:
+        ap.error("--tag other than 'compare' names an ablation: give its --set overrides")
     args.command = "python benchmarks/train_compare.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    return args
+
+
+def main(argv=None) -> int:
+    args = _parse(argv)
+    per_run = args.out / "train_runs"
+    if args.aggregate:
+        for p in write_aggregates(args.out, per_run):
+            print(f"written {p}")
+        return 0
+    jobs = [(r, s) for s in args.seeds for r in args.recipes]
+    if args.jobs > 1 and len(jobs) > 1:
+        env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
+        with ThreadPoolExecutor(args.jobs) as pool:
+            codes = list(pool.map(lambda j: subprocess.call(_child_argv(args, *j), env=env), jobs))
+        write_aggregates(args.out, per_run)
+        return max(codes)
     import torch
 
     torch.set_num_threads(args.threads)
     args.machine = (f"{platform.machine()}, {os.cpu_count()} CPU cores visible, torch {torch.__version__}, "
                     f"CPU, {args.threads} thread(s)")
-    av2_list, av2_info = None, "absent"
+    av2_list = None
     if args.av2_frames > 0 and AV2_LOG.exists():
         from geomap.data import av2_frames
         from geomap.render import Canvas
 
         # the logged drive at 2 Hz plus --av2-frames virtual poses along the map's lanes
-        av2_list = list(av2_frames(AV2_LOG, virtual=args.av2_frames, seed=args.seed, canvas=Canvas()))
-        av2_info = (f"{len(av2_list)} frames: logged drive at 2 Hz + {args.av2_frames} virtual poses, "
-                    f"log {AV2_LOG.name[:8]}")
+        av2_list = list(av2_frames(AV2_LOG, virtual=args.av2_frames, seed=0, canvas=Canvas()))
     elif args.av2_frames > 0:
         print(f"Argoverse 2 log not found at {AV2_LOG}: the real-geometry evaluation is skipped", file=sys.stderr)
-    results = {}
-    for recipe in args.recipes:
-        results[recipe] = run_recipe(recipe, args, av2_list)
-        write_outputs(results, args, av2_info, args.out)  # partial results survive an interruption
-        print(json.dumps({k: results[recipe][k] for k in ("synthetic", "av2", "step_time_s", "wall_s")}, indent=1))
-    print((args.out / "train_compare.md").read_text())
+    for recipe, seed in jobs:
+        res = run_one(recipe, seed, args, av2_list)
+        path = per_run / args.tag / f"{recipe}_seed{seed}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(res, indent=1))  # each run survives an interruption of the next
+        print(json.dumps({k: res[k] for k in ("recipe", "seed", "synthetic", "av2", "step_time_s", "wall_s")}, indent=1))
+    for p in write_aggregates(args.out, per_run):
+        print(f"written {p}")
     return 0
 
 

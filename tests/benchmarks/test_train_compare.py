@@ -1,0 +1,53 @@
+"""benchmarks/train_compare.py: per-seed run files aggregated into the results layout."""
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from benchmarks.train_compare import aggregate_runs, write_aggregates
+
+
+def _run(recipe, seed, raster, chamfer, jag, tag="compare"):
+    per = lambda m: {"divider": m + 1, "ped_crossing": m - 2, "boundary": m + 1, "mean": m}  # noqa: E731
+    q = {"pred": {"jaggedness": jag, "spacing_cv": 0.1, "elements": 5},
+         "gt": {"jaggedness": 0.0, "spacing_cv": 0.01, "elements": 4}}
+    return {"recipe": recipe, "seed": seed, "tag": tag, "overrides": [], "command": "cmd", "machine": "m",
+            "synthetic": {"ap_raster": per(raster), "ap_chamfer": per(chamfer)}, "av2": None,
+            "quality": {"synthetic": q}, "step_time_s": 0.5, "budget": {"steps": 10, "batch_size": 2, "samples": 20, "train_frames": 8,
+                                                                  "val_frames": 4, "queries": 5, "lr": 1e-3}}
+
+
+def test_aggregate_layout_and_paired_difference():
+    runs = [_run("maptr", 0, 10.0, 50.0, 0.02), _run("maptr", 1, 12.0, 52.0, 0.04), _run("maptr", 2, 14.0, 51.0, 0.03),
+            _run("mapvr", 0, 15.0, 49.0, 0.05), _run("mapvr", 1, 16.0, 53.0, 0.01), _run("mapvr", 2, 20.0, 51.0, 0.03)]
+    agg = aggregate_runs(runs)
+    r = agg["recipes"]["maptr"]["synthetic"]["ap_raster"]
+    assert r["mean"] == pytest.approx(12.0) and r["std"] == pytest.approx(2.0)  # sample std (n - 1)
+    assert r["seeds"] == [10.0, 12.0, 14.0] and r["divider"] == pytest.approx(13.0)
+    d = agg["difference"]["synthetic"]["ap_raster"]
+    assert d["seeds"] == [5.0, 4.0, 6.0] and d["mean"] == pytest.approx(5.0) and d["std"] == pytest.approx(1.0)
+    assert agg["difference"]["synthetic"]["ap_chamfer"]["seeds"] == [-1.0, 1.0, 0.0]
+    j = agg["recipes"]["mapvr"]["jaggedness"]["synthetic"]
+    assert j["mean"] == pytest.approx(0.03) and j["gt"] == 0.0
+    assert agg["recipes"]["mapvr"]["step_time_s"]["mean"] == 0.5 and "av2" not in agg["recipes"]["mapvr"]
+    assert agg["difference"]["paired_seeds"] == [0, 1, 2]
+
+
+def test_write_aggregates(tmp_path):
+    runs_dir = tmp_path / "train_runs"
+    for tag, rec in (("compare", _run("maptr", 0, 10.0, 50.0, 0.0)), ("compare", _run("mapvr", 0, 13.0, 50.5, 0.0)),
+                     ("dice5", _run("mapvr", 0, 11.0, 52.0, 0.1, "dice5"))):
+        p = runs_dir / tag / f"{rec['recipe']}_seed0.json"
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(json.dumps(rec))
+    (tmp_path / "train_compare.md").write_text("old table\n## Analysis\nkept by hand\n")
+    written = write_aggregates(tmp_path, runs_dir)
+    assert {p.name for p in written} == {"train_compare.json", "train_compare.md", "train_ablations.json",
+                                         "train_ablations.md"}
+    md = (tmp_path / "train_compare.md").read_text()
+    assert "old table" not in md and md.endswith("## Analysis\nkept by hand\n") and "+3.0" in md
+    abl = json.loads((tmp_path / "train_ablations.json").read_text())["ablations"]
+    assert abl["dice5"]["recipes"]["mapvr"]["synthetic"]["ap_chamfer"]["mean"] == 52.0
+    assert math.isclose(abl["dice5"]["recipes"]["mapvr"]["jaggedness"]["synthetic"]["mean"], 0.1)
