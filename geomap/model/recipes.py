@@ -12,12 +12,14 @@ mapvr      focal 2, L1 1, dice 15,        focal 2, L1 1, dice 10
 
 Soft rendering uses ``tau_line = 2``, ``tau_polygon = 4`` (squared pixel distance), masks at
 256 x 128 for the loss and 128 x 64 for the matching cost. ``mapvr`` renders the ground truth
-from its fixed-N resampled points in the loss and in the matching cost (``gt_render="fixed"``),
-as the public code does.
+from its fixed-N resampled points in the loss and in the matching cost (``gt_render="fixed"``)
+and uses the public kernel's weaker line backward (``line_grad="public"``), as the public code
+does: its dice weight 15 was tuned for that pull; with the exact backward the dice term
+outweighs L1 and slides the points along the lines out of order (zig-zag polylines).
 
 >>> r = get_recipe("mapvr")
->>> r.dice_weight, r.match_dice_weight, r.dir_mode
-(15.0, 10.0, 'self')
+>>> r.dice_weight, r.match_dice_weight, r.dir_mode, r.line_grad
+(15.0, 10.0, 'self', 'public')
 >>> get_recipe("maptr", l1_weight=2.0).l1_weight
 2.0
 """
@@ -153,7 +155,7 @@ RECIPES: dict[str, Recipe] = {
                     dir_mode="gt", match_cls_weight=2.0, match_l1_weight=5.0, match_dice_weight=0.0),
     "mapvr": Recipe(name="mapvr", cls_weight=2.0, l1_weight=1.0, dice_weight=15.0, dir_weight=0.002,
                     dir_mode="self", match_cls_weight=2.0, match_l1_weight=1.0, match_dice_weight=10.0,
-                    gt_render="fixed"),
+                    gt_render="fixed", line_grad="public"),
 }
 """The named recipes (the paper's weights)."""
 

@@ -170,12 +170,13 @@ class TestRecipeSection:
         from geomap.engine.stream import collate_train
         from geomap.engine.train import Trainer
 
-        over = ["device=cpu", f"out_dir={tmp_path}", "data.train_frames=2", "data.val_frames=1",
-                "recipe.line_grad=public", "recipe.gt_render=dense", "recipe.match_dice_weight=7",
-                "data.perm_pattern=v3"]
+        over = ["device=cpu", f"out_dir={tmp_path}", "data.train_frames=2", "data.val_frames=1", "recipe.name=maptr",
+                "recipe.line_grad=public", "recipe.gt_render=fixed", "recipe.dice_weight=2",
+                "recipe.match_dice_weight=7", "data.perm_pattern=v3"]
         tr = Trainer(TrainConfig.from_dict({}, over), progress=False)
-        for r in (tr.criterion.recipe, tr.criterion.matcher.recipe):
-            assert (r.name, r.line_grad, r.gt_render, r.match_dice_weight) == ("mapvr", "public", "dense", 7.0)
+        for r in (tr.criterion.recipe, tr.criterion.matcher.recipe):  # maptr's are exact, dense, 0, 0
+            assert (r.name, r.line_grad, r.gt_render, r.dice_weight, r.match_dice_weight) == \
+                ("maptr", "public", "fixed", 2.0, 7.0)
         assert tr.train_set.dataset.perm_pattern == "v3"
         # and the renderer is called with it, in the loss and in the matching cost
         calls = []

@@ -371,7 +371,9 @@ class TestExceptions:
         assert (m.cls_weight, m.l1_weight, m.dice_weight, m.dir_weight, m.dir_mode) == (2.0, 5.0, 0.0, 0.005, "gt")
         assert (m.match_cls_weight, m.match_l1_weight, m.match_dice_weight) == (2.0, 5.0, 0.0)
         assert r.loss_render_size == (256, 128) and r.match_render_size == (128, 64)
-        assert (r.tau_line, r.tau_polygon, r.gt_render) == (2.0, 4.0, "fixed")  # the public code renders the 20 GT points
+        # the public code renders the 20 GT points, with its kernel's line backward
+        assert (r.tau_line, r.tau_polygon, r.gt_render, r.line_grad) == (2.0, 4.0, "fixed", "public")
+        assert m.line_grad == "exact" and m.gt_render == "dense"
         with pytest.raises(ValueError, match="name"):
             get_recipe("detr")
         with pytest.raises(ValueError, match="dice_weight"):

@@ -311,9 +311,9 @@ def test_maptr_tiny_preset_as_public_configs():
     zero = MapDecoder(32, num_queries=3, num_points=4, num_layers=2, num_heads=4, ffn_dims=64)
     default = MapDecoder(32, num_queries=3, num_points=4, num_layers=2, num_heads=4, ffn_dims=64, reg_init="default")
     for a, b in zip(zero.reg_branches, default.reg_branches):
-        assert float(a[-1].weight.abs().max()) == 0.0 and float(a[-1].bias.abs().max()) == 0.0
+        assert float(a[-1].weight.detach().abs().max()) == 0.0 and float(a[-1].bias.detach().abs().max()) == 0.0
         # PyTorch's Linear init: U(-1/sqrt(fan_in), 1/sqrt(fan_in)), not zero
-        w = b[-1].weight
+        w = b[-1].weight.detach()
         bound = 1.0 / math.sqrt(w.shape[1])
         assert 0.5 * bound < float(w.abs().max()) <= bound
     with pytest.raises(ValueError, match="reg_init: expected 'zero' or 'default'"):
