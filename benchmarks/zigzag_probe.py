@@ -10,7 +10,8 @@ more than 90 degrees) and spacing CV of the polylines are measured
 (:func:`geomap.metrics.polyline_quality`, ground truth as the floor), with the mean distance
 of the points to their matched ground truth's points (metres).
 
-Each variant changes one recipe field from ``mapvr``, plus ``maptr`` as the reference.
+Each variant changes one recipe field from ``mapvr`` with the exact line backward, plus
+``maptr`` as the reference and ``mapvr`` as it is now (the public line backward).
 
     python benchmarks/zigzag_probe.py [--trials 8] [--steps 300] [--out benchmarks/results/zigzag_probe.md]
 """
@@ -28,17 +29,17 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 from _machine import cpu_name
 
-VARIANTS = {
+VARIANTS = {  # each changes one field from mapvr with the exact line backward
     "maptr": ("maptr", {}),
-    "mapvr": ("mapvr", {}),
-    "mapvr line_grad=public": ("mapvr", {"line_grad": "public"}),
-    "mapvr gt_render=dense": ("mapvr", {"gt_render": "dense"}),
-    "mapvr dice 5": ("mapvr", {"dice_weight": 5.0}),
-    "mapvr dice 0": ("mapvr", {"dice_weight": 0.0}),
-    "mapvr l1 5": ("mapvr", {"l1_weight": 5.0}),
-    "mapvr dir self 0.02": ("mapvr", {"dir_weight": 0.02}),
-    "mapvr dir 0": ("mapvr", {"dir_weight": 0.0}),
-    "mapvr dir gt 0.005": ("mapvr", {"dir_mode": "gt", "dir_weight": 0.005}),
+    "mapvr exact": ("mapvr", {"line_grad": "exact"}),
+    "mapvr public (the default)": ("mapvr", {}),
+    "mapvr exact gt_render=dense": ("mapvr", {"line_grad": "exact", "gt_render": "dense"}),
+    "mapvr exact dice 5": ("mapvr", {"line_grad": "exact", "dice_weight": 5.0}),
+    "mapvr exact dice 0": ("mapvr", {"line_grad": "exact", "dice_weight": 0.0}),
+    "mapvr exact l1 5": ("mapvr", {"line_grad": "exact", "l1_weight": 5.0}),
+    "mapvr exact dir self 0.02": ("mapvr", {"line_grad": "exact", "dir_weight": 0.02}),
+    "mapvr exact dir 0": ("mapvr", {"line_grad": "exact", "dir_weight": 0.0}),
+    "mapvr exact dir gt 0.005": ("mapvr", {"line_grad": "exact", "dir_mode": "gt", "dir_weight": 0.005}),
 }
 
 
