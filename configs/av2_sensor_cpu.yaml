@@ -23,8 +23,9 @@ data:
   input: camera
   input_size: [128, 64]
   image_size: [96, 128]
+recipe:
+  name: mapvr      # maptr | mapvr, plus any Recipe field, e.g. line_grad: exact
 train:
-  recipe: mapvr
   steps: 100
   batch_size: 2
   warmup_steps: 10

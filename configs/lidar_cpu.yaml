@@ -2,7 +2,7 @@
 # branch alone (no cameras): points -> pillars -> BEV backbone -> BEV encoder -> decoder.
 # Synthetic sweeps: a 32-beam spinning LiDAR ray-cast against each frame's 3D scene
 # (ground, curbs, the cameras' vehicle boxes, poles; paint returns brighter).
-#   geomap train --config configs/lidar_cpu.yaml [--set train.recipe=maptr]
+#   geomap train --config configs/lidar_cpu.yaml [--set recipe.name=maptr]
 # configs/fusion_cpu.yaml is the camera + LiDAR (C & L) run with the same budget.
 name: lidar_cpu
 seed: 0
@@ -27,8 +27,9 @@ data:
     max_range: 70.0
     dropout: 0.05
     range_noise_m: 0.02
+recipe:
+  name: mapvr      # maptr | mapvr, plus any Recipe field, e.g. line_grad: exact
 train:
-  recipe: mapvr
   steps: 300
   batch_size: 2
   lr: 6.0e-4

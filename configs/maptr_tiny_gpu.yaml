@@ -25,7 +25,7 @@ data:
   image_size: [448, 800]
   workers: 8
 recipe:
-  name: mapvr      # maptr | mapvr, plus any Recipe field, e.g. line_grad: public
+  name: mapvr      # maptr | mapvr, plus any Recipe field, e.g. line_grad: exact
 train:
   steps: 10549
   batch_size: 8

@@ -17,7 +17,7 @@ data:
   input: raster
   input_size: [128, 64]
 recipe:
-  name: mapvr      # maptr | mapvr, plus any Recipe field, e.g. line_grad: public
+  name: mapvr      # maptr | mapvr, plus any Recipe field, e.g. line_grad: exact
 train:
   steps: 300
   batch_size: 4

@@ -16,7 +16,7 @@ TINY = ["device=cpu", "train.steps=2", "train.batch_size=2", "train.warmup_steps
         "train.ckpt_every=1000", "data.train_frames=4", "data.val_frames=2", "data.image_size=[32, 64]",
         "data.input_size=[64, 32]", "model.embed_dims=32", "model.ffn_dims=64", "model.num_queries=10",
         "model.num_points=8", "model.bev_size=[16, 8]", "model.bev_stem_channels=16", "model.bev_encoder_blocks=1",
-        "train.recipe=maptr"]
+        "recipe.name=maptr"]
 
 
 def _sets(items):
