@@ -68,7 +68,7 @@ def test_resume_refuses_other_settings(tmp_path, config_file, capsys):
     ckpt = str(run / "last.pt")
     capsys.readouterr()
     for extra, needle in [(["seed=5"], "seed: checkpoint 0, this run 5"),
-                          (["train.recipe=mapvr"], "train.recipe"),
+                          (["recipe.name=mapvr"], "recipe.name"),
                           (["data.train_frames=3"], "data.train_frames"),
                           (["train.steps=1"], "train.steps: 1 is below the step of checkpoint")]:
         assert main(_train_argv(tmp_path, steps=2, extra=extra) + ["--resume", ckpt]) == 2, extra

@@ -284,7 +284,7 @@ def _checkpoint() -> Path:
 
     d = Path(tempfile.mkdtemp())
     atexit.register(shutil.rmtree, d, True)
-    over = ["out_dir=" + str(d / "run"), "device=cpu", "train.recipe=maptr", "train.steps=1", "train.batch_size=1",
+    over = ["out_dir=" + str(d / "run"), "device=cpu", "recipe.name=maptr", "train.steps=1", "train.batch_size=1",
             "train.warmup_steps=0", "data.train_frames=2", "data.val_frames=1", "data.input_size=[32, 16]",
             "model.embed_dims=16", "model.ffn_dims=32", "model.num_queries=4", "model.num_points=4",
             "model.bev_size=[8, 4]", "model.bev_stem_channels=8", "model.bev_encoder_blocks=1"]
