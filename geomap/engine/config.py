@@ -287,7 +287,11 @@ class TrainConfig:
         preset = ModelConfig.tiny() if self.model.preset == "tiny" else ModelConfig.maptr_tiny()
         for k, v in over.items():  # a sub-config (model.backbone, model.lifting): merged key by key
             if isinstance(v, dict):
-                over[k] = {**getattr(preset, k).to_dict(), **v}
+                base = getattr(preset, k).to_dict()
+                unknown = sorted(set(v) - set(base))
+                if unknown:
+                    raise ValueError(f"model.{k}: unknown key(s) {unknown}; valid keys: {sorted(base)}")
+                over[k] = {**base, **v}
         derived = {"x_range": tuple(self.data.x_range), "y_range": tuple(self.data.y_range),
                    "input": self.data.input if self.data.input in ("camera", "lidar", "fusion") else "bev",
                    "num_classes": len(self.class_table())}
