@@ -26,7 +26,6 @@ import numpy as np
 
 from ..classes import DEFAULT_CLASSES, ClassTable
 from ._frames import iter_packed
-from .chamfer import resample_polylines
 
 __all__ = ["turning_angles", "jaggedness", "spacing_cv", "polyline_quality", "format_quality"]
 
@@ -90,6 +89,17 @@ def spacing_cv(points) -> float:
     return float(s.std() / s.mean())
 
 
+def _resample(p: np.ndarray, n: int) -> np.ndarray:
+    """``n`` points equally spaced by arc length along ``p`` (``np.interp``; ends kept)."""
+    seg = np.hypot(*np.diff(p, axis=0).T)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    if cum[-1] <= 0:
+        return np.repeat(p[:1], n, axis=0)
+    keep = np.concatenate([[True], seg > 0])
+    t = np.linspace(0.0, cum[-1], n)
+    return np.stack([np.interp(t, cum[keep], p[keep, 0]), np.interp(t, cum[keep], p[keep, 1])], axis=1)
+
+
 def _summary(polylines: list[np.ndarray], max_turn: float) -> dict:
     turns = [turning_angles(p) for p in polylines]
     n_turns = sum(t.size for t in turns)
@@ -136,7 +146,7 @@ def polyline_quality(frames: Iterable, *, score_threshold: float = 0.3, classes:
         gt_points = max(set(counts), key=counts.count) if counts else 20
     if gt_points and gts:
         keep = [g for g in gts if len(g) >= 2]
-        gts = list(resample_polylines(keep, num=int(gt_points))) if keep else []
+        gts = [_resample(np.asarray(g, dtype=np.float64), int(gt_points)) for g in keep]
     return {"pred": _summary(preds, max_turn), "gt": _summary(gts, max_turn),
             "score_threshold": float(score_threshold)}
 
