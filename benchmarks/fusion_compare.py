@@ -20,33 +20,35 @@ import json
 import os
 import platform
 import sys
-import time
 from pathlib import Path
 
-from _machine import cpu_name
-from train_compare import _fmt
+if __package__:  # imported as benchmarks.fusion_compare (by the tests)
+    from ._machine import cpu_name
+    from .train_compare import CLASSES, fit_fresh
+else:  # run as a script: its own folder is on sys.path
+    from _machine import cpu_name
+    from train_compare import CLASSES, fit_fresh
 
 ROOT = Path(__file__).resolve().parents[1]
 LABEL = {"camera": "C", "lidar": "L", "fusion": "C & L"}
 
 
+def _fmt(d):
+    """``div / ped / bdry / **mean**`` of one metric's per-class figures (n/a where absent)."""
+    return " / ".join(f"{d[c]:.1f}" if d.get(c, -100) >= 0 else "n/a" for c in CLASSES) + f" / **{d['mean']:.1f}**"
+
+
 def run_one(inp: str, recipe: str, args) -> dict:
     from geomap.engine.config import load_config
-    from geomap.engine.train import Trainer
 
     name = f"{inp}_{recipe}"
-    over = [f"data.input={inp}", f"train.recipe={recipe}", f"train.steps={args.steps}",
+    over = [f"data.input={inp}", f"recipe.name={recipe}", f"train.steps={args.steps}",
             f"train.batch_size={args.batch}", f"train.val_every={args.val_every}", f"train.ckpt_every={args.steps}",
             f"seed={args.seed}", f"data.train_frames={args.train_frames}", f"data.val_frames={args.val_frames}",
             f"train.warmup_steps={max(1, args.steps // 20)}", f"out_dir={args.runs / name}", f"name={name}",
             f"train.lr={args.lr}", f"model.num_queries={args.queries}"]
     cfg = load_config(ROOT / "configs" / "fusion_cpu.yaml", over)
-    tr = Trainer(cfg, progress=not args.quiet)
-    if tr.log_path.exists():
-        tr.log_path.unlink()  # a fresh run: the log is not appended to an old one
-    t0 = time.perf_counter()
-    result = tr.fit()
-    wall = time.perf_counter() - t0
+    tr, result, wall = fit_fresh(cfg, quiet=args.quiet)
     preds = tr.predict(tr.val_frames[:1])
     train_recs = [r for r in tr.history if r["kind"] == "train"]
     return {"input": inp, "recipe": recipe, "metrics": {k: result["last_val"][k] for k in ("ap_raster", "ap_chamfer")},

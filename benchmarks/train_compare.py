@@ -49,10 +49,26 @@ CLASSES = ("divider", "ped_crossing", "boundary")
 VALS, METRICS = ("synthetic", "av2"), ("ap_raster", "ap_chamfer")
 
 
+def fit_fresh(cfg, quiet: bool = False):
+    """Train ``cfg`` from scratch (an old log in its out_dir is removed, not appended to).
+
+    Returns:
+        ``(trainer, fit result, wall seconds)``.
+    """
+    from geomap.engine.train import Trainer
+
+    tr = Trainer(cfg, progress=not quiet)
+    if tr.log_path.exists():
+        tr.log_path.unlink()
+    t0 = time.perf_counter()
+    result = tr.fit()
+    return tr, result, time.perf_counter() - t0
+
+
 def run_one(recipe: str, seed: int, args, av2_frames_list) -> dict:
     """Train one recipe from one seed; its metrics, polyline quality, step time and budget."""
     from geomap.engine.config import load_config
-    from geomap.engine.train import Trainer, evaluate_frames
+    from geomap.engine.train import evaluate_frames
     from geomap.metrics.quality import polyline_quality
 
     over = [f"recipe.name={recipe}", f"train.steps={args.steps}", f"train.batch_size={args.batch}",
@@ -61,12 +77,7 @@ def run_one(recipe: str, seed: int, args, av2_frames_list) -> dict:
             f"train.warmup_steps={max(1, args.steps // 20)}", f"out_dir={args.runs / args.tag / f'{recipe}_seed{seed}'}",
             f"name={recipe}", f"train.lr={args.lr}", f"model.num_queries={args.queries}", *args.set]
     cfg = load_config(ROOT / "configs" / "quick_cpu.yaml", over)
-    tr = Trainer(cfg, progress=not args.quiet)
-    if tr.log_path.exists():
-        tr.log_path.unlink()  # a fresh run: the log is not appended to an old one
-    t0 = time.perf_counter()
-    result = tr.fit()
-    wall = time.perf_counter() - t0
+    tr, result, wall = fit_fresh(cfg, quiet=args.quiet)
     val = result["last_val"]
     out = {"recipe": recipe, "seed": seed, "tag": args.tag, "overrides": list(args.set),
            "synthetic": {k: val[k] for k in METRICS}, "quality": {"synthetic": val["quality"]}, "av2": None}
