@@ -9,8 +9,8 @@
 3. fp16 / bf16 autocast: the rendered dice loss (``geomap.model.losses.dice_loss``) under
    ``torch.autocast`` against float32, and half-precision points through the renderer.
 4. One MapTR-tiny-sized training step per recipe (``maptr``, ``mapvr``): the ``maptr_tiny``
-   preset (its backbone is the largest of ``geomap.model.backbone``: a ResNet-18-like network of
-   basic blocks; there is no ResNet-50), 200 x 100 BEV, 6 cameras at 450 x 800, batch 4, AMP as in
+   preset (ResNet-50 with MapTR's frozen stages and FPN, GKT lifting), 200 x 100 BEV, 6 cameras
+   at 450 x 800, batch 4, AMP as in
    training; median step time, the criterion's forward + backward on its own (the rendered terms'
    overhead is mapvr minus maptr over the maptr step; the paper reports +11 % on an A100), and
    the peak CUDA memory.
@@ -219,7 +219,7 @@ def train_steps(dev, recipe, steps, smoke):
     from geomap.engine.train import Trainer
 
     batch = 1 if smoke else 4
-    over = [f"train.recipe={recipe}", f"device={dev.type}", "out_dir=/tmp/geomap_device_check",
+    over = [f"recipe.name={recipe}", f"device={dev.type}", "out_dir=/tmp/geomap_device_check",
             f"train.batch_size={batch}", "train.steps=1000", f"data.train_frames={batch}", "train.amp=true",
             "model.preset=" + ("tiny" if smoke else "maptr_tiny"), "data.input=camera",
             "data.image_size=" + ("[48, 80]" if smoke else "[450, 800]"),
