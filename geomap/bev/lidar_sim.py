@@ -34,6 +34,7 @@ import torch
 from ..classes import DEFAULT_CLASSES, ClassTable
 from ..data.elements import MapFrame
 from ..render.canvas import Canvas
+from ._frame_args import check_frame_args, meta_list
 
 __all__ = ["LidarConfig", "LidarScene", "beam_directions", "marking_mask", "build_lidar_scene", "simulate_sweep",
            "SURFACES"]
@@ -174,23 +175,6 @@ def beam_directions(cfg: LidarConfig) -> tuple[np.ndarray, np.ndarray]:
     return d, ring
 
 
-def _check_inputs(frame, canvas, classes):
-    if not isinstance(frame, MapFrame):
-        raise TypeError(f"frame: expected a MapFrame, got {type(frame).__name__}")
-    if not isinstance(canvas, Canvas):
-        raise TypeError(f"canvas: expected a Canvas, got {type(canvas).__name__}")
-    if not isinstance(classes, ClassTable):
-        raise TypeError(f"classes: expected a ClassTable, got {type(classes).__name__}")
-    for k, e in enumerate(frame.gt):
-        if e.class_id not in classes:
-            raise ValueError(f"frame.gt[{k}]: class id {e.class_id} is not in the class table {list(classes.ids)}")
-
-
-def _meta_list(frame, key):
-    v = frame.meta.get(key) if isinstance(frame.meta, dict) else None
-    return v if isinstance(v, list) and len(v) == len(frame.gt) else None
-
-
 def _fill(img, geom, canvas, keep=None):
     """Paint ``img`` (uint8, 255) at the pixels whose centre lies in a shapely (multi)polygon
     (and where ``keep(x, y)`` holds): the pixel centres of the polygon's bounding box are tested
@@ -239,10 +223,10 @@ def marking_mask(frame: MapFrame, canvas: Canvas, *, classes: ClassTable = DEFAU
     """
     from .views import _dashes, _offset  # the camera painter's dash and offset geometry
 
-    _check_inputs(frame, canvas, classes)
+    check_frame_args(frame, canvas, classes)
     h, w = canvas.size
     out = np.zeros((h, w), np.uint8)
-    styles = _meta_list(frame, "divider_style")
+    styles = meta_list(frame, "divider_style")
     rng = np.random.default_rng(int(seed) + 15485863)
 
     for k, e in enumerate(frame.gt):
@@ -339,7 +323,7 @@ def build_lidar_scene(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canv
 
     from .views import place_occluders
 
-    _check_inputs(frame, canvas, classes)
+    check_frame_args(frame, canvas, classes)
     if not isinstance(cfg, LidarConfig):
         raise TypeError(f"cfg: expected a LidarConfig, got {type(cfg).__name__}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:

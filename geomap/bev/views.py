@@ -32,6 +32,7 @@ import torch
 from ..classes import DEFAULT_CLASSES, ClassTable
 from ..data.elements import MapFrame
 from ..render.canvas import Canvas
+from ._frame_args import check_frame_args, meta_list
 from .lift import _render_ground, ground_hits, pixel_rays
 from .relief import GroundRelief, render_relief_ground
 from .rig import CameraRig
@@ -41,18 +42,6 @@ __all__ = ["paint_bev", "render_views", "place_occluders"]
 _SHIFT = 4  # OpenCV sub-pixel bits
 _WHITE = np.array([0.92, 0.92, 0.90])
 _YELLOW = np.array([0.93, 0.76, 0.18])
-
-
-def _check_frame(frame, classes, canvas):
-    if not isinstance(frame, MapFrame):
-        raise TypeError(f"frame: expected a MapFrame, got {type(frame).__name__}")
-    if not isinstance(classes, ClassTable):
-        raise TypeError(f"classes: expected a ClassTable, got {type(classes).__name__}")
-    if not isinstance(canvas, Canvas):
-        raise TypeError(f"canvas: expected a Canvas, got {type(canvas).__name__}")
-    for k, e in enumerate(frame.gt):
-        if e.class_id not in classes:
-            raise ValueError(f"frame.gt[{k}]: class id {e.class_id} is not in the class table {list(classes.ids)}")
 
 
 def _check_seed(seed):
@@ -114,6 +103,84 @@ def _blend(img, mask, colour, alpha):
     img[sl] = img[sl] * (1.0 - a) + a * colour
 
 
+def _asphalt(rng, h, w, mpp):
+    """(H, W, 3) float32 asphalt: base grey with a tint, value noise at ~4 m and ~0.5 m, fine
+    grain and repair patches."""
+    base = rng.uniform(0.22, 0.40)
+    colour = base + rng.normal(0.0, 0.012, 3)
+    shade = (_smooth_noise(rng, h, w, max(2.0, 4.0 / mpp), rng.uniform(0.015, 0.05))
+             + _smooth_noise(rng, h, w, max(1.5, 0.5 / mpp), rng.uniform(0.005, 0.02))
+             + rng.normal(0.0, rng.uniform(0.01, 0.03), (h, w)).astype(np.float32))
+    img = np.clip(colour[None, None, :] + shade[..., None], 0, 1).astype(np.float32)
+    patches = np.zeros((h, w), np.float32)
+    for _ in range(int(rng.integers(0, 5))):
+        c = (int(rng.integers(0, w)), int(rng.integers(0, h)))
+        ax = (max(1, int(rng.uniform(1, 4) / mpp)), max(1, int(rng.uniform(0.5, 2.5) / mpp)))
+        cv2.ellipse(patches, c, ax, float(rng.uniform(0, 180)), 0, 360, float(rng.choice([-1.0, 1.0])), -1)
+    img += (patches * rng.uniform(0.03, 0.08))[..., None]
+    return img
+
+
+class _Paint:
+    """The painting style of one seed (wear alpha, widths, dash pattern, colours) and the masks
+    drawn on its canvas."""
+
+    def __init__(self, rng, canvas):
+        self.rng, self.canvas = rng, canvas
+        h, w = self.size = canvas.size
+        self.mpp = mpp = float(np.mean(canvas.metres_per_pixel))
+        # paint wear: multiplicative alpha, low-frequency blotches and grain
+        wear = rng.uniform(0.0, 0.6)
+        self.alpha = np.clip(1.0 - wear * (0.5 + _smooth_noise(rng, h, w, max(1.5, 0.6 / mpp), 0.5))
+                             - rng.uniform(0, 0.25) * rng.random((h, w)), 0.15, 1.0).astype(np.float32)
+        self.width = rng.uniform(0.12, 0.2)
+        self.dash, self.gap = rng.uniform(2.0, 4.0), rng.uniform(3.0, 7.0)
+        self.white = np.clip(_WHITE * rng.uniform(0.85, 1.0) + rng.normal(0, 0.01, 3), 0, 1)
+        self.yellow = np.clip(_YELLOW * rng.uniform(0.85, 1.0) + rng.normal(0, 0.02, 3), 0, 1)
+        self.curb = np.clip(rng.uniform(0.55, 0.75) + rng.normal(0, 0.02, 3), 0, 1)
+        self._xy = None
+
+    def line_mask(self, polylines, width_m):
+        """(H, W) float32 anti-aliased mask of polylines ``width_m`` metres wide."""
+        m = np.zeros(self.size, np.uint8)
+        pts = [_cv_pts(self.canvas, p) for p in polylines if len(p) >= 2]
+        if pts:
+            cv2.polylines(m, pts, False, 255, max(1, int(round(width_m / self.mpp))), cv2.LINE_AA, _SHIFT)
+        return m.astype(np.float32) / 255.0
+
+    def divider(self, img, points, style, colour):
+        """Lane paint: solid, double solid or dashed (style and colour drawn by seed when None)."""
+        rng = self.rng
+        style = style or str(rng.choice(["solid", "dashed", "dashed"]))
+        colour = colour or str(rng.choice(["white", "white", "yellow"]))
+        colour = self.yellow if colour == "yellow" else self.white
+        if style == "double_solid":
+            pieces = [_offset(points, 0.15), _offset(points, -0.15)]
+        elif style == "dashed":
+            pieces = _dashes(points, self.dash, self.gap, rng.uniform(0, self.dash + self.gap))
+        else:
+            pieces = [points]
+        _blend(img, self.line_mask(pieces, self.width), colour, self.alpha)
+
+    def area(self, img, points, zebra):
+        """A polygon: zebra stripes across its long axis (principal axis of its ring) when
+        ``zebra``, else a translucent tinted area."""
+        rng = self.rng
+        m = np.zeros(self.size, np.uint8)
+        cv2.fillPoly(m, [_cv_pts(self.canvas, points)], 255, cv2.LINE_AA, _SHIFT)
+        mask = m.astype(np.float32) / 255.0
+        if not zebra:
+            _blend(img, mask, np.clip(rng.uniform(0.3, 0.8, 3), 0, 1), 0.35 * self.alpha)
+            return
+        if self._xy is None:
+            self._xy = self.canvas.pixel_centres(torch.float64).numpy()
+        _, _, vt = np.linalg.svd(points - points.mean(0), full_matrices=False)
+        s = self._xy @ vt[0]
+        period = rng.uniform(0.9, 1.3)
+        stripes = (np.mod(s - rng.uniform(0, period), period) < period * rng.uniform(0.45, 0.55))
+        _blend(img, mask * stripes.astype(np.float32), self.white, self.alpha)
+
+
 def paint_bev(frame: MapFrame, canvas: Canvas, *, classes: ClassTable = DEFAULT_CLASSES, seed: int = 0,
               dtype=torch.float32, device=None) -> torch.Tensor:
     """Paint a BEV ground texture (RGB) from a frame's ground-truth map elements.
@@ -139,93 +206,27 @@ def paint_bev(frame: MapFrame, canvas: Canvas, *, classes: ClassTable = DEFAULT_
         >>> tex.shape, bool(tex[:, :, 64].mean() > tex[:, :, 20].mean() + 0.2)  # paint on x = 0
         (torch.Size([3, 256, 128]), True)
     """
-    _check_frame(frame, classes, canvas)
-    seed = _check_seed(seed)
-    rng = np.random.default_rng(seed)
+    check_frame_args(frame, canvas, classes)
+    rng = np.random.default_rng(_check_seed(seed))
     h, w = canvas.size
-    mpp = float(np.mean(canvas.metres_per_pixel))
-
-    # asphalt: base grey with a tint, value noise at ~4 m and ~0.5 m, fine grain, repair patches
-    base = rng.uniform(0.22, 0.40)
-    colour = base + rng.normal(0.0, 0.012, 3)
-    shade = (_smooth_noise(rng, h, w, max(2.0, 4.0 / mpp), rng.uniform(0.015, 0.05))
-             + _smooth_noise(rng, h, w, max(1.5, 0.5 / mpp), rng.uniform(0.005, 0.02))
-             + rng.normal(0.0, rng.uniform(0.01, 0.03), (h, w)).astype(np.float32))
-    img = np.clip(colour[None, None, :] + shade[..., None], 0, 1).astype(np.float32)
-    patches = np.zeros((h, w), np.float32)
-    for _ in range(int(rng.integers(0, 5))):
-        c = (int(rng.integers(0, w)), int(rng.integers(0, h)))
-        ax = (max(1, int(rng.uniform(1, 4) / mpp)), max(1, int(rng.uniform(0.5, 2.5) / mpp)))
-        cv2.ellipse(patches, c, ax, float(rng.uniform(0, 180)), 0, 360, float(rng.choice([-1.0, 1.0])), -1)
-    img += (patches * rng.uniform(0.03, 0.08))[..., None]
-
-    # paint wear: multiplicative alpha, low-frequency blotches and grain
-    wear = rng.uniform(0.0, 0.6)
-    alpha = np.clip(1.0 - wear * (0.5 + _smooth_noise(rng, h, w, max(1.5, 0.6 / mpp), 0.5))
-                    - rng.uniform(0, 0.25) * rng.random((h, w)), 0.15, 1.0).astype(np.float32)
-    paint_w = rng.uniform(0.12, 0.2)
-    dash, gap = rng.uniform(2.0, 4.0), rng.uniform(3.0, 7.0)
-    white = np.clip(_WHITE * rng.uniform(0.85, 1.0) + rng.normal(0, 0.01, 3), 0, 1)
-    yellow = np.clip(_YELLOW * rng.uniform(0.85, 1.0) + rng.normal(0, 0.02, 3), 0, 1)
-    curb = np.clip(rng.uniform(0.55, 0.75) + rng.normal(0, 0.02, 3), 0, 1)
-
-    def thickness(metres):
-        return max(1, int(round(metres / mpp)))
-
-    def line_mask(polylines, width_m):
-        m = np.zeros((h, w), np.uint8)
-        pts = [_cv_pts(canvas, p) for p in polylines if len(p) >= 2]
-        if pts:
-            cv2.polylines(m, pts, False, 255, thickness(width_m), cv2.LINE_AA, _SHIFT)
-        return m.astype(np.float32) / 255.0
-
-    styles = frame.meta.get("divider_style") if isinstance(frame.meta, dict) else None
-    colours = frame.meta.get("divider_colour") if isinstance(frame.meta, dict) else None
-    if not (isinstance(styles, list) and len(styles) == len(frame.gt)):
-        styles = None
-    if not (isinstance(colours, list) and len(colours) == len(frame.gt)):
-        colours = None
-
-    xy = None
+    img = _asphalt(rng, h, w, float(np.mean(canvas.metres_per_pixel)))
+    paint = _Paint(rng, canvas)
+    styles = meta_list(frame, "divider_style") or None
+    colours = meta_list(frame, "divider_colour") or None
     for k, e in enumerate(frame.gt):
         if len(e.points) < 2:
             continue
         name, geometry = classes.name(e.class_id), classes.geometry(e.class_id)
         if name == "boundary":
             # curb: a light concrete band on a dark gutter line
-            _blend(img, line_mask([e.points], 0.45), curb, 1.0)
-            _blend(img, line_mask([e.points], 0.08), curb * 0.35, 1.0)
+            _blend(img, paint.line_mask([e.points], 0.45), paint.curb, 1.0)
+            _blend(img, paint.line_mask([e.points], 0.08), paint.curb * 0.35, 1.0)
         elif name == "divider":
-            style = styles[k] if styles and styles[k] else str(rng.choice(["solid", "dashed", "dashed"]))
-            col = colours[k] if colours and colours[k] else str(rng.choice(["white", "white", "yellow"]))
-            col = yellow if col == "yellow" else white
-            if style == "double_solid":
-                pieces = [_offset(e.points, 0.15), _offset(e.points, -0.15)]
-            elif style == "dashed":
-                pieces = _dashes(e.points, dash, gap, rng.uniform(0, dash + gap))
-            else:
-                pieces = [e.points]
-            _blend(img, line_mask(pieces, paint_w), col, alpha)
+            paint.divider(img, e.points, styles and styles[k], colours and colours[k])
         elif geometry == "line":
-            _blend(img, line_mask([e.points], paint_w), white, alpha)
+            _blend(img, paint.line_mask([e.points], paint.width), paint.white, paint.alpha)
         else:
-            m = np.zeros((h, w), np.uint8)
-            cv2.fillPoly(m, [_cv_pts(canvas, e.points)], 255, cv2.LINE_AA, _SHIFT)
-            mask = m.astype(np.float32) / 255.0
-            if name == "ped_crossing":
-                # zebra stripes across the crossing's long axis (principal axis of its ring)
-                if xy is None:
-                    xy = canvas.pixel_centres(torch.float64).numpy()
-                p = e.points - e.points.mean(0)
-                _, _, vt = np.linalg.svd(p, full_matrices=False)
-                axis = vt[0]
-                s = xy @ axis
-                period = rng.uniform(0.9, 1.3)
-                stripes = (np.mod(s - rng.uniform(0, period), period) < period * rng.uniform(0.45, 0.55))
-                _blend(img, mask * stripes.astype(np.float32), white, alpha)
-            else:
-                tint = np.clip(rng.uniform(0.3, 0.8, 3), 0, 1)
-                _blend(img, mask, tint, 0.35 * alpha)
+            paint.area(img, e.points, name == "ped_crossing")
     img = np.clip(img, 0, 1) ** rng.uniform(0.85, 1.15)  # contrast varies by seed
     out = torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1)))
     return out.to(device=device, dtype=dtype)
@@ -251,7 +252,7 @@ def place_occluders(frame: MapFrame, canvas: Canvas, *, classes: ClassTable = DE
         >>> place_occluders(MapFrame(), Canvas(), seed=0, count=3).shape
         torch.Size([3, 6])
     """
-    _check_frame(frame, classes, canvas)
+    check_frame_args(frame, canvas, classes)
     rng = np.random.default_rng(_check_seed(seed) + 7919)
     n = int(rng.integers(2, 7)) if count is None else int(count)
     if n < 0:
@@ -304,6 +305,162 @@ def _box_corners(box, margin=0.0):
     return np.array(corners)
 
 
+def _ground_views(tex, rig, canvas, surface, relief):
+    """The textured ground in every camera: ``(C, 3, h, w)`` image, ``(C, h, w)`` on-canvas,
+    ``(C, h, w, 3)`` rays, ``(C, h, w)`` ground depth and ``(C, h, w, 2)`` ground hits."""
+    rays = pixel_rays(rig)
+    if relief > 0:
+        ground, on_canvas, t_ground, xy = render_relief_ground(tex, rig, canvas, surface, rays)
+    else:
+        ground, on_canvas = _render_ground(tex, rig, canvas, 0.0)
+        t_ground, xy = ground_hits(rig, 0.0, rays)
+    return ground, on_canvas, rays, t_ground, xy
+
+
+def _sky_and_haze(rng, tex, ground, on_canvas, rays, t_ground):
+    """(C, 3, h, w): sky from horizon haze to zenith blue by elevation; the road beyond the
+    canvas in mean asphalt; haze towards the horizon colour with the distance (fully at t = inf)."""
+    c_n, _, h, w = ground.shape
+    dt, dev = ground.dtype, ground.device
+
+    def col(v):
+        return torch.tensor(np.asarray(v, dtype=np.float64), dtype=dt, device=dev)[:, None, None]
+
+    horizon = col(np.clip(rng.uniform(0.75, 0.92) + rng.normal(0, 0.02, 3), 0, 1))
+    zenith = col(np.clip(np.array([0.35, 0.55, 0.85]) * rng.uniform(0.8, 1.1) + rng.normal(0, 0.03, 3), 0, 1))
+    dz = rays[..., 2]
+    to_ground = ((dz < 0) | torch.isfinite(t_ground))[:, None]  # rays that meet the road (uphill too)
+    sky_t = (dz * torch.rsqrt((rays * rays).sum(-1))).mul_(1 / 0.55).clamp_(0, 1)[:, None]  # (C, 1, h, w)
+    far = tex.mean(dim=(1, 2))[:, None, None]
+    img = torch.where(on_canvas[:, None], ground, far.expand(c_n, 3, h, w))
+    fog = torch.exp(t_ground * (-1.0 / rng.uniform(150.0, 400.0)))[:, None].neg_().add_(1.0)
+    fog = torch.where(to_ground, fog, torch.ones_like(fog))
+    img.mul_(1.0 - fog).add_(fog * horizon)
+    img.add_(sky_t * (1.0 - to_ground.to(dt)) * (zenith - horizon))
+    return img
+
+
+def _box_window(uv, cdepth, h, w):
+    """Pixel window ``(v0, v1, u0, u1)`` of a box's margin corners in one camera (``uv`` (8, 2),
+    ``cdepth`` (8,)): the whole image when some corner is behind it; None when all are or the
+    window is empty."""
+    if bool((cdepth <= 1e-3).all()):
+        return None
+    if bool((cdepth <= 1e-3).any()):
+        u0, u1, v0, v1 = 0, w, 0, h
+    else:
+        u0 = max(0, int(math.floor(float(uv[:, 0].min()))))
+        u1 = min(w, int(math.ceil(float(uv[:, 0].max()))) + 1)
+        v0 = max(0, int(math.floor(float(uv[:, 1].min()))))
+        v1 = min(h, int(math.ceil(float(uv[:, 1].max()))) + 1)
+    if u0 >= u1 or v0 >= v1:
+        return None
+    return v0, v1, u0, u1
+
+
+def _box_colour(paint, rot, sun, d, o, tnear, face, height):
+    """Shaded box colour ``(3, ...)``: Lambert with the sun, a glass band in the upper part and
+    a dark wheels band (local ray directions ``d``, origin ``o``, entry depth and face)."""
+    sign = torch.sign(torch.gather(-d, -1, face[..., None]))[..., 0]
+    normal_local = torch.nn.functional.one_hot(face, 3).to(d.dtype) * sign[..., None]
+    normal = normal_local @ rot.T
+    lam = 0.45 + 0.55 * (normal @ sun).clamp(min=0)
+    zloc = o[2] + tnear * d[..., 2] + o.new_tensor(height / 2)  # height above the road
+    colour = paint[:, None, None] * lam[None]
+    glass = (zloc > 0.55 * height) & (zloc < 0.9 * height) & (face != 2)
+    colour = torch.where(glass[None], 0.12 * lam[None] + 0.05, colour)
+    return torch.where((zloc < 0.3)[None] & (face != 2)[None], 0.06 * lam[None], colour)
+
+
+class _Box:
+    """One occluder box in the rig's dtype: rotation (columns u = width, v = length, z), half
+    sizes, centre standing on the relief, paint colour and margin corners."""
+
+    def __init__(self, box, rng, surface, dt, dev):
+        x, y, yaw, length, width, height = box
+        self.height = height
+        self.paint = torch.tensor(np.clip(rng.choice([rng.uniform(0.05, 0.9, 3), np.full(3, rng.uniform(0.05, 0.95))]),
+                                          0, 1), dtype=dt, device=dev)
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        self.rot = torch.tensor([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]], dtype=dt, device=dev)
+        self.half = torch.tensor([width / 2, length / 2, height / 2], dtype=dt, device=dev)
+        base = float(surface.height(torch.tensor([x, y], dtype=torch.float64)))  # stands on the relief
+        self.centre = torch.tensor([x, y, height / 2 + base], dtype=dt, device=dev)
+        self.corners = torch.tensor(_box_corners(box, margin=0.4), dtype=dt, device=dev)
+        self.corners[:, 2] += base
+
+
+def _draw_box(img, depth, occ, ci, win, box, ray, centre_cam, road, gxy, sun):
+    """Ray-cast one box in camera ``ci`` inside its window: contact shadow on the visible road
+    around the footprint, then the shaded box where it is nearer than ``depth``."""
+    v0, v1, u0, u1 = win
+    rot, half, centre = box.rot, box.half, box.centre
+    d = ray @ rot  # local directions (rot^T d)
+    o = (centre_cam - centre) @ rot
+    dsafe = torch.where(d.abs() > 1e-12, d, torch.full_like(d, 1e-12))
+    t1 = (-half - o) / dsafe
+    t2 = (half - o) / dsafe
+    tmin, tmax = torch.minimum(t1, t2), torch.maximum(t1, t2)
+    tnear, face = tmin.max(dim=-1)
+    tfar = tmax.min(dim=-1).values
+    hit = (tnear < tfar) & (tnear > 1e-3)
+    gl = (gxy - centre[:2]) @ rot[:2, :2]
+    dist = torch.maximum(gl[..., 0].abs() - half[0], gl[..., 1].abs() - half[1])
+    shadow = (dist / 0.4).clamp_(0, 1).mul_(0.6).add_(0.4)  # 0.4 inside, 1 from 0.4 m out
+    img[ci, :, v0:v1, u0:u1] *= torch.where(road, shadow, 1.0)
+    front = hit & (tnear < depth[ci, v0:v1, u0:u1])
+    if not bool(front.any()):
+        return
+    colour = _box_colour(box.paint, rot, sun, d, o, tnear, face, box.height)
+    region = img[ci, :, v0:v1, u0:u1]
+    img[ci, :, v0:v1, u0:u1] = torch.where(front[None], colour, region)
+    depth[ci, v0:v1, u0:u1] = torch.where(front, tnear, depth[ci, v0:v1, u0:u1])
+    occ[ci, v0:v1, u0:u1] |= front
+
+
+def _draw_occluders(img, boxes, rng, rig, surface, rays, t_ground, xy):
+    """Draw the ``(K, 6)`` boxes into ``img`` (in place); returns the ``(C, h, w)`` occluder mask."""
+    c_n, _, h, w = img.shape
+    dt, dev = img.dtype, img.device
+    occ = torch.zeros(c_n, h, w, dtype=torch.bool, device=dev)
+    if not len(boxes):
+        return occ
+    depth = t_ground.clone()
+    road = torch.isfinite(t_ground)  # pixels whose ray meets the road plane
+    centres, e = rig.centres, rig.ego_to_cam
+    sun = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0.6, 1.5)])
+    sun = torch.tensor(sun / np.linalg.norm(sun), dtype=dt, device=dev)
+    for raw in boxes.tolist():
+        box = _Box(raw, rng, surface, dt, dev)
+        uv, _ = rig.project(box.corners)
+        cdepth = box.corners @ e[:, 2, :3].T + e[:, 2, 3]  # (8, C)
+        for ci in range(c_n):
+            win = _box_window(uv[ci], cdepth[:, ci], h, w)
+            if win is None:
+                continue
+            v0, v1, u0, u1 = win
+            _draw_box(img, depth, occ, ci, win, box, rays[ci, v0:v1, u0:u1], centres[ci],
+                      road[ci, v0:v1, u0:u1], xy[ci, v0:v1, u0:u1], sun)
+    return occ
+
+
+def _photometry(img, rng, seed):
+    """Per-camera exposure and colour cast, vignetting and luminance sensor noise (in place)."""
+    c_n, _, h, w = img.shape
+    dt, dev = img.dtype, img.device
+    gen = torch.Generator().manual_seed(seed)
+    gain = torch.tensor(rng.uniform(0.75, 1.25) * rng.uniform(0.88, 1.12, c_n), dtype=dt, device=dev)
+    cast = torch.tensor(rng.normal(1.0, 0.04, (c_n, 3)), dtype=dt, device=dev)
+    vs = torch.linspace(-1, 1, h, dtype=dt, device=dev)[:, None]
+    us = torch.linspace(-1, 1, w, dtype=dt, device=dev)[None, :]
+    vignette = 1.0 - rng.uniform(0.05, 0.3) * (us ** 2 + vs ** 2) / 2
+    gc = (gain[:, None] * cast)[:, :, None, None]  # (C, 3, 1, 1)
+    img.mul_(gc * vignette)
+    # sensor noise: luminance grain shared by the channels (colour comes from the casts)
+    sigma = rng.uniform(0.005, 0.03)
+    img.add_(torch.randn((c_n, 1, h, w), generator=gen, dtype=dt).to(dev), alpha=sigma)
+
+
 def render_views(frame: MapFrame, rig: CameraRig, canvas: Canvas, *, classes: ClassTable = DEFAULT_CLASSES,
                  seed: int = 0, occluders: bool = True, num_occluders: int | None = None,
                  noise: bool = True, relief: float = 0.0) -> dict:
@@ -336,123 +493,20 @@ def render_views(frame: MapFrame, rig: CameraRig, canvas: Canvas, *, classes: Cl
         >>> out["occluders"].shape, out["ground_mask"].shape
         (torch.Size([2, 6]), torch.Size([6, 1, 32, 56]))
     """
-    _check_frame(frame, classes, canvas)
+    check_frame_args(frame, canvas, classes)
     if not isinstance(rig, CameraRig):
         raise TypeError(f"rig: expected a CameraRig, got {type(rig).__name__}")
     seed = _check_seed(seed)
-    dt, dev = rig.dtype, rig.device
     rng = np.random.default_rng(seed + 104729)
-    c_n = len(rig)
-    h, w = rig.image_size
-
-    tex = paint_bev(frame, canvas, classes=classes, seed=seed, dtype=dt, device=dev)
-    # (C, 3, h, w) ground image, (C, h, w, 3) rays, (C, h, w) ground depth, (C, h, w, 2) hits
-    rays = pixel_rays(rig)
+    tex = paint_bev(frame, canvas, classes=classes, seed=seed, dtype=rig.dtype, device=rig.device)
     surface = GroundRelief.from_seed(seed, relief)
-    if relief > 0:
-        ground, on_canvas, t_ground, xy = render_relief_ground(tex, rig, canvas, surface, rays)
-    else:
-        ground, on_canvas = _render_ground(tex, rig, canvas, 0.0)
-        t_ground, xy = ground_hits(rig, 0.0, rays)
-
-    def col(v):
-        return torch.tensor(np.asarray(v, dtype=np.float64), dtype=dt, device=dev)[:, None, None]
-
-    # sky: horizon haze to zenith blue by elevation; far road: mean asphalt fading into haze
-    horizon = col(np.clip(rng.uniform(0.75, 0.92) + rng.normal(0, 0.02, 3), 0, 1))
-    zenith = col(np.clip(np.array([0.35, 0.55, 0.85]) * rng.uniform(0.8, 1.1) + rng.normal(0, 0.03, 3), 0, 1))
-    dz = rays[..., 2]
-    to_ground = ((dz < 0) | torch.isfinite(t_ground))[:, None]  # rays that meet the road (uphill too)
-    sky_t = (dz * torch.rsqrt((rays * rays).sum(-1))).mul_(1 / 0.55).clamp_(0, 1)[:, None]  # (C, 1, h, w)
-    far = tex.mean(dim=(1, 2))[:, None, None]
-    img = torch.where(on_canvas[:, None], ground, far.expand(c_n, 3, h, w))
-    # haze: towards the horizon colour with the distance (fully at t = inf); above it the sky
-    fog = torch.exp(t_ground * (-1.0 / rng.uniform(150.0, 400.0)))[:, None].neg_().add_(1.0)
-    fog = torch.where(to_ground, fog, torch.ones_like(fog))
-    img.mul_(1.0 - fog).add_(fog * horizon)
-    img.add_(sky_t * (1.0 - to_ground.to(dt)) * (zenith - horizon))
-
+    ground, on_canvas, rays, t_ground, xy = _ground_views(tex, rig, canvas, surface, relief)
+    img = _sky_and_haze(rng, tex, ground, on_canvas, rays, t_ground)
     boxes = (place_occluders(frame, canvas, classes=classes, seed=seed, count=num_occluders) if occluders
              else torch.zeros(0, 6, dtype=torch.float64))
-    occ = torch.zeros(c_n, h, w, dtype=torch.bool, device=dev)
-    if len(boxes):
-        depth = t_ground.clone()
-        road = torch.isfinite(t_ground)  # pixels whose ray meets the road plane
-        centres = rig.centres
-        e = rig.ego_to_cam
-        sun = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0.6, 1.5)])
-        sun = torch.tensor(sun / np.linalg.norm(sun), dtype=dt, device=dev)
-        for box in boxes.tolist():
-            x, y, yaw, length, width, height = box
-            paint = torch.tensor(np.clip(rng.choice([rng.uniform(0.05, 0.9, 3), np.full(3, rng.uniform(0.05, 0.95))]),
-                                         0, 1), dtype=dt, device=dev)
-            cy, sy = math.cos(yaw), math.sin(yaw)
-            # box frame: columns u (width), v (length), z
-            rot = torch.tensor([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]], dtype=dt, device=dev)
-            half = torch.tensor([width / 2, length / 2, height / 2], dtype=dt, device=dev)
-            base = float(surface.height(torch.tensor([x, y], dtype=torch.float64)))  # stands on the relief
-            centre = torch.tensor([x, y, height / 2 + base], dtype=dt, device=dev)
-            corners = torch.tensor(_box_corners(box, margin=0.4), dtype=dt, device=dev)
-            corners[:, 2] += base
-            uv, _ = rig.project(corners)
-            cdepth = corners @ e[:, 2, :3].T + e[:, 2, 3]  # (8, C)
-            for ci in range(c_n):
-                if bool((cdepth[:, ci] <= 1e-3).all()):
-                    continue
-                if bool((cdepth[:, ci] <= 1e-3).any()):
-                    u0, u1, v0, v1 = 0, w, 0, h
-                else:
-                    u0 = max(0, int(math.floor(float(uv[ci, :, 0].min()))))
-                    u1 = min(w, int(math.ceil(float(uv[ci, :, 0].max()))) + 1)
-                    v0 = max(0, int(math.floor(float(uv[ci, :, 1].min()))))
-                    v1 = min(h, int(math.ceil(float(uv[ci, :, 1].max()))) + 1)
-                if u0 >= u1 or v0 >= v1:
-                    continue
-                d = rays[ci, v0:v1, u0:u1] @ rot  # local directions (rot^T d)
-                o = (centres[ci] - centre) @ rot
-                dsafe = torch.where(d.abs() > 1e-12, d, torch.full_like(d, 1e-12))
-                t1 = (-half - o) / dsafe
-                t2 = (half - o) / dsafe
-                tmin, tmax = torch.minimum(t1, t2), torch.maximum(t1, t2)
-                tnear, face = tmin.max(dim=-1)
-                tfar = tmax.min(dim=-1).values
-                hit = (tnear < tfar) & (tnear > 1e-3)
-                # contact shadow on the visible road around the footprint
-                gx = xy[ci, v0:v1, u0:u1]
-                gl = (gx - centre[:2]) @ rot[:2, :2]
-                dist = torch.maximum(gl[..., 0].abs() - half[0], gl[..., 1].abs() - half[1])
-                shadow = (dist / 0.4).clamp_(0, 1).mul_(0.6).add_(0.4)  # 0.4 inside, 1 from 0.4 m out
-                img[ci, :, v0:v1, u0:u1] *= torch.where(road[ci, v0:v1, u0:u1], shadow, 1.0)
-                front = hit & (tnear < depth[ci, v0:v1, u0:u1])
-                if not bool(front.any()):
-                    continue
-                # shading: Lambert with the sun; glass band in the upper part; dark wheels band
-                sign = torch.sign(torch.gather(-d, -1, face[..., None]))[..., 0]
-                normal_local = torch.nn.functional.one_hot(face, 3).to(dt) * sign[..., None]
-                normal = normal_local @ rot.T
-                lam = 0.45 + 0.55 * (normal @ sun).clamp(min=0)
-                zloc = o[2] + tnear * d[..., 2] + half[2]  # height above the road
-                colour = paint[:, None, None] * lam[None]
-                glass = (zloc > 0.55 * height) & (zloc < 0.9 * height) & (face != 2)
-                colour = torch.where(glass[None], 0.12 * lam[None] + 0.05, colour)
-                colour = torch.where((zloc < 0.3)[None] & (face != 2)[None], 0.06 * lam[None], colour)
-                region = img[ci, :, v0:v1, u0:u1]
-                img[ci, :, v0:v1, u0:u1] = torch.where(front[None], colour, region)
-                depth[ci, v0:v1, u0:u1] = torch.where(front, tnear, depth[ci, v0:v1, u0:u1])
-                occ[ci, v0:v1, u0:u1] |= front
-
+    occ = _draw_occluders(img, boxes, rng, rig, surface, rays, t_ground, xy)
     if noise:
-        gen = torch.Generator().manual_seed(seed)
-        gain = torch.tensor(rng.uniform(0.75, 1.25) * rng.uniform(0.88, 1.12, c_n), dtype=dt, device=dev)
-        cast = torch.tensor(rng.normal(1.0, 0.04, (c_n, 3)), dtype=dt, device=dev)
-        vs = torch.linspace(-1, 1, h, dtype=dt, device=dev)[:, None]
-        us = torch.linspace(-1, 1, w, dtype=dt, device=dev)[None, :]
-        vignette = 1.0 - rng.uniform(0.05, 0.3) * (us ** 2 + vs ** 2) / 2
-        gc = (gain[:, None] * cast)[:, :, None, None]  # (C, 3, 1, 1)
-        img.mul_(gc * vignette)
-        # sensor noise: luminance grain shared by the channels (colour comes from the casts)
-        sigma = rng.uniform(0.005, 0.03)
-        img.add_(torch.randn((c_n, 1, h, w), generator=gen, dtype=dt).to(dev), alpha=sigma)
+        _photometry(img, rng, seed)
     img = img.clamp_(0, 1)
     return {"images": img, "bev_texture": tex, "ground": ground,
             "ground_mask": (on_canvas & ~occ)[:, None], "occluder_mask": occ[:, None], "occluders": boxes,
