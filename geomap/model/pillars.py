@@ -165,12 +165,11 @@ def scatter_max(src: torch.Tensor, index: torch.Tensor, size: int) -> torch.Tens
     """Maximum of the rows of ``src`` per group ``index`` (gradient to the maxima); empty groups are 0.
 
     Args:
-        src: ``(M, C)``.
-        index: ``(M,)`` int64 group of every row, in ``[0, size)``.
-        size: number of groups ``G``.
+        src, index, size: as for :func:`scatter_mean`: ``(M, C)`` rows, their ``(M,)`` int64
+            groups in ``[0, size)`` and the number of groups ``G``.
 
     Returns:
-        ``(G, C)``.
+        ``(G, C)`` maxima.
 
     Example:
         >>> scatter_max(torch.tensor([[1.0], [-3.0], [-5.0]]), torch.tensor([0, 0, 2]), 3).tolist()
