@@ -41,29 +41,24 @@ def plot_pr_curves(raster=None, chamfer=None, out_dir=".") -> list[Path]:
     if raster is not None:
         for fam, per_class in raster.curves().items():
             for name, (rec, prec, thr) in per_class.items():
-                fig, ax = plt.subplots(figsize=(4.5, 4))
-                for t, p in zip(thr, prec):
-                    ax.plot(rec, p, label=f"IoU {t:.2f} (AP {p.mean():.3f})")
-                ax.set(xlabel="recall", ylabel="precision", xlim=(0, 1), ylim=(0, 1.02),
-                       title=f"AP_raster {name} ({fam})")
-                ax.legend(fontsize=7)
-                fig.tight_layout()
-                path = out / f"pr_raster_{name}.png"
-                save_figure(fig, path, dpi=100)
-                plt.close(fig)
-                written.append(path)
+                lines = [(rec, p, f"IoU {t:.2f} (AP {p.mean():.3f})") for t, p in zip(thr, prec)]
+                written.append(_plot_pr(plt, lines, f"AP_raster {name} ({fam})", out / f"pr_raster_{name}.png"))
     if chamfer is not None:
         for name, curves in chamfer.curves().items():
-            fig, ax = plt.subplots(figsize=(4.5, 4))
-            for rec, prec, t in curves:
-                r = np.concatenate([[0.0], rec])
-                p = np.concatenate([[prec[0] if len(prec) else 0.0], prec])
-                ax.plot(r, p, label=f"{t} m")
-            ax.set(xlabel="recall", ylabel="precision", xlim=(0, 1), ylim=(0, 1.02), title=f"AP_Chamfer {name}")
-            ax.legend(fontsize=7)
-            fig.tight_layout()
-            path = out / f"pr_chamfer_{name}.png"
-            save_figure(fig, path, dpi=100)
-            plt.close(fig)
-            written.append(path)
+            lines = [(np.concatenate([[0.0], rec]), np.concatenate([[prec[0] if len(prec) else 0.0], prec]), f"{t} m")
+                     for rec, prec, t in curves]
+            written.append(_plot_pr(plt, lines, f"AP_Chamfer {name}", out / f"pr_chamfer_{name}.png"))
     return written
+
+
+def _plot_pr(plt, lines, title, path):
+    """One precision-recall figure: ``lines`` of ``(recall, precision, label)``, written to ``path``."""
+    fig, ax = plt.subplots(figsize=(4.5, 4))
+    for rec, prec, label in lines:
+        ax.plot(rec, prec, label=label)
+    ax.set(xlabel="recall", ylabel="precision", xlim=(0, 1), ylim=(0, 1.02), title=title)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=100)
+    plt.close(fig)
+    return path
