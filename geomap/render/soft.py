@@ -42,6 +42,13 @@ Subgradients: where two segments are exactly equally near, the one with the smal
 (segment ``k`` joins points ``k`` and ``k + 1``; the polygon's closing segment has index
 ``L - 1``) gets the gradient (where the tie is at a vertex the two segments share, both give
 the same gradient). With ``squared=False`` the gradient at ``D = 0`` is 0.
+
+Backends (the ``backend`` argument of every renderer): ``"auto"`` (default): the fused CPU
+kernel for CPU tensors where numba imports and every point lies within the canvas widened by its
+size and the reach, else the torch path (which clips far-off segments exactly); ``"torch"``:
+always the torch path; ``"kernel"``: the fused kernel (CPU tensors only; it does not clip, so
+its float64 arithmetic rounds at coordinates far beyond the canvas). The backends agree to
+rounding.
 """
 from __future__ import annotations
 
@@ -907,12 +914,8 @@ def soft_polyline(points: torch.Tensor, size, tau: float = 2.0, *, lengths: torc
             ``"public"``: the public MapVR CUDA kernel's backward ``s * R * (1 - R) / tau``
             (``s = +1`` where ``R >= 0.5``, else ``-1``), which is weaker and points the wrong way
             on the ridge. The forward values are the same.
-        backend: ``"auto"`` (default): the fused CPU kernel for CPU tensors where numba imports
-            and every point lies within the canvas widened by its size and the reach, else the
-            torch path (which clips far-off segments exactly); ``"torch"``: always the torch
-            path; ``"kernel"``: the fused kernel (CPU tensors only; it does not clip, so its
-            float64 arithmetic rounds at coordinates far beyond the canvas). The backends agree
-            to rounding.
+        backend: ``"auto"`` (default), ``"torch"`` or ``"kernel"``: see Backends in the
+            module documentation.
 
     Returns:
         ``(..., H, W)`` values in ``[0, 1]``, the dtype and device of ``points``.
@@ -945,12 +948,8 @@ def soft_polygon(points: torch.Tensor, size, tau: float = 4.0, *, lengths: torch
         lengths: optional integer tensor of shape ``(...)``: element ``k`` uses its first
             ``lengths[k]`` points; 0 gives an all-zero mask.
         squared: squared (default) or Euclidean distance to the nearest boundary segment.
-        backend: ``"auto"`` (default): the fused CPU kernel for CPU tensors where numba imports
-            and every point lies within the canvas widened by its size and the reach, else the
-            torch path (which clips far-off segments exactly); ``"torch"``: always the torch
-            path; ``"kernel"``: the fused kernel (CPU tensors only; it does not clip, so its
-            float64 arithmetic rounds at coordinates far beyond the canvas). The backends agree
-            to rounding.
+        backend: ``"auto"`` (default), ``"torch"`` or ``"kernel"``: see Backends in the
+            module documentation.
 
     Returns:
         ``(..., H, W)`` values in ``[0, 1]``, the dtype and device of ``points``.
@@ -986,12 +985,8 @@ def render_elements(points: torch.Tensor, labels: torch.Tensor, size, *, classes
         squared: squared (default) or Euclidean distance.
         line_grad: gradient of the line classes, ``"exact"`` (default) or ``"public"`` (the
             public MapVR kernel's formula, see :func:`soft_polyline`); polygons are exact.
-        backend: ``"auto"`` (default): the fused CPU kernel for CPU tensors where numba imports
-            and every point lies within the canvas widened by its size and the reach, else the
-            torch path (which clips far-off segments exactly); ``"torch"``: always the torch
-            path; ``"kernel"``: the fused kernel (CPU tensors only; it does not clip, so its
-            float64 arithmetic rounds at coordinates far beyond the canvas). The backends agree
-            to rounding.
+        backend: ``"auto"`` (default), ``"torch"`` or ``"kernel"``: see Backends in the
+            module documentation.
 
     Returns:
         ``(N, H, W)`` soft masks.
