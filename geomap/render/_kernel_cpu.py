@@ -144,30 +144,31 @@ def _element_box(box, ns):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def _seg_dist(wx, wy, beta, alpha, dx, dy, squared):
+    """``D`` of the point ``(wx, wy)`` (relative to the segment start) to the segment ``(dx, dy)``:
+    the projection ``t = clip(beta + wx * alpha, 0, 1)`` (``beta`` carries the row's ``wy`` term),
+    squared or Euclidean."""
+    t = min(max(beta + wx * alpha, 0.0), 1.0)
+    ex = wx - t * dx
+    ey = wy - t * dy
+    dd = ex * ex + ey * ey
+    if not squared:
+        dd = math.sqrt(dd)
+    return dd
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def _span_min(drow, j0, c0x, beta, alpha, dx, dy, wy, squared):
     """``drow[j] = min(drow[j], D)`` of the columns ``j0 + j`` of one row span (no segment tracking)."""
     for j in range(drow.shape[0]):
-        wx = (j0 + j) + c0x
-        t = min(max(beta + wx * alpha, 0.0), 1.0)
-        ex = wx - t * dx
-        ey = wy - t * dy
-        dd = ex * ex + ey * ey
-        if not squared:
-            dd = math.sqrt(dd)
-        drow[j] = min(drow[j], dd)
+        drow[j] = min(drow[j], _seg_dist((j0 + j) + c0x, wy, beta, alpha, dx, dy, squared))
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _span_track(drow, srow, j0, c0x, beta, alpha, dx, dy, wy, squared, s):
     """As :func:`_span_min`, and ``srow[j] = s`` where ``D`` is strictly smaller."""
     for j in range(drow.shape[0]):
-        wx = (j0 + j) + c0x
-        t = min(max(beta + wx * alpha, 0.0), 1.0)
-        ex = wx - t * dx
-        ey = wy - t * dy
-        dd = ex * ex + ey * ey
-        if not squared:
-            dd = math.sqrt(dd)
+        dd = _seg_dist((j0 + j) + c0x, wy, beta, alpha, dx, dy, squared)
         better = dd < drow[j]
         drow[j] = dd if better else drow[j]
         srow[j] = s if better else srow[j]
