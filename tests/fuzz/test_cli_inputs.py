@@ -74,15 +74,24 @@ def _result(path: Path):
     return json.loads(path.read_text()) if path.exists() else None
 
 
+def _clean_run(prepare):
+    """The CLI's result on clean inputs: ``prepare(d)`` writes them into a fresh folder ``d`` and
+    returns the argv and the result file; the run must succeed."""
+    with tempfile.TemporaryDirectory() as d:
+        argv, out = prepare(Path(d))
+        rc, err = run_cli(argv)
+        assert rc == 0, err
+        return _result(out)
+
+
 # -- toolkit frames ---------------------------------------------------------------------------
 @functools.lru_cache(maxsize=None)
 def _clean_eval():
-    with tempfile.TemporaryDirectory() as d:
-        d = Path(d)
+    def prepare(d):
         write_frames(_frames(), d / "f.json")
-        rc, err = run_cli(["eval", "all", d / "f.json", "--quiet", "--out", d / "r.json"])
-        assert rc == 0, err
-        return _result(d / "r.json")
+        return ["eval", "all", d / "f.json", "--quiet", "--out", d / "r.json"], d / "r.json"
+
+    return _clean_run(prepare)
 
 
 @FUZZ
@@ -108,15 +117,14 @@ def test_toolkit_frames(data):
 # -- MapTR results and ground truth -----------------------------------------------------------
 @functools.lru_cache(maxsize=None)
 def _clean_maptr():
-    with tempfile.TemporaryDirectory() as d:
-        d = Path(d)
-        from geomap.metrics import write_maptr
+    from geomap.metrics import write_maptr
 
+    def prepare(d):
         write_maptr(_frames(), d / "p.json", d / "g.json")
-        rc, err = run_cli(["eval", "chamfer", "--pred", d / "p.json", "--gt", d / "g.json", "--quiet",
-                           "--out", d / "r.json"])
-        assert rc == 0, err
-        return _result(d / "r.json")
+        return ["eval", "chamfer", "--pred", d / "p.json", "--gt", d / "g.json", "--quiet", "--out", d / "r.json"], \
+            d / "r.json"
+
+    return _clean_run(prepare)
 
 
 @FUZZ
@@ -144,12 +152,11 @@ POSES = [{"token": "a", "translation": [50.0, 0.0, 1.5], "rotation": [1.0, 0.0, 
 
 @functools.lru_cache(maxsize=None)
 def _clean_nuscenes():
-    with tempfile.TemporaryDirectory() as d:
-        d = Path(d)
+    def prepare(d):
         (d / "p.json").write_text(json.dumps(POSES))
-        rc, err = run_cli(["data", "nuscenes", NUSCENES, "--poses", d / "p.json", "--quiet", "--out", d / "f.json"])
-        assert rc == 0, err
-        return _result(d / "f.json")
+        return ["data", "nuscenes", NUSCENES, "--poses", d / "p.json", "--quiet", "--out", d / "f.json"], d / "f.json"
+
+    return _clean_run(prepare)
 
 
 @FUZZ
@@ -185,11 +192,7 @@ def _av2_argv(log, out):
 
 @functools.lru_cache(maxsize=None)
 def _clean_av2():
-    with tempfile.TemporaryDirectory() as d:
-        log, _, _ = _av2_copy(Path(d))
-        rc, err = run_cli(_av2_argv(log, Path(d) / "f.json"))
-        assert rc == 0, err
-        return _result(Path(d) / "f.json")
+    return _clean_run(lambda d: (_av2_argv(_av2_copy(d)[0], d / "f.json"), d / "f.json"))
 
 
 def _mutate_table(data, path: Path):
@@ -300,10 +303,7 @@ def _predict_argv(ckpt, out):
 
 @functools.lru_cache(maxsize=None)
 def _clean_predictions():
-    with tempfile.TemporaryDirectory() as d:
-        rc, err = run_cli(_predict_argv(_checkpoint(), Path(d) / "p.json"))
-        assert rc == 0, err
-        return _result(Path(d) / "p.json")
+    return _clean_run(lambda d: (_predict_argv(_checkpoint(), d / "p.json"), d / "p.json"))
 
 
 def _resave(state, path):
