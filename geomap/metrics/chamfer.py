@@ -1,4 +1,4 @@
-"""AP_Chamfer: MapTR's / VectorMapNet's Chamfer-distance metric (``spec/ap_chamfer.md``), exact and fast.
+"""AP_Chamfer: MapTR's / VectorMapNet's Chamfer-distance metric, exact and fast.
 
 The numbers equal MapTR's evaluation code: shapely's arc-length resampling to 100 points
 (reproduced bit for bit by :func:`resample_polylines`), the 2 m flat/mitre buffer pre-filter,

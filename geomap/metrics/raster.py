@@ -1,4 +1,4 @@
-"""AP_raster: the MapVR paper's rasterization-based metric (``spec/ap_raster.md``), exact and fast.
+"""AP_raster: the MapVR paper's rasterization-based metric, exact and fast.
 
 Every number equals the public toolkit's (``MapVectorizationEvalToolkit``): the same OpenCV
 scanline masks, the same 5 x 5 dilation, plain mask IoU, COCO-style greedy matching (ties to

@@ -1,6 +1,6 @@
 """The BEV canvas: the one place where metres meet pixels.
 
-Frames (DESIGN.md): ego BEV, ``x`` lateral (right positive), ``y`` longitudinal (forward
+Frames: the ego BEV frame, ``x`` lateral (right positive), ``y`` longitudinal (forward
 positive), metres. A canvas covers ``x_range x y_range`` with ``height`` rows along ``y`` and
 ``width`` columns along ``x``.
 
