@@ -329,7 +329,7 @@ class Trainer:
         amp = torch.autocast("cuda", dtype=torch.float16) if self.use_amp else nullcontext()
         with amp:
             out = self.model(inputs)
-        out = {k: [x.float() for x in v] for k, v in out.items()}
+        out = {k: (v.float() if isinstance(v, torch.Tensor) else [x.float() for x in v]) for k, v in out.items()}
         loss, terms = self.criterion(out, targets)
         terms = {k: float(v) for k, v in terms.items()}
         finite = torch.isfinite(loss.detach()).to(torch.float32)

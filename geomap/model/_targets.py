@@ -13,13 +13,50 @@ DENSE = ("dense", "dense_lengths")
 
 
 def default_renderer() -> Callable:
-    """``geomap.render.render_elements`` (imported lazily: geomap.render is a leaf package)."""
-    try:
-        from geomap.render.soft import render_elements
-    except ImportError as e:  # pragma: no cover - only before geomap.render.soft exists
-        raise ImportError("the rendered dice terms need geomap.render.render_elements (the soft renderer); "
-                          f"it could not be imported: {e}") from e
+    """``geomap.render.render_elements`` (imported when first needed)."""
+    from geomap.render.soft import render_elements
+
     return render_elements
+
+
+@torch.no_grad()
+def bev_seg_targets(targets, size, classes: ClassTable, *, device=None) -> torch.Tensor:
+    """Per-class binary BEV masks of the ground truths, for the auxiliary segmentation loss.
+
+    Each ground truth's fixed-N points (normalized, ``(x, y) * (W, H)`` = soft-renderer pixel
+    units, as the decoder's sampling) are drawn by OpenCV at ``size``: lines one pixel wide,
+    polygons filled; the masks of a class are united.
+
+    Args:
+        targets: the ``collate_maps`` dict (``labels``, ``points``).
+        size: ``(H, W)``, the BEV feature grid.
+        classes: class table (geometry per class).
+        device: where the result goes.
+
+    Returns:
+        ``(B, C, H, W)`` float masks, 0 or 1.
+
+    Example:
+        >>> from geomap.classes import DEFAULT_CLASSES
+        >>> t = {"labels": [torch.tensor([2])], "points": [torch.tensor([[[0.1, 0.5], [0.9, 0.5]]])]}
+        >>> m = bev_seg_targets(t, (4, 10), DEFAULT_CLASSES)
+        >>> m.shape, m[0, 2, 2].tolist()
+        (torch.Size([1, 3, 4, 10]), [0.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0])
+    """
+    from geomap.render.hard import hard_render
+
+    H, W = (int(v) for v in size)
+    B, C = len(targets["labels"]), classes.num_classes
+    out = torch.zeros((B, C, H, W))
+    scale = torch.tensor([W, H], dtype=torch.float64)
+    for b, (lab, pts) in enumerate(zip(targets["labels"], targets["points"])):
+        if not lab.numel():
+            continue
+        lab = lab.long().cpu()
+        pix = pts.detach().cpu().double() * scale - 0.5  # OpenCV's integer coordinate is a pixel centre
+        masks = hard_render(pix.numpy(), (H, W), [classes.geometry(int(c)) for c in lab], shift=2)
+        out[b].index_add_(0, lab, torch.from_numpy(masks).float())
+    return out.clamp_(max=1.0).to(device) if device is not None else out.clamp_(max=1.0)
 
 
 def check_outputs(outputs) -> tuple[list[torch.Tensor], list[torch.Tensor]]:

@@ -63,6 +63,10 @@ class ModelConfig:
         reg_init: last layer of each point-regression branch: ``"zero"`` (every layer starts
             at its reference points) or ``"default"`` (PyTorch's ``Linear`` initialisation, as
             MapTR, whose zero-initialisation line is commented out).
+        aux_seg: add MapTRv2's auxiliary BEV segmentation head (a 3 x 3 conv, ReLU and a 1 x 1
+            conv to ``num_classes`` logits on the BEV features); the network then also returns
+            ``"bev_seg"`` ``(B, num_classes, Hb, Wb)``, supervised when the recipe's
+            ``seg_weight`` > 0. Not used at inference.
         self_attn: ``"full"`` (MapTR: one attention over all ``Q * N`` point queries) or
             ``"decoupled"`` (across instances per point index, then within each instance:
             ``O(Q^2 N + N^2 Q)`` instead of ``O(Q^2 N^2)``).
@@ -97,6 +101,7 @@ class ModelConfig:
     ffn_dims: int = 128
     dropout: float = 0.0
     reg_init: Literal["zero", "default"] = "zero"
+    aux_seg: bool = False
     self_attn: str = "decoupled"
     bev_encoder_blocks: int = 2
     bev_stem_channels: int = 32
@@ -154,6 +159,8 @@ class ModelConfig:
         if self.lifting.kind != "ipm" and (self.embed_dims % self.lifting.num_heads or self.embed_dims % 2):
             raise ValueError(f"embed_dims: expected an even multiple of lifting.num_heads={self.lifting.num_heads}, "
                              f"got {self.embed_dims}")
+        if not isinstance(self.aux_seg, bool):
+            raise TypeError(f"aux_seg: expected a bool, got {self.aux_seg!r}")
         if self.reg_init not in ("zero", "default"):
             raise ValueError(f"reg_init: expected 'zero' or 'default', got {self.reg_init!r}")
         set_("pillar_size", _pair(self.pillar_size, "pillar_size", float))

@@ -14,6 +14,9 @@ number of ground truths in the batch (``max(G, 1)``), as MapTR normalizes:
 - dir: ``maptr``: ``1 - cos(pred segment i, GT segment i)`` (MapTR's PtsDirCosLoss),
   ``mapvr``: ``1 - cos(pred segment i, pred segment i + 1)`` (self-direction, the public
   code's cosine-embedding loss); segments in metres; summed over segments / ``G``.
+- seg (optional, ``seg_weight`` > 0): MapTRv2's auxiliary BEV segmentation, a weighted binary
+  cross-entropy of the network's ``bev_seg`` logits against the ground truths drawn at the BEV
+  grid; once per call, not per decoder layer.
 
 All decoder layers are matched in one matcher call, only matched predictions are rendered (one
 batched call for all layers), and the ground-truth masks are rendered once per call and
@@ -22,7 +25,7 @@ reused by every layer.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Mapping
 
 import torch
 import torch.nn.functional as F
@@ -30,7 +33,8 @@ from torch import nn
 
 from ..classes import DEFAULT_CLASSES, ClassTable
 from ..render.canvas import Canvas
-from ._targets import check_outputs, check_targets, default_renderer, render_normalized, render_targets
+from ._targets import (bev_seg_targets, check_outputs, check_targets, default_renderer, render_normalized,
+                       render_targets)
 from .matcher import HungarianMatcher
 from .recipes import Recipe
 
@@ -218,6 +222,10 @@ class SetCriterion(nn.Module):
                 v = weights[term] * self.get_loss(term, layer, logits, points, matched[layer], batch)
                 total = total + v
                 sums[term] = sums[term] + v.detach()
+        if self.recipe.seg_weight > 0:  # MapTRv2's auxiliary BEV segmentation (once, not per layer)
+            v = self.recipe.seg_weight * self.loss_seg(outputs, targets)
+            total = total + v
+            sums["seg"] = v.detach()
         return total, {k: float(v) for k, v in sums.items()}  # one device sync per term, not per layer
 
     def get_loss(self, term: str, layer: int, logits, points, matched, batch) -> torch.Tensor:
@@ -269,6 +277,20 @@ class SetCriterion(nn.Module):
         if r.dir_mode == "self":
             return self_direction_loss(pred).sum() / batch.num_gts
         return gt_direction_loss(pred, batch.perms[g_idx, k_idx] * batch.span).sum() / batch.num_gts
+
+    def loss_seg(self, outputs, targets) -> torch.Tensor:
+        """Binary cross-entropy of ``outputs["bev_seg"]`` ``(B, C, Hb, Wb)`` logits against the
+        ground truths drawn at that grid (:func:`bev_seg_targets`), positives weighted by
+        ``seg_pos_weight``, averaged over pixels."""
+        seg = outputs.get("bev_seg") if isinstance(outputs, Mapping) else None
+        C = self.classes.num_classes
+        if not isinstance(seg, torch.Tensor) or seg.dim() != 4 or seg.shape[1] != C:
+            raise ValueError(f"outputs['bev_seg']: the recipe's seg_weight > 0 needs (B, {C}, Hb, Wb) BEV "
+                             f"segmentation logits (a model with aux_seg=True), got "
+                             f"{tuple(seg.shape) if isinstance(seg, torch.Tensor) else type(seg).__name__}")
+        gt = bev_seg_targets(targets, seg.shape[-2:], self.classes, device=seg.device).to(seg.dtype)
+        pos_weight = seg.new_tensor(self.recipe.seg_pos_weight)
+        return F.binary_cross_entropy_with_logits(seg.float(), gt.float(), pos_weight=pos_weight.float())
 
     # -- per call ----------------------------------------------------------------------------
     def _prepare(self, logits_l, points_l, targets) -> "_Batch":

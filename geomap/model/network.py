@@ -26,6 +26,7 @@ points normalized to ``[0, 1]`` over ``(x_range, y_range)``; the last entry is t
 """
 from __future__ import annotations
 
+import math
 from typing import Mapping
 
 import torch
@@ -115,6 +116,11 @@ class MapVRNet(nn.Module):
         self.decoder = MapDecoder(D, cfg.num_queries, cfg.num_points, cfg.num_classes, cfg.num_decoder_layers,
                                   cfg.num_heads, cfg.num_sampling_points, cfg.ffn_dims, cfg.dropout, cfg.self_attn,
                                   reg_init=cfg.reg_init)
+        self.seg_head = None  # MapTRv2's auxiliary BEV segmentation (training only)
+        if cfg.aux_seg:
+            self.seg_head = nn.Sequential(nn.Conv2d(D, D, 3, padding=1), nn.ReLU(inplace=True),
+                                          nn.Conv2d(D, cfg.num_classes, 1))
+            nn.init.constant_(self.seg_head[-1].bias, -math.log((1 - 0.01) / 0.01))
 
     # -- parameter groups -----------------------------------------------------------------
     def backbone_parameters(self) -> list[nn.Parameter]:
@@ -186,7 +192,12 @@ class MapVRNet(nn.Module):
                 or ``{"points": (B, N, D), "num_points": (B,)}``, or both (fusion).
 
         Returns:
-            ``{"logits": [(B, Q, num_classes)] * L, "points": [(B, Q, N, 2)] * L}``.
+            ``{"logits": [(B, Q, num_classes)] * L, "points": [(B, Q, N, 2)] * L}``, plus
+            ``"bev_seg"`` ``(B, num_classes, Hb, Wb)`` logits with ``cfg.aux_seg``.
         """
-        logits, points = self.decoder(self.bev_features(inputs))
-        return {"logits": logits, "points": points}
+        bev = self.bev_features(inputs)
+        logits, points = self.decoder(bev)
+        out = {"logits": logits, "points": points}
+        if self.seg_head is not None:
+            out["bev_seg"] = self.seg_head(bev)
+        return out

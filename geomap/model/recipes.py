@@ -63,6 +63,11 @@ class Recipe:
         line_grad: backward of the rendered lines, in the loss and the matching cost:
             ``"exact"`` (the true derivative ``-R / tau``) or ``"public"`` (the public CUDA
             kernel's ``s R (1 - R) / tau``, a weaker pull); the forward is the same.
+        seg_weight: weight of MapTRv2's auxiliary BEV segmentation loss (binary cross-entropy
+            of the network's ``bev_seg`` logits against the ground truths drawn at the BEV grid,
+            positives weighted by ``seg_pos_weight``); 0 disables it. Needs a model built
+            with ``aux_seg=True``.
+        seg_pos_weight: weight of the positive pixels in that loss (MapTRv2's 4.0).
         match_dice_pruning: render, for the matching cost, only the predictions needed to prove
             the assignment optimal (lazy bounds, exact: see :class:`HungarianMatcher`);
             ``False`` renders every prediction with every geometry of its sample.
@@ -86,12 +91,14 @@ class Recipe:
     match_render_size: tuple[int, int] = (128, 64)
     gt_render: Literal["dense", "fixed"] = "dense"
     line_grad: Literal["exact", "public"] = "exact"
+    seg_weight: float = 0.0
+    seg_pos_weight: float = 4.0
     match_dice_pruning: bool = True
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
         for name in ("cls_weight", "l1_weight", "dice_weight", "dir_weight", "match_cls_weight",
-                     "match_l1_weight", "match_dice_weight", "focal_gamma"):
+                     "match_l1_weight", "match_dice_weight", "focal_gamma", "seg_weight", "seg_pos_weight"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0 or v == float("inf"):
                 raise ValueError(f"{name}: expected a finite number >= 0, got {v!r}")

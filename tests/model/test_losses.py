@@ -467,3 +467,59 @@ def test_get_loss_dispatch_sums_to_forward(name):
     assert float(crit.loss_l1(1, None, out["points"][1], matched[1], batch)) == pytest.approx(l1, rel=1e-12)
     with pytest.raises(ValueError, match="term: expected one of"):
         crit.get_loss("giou", 0, logits, points, matched[0], batch)
+
+
+# -- the auxiliary BEV segmentation (MapTRv2) ------------------------------------------------
+def test_bev_seg_targets_by_hand():
+    """A horizontal divider across row 1 and a crossing square, drawn at a 4 x 8 grid."""
+    from geomap.model._targets import bev_seg_targets
+
+    div = torch.tensor([[0.0625, 0.375], [0.5, 0.375], [0.5, 0.375], [0.9375, 0.375], [0.9375, 0.375]],
+                       dtype=torch.float64)  # pixel centres (0.5, 1.5)..(7.5, 1.5); repeated points too
+    ring = torch.tensor([[0.0625, 0.625], [0.3125, 0.625], [0.3125, 0.875], [0.0625, 0.875], [0.0625, 0.625]],
+                        dtype=torch.float64)  # pixel centres cols 0..2, rows 2..3
+    tgt = {"labels": [torch.tensor([0, 1]), torch.zeros(0, dtype=torch.long)],
+           "points": [torch.stack([div, ring]), torch.zeros(0, 5, 2, dtype=torch.float64)]}
+    m = bev_seg_targets(tgt, (4, 8), DEFAULT_CLASSES)
+    assert m.shape == (2, 3, 4, 8) and m.dtype == torch.float32
+    expect_div = torch.zeros(4, 8)
+    expect_div[1] = 1.0
+    expect_ped = torch.zeros(4, 8)
+    expect_ped[2:4, 0:3] = 1.0
+    assert torch.equal(m[0, 0], expect_div)
+    assert torch.equal(m[0, 1], expect_ped)
+    assert m[0, 2].sum() == 0 and m[1].sum() == 0
+
+
+def test_seg_loss_is_weighted_bce_and_needs_the_head():
+    from geomap.model._targets import bev_seg_targets
+
+    recipe = get_recipe("maptr").replace(seg_weight=2.0, seg_pos_weight=3.0)
+    g0 = line(0.1, 0.2, 0.9, 0.7)
+    tgt = make_targets([[(2, g0)]])
+    out = {"logits": [torch.zeros(1, 2, 3, dtype=torch.float64)], "points": [torch.rand(1, 2, 6, 2, dtype=torch.float64)]}
+    seg = torch.randn(1, 3, 5, 6, dtype=torch.float64, requires_grad=True)
+    loss, terms = SetCriterion(recipe)(dict(out, bev_seg=seg), tgt)
+    y = bev_seg_targets(tgt, (5, 6), DEFAULT_CLASSES).double()
+    x = seg.detach()
+    bce = -(3.0 * y * torch.log(torch.sigmoid(x)) + (1 - y) * torch.log(1 - torch.sigmoid(x))).mean()
+    assert y.sum() > 0
+    assert terms["seg"] == pytest.approx(2.0 * float(bce), rel=1e-6)
+    assert float(loss.detach()) == pytest.approx(sum(terms.values()), rel=1e-6)
+    loss.backward()
+    assert seg.grad is not None and torch.isfinite(seg.grad).all()
+    base_loss, base_terms = SetCriterion(get_recipe("maptr"))(out, tgt)  # seg_weight 0: no term, no head needed
+    assert "seg" not in base_terms
+    with pytest.raises(ValueError, match="bev_seg"):
+        SetCriterion(recipe)(out, tgt)
+
+
+def test_network_aux_seg_head_shape():
+    from geomap.model import MapVRNet, ModelConfig
+
+    net = MapVRNet(ModelConfig.tiny(aux_seg=True, num_queries=4))
+    out = net({"bev": torch.zeros(2, 3, 64, 32)})
+    assert out["bev_seg"].shape == (2, 3) + net.cfg.bev_size
+    assert "bev_seg" not in MapVRNet(ModelConfig.tiny(num_queries=4))({"bev": torch.zeros(1, 3, 64, 32)})
+    with pytest.raises(TypeError, match="aux_seg"):
+        ModelConfig.tiny(aux_seg=1)
