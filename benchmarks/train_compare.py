@@ -47,6 +47,7 @@ ROOT = Path(__file__).resolve().parents[1]
 AV2_LOG = ROOT / ".." / "shared" / "data" / "av2" / "7fab2350-7eaf-3b7e-a39d-6937a4c1bede"
 CLASSES = ("divider", "ped_crossing", "boundary")
 VALS, METRICS = ("synthetic", "av2"), ("ap_raster", "ap_chamfer")
+BEV_FRAMES = (3, 2)  # synthetic, AV2 frames kept per run for the BEV picture
 
 
 def fit_fresh(cfg, quiet: bool = False):
@@ -81,10 +82,13 @@ def run_one(recipe: str, seed: int, args, av2_frames_list) -> dict:
     val = result["last_val"]
     out = {"recipe": recipe, "seed": seed, "tag": args.tag, "overrides": list(args.set),
            "synthetic": {k: val[k] for k in METRICS}, "quality": {"synthetic": val["quality"]}, "av2": None}
+    # a few predicted frames for the BEV picture: the first synthetic val frames, the first AV2 ones
+    out["bev_frames"] = [f.to_toolkit() for f in tr.predict(list(tr.val_frames)[:BEV_FRAMES[0]])]
     if av2_frames_list:
         preds = tr.predict(av2_frames_list)
         out["av2"] = evaluate_frames(preds, ("raster", "chamfer"), canvas=tr.canvas, classes=tr.classes)
         out["quality"]["av2"] = polyline_quality(preds, classes=tr.classes)
+        out["bev_frames"] += [f.to_toolkit() for f in preds[:BEV_FRAMES[1]]]
     train_recs = [r for r in tr.history if r["kind"] == "train"]
     out.update({"step_time_s": result["step_time_s"], "wall_s": wall,
                 "budget": {"steps": cfg.train.steps, "batch_size": cfg.train.batch_size,
@@ -204,6 +208,8 @@ def write_aggregates(results_dir: Path, runs_dir: Path) -> list[Path]:
                  "seeds; jaggedness of predictions scoring >= 0.3 (the ground truth's in brackets).", ""]
         _keep_analysis(results_dir / "train_compare.md", lines + _table(agg) + [""])
         written += [results_dir / "train_compare.json", results_dir / "train_compare.md"]
+        bev = draw_compare_bev(tags["compare"], results_dir / "train_compare_bev.png")
+        written += [bev] if bev else []
     ablations = {t: aggregate_runs(r) for t, r in tags.items() if t != "compare"}
     if ablations:
         (results_dir / "train_ablations.json").write_text(json.dumps({"ablations": ablations}, indent=1))
@@ -214,6 +220,37 @@ def write_aggregates(results_dir: Path, runs_dir: Path) -> list[Path]:
         _keep_analysis(results_dir / "train_ablations.md", lines)
         written += [results_dir / "train_ablations.json", results_dir / "train_ablations.md"]
     return written
+
+
+def draw_compare_bev(runs: list[dict], path: Path, recipes=("maptr", "mapvr")) -> Path | None:
+    """Both recipes' predictions (score >= 0.3, thin) over the ground truth (wide, pale) on the
+    kept frames of the lowest seed that has every recipe: one row per recipe, one column per frame.
+    Returns the PNG path, or ``None`` when no seed has every recipe's frames."""
+    by = {(r["recipe"], r["seed"]): r for r in runs if r.get("bev_frames")}
+    seeds = sorted(s for s in {k[1] for k in by} if all((rc, s) in by for rc in recipes))
+    if not seeds:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from geomap._io import save_figure
+    from geomap.data.elements import MapFrame
+    from geomap.engine.viz import draw_bev
+    from geomap.render import Canvas
+
+    seed = seeds[0]
+    n = min(len(by[(rc, seed)]["bev_frames"]) for rc in recipes)
+    fig, axes = plt.subplots(len(recipes), n, figsize=(2.6 * n, 5.2 * len(recipes)), squeeze=False)
+    for i, rc in enumerate(recipes):
+        for j, d in enumerate(by[(rc, seed)]["bev_frames"][:n]):
+            where = "synthetic" if j < BEV_FRAMES[0] else "AV2"
+            draw_bev(MapFrame.from_toolkit(d, j), Canvas(), ax=axes[i, j], title=f"{rc}, seed {seed}: {where} {j}")
+    fig.tight_layout()
+    out = save_figure(fig, path, dpi=110)
+    plt.close(fig)
+    return out
 
 
 # -- driver --------------------------------------------------------------------------------

@@ -51,3 +51,16 @@ def test_write_aggregates(tmp_path):
     abl = json.loads((tmp_path / "train_ablations.json").read_text())["ablations"]
     assert abl["dice5"]["recipes"]["mapvr"]["synthetic"]["ap_chamfer"]["mean"] == 52.0
     assert math.isclose(abl["dice5"]["recipes"]["mapvr"]["jaggedness"]["synthetic"]["mean"], 0.1)
+
+
+def test_bev_picture_of_the_lowest_paired_seed(tmp_path):
+    from geomap.data import MapElement, MapFrame
+    from benchmarks.train_compare import draw_compare_bev
+
+    frame = MapFrame(gt=[MapElement(0, [[0, -10], [0, 10]])],
+                     dt=[MapElement(0, [[0.5, -10], [0.5, 10]], score=0.9)]).to_toolkit()
+    runs = [dict(_run(rc, s, 1.0, 1.0, 0.0), bev_frames=[frame] * 2) for rc in ("maptr", "mapvr") for s in (1, 2)]
+    runs.append(dict(_run("maptr", 0, 1.0, 1.0, 0.0), bev_frames=[frame]))  # seed 0 lacks mapvr: not drawn
+    path = draw_compare_bev(runs, tmp_path / "bev.png")
+    assert path.read_bytes()[:4] == b"\x89PNG"
+    assert draw_compare_bev(runs[-1:], tmp_path / "none.png") is None and not (tmp_path / "none.png").exists()
