@@ -217,6 +217,7 @@ def train_steps(dev, recipe, steps, smoke):
     from geomap.engine.config import TrainConfig
     from geomap.engine.stream import collate_train
     from geomap.engine.train import Trainer
+    from _timing import criterion_backward_times
 
     batch = 1 if smoke else 4
     over = [f"recipe.name={recipe}", f"device={dev.type}", "out_dir=/tmp/geomap_device_check",
@@ -232,7 +233,7 @@ def train_steps(dev, recipe, steps, smoke):
         tr.train_step(inputs, targets)
     if dev.type == "cuda":
         torch.cuda.reset_peak_memory_stats()
-    step_s, crit_s = [], []
+    step_s = []
     for _ in range(steps):
         sync()
         t0 = time.perf_counter()
@@ -242,16 +243,8 @@ def train_steps(dev, recipe, steps, smoke):
     with torch.no_grad():
         with torch.autocast("cuda", dtype=torch.float16, enabled=tr.use_amp):
             out = tr.net({k: v.to(tr.device) for k, v in inputs.items()})
-        out = {k: [x.float() for x in v] for k, v in out.items()}
-    tg = tr._targets_to_device(targets)
-    for _ in range(steps):
-        leaves = {k: [t.detach().requires_grad_(True) for t in v] for k, v in out.items()}
-        sync()
-        t0 = time.perf_counter()
-        loss, _ = tr.criterion(leaves, tg)
-        loss.backward()
-        sync()
-        crit_s.append(time.perf_counter() - t0)
+        out = {k: (v.float() if torch.is_tensor(v) else [x.float() for x in v]) for k, v in out.items()}
+    crit_s = criterion_backward_times(tr.criterion, out, tr._targets_to_device(targets), steps, sync)
     peak = torch.cuda.max_memory_allocated() / 2**20 if dev.type == "cuda" else float("nan")
     params = sum(p.numel() for p in tr.net.parameters())
     del tr

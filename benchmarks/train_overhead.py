@@ -28,6 +28,8 @@ import sys
 import time
 from pathlib import Path
 
+from _timing import criterion_backward_times
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -93,15 +95,7 @@ def worker(args) -> dict:
         # the criterion on its own, forward + backward to the network outputs (the outputs are leaves
         # here): the network's forward and backward are the same for both recipes, so this isolates
         # what the recipe adds from the network's timing noise
-        for _ in range(args.crit_repeats):
-            leaves = {"logits": [t.detach().requires_grad_(True) for t in out["logits"]],
-                      "points": [t.detach().requires_grad_(True) for t in out["points"]]}
-            sync()
-            t0 = time.perf_counter()
-            loss, _ = tr.criterion(leaves, tg)
-            loss.backward()
-            sync()
-            crit_fb.append(time.perf_counter() - t0)
+        crit_fb += criterion_backward_times(tr.criterion, out, tg, args.crit_repeats, sync)
     # inference (what predict runs): forward in eval mode, no grad
     tr.net.eval()
     inf = []
