@@ -24,10 +24,10 @@ from pathlib import Path
 
 if __package__:  # imported as benchmarks.fusion_compare (by the tests)
     from ._machine import cpu_name
-    from .train_compare import CLASSES, fit_fresh
+    from .train_compare import CLASSES, add_run_arguments, fit_fresh
 else:  # run as a script: its own folder is on sys.path
     from _machine import cpu_name
-    from train_compare import CLASSES, fit_fresh
+    from train_compare import CLASSES, add_run_arguments, fit_fresh
 
 ROOT = Path(__file__).resolve().parents[1]
 LABEL = {"camera": "C", "lidar": "L", "fusion": "C & L"}
@@ -96,21 +96,10 @@ def write_outputs(results: dict, args, out: Path) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=300)
-    ap.add_argument("--batch", type=int, default=2)
-    ap.add_argument("--lr", type=float, default=2e-3)
-    ap.add_argument("--queries", type=int, default=30)
-    ap.add_argument("--train-frames", type=int, default=512)
-    ap.add_argument("--val-frames", type=int, default=32)
-    ap.add_argument("--val-every", type=int, default=100)
+    add_run_arguments(ap, steps=300, batch=2, train_frames=512, val_frames=32, runs="fusion_compare",
+                      quick="a smoke run: 6 steps, 4 val frames")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--inputs", nargs="+", default=["camera", "lidar", "fusion"], choices=list(LABEL))
-    ap.add_argument("--recipes", nargs="+", default=["maptr", "mapvr"], choices=["maptr", "mapvr"])
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--quick", action="store_true", help="a smoke run: 6 steps, 4 val frames")
-    ap.add_argument("--quiet", action="store_true")
-    ap.add_argument("--runs", type=Path, default=ROOT / "runs" / "fusion_compare")
-    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     args = ap.parse_args(argv)
     if args.quick:
         args.steps, args.val_frames, args.val_every, args.train_frames = 6, 4, 3, 16

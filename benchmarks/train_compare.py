@@ -265,29 +265,36 @@ def _child_argv(args, recipe: str, seed: int) -> list[str]:
     return argv
 
 
-def _parse(argv):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=1000)
-    ap.add_argument("--batch", type=int, default=4)
+def add_run_arguments(ap, *, steps: int, batch: int, train_frames: int, val_frames: int, runs: str,
+                      quick: str) -> None:
+    """The options every training study shares (budget, data, threads, output folders)."""
+    ap.add_argument("--steps", type=int, default=steps)
+    ap.add_argument("--batch", type=int, default=batch)
     ap.add_argument("--lr", type=float, default=2e-3)
     ap.add_argument("--queries", type=int, default=30,
                     help="instance queries (synthetic frames hold about 5-20 elements; 50 in MapTR)")
-    ap.add_argument("--train-frames", type=int, default=2048)
-    ap.add_argument("--val-frames", type=int, default=64)
-    ap.add_argument("--av2-frames", type=int, default=48)
+    ap.add_argument("--train-frames", type=int, default=train_frames)
+    ap.add_argument("--val-frames", type=int, default=val_frames)
     ap.add_argument("--val-every", type=int, default=100)
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--recipes", nargs="+", default=["maptr", "mapvr"], choices=["maptr", "mapvr"])
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--quick", action="store_true", help=quick)
+    ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--runs", type=Path, default=ROOT / "runs" / runs)
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
+
+
+def _parse(argv):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_run_arguments(ap, steps=1000, batch=4, train_frames=2048, val_frames=64, runs="train_compare",
+                      quick="a smoke run: 12 steps, 8 val frames")
+    ap.add_argument("--av2-frames", type=int, default=48)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="config override for every run (an ablation; use with --tag)")
     ap.add_argument("--tag", default="compare", help="'compare' (the study) or an ablation's name")
     ap.add_argument("--jobs", type=int, default=1, help="runs at once (separate processes, one thread each)")
-    ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--aggregate", action="store_true", help="only aggregate the per-seed files")
-    ap.add_argument("--quick", action="store_true", help="a smoke run: 12 steps, 8 val frames")
-    ap.add_argument("--quiet", action="store_true")
-    ap.add_argument("--runs", type=Path, default=ROOT / "runs" / "train_compare")
-    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     args = ap.parse_args(argv)
     if args.quick:
         args.steps, args.val_frames, args.av2_frames, args.val_every, args.train_frames = 12, 8, 8, 6, 64
