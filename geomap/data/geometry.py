@@ -326,33 +326,28 @@ def city_to_bev(points, city_from_ego) -> np.ndarray:
 # ------------------------------------------------------------------------------------------
 # Clipping (shapely, MapTR's protocol), all in the BEV frame
 # ------------------------------------------------------------------------------------------
-def _lines_of(geom) -> list[LineString]:
-    """Split a clip result into non-degenerate LineStrings (points dropped)."""
+def _parts_of(geom, polygons: bool) -> list:
+    """Split a clip or union result into its non-degenerate LineStrings (``polygons=False``:
+    rings become lines, points are dropped) or Polygons (``polygons=True``: zero-area ones dropped)."""
     if geom is None or geom.is_empty:
         return []
-    if isinstance(geom, LineString):
-        return [geom] if geom.length > 0 else []
-    if isinstance(geom, LinearRing):
-        return [LineString(geom.coords)] if geom.length > 0 else []
-    if isinstance(geom, (MultiLineString, GeometryCollection)):
-        out = []
-        for g in geom.geoms:
-            out.extend(_lines_of(g))
-        return out
+    if isinstance(geom, (MultiLineString, MultiPolygon, GeometryCollection)):
+        return [part for g in geom.geoms for part in _parts_of(g, polygons)]
+    if polygons:
+        return [geom] if isinstance(geom, Polygon) and geom.area > 0 else []
+    if isinstance(geom, (LineString, LinearRing)) and geom.length > 0:
+        return [LineString(geom.coords) if isinstance(geom, LinearRing) else geom]
     return []
+
+
+def _lines_of(geom) -> list[LineString]:
+    """The non-degenerate LineStrings of a clip result (points dropped)."""
+    return _parts_of(geom, polygons=False)
 
 
 def _polygons_of(geom) -> list[Polygon]:
-    if geom is None or geom.is_empty:
-        return []
-    if isinstance(geom, Polygon):
-        return [geom] if geom.area > 0 else []
-    if isinstance(geom, (MultiPolygon, GeometryCollection)):
-        out = []
-        for g in geom.geoms:
-            out.extend(_polygons_of(g))
-        return out
-    return []
+    """The non-degenerate Polygons of a clip or union result."""
+    return _parts_of(geom, polygons=True)
 
 
 def _patch(canvas: Canvas, margin: float = 0.0) -> Polygon:

@@ -3,13 +3,9 @@
 The one reader and writer live in :mod:`geomap._io` (shared with ``geomap.metrics``, which
 names them ``load_frames`` / ``save_frames``); writes are atomic.
 
->>> import tempfile, os
->>> from geomap.data import synthetic_frame
->>> path = os.path.join(tempfile.mkdtemp(), "frames.json")
->>> write_frames([synthetic_frame(0)], path)
-1
->>> read_frames(path)[0].sample_token
-'synthetic_0'
+>>> import geomap._io, geomap.metrics
+>>> read_frames is geomap._io.read_frames is geomap.metrics.load_frames
+True
 """
 from __future__ import annotations
 

@@ -27,7 +27,7 @@ from tqdm import tqdm  # tqdm.auto would import asyncio; the same bar in a termi
 
 from ._pool import worker_pool
 from ._frames import PackedFrame, chunked, frame_count, iter_packed, pack_frame
-from .config import ChamferConfig
+from .config import ChamferConfig, config_or_default
 
 __all__ = ["ap_chamfer", "ChamferEvaluator", "resample_polylines", "chamfer_scores", "voc_ap"]
 
@@ -579,11 +579,7 @@ class ChamferEvaluator:
     """
 
     def __init__(self, config: ChamferConfig | None = None):
-        if config is None:
-            config = ChamferConfig()
-        if not isinstance(config, ChamferConfig):
-            raise TypeError(f"config: expected a ChamferConfig, got {type(config).__name__}")
-        self.config = config
+        self.config = config = config_or_default(config, ChamferConfig)
         self._comp = _Compiled(config)
         self._parts = {cid: [] for cid in config.classes.ids}
         self._count = 0

@@ -17,6 +17,20 @@ from ..render.canvas import Canvas
 __all__ = ["RasterConfig", "ChamferConfig", "toolkit_thresholds"]
 
 
+def config_or_default(config, cls):
+    """``config``, or ``cls()`` when it is ``None``; a ``TypeError`` for anything else.
+
+    Example:
+        >>> config_or_default(None, RasterConfig) == RasterConfig()
+        True
+    """
+    if config is None:
+        return cls()
+    if not isinstance(config, cls):
+        raise TypeError(f"config: expected a {cls.__name__}, got {type(config).__name__}")
+    return config
+
+
 def toolkit_thresholds(start: float, end: float, step: float = 0.05) -> tuple[float, ...]:
     """The toolkit's threshold grid: ``linspace(start, end, round((end - start) / step) + 1)``.
 

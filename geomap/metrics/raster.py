@@ -26,7 +26,7 @@ from tqdm import tqdm  # tqdm.auto would import asyncio; the same bar in a termi
 
 from ._pool import worker_pool
 from ._frames import PackedFrame, chunked, frame_count, iter_packed
-from .config import RasterConfig
+from .config import RasterConfig, config_or_default
 
 __all__ = ["ap_raster", "raster_summary", "RasterEvaluator", "FAMILIES"]
 
@@ -279,11 +279,7 @@ class RasterEvaluator:
     """
 
     def __init__(self, config: RasterConfig | None = None):
-        if config is None:
-            config = RasterConfig()
-        if not isinstance(config, RasterConfig):
-            raise TypeError(f"config: expected a RasterConfig, got {type(config).__name__}")
-        self.config = config
+        self.config = config = config_or_default(config, RasterConfig)
         self._comp = _Compiled(config)
         self._per_class = {fam: {cid: [] for cid in self._comp.families[fam][0].values()} for fam in FAMILIES}
         self._count = 0
