@@ -340,6 +340,15 @@ def _parts_of(geom, polygons: bool) -> list:
     return []
 
 
+def _valid_polygons(items) -> list[Polygon]:
+    """Shapely polygons (or ``(P, 2+)`` rings) made valid and split into non-degenerate Polygons."""
+    polys = []
+    for item in items:
+        g = item if isinstance(item, (Polygon, MultiPolygon)) else Polygon(np.asarray(item)[:, :2])
+        polys.extend(_polygons_of(g if g.is_valid else shapely.make_valid(g)))
+    return polys
+
+
 def _lines_of(geom) -> list[LineString]:
     """The non-degenerate LineStrings of a clip result (points dropped)."""
     return _parts_of(geom, polygons=False)
@@ -416,12 +425,7 @@ def clip_polygons(polygons: Iterable, canvas: Canvas = Canvas(), *, union: bool 
         (True, 15.0)
     """
     patch = _patch(canvas)
-    polys = []
-    for pg in polygons:
-        g = pg if isinstance(pg, (Polygon, MultiPolygon)) else Polygon(np.asarray(pg)[:, :2])
-        if not g.is_valid:
-            g = shapely.make_valid(g)
-        polys.extend(_polygons_of(g))
+    polys = _valid_polygons(polygons)
     if union and len(polys) > 1:
         polys = _polygons_of(ops.unary_union(polys))
     out = []
@@ -453,12 +457,7 @@ def area_boundaries(areas: Iterable, canvas: Canvas = Canvas(), *, merge: bool =
         >>> [b.shape for b in area_boundaries([[[-5, -40], [5, -40], [5, 40], [-5, 40]]])]
         [(2, 2), (2, 2)]
     """
-    polys = []
-    for a in areas:
-        g = a if isinstance(a, (Polygon, MultiPolygon)) else Polygon(np.asarray(a)[:, :2])
-        if not g.is_valid:
-            g = shapely.make_valid(g)
-        polys.extend(_polygons_of(g))
+    polys = _valid_polygons(areas)
     if not polys:
         return []
     union = _polygons_of(ops.unary_union(polys)) if len(polys) > 1 else polys

@@ -120,6 +120,20 @@ def chunked(it: Iterable, n: int) -> Iterator[list]:
         yield block
 
 
+def begin_evaluation(frames, table: ClassTable, workers, progress: bool, desc: str):
+    """The checked ``workers`` count, the packed frames and a progress bar of one evaluation run.
+
+    Raises:
+        ValueError: ``workers`` is not an integer >= 1.
+    """
+    from tqdm import tqdm  # tqdm.auto would import asyncio; the same bar in a terminal
+
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
+    bar = tqdm(total=frame_count(frames), disable=not progress, desc=desc, unit="frame")
+    return iter_packed(frames, table), bar
+
+
 def frame_count(frames) -> int | None:
     try:
         return len(frames)

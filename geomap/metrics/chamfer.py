@@ -23,10 +23,9 @@ from __future__ import annotations
 
 import numpy as np
 import shapely
-from tqdm import tqdm  # tqdm.auto would import asyncio; the same bar in a terminal
 
 from ._pool import worker_pool
-from ._frames import PackedFrame, chunked, frame_count, iter_packed, pack_frame
+from ._frames import PackedFrame, begin_evaluation, chunked, pack_frame
 from .config import ChamferConfig, config_or_default
 
 __all__ = ["ap_chamfer", "ChamferEvaluator", "resample_polylines", "chamfer_scores", "voc_ap"]
@@ -683,11 +682,7 @@ def ap_chamfer(frames, config: ChamferConfig | None = None, *, progress: bool = 
         0.0
     """
     ev = evaluator if evaluator is not None else ChamferEvaluator(config)
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
-    total = frame_count(frames)
-    packed = iter_packed(frames, ev.config.classes)
-    bar = tqdm(total=total, disable=not progress, desc="AP_Chamfer", unit="frame")
+    packed, bar = begin_evaluation(frames, ev.config.classes, workers, progress, "AP_Chamfer")
     try:
         jobs = ((chunk, ev._comp) for chunk in chunked(packed, 32))
         if workers == 1:

@@ -22,10 +22,9 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from tqdm import tqdm  # tqdm.auto would import asyncio; the same bar in a terminal
 
 from ._pool import worker_pool
-from ._frames import PackedFrame, chunked, frame_count, iter_packed
+from ._frames import PackedFrame, begin_evaluation, chunked
 from .config import RasterConfig, config_or_default
 
 __all__ = ["ap_raster", "raster_summary", "RasterEvaluator", "FAMILIES"]
@@ -431,11 +430,7 @@ def ap_raster(frames, config: RasterConfig | None = None, *, progress: bool = Fa
     ev = evaluator if evaluator is not None else RasterEvaluator(config)
     if evaluator is not None and config is not None and evaluator.config != config:
         raise ValueError("config: differs from the evaluator's config")
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
-    total = frame_count(frames)
-    packed = iter_packed(frames, ev.config.classes)
-    bar = tqdm(total=total, disable=not progress, desc="AP_raster", unit="frame")
+    packed, bar = begin_evaluation(frames, ev.config.classes, workers, progress, "AP_raster")
     try:
         if workers == 1:
             for f in packed:
