@@ -163,11 +163,8 @@ def _fused_forward(pts, poly, tau, track, out, code, k0, k1):
                     col = max(int(math.floor(xc - 0.5)) + 1, 0)
                     if col < w:
                         par[i, col] ^= 1
-            for i in range(h):
-                acc = 0
-                for j in range(w):
-                    acc ^= par[i, j]
-                    par[i, j] = acc
+            for i in range(h):  # inside = odd number of crossings at or left of the pixel
+                par[i, :] = np.cumsum(par[i, :]) % 2
         for i in range(h):
             for j in range(w):
                 dd, c = dmin[i, j], par[i, j] if poly else 0

@@ -22,6 +22,13 @@ __all__ = ["BackboneConfig", "LiftingConfig"]
 _LIFTINGS = ("ipm", "gkt", "sca")
 
 
+def _choice(value, name: str, choices):
+    """``value`` if it is one of ``choices``, else a ``ValueError`` naming the field ``name``."""
+    if value not in choices:
+        raise ValueError(f"{name}: expected one of {tuple(choices)}, got {value!r}")
+    return value
+
+
 def _positive(obj, names):
     for name in names:
         v = getattr(obj, name)
@@ -30,13 +37,24 @@ def _positive(obj, names):
 
 
 class _DictMixin:
+    """``to_dict`` / ``from_dict`` / ``replace`` of the frozen model config dataclasses."""
+
     def to_dict(self) -> dict[str, Any]:
-        """Plain-Python dict (lists for tuples)."""
-        return {f.name: list(v) if isinstance(v := getattr(self, f.name), tuple) else v for f in fields(self)}
+        """Plain-Python dict (lists for tuples, nested configs as dicts), safe for YAML / JSON."""
+        def plain(v):
+            return v.to_dict() if isinstance(v, _DictMixin) else list(v) if isinstance(v, tuple) else v
+
+        return {f.name: plain(getattr(self, f.name)) for f in fields(self)}
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]):
-        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them."""
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them.
+
+        Example:
+            >>> from geomap.model import ModelConfig
+            >>> ModelConfig.from_dict({"embed_dims": 32, "num_heads": 2}).embed_dims
+            32
+        """
         if isinstance(data, cls):
             return data
         if not isinstance(data, Mapping):
@@ -123,8 +141,7 @@ class LiftingConfig(_DictMixin):
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731  (frozen dataclass)
-        if self.kind not in _LIFTINGS:
-            raise ValueError(f"lifting.kind: expected one of {_LIFTINGS}, got {self.kind!r}")
+        _choice(self.kind, "lifting.kind", _LIFTINGS)
         heights = (self.heights,) if isinstance(self.heights, (int, float)) else self.heights
         set_("heights", tuple(float(h) for h in heights))
         if not self.heights:

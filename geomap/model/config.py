@@ -13,11 +13,10 @@ True
 """
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass, field, fields
-from typing import Any, Literal, Mapping
+from dataclasses import dataclass, field
+from typing import Literal
 
-from .camera_config import BackboneConfig, LiftingConfig
+from .camera_config import BackboneConfig, LiftingConfig, _choice, _DictMixin
 
 __all__ = ["ModelConfig", "BackboneConfig", "LiftingConfig"]
 
@@ -37,7 +36,7 @@ def _pair(value, name, kind=int):
 
 
 @dataclass(frozen=True)
-class ModelConfig:
+class ModelConfig(_DictMixin):
     """Sizes and options of :class:`~geomap.model.MapVRNet`.
 
     Args:
@@ -119,10 +118,8 @@ class ModelConfig:
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731  (frozen dataclass)
-        if self.input not in _INPUTS:
-            raise ValueError(f"input: expected one of {_INPUTS}, got {self.input!r}")
-        if self.self_attn not in _SELF_ATTN:
-            raise ValueError(f"self_attn: expected one of {_SELF_ATTN}, got {self.self_attn!r}")
+        _choice(self.input, "input", _INPUTS)
+        _choice(self.self_attn, "self_attn", _SELF_ATTN)
         set_("backbone", BackboneConfig.from_dict(self.backbone))
         set_("lifting", LiftingConfig.from_dict(self.lifting))
         for name in ("x_range", "y_range", "pc_z_range"):
@@ -203,33 +200,4 @@ class ModelConfig:
         return cls(**base)
 
     # -- (de)serialization ----------------------------------------------------------------
-    def to_dict(self) -> dict[str, Any]:
-        """Plain-Python dict (lists for tuples), safe for YAML / JSON."""
-        out = {}
-        for f in fields(self):
-            v = getattr(self, f.name)
-            out[f.name] = v.to_dict() if hasattr(v, "to_dict") else list(v) if isinstance(v, tuple) else v
-        return out
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> "ModelConfig":
-        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them.
-
-        Example:
-            >>> ModelConfig.from_dict({"embed_dims": 32, "num_heads": 2}).embed_dims
-            32
-        """
-        if not isinstance(data, Mapping):
-            raise TypeError(f"data: expected a mapping of ModelConfig fields, got {type(data).__name__}")
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ValueError(f"ModelConfig: unknown field(s) {unknown}; known: {sorted(names)}")
-        kw = {}
-        for k, v in data.items():
-            kw[k] = tuple(v) if isinstance(v, list) else v
-        return cls(**kw)
-
-    def replace(self, **changes) -> "ModelConfig":
-        """A copy with some fields changed (validated)."""
-        return dataclasses.replace(self, **changes)
+    # to_dict / from_dict / replace: _DictMixin (nested configs become nested dicts)
