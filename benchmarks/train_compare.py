@@ -77,7 +77,7 @@ def run_one(recipe: str, seed: int, args, av2_frames_list) -> dict:
             f"data.train_frames={args.train_frames}", f"data.val_frames={args.val_frames}",
             f"train.warmup_steps={max(1, args.steps // 20)}", f"out_dir={args.runs / args.tag / f'{recipe}_seed{seed}'}",
             f"name={recipe}", f"train.lr={args.lr}", f"model.num_queries={args.queries}", *args.set]
-    cfg = load_config(ROOT / "configs" / "quick_cpu.yaml", over)
+    cfg = load_config(args.config, over)
     tr, result, wall = fit_fresh(cfg, quiet=args.quiet)
     val = result["last_val"]
     out = {"recipe": recipe, "seed": seed, "tag": args.tag, "overrides": list(args.set),
@@ -93,7 +93,8 @@ def run_one(recipe: str, seed: int, args, av2_frames_list) -> dict:
     out.update({"step_time_s": result["step_time_s"], "wall_s": wall,
                 "budget": {"steps": cfg.train.steps, "batch_size": cfg.train.batch_size,
                            "samples": cfg.train.steps * cfg.train.batch_size, "train_frames": cfg.data.train_frames,
-                           "val_frames": cfg.data.val_frames, "queries": args.queries, "lr": args.lr},
+                           "val_frames": cfg.data.val_frames, "queries": args.queries, "lr": args.lr,
+                           "config": Path(args.config).name},
                 "final_loss": train_recs[-1]["loss"] if train_recs else None,
                 "curve": [{"step": r["step"], **{k: r[k]["mean"] for k in METRICS if k in r},
                            "jaggedness": r["quality"]["pred"]["jaggedness"]}
@@ -245,8 +246,8 @@ def draw_compare_bev(runs: list[dict], path: Path, recipes=("maptr", "mapvr")) -
     fig, axes = plt.subplots(len(recipes), n, figsize=(2.6 * n, 5.2 * len(recipes)), squeeze=False)
     for i, rc in enumerate(recipes):
         for j, d in enumerate(by[(rc, seed)]["bev_frames"][:n]):
-            where = "synthetic" if j < BEV_FRAMES[0] else "AV2"
-            draw_bev(MapFrame.from_toolkit(d, j), Canvas(), ax=axes[i, j], title=f"{rc}, seed {seed}: {where} {j}")
+            where = f"synthetic {j}" if j < BEV_FRAMES[0] else f"AV2 {j - BEV_FRAMES[0]}"
+            draw_bev(MapFrame.from_toolkit(d, j), Canvas(), ax=axes[i, j], title=f"{rc}, seed {seed}: {where}")
     fig.tight_layout()
     out = save_figure(fig, path, dpi=110)
     plt.close(fig)
@@ -259,14 +260,14 @@ def _child_argv(args, recipe: str, seed: int) -> list[str]:
             "--steps", str(args.steps), "--batch", str(args.batch), "--lr", str(args.lr), "--queries",
             str(args.queries), "--train-frames", str(args.train_frames), "--val-frames", str(args.val_frames),
             "--av2-frames", str(args.av2_frames), "--val-every", str(args.val_every), "--threads",
-            str(args.threads), "--runs", str(args.runs), "--out", str(args.out), "--quiet"]
+            str(args.threads), "--runs", str(args.runs), "--out", str(args.out), "--config", str(args.config), "--quiet"]
     for s in args.set:
         argv += ["--set", s]
     return argv
 
 
 def add_run_arguments(ap, *, steps: int, batch: int, train_frames: int, val_frames: int, runs: str,
-                      quick: str) -> None:
+                      quick: str, val_every: int = 100) -> None:
     """The options every training study shares (budget, data, threads, output folders)."""
     ap.add_argument("--steps", type=int, default=steps)
     ap.add_argument("--batch", type=int, default=batch)
@@ -275,7 +276,7 @@ def add_run_arguments(ap, *, steps: int, batch: int, train_frames: int, val_fram
                     help="instance queries (synthetic frames hold about 5-20 elements; 50 in MapTR)")
     ap.add_argument("--train-frames", type=int, default=train_frames)
     ap.add_argument("--val-frames", type=int, default=val_frames)
-    ap.add_argument("--val-every", type=int, default=100)
+    ap.add_argument("--val-every", type=int, default=val_every)
     ap.add_argument("--recipes", nargs="+", default=["maptr", "mapvr"], choices=["maptr", "mapvr"])
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--quick", action="store_true", help=quick)
@@ -286,8 +287,10 @@ def add_run_arguments(ap, *, steps: int, batch: int, train_frames: int, val_fram
 
 def _parse(argv):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_run_arguments(ap, steps=1000, batch=4, train_frames=2048, val_frames=64, runs="train_compare",
-                      quick="a smoke run: 12 steps, 8 val frames")
+    add_run_arguments(ap, steps=5000, batch=4, train_frames=2048, val_frames=64, runs="train_compare",
+                      quick="a smoke run: 12 steps, 8 val frames", val_every=250)
+    ap.add_argument("--config", type=Path, default=ROOT / "configs" / "baseline_cpu.yaml",
+                    help="the runs' config (model, data, schedule); the options here override it")
     ap.add_argument("--av2-frames", type=int, default=48)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",

@@ -97,7 +97,7 @@ class TestLoadConfig:
 
         root = Path(__file__).resolve().parents[2] / "configs"
         names = sorted(p.stem for p in root.glob("*.yaml"))
-        assert {"quick_cpu", "cpu_bench", "maptr_tiny_gpu"} <= set(names)
+        assert {"quick_cpu", "baseline_cpu", "maptr_tiny_gpu"} <= set(names)
         for name in names:
             cfg = load_config(root / f"{name}.yaml")
             assert cfg.name == name

@@ -1,0 +1,34 @@
+# The CPU baseline: the tiny model at the budget where its validation curve is flat, on one core
+# (about 20 minutes for maptr, 30 for mapvr, with two runs side by side on a 2-core machine).
+# Measured against quick_cpu's input (benchmarks/results/train_tuning.md, section 3): a 256 x 128
+# input raster (0.23 m / px) and a 64 x 32 BEV grid (quick_cpu: 128 x 64 input resampled to
+# 50 x 25) gave +4.9 AP_Chamfer and +5.5 AP_raster at 3,000 steps for 1.3x the step time.
+# benchmarks/train_compare.py trains both recipes from this config.
+#   geomap train --config configs/baseline_cpu.yaml --set recipe.name=maptr
+name: baseline_cpu
+seed: 0
+device: cpu
+out_dir: runs/baseline_cpu
+model:
+  preset: tiny
+  num_queries: 30
+  bev_size: [64, 32]
+data:
+  source: synthetic
+  val_source: synthetic
+  train_frames: 2048
+  val_frames: 64
+  input: raster
+  input_size: [256, 128]
+recipe:
+  name: mapvr      # maptr | mapvr, plus any Recipe field, e.g. line_grad: exact
+train:
+  steps: 5000
+  batch_size: 4
+  warmup_steps: 250
+  lr: 2.0e-3
+  val_every: 500
+  ckpt_every: 500
+eval:
+  max_det: 50
+  metrics: [raster, chamfer]
