@@ -120,6 +120,8 @@ def render_normalized(renderer, points, labels, size, recipe, classes, lengths=N
     if points.shape[0] == 0:
         return points.new_zeros((0, H, W))
     scale = torch.tensor([W, H], dtype=points.dtype, device=points.device)
+    if recipe.polygon_render == "line":  # polygon classes drawn as their closed rings' outlines
+        classes = ClassTable({c.id: (c.name, "line") for c in classes})
     # a renderer needs the line_grad keyword only for the public backward
     extra = {} if recipe.line_grad == "exact" else {"line_grad": recipe.line_grad}
     return renderer(points * scale, labels, (H, W), classes=classes, tau_line=recipe.tau_line,

@@ -34,6 +34,7 @@ __all__ = ["Recipe", "get_recipe", "RECIPES"]
 _DIR_MODES = ("none", "gt", "self")
 _GT_RENDER = ("dense", "fixed")
 _LINE_GRADS = ("exact", "public")
+_GEOMETRIES = ("polygon", "line")
 
 
 @dataclass(frozen=True)
@@ -63,6 +64,10 @@ class Recipe:
         line_grad: backward of the rendered lines, in the loss and the matching cost:
             ``"exact"`` (the true derivative ``-R / tau``) or ``"public"`` (the public CUDA
             kernel's ``s R (1 - R) / tau``, a weaker pull); the forward is the same.
+        polygon_render: how polygon classes (ped_crossing) are rendered, in the loss and the
+            matching cost, predictions and ground truths alike: ``"polygon"`` (filled, the
+            inside-outside signed distance; the paper's choice) or ``"line"`` (the closed ring
+            as a polyline, the paper's Table 6d ablation).
         seg_weight: weight of MapTRv2's auxiliary BEV segmentation loss (binary cross-entropy
             of the network's ``bev_seg`` logits against the ground truths drawn at the BEV grid,
             positives weighted by ``seg_pos_weight``); 0 disables it. Needs a model built
@@ -91,6 +96,7 @@ class Recipe:
     match_render_size: tuple[int, int] = (128, 64)
     gt_render: Literal["dense", "fixed"] = "dense"
     line_grad: Literal["exact", "public"] = "exact"
+    polygon_render: Literal["polygon", "line"] = "polygon"
     seg_weight: float = 0.0
     seg_pos_weight: float = 4.0
     match_dice_pruning: bool = True
@@ -126,6 +132,8 @@ class Recipe:
             raise TypeError(f"match_dice_pruning: expected a bool, got {self.match_dice_pruning!r}")
         if self.gt_render not in _GT_RENDER:
             raise ValueError(f"gt_render: expected one of {_GT_RENDER}, got {self.gt_render!r}")
+        if self.polygon_render not in _GEOMETRIES:
+            raise ValueError(f"polygon_render: expected one of {_GEOMETRIES}, got {self.polygon_render!r}")
         if self.line_grad not in _LINE_GRADS:
             raise ValueError(f"line_grad: expected one of {_LINE_GRADS}, got {self.line_grad!r}")
 

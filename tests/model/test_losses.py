@@ -159,7 +159,8 @@ def _scene(dtype=torch.float64, seed=0):
 
 
 def _reference_loss(recipe, gts, logits_l, points_l, matches, size, canvas=Canvas()):
-    """Loop implementation from the formulas (matching given)."""
+    """Loop implementation from the formulas (matching given); ``recipe.polygon_render == "line"``
+    renders a polygon class as a divider (a line class) would be."""
     G = sum(len(s) for s in gts)
     span = torch.tensor([canvas.x_range[1] - canvas.x_range[0], canvas.y_range[1] - canvas.y_range[0]],
                         dtype=points_l[0].dtype)
@@ -180,8 +181,9 @@ def _reference_loss(recipe, gts, logits_l, points_l, matches, size, canvas=Canva
                 if recipe.dice_weight:
                     H, W = size
                     sc = torch.tensor([W, H], dtype=pred.dtype)
-                    pm = dense_render((pred * sc)[None], torch.tensor([lab]), size)[0]
-                    gm = dense_render((gt_pts * sc)[None], torch.tensor([lab]), size)[0]
+                    rl = 0 if recipe.polygon_render == "line" and DEFAULT_CLASSES.is_polygon(lab) else lab
+                    pm = dense_render((pred * sc)[None], torch.tensor([rl]), size)[0]
+                    gm = dense_render((gt_pts * sc)[None], torch.tensor([rl]), size)[0]
                     dice = dice + 1 - (2 * (pm * gm).sum() + 1) / (pm.sum() + gm.sum() + 1)
                 pm_m, gt_m = pred * span, variant * span
                 dp = pm_m[1:] - pm_m[:-1]
@@ -200,9 +202,9 @@ def _reference_loss(recipe, gts, logits_l, points_l, matches, size, canvas=Canva
     return total, parts
 
 
-@pytest.mark.parametrize("name", ["maptr", "mapvr"])
-def test_criterion_matches_reference(name):
-    recipe = get_recipe(name, loss_render_size=(40, 20), match_render_size=(20, 10))
+@pytest.mark.parametrize("name,polygon_render", [("maptr", "polygon"), ("mapvr", "polygon"), ("mapvr", "line")])
+def test_criterion_matches_reference(name, polygon_render):
+    recipe = get_recipe(name, loss_render_size=(40, 20), match_render_size=(20, 10), polygon_render=polygon_render)
     gts, logits, points, matches = _scene()
     targets = make_targets(gts)
     logits2, points2 = logits.clone(), points.clone()
@@ -523,3 +525,29 @@ def test_network_aux_seg_head_shape():
     assert "bev_seg" not in MapVRNet(ModelConfig.tiny(num_queries=4))({"bev": torch.zeros(1, 3, 64, 32)})
     with pytest.raises(TypeError, match="aux_seg"):
         ModelConfig.tiny(aux_seg=1)
+
+
+def test_polygon_render_as_line_changes_only_the_polygon_dice():
+    """Crossings rendered as their outlines (the paper's Table 6d): a different dice for the
+    crossing, the same for the lines; a bad value is refused."""
+    gts, logits, points, _ = _scene(seed=1)
+    targets = make_targets(gts)
+    out = {"logits": [logits], "points": [points]}
+    size = dict(loss_render_size=(40, 20), match_render_size=(20, 10))
+    crit_p = SetCriterion(get_recipe("mapvr", **size), renderer=dense_render)
+    crit_l = SetCriterion(get_recipe("mapvr", polygon_render="line", **size), renderer=dense_render)
+    crit_p(out, targets)
+    crit_l(out, targets)
+    assert [tuple(map(torch.Tensor.tolist, m)) for m in crit_p.last_indices] == \
+        [tuple(map(torch.Tensor.tolist, m)) for m in crit_l.last_indices]
+    flat = _flat_indices(crit_p.last_indices, [0, 3, 4])
+    batch_p = crit_p._prepare([logits], [points], targets)
+    batch_l = crit_l._prepare([logits], [points], targets)
+    d_p = crit_p._matched_dice([points], [flat], batch_p)[0]
+    d_l = crit_l._matched_dice([points], [flat], batch_l)[0]
+    is_poly = torch.tensor([DEFAULT_CLASSES.is_polygon(int(c)) for c in batch_p.labels[flat[2]]])
+    assert is_poly.any() and (~is_poly).any()
+    torch.testing.assert_close(d_p[~is_poly], d_l[~is_poly])
+    assert not torch.allclose(d_p[is_poly], d_l[is_poly])
+    with pytest.raises(ValueError, match="polygon_render"):
+        get_recipe("mapvr", polygon_render="outline")
