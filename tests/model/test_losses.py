@@ -223,16 +223,18 @@ def test_criterion_matches_reference(name, polygon_render):
     assert dict(zip(pred_idx.tolist(), perm_idx.tolist())) == {2: 1, 0: 2, 3: 0}
 
 
-def test_criterion_with_real_renderer_agrees_with_dense_reference():
+def test_criterion_with_real_renderer_agrees_with_dense_reference(device):
     from geomap.render.soft import render_elements
 
     recipe = get_recipe("mapvr", loss_render_size=(48, 24), match_render_size=(24, 12))
     gts, logits, points, _ = _scene(seed=3)
     targets = make_targets(gts)
-    out = {"logits": [logits], "points": [points]}
-    loss_fast, terms_fast = SetCriterion(recipe, renderer=render_elements)(out, targets)
-    loss_ref, terms_ref = SetCriterion(recipe, renderer=dense_render)(out, targets)
-    torch.testing.assert_close(loss_fast, loss_ref, rtol=1e-8, atol=1e-8)
+    loss_ref, terms_ref = SetCriterion(recipe, renderer=dense_render)({"logits": [logits], "points": [points]}, targets)
+    on = {k: [t.to(device) for t in v] for k, v in targets.items()}
+    out = {"logits": [logits.to(device)], "points": [points.to(device)]}
+    loss_fast, terms_fast = SetCriterion(recipe, renderer=render_elements)(out, on)
+    assert loss_fast.device.type == device.type
+    torch.testing.assert_close(loss_fast.cpu(), loss_ref, rtol=1e-8, atol=1e-8)
     assert terms_fast["dice"] > 0
 
 

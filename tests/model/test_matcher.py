@@ -179,16 +179,17 @@ def test_dice_cost_uses_gt_geometry():
     assert dice_cost(as_line, poly).item() > dice_cost(poly, poly).item() + 0.05
 
 
-def test_matcher_with_real_renderer():
+def test_matcher_with_real_renderer(device):
     from geomap.render.soft import render_elements
 
     recipe = get_recipe("mapvr", match_render_size=(32, 16))
     logits, points, tgt = random_case(11, Q=6, n=(3, 4))
-    fast = HungarianMatcher(recipe, renderer=render_elements).cost_matrices(logits, points, tgt)
     ref = HungarianMatcher(recipe, renderer=dense_render).cost_matrices(logits, points, tgt)
+    on = {k: [t.to(device) for t in v] for k, v in tgt.items()}
+    fast = HungarianMatcher(recipe, renderer=render_elements).cost_matrices(logits.to(device), points.to(device), on)
     for (cf, bf), (cr, br) in zip(fast, ref):
-        torch.testing.assert_close(cf, cr, rtol=1e-7, atol=1e-7)
-        assert torch.equal(bf, br)
+        torch.testing.assert_close(cf.cpu(), cr, rtol=1e-7, atol=1e-7)
+        assert torch.equal(bf.cpu(), br)
 
 
 def test_on_real_geometry():

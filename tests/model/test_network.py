@@ -25,11 +25,12 @@ def camera_inputs(B=1, h=48, w=80, dtype=torch.float32):
 
 class TestSmoke:
     @pytest.mark.parametrize("self_attn", ["full", "decoupled"])
-    def test_bev_shapes(self, self_attn):
+    def test_bev_shapes(self, self_attn, device):
         cfg = ModelConfig.tiny(self_attn=self_attn, num_decoder_layers=3, **SMALL)
-        out = MapVRNet(cfg)({"bev": torch.rand(2, 3, 64, 32)})
+        out = MapVRNet(cfg).to(device)({"bev": torch.rand(2, 3, 64, 32, device=device)})
         assert len(out["logits"]) == len(out["points"]) == 3
         for lg, pt in zip(out["logits"], out["points"]):
+            assert lg.device.type == pt.device.type == device.type
             assert lg.shape == (2, 6, 3) and pt.shape == (2, 6, 5, 2)
             assert torch.isfinite(lg).all() and (pt > 0).all() and (pt < 1).all()
 
@@ -90,22 +91,17 @@ class TestSmoke:
         t = ModelConfig.tiny()
         assert ModelConfig.from_dict(t.to_dict()) == t
 
-    @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
-    def test_cuda(self):
-        net = MapVRNet(ModelConfig.tiny(**SMALL)).cuda()
-        out = net({"bev": torch.rand(2, 3, 32, 16, device="cuda")})
-        assert out["points"][-1].is_cuda
-
 
 class TestGradients:
-    def test_whole_model_with_criterion(self):
+    def test_whole_model_with_criterion(self, device):
         torch.manual_seed(0)
-        net = MapVRNet(ModelConfig.tiny(**SMALL))
-        out = net({"bev": torch.rand(2, 3, 32, 16)})
-        p = torch.rand(2, 5, 2)
-        tgt = {"labels": [torch.tensor([0, 2]), torch.tensor([1])], "points": [p, p[:1]],
+        net = MapVRNet(ModelConfig.tiny(**SMALL)).to(device)
+        out = net({"bev": torch.rand(2, 3, 32, 16, device=device)})
+        p = torch.rand(2, 5, 2, device=device)
+        tgt = {"labels": [torch.tensor([0, 2], device=device), torch.tensor([1], device=device)], "points": [p, p[:1]],
                "perms": [torch.stack([p, p.flip(1)], 1), p[:1, None]],
-               "perm_mask": [torch.ones(2, 2, dtype=torch.bool), torch.ones(1, 1, dtype=torch.bool)]}
+               "perm_mask": [torch.ones(2, 2, dtype=torch.bool, device=device),
+                             torch.ones(1, 1, dtype=torch.bool, device=device)]}
         loss, _ = SetCriterion(get_recipe("maptr"))(out, tgt)
         loss.backward()
         for name, prm in net.named_parameters():
@@ -175,7 +171,7 @@ def naive_deformable(attn: DeformableAttention, query, reference, value):
     return attn.output_proj(out.reshape(B, Nq, D))
 
 
-def test_deformable_attention_vs_naive():
+def test_deformable_attention_vs_naive(device):
     torch.manual_seed(0)
     attn = DeformableAttention(8, num_heads=2, num_points=3).double()
     torch.nn.init.normal_(attn.sampling_offsets.weight, std=0.5)
@@ -184,7 +180,9 @@ def test_deformable_attention_vs_naive():
     ref = torch.rand(2, 4, 2, dtype=torch.float64)
     ref[0, 0] = torch.tensor([0.02, 0.97])  # samples partly outside: zero padding
     value = torch.randn(2, 8, 5, 3, dtype=torch.float64)
-    torch.testing.assert_close(attn(query, ref, value), naive_deformable(attn, query, ref, value))
+    expected = naive_deformable(attn, query, ref, value)  # the CPU loop reference
+    got = attn.to(device)(query.to(device), ref.to(device), value.to(device))
+    torch.testing.assert_close(got.cpu(), expected)
 
 
 def test_deformable_attention_gradcheck():
