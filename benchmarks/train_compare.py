@@ -113,6 +113,17 @@ def _stats(values: list) -> dict:
     return {"mean": m, "std": std, "seeds": [float(x) for x in values]}
 
 
+def _late_change(run: dict, metric: str, fraction: float = 0.2):
+    """How much the synthetic validation ``metric`` (class mean) moved over the last ``fraction``
+    of the steps: last value minus the first validation at or after ``(1 - fraction) * steps``
+    (``None`` without such a pair). A converged budget has a small change."""
+    curve = [c for c in run.get("curve", []) if c.get(metric) is not None]
+    start = [c for c in curve if c["step"] >= (1.0 - fraction) * run["budget"]["steps"]]
+    if len(start) < 2:
+        return None
+    return curve[-1][metric] - start[0][metric]
+
+
 def aggregate_runs(runs: list[dict]) -> dict:
     """The per-seed run records of one tag in the results layout (see the module docstring)."""
     recipes, seeds_of = {}, {}
@@ -136,6 +147,7 @@ def aggregate_runs(runs: list[dict]) -> dict:
                                 "gt": recs[0]["quality"][val]["gt"][fig]}
                           for val in VALS if all(val in r["quality"] for r in recs)}
         entry["step_time_s"] = _stats([r["step_time_s"] for r in recs])
+        entry["last_20pct_change"] = {m: _stats([_late_change(r, m) for r in recs]) for m in METRICS}
         recipes[recipe] = entry
     first = runs[0]
     out = {"command": first["command"], "machine": first["machine"], "overrides": first["overrides"],
@@ -172,6 +184,12 @@ def _table(agg: dict) -> list[str]:
             jag = f"{j['mean']:.3f} ({j['gt']:.3f})" if j.get("mean") is not None else "n/a"
             lines.append(f"| {r} | {len(e['seeds'])} | {val} | {cells[0]} | {cells[1]} | {jag} | "
                          f"{e['step_time_s']['mean']:.3f} |")
+    late = [f"{r}: AP_raster {_pm(e['last_20pct_change']['ap_raster'])}, AP_Chamfer "
+            f"{_pm(e['last_20pct_change']['ap_chamfer'])}" for r, e in agg["recipes"].items()
+            if e.get("last_20pct_change", {}).get("ap_chamfer", {}).get("mean") is not None]
+    if late:
+        lines += ["", "Change of the synthetic validation AP over the last 20 % of the steps (convergence; "
+                      "mean ± std over seeds): " + "; ".join(late) + "."]
     if "difference" in agg:
         lines += ["", f"Paired difference mapvr - maptr (seeds {agg['difference']['paired_seeds']}; mean ± std "
                       "over seeds; per-seed values in the JSON):", ""]

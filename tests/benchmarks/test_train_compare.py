@@ -35,6 +35,17 @@ def test_aggregate_layout_and_paired_difference():
     assert agg["difference"]["paired_seeds"] == [0, 1, 2]
 
 
+def test_late_change_over_the_last_fifth():
+    from benchmarks.train_compare import _late_change
+
+    run = dict(_run("maptr", 0, 1.0, 1.0, 0.0), curve=[{"step": s, "ap_chamfer": v, "ap_raster": 0.0}
+                                                        for s, v in ((2, 1.0), (8, 5.0), (9, 6.0), (10, 6.5))])
+    assert _late_change(run, "ap_chamfer") == pytest.approx(1.5)  # steps 8 -> 10 of 10
+    assert _late_change(dict(run, curve=run["curve"][:2]), "ap_chamfer") is None
+    agg = aggregate_runs([run])
+    assert agg["recipes"]["maptr"]["last_20pct_change"]["ap_chamfer"]["mean"] == pytest.approx(1.5)
+
+
 def test_write_aggregates(tmp_path):
     runs_dir = tmp_path / "train_runs"
     for tag, rec in (("compare", _run("maptr", 0, 10.0, 50.0, 0.0)), ("compare", _run("mapvr", 0, 13.0, 50.5, 0.0)),
