@@ -66,6 +66,15 @@ def fit_fresh(cfg, quiet: bool = False):
     return tr, result, time.perf_counter() - t0
 
 
+def compact_frame(d: dict, score: float = 0.3) -> dict:
+    """A toolkit frame dict for the BEV picture: ground truth and the predictions scoring at least
+    ``score`` (what the picture draws), coordinates rounded to centimetres, no metadata."""
+    pts = lambda e: [[round(float(x), 2), round(float(y), 2)] for x, y in e["pts"]]  # noqa: E731
+    return {"gt": [{"class": e["class"], "pts": pts(e)} for e in d["gt"]],
+            "dt": [{"class": e["class"], "pts": pts(e), "score": round(float(e["score"]), 4)}
+                   for e in d["dt"] if e["score"] >= score]}
+
+
 def run_one(recipe: str, seed: int, args, av2_frames_list) -> dict:
     """Train one recipe from one seed; its metrics, polyline quality, step time and budget."""
     from geomap.engine.config import load_config
@@ -83,12 +92,12 @@ def run_one(recipe: str, seed: int, args, av2_frames_list) -> dict:
     out = {"recipe": recipe, "seed": seed, "tag": args.tag, "overrides": list(args.set),
            "synthetic": {k: val[k] for k in METRICS}, "quality": {"synthetic": val["quality"]}, "av2": None}
     # a few predicted frames for the BEV picture: the first synthetic val frames, the first AV2 ones
-    out["bev_frames"] = [f.to_toolkit() for f in tr.predict(list(tr.val_frames)[:BEV_FRAMES[0]])]
+    out["bev_frames"] = [compact_frame(f.to_toolkit()) for f in tr.predict(list(tr.val_frames)[:BEV_FRAMES[0]])]
     if av2_frames_list:
         preds = tr.predict(av2_frames_list)
         out["av2"] = evaluate_frames(preds, ("raster", "chamfer"), canvas=tr.canvas, classes=tr.classes)
         out["quality"]["av2"] = polyline_quality(preds, classes=tr.classes)
-        out["bev_frames"] += [f.to_toolkit() for f in preds[:BEV_FRAMES[1]]]
+        out["bev_frames"] += [compact_frame(f.to_toolkit()) for f in preds[:BEV_FRAMES[1]]]
     train_recs = [r for r in tr.history if r["kind"] == "train"]
     out.update({"step_time_s": result["step_time_s"], "wall_s": wall,
                 "budget": {"steps": cfg.train.steps, "batch_size": cfg.train.batch_size,
