@@ -123,7 +123,8 @@ def polyline_quality(frames: Iterable, *, score_threshold: float = 0.3, classes:
             there are none; ``0`` measures the ground truth as given.
 
     Returns:
-        ``{"pred": {"jaggedness", "spacing_cv", "elements"}, "gt": {...}, "score_threshold"}``
+        ``{"pred": {"jaggedness", "spacing_cv", "elements", "per_class"}, "gt": {...},
+        "score_threshold"}``, ``per_class`` mapping each class name to the same three figures
         (``nan`` where there is nothing to measure).
 
     Example:
@@ -132,28 +133,46 @@ def polyline_quality(frames: Iterable, *, score_threshold: float = 0.3, classes:
         >>> q = polyline_quality([f])
         >>> q["pred"]["jaggedness"], q["gt"]["jaggedness"], q["gt"]["elements"]
         (0.0, 0.0, 1)
+        >>> q["pred"]["per_class"]["divider"]["elements"], q["pred"]["per_class"]["boundary"]["elements"]
+        (1, 0)
     """
     if isinstance(score_threshold, bool) or not isinstance(score_threshold, (int, float)):
         raise TypeError(f"score_threshold: expected a number, got {type(score_threshold).__name__}")
     if not 0.0 < float(max_turn) < 180.0:
         raise ValueError(f"max_turn: expected degrees in (0, 180), got {max_turn!r}")
-    preds, gts = [], []
+    preds, gts = [], []  # (class id, points)
     for pf in iter_packed(frames, classes):
-        preds += [pf.dt_points(k) for k in range(len(pf.dt_cls)) if pf.dt_score[k] >= score_threshold]
-        gts += [pf.gt_points(k) for k in range(len(pf.gt_cls))]
+        preds += [(int(pf.dt_cls[k]), pf.dt_points(k)) for k in range(len(pf.dt_cls))
+                  if pf.dt_score[k] >= score_threshold]
+        gts += [(int(pf.gt_cls[k]), pf.gt_points(k)) for k in range(len(pf.gt_cls))]
     if gt_points is None:
-        counts = [len(p) for p in preds]
+        counts = [len(p) for _, p in preds]
         gt_points = max(set(counts), key=counts.count) if counts else 20
     if gt_points and gts:
-        keep = [g for g in gts if len(g) >= 2]
-        gts = [_resample(np.asarray(g, dtype=np.float64), int(gt_points)) for g in keep]
-    return {"pred": _summary(preds, max_turn), "gt": _summary(gts, max_turn),
-            "score_threshold": float(score_threshold)}
+        gts = [(c, _resample(np.asarray(g, dtype=np.float64), int(gt_points))) for c, g in gts if len(g) >= 2]
+    out = {}
+    for key, items in (("pred", preds), ("gt", gts)):
+        out[key] = _summary([p for _, p in items], max_turn)
+        out[key]["per_class"] = {classes.name(cid): _summary([p for c, p in items if c == cid], max_turn)
+                                 for cid in classes.ids}
+    return {**out, "score_threshold": float(score_threshold)}
 
 
 def format_quality(q: dict) -> str:
-    """One line for logs: ``jaggedness pred / gt, spacing CV pred / gt``."""
-    return (f"polyline quality (score >= {q['score_threshold']:g}; ground truth as the floor): "
+    """One line for logs: ``jaggedness pred / gt, spacing CV pred / gt``, then per class the
+    predictions' jaggedness (when ``q`` has ``per_class``).
+
+    Example:
+        >>> f = {"gt": [{"class": 0, "pts": [[0, 0], [0, 9]]}],
+        ...      "dt": [{"class": 0, "pts": [[0, 0], [1, 0], [0, 0.5]], "score": 0.9}]}
+        >>> format_quality(polyline_quality([f])).split("; per class: ")[1]
+        'divider 1.000, ped_crossing nan, boundary nan'
+    """
+    line = (f"polyline quality (score >= {q['score_threshold']:g}; ground truth as the floor): "
             f"jaggedness {q['pred']['jaggedness']:.3f} / {q['gt']['jaggedness']:.3f}, "
             f"spacing CV {q['pred']['spacing_cv']:.3f} / {q['gt']['spacing_cv']:.3f} "
             f"({q['pred']['elements']} / {q['gt']['elements']} elements)")
+    per = q["pred"].get("per_class")
+    if per:
+        line += "; per class: " + ", ".join(f"{name} {v['jaggedness']:.3f}" for name, v in per.items())
+    return line

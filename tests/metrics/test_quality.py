@@ -57,6 +57,20 @@ def test_polyline_quality_frames():
     assert polyline_quality([f], gt_points=0)["gt"]["elements"] == 1
 
 
+def test_polyline_quality_per_class():
+    """A square crossing (four 90-degree corners: none counts) and a reversing boundary."""
+    square = [[0, 0], [2, 0], [2, 2], [0, 2], [0, 0]]
+    back = [[5, 0], [5, 2], [5, 1]]
+    f = MapFrame(gt=[MapElement(1, square)], dt=[MapElement(1, square, 0.9), MapElement(2, back, 0.8)])
+    q = polyline_quality([f])
+    per = q["pred"]["per_class"]
+    assert per["ped_crossing"]["jaggedness"] == 0.0 and per["ped_crossing"]["elements"] == 1
+    assert per["boundary"]["jaggedness"] == 1.0 and per["boundary"]["elements"] == 1
+    assert per["divider"]["elements"] == 0 and np.isnan(per["divider"]["jaggedness"])
+    assert q["pred"]["jaggedness"] == pytest.approx(1 / 4)  # pooled: 1 reversal over 3 + 1 interior points
+    assert q["gt"]["per_class"]["ped_crossing"]["elements"] == 1
+
+
 def test_exceptions():
     with pytest.raises(ValueError, match=r"points: expected an array of shape \(P, 2\)"):
         turning_angles([1, 2, 3])
