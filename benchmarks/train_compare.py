@@ -237,7 +237,8 @@ def write_aggregates(results_dir: Path, runs_dir: Path) -> list[Path]:
         _keep_analysis(results_dir / "train_compare.md", lines + _table(agg) + [""])
         written += [results_dir / "train_compare.json", results_dir / "train_compare.md"]
         bev = draw_compare_bev(tags["compare"], results_dir / "train_compare_bev.png")
-        written += [bev] if bev else []
+        curves = draw_compare_curves(tags["compare"], results_dir / "train_compare_curves.png")
+        written += [p for p in (bev, curves) if p]
     ablations = {t: aggregate_runs(r) for t, r in tags.items() if t != "compare"}
     if ablations:
         (results_dir / "train_ablations.json").write_text(json.dumps({"ablations": ablations}, indent=1))
@@ -248,6 +249,38 @@ def write_aggregates(results_dir: Path, runs_dir: Path) -> list[Path]:
         _keep_analysis(results_dir / "train_ablations.md", lines)
         written += [results_dir / "train_ablations.json", results_dir / "train_ablations.md"]
     return written
+
+
+def draw_compare_curves(runs: list[dict], path: Path) -> Path | None:
+    """The synthetic validation curves (AP_raster, AP_Chamfer, jaggedness against the step) of
+    every run, one colour per recipe, one line per seed. Returns the PNG path (``None`` without
+    curves)."""
+    runs = [r for r in runs if r.get("curve")]
+    if not runs:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from geomap._io import save_figure
+
+    colours = {"maptr": "tab:blue", "mapvr": "tab:red"}
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    for ax, (key, label) in zip(axes, (("ap_raster", "AP_raster"), ("ap_chamfer", "AP_Chamfer"),
+                                       ("jaggedness", "jaggedness (score >= 0.3)"))):
+        for r in sorted(runs, key=lambda r: (r["recipe"], r["seed"])):
+            pts = [(c["step"], c[key]) for c in r["curve"] if c.get(key) is not None]
+            ax.plot(*zip(*pts), color=colours.get(r["recipe"], "k"), alpha=0.8, lw=1.2,
+                    label=f"{r['recipe']} seed {r['seed']}")
+        ax.set_xlabel("step")
+        ax.set_title(f"{label}, synthetic val", fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    out = save_figure(fig, path, dpi=110)
+    plt.close(fig)
+    return out
 
 
 def draw_compare_bev(runs: list[dict], path: Path, recipes=("maptr", "mapvr")) -> Path | None:

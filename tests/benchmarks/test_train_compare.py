@@ -72,6 +72,12 @@ def test_bev_picture_of_the_lowest_paired_seed(tmp_path):
                      dt=[MapElement(0, [[0.5, -10], [0.5, 10]], score=0.9)]).to_toolkit()
     runs = [dict(_run(rc, s, 1.0, 1.0, 0.0), bev_frames=[frame] * 2) for rc in ("maptr", "mapvr") for s in (1, 2)]
     runs.append(dict(_run("maptr", 0, 1.0, 1.0, 0.0), bev_frames=[frame]))  # seed 0 lacks mapvr: not drawn
+    from benchmarks.train_compare import draw_compare_curves
+
+    curve = [{"step": 1, "ap_raster": 1.0, "ap_chamfer": 2.0, "jaggedness": 0.1},
+             {"step": 2, "ap_raster": 2.0, "ap_chamfer": 3.0, "jaggedness": 0.1}]
+    assert draw_compare_curves([dict(r, curve=curve) for r in runs], tmp_path / "c.png").read_bytes()[:4] == b"\x89PNG"
+    assert draw_compare_curves(runs, tmp_path / "none_c.png") is None
     path = draw_compare_bev(runs, tmp_path / "bev.png")
     assert path.read_bytes()[:4] == b"\x89PNG"
     assert draw_compare_bev(runs[-1:], tmp_path / "none.png") is None and not (tmp_path / "none.png").exists()
