@@ -5,7 +5,7 @@ calibration), ground-plane homographies (:func:`ground_homographies`), inverse p
 mapping (:func:`lift_to_bev`, :func:`render_ground`), the model's differentiable
 :class:`FeatureLifter` (parameter-free IPM) and the learned lifters :class:`GKTLifter`
 (geometry-guided kernel attention) and :class:`SCALifter` (BEVFormer-style deformable), synthetic camera views painted from map elements (:func:`paint_bev`,
-:func:`render_views`), a synthetic spinning LiDAR (:func:`simulate_sweep`) and the 3D export
+:func:`render_views`; the roadside world and weather of :class:`Appearance`), a synthetic spinning LiDAR (:func:`simulate_sweep`) and the 3D export
 of a frame's map (:func:`export_glb`).
 """
 from .homography import canvas_to_metres, ground_homographies, ground_points
@@ -26,6 +26,9 @@ from .relief import GroundRelief, relief_hits, render_relief_ground
 from .views import paint_bev, place_occluders, render_views
 
 __all__ += ["paint_bev", "render_views", "place_occluders", "GroundRelief", "relief_hits", "render_relief_ground"]
+from .scene import Appearance, scene_poles
+
+__all__ += ["Appearance", "scene_poles"]
 from .export3d import GroundSurface, build_scene, export_glb, ground_heights
 
 __all__ += ["GroundSurface", "ground_heights", "build_scene", "export_glb"]

@@ -274,29 +274,6 @@ def _segment_boxes(polyline, width, height):
     return out
 
 
-def _poles(frame, classes, rng, spacing, dividers):
-    """Pole positions beside boundary lines, on the side away from the lane markings."""
-    out = []
-    for e in frame.gt:
-        if classes.name(e.class_id) != "boundary" or len(e.points) < 2 or spacing <= 0:
-            continue
-        p = np.asarray(e.points, np.float64)
-        seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
-        s = np.concatenate([[0.0], np.cumsum(seg)])
-        for t in np.arange(rng.uniform(0, spacing), s[-1], spacing * rng.uniform(0.7, 1.3)):
-            i = min(int(np.searchsorted(s, t, side="right")) - 1, len(seg) - 1)
-            if seg[i] < 1e-6:
-                continue
-            d = (p[i + 1] - p[i]) / seg[i]
-            c = p[i] + (t - s[i]) * d
-            nrm = np.array([-d[1], d[0]])
-            cand = [c + 0.8 * nrm, c - 0.8 * nrm]
-            ref = dividers if len(dividers) else np.zeros((1, 2))
-            far = max(cand, key=lambda q: float(np.min(np.linalg.norm(ref - q, axis=1))))
-            out.append(far)
-    return out
-
-
 def build_lidar_scene(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canvas: Canvas = Canvas(),
                       classes: ClassTable = DEFAULT_CLASSES, seed: int = 0) -> LidarScene:
     """The 3D scene of a frame: ground, curbs, vehicles and poles, plus the marking raster.
@@ -321,6 +298,7 @@ def build_lidar_scene(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canv
     """
     import trimesh
 
+    from .scene import place_poles as _poles
     from .views import place_occluders
 
     check_frame_args(frame, canvas, classes)

@@ -35,7 +35,9 @@ from ..render.canvas import Canvas
 from ._frame_args import check_frame_args, meta_list
 from .lift import _render_ground, ground_hits, pixel_rays
 from .relief import GroundRelief, render_relief_ground
+from . import world
 from .rig import CameraRig
+from .scene import Appearance
 
 __all__ = ["paint_bev", "render_views", "place_occluders"]
 
@@ -337,7 +339,7 @@ def _sky_and_haze(rng, tex, ground, on_canvas, rays, t_ground):
     fog = torch.where(to_ground, fog, torch.ones_like(fog))
     img.mul_(1.0 - fog).add_(fog * horizon)
     img.add_(sky_t * (1.0 - to_ground.to(dt)) * (zenith - horizon))
-    return img
+    return img, horizon[:, 0, 0]
 
 
 def _box_window(uv, cdepth, h, w):
@@ -418,17 +420,19 @@ def _draw_box(img, depth, occ, ci, win, box, ray, centre_cam, road, gxy, sun):
     occ[ci, v0:v1, u0:u1] |= front
 
 
-def _draw_occluders(img, boxes, rng, rig, surface, rays, t_ground, xy):
-    """Draw the ``(K, 6)`` boxes into ``img`` (in place); returns the ``(C, h, w)`` occluder mask."""
+def _draw_occluders(img, boxes, rng, rig, surface, rays, t_ground, xy, sun=None):
+    """Draw the ``(K, 6)`` boxes into ``img`` (in place), lit by ``sun`` (default: drawn from
+    ``rng``); returns the ``(C, h, w)`` occluder mask and the camera depth of what is seen."""
     c_n, _, h, w = img.shape
     dt, dev = img.dtype, img.device
     occ = torch.zeros(c_n, h, w, dtype=torch.bool, device=dev)
-    if not len(boxes):
-        return occ
     depth = t_ground.clone()
+    if not len(boxes):
+        return occ, depth
     road = torch.isfinite(t_ground)  # pixels whose ray meets the road plane
     centres, e = rig.centres, rig.ego_to_cam
-    sun = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0.6, 1.5)])
+    drawn = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0.6, 1.5)])
+    sun = drawn if sun is None else np.asarray(sun, np.float64)
     sun = torch.tensor(sun / np.linalg.norm(sun), dtype=dt, device=dev)
     for raw in boxes.tolist():
         box = _Box(raw, rng, surface, dt, dev)
@@ -441,7 +445,7 @@ def _draw_occluders(img, boxes, rng, rig, surface, rays, t_ground, xy):
             v0, v1, u0, u1 = win
             _draw_box(img, depth, occ, ci, win, box, rays[ci, v0:v1, u0:u1], centres[ci],
                       road[ci, v0:v1, u0:u1], xy[ci, v0:v1, u0:u1], sun)
-    return occ
+    return occ, depth
 
 
 def _photometry(img, rng, seed):
@@ -463,7 +467,7 @@ def _photometry(img, rng, seed):
 
 def render_views(frame: MapFrame, rig: CameraRig, canvas: Canvas, *, classes: ClassTable = DEFAULT_CLASSES,
                  seed: int = 0, occluders: bool = True, num_occluders: int | None = None,
-                 noise: bool = True, relief: float = 0.0) -> dict:
+                 noise: bool = True, relief: float = 0.0, appearance: Appearance | None = None) -> dict:
     """Synthetic camera images of a frame's map, painted road plus distractions.
 
     Args:
@@ -477,6 +481,10 @@ def render_views(frame: MapFrame, rig: CameraRig, canvas: Canvas, *, classes: Cl
         noise: add per-camera exposure, colour cast, vignetting and sensor noise.
         relief: strength of a non-flat ground (:meth:`GroundRelief.from_seed` of ``seed``:
             grades, hills, crown); the map is draped on it and the boxes stand on it. 0: flat.
+        appearance: the roadside world and weather (:class:`~geomap.bev.scene.Appearance`:
+            poles, facades, vegetation, lighting, fog, wet road, texture variation; drawn by
+            :func:`~geomap.bev.world.draw_world` before the photometry). ``None`` or all off:
+            the plain views.
 
     Returns:
         dict with ``images`` ``(C, 3, h, w)`` in ``[0, 1]``; ``bev_texture`` ``(3, H, W)`` (the
@@ -484,7 +492,10 @@ def render_views(frame: MapFrame, rig: CameraRig, canvas: Canvas, *, classes: Cl
         :func:`~geomap.bev.lift.render_ground` of it; ``ground_mask`` ``(C, 1, h, w)`` bool,
         pixels showing the canvas ground unoccluded; ``occluder_mask`` ``(C, 1, h, w)`` bool;
         ``occluders`` ``(K, 6)`` boxes of :func:`place_occluders`; ``relief`` the
-        :class:`GroundRelief` (flat when ``relief=0``).
+        :class:`GroundRelief` (flat when ``relief=0``); ``depth`` ``(C, 1, h, w)`` camera depth
+        of the surface each pixel shows (``inf``: sky). With an ``appearance`` that adds objects
+        also ``poles``, ``facades``, ``vegetation`` and ``sun`` (:func:`~geomap.bev.world.draw_world`);
+        its objects count in ``occluder_mask``.
 
     Example:
         >>> from geomap.data import MapElement
@@ -497,17 +508,25 @@ def render_views(frame: MapFrame, rig: CameraRig, canvas: Canvas, *, classes: Cl
     if not isinstance(rig, CameraRig):
         raise TypeError(f"rig: expected a CameraRig, got {type(rig).__name__}")
     seed = _check_seed(seed)
+    if appearance is None:
+        appearance = Appearance()
+    if not isinstance(appearance, Appearance):
+        raise TypeError(f"appearance: expected an Appearance or None, got {type(appearance).__name__}")
     rng = np.random.default_rng(seed + 104729)
     tex = paint_bev(frame, canvas, classes=classes, seed=seed, dtype=rig.dtype, device=rig.device)
+    tex = world.vary_texture(tex, seed, appearance.texture)
     surface = GroundRelief.from_seed(seed, relief)
     ground, on_canvas, rays, t_ground, xy = _ground_views(tex, rig, canvas, surface, relief)
-    img = _sky_and_haze(rng, tex, ground, on_canvas, rays, t_ground)
+    img, horizon = _sky_and_haze(rng, tex, ground, on_canvas, rays, t_ground)
     boxes = (place_occluders(frame, canvas, classes=classes, seed=seed, count=num_occluders) if occluders
              else torch.zeros(0, 6, dtype=torch.float64))
-    occ = _draw_occluders(img, boxes, rng, rig, surface, rays, t_ground, xy)
+    sun = world.sample_light(seed, appearance.lighting)[0] if appearance.lighting > 0 else None
+    occ, depth = _draw_occluders(img, boxes, rng, rig, surface, rays, t_ground, xy, sun)
+    extra = (world.draw_world(img, depth, occ, frame, rig, surface, rays, horizon, appearance, classes=classes,
+                              seed=seed) if appearance.enabled else {})
     if noise:
         _photometry(img, rng, seed)
     img = img.clamp_(0, 1)
     return {"images": img, "bev_texture": tex, "ground": ground,
             "ground_mask": (on_canvas & ~occ)[:, None], "occluder_mask": occ[:, None], "occluders": boxes,
-            "relief": surface}
+            "relief": surface, "depth": depth[:, None], **extra}

@@ -36,6 +36,10 @@ def register(subparsers) -> None:
                    help="BEV texture and lifting grid over the default 60 m x 30 m range (default 0.1 m cells)")
     p.add_argument("--view-seed", type=int, default=None, help="painting/photometry seed (default: --seed or 0)")
     p.add_argument("--no-occluders", action="store_true", help="no vehicle boxes")
+    p.add_argument("--relief", type=float, default=0.0, help="strength of the non-flat ground (default 0: flat)")
+    p.add_argument("--appearance", nargs="+", default=None, metavar="KEY=VALUE",
+                   help="the roadside world and weather: 'rich' and/or fields of geomap.bev.scene.Appearance, "
+                        "e.g. --appearance rich fog=0.01 wet=0.5 (default: none)")
     p.add_argument("--no-lidar", action="store_true", help="no LiDAR sweep PNGs")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run_views)
@@ -87,6 +91,42 @@ def _write_png(path: Path, rgb: np.ndarray) -> None:
             raise OSError(f"--out: could not write {str(path)!r}")
 
 
+def parse_appearance(tokens):
+    """``--appearance`` tokens -> :class:`geomap.bev.scene.Appearance` (``None``: None).
+
+    ``rich`` starts from :meth:`Appearance.rich`; ``KEY=VALUE`` sets a field (``facades`` takes
+    true / false, the others numbers).
+
+    Example:
+        >>> parse_appearance(["rich", "fog=0.02"]).fog, parse_appearance(["facades=true"]).facades
+        (0.02, True)
+    """
+    from dataclasses import fields, replace
+
+    from geomap.bev.scene import Appearance
+
+    if tokens is None:
+        return None
+    out, names = Appearance(), [f.name for f in fields(Appearance)]
+    for tok in tokens:
+        if tok == "rich":
+            out = Appearance.rich()
+            continue
+        key, eq, value = tok.partition("=")
+        if not eq or key not in names:
+            raise ValueError(f"--appearance: expected 'rich' or KEY=VALUE with KEY in {names}, got {tok!r}")
+        if key == "facades":
+            if value.lower() not in ("true", "false", "1", "0"):
+                raise ValueError(f"--appearance: facades expects true or false, got {value!r}")
+            out = replace(out, facades=value.lower() in ("true", "1"))
+        else:
+            try:
+                out = replace(out, **{key: float(value)})
+            except ValueError as e:
+                raise ValueError(f"--appearance: {key}: expected a number, got {value!r} ({e})") from None
+    return out
+
+
 def run_views(args) -> int:
     import torch
     from tqdm import tqdm
@@ -118,7 +158,8 @@ def run_views(args) -> int:
     rig = _rig(args.rig, args.image_size)
     steps.update()
     with torch.no_grad():
-        views = render_views(frame, rig, canvas, seed=view_seed, occluders=not args.no_occluders)
+        views = render_views(frame, rig, canvas, seed=view_seed, occluders=not args.no_occluders,
+                             relief=args.relief, appearance=parse_appearance(args.appearance))
         steps.update()
         bev, cov = lift_to_bev(views["images"], rig, canvas)
     steps.update()

@@ -152,7 +152,7 @@ def _predict(args) -> int:
     canvas = cfg.canvas()
     builder = InputBuilder(cfg.data.input, canvas, noise=cfg.data.noise, image_size=cfg.data.image_size,
                            classes=cfg.class_table(), lidar=cfg.lidar_config(), rig_jitter=cfg.data.rig_jitter,
-                           relief=cfg.data.relief)
+                           relief=cfg.data.relief, appearance=cfg.appearance_config())
     preds = predict_frames(net, frames, builder, canvas, batch_size=args.batch_size, max_det=cfg.eval.max_det,
                            score_threshold=cfg.eval.score_threshold, device=device,
                            seed=cfg.seed + VAL_SEED_OFFSET, progress=not args.quiet)

@@ -49,6 +49,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
 
 from geomap.bev.lidar_sim import LidarConfig
+from geomap.bev.scene import Appearance
 from geomap.model.config import ModelConfig
 from geomap.model.recipes import Recipe, get_recipe
 
@@ -107,6 +108,9 @@ def _override_section(name: str, source, first: tuple | None = None, exclude=())
 
 LidarSection = _override_section("LidarSection", LidarConfig)
 LidarSection.__doc__ = """``data.lidar``: :class:`geomap.bev.lidar_sim.LidarConfig` fields to override."""
+AppearanceSection = _override_section("AppearanceSection", Appearance)
+AppearanceSection.__doc__ = """``data.appearance``: :class:`geomap.bev.scene.Appearance` fields (the synthetic
+camera world: poles, facades, vegetation, lighting, fog, wet road, texture; all off by default)."""
 
 
 @dataclass
@@ -142,6 +146,7 @@ class DataConfig:
     perm_pattern: Literal["v2", "v3", "resampled", "resampled_both"] = "v2"
     workers: int = _num(0, ge=0)
     lidar: LidarSection = field(default_factory=LidarSection)  # LidarConfig overrides (lidar, fusion inputs)
+    appearance: AppearanceSection = field(default_factory=AppearanceSection)  # camera/lift: the synthetic world
 
 
 @dataclass
@@ -312,6 +317,19 @@ class TrainConfig:
             return LidarConfig(**_set_fields(self.data.lidar))
         except (TypeError, ValueError) as e:
             raise ValueError(f"data.lidar: {e}") from None
+
+    def appearance_config(self) -> Appearance:
+        """The synthetic camera world: :class:`geomap.bev.scene.Appearance` with the fields set in
+        ``data.appearance``.
+
+        Example:
+            >>> TrainConfig.from_dict({}, ["data.appearance.fog=0.01"]).appearance_config().fog
+            0.01
+        """
+        try:
+            return Appearance(**_set_fields(self.data.appearance))
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"data.appearance: {e}") from None
 
     def make_recipe(self) -> Recipe:
         """The :class:`geomap.model.Recipe`: ``recipe.name`` with the fields set in ``recipe``.

@@ -169,6 +169,8 @@ class InputBuilder:
             ``+-degrees`` and height change in ``+-metres`` of the rig (lift and camera options).
         relief: strength of the non-flat ground of the synthetic views (grades, hills, crown;
             :class:`geomap.bev.GroundRelief`); 0: flat.
+        appearance: the synthetic views' roadside world and weather
+            (:class:`geomap.bev.scene.Appearance`; ``None``: none).
 
     Example:
         >>> from geomap.data import MapElement, MapFrame
@@ -182,7 +184,8 @@ class InputBuilder:
     OPTIONS = ("raster", "lift", "camera", "lidar", "fusion")
 
     def __init__(self, option: str, canvas, *, noise=None, image_size=(96, 160), classes: ClassTable = DEFAULT_CLASSES,
-                 lidar=None, image_scale=(1.0, 1.0), rig_jitter=(0.0, 0.0), relief: float = 0.0):
+                 lidar=None, image_scale=(1.0, 1.0), rig_jitter=(0.0, 0.0), relief: float = 0.0,
+                 appearance=None):
         if option not in self.OPTIONS:
             raise ValueError(f"option: expected one of {list(self.OPTIONS)}, got {option!r}")
         self.option = option
@@ -201,6 +204,7 @@ class InputBuilder:
             raise ValueError(f"relief: expected a strength >= 0, got {relief!r}")
         self._rig = None
         self.lidar = lidar
+        self.appearance = appearance
 
     @property
     def rig(self):
@@ -264,7 +268,7 @@ class InputBuilder:
         else:
             rig = self.jittered_rig(rng)
             views = render_views(frame, rig, self.canvas, classes=self.classes, seed=int(seed) % (2 ** 31),
-                                 relief=self.relief)
+                                 relief=self.relief, appearance=self.appearance)
             images = torch.as_tensor(views["images"], dtype=torch.float32)
         if self.option == "lift":
             bev, _coverage = lift_to_bev(images, rig, self.canvas)

@@ -239,7 +239,7 @@ class Trainer:
         self.builder = InputBuilder(cfg.data.input, self.canvas, noise=cfg.data.noise,
                                     image_size=cfg.data.image_size, classes=self.classes, lidar=cfg.lidar_config(),
                                     image_scale=cfg.data.image_scale, rig_jitter=cfg.data.rig_jitter,
-                                    relief=cfg.data.relief)
+                                    relief=cfg.data.relief, appearance=cfg.appearance_config())
         self.train_frames = build_frames(cfg, "train")
         self._val_frames = None
         self.train_set = TrainSamples(MapDataset(self.train_frames, canvas=self.canvas, classes=self.classes,

@@ -1,0 +1,268 @@
+"""The roadside world of a synthetic frame, shared by the camera views and the LiDAR scene.
+
+:class:`Appearance` says what the synthetic camera world shows beyond the painted road and the
+vehicle boxes (poles, building facades, vegetation) and how it looks (lighting, fog, a wet
+road, texture variation); all of it off by default. The placement functions are pure numpy and
+depend only on the frame and the seed, so that the camera views and the LiDAR scene of one
+sample put the same poles in the same places (:func:`scene_poles`).
+
+>>> from geomap.data import MapElement, MapFrame
+>>> f = MapFrame(gt=[MapElement(2, [[8.0, -30.0], [8.0, 30.0]]), MapElement(0, [[0.0, -30.0], [0.0, 30.0]])])
+>>> p = scene_poles(f, seed=0, spacing=20.0)
+>>> p.shape[1], bool((p[:, 0] > 8.0).all())  # beside the curb, on the side away from the lanes
+(3, True)
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from ..classes import DEFAULT_CLASSES, ClassTable
+from ..data.elements import MapFrame
+
+__all__ = ["Appearance", "place_poles", "scene_poles", "place_facades", "place_vegetation", "outward_side"]
+
+POLE_SEED = 32452843  # seed offset of the pole stream (the LiDAR scene's)
+_WORLD_SEED = 49979687
+
+
+@dataclass(frozen=True)
+class Appearance:
+    """What the synthetic camera world contains and how it is lit (all off: the plain views).
+
+    Args:
+        poles: mean spacing (m) of poles along the boundaries, the LiDAR scene's poles
+            (0: none; the LiDAR's default is 20).
+        facades: building facades beyond the boundaries (a sidewalk 3 to 6 m wide between).
+        vegetation: trees and bushes on the sidewalks, about this many per 100 m of boundary.
+        lighting: strength of the per-sample light (sun direction and brightness drawn by seed;
+            0: the fixed light of the plain views).
+        fog: fog density (1 / m): a surface at distance ``d`` keeps ``exp(-fog d)`` of its
+            contrast against the fog colour (0: no fog).
+        wet: wetness of the road in ``[0, 1]``: darker asphalt, sky reflection rising at grazing
+            angles and a sun glint.
+        texture: strength of an extra per-sample tint and large-scale stain of the ground
+            texture (0: none).
+
+    Example:
+        >>> Appearance().enabled, Appearance(fog=0.02).enabled
+        (False, True)
+        >>> Appearance(wet=2.0)
+        Traceback (most recent call last):
+        ...
+        ValueError: wet: expected a value in [0, 1], got 2.0
+    """
+
+    poles: float = 0.0
+    facades: bool = False
+    vegetation: float = 0.0
+    lighting: float = 0.0
+    fog: float = 0.0
+    wet: float = 0.0
+    texture: float = 0.0
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name == "facades":
+                if not isinstance(v, (bool, np.bool_)):
+                    raise TypeError(f"facades: expected a bool, got {v!r}")
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"{f.name}: expected a finite value >= 0, got {v!r}")
+        if self.wet > 1:
+            raise ValueError(f"wet: expected a value in [0, 1], got {self.wet!r}")
+
+    @property
+    def enabled(self) -> bool:
+        """Whether anything differs from the plain views."""
+        return any(bool(getattr(self, f.name)) for f in fields(self))
+
+    @classmethod
+    def rich(cls) -> "Appearance":
+        """Everything on at moderate strength (the documented example world).
+
+        Example:
+            >>> Appearance.rich().facades
+            True
+        """
+        return cls(poles=20.0, facades=True, vegetation=6.0, lighting=1.0, fog=0.004, wet=0.0, texture=0.5)
+
+
+def _lines(frame, classes, name):
+    return [np.asarray(e.points, np.float64) for e in frame.gt
+            if classes.name(e.class_id) == name and len(e.points) >= 2]
+
+
+def _dividers(frame, classes):
+    div = [np.asarray(e.points, np.float64) for e in frame.gt if classes.name(e.class_id) == "divider" and len(e.points)]
+    return np.concatenate(div) if div else np.zeros((0, 2))
+
+
+def place_poles(frame: MapFrame, classes: ClassTable, rng: np.random.Generator, spacing: float,
+                dividers: np.ndarray) -> list:
+    """Pole positions beside boundary lines, 0.8 m off them on the side away from the lane markings.
+
+    Args:
+        frame: the frame (its ``boundary`` elements carry the poles).
+        classes: the class table.
+        rng: the random stream (start, spacing jitter).
+        spacing: mean distance between poles along a boundary (m); ``<= 0``: none.
+        dividers: ``(M, 2)`` divider points (the side away from them is chosen; the ego
+            origin when empty).
+
+    Returns:
+        A list of ``(2,)`` positions (metres).
+
+    Example:
+        >>> from geomap.data import MapElement
+        >>> f = MapFrame(gt=[MapElement(2, [[5.0, -10.0], [5.0, 10.0]])])
+        >>> [p.round(2).tolist() for p in place_poles(f, DEFAULT_CLASSES, np.random.default_rng(0), 15.0,
+        ...                                           np.zeros((0, 2)))][:1]
+        [[5.8, 0.96]]
+    """
+    out = []
+    for e in frame.gt:
+        if classes.name(e.class_id) != "boundary" or len(e.points) < 2 or spacing <= 0:
+            continue
+        p = np.asarray(e.points, np.float64)
+        seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+        s = np.concatenate([[0.0], np.cumsum(seg)])
+        for t in np.arange(rng.uniform(0, spacing), s[-1], spacing * rng.uniform(0.7, 1.3)):
+            i = min(int(np.searchsorted(s, t, side="right")) - 1, len(seg) - 1)
+            if seg[i] < 1e-6:
+                continue
+            d = (p[i + 1] - p[i]) / seg[i]
+            c = p[i] + (t - s[i]) * d
+            nrm = np.array([-d[1], d[0]])
+            cand = [c + 0.8 * nrm, c - 0.8 * nrm]
+            ref = dividers if len(dividers) else np.zeros((1, 2))
+            far = max(cand, key=lambda q: float(np.min(np.linalg.norm(ref - q, axis=1))))
+            out.append(far)
+    return out
+
+
+def scene_poles(frame: MapFrame, *, classes: ClassTable = DEFAULT_CLASSES, seed: int = 0,
+                spacing: float = 20.0) -> np.ndarray:
+    """The poles of a sample: positions and heights, the same in the LiDAR scene of the same seed.
+
+    Args:
+        frame: the frame.
+        classes: the class table.
+        seed: the sample seed.
+        spacing: mean spacing along the boundaries (m); ``<= 0``: none.
+
+    Returns:
+        ``(N, 3)`` float64 ``(x, y, height)``, heights 4 to 7 m.
+
+    Example:
+        >>> scene_poles(MapFrame(), seed=0).shape
+        (0, 3)
+    """
+    rng = np.random.default_rng(int(seed) + POLE_SEED)
+    pos = place_poles(frame, classes, rng, float(spacing), _dividers(frame, classes))
+    return np.array([(c[0], c[1], rng.uniform(4.0, 7.0)) for c in pos], np.float64).reshape(-1, 3)
+
+
+def outward_side(points: np.ndarray, dividers: np.ndarray) -> float:
+    """``+1`` when the left of a polyline (its direction of travel) is away from the lanes, else ``-1``.
+
+    The side is judged at the polyline's middle vertex: the offset point farther from the
+    nearest divider point (from the ego origin when there are none) is outside.
+
+    Example:
+        >>> outward_side(np.array([[5.0, -10.0], [5.0, 10.0]]), np.zeros((0, 2)))  # left of +y is -x
+        -1.0
+    """
+    p = np.asarray(points, np.float64)
+    i = len(p) // 2
+    d = p[min(i + 1, len(p) - 1)] - p[max(i - 1, 0)]
+    d = d / max(float(np.hypot(*d)), 1e-9)
+    n = np.array([-d[1], d[0]])
+    ref = dividers if len(dividers) else np.zeros((1, 2))
+    far = [float(np.min(np.linalg.norm(ref - (p[i] + s * 1.0 * n), axis=1))) for s in (1.0, -1.0)]
+    return 1.0 if far[0] >= far[1] else -1.0
+
+
+def _walk(points, start, step_fn):
+    """Points every ``step_fn()`` metres along a polyline from arc length ``start``: ``(pos, tangent)``."""
+    p = np.asarray(points, np.float64)
+    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    t = start
+    while t < s[-1]:
+        i = min(int(np.searchsorted(s, t, side="right")) - 1, len(seg) - 1)
+        if seg[i] > 1e-6:
+            d = (p[i + 1] - p[i]) / seg[i]
+            yield p[i] + (t - s[i]) * d, d
+        t += step_fn()
+
+
+def place_facades(frame: MapFrame, *, classes: ClassTable = DEFAULT_CLASSES, seed: int = 0) -> np.ndarray:
+    """Building facades beyond each boundary: vertical wall pieces 6 to 20 m long, 4 to 14 m high.
+
+    Each boundary gets a sidewalk 3 to 6 m wide (by seed) on its outer side
+    (:func:`outward_side`); the facade pieces follow the boundary at that distance.
+
+    Returns:
+        ``(K, 7)`` float64 ``(x0, y0, x1, y1, height, grey, hue)``: the piece's base segment
+        (metres), height (m) and two colour parameters in ``[0, 1]``.
+
+    Example:
+        >>> from geomap.data import MapElement
+        >>> f = place_facades(MapFrame(gt=[MapElement(2, [[5.0, -30.0], [5.0, 30.0]])]), seed=0)
+        >>> bool((f[:, [0, 2]] > 7.9).all() and (f[:, [0, 2]] < 11.1).all())  # 3-6 m beyond x = 5
+        True
+    """
+    rng = np.random.default_rng(int(seed) + _WORLD_SEED)
+    div = _dividers(frame, classes)
+    out = []
+    for p in _lines(frame, classes, "boundary"):
+        side = outward_side(p, div)
+        gap = rng.uniform(3.0, 6.0)
+        pts = list(_walk(p, 0.0, lambda: rng.uniform(6.0, 20.0)))
+        ends = pts[1:] + [(p[-1], pts[-1][1])] if pts else []
+        for (a, da), (b, db) in zip(pts, ends):
+            na, nb = side * np.array([-da[1], da[0]]), side * np.array([-db[1], db[0]])
+            qa, qb = a + gap * na, b + gap * nb
+            if np.hypot(*(qb - qa)) < 0.5:
+                continue
+            out.append((qa[0], qa[1], qb[0], qb[1], rng.uniform(4.0, 14.0), rng.uniform(0.3, 0.85), rng.random()))
+    return np.array(out, np.float64).reshape(-1, 7)
+
+
+def place_vegetation(frame: MapFrame, *, classes: ClassTable = DEFAULT_CLASSES, seed: int = 0,
+                     density: float = 6.0) -> np.ndarray:
+    """Trees (a trunk and a round crown) and bushes on the outer side of each boundary.
+
+    Args:
+        frame, classes, seed: as :func:`place_facades`.
+        density: plants per 100 m of boundary (about; spacing jittered); ``<= 0``: none.
+
+    Returns:
+        ``(K, 5)`` float64 ``(x, y, trunk height, crown radius, green)``; a bush has trunk height
+        0 (a crown resting on the ground), ``green`` in ``[0, 1]`` picks the shade. Plants stand
+        1.5 to 2.5 m beyond the boundary (inside any facade's sidewalk).
+
+    Example:
+        >>> from geomap.data import MapElement
+        >>> v = place_vegetation(MapFrame(gt=[MapElement(2, [[5.0, -30.0], [5.0, 30.0]])]), density=10)
+        >>> len(v) > 2, bool((v[:, 0] > 6.4).all())
+        (True, True)
+    """
+    if density <= 0:
+        return np.zeros((0, 5))
+    rng = np.random.default_rng(int(seed) + _WORLD_SEED + 1)
+    div = _dividers(frame, classes)
+    spacing = 100.0 / float(density)
+    out = []
+    for p in _lines(frame, classes, "boundary"):
+        side = outward_side(p, div)
+        for c, d in _walk(p, rng.uniform(0, spacing), lambda: spacing * rng.uniform(0.6, 1.4)):
+            q = c + side * rng.uniform(1.5, 2.5) * np.array([-d[1], d[0]])
+            tree = rng.random() < 0.6
+            out.append((q[0], q[1], rng.uniform(1.8, 3.0) if tree else 0.0,
+                        rng.uniform(1.0, 2.0) if tree else rng.uniform(0.4, 0.8), rng.random()))
+    return np.array(out, np.float64).reshape(-1, 5)
