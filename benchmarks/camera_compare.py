@@ -4,8 +4,9 @@ Every variant trains the same tiny camera network of ``configs/camera_cpu.yaml``
 64 x 112 views of a world with grades, hills and a crowned road, per-sample rig jitter, resize
 augmentation) from the same seed and sample stream for the same steps, then is scored with
 AP_raster and AP_Chamfer on the same held-out synthetic frames (no augmentation). Learning
-curves (loss and validation APs) and the step time split into data (waiting for the batch) and
-network + criterion (forward, losses, backward, optimizer) are recorded.
+curves (loss and validation APs) and the step time split into data (waiting for the batch),
+criterion (matching and losses, forward and backward, timed by ``_timing.TimedCriterion``) and
+network (the rest: network forward and backward, optimizer) are recorded.
 
     python benchmarks/camera_compare.py [--steps 150] [--val-every 50] [--quick]
 
@@ -30,8 +31,15 @@ VARIANTS = {  # name: (lifting kind, recipe)
 }
 
 
+def _sync(device):
+    import torch
+
+    return (lambda: torch.cuda.synchronize(device)) if device.type == "cuda" else (lambda: None)
+
+
 def run_variant(name, args):
     import numpy as np
+    from _timing import TimedCriterion
 
     from geomap.engine.config import load_config
     from geomap.engine.train import Trainer
@@ -41,12 +49,17 @@ def run_variant(name, args):
             f"train.val_every={args.val_every}", f"train.ckpt_every={args.steps}", f"seed={args.seed}",
             f"data.train_frames={args.train_frames}", f"data.val_frames={args.val_frames}",
             f"out_dir={ROOT / 'runs' / 'camera_compare' / name}", f"name={name}"]
-    cfg = load_config(ROOT / "configs" / "camera_cpu.yaml", over)
+    cfg = load_config(ROOT / "configs" / "camera_cpu.yaml", over + list(args.set))
     t0 = time.perf_counter()
     tr = Trainer(cfg, progress=False)
+    timed = tr.criterion = TimedCriterion(tr.criterion, sync=_sync(tr.device))
     res = tr.fit(curves=False)
     wall = time.perf_counter() - t0
     train = [r for r in tr.history if r["kind"] == "train"]
+    if len(timed.times) != len(train):
+        raise RuntimeError(f"{name}: {len(timed.times)} criterion calls for {len(train)} training steps")
+    split = [{"step": r["step"], "data_s": r["data_time_s"], "criterion_s": c, "network_s": r["step_time_s"] - c}
+             for r, c in zip(train, timed.times)]
     val = [r for r in tr.history if r["kind"] == "val"]
     last = res["last_val"]
     return {
@@ -55,6 +68,9 @@ def run_variant(name, args):
         "ap_raster": last["ap_raster"], "ap_chamfer": last["ap_chamfer"],
         "median_step_s": float(np.median([r["step_time_s"] for r in train])),
         "median_data_s": float(np.median([r["data_time_s"] for r in train])),
+        "median_network_s": float(np.median([t["network_s"] for t in split])),
+        "median_criterion_s": float(np.median([t["criterion_s"] for t in split])),
+        "time_split": split,
         "loss": [(r["step"], r["loss"]) for r in train],
         "val": [(r["step"], r["ap_raster"]["mean"], r["ap_chamfer"]["mean"]) for r in val],
     }
@@ -89,6 +105,8 @@ def main():
     ap.add_argument("--val-frames", type=int, default=16)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true", help="3 steps each, for a smoke run")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="extra config override for every variant (e.g. data.appearance.poles=20)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     args = ap.parse_args()
     if args.quick:
@@ -109,18 +127,21 @@ def main():
              f"`{cmd}` on {machine}, {platform.python_version()}; {args.steps} steps x batch 2 per variant, "
              f"one seed ({args.seed}), {args.train_frames} training frames, {args.val_frames} validation frames; "
              "`configs/camera_cpu.yaml` (non-flat world, rig jitter, resize augmentation).", "",
-             "| variant | lifting | recipe | params | AP_raster | AP_Chamfer | step (net + loss) s | data wait s | wall s |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| variant | lifting | recipe | params | AP_raster | AP_Chamfer | data s | network s | criterion s "
+             "| step (net + crit) s | wall s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in results.items():
         lines.append(f"| {name} | {r['lifting']} | {r['recipe']} | {r['params']:,} | {r['ap_raster']['mean']:.2f} | "
-                     f"{r['ap_chamfer']['mean']:.2f} | {r['median_step_s']:.2f} | {r['median_data_s']:.2f} | "
-                     f"{r['wall_s']:.0f} |")
+                     f"{r['ap_chamfer']['mean']:.2f} | {r['median_data_s']:.3f} | {r['median_network_s']:.3f} | "
+                     f"{r['median_criterion_s']:.3f} | {r['median_step_s']:.3f} | {r['wall_s']:.0f} |")
     lines += ["", "Per class (AP_raster / AP_Chamfer):", ""]
     for name, r in results.items():
         per = ", ".join(f"{c} {r['ap_raster'].get(c, 0):.1f} / {r['ap_chamfer'].get(c, 0):.1f}"
                         for c in ("divider", "ped_crossing", "boundary"))
         lines.append(f"- {name}: {per}")
-    lines += ["", f"Curves: `{stem}_curves.png`. Step times are medians over the run (shared 2-core machine)."]
+    lines += ["", f"Curves: `{stem}_curves.png`. Times are per-step medians over the run (shared 2-core machine): "
+              "data = waiting for the batch; criterion = matching + losses, forward and backward on detached "
+              "outputs; network = the rest of the step (network forward and backward, optimizer)."]
     (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
