@@ -119,9 +119,9 @@ def place_poles(frame: MapFrame, classes: ClassTable, rng: np.random.Generator, 
     Example:
         >>> from geomap.data import MapElement
         >>> f = MapFrame(gt=[MapElement(2, [[5.0, -10.0], [5.0, 10.0]])])
-        >>> [p.round(2).tolist() for p in place_poles(f, DEFAULT_CLASSES, np.random.default_rng(0), 15.0,
-        ...                                           np.zeros((0, 2)))][:1]
-        [[5.8, 0.96]]
+        >>> pts = place_poles(f, DEFAULT_CLASSES, np.random.default_rng(0), 15.0, np.zeros((0, 2)))
+        >>> sorted({round(float(p[0]), 2) for p in pts})  # 0.8 m beyond x = 5, away from the origin
+        [5.8]
     """
     out = []
     for e in frame.gt:
