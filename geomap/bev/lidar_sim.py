@@ -67,6 +67,8 @@ class LidarConfig:
         num_vehicles: vehicle boxes (``None``: 2 to 6 by seed, as the synthetic cameras).
         pole_spacing: mean distance between poles along boundaries (``0``: no poles).
         marking_resolution: metres per pixel of the painted-marking raster.
+        ground_step: spacing (m) of the triangulated height field of a non-flat ground (the
+            ``relief`` of :func:`build_lidar_scene`) and of the curb strips on it.
 
     Example:
         >>> LidarConfig().beams, LidarConfig(beams=1, elevation_deg=(-10, -10)).beams
@@ -88,6 +90,7 @@ class LidarConfig:
     num_vehicles: int | None = None
     pole_spacing: float = 20.0
     marking_resolution: float = 0.05
+    ground_step: float = 1.0
 
     def __post_init__(self):
         if isinstance(self.beams, bool) or not isinstance(self.beams, int) or self.beams < 1:
@@ -111,7 +114,7 @@ class LidarConfig:
         for name in ("range_noise_m", "intensity_noise", "pole_spacing", "curb_height"):
             if not float(getattr(self, name)) >= 0:
                 raise ValueError(f"{name}: expected a value >= 0, got {getattr(self, name)!r}")
-        for name in ("curb_width", "marking_resolution"):
+        for name in ("curb_width", "marking_resolution", "ground_step"):
             if not float(getattr(self, name)) > 0:
                 raise ValueError(f"{name}: expected a value > 0, got {getattr(self, name)!r}")
         if len(tuple(self.position)) != 3:
@@ -274,17 +277,137 @@ def _segment_boxes(polyline, width, height):
     return out
 
 
+def _heights(surface, xy):
+    """Ground heights ``(...)`` of ego-frame points ``(..., 2)`` (0 on a flat ground)."""
+    xy = np.asarray(xy, np.float64)
+    if surface is None:
+        return np.zeros(xy.shape[:-1])
+    return surface.height(torch.from_numpy(xy)).numpy()
+
+
+def _height_field(r, surface, step):
+    """The ground as a triangulated height field over ``[-r, r]^2``: vertices every ``<= step``
+    metres at the relief's exact height, two triangles per cell (split along the ``+x +y`` diagonal)."""
+    import trimesh
+
+    n = max(1, int(math.ceil(2 * r / step - 1e-9)))
+    g = np.linspace(-r, r, n + 1)
+    xx, yy = np.meshgrid(g, g, indexing="xy")  # row = y index, column = x index
+    xy = np.stack([xx, yy], -1).reshape(-1, 2)
+    v = np.concatenate([xy, _heights(surface, xy)[:, None]], axis=1)
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    a = (i * (n + 1) + j).ravel()  # (x_j, y_i) corner of each cell
+    b, c, d = a + 1, a + n + 2, a + n + 1
+    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    return trimesh.Trimesh(vertices=v, faces=faces, process=False)
+
+
+def _curb_strip(polyline, width, height, surface, step, embed=0.1):
+    """A kerb following the ground: the polyline resampled every ``<= step`` m (extended by
+    ``width / 2`` at both ends, as the flat boxes), top at ground + ``height``, sides down to
+    ``embed`` m below the ground; None when the polyline has no length."""
+    import trimesh
+
+    p = np.asarray(polyline, np.float64)
+    p = p[np.concatenate([[True], np.linalg.norm(np.diff(p, axis=0), axis=1) > 1e-6])]
+    if len(p) < 2:
+        return None
+    t0, t1 = p[1] - p[0], p[-1] - p[-2]
+    p[0] -= width / 2 * t0 / np.linalg.norm(t0)
+    p[-1] += width / 2 * t1 / np.linalg.norm(t1)
+    pts = [p[:1]]
+    for a, b in zip(p[:-1], p[1:]):
+        k = max(1, int(math.ceil(np.linalg.norm(b - a) / step - 1e-9)))
+        pts.append(a + (b - a) * (np.arange(1, k + 1) / k)[:, None])
+    q = np.concatenate(pts)
+    seg = np.diff(q, axis=0)
+    seg /= np.linalg.norm(seg, axis=1, keepdims=True)
+    tang = np.concatenate([seg[:1], seg[:-1] + seg[1:], seg[-1:]])
+    tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-12)
+    nrm = np.stack([tang[:, 1], -tang[:, 0]], 1) * (width / 2)
+    sides = [q - nrm, q + nrm]  # left, right
+    z = [_heights(surface, s) for s in sides]
+    v = np.concatenate([np.concatenate([s, (zz - embed)[:, None]], 1) for s, zz in zip(sides, z)] +
+                       [np.concatenate([s, (zz + height)[:, None]], 1) for s, zz in zip(sides, z)])
+    m = len(q)
+    lb, rb, lt, rt = (np.arange(m) + k * m for k in range(4))
+    quads = [(lt, rt), (lb, lt), (rb, rt)]  # top, left side, right side
+    faces = []
+    for u, w in quads:
+        faces += [np.stack([u[:-1], w[:-1], w[1:]], 1), np.stack([u[:-1], w[1:], u[1:]], 1)]
+    for e in (0, m - 1):  # end caps
+        faces.append(np.array([[lb[e], rb[e], rt[e]], [lb[e], rt[e], lt[e]]]))
+    return trimesh.Trimesh(vertices=v, faces=np.concatenate(faces), process=False)
+
+
+def _scene_surface(relief, seed):
+    """None (flat) or the :class:`~geomap.bev.relief.GroundRelief` of ``relief``."""
+    from .relief import GroundRelief
+
+    if isinstance(relief, GroundRelief):
+        return relief
+    if isinstance(relief, bool) or not isinstance(relief, (int, float)) or not relief >= 0:
+        raise ValueError(f"relief: expected a strength >= 0 or a GroundRelief, got {relief!r}")
+    return GroundRelief.from_seed(int(seed), float(relief)) if relief > 0 else None
+
+
+def _scene_parts(frame, cfg, canvas, classes, seed, surface):
+    """``({kind: [trimesh]}, vehicle boxes (K, 6))`` of a frame's scene."""
+    import trimesh
+
+    from .scene import place_poles as _poles
+    from .views import place_occluders
+
+    r = float(cfg.max_range) + 10.0
+    if surface is None:
+        ground = trimesh.Trimesh(vertices=[[-r, -r, 0], [r, -r, 0], [r, r, 0], [-r, r, 0]],
+                                 faces=[[0, 1, 2], [0, 2, 3]], process=False)
+    else:
+        ground = _height_field(r, surface, float(cfg.ground_step))
+    parts = {"ground": [ground], "curb": [], "vehicle": [], "pole": []}
+    if cfg.curb_height > 0:
+        for e in frame.gt:
+            if classes.name(e.class_id) != "boundary":
+                continue
+            if surface is None:
+                parts["curb"] += _segment_boxes(e.points, cfg.curb_width, cfg.curb_height)
+            else:
+                strip = _curb_strip(e.points, cfg.curb_width, cfg.curb_height, surface, float(cfg.ground_step))
+                parts["curb"] += [strip] if strip is not None else []
+    boxes = place_occluders(frame, canvas, classes=classes, seed=int(seed), count=cfg.num_vehicles).numpy()
+    for x, y, yaw, length, width, height in boxes:  # standing on the ground at their centre, as in the cameras
+        t = trimesh.transformations.rotation_matrix(yaw, [0, 0, 1])
+        t[:3, 3] = [x, y, height / 2 + float(_heights(surface, [x, y]))]
+        parts["vehicle"].append(trimesh.creation.box((width, length, height), transform=t))
+    rng = np.random.default_rng(int(seed) + 32452843)
+    div = [e.points for e in frame.gt if classes.name(e.class_id) == "divider" and len(e.points)]
+    for c in _poles(frame, classes, rng, float(cfg.pole_spacing), np.concatenate(div) if div else np.zeros((0, 2))):
+        height = rng.uniform(4.0, 7.0)
+        t = np.eye(4)
+        t[:3, 3] = [c[0], c[1], height / 2 + float(_heights(surface, c))]
+        parts["pole"].append(trimesh.creation.cylinder(0.12, height, sections=8, transform=t))
+    return parts, boxes
+
+
 def build_lidar_scene(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canvas: Canvas = Canvas(),
-                      classes: ClassTable = DEFAULT_CLASSES, seed: int = 0) -> LidarScene:
+                      classes: ClassTable = DEFAULT_CLASSES, seed: int = 0, relief=0.0) -> LidarScene:
     """The 3D scene of a frame: ground, curbs, vehicles and poles, plus the marking raster.
+
+    A flat ground (``relief=0``) is one plane at ``z = 0`` with box curbs. A non-flat one is the
+    synthetic cameras' height field (:meth:`~geomap.bev.relief.GroundRelief.from_seed` of
+    ``seed`` and the strength ``relief``, or a given ``GroundRelief``) triangulated every
+    ``cfg.ground_step`` metres (vertices at the exact height, linear in between); curbs then
+    follow it (strips resampled every ``ground_step``), vehicles and poles stand on its height
+    at their centre.
 
     Args:
         frame: the frame (ego BEV metres).
         cfg: sizes of curbs, vehicle count, pole spacing, marking resolution, range (the
-            ground plane extends ``max_range + 10`` m around the ego).
+            ground extends ``max_range + 10`` m around the ego), ground mesh step.
         canvas: the range vehicles are placed in (and the marking raster covers).
         classes: the class table.
-        seed: vehicle placement (as :func:`~geomap.bev.views.place_occluders`) and poles.
+        seed: vehicle placement (as :func:`~geomap.bev.views.place_occluders`), poles, relief.
+        relief: strength ``>= 0`` of the non-flat ground (0: flat) or a ``GroundRelief``.
 
     Returns:
         A :class:`LidarScene`.
@@ -295,37 +418,18 @@ def build_lidar_scene(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canv
         ...                       LidarConfig(num_vehicles=0, pole_spacing=0))
         >>> [SURFACES[k] for k in np.unique(s.face_kind)], round(float(s.mesh.bounds[1, 2]), 2)
         (['ground', 'curb'], 0.15)
+        >>> cfg = LidarConfig(max_range=10, ground_step=2.0, num_vehicles=0)  # 40 m: 20 x 20 cells
+        >>> len(build_lidar_scene(MapFrame(), cfg, relief=1.0).mesh.faces)
+        800
     """
     import trimesh
-
-    from .scene import place_poles as _poles
-    from .views import place_occluders
 
     check_frame_args(frame, canvas, classes)
     if not isinstance(cfg, LidarConfig):
         raise TypeError(f"cfg: expected a LidarConfig, got {type(cfg).__name__}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise TypeError(f"seed: expected a non-negative int, got {seed!r}")
-    r = float(cfg.max_range) + 10.0
-    ground = trimesh.Trimesh(vertices=[[-r, -r, 0], [r, -r, 0], [r, r, 0], [-r, r, 0]], faces=[[0, 1, 2], [0, 2, 3]],
-                             process=False)
-    parts = {"ground": [ground], "curb": [], "vehicle": [], "pole": []}
-    if cfg.curb_height > 0:
-        for e in frame.gt:
-            if classes.name(e.class_id) == "boundary":
-                parts["curb"] += _segment_boxes(e.points, cfg.curb_width, cfg.curb_height)
-    boxes = place_occluders(frame, canvas, classes=classes, seed=int(seed), count=cfg.num_vehicles).numpy()
-    for x, y, yaw, length, width, height in boxes:
-        t = trimesh.transformations.rotation_matrix(yaw, [0, 0, 1])
-        t[:3, 3] = [x, y, height / 2]
-        parts["vehicle"].append(trimesh.creation.box((width, length, height), transform=t))
-    rng = np.random.default_rng(int(seed) + 32452843)
-    div = [e.points for e in frame.gt if classes.name(e.class_id) == "divider" and len(e.points)]
-    for c in _poles(frame, classes, rng, float(cfg.pole_spacing), np.concatenate(div) if div else np.zeros((0, 2))):
-        height = rng.uniform(4.0, 7.0)
-        t = np.eye(4)
-        t[:3, 3] = [c[0], c[1], height / 2]
-        parts["pole"].append(trimesh.creation.cylinder(0.12, height, sections=8, transform=t))
+    parts, boxes = _scene_parts(frame, cfg, canvas, classes, seed, _scene_surface(relief, seed))
     meshes, kinds = [], []
     for k, name in enumerate(SURFACES):
         for m in parts[name]:
@@ -370,7 +474,8 @@ def _intensity(scene, kind, loc, dirs, normals, rng, noise):
 
 
 def simulate_sweep(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canvas: Canvas = Canvas(),
-                   classes: ClassTable = DEFAULT_CLASSES, seed: int = 0, scene: LidarScene | None = None) -> np.ndarray:
+                   classes: ClassTable = DEFAULT_CLASSES, seed: int = 0, scene: LidarScene | None = None,
+                   relief=0.0) -> np.ndarray:
     """One revolution of the spinning LiDAR in the frame's scene.
 
     Args:
@@ -380,7 +485,9 @@ def simulate_sweep(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canvas:
         classes: the class table.
         seed: the scene's vehicles and poles and the sensor noise (dropout, range and
             intensity noise); equal seeds give equal sweeps.
-        scene: a prebuilt :func:`build_lidar_scene` (else built from ``frame`` and ``seed``).
+        scene: a prebuilt :func:`build_lidar_scene` (else built from ``frame``, ``seed`` and
+            ``relief``).
+        relief: the non-flat ground of the scene (:func:`build_lidar_scene`); 0: flat.
 
     Returns:
         ``(N, 5)`` float32 ``(x, y, z, intensity, ring)`` in the ego frame (x right, y
@@ -395,7 +502,7 @@ def simulate_sweep(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canvas:
         [10.596, 10.596, 10.596, 10.596]
     """
     if scene is None:
-        scene = build_lidar_scene(frame, cfg, canvas=canvas, classes=classes, seed=seed)
+        scene = build_lidar_scene(frame, cfg, canvas=canvas, classes=classes, seed=seed, relief=relief)
     elif not isinstance(scene, LidarScene):
         raise TypeError(f"scene: expected a LidarScene or None, got {type(scene).__name__}")
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 86028121])

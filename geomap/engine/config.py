@@ -141,7 +141,7 @@ class DataConfig:
     image_size: tuple[int, int] = (96, 160)
     image_scale: tuple[float, float] = (1.0, 1.0)  # camera: training resize range (intrinsics follow)
     rig_jitter: tuple[float, float] = (0.0, 0.0)  # camera/lift: per-sample body pitch/roll (deg), height (m)
-    relief: float = 0.0  # camera/lift: strength of the non-flat synthetic ground (0: flat)
+    relief: float = 0.0  # camera/lift/lidar/fusion: strength of the non-flat synthetic ground (0: flat)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     perm_pattern: Literal["v2", "v3", "resampled", "resampled_both"] = "v2"
     workers: int = _num(0, ge=0)

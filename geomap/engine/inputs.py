@@ -17,7 +17,7 @@ Input options (``data.input`` of a config):
   follow (:func:`geomap.bev.resize_crop`).
 - ``lidar``: a synthetic spinning-LiDAR sweep of the frame's 3D scene
   (:func:`geomap.bev.lidar_sim.simulate_sweep`: ground, curbs, the camera option's vehicle
-  boxes for the same seed, poles; brighter returns on paint), ``(N, 5)`` points per sample,
+  boxes for the same seed, poles, on the cameras' ``relief``; brighter returns on paint), ``(N, 5)`` points per sample,
   padded per batch with their counts ``num_points``.
 - ``fusion``: the camera option's inputs and the ``lidar`` option's points of the same scene.
 
@@ -167,8 +167,8 @@ class InputBuilder:
             ``image_size`` at a random offset). ``(1, 1)``: none.
         rig_jitter: ``(degrees, metres)``: per-sample uniform body pitch and roll in
             ``+-degrees`` and height change in ``+-metres`` of the rig (lift and camera options).
-        relief: strength of the non-flat ground of the synthetic views (grades, hills, crown;
-            :class:`geomap.bev.GroundRelief`); 0: flat.
+        relief: strength of the non-flat ground of the synthetic world (grades, hills, crown;
+            :class:`geomap.bev.GroundRelief`), seen by the cameras and the synthetic LiDAR; 0: flat.
         appearance: the synthetic views' roadside world and weather
             (:class:`geomap.bev.scene.Appearance`; ``None``: none).
 
@@ -250,7 +250,7 @@ class InputBuilder:
             from geomap.bev.lidar_sim import LidarConfig, simulate_sweep
 
             pts = simulate_sweep(frame, self.lidar or LidarConfig(), canvas=self.canvas, classes=self.classes,
-                                 seed=int(seed) % (2 ** 31))  # the camera option's seed: the same vehicles
+                                 seed=int(seed) % (2 ** 31), relief=self.relief)  # the cameras' seed and ground
             if self.option == "lidar":
                 return {"points": torch.from_numpy(pts)}
             return {**self._camera_sample(frame, seed), "points": torch.from_numpy(pts)}

@@ -176,3 +176,134 @@ def test_views_cli_draws_the_sweep(tmp_path):
     assert main(["views", "--seed", "3", "--out", str(tmp_path / "n"), "--image-size", "64", "112",
                  "--canvas-size", "120", "60", "--quiet", "--no-lidar"]) == 0
     assert not (tmp_path / "n" / "lidar_bev.png").exists()
+
+
+# -- a non-flat ground ----------------------------------------------------------------------
+from geomap.bev.lidar_sim import _cast  # noqa: E402
+from geomap.bev.relief import GroundRelief  # noqa: E402
+
+
+def _curvature_bound(relief: GroundRelief) -> float:
+    """Largest spectral norm of the height field's Hessian, from its formula: a hill
+    ``a sin(k.x + p)`` has Hessian ``-a sin(.) k k^T`` (norm <= a |k|^2), the crown
+    ``-c (sqrt(x^2 + 1) - 1)`` has ``d2/dx2 = -c / (x^2 + 1)^1.5`` (<= c), the grade none."""
+    return sum(a * (kx * kx + ky * ky) for a, kx, ky, _ in relief.hills) + relief.crown
+
+
+def _p1_bound(m: float, a: float, b: float) -> float:
+    """Error bound of linear interpolation on a right triangle with legs ``a``, ``b``: with
+    barycentric weights l_i, f(p) - sum l_i f(x_i) = -1/2 sum l_i (x_i - p)^T H (x_i - p), and
+    sum l_i |x_i - p|^2 = R^2 - |p - c|^2 <= R^2 (circumcentre c, radius R = hypotenuse / 2)."""
+    return 0.5 * m * (a * a + b * b) / 4
+
+
+def _down(scene, xy, z0=60.0):
+    """Vertical rays from ``z0`` at ``xy`` (n, 2): hit z (nan where none) and surface kind."""
+    xy = np.asarray(xy, np.float64)
+    z, kind = np.full(len(xy), np.nan), np.full(len(xy), -1)
+    for i, p in enumerate(xy):  # one ray at a time: the origin differs per ray
+        ray, loc, tri = _cast(scene.mesh, np.array([p[0], p[1], z0]), np.array([[0.0, 0.0, -1.0]]))
+        if len(ray):
+            z[i], kind[i] = loc[0, 2], scene.face_kind[tri[0]]
+    return z, kind
+
+
+def _height(relief, xy):
+    import torch
+
+    return relief.height(torch.as_tensor(np.asarray(xy, np.float64))).numpy()
+
+
+def test_relief_ground_is_the_cameras_height_field():
+    cfg = _clean(ground_step=1.0)
+    relief = GroundRelief.from_seed(3, 1.0)
+    scene = build_lidar_scene(MapFrame(), cfg, seed=3, relief=1.0)  # strength + seed, as the cameras
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-60, 60, (200, 2))
+    z, kind = _down(scene, xy)
+    want = _height(relief, xy)
+    tol = _p1_bound(_curvature_bound(relief), 1.0, 1.0) + 1e-6
+    assert (kind == SURFACES.index("ground")).all()
+    assert np.abs(want).max() > 0.3  # the relief is not flat here
+    assert np.abs(z - want).max() <= tol, (np.abs(z - want).max(), tol)
+    # on the mesh vertices (every metre from -80 m) the height is exact
+    grid = np.array([[-7.0, 12.0], [31.0, -45.0], [0.0, 0.0], [55.0, 60.0]])
+    zg, _ = _down(scene, grid)
+    np.testing.assert_allclose(zg, _height(relief, grid), atol=1e-6)
+    # a coarser mesh is further off than the fine one somewhere, within its own bound
+    coarse = build_lidar_scene(MapFrame(), _clean(ground_step=4.0), seed=3, relief=relief)
+    zc, _ = _down(coarse, xy)
+    assert np.abs(zc - want).max() > np.abs(z - want).max()
+    assert np.abs(zc - want).max() <= _p1_bound(_curvature_bound(relief), 4.0, 4.0) + 1e-6
+
+
+def test_planar_grade_beams_are_analytic():
+    # a planar relief is represented exactly: the range of every beam solves o + t d on z = gx x + gy y
+    gx, gy = 0.03, -0.02
+    cfg = _clean(beams=4, elevations=(-25.0, -12.0, -6.0, -3.0), azimuth_step_deg=7.5, ground_step=2.0)
+    pts = simulate_sweep(MapFrame(), cfg, relief=GroundRelief(grade=(gx, gy)))
+    o = np.array(cfg.position)
+    ring = pts[:, 4].astype(int)
+    d = (pts[:, :3] - o) / np.linalg.norm(pts[:, :3] - o, axis=1, keepdims=True)
+    t = (gx * o[0] + gy * o[1] - o[2]) / (d[:, 2] - gx * d[:, 0] - gy * d[:, 1])
+    np.testing.assert_allclose(np.linalg.norm(pts[:, :3] - o, axis=1), t, rtol=1e-5)
+    np.testing.assert_allclose(pts[:, 2], gx * pts[:, 0] + gy * pts[:, 1], atol=2e-4)
+    # which beams return: the analytic range of every nominal firing within [min_range, max_range]
+    dn, rn = beam_directions(cfg)
+    tn = (gx * o[0] + gy * o[1] - o[2]) / (dn[:, 2] - gx * dn[:, 0] - gy * dn[:, 1])
+    ok = (tn >= cfg.min_range) & (tn <= cfg.max_range)
+    assert len(pts) == ok.sum() < 4 * 48  # rising to the right, falling ahead: some -3 deg beams pass 70 m
+    assert np.bincount(ring, minlength=4).tolist() == np.bincount(rn[ok], minlength=4).tolist()
+    flat = simulate_sweep(MapFrame(), cfg)
+    assert len(flat) == 4 * 48
+
+
+def test_relief_zero_is_the_flat_scene():
+    frame = MapFrame(gt=[MapElement(2, [[6.0, -30.0], [6.0, 30.0]]), MapElement(2, [[-6.0, -30.0], [-6.0, 30.0]]),
+                         MapElement(0, [[0.0, -30.0], [0.0, 30.0]])])
+    cfg = LidarConfig(beams=8, azimuth_step_deg=2.0)
+    base = simulate_sweep(frame, cfg, seed=4)
+    np.testing.assert_array_equal(simulate_sweep(frame, cfg, seed=4, relief=0.0), base)
+    assert len(build_lidar_scene(frame, cfg, seed=4, relief=0).mesh.faces) == \
+        len(build_lidar_scene(frame, cfg, seed=4).mesh.faces)
+    # the height-field path with a flat GroundRelief agrees with the plane and boxes (mitred vs
+    # overlapping kerb joints and the boxes' corners aside)
+    mesh_path = simulate_sweep(frame, cfg, seed=4, relief=GroundRelief())
+    assert len(mesh_path) == len(base)
+    close = np.abs(mesh_path[:, :3] - base[:, :3]).max(1) < 1e-3
+    assert close.mean() > 0.99
+    with pytest.raises(ValueError, match="relief"):
+        build_lidar_scene(frame, cfg, relief=-1.0)
+
+
+def test_curbs_vehicles_and_poles_stand_on_the_relief():
+    relief = GroundRelief.from_seed(8, 1.5)
+    cfg = _clean(num_vehicles=4, pole_spacing=10.0, ground_step=1.0)
+    frame = MapFrame(gt=[MapElement(2, [[5.0, -30.0], [5.0, 30.0]]), MapElement(2, [[-5.0, -30.0], [-4.0, 0.0], [-5.0, 30.0]])])
+    scene = build_lidar_scene(frame, cfg, seed=8, relief=relief)
+    m = _curvature_bound(relief)
+    ys = np.linspace(-29.0, 29.0, 59)
+    top = np.stack([np.full_like(ys, 5.0), ys], 1)
+    z, kind = _down(scene, top)
+    assert (kind == SURFACES.index("curb")).all()
+    # the kerb top follows ground + 0.15 m (strip triangles 0.3 m x <= 1 m, ground triangles 1 m x 1 m)
+    tol = _p1_bound(m, 0.3, 1.0) + 1e-6
+    np.testing.assert_allclose(z, _height(relief, top) + 0.15, atol=tol)
+    assert np.ptp(z) > 0.3  # it does follow the relief
+    beside = top + [0.5, 0.0]  # next to the kerb: the ground, no gap under the kerb's side
+    zb, kb = _down(scene, beside)
+    assert (kb == SURFACES.index("ground")).all()
+    np.testing.assert_allclose(zb, _height(relief, beside), atol=_p1_bound(m, 1.0, 1.0) + 1e-6)
+    kerb = scene.mesh.vertices[np.unique(scene.mesh.faces[scene.face_kind == SURFACES.index("curb")])]
+    assert (kerb[:, 2] <= _height(relief, kerb[:, :2]) + 0.15 + 1e-9).all()
+    assert (kerb[:, 2] >= _height(relief, kerb[:, :2]) - 0.1 - 1e-9).all()
+    # vehicles and poles: bottom at the ground height of their centre
+    for kind_name, n in (("vehicle", 4), ("pole", None)):
+        f = scene.mesh.faces[scene.face_kind == SURFACES.index(kind_name)]
+        v = scene.mesh.vertices[np.unique(f)]
+        assert len(v) and (n is None or len(scene.boxes) == n)
+    for x, y, *_ in scene.boxes:
+        zc, kc = _down(scene, [[x, y]])
+        assert kc[0] == SURFACES.index("vehicle")
+        h = scene.boxes[np.argmin(np.hypot(scene.boxes[:, 0] - x, scene.boxes[:, 1] - y)), 5]
+        np.testing.assert_allclose(zc[0], _height(relief, [x, y]) + h, atol=1e-6)

@@ -94,3 +94,24 @@ def test_train_cli_on_lidar_configs(tmp_path, capsys, config):
     assert [r["step"] for r in train] == [1, 2]
     assert all(np.isfinite(r["loss"]) for r in train)
     assert any(r["kind"] == "val" for r in log)
+
+
+@pytest.mark.parametrize("option", ["lidar", "fusion"])
+def test_relief_reaches_the_sweep(option):
+    from geomap.bev.lidar_sim import simulate_sweep
+    from geomap.bev.relief import GroundRelief
+
+    cfg = TrainConfig.from_dict({"data": {"input": option, "relief": 1.0, "image_size": [32, 56],
+                                          "lidar": {"beams": 8, "azimuth_step_deg": 2.0}}})
+    canvas = Canvas().resized(64, 32)
+    frame = SyntheticWorld(length=1)[0]
+    b = InputBuilder(cfg.data.input, canvas, image_size=cfg.data.image_size, lidar=cfg.lidar_config(),
+                     relief=cfg.data.relief)
+    got = b.sample(frame, 7)["points"].numpy()
+    want = simulate_sweep(frame, cfg.lidar_config(), canvas=canvas, seed=7, relief=1.0)
+    np.testing.assert_array_equal(got, want)
+    flat = InputBuilder(option, canvas, image_size=(32, 56), lidar=cfg.lidar_config()).sample(frame, 7)["points"]
+    assert len(flat) != len(got) or not np.allclose(flat.numpy(), got)
+    # the ground returns lie on the cameras' relief of the same seed (to the 1 m mesh's accuracy)
+    z_ground = GroundRelief.from_seed(7, 1.0).height(torch.as_tensor(got[:, :2], dtype=torch.float64)).numpy()
+    assert np.median(np.abs(got[:, 2] - z_ground)) < 0.05 < np.median(np.abs(got[:, 2]))
