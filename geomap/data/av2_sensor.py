@@ -19,6 +19,12 @@ axes (``x = -y_av2``, ``y = x_av2``) and lowered by
 the ego motion ``inv(E_ref) @ E(t_c)``. The map frame is :func:`geomap.data.av2.av2_frame` at
 the reference pose. Lens distortion (k1..k3) is ignored, as by ``CameraRig.from_av2``.
 
+LiDAR: when the log holds ``sensors/lidar/<timestamp_ns>.feather``, each sample references the
+sweep nearest to its reference timestamp (within ``lidar_tolerance_ms``, by default half the
+10 Hz sweep period, else the sample is skipped), mapped to the sample's frame through the ego
+motion ``A_h @ inv(E_ref) @ E(t_sweep)`` (the points are in the AV2 ego frame of the sweep's
+time): :func:`~geomap.data.lidar.av2_sweep_record`.
+
 >>> from geomap.bev.rig import AV2_RING_CAMERAS
 >>> len(AV2_RING_CAMERAS)
 7
@@ -34,12 +40,16 @@ import numpy as np
 from ..classes import DEFAULT_CLASSES, ClassTable
 from ..render.canvas import Canvas
 from .av2 import av2_frame, load_av2_log, logged_indices
+from .lidar import av2_sweep_paths
 from .samples import CameraSample
 
-__all__ = ["Av2SensorSamples", "av2_sensor_samples", "camera_timestamps", "DEFAULT_TOLERANCE_MS"]
+__all__ = ["Av2SensorSamples", "av2_sensor_samples", "camera_timestamps", "DEFAULT_TOLERANCE_MS",
+           "DEFAULT_LIDAR_TOLERANCE_MS"]
 
 DEFAULT_TOLERANCE_MS = 25.0
 """Half the period of the 20 Hz Argoverse 2 ring cameras."""
+DEFAULT_LIDAR_TOLERANCE_MS = 50.0
+"""Half the period of the 10 Hz Argoverse 2 LiDAR sweeps."""
 
 
 @dataclass
@@ -112,9 +122,24 @@ def _calibration(log, cameras, height):
     return out
 
 
+def _lidar_record(sweeps, t, pose_ts, pose_mats, to_ref, lidar_tol, tol):
+    """``(record, None)`` of the sweep nearest to ``t`` (ns), or ``(None, reason)``."""
+    from .lidar import av2_sweep_record
+
+    ts = np.asarray([s[0] for s in sweeps], dtype=np.int64)
+    j = _nearest(ts, t)
+    if abs(int(ts[j]) - t) > lidar_tol:
+        return None, f"no LiDAR sweep within {lidar_tol / 1e6} ms"
+    p = _nearest(pose_ts, int(ts[j]))
+    if abs(int(pose_ts[p]) - int(ts[j])) > tol:
+        return None, f"no ego pose within {tol / 1e6} ms of the LiDAR sweep {int(ts[j])}"
+    return av2_sweep_record(sweeps[j][1], to_ref @ pose_mats[p]), None
+
+
 def av2_sensor_samples(log_dir, *, cameras: Sequence[str] | None = None, reference: str = "ring_front_center",
                        rate: float = 2.0, tolerance_ms: float = DEFAULT_TOLERANCE_MS, canvas: Canvas = Canvas(),
-                       classes: ClassTable = DEFAULT_CLASSES, progress: bool = False) -> Av2SensorSamples:
+                       classes: ClassTable = DEFAULT_CLASSES, progress: bool = False,
+                       lidar_tolerance_ms: float = DEFAULT_LIDAR_TOLERANCE_MS) -> Av2SensorSamples:
     """Synchronised ring-camera samples of an Argoverse 2 sensor log (see the module docstring).
 
     Args:
@@ -126,6 +151,8 @@ def av2_sensor_samples(log_dir, *, cameras: Sequence[str] | None = None, referen
         canvas: BEV range of the map frames.
         classes: class table.
         progress: show a tqdm bar.
+        lidar_tolerance_ms: largest allowed offset of the LiDAR sweep to the reference (logs
+            with ``sensors/lidar``).
 
     Returns:
         :class:`Av2SensorSamples`; tokens ``<log_id>_<reference timestamp_ns>``.
@@ -147,6 +174,8 @@ def av2_sensor_samples(log_dir, *, cameras: Sequence[str] | None = None, referen
         raise ValueError(f"tolerance_ms: expected a number >= 0, got {tolerance_ms!r}")
     if not (isinstance(rate, (int, float)) and rate >= 0):
         raise ValueError(f"rate: expected a number of samples per second >= 0, got {rate!r}")
+    if not (isinstance(lidar_tolerance_ms, (int, float)) and lidar_tolerance_ms >= 0):
+        raise ValueError(f"lidar_tolerance_ms: expected a number >= 0, got {lidar_tolerance_ms!r}")
     log = load_av2_log(log_dir, require_calibration=True)
     if log.kind != "sensor":
         raise ValueError(f"{log.root}: expected a sensor log (city_SE3_egovehicle.feather), got a {log.kind} log")
@@ -159,6 +188,7 @@ def av2_sensor_samples(log_dir, *, cameras: Sequence[str] | None = None, referen
     refs = ref_ts[logged_indices(ref_ts, rate)] if rate > 0 else ref_ts
     out = Av2SensorSamples()
     pts = log.poses.timestamps
+    sweeps = av2_sweep_paths(log.root) if (log.root / "sensors" / "lidar").is_dir() else []
     it = refs
     if progress:
         from tqdm import tqdm
@@ -175,6 +205,11 @@ def av2_sensor_samples(log_dir, *, cameras: Sequence[str] | None = None, referen
             continue
         e_ref = log.poses.matrices[poses[reference]]
         to_ref = a_h @ np.linalg.inv(e_ref)
+        lidar, why = (_lidar_record(sweeps, t, pts, log.poses.matrices, to_ref, lidar_tolerance_ms * 1e6, tol)
+                      if sweeps else (None, None))
+        if why:
+            out.skipped[t] = why
+            continue
         ts_mat = [to_ref @ log.poses.matrices[poses[c]] @ a_inv @ calib[i][2] for i, c in enumerate(cameras)]
         token = f"{log.log_id}_{t}"
         frame = av2_frame(log, e_ref, sample_token=token, canvas=canvas, classes=classes)
@@ -182,5 +217,5 @@ def av2_sensor_samples(log_dir, *, cameras: Sequence[str] | None = None, referen
         out.samples.append(CameraSample(token, cameras, paths, [k[0] for k in calib], np.stack([k[1] for k in calib]),
                                         np.stack(ts_mat), e_ref, frame,
                                         {"log_id": log.log_id, "timestamp": t,
-                                         "camera_timestamps": {c: chosen[c] for c in cameras}}))
+                                         "camera_timestamps": {c: chosen[c] for c in cameras}}, lidar))
     return out

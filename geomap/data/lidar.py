@@ -20,6 +20,13 @@ ego frame (x right, y forward, z up, metres), the layout the synthetic LiDAR
 
 The AV2 / nuScenes ego axes -> geomap axes change is :func:`geomap.bev.av2_to_geomap`.
 
+**A camera sample's sweep** (:class:`~geomap.data.samples.CameraSample` ``lidar``, JSON in the
+frame's metadata) is a record ``{"format": "nuscenes" | "av2", "sweeps": [{"path", "to_ego",
+"time_lag"}, ...], "remove_close": metres}``: every sweep file with the 4 x 4 transform from its
+points' frame (the nuScenes sensor, the AV2 ego at the sweep's time) to the geomap ego frame of
+the sample (the frame of its ``cam_to_ego`` and ground truth). :func:`nuscenes_sweep_record` and
+:func:`av2_sweep_record` write it, :func:`load_sample_lidar` reads it.
+
 >>> import numpy as np
 >>> calib = {"translation": [1.0, 0.0, 2.0], "rotation": [1.0, 0.0, 0.0, 0.0]}
 >>> sensor_to_geomap(np.array([[10.0, 0.0, 0.0, 5.0, 3.0]], np.float32), calib).tolist()
@@ -35,7 +42,11 @@ import numpy as np
 from .._io import read_json
 
 __all__ = ["read_pcd_bin", "se3_from_record", "sensor_to_geomap", "LidarSweep", "NuScenesLidar", "read_av2_sweep",
-           "av2_sweep_paths", "AV2_LIDAR_COLUMNS"]
+           "av2_sweep_paths", "AV2_LIDAR_COLUMNS", "nuscenes_sweep_record", "av2_sweep_record", "load_sample_lidar",
+           "SWEEP_FORMATS"]
+
+SWEEP_FORMATS = ("nuscenes", "av2")
+"""Sweep file formats of a sample's LiDAR record: ``.pcd.bin`` and ``.feather``."""
 
 AV2_LIDAR_COLUMNS = ("x", "y", "z", "intensity", "laser_number", "offset_ns")
 """Columns of an Argoverse 2 ``sensors/lidar/<timestamp_ns>.feather`` sweep."""
@@ -211,28 +222,132 @@ class NuScenesLidar:
         Returns:
             A :class:`LidarSweep` in the reference sweep's geomap ego frame.
         """
-        if isinstance(sweeps, bool) or not isinstance(sweeps, int) or sweeps < 1:
-            raise ValueError(f"sweeps: expected an int >= 1, got {sweeps!r}")
         if sample_data_token not in self.sample_data:
             raise KeyError(f"sample_data_token: unknown token {sample_data_token!r}")
         ref = self.sample_data[sample_data_token]
-        g = _geomap_from_source()
-        ref_from_global = np.linalg.inv(se3_from_record(self.ego_pose[ref["ego_pose_token"]]))
-        pts, lags, idx = [], [], []
-        rec = ref
-        for k in range(sweeps):
-            raw = read_pcd_bin(self.dataroot / rec["filename"])
-            if k > 0 and remove_close > 0:
-                raw = raw[np.hypot(raw[:, 0], raw[:, 1]) >= remove_close]
-            cs = se3_from_record(self.calibrated_sensor[rec["calibrated_sensor_token"]])
-            ego_to_global = se3_from_record(self.ego_pose[rec["ego_pose_token"]])
-            pts.append(_transform(raw, g @ ref_from_global @ ego_to_global @ cs))
-            lags.append(np.full(len(raw), 1e-6 * (ref["timestamp"] - rec["timestamp"]), np.float32))
-            idx.append(np.full(len(raw), k, np.int64))
-            rec = self.sample_data.get(rec.get("prev") or "")
-            if rec is None:
-                break
-        return LidarSweep(np.concatenate(pts), np.concatenate(lags), np.concatenate(idx))
+        record = nuscenes_sweep_record(self.dataroot, sample_data_token, self.sample_data, self.calibrated_sensor,
+                                       self.ego_pose, se3_from_record(self.ego_pose[ref["ego_pose_token"]]),
+                                       sweeps=sweeps, remove_close=remove_close)
+        return load_sample_lidar(record)
+
+
+def nuscenes_sweep_record(dataroot, sample_data_token: str, sample_data: dict, calibrated_sensor: dict,
+                          ego_pose: dict, reference: np.ndarray, *, sweeps: int = 1,
+                          remove_close: float = 1.0) -> dict:
+    """The LiDAR record of a nuScenes sample: its key sweep and up to ``sweeps - 1`` before it.
+
+    Sweep ``k`` maps to the reference ego frame by ``A @ inv(reference) @ E_k @ S_k`` (``S_k``
+    its ``calibrated_sensor``, ``E_k`` its ``ego_pose``, ``A`` the axes change to geomap), the
+    chain the cameras of a sample use. Files are not opened here.
+
+    Args:
+        dataroot: the nuScenes root (``sample_data.filename`` is relative to it).
+        sample_data_token: the key-frame ``LIDAR_TOP`` ``sample_data`` token.
+        sample_data, calibrated_sensor, ego_pose: the tables as ``{token: record}``.
+        reference: ``(4, 4)`` global <- reference ego (e.g. the sample's level ego pose).
+        sweeps: number of sweeps (fewer when the ``prev`` chain ends).
+        remove_close: radius (m) of the ego's own returns dropped from the previous sweeps.
+
+    Returns:
+        The record (see the module docstring).
+
+    Example:
+        >>> sd = {"a": {"token": "a", "filename": "samples/LIDAR_TOP/a.pcd.bin", "calibrated_sensor_token": "c",
+        ...             "ego_pose_token": "e", "timestamp": 0, "prev": ""}}
+        >>> cs = {"c": {"translation": [0.94, 0, 1.84], "rotation": [1, 0, 0, 0]}}
+        >>> ep = {"e": {"translation": [0, 0, 0], "rotation": [1, 0, 0, 0]}}
+        >>> r = nuscenes_sweep_record("/data/nuscenes", "a", sd, cs, ep, np.eye(4))
+        >>> r["format"], len(r["sweeps"]), np.round(r["sweeps"][0]["to_ego"], 2)[:2].tolist()
+        ('nuscenes', 1, [[0.0, -1.0, 0.0, -0.0], [1.0, 0.0, 0.0, 0.94]])
+    """
+    if isinstance(sweeps, bool) or not isinstance(sweeps, int) or sweeps < 1:
+        raise ValueError(f"sweeps: expected an int >= 1, got {sweeps!r}")
+    if sample_data_token not in sample_data:
+        raise KeyError(f"sample_data_token: unknown token {sample_data_token!r}")
+    ref_inv = np.linalg.inv(np.asarray(reference, np.float64).reshape(4, 4))
+    g = _geomap_from_source()
+    rec = sample_data[sample_data_token]
+    t_ref = rec["timestamp"]
+    out = []
+    for _ in range(sweeps):
+        m = g @ ref_inv @ se3_from_record(ego_pose[rec["ego_pose_token"]]) @ \
+            se3_from_record(calibrated_sensor[rec["calibrated_sensor_token"]])
+        out.append({"path": str(Path(dataroot) / rec["filename"]), "to_ego": m.tolist(),
+                    "time_lag": 1e-6 * (t_ref - rec["timestamp"])})
+        rec = sample_data.get(rec.get("prev") or "")
+        if rec is None:
+            break
+    return {"format": "nuscenes", "sweeps": out, "remove_close": float(remove_close)}
+
+
+def av2_sweep_record(path, to_ego: np.ndarray) -> dict:
+    """The LiDAR record of an Argoverse 2 sample: one sweep file and ``to_ego`` ``(4, 4)``, the
+    transform from the AV2 ego at the sweep's time to the sample's geomap ego frame.
+
+    Example:
+        >>> av2_sweep_record("/log/sensors/lidar/1.feather", np.eye(4))["sweeps"][0]["time_lag"]
+        0.0
+    """
+    return {"format": "av2", "sweeps": [{"path": str(path), "to_ego": np.asarray(to_ego, np.float64).tolist(),
+                                         "time_lag": 0.0}], "remove_close": 0.0}
+
+
+def _read_av2_raw(path) -> np.ndarray:
+    """``(N, 5)`` float32 ``(x, y, z, intensity, laser_number)`` in the AV2 ego frame."""
+    from .av2 import _columns, _read_table
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"LiDAR sweep not found: {path}")
+    x, y, z, inten, ring = _columns(_read_table(path, "feather"), path, list(AV2_LIDAR_COLUMNS[:5]))
+    pts = np.stack([x, y, z, inten, ring], axis=1).astype(np.float64)
+    if not np.isfinite(pts).all():
+        raise ValueError(f"{path}: non-finite point values")
+    return pts.astype(np.float32)
+
+
+def load_sample_lidar(record) -> LidarSweep:
+    """The points of a sample's LiDAR record (see the module docstring) in its geomap ego frame.
+
+    Args:
+        record: the dict of :func:`nuscenes_sweep_record` / :func:`av2_sweep_record`.
+
+    Returns:
+        A :class:`LidarSweep`; sweep ``k > 0`` loses its points within ``remove_close`` metres
+        (horizontal, in its own sensor frame) of its sensor.
+
+    Raises:
+        FileNotFoundError: a sweep file is missing (``"LiDAR sweep not found: <path>"``).
+        ValueError: a malformed record.
+
+    Example:
+        >>> import tempfile, os
+        >>> p = os.path.join(tempfile.mkdtemp(), "a.pcd.bin")
+        >>> np.array([[1, 2, 3, 40, 5]], np.float32).tofile(p)
+        >>> m = np.eye(4); m[:3, 3] = [10, 0, 0]
+        >>> load_sample_lidar({"format": "nuscenes", "sweeps": [{"path": p, "to_ego": m.tolist(), "time_lag": 0}]}).points
+        array([[11.,  2.,  3., 40.,  5.]], dtype=float32)
+    """
+    try:
+        fmt, sweeps = record["format"], list(record["sweeps"])
+        mats = [np.asarray(s["to_ego"], np.float64).reshape(4, 4) for s in sweeps]
+        paths, lags = [Path(s["path"]) for s in sweeps], [float(s.get("time_lag", 0.0)) for s in sweeps]
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"record: expected {{'format', 'sweeps': [{{'path', 'to_ego' (4, 4), 'time_lag'}}]}}, "
+                         f"got {record!r} ({e})") from None
+    if fmt not in SWEEP_FORMATS or not sweeps:
+        raise ValueError(f"record: expected a format in {list(SWEEP_FORMATS)} and at least one sweep, got "
+                         f"{fmt!r} with {len(sweeps)} sweeps")
+    close = float(record.get("remove_close", 0.0))
+    pts, lag, idx = [], [], []
+    for k, (path, m, t) in enumerate(zip(paths, mats, lags)):
+        raw = read_pcd_bin(path) if fmt == "nuscenes" else _read_av2_raw(path)
+        if k > 0 and close > 0:
+            raw = raw[np.hypot(raw[:, 0], raw[:, 1]) >= close]
+        pts.append(_transform(raw, m))
+        lag.append(np.full(len(raw), t, np.float32))
+        idx.append(np.full(len(raw), k, np.int64))
+    return LidarSweep(np.concatenate(pts), np.concatenate(lag), np.concatenate(idx))
 
 
 def read_av2_sweep(path) -> np.ndarray:
@@ -253,16 +368,7 @@ def read_av2_sweep(path) -> np.ndarray:
         >>> read_av2_sweep(p).tolist()
         [[-2.0, 10.0, 0.5, 30.0, 7.0]]
     """
-    from .av2 import _columns, _read_table
-
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"LiDAR sweep not found: {path}")
-    x, y, z, inten, ring = _columns(_read_table(path, "feather"), path, list(AV2_LIDAR_COLUMNS[:5]))
-    pts = np.stack([x, y, z, inten, ring], axis=1).astype(np.float64)
-    if not np.isfinite(pts).all():
-        raise ValueError(f"{path}: non-finite point values")
-    return _transform(pts.astype(np.float32), _geomap_from_source())
+    return _transform(_read_av2_raw(path), _geomap_from_source())
 
 
 def av2_sweep_paths(log_dir) -> list[tuple[int, Path]]:

@@ -14,6 +14,9 @@ sample's timestamp; ``CAM_FRONT`` when there is no lidar record), position and y
 :func:`~geomap.data.nuscenes.pose_from_record` uses for the map: camera ``c`` maps to it by
 ``A @ inv(level(E_ref)) @ E_c @ S_c`` with ``A`` the axis change to geomap (x right, y forward).
 The map frame is extracted at the same pose, so images and ground truth share one frame.
+The ``LIDAR_TOP`` key frame (and ``lidar_sweeps - 1`` sweeps before it, along ``prev``) is
+referenced in the sample's ``lidar`` record by the same chain
+(:func:`~geomap.data.lidar.nuscenes_sweep_record`); the files are read when used.
 (MapTR centres its map on the lidar, about 0.94 m ahead of this ego origin.)
 
 Splits are MapTR's (the nuscenes-devkit's split lists, by scene name): ``train``/``val`` of
@@ -143,8 +146,10 @@ def _camera(sd, calib, poses, ref_inv, root, where):
     return str(path), (int(sd["height"]), int(sd["width"])), k, t
 
 
-def _sample(rec, frames, tables_idx, nmap_of, root, canvas, classes) -> CameraSample:
-    calib, poses, scenes, logs = tables_idx
+def _sample(rec, frames, tables_idx, nmap_of, root, canvas, classes, lidar_sweeps=1) -> CameraSample:
+    from .lidar import nuscenes_sweep_record
+
+    calib, poses, scenes, logs, sd_index = tables_idx
     where = f"sample {rec['token']!r}"
     sds = frames.get(rec["token"], {})
     missing = [c for c in _CAMERAS if c not in sds]
@@ -159,13 +164,17 @@ def _sample(rec, frames, tables_idx, nmap_of, root, canvas, classes) -> CameraSa
     tokens = {"scene_token": scene["token"], "scene_name": scene["name"], "location": location,
               "timestamp": int(rec["timestamp"]), "sample_data": {c: sds[c]["token"] for c in _CAMERAS}}
     frame.meta.update({"scene_name": scene["name"]})
+    lidar = None
+    if "LIDAR_TOP" in sds and lidar_sweeps > 0:
+        lidar = nuscenes_sweep_record(root, sds["LIDAR_TOP"]["token"], sd_index, calib, poses, ref, sweeps=lidar_sweeps)
+        tokens["lidar_sample_data"] = sds["LIDAR_TOP"]["token"]
     return CameraSample(rec["token"], _CAMERAS, [c[0] for c in cams], [c[1] for c in cams],
-                        np.stack([c[2] for c in cams]), np.stack([c[3] for c in cams]), ref, frame, tokens)
+                        np.stack([c[2] for c in cams]), np.stack([c[3] for c in cams]), ref, frame, tokens, lidar)
 
 
 def nuscenes_samples(dataroot, version: str = "v1.0-mini", split: str = "val", *, nusc=None,
                      canvas: Canvas = Canvas(), classes: ClassTable = DEFAULT_CLASSES,
-                     progress: bool = False) -> list[CameraSample]:
+                     progress: bool = False, lidar_sweeps: int = 1) -> list[CameraSample]:
     """The keyframes of a nuScenes split as camera samples, scene by scene in time order.
 
     Args:
@@ -176,6 +185,8 @@ def nuscenes_samples(dataroot, version: str = "v1.0-mini", split: str = "val", *
         canvas: BEV range of the map frames.
         classes: class table (e.g. :meth:`ClassTable.nuscenes_extended`).
         progress: show a tqdm bar.
+        lidar_sweeps: ``LIDAR_TOP`` sweeps in each sample's ``lidar`` record (the key frame and
+            the ones before it; ``0``: no record).
 
     Returns:
         list of :class:`CameraSample`; image paths are ``<dataroot>/<sample_data.filename>``.
@@ -217,9 +228,12 @@ def nuscenes_samples(dataroot, version: str = "v1.0-mini", split: str = "val", *
                 raise ValueError(f"scene {sc['name']!r}: unknown sample token {tok!r}")
             recs.append(samples[tok])
             tok = samples[tok].get("next") or ""
-    idx = (_index(tables, "calibrated_sensor"), _index(tables, "ego_pose"), scenes, _index(tables, "log"))
+    if isinstance(lidar_sweeps, bool) or not isinstance(lidar_sweeps, int) or lidar_sweeps < 0:
+        raise ValueError(f"lidar_sweeps: expected an int >= 0, got {lidar_sweeps!r}")
+    idx = (_index(tables, "calibrated_sensor"), _index(tables, "ego_pose"), scenes, _index(tables, "log"),
+           _index(tables, "sample_data"))
     it = recs
     if progress:
         from tqdm import tqdm
         it = tqdm(recs, desc=f"nuscenes {version} {split}", unit="sample")
-    return [_sample(r, keyframes, idx, nmap_of, dataroot, canvas, classes) for r in it]
+    return [_sample(r, keyframes, idx, nmap_of, dataroot, canvas, classes, lidar_sweeps) for r in it]

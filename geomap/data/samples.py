@@ -89,6 +89,8 @@ class CameraSample:
         frame: the map frame (ground truth in the geomap ego frame).
         tokens: the dataset's identifiers (``scene_token``, ``scene_name``, ``log_id``,
             ``location``, ``timestamp``, per-camera ``sample_data`` tokens, ...).
+        lidar: optional LiDAR sweep record of the sample (its sweep files and their transforms
+            to the sample's geomap ego frame; :func:`geomap.data.lidar.load_sample_lidar`).
 
     Example:
         >>> s = CameraSample("t0", ["CAM_FRONT"], ["/data/f.jpg"], [[900, 1600]], np.eye(3)[None],
@@ -107,6 +109,7 @@ class CameraSample:
     ego_pose: np.ndarray
     frame: MapFrame = field(default_factory=MapFrame)
     tokens: dict = field(default_factory=dict)
+    lidar: dict | None = None
 
     def __post_init__(self):
         self.cameras = tuple(str(c) for c in self.cameras)
@@ -118,6 +121,22 @@ class CameraSample:
         self.intrinsics = _array(self.intrinsics, (c, 3, 3), "intrinsics")
         self.cam_to_ego = _array(self.cam_to_ego, (c, 4, 4), "cam_to_ego")
         self.ego_pose = _array(self.ego_pose, (4, 4), "ego_pose")
+        if self.lidar is not None and not (isinstance(self.lidar, dict) and "sweeps" in self.lidar):
+            raise ValueError(f"lidar: expected None or a sweep record dict with 'sweeps', got {self.lidar!r}")
+
+    def load_lidar(self):
+        """The sample's LiDAR points in its geomap ego frame (:class:`geomap.data.lidar.LidarSweep`).
+
+        Raises:
+            ValueError: the sample carries no LiDAR record.
+            FileNotFoundError: a sweep file is missing (named in the message).
+        """
+        from .lidar import load_sample_lidar
+
+        if self.lidar is None:
+            raise ValueError(f"sample {self.sample_token!r}: carries no LiDAR sweep (a log without sensors/lidar, "
+                             f"or frames written without one)")
+        return load_sample_lidar(self.lidar)
 
     # -- images -----------------------------------------------------------------------------
     def load_images(self) -> tuple[list[np.ndarray], np.ndarray]:
@@ -145,6 +164,8 @@ class CameraSample:
         meta[META_KEY] = {"cameras": list(self.cameras), "images": list(self.image_paths),
                           "image_sizes": self.image_sizes.tolist(), "intrinsics": self.intrinsics.tolist(),
                           "cam_to_ego": self.cam_to_ego.tolist(), "tokens": dict(self.tokens)}
+        if self.lidar is not None:
+            meta[META_KEY]["lidar"] = self.lidar
         return MapFrame(gt=list(self.frame.gt), dt=list(self.frame.dt), sample_token=self.sample_token,
                         ego_pose=self.ego_pose, meta=meta)
 
@@ -165,7 +186,7 @@ class CameraSample:
             return cls(frame.sample_token, d["cameras"], d["images"], d["image_sizes"], d["intrinsics"],
                        d["cam_to_ego"], frame.ego_pose, MapFrame(gt=list(frame.gt), sample_token=frame.sample_token,
                                                                  ego_pose=frame.ego_pose, meta=rest),
-                       d.get("tokens", {}))
+                       d.get("tokens", {}), d.get("lidar"))
         except (KeyError, TypeError, ValueError) as e:
             raise ValueError(f"frame {frame.sample_token!r}: malformed meta['{META_KEY}'] ({e})") from None
 

@@ -128,6 +128,7 @@ class DataConfig:
     # real camera samples (source nuscenes | av2_sensor): the nuScenes root or an AV2 sensor log
     dataroot: Optional[str] = None
     version: str = "v1.0-mini"  # nuScenes table folder
+    lidar_sweeps: int = _num(1, ge=0)  # nuscenes lidar/fusion: LIDAR_TOP sweeps accumulated per sample
     av2_virtual: int = _num(64, ge=0)
     train_json: Optional[str] = None
     val_json: Optional[str] = None

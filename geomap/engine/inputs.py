@@ -23,7 +23,9 @@ Input options (``data.input`` of a config):
 
 Frames of real camera samples (nuScenes, Argoverse 2 sensor logs: :func:`sensor_frames`, or a
 frames file of ``geomap data nuscenes|av2-sensor``) give the lift and camera options their own
-images, preprocessed as MapTR, and their own calibration (:func:`sample_rig`) instead.
+images, preprocessed as MapTR, and their own calibration (:func:`sample_rig`) instead, and the
+lidar and fusion options their own LiDAR sweep (nuScenes ``LIDAR_TOP`` with ``data.lidar_sweeps``
+sweeps accumulated, Argoverse 2 ``sensors/lidar``) in the sample's ego frame.
 
 Every sample is drawn from an explicit seed, so a training run is reproducible and a resumed
 run sees exactly the inputs it would have seen.
@@ -244,19 +246,28 @@ class InputBuilder:
         (float32, CPU).
 
         A frame carrying a real camera sample (``geomap data nuscenes`` / ``av2-sensor``)
-        gives its own images and calibration (:func:`sample_rig`) to the lift and camera options;
-        the lidar and fusion options simulate the synthetic sweep of the frame's map."""
+        gives its own images and calibration (:func:`sample_rig`) to the lift and camera options
+        and its own LiDAR sweep (in its ego frame) to the lidar and fusion options, which
+        otherwise simulate the synthetic sweep of the frame's map."""
         if self.option in ("lidar", "fusion"):
-            from geomap.bev.lidar_sim import LidarConfig, simulate_sweep
-
-            pts = simulate_sweep(frame, self.lidar or LidarConfig(), canvas=self.canvas, classes=self.classes,
-                                 seed=int(seed) % (2 ** 31), relief=self.relief)  # the cameras' seed and ground
+            pts = self._sweep(frame, seed)
             if self.option == "lidar":
                 return {"points": torch.from_numpy(pts)}
             return {**self._camera_sample(frame, seed), "points": torch.from_numpy(pts)}
         if self.option == "raster":
             return {"bev": noisy_raster(frame, self.canvas, seed=seed, noise=self.noise, classes=self.classes)}
         return self._camera_sample(frame, seed)
+
+    def _sweep(self, frame, seed: int) -> np.ndarray:
+        """``(N, 5)`` float32 points: a real sample's sweep, or the synthetic one of the frame."""
+        from geomap.data.samples import CameraSample
+
+        if CameraSample.has_sample(frame):
+            return CameraSample.from_frame(frame).load_lidar().points
+        from geomap.bev.lidar_sim import LidarConfig, simulate_sweep
+
+        return simulate_sweep(frame, self.lidar or LidarConfig(), canvas=self.canvas, classes=self.classes,
+                              seed=int(seed) % (2 ** 31), relief=self.relief)  # the cameras' seed and ground
 
     def _camera_sample(self, frame, seed: int) -> dict:
         from geomap.bev import lift_to_bev, render_views, resize_crop
@@ -392,7 +403,7 @@ def sensor_frames(cfg, split: str) -> list:
     if source == "nuscenes":
         from geomap.data.nuscenes_samples import nuscenes_samples
 
-        samples = nuscenes_samples(root, cfg.data.version, split, **kw)
+        samples = nuscenes_samples(root, cfg.data.version, split, lidar_sweeps=cfg.data.lidar_sweeps, **kw)
     else:
         from geomap.data.av2_sensor import av2_sensor_samples
 

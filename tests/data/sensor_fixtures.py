@@ -136,6 +136,21 @@ def _ego(t_us, t0_us, x0):
     return {"translation": [x, y, 0.0], "rotation": [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]}
 
 
+LIDAR_STATIC = np.array([[112.0, 4.0, 0.0], [96.0, -7.5, 1.2], [105.0, 9.0, 3.0]])  # global points every sweep sees
+
+
+def write_pcd(path: Path, ego_pose, calib, k: int):
+    """A LIDAR_TOP ``.pcd.bin``: the static global points in the sensor frame (intensity 10 k + i,
+    ring i) and one return 0.5 m from the sensor (the ego itself, intensity 99)."""
+    sensor_from_global = np.linalg.inv(matrix(calib)) @ np.linalg.inv(matrix(ego_pose))
+    p = (sensor_from_global @ np.c_[LIDAR_STATIC, np.ones(len(LIDAR_STATIC))].T).T[:, :3]
+    rows = [[*q, 10.0 * k + i, float(i)] for i, q in enumerate(p)] + [[0.3, 0.4, -1.0, 99.0, 5.0]]
+    pts = np.asarray(rows, np.float32)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    pts.tofile(path)
+    return pts, ego_pose, calib
+
+
 def write_nuscenes(root: Path) -> SimpleNamespace:
     """Write the nuScenes fixture under ``root``; returns what the tests check against."""
     tab = {k: [] for k in ("scene", "log", "sample", "sample_data", "ego_pose")}
@@ -144,6 +159,7 @@ def write_nuscenes(root: Path) -> SimpleNamespace:
                        "date_captured": "2018-07-24"})
     calib = {c["sensor_token"]: c for c in tab["calibrated_sensor"]}
     expected = {}  # sample token -> {camera: (global point, uv)}
+    lidar_points = {}  # (sample token, is the previous sweep) -> (sensor-frame points, ego_pose, calib)
     for si, name in enumerate(MINI_SCENES):
         toks = [f"s{si}_{j}" for j in range(2)]
         tab["scene"].append({"token": f"sc{si}", "name": name, "log_token": "log0", "nbr_samples": 2,
@@ -157,7 +173,7 @@ def write_nuscenes(root: Path) -> SimpleNamespace:
             for c, sensor in enumerate(tab["sensor"]):
                 for sweep in (False, True):
                     lidar = sensor["channel"] == "LIDAR_TOP"  # the sample's timestamp is the lidar's
-                    t = t0 + (0 if lidar else (c - 3) * 12_000) + (25_000 if sweep else 0)
+                    t = t0 + (0 if lidar else (c - 3) * 12_000) + ((-50_000 if lidar else 25_000) if sweep else 0)
                     ep = dict(_ego(t, t0, x0), token=f"ep_{tok}_{c}_{int(sweep)}", timestamp=t)
                     tab["ego_pose"].append(ep)
                     ch = sensor["channel"]
@@ -167,7 +183,10 @@ def write_nuscenes(root: Path) -> SimpleNamespace:
                         "token": f"sd_{tok}_{c}_{int(sweep)}", "sample_token": tok, "ego_pose_token": ep["token"],
                         "calibrated_sensor_token": calib[sensor["token"]]["token"], "timestamp": t,
                         "fileformat": "jpg" if cam else "pcd", "is_key_frame": not sweep, "height": H if cam else 0,
-                        "width": W if cam else 0, "filename": fn, "prev": "", "next": ""})
+                        "width": W if cam else 0, "filename": fn,
+                        "prev": f"sd_{tok}_{c}_1" if lidar and not sweep else "", "next": ""})
+                    if lidar:  # the sweep before the key frame is its prev
+                        lidar_points[(tok, sweep)] = write_pcd(root / fn, ep, calib[sensor["token"]], si + j + sweep)
                     if not cam or sweep:
                         continue
                     pos, yaw, _, _ = CAMS[ch]
@@ -187,7 +206,7 @@ def write_nuscenes(root: Path) -> SimpleNamespace:
         (folder / f"{name}.json").write_text(json.dumps(tab[name]))
     (root / "maps" / "expansion").mkdir(parents=True)
     (root / "maps" / "expansion" / "boston-seaport.json").write_text(json.dumps(map_expansion()))
-    return SimpleNamespace(root=root, expected=expected, tables=tab)
+    return SimpleNamespace(root=root, expected=expected, tables=tab, lidar=lidar_points, static=LIDAR_STATIC)
 
 
 # -- Argoverse 2 sensor log (real calibration, poses and map) ---------------------------------
@@ -249,3 +268,28 @@ def write_av2(root: Path, shrink: int = 8) -> SimpleNamespace:
             draw(log / "sensors" / "cameras" / cam / f"{t}.jpg", h, w, uv_small)
             expected[t_ref][cam] = (p_city, uv_small, t)
     return SimpleNamespace(log=log, refs=refs, expected=expected, late=late, pose_timestamps=pts, poses=poses)
+
+
+def write_av2_lidar(log: Path, pose_timestamps, poses, sweeps) -> dict:
+    """Write ``sensors/lidar/<timestamp_ns>.feather`` sweeps (AV2 columns, float16 x y z) at the
+    pose timestamps ``sweeps`` holds: city points 8 to 30 m around the ego, in the ego frame of the
+    sweep's time. Returns ``{timestamp: table columns as written}``."""
+    import pyarrow as pa
+    import pyarrow.feather as feather
+
+    folder = log / "sensors" / "lidar"
+    folder.mkdir(parents=True, exist_ok=True)
+    out = {}
+    for n, t in enumerate(sweeps):
+        i = int(np.flatnonzero(pose_timestamps == t)[0])
+        e = matrix({"rotation": [poses[k][i] for k in ("qw", "qx", "qy", "qz")],
+                    "translation": [poses[k][i] for k in ("tx_m", "ty_m", "tz_m")]})
+        local = np.array([[12.0, 3.0, -0.3], [-8.0, -5.5, 0.8], [25.0, -11.0, 1.5], [3.0, 30.0, -0.2]])
+        city = (e @ np.c_[local, np.ones(4)].T).T
+        ego = (np.linalg.inv(e) @ city.T).T[:, :3]
+        cols = {"x": ego[:, 0].astype(np.float16), "y": ego[:, 1].astype(np.float16),
+                "z": ego[:, 2].astype(np.float16), "intensity": np.array([5, 50, 150, 250], np.uint8) + n,
+                "laser_number": np.array([0, 17, 32, 63], np.uint8), "offset_ns": np.array([0, 1, 2, 3], np.int32)}
+        feather.write_feather(pa.table(cols), str(folder / f"{int(t)}.feather"))
+        out[int(t)] = cols
+    return out
