@@ -2,10 +2,11 @@
 
 1. Renderer values and gradients on CUDA (float32, float64; squared and Euclidean ``D``; both
    ``line_grad`` modes; a mixed, padded batch with lines, rings, one-point and empty elements)
-   against the CPU float64 result of the fused kernel, and the CPU kernel against the CPU torch
-   path.
-2. Speed on CUDA of the torch path against the dense formula (every pixel x every segment),
-   fwd+bwd and no-grad, next to the CPU kernel on the same inputs.
+   against the CPU float64 result of the fused kernel, for the torch path and the Triton kernel
+   (``backend="triton"``, where triton imports), and the CPU kernel against the CPU torch path.
+2. Speed on CUDA of the torch path, the Triton kernel and the dense formula (every pixel x every
+   segment), fwd+bwd and no-grad, next to the CPU kernel on the same inputs. (Parts 3 and 4 use
+   ``backend="auto"``, which is the Triton kernel on CUDA where triton imports.)
 3. fp16 / bf16 autocast: the rendered dice loss (``geomap.model.losses.dice_loss``) under
    ``torch.autocast`` against float32, and half-precision points through the renderer.
 4. One MapTR-tiny-sized training step per recipe (``maptr``, ``mapvr``): the ``maptr_tiny``
@@ -91,7 +92,22 @@ def render_grad(pts, labels, lengths, size, weight, squared, line_grad, backend=
     return out.detach(), g
 
 
+def triton_backend(dev):
+    """``"triton"`` where the Triton kernel can render tensors on ``dev`` (triton imports: compiled
+    on CUDA; on CPU only under its interpreter), else ``None``; a failure to import it is printed."""
+    from geomap.render import soft
+
+    try:
+        soft._check_backend("triton", dev)
+        return "triton"
+    except (RuntimeError, ValueError) as e:
+        print(f"device_check: no triton backend here ({e})", flush=True)
+        return None
+
+
 def check_values(dev, size, n, p):
+    tri = triton_backend(dev)
+    backends = ["torch"] + ([tri] if tri else [])
     pts, labels, lengths = mixed_batch(size, n, p)
     weight = torch.rand(labels.numel(), *size, generator=torch.Generator().manual_seed(1), dtype=F64)
     rows, ok = [], True
@@ -102,10 +118,11 @@ def check_values(dev, size, n, p):
             scale = max(1.0, float(ref_g.abs().max()))
             cases = [("CPU torch path, float64", t_out, t_g, 1e-10)]
             for dtype in (F64, F32):
-                out, g = render_grad(pts.to(dtype).to(dev), labels.to(dev), lengths.to(dev), size,
-                                     weight.to(dtype).to(dev), squared, lg)
-                cases.append((f"{dev.type} {str(dtype).replace('torch.', '')}", out.cpu().double(), g.cpu().double(),
-                              1e-10 if dtype == F64 else 1e-4))
+                for backend in backends:
+                    out, g = render_grad(pts.to(dtype).to(dev), labels.to(dev), lengths.to(dev), size,
+                                         weight.to(dtype).to(dev), squared, lg, backend)
+                    cases.append((f"{dev.type} {backend} {str(dtype).replace('torch.', '')}", out.cpu().double(),
+                                  g.cpu().double(), 1e-10 if dtype == F64 else 1e-4))
             for name, out, g, tol in cases:
                 dv = float((out - ref_out).abs().max())
                 dg = float((g - ref_g).abs().max()) / scale
@@ -155,7 +172,9 @@ def speed(dev, cases, repeat):
                         fn(x0, size, **kw)
             return run
 
-        t_fast = timed(runner(fast, dev), dev, repeat)[1]
+        t_fast = timed(runner(fast, dev, backend="torch"), dev, repeat)[1]
+        tri = triton_backend(dev)
+        t_tri = timed(runner(fast, dev, backend=tri), dev, repeat)[1] if tri else None
         t_cpu = timed(runner(fast, torch.device("cpu"), backend="kernel"), torch.device("cpu"), max(3, repeat // 3))[1]
         if dense_ok:
             if dev.type == "cuda":
@@ -164,11 +183,13 @@ def speed(dev, cases, repeat):
             dense_ms, ratio = f"{1e3 * t_dense:.2f}", f"{t_dense / t_fast:.0f}x"
         else:
             dense_ms, ratio = "- (too large)", "-"
-        rows.append([label, n, f"{h}x{w}", "fwd+bwd" if grad else "no-grad", f"{1e3 * t_fast:.2f}", dense_ms, ratio,
-                     f"{1e3 * t_cpu:.2f}"])
+        tri_ms, tri_ratio = (f"{1e3 * t_tri:.2f}", f"{t_fast / t_tri:.2f}x") if t_tri else ("-", "-")
+        rows.append([label, n, f"{h}x{w}", "fwd+bwd" if grad else "no-grad", f"{1e3 * t_fast:.2f}", tri_ms, tri_ratio,
+                     dense_ms, ratio, f"{1e3 * t_cpu:.2f}"])
         print(fmt_row(rows[-1]), flush=True)
-    return table(["case", "N", "H x W", "mode", f"torch path on {dev.type} ms", f"dense on {dev.type} ms",
-                  "dense / torch path", "CPU kernel ms (1 thread)"], rows)
+    return table(["case", "N", "H x W", "mode", f"torch path on {dev.type} ms", f"triton on {dev.type} ms",
+                  "torch path / triton", f"dense on {dev.type} ms", "dense / torch path", "CPU kernel ms (1 thread)"],
+                 rows)
 
 
 # ----------------------------------------------------------------------------------------

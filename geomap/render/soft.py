@@ -44,15 +44,20 @@ Subgradients: where two segments are exactly equally near, the one with the smal
 the same gradient). With ``squared=False`` the gradient at ``D = 0`` is 0.
 
 Backends (the ``backend`` argument of every renderer): ``"auto"`` (default): the fused CPU
-kernel for CPU tensors where numba imports and every point lies within the canvas widened by its
-size and the reach, else the torch path (which clips far-off segments exactly); ``"torch"``:
+kernel for CPU tensors where numba imports (the Triton kernel for CUDA tensors where triton
+imports) and every point lies within the canvas widened by its size and the reach, else the
+torch path (which clips far-off segments exactly); ``"torch"``:
 always the torch path; ``"kernel"``: the fused kernel (CPU tensors only; it does not clip, so
-its float64 arithmetic rounds at coordinates far beyond the canvas). The backends agree to
+its float64 arithmetic rounds at coordinates far beyond the canvas); ``"triton"``: the fused
+Triton kernel, the same math for CUDA tensors (CPU tensors under Triton's interpreter,
+``TRITON_INTERPRET=1``), which ``"auto"`` picks for CUDA tensors where triton imports (unless
+``GEOMAP_TRITON=0``; the same canvas condition as the CPU kernel). The backends agree to
 rounding.
 """
 from __future__ import annotations
 
 import math
+import os
 from fractions import Fraction
 from typing import NamedTuple
 
@@ -782,8 +787,9 @@ def _check_line_grad(line_grad):
     return line_grad
 
 
-_BACKENDS = ("auto", "torch", "kernel")
+_BACKENDS = ("auto", "torch", "kernel", "triton")
 _KERNEL = None  # the fused CPU kernel module once imported, False where numba is unavailable
+_TRITON = None  # the Triton kernel module once imported, False where triton is unavailable
 
 
 def _kernel_module():
@@ -798,21 +804,55 @@ def _kernel_module():
     return _KERNEL or None
 
 
+def _triton_module():
+    """The Triton kernel (:mod:`geomap.render._kernel_triton`), or ``None`` without triton."""
+    global _TRITON
+    if _TRITON is None:
+        try:
+            from . import _kernel_triton
+            _TRITON = _kernel_triton
+        except ImportError:
+            _TRITON = False
+    return _TRITON or None
+
+
+def _check_triton(backend, device):
+    """Whether the Triton kernel renders: ``"triton"`` (an error where it cannot), or ``"auto"``
+    for CUDA tensors where triton imports (and its interpreter is off)."""
+    on_cuda = device.type == "cuda"
+    if backend == "auto":  # GEOMAP_TRITON=0 keeps CUDA tensors on the torch path
+        usable = on_cuda and os.environ.get("GEOMAP_TRITON", "1") != "0" and _triton_module() is not None
+        return usable and not _triton_module().INTERPRETED
+    mod = _triton_module()
+    if mod is None:
+        raise RuntimeError("backend: 'triton' needs triton (pip install triton), which could not be imported")
+    if mod.INTERPRETED and on_cuda:
+        raise ValueError("backend: 'triton' under Triton's interpreter (TRITON_INTERPRET=1) renders CPU tensors, "
+                         f"got a tensor on {device}")
+    if not mod.INTERPRETED and not on_cuda:
+        raise ValueError(f"backend: 'triton' renders CUDA tensors (CPU tensors only under Triton's interpreter, "
+                         f"TRITON_INTERPRET=1 set before triton is imported), got a tensor on {device}")
+    return True
+
+
 def _check_backend(backend, device):
-    """``True`` where the fused kernel renders: ``"auto"`` on CPU when numba imports, ``"kernel"``
-    (CPU only), never for ``"torch"``."""
+    """Which fused kernel renders: ``"kernel"`` (the CPU kernel: ``"auto"`` on CPU when numba
+    imports, or ``"kernel"``, CPU only), ``"triton"`` (``"triton"``, or ``"auto"`` on CUDA when
+    triton imports), else ``False`` (the torch path; always for ``"torch"``)."""
     if backend not in _BACKENDS:
         raise ValueError(f"backend: expected one of {_BACKENDS}, got {backend!r}")
     if backend == "torch":
         return False
+    if backend in ("auto", "triton") and _check_triton(backend, device):
+        return "triton"
     on_cpu = device.type == "cpu"
     if backend == "kernel":
         if not on_cpu:
             raise ValueError(f"backend: 'kernel' renders CPU tensors only, got a tensor on {device}")
         if _kernel_module() is None:
             raise RuntimeError("backend: 'kernel' needs numba, which could not be imported")
-        return True
-    return on_cpu and _kernel_module() is not None
+        return "kernel"
+    return "kernel" if on_cpu and _kernel_module() is not None else False
 
 
 def _near_canvas(points, size, tau_line, tau_poly, squared):
@@ -840,8 +880,15 @@ def _render(points, lengths, is_poly, size, tau_line, tau_poly, squared, line_gr
     if orig not in (torch.float32, torch.float64):
         points = points.float()
     if use_kernel and backend == "auto":
-        use_kernel = _near_canvas(points, (h, w), tau_line, tau_poly, squared)
-    if use_kernel:
+        use_kernel = use_kernel if _near_canvas(points, (h, w), tau_line, tau_poly, squared) else False
+    if use_kernel == "triton":
+        tri = _triton_module()
+        args = (points, lengths, is_poly, (h, w), tau_line, tau_poly, bool(squared))
+        if torch.is_grad_enabled() and points.requires_grad:
+            out = tri.TritonRaster.apply(*args, line_grad, REACH, _CAP_MARGIN)
+        else:
+            out = tri.forward(*args, REACH, _CAP_MARGIN)
+    elif use_kernel:
         kern = _kernel_module()
         if torch.is_grad_enabled() and points.requires_grad:
             out = kern.KernelRaster.apply(points, lengths, is_poly, (h, w), tau_line, tau_poly, bool(squared),
@@ -914,7 +961,7 @@ def soft_polyline(points: torch.Tensor, size, tau: float = 2.0, *, lengths: torc
             ``"public"``: the public MapVR CUDA kernel's backward ``s * R * (1 - R) / tau``
             (``s = +1`` where ``R >= 0.5``, else ``-1``), which is weaker and points the wrong way
             on the ridge. The forward values are the same.
-        backend: ``"auto"`` (default), ``"torch"`` or ``"kernel"``: see Backends in the
+        backend: ``"auto"`` (default), ``"torch"``, ``"kernel"`` or ``"triton"``: see Backends in the
             module documentation.
 
     Returns:
@@ -948,7 +995,7 @@ def soft_polygon(points: torch.Tensor, size, tau: float = 4.0, *, lengths: torch
         lengths: optional integer tensor of shape ``(...)``: element ``k`` uses its first
             ``lengths[k]`` points; 0 gives an all-zero mask.
         squared: squared (default) or Euclidean distance to the nearest boundary segment.
-        backend: ``"auto"`` (default), ``"torch"`` or ``"kernel"``: see Backends in the
+        backend: ``"auto"`` (default), ``"torch"``, ``"kernel"`` or ``"triton"``: see Backends in the
             module documentation.
 
     Returns:
@@ -985,7 +1032,7 @@ def render_elements(points: torch.Tensor, labels: torch.Tensor, size, *, classes
         squared: squared (default) or Euclidean distance.
         line_grad: gradient of the line classes, ``"exact"`` (default) or ``"public"`` (the
             public MapVR kernel's formula, see :func:`soft_polyline`); polygons are exact.
-        backend: ``"auto"`` (default), ``"torch"`` or ``"kernel"``: see Backends in the
+        backend: ``"auto"`` (default), ``"torch"``, ``"kernel"`` or ``"triton"``: see Backends in the
             module documentation.
 
     Returns:

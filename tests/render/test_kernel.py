@@ -280,7 +280,8 @@ def test_without_numba_auto_falls_back_and_kernel_is_an_error(monkeypatch):
         soft_polyline(pts, (3, 8), backend="kernel")
 
 
-def test_backend_errors():
+def test_backend_errors(monkeypatch):
+    monkeypatch.setattr(soft, "_TRITON", False)  # (with triton, "auto" renders CUDA tensors with it)
     pts = torch.tensor([[1.0, 1.5], [6.0, 1.5]])
     with pytest.raises(ValueError, match="backend"):
         soft_polyline(pts, (3, 8), backend="numba")
