@@ -288,9 +288,9 @@ class SetCriterion(nn.Module):
             raise ValueError(f"outputs['bev_seg']: the recipe's seg_weight > 0 needs (B, {C}, Hb, Wb) BEV "
                              f"segmentation logits (a model with aux_seg=True), got "
                              f"{tuple(seg.shape) if isinstance(seg, torch.Tensor) else type(seg).__name__}")
-        gt = bev_seg_targets(targets, seg.shape[-2:], self.classes, device=seg.device).to(seg.dtype)
-        pos_weight = seg.new_tensor(self.recipe.seg_pos_weight)
-        return F.binary_cross_entropy_with_logits(seg.float(), gt.float(), pos_weight=pos_weight.float())
+        gt = bev_seg_targets(targets, seg.shape[-2:], self.classes, device=seg.device)  # float32 0/1
+        seg = seg.float()
+        return F.binary_cross_entropy_with_logits(seg, gt, pos_weight=seg.new_tensor(self.recipe.seg_pos_weight))
 
     # -- per call ----------------------------------------------------------------------------
     def _prepare(self, logits_l, points_l, targets) -> "_Batch":

@@ -542,9 +542,9 @@ def test_polygon_render_as_line_changes_only_the_polygon_dice():
     crit_l(out, targets)
     assert [tuple(map(torch.Tensor.tolist, m)) for m in crit_p.last_indices] == \
         [tuple(map(torch.Tensor.tolist, m)) for m in crit_l.last_indices]
-    flat = _flat_indices(crit_p.last_indices, [0, 3, 4])
     batch_p = crit_p._prepare([logits], [points], targets)
     batch_l = crit_l._prepare([logits], [points], targets)
+    flat = _flat_indices(crit_p.last_indices, batch_p.offsets)
     d_p = crit_p._matched_dice([points], [flat], batch_p)[0]
     d_l = crit_l._matched_dice([points], [flat], batch_l)[0]
     is_poly = torch.tensor([DEFAULT_CLASSES.is_polygon(int(c)) for c in batch_p.labels[flat[2]]])
