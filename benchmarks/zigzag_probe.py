@@ -40,6 +40,9 @@ VARIANTS = {  # each changes one field from mapvr with the exact line backward
     "mapvr exact dir self 0.02": ("mapvr", {"line_grad": "exact", "dir_weight": 0.02}),
     "mapvr exact dir 0": ("mapvr", {"line_grad": "exact", "dir_weight": 0.0}),
     "mapvr exact dir gt 0.005": ("mapvr", {"line_grad": "exact", "dir_mode": "gt", "dir_weight": 0.005}),
+    "mapvr exact dir self_half 0.02": ("mapvr", {"line_grad": "exact", "dir_mode": "self_half", "dir_weight": 0.02}),
+    "mapvr exact dir self_half 0.1": ("mapvr", {"line_grad": "exact", "dir_mode": "self_half", "dir_weight": 0.1}),
+    "mapvr public dir self_half 0.02": ("mapvr", {"dir_mode": "self_half", "dir_weight": 0.02}),
 }
 
 

@@ -38,7 +38,7 @@ from ._targets import (bev_seg_targets, check_outputs, check_targets, default_re
 from .matcher import HungarianMatcher
 from .recipes import Recipe
 
-__all__ = ["SetCriterion", "sigmoid_focal_loss", "dice_loss", "direction_cosine_loss", "self_direction_loss",
+__all__ = ["SetCriterion", "sigmoid_focal_loss", "dice_loss", "direction_cosine_loss", "self_direction_loss", "self_half_direction_loss",
            "gt_direction_loss"]
 
 _COS_EPS = 1e-12  # torch.nn.CosineEmbeddingLoss's epsilon
@@ -118,6 +118,32 @@ def self_direction_loss(points: torch.Tensor) -> torch.Tensor:
     """
     d = points[:, 1:] - points[:, :-1]
     return direction_cosine_loss(d[:, :-1], d[:, 1:]).sum(-1)
+
+
+def self_half_direction_loss(points: torch.Tensor) -> torch.Tensor:
+    """The self-direction pairs of :func:`self_direction_loss` with a gradient at reversals.
+
+    Per pair of consecutive segments with unit directions ``u``, ``v`` (angle ``theta``):
+    ``1 - cos(theta / 2) = 1 - |u + v| / 2``, 0 when straight, 1 when reversed. ``1 - cos(theta)``
+    is flat at ``theta = 180`` degrees, so a zig-zag that folds back on itself feels no pull;
+    this form has slope 1/2 in ``theta`` there. Zero-length segments give a zero direction
+    (``u = 0``: the pair costs ``1 - |v| / 2``), never NaN.
+
+    Args:
+        points: ``(M, N, 2)`` predicted points in metres.
+
+    Returns:
+        ``(M,)``: the sum over the ``N - 2`` pairs.
+
+    Example:
+        >>> p = torch.tensor([[[0.0, 0.0], [1.0, 0.0], [0.0, 0.0]], [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]])
+        >>> [round(x, 4) for x in self_half_direction_loss(p).tolist()]
+        [1.0, 0.2929]
+    """
+    d = points[:, 1:] - points[:, :-1]
+    u = d * ((d * d).sum(-1, keepdim=True) + _COS_EPS).rsqrt()
+    s = u[:, :-1] + u[:, 1:]
+    return (1 - ((s * s).sum(-1) + _COS_EPS).sqrt() / 2).sum(-1)
 
 
 def gt_direction_loss(points: torch.Tensor, gt_points: torch.Tensor) -> torch.Tensor:
@@ -259,7 +285,13 @@ class SetCriterion(nn.Module):
         b_idx, q_idx, g_idx, k_idx = matched
         if not g_idx.numel():
             return points.sum() * 0.0
-        return (points[b_idx, q_idx] - batch.perms[g_idx, k_idx]).abs().sum() / batch.num_gts
+        diff = (points[b_idx, q_idx] - batch.perms[g_idx, k_idx]).abs().sum((-2, -1))
+        w = self.recipe.l1_polygon_weight
+        if w is not None and self.recipe.l1_weight > 0:  # per class: polygons get w / l1_weight
+            poly = torch.zeros(max(self.classes.ids) + 1, dtype=torch.bool, device=diff.device)
+            poly[list(self.classes.polygon_ids)] = True
+            diff = torch.where(poly[batch.labels[g_idx]], diff * (w / self.recipe.l1_weight), diff)
+        return diff.sum() / batch.num_gts
 
     def loss_dice(self, layer, logits, points, matched, batch) -> torch.Tensor:
         """Dice of the matched predictions' renders against their ground truths' masks."""
@@ -276,6 +308,8 @@ class SetCriterion(nn.Module):
         pred = points[b_idx, q_idx] * batch.span
         if r.dir_mode == "self":
             return self_direction_loss(pred).sum() / batch.num_gts
+        if r.dir_mode == "self_half":
+            return self_half_direction_loss(pred).sum() / batch.num_gts
         return gt_direction_loss(pred, batch.perms[g_idx, k_idx] * batch.span).sum() / batch.num_gts
 
     def loss_seg(self, outputs, targets) -> torch.Tensor:

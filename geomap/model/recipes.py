@@ -31,7 +31,7 @@ from typing import Any, Literal, Mapping
 
 __all__ = ["Recipe", "get_recipe", "RECIPES"]
 
-_DIR_MODES = ("none", "gt", "self")
+_DIR_MODES = ("none", "gt", "self", "self_half")
 _GT_RENDER = ("dense", "fixed")
 _LINE_GRADS = ("exact", "public")
 _GEOMETRIES = ("polygon", "line")
@@ -45,10 +45,14 @@ class Recipe:
         name: a label for logs.
         cls_weight: weight of the sigmoid focal classification loss.
         l1_weight: weight of the ordered-points L1 loss (normalized coordinates).
+        l1_polygon_weight: that weight for the polygon classes (ped_crossing) alone; ``None``
+            (the default): ``l1_weight`` for every class.
         dice_weight: weight of the rendered dice loss (0 disables rendering in the loss).
         dir_weight: weight of the direction regularization.
         dir_mode: ``"gt"`` (MapTR: cosine between predicted and GT segment directions),
-            ``"self"`` (MapVR: cosine between consecutive predicted segments) or ``"none"``.
+            ``"self"`` (MapVR: cosine between consecutive predicted segments), ``"self_half"``
+            (the same pairs, ``1 - cos(theta / 2) = 1 - |u + v| / 2`` of the unit directions: it
+            has a gradient at a reversal, where ``1 - cos(theta)`` has none) or ``"none"``.
         match_cls_weight: focal cost weight in the Hungarian matching.
         match_l1_weight: ordered-points L1 cost weight (min over permutation variants).
         match_dice_weight: rendered dice cost weight (0: no rendering in the matcher).
@@ -81,9 +85,10 @@ class Recipe:
     name: str = "custom"
     cls_weight: float = 2.0
     l1_weight: float = 5.0
+    l1_polygon_weight: float | None = None
     dice_weight: float = 0.0
     dir_weight: float = 0.005
-    dir_mode: Literal["none", "gt", "self"] = "gt"
+    dir_mode: Literal["none", "gt", "self", "self_half"] = "gt"
     match_cls_weight: float = 2.0
     match_l1_weight: float = 5.0
     match_dice_weight: float = 0.0
@@ -109,6 +114,11 @@ class Recipe:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0 or v == float("inf"):
                 raise ValueError(f"{name}: expected a finite number >= 0, got {v!r}")
             set_(name, float(v))
+        v = self.l1_polygon_weight
+        if v is not None:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0 or v == float("inf"):
+                raise ValueError(f"l1_polygon_weight: expected None or a finite number >= 0, got {v!r}")
+            set_("l1_polygon_weight", float(v))
         if not 0.0 <= float(self.focal_alpha) <= 1.0:
             raise ValueError(f"focal_alpha: expected a value in [0, 1], got {self.focal_alpha!r}")
         set_("focal_alpha", float(self.focal_alpha))

@@ -8,7 +8,7 @@ import torch
 
 from geomap.classes import DEFAULT_CLASSES
 from geomap.model import (SetCriterion, dice_loss, get_recipe, gt_direction_loss, self_direction_loss,
-                          sigmoid_focal_loss)
+                          self_half_direction_loss, sigmoid_focal_loss)
 from geomap.model.losses import _flat_indices
 from geomap.render.canvas import Canvas
 from geomap.render.reference import render_elements as dense_render
@@ -125,9 +125,30 @@ class TestDirection:
         torch.testing.assert_close(gt_direction_loss(p, g), torch.tensor([2 * (1 - 1 / math.sqrt(2))],
                                                                           dtype=torch.float64))
 
+    def test_self_half_against_the_half_angle(self):
+        # 1 - cos(theta / 2) with theta the turning angle from atan2, per pair of segments
+        g = torch.Generator().manual_seed(0)
+        p = torch.randn(5, 7, 2, generator=g, dtype=torch.float64)
+        d = p[:, 1:] - p[:, :-1]
+        ang = torch.atan2(d[..., 1], d[..., 0])
+        theta = torch.remainder(ang[:, 1:] - ang[:, :-1] + math.pi, 2 * math.pi) - math.pi
+        torch.testing.assert_close(self_half_direction_loss(p), (1 - torch.cos(theta / 2)).sum(-1))
+
+    def test_self_half_pulls_at_a_reversal(self):
+        # nearly reversed (179 deg): 1 - cos has almost no gradient there, the half-angle form does
+        a = math.radians(179.0)
+        p = torch.tensor([[[0.0, 0.0], [1.0, 0.0], [1.0 + math.cos(a), math.sin(a)]]], dtype=torch.float64,
+                         requires_grad=True)
+        g_half, = torch.autograd.grad(self_half_direction_loss(p).sum(), p)
+        g_cos, = torch.autograd.grad(self_direction_loss(p).sum(), p)
+        assert float(g_half[0, 2].norm()) == pytest.approx(0.5, rel=1e-3)  # slope 1/2 per radian, radius 1
+        assert float(g_cos[0, 2].norm()) < 0.02
+        assert torch.autograd.gradcheck(self_half_direction_loss, (p.detach().requires_grad_(),))
+
     def test_zero_length_segments_no_nan(self):
         p = torch.zeros(1, 4, 2, requires_grad=True)
-        loss = self_direction_loss(p).sum() + gt_direction_loss(p, torch.zeros(1, 4, 2)).sum()
+        loss = self_direction_loss(p).sum() + gt_direction_loss(p, torch.zeros(1, 4, 2)).sum() + \
+            self_half_direction_loss(p).sum()
         loss.backward()
         assert torch.isfinite(loss) and torch.isfinite(p.grad).all()
 
@@ -177,7 +198,9 @@ def _reference_loss(recipe, gts, logits_l, points_l, matches, size, canvas=Canva
             for q, (gi, variant) in matches[b].items():
                 lab, gt_pts = gts[b][gi]
                 pred = points[b, q]
-                l1 = l1 + (pred - variant).abs().sum()
+                w = recipe.l1_polygon_weight
+                lw = 1.0 if w is None or not DEFAULT_CLASSES.is_polygon(lab) else w / recipe.l1_weight
+                l1 = l1 + lw * (pred - variant).abs().sum()
                 if recipe.dice_weight:
                     H, W = size
                     sc = torch.tensor([W, H], dtype=pred.dtype)
@@ -190,6 +213,10 @@ def _reference_loss(recipe, gts, logits_l, points_l, matches, size, canvas=Canva
                 if recipe.dir_mode == "self":
                     for i in range(dp.shape[0] - 1):
                         dirl = dirl + 1 - torch.nn.functional.cosine_similarity(dp[i], dp[i + 1], dim=0, eps=0)
+                elif recipe.dir_mode == "self_half":  # 1 - cos(theta / 2) = 1 - sqrt((1 + cos) / 2)
+                    for i in range(dp.shape[0] - 1):
+                        c = torch.nn.functional.cosine_similarity(dp[i], dp[i + 1], dim=0, eps=0)
+                        dirl = dirl + 1 - torch.sqrt((1 + c) / 2)
                 else:
                     dg = gt_m[1:] - gt_m[:-1]
                     for i in range(dp.shape[0]):
@@ -202,9 +229,13 @@ def _reference_loss(recipe, gts, logits_l, points_l, matches, size, canvas=Canva
     return total, parts
 
 
-@pytest.mark.parametrize("name,polygon_render", [("maptr", "polygon"), ("mapvr", "polygon"), ("mapvr", "line")])
-def test_criterion_matches_reference(name, polygon_render):
-    recipe = get_recipe(name, loss_render_size=(40, 20), match_render_size=(20, 10), polygon_render=polygon_render)
+@pytest.mark.parametrize("name,polygon_render,extra", [
+    ("maptr", "polygon", {}), ("mapvr", "polygon", {}), ("mapvr", "line", {}),
+    ("mapvr", "polygon", {"l1_weight": 5.0, "l1_polygon_weight": 0.5, "dir_mode": "self_half", "dir_weight": 0.3}),
+])
+def test_criterion_matches_reference(name, polygon_render, extra):
+    recipe = get_recipe(name, loss_render_size=(40, 20), match_render_size=(20, 10), polygon_render=polygon_render,
+                        **extra)
     gts, logits, points, matches = _scene()
     targets = make_targets(gts)
     logits2, points2 = logits.clone(), points.clone()
@@ -384,6 +415,11 @@ class TestExceptions:
             get_recipe("mapvr", dice_weight=-1.0)
         with pytest.raises(ValueError, match="gt_render"):
             get_recipe("mapvr", gt_render="sparse")
+        with pytest.raises(ValueError, match="l1_polygon_weight"):
+            get_recipe("mapvr", l1_polygon_weight=-1.0)
+        with pytest.raises(ValueError, match="dir_mode"):
+            get_recipe("mapvr", dir_mode="half")
+        assert get_recipe("mapvr", l1_polygon_weight=2).l1_polygon_weight == 2.0
 
 
 def test_num_gts_reducer():
