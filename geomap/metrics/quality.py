@@ -100,13 +100,75 @@ def _resample(p: np.ndarray, n: int) -> np.ndarray:
     return np.stack([np.interp(t, cum[keep], p[keep, 0]), np.interp(t, cum[keep], p[keep, 1])], axis=1)
 
 
-def _summary(polylines: list[np.ndarray], max_turn: float) -> dict:
-    turns = [turning_angles(p) for p in polylines]
-    n_turns = sum(t.size for t in turns)
-    cvs = [c for c in (spacing_cv(p) for p in polylines) if not math.isnan(c)]
-    return {"jaggedness": float(sum(int((t > max_turn).sum()) for t in turns) / n_turns) if n_turns else math.nan,
-            "spacing_cv": float(np.mean(cvs)) if cvs else math.nan,
-            "elements": len(polylines)}
+def _resample_many(polylines: list[np.ndarray], n: int) -> list[np.ndarray]:
+    """:func:`_resample` of every polyline, all those of one point count at once (the last point
+    at or before each target arc length by comparison, chunked to bound memory)."""
+    out: list = [None] * len(polylines)
+    sizes = np.array([len(p) for p in polylines], dtype=np.int64)
+    t01 = np.linspace(0.0, 1.0, n)
+    for P in np.unique(sizes):
+        idx = np.flatnonzero(sizes == P)
+        for lo in range(0, idx.size, max(1, 4_000_000 // (n * int(P)))):
+            rows = idx[lo:lo + max(1, 4_000_000 // (n * int(P)))]
+            p = np.stack([np.asarray(polylines[i], dtype=np.float64) for i in rows])  # (e, P, 2)
+            seg = np.hypot(*np.moveaxis(np.diff(p, axis=1), -1, 0))
+            cum = np.concatenate([np.zeros((len(rows), 1)), np.cumsum(seg, axis=1)], axis=1)
+            t = cum[:, -1:] * t01[None]  # (e, n)
+            j = np.clip((t[:, :, None] >= cum[:, None, :]).sum(-1) - 1, 0, P - 2)
+            c0, c1 = np.take_along_axis(cum, j, 1), np.take_along_axis(cum, j + 1, 1)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                frac = np.where(c1 > c0, (t - c0) / (c1 - c0), 0.0)
+            a, b = np.take_along_axis(p, j[..., None], 1), np.take_along_axis(p, j[..., None] + 1, 1)
+            res = a + frac[..., None] * (b - a)
+            res[:, -1] = np.where((cum[:, -1] > 0)[:, None], p[:, -1], p[:, 0])  # ends kept
+            res[cum[:, -1] <= 0] = p[cum[:, -1] <= 0, :1]
+            for k, i in enumerate(rows):
+                out[i] = res[k]
+    return out
+
+
+def _element_stats(polylines: list[np.ndarray], max_turn: float):
+    """Per element: interior points, jagged interior points and spacing CV, as :func:`turning_angles`
+    and :func:`spacing_cv` give them, computed for all elements of one point count at once.
+
+    Returns:
+        ``(turns, jagged, cv)``, each ``(E,)`` in the order of ``polylines`` (``cv`` nan without
+        a non-zero segment).
+    """
+    E = len(polylines)
+    turns, jagged, cv = np.zeros(E, dtype=np.int64), np.zeros(E, dtype=np.int64), np.full(E, math.nan)
+    sizes = np.array([len(p) for p in polylines], dtype=np.int64)
+    for P in np.unique(sizes):
+        idx = np.flatnonzero(sizes == P)
+        if P < 2:
+            continue
+        arr = np.stack([polylines[i] for i in idx]).astype(np.float64, copy=False)  # (e, P, 2)
+        if not np.isfinite(arr).all():
+            raise ValueError("points: expected finite coordinates, got NaN or inf")
+        d = np.diff(arr, axis=1)
+        length = np.hypot(d[..., 0], d[..., 1])
+        nz = length > 0
+        cnt = nz.sum(1)
+        # non-zero segments first, in order (the scalar functions drop the zero ones)
+        dc = np.take_along_axis(d, np.argsort(~nz, axis=1, kind="stable")[..., None], axis=1)
+        a, b = dc[:, :-1], dc[:, 1:]
+        ang = np.degrees(np.abs(np.arctan2(a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0], (a * b).sum(-1))))
+        valid = np.arange(P - 2)[None] < (cnt - 1)[:, None]
+        turns[idx] = np.maximum(cnt - 1, 0)
+        jagged[idx] = ((ang > max_turn) & valid).sum(1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = np.where(nz, length, 0.0).sum(1) / cnt
+            std = np.sqrt(np.where(nz, (length - mean[:, None]) ** 2, 0.0).sum(1) / cnt)
+            cv[idx] = np.where(cnt > 0, std / mean, math.nan)
+    return turns, jagged, cv
+
+
+def _summary(stats, mask: np.ndarray) -> dict:
+    turns, jagged, cv = (x[mask] for x in stats)
+    n_turns, cvs = int(turns.sum()), cv[~np.isnan(cv)]
+    return {"jaggedness": float(jagged.sum() / n_turns) if n_turns else math.nan,
+            "spacing_cv": float(cvs.mean()) if cvs.size else math.nan,
+            "elements": int(mask.sum())}
 
 
 def polyline_quality(frames: Iterable, *, score_threshold: float = 0.3, classes: ClassTable = DEFAULT_CLASSES,
@@ -149,12 +211,14 @@ def polyline_quality(frames: Iterable, *, score_threshold: float = 0.3, classes:
         counts = [len(p) for _, p in preds]
         gt_points = max(set(counts), key=counts.count) if counts else 20
     if gt_points and gts:
-        gts = [(c, _resample(np.asarray(g, dtype=np.float64), int(gt_points))) for c, g in gts if len(g) >= 2]
+        gts = [g for g in gts if len(g[1]) >= 2]
+        gts = list(zip([c for c, _ in gts], _resample_many([g for _, g in gts], int(gt_points))))
     out = {}
     for key, items in (("pred", preds), ("gt", gts)):
-        out[key] = _summary([p for _, p in items], max_turn)
-        out[key]["per_class"] = {classes.name(cid): _summary([p for c, p in items if c == cid], max_turn)
-                                 for cid in classes.ids}
+        stats = _element_stats([p for _, p in items], max_turn)
+        cls = np.array([c for c, _ in items], dtype=np.int64)
+        out[key] = _summary(stats, np.ones(len(items), dtype=bool))
+        out[key]["per_class"] = {classes.name(cid): _summary(stats, cls == cid) for cid in classes.ids}
     return {**out, "score_threshold": float(score_threshold)}
 
 

@@ -96,3 +96,47 @@ def test_eval_cli_prints_quality(tmp_path, capsys):
     assert main(["eval", "chamfer", str(p), "--quiet"]) == 0
     line = [s for s in capsys.readouterr().out.splitlines() if s.startswith("polyline quality")]
     assert line and "jaggedness 1.000 / 0.000" in line[0]
+
+
+def test_batched_figures_equal_the_per_element_loop():
+    # polyline_quality computes all elements of a point count at once; the scalar functions are the reference
+    rng = np.random.default_rng(0)
+    frames, preds = [], []
+    for _ in range(12):
+        dt = []
+        for _ in range(rng.integers(0, 9)):
+            n = int(rng.choice([1, 2, 3, 5, 20]))
+            p = rng.normal(size=(n, 2)).round(1)  # rounding makes repeated points
+            if n > 3 and rng.random() < 0.5:
+                p[1:3] = p[1]  # a zero-length segment
+            if rng.random() < 0.1:
+                p[:] = p[0]  # all points equal
+            s = float(rng.random())
+            dt.append({"class": int(rng.integers(0, 3)), "pts": p.tolist(), "score": s})
+            if s >= 0.3:
+                preds.append(p)
+        frames.append({"gt": [], "dt": dt})
+    q = polyline_quality(frames, gt_points=0)
+    turns = [turning_angles(p) for p in preds]
+    n = sum(t.size for t in turns)
+    cvs = [c for c in (spacing_cv(p) for p in preds) if not math.isnan(c)]
+    assert q["pred"]["elements"] == len(preds)
+    assert q["pred"]["jaggedness"] == pytest.approx(sum(int((t > 90).sum()) for t in turns) / n, abs=1e-15)
+    assert q["pred"]["spacing_cv"] == pytest.approx(float(np.mean(cvs)), rel=1e-12)
+
+
+def test_batched_resampling_equals_np_interp():
+    from geomap.metrics.quality import _resample, _resample_many
+
+    rng = np.random.default_rng(1)
+    lines = []
+    for n in (2, 2, 3, 7, 7, 7, 40):
+        p = rng.normal(size=(n, 2)).round(1)
+        if n > 3:
+            p[2] = p[1]  # zero-length segment
+        lines.append(p)
+    lines.append(np.ones((4, 2)))  # all points equal
+    lines.append(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 0.0]]))  # zero-length last segment
+    for n in (2, 5, 20):
+        for got, p in zip(_resample_many(lines, n), lines):
+            np.testing.assert_allclose(got, _resample(p, n), rtol=0, atol=1e-12)
