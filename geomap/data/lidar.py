@@ -13,6 +13,13 @@ ego frame (x right, y forward, z up, metres), the layout the synthetic LiDAR
   the ones before it, along ``prev``) with ego-motion compensation: every sweep goes sensor ->
   its ego -> global (its ``ego_pose``) -> the key frame's ego, and its points carry their time
   lag (seconds) to the key frame.
+
+**The time lag** of an accumulated point is the key frame's timestamp minus its sweep's, in
+seconds (nuScenes timestamps are microseconds: ``1e-6 * (t_key - t_sweep)``), 0 for the key
+frame's own points, as mmdet3d's ``LoadPointsFromMultiSweeps`` (MapTR's fusion loader) sets
+it. :func:`model_points` writes it where that loader does, in the fifth column in place of the
+ring index: ``(x, y, z, intensity, time_lag)``, the point layout the model receives (the
+pillar feature net reads column 4 as the time lag).
 - **Argoverse 2** (``<log>/sensors/lidar/<timestamp_ns>.feather``): columns ``x``, ``y``,
   ``z`` (float16, already in the AV2 ego frame, x forward, y left, motion compensated to the
   sweep timestamp), ``intensity`` (uint8), ``laser_number`` (uint8, 0-63 over the two stacked
@@ -43,7 +50,10 @@ from .._io import read_json
 
 __all__ = ["read_pcd_bin", "se3_from_record", "sensor_to_geomap", "LidarSweep", "NuScenesLidar", "read_av2_sweep",
            "av2_sweep_paths", "AV2_LIDAR_COLUMNS", "nuscenes_sweep_record", "av2_sweep_record", "load_sample_lidar",
-           "SWEEP_FORMATS"]
+           "SWEEP_FORMATS", "model_points", "TIME_LAG_COLUMN"]
+
+TIME_LAG_COLUMN = 4
+"""Column of the time lag in :func:`model_points` (mmdet3d's: it replaces the ring index)."""
 
 SWEEP_FORMATS = ("nuscenes", "av2")
 """Sweep file formats of a sample's LiDAR record: ``.pcd.bin`` and ``.feather``."""
@@ -161,6 +171,53 @@ class LidarSweep:
     points: np.ndarray
     time_lag: np.ndarray
     sweep: np.ndarray
+
+    def model_points(self) -> np.ndarray:
+        """``(N, 5)`` float32 ``(x, y, z, intensity, time_lag)``: :func:`model_points` of the sweep.
+
+        Example:
+            >>> s = LidarSweep(np.ones((2, 5), np.float32), np.array([0.0, 0.05], np.float32), np.array([0, 1]))
+            >>> s.model_points()[:, 4].tolist()
+            [0.0, 0.05000000074505806]
+        """
+        return model_points(self.points, self.time_lag)
+
+
+def model_points(points: np.ndarray, time_lag=None) -> np.ndarray:
+    """Points in the model's layout ``(x, y, z, intensity, time_lag)`` (mmdet3d's multi-sweep one).
+
+    Args:
+        points: ``(N, >= 4)`` with ``x, y, z, intensity`` first (e.g. ``(x, y, z, intensity,
+            ring)`` of a sweep file or of :func:`geomap.bev.lidar_sim.simulate_sweep`).
+        time_lag: ``(N,)`` seconds from each point's sweep to the key frame (>= 0), or None for
+            a single sweep (all 0).
+
+    Returns:
+        ``(N, 5)`` float32: the first four columns of ``points`` and the time lag in column
+        :data:`TIME_LAG_COLUMN` (any ring index is dropped, as mmdet3d's loader overwrites it).
+
+    Raises:
+        ValueError: ``points`` is not ``(N, >= 4)``, or ``time_lag`` is not ``(N,)`` finite and >= 0.
+
+    Example:
+        >>> p = np.array([[1.0, 2.0, 0.5, 40.0, 7.0], [3.0, 4.0, 0.0, 9.0, 2.0]], np.float32)
+        >>> model_points(p, [0.0, 0.25]).tolist()
+        [[1.0, 2.0, 0.5, 40.0, 0.0], [3.0, 4.0, 0.0, 9.0, 0.25]]
+        >>> model_points(p)[:, 4].tolist()  # one sweep: the key frame's lag, 0
+        [0.0, 0.0]
+    """
+    if not isinstance(points, np.ndarray) or points.ndim != 2 or points.shape[1] < 4:
+        raise ValueError(f"points: expected an array of shape (N, >= 4) (x, y, z, intensity, ...), got "
+                         f"{getattr(points, 'shape', type(points).__name__)}")
+    out = np.zeros((len(points), 5), np.float32)
+    out[:, :4] = points[:, :4]
+    if time_lag is not None:
+        lag = np.asarray(time_lag, np.float64)
+        if lag.shape != (len(points),) or not np.isfinite(lag).all() or (lag < 0).any():
+            raise ValueError(f"time_lag: expected ({len(points)},) finite seconds >= 0, got shape {lag.shape}"
+                             f"{'' if lag.shape != (len(points),) else ' with negative or non-finite values'}")
+        out[:, TIME_LAG_COLUMN] = lag
+    return out
 
 
 class NuScenesLidar:

@@ -83,6 +83,9 @@ class ModelConfig(_DictMixin):
         pillar_size: ``(size_x, size_y)`` metres of a LiDAR pillar (must divide the range).
         pillar_channels: width of the pillar feature net.
         lidar_channels: width of the LiDAR BEV map given to the fuser (or the BEV encoder).
+        pillar_time_lag: the pillar feature net reads each point's time lag (column 4 of the
+            points, seconds to the key frame; 0 for points with 4 columns), as MapTR's fusion
+            setting feeds mmdet3d's multi-sweep points.
     """
 
     input: str = "bev"
@@ -115,6 +118,7 @@ class ModelConfig(_DictMixin):
     pillar_size: tuple[float, float] = (0.3, 0.3)
     pillar_channels: int = 32
     lidar_channels: int = 64
+    pillar_time_lag: bool = True
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731  (frozen dataclass)
@@ -163,6 +167,8 @@ class ModelConfig(_DictMixin):
         set_("pillar_size", _pair(self.pillar_size, "pillar_size", float))
         if min(self.pillar_size) <= 0:
             raise ValueError(f"pillar_size: expected positive sizes, got {self.pillar_size}")
+        if not isinstance(self.pillar_time_lag, bool):
+            raise TypeError(f"pillar_time_lag: expected a bool, got {self.pillar_time_lag!r}")
 
     # -- presets --------------------------------------------------------------------------
     @classmethod

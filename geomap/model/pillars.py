@@ -9,8 +9,12 @@ backbone, and the camera + LiDAR ``ConvFuser``.
   (``index_add_`` / ``scatter_reduce_``; no fixed number of points per pillar, no
   ``max_voxels``: dynamic voxelization).
 - :class:`PillarFeatureNet`: PointPillars-style decorated points ``(x, y, z, intensity / 255,
-  offsets to the pillar's point mean, offsets to the pillar centre)`` -> two PointNet layers
-  (linear, LayerNorm, ReLU, max per pillar; the second sees each point's pillar maximum too).
+  time lag, offsets to the pillar's point mean, offsets to the pillar centre)`` -> two PointNet
+  layers (linear, LayerNorm, ReLU, max per pillar; the second sees each point's pillar maximum
+  too). The time lag (seconds from the point's sweep to the key frame; column 4 of the points,
+  the layout of :func:`geomap.data.lidar.model_points` and of mmdet3d's multi-sweep loader) is
+  an input unless ``time_lag=False``; points without that column (``D = 4``) have lag 0, the
+  key frame's.
 - :class:`PillarEncoder`: points -> pillar features scattered into a dense
   ``(B, C, H, W)`` grid -> a small conv backbone (stride-2 stages) -> the camera BEV grid
   ``bev_size``.
@@ -185,20 +189,26 @@ class PillarFeatureNet(nn.Module):
 
     Args:
         channels: output width ``C`` of both layers (the input columns used are ``x, y, z,
-            intensity``; intensity is divided by 255).
+            intensity`` and, with ``time_lag``, column 4; intensity is divided by 255).
+        time_lag: use each point's time lag (column 4, seconds; 0 where the points have only
+            4 columns) as a feature.
 
     Example:
         >>> net = PillarFeatureNet(8)
         >>> out = net(torch.rand(5, 5), torch.tensor([0, 0, 1, 1, 1]), torch.rand(5, 2), 2)
-        >>> out.shape
-        torch.Size([2, 8])
+        >>> out.shape, net.in_features, PillarFeatureNet(8, time_lag=False).in_features
+        (torch.Size([2, 8]), 10, 9)
     """
 
-    IN_FEATURES = 9  # x, y, z, intensity, 3 offsets to the pillar mean, 2 offsets to its centre
+    IN_FEATURES = 9  # x, y, z, intensity, 3 offsets to the pillar mean, 2 offsets to its centre (+ time lag)
 
-    def __init__(self, channels: int = 32):
+    def __init__(self, channels: int = 32, *, time_lag: bool = True):
         super().__init__()
-        self.layer1 = nn.Sequential(nn.Linear(self.IN_FEATURES, channels, bias=False), nn.LayerNorm(channels),
+        if not isinstance(time_lag, bool):
+            raise TypeError(f"time_lag: expected a bool, got {time_lag!r}")
+        self.time_lag = time_lag
+        self.in_features = self.IN_FEATURES + int(time_lag)
+        self.layer1 = nn.Sequential(nn.Linear(self.in_features, channels, bias=False), nn.LayerNorm(channels),
                                     nn.ReLU(inplace=True))
         self.layer2 = nn.Sequential(nn.Linear(2 * channels, channels, bias=False), nn.LayerNorm(channels),
                                     nn.ReLU(inplace=True))
@@ -208,7 +218,10 @@ class PillarFeatureNet(nn.Module):
         in ``[0, P)`` and their pillar centres ``(M, 2)`` (x, y)."""
         xyz = points[:, :3]
         mean = scatter_mean(xyz, pillar, num_pillars)[pillar]
-        feats = torch.cat([xyz, points[:, 3:4] / 255.0, xyz - mean, xyz[:, :2] - centres], 1)
+        cols = [xyz, points[:, 3:4] / 255.0]
+        if self.time_lag:
+            cols.append(points[:, 4:5] if points.shape[1] > 4 else points.new_zeros(len(points), 1))
+        feats = torch.cat(cols + [xyz - mean, xyz[:, :2] - centres], 1)
         h = self.layer1(feats)
         h = torch.cat([h, scatter_max(h, pillar, num_pillars)[pillar]], 1)
         return scatter_max(self.layer2(h), pillar, num_pillars)
@@ -228,6 +241,8 @@ class PillarEncoder(nn.Module):
         pillar_channels: width of the pillar feature net.
         out_channels: width of the output BEV map.
         bev_size: ``(Hb, Wb)`` output grid (the camera BEV's).
+        time_lag: the pillar feature net reads each point's time lag (column 4; see
+            :class:`PillarFeatureNet`).
 
     Example:
         >>> enc = PillarEncoder((-15.0, 15.0), (-30.0, 30.0), (-5.0, 3.0), (0.3, 0.3), bev_size=(50, 25))
@@ -236,14 +251,14 @@ class PillarEncoder(nn.Module):
     """
 
     def __init__(self, x_range, y_range, z_range, pillar_size, *, pillar_channels: int = 32, out_channels: int = 64,
-                 bev_size=(50, 25)):
+                 bev_size=(50, 25), time_lag: bool = True):
         super().__init__()
         self.x_range, self.y_range, self.z_range = tuple(x_range), tuple(y_range), tuple(z_range)
         self.pillar_size = tuple(float(v) for v in pillar_size)
         w, h = _grid_shape(self.x_range, self.y_range, self.pillar_size)
         self.grid = (h, w)
         self.bev_size = tuple(int(v) for v in bev_size)
-        self.pfn = PillarFeatureNet(pillar_channels)
+        self.pfn = PillarFeatureNet(pillar_channels, time_lag=time_lag)
         self.stages = max(0, int(math.floor(math.log2(max(1.0, min(h / self.bev_size[0], w / self.bev_size[1]))))))
         layers, c = [], pillar_channels
         for _ in range(self.stages):
@@ -273,7 +288,7 @@ class PillarEncoder(nn.Module):
 
     def forward(self, points: torch.Tensor, num_points: torch.Tensor) -> torch.Tensor:
         """LiDAR BEV ``(B, out_channels, Hb, Wb)`` from ``points (B, N, D >= 4)`` (x, y, z,
-        intensity, ...) and ``num_points (B,)``."""
+        intensity, time lag, ...) and ``num_points (B,)``."""
         check_points_input(points, num_points)
         x = self.backbone(self.scatter(points, num_points))
         if tuple(x.shape[-2:]) != self.bev_size:

@@ -169,3 +169,60 @@ def test_av2_errors(tmp_path):
         read_av2_sweep(tmp_path / "1.feather")
     with pytest.raises(FileNotFoundError):
         read_av2_sweep(tmp_path / "2.feather")
+
+
+# -- the per-point time lag (mmdet3d LoadPointsFromMultiSweeps: column 4 = t_key - t_sweep, seconds) --------
+T_US = (1_532_402_928_147_847, 1_532_402_928_098_105, 1_532_402_928_047_332)  # key frame, then two before it
+LAGS = (0.0, 0.049742, 0.100515)  # by hand: (T_US[0] - T_US[k]) microseconds in seconds
+SIZES = (3, 2, 4)  # points per sweep (the last sweep also has one return within 1 m, dropped)
+
+
+def _three_sweeps(tmp_path):
+    """Tables of three LIDAR_TOP sweeps at T_US (identity poses) and their files."""
+    sd, cs, ep = {}, {"cs": {"translation": [0, 0, 0], "rotation": [1, 0, 0, 0]}}, {}
+    rng = np.random.default_rng(0)
+    for k, (t, n) in enumerate(zip(T_US, SIZES)):
+        pts = np.c_[rng.uniform(5, 20, (n, 2)), rng.uniform(-1, 1, (n, 1)), np.full((n, 1), 10.0 * k),
+                    np.arange(n, dtype=np.float64)[:, None] + 3].astype(np.float32)
+        if k == 2:
+            pts = np.r_[pts, np.float32([[0.2, 0.3, -0.5, 99.0, 1.0]])]
+        pts.tofile(tmp_path / f"sd{k}.pcd.bin")
+        ep[f"ep{k}"] = {"translation": [0, 0, 0], "rotation": [1, 0, 0, 0]}
+        sd[f"sd{k}"] = {"token": f"sd{k}", "filename": f"sd{k}.pcd.bin", "calibrated_sensor_token": "cs",
+                        "ego_pose_token": f"ep{k}", "timestamp": t, "prev": f"sd{k + 1}" if k < 2 else ""}
+    return sd, cs, ep
+
+
+def test_time_lag_per_point_of_three_sweeps(tmp_path):
+    from geomap.data.lidar import TIME_LAG_COLUMN, load_sample_lidar, model_points, nuscenes_sweep_record
+
+    sd, cs, ep = _three_sweeps(tmp_path)
+    rec = nuscenes_sweep_record(tmp_path, "sd0", sd, cs, ep, np.eye(4), sweeps=3)
+    assert [s["time_lag"] for s in rec["sweeps"]] == pytest.approx(LAGS, abs=1e-12)
+    sweep = load_sample_lidar(rec)
+    want = np.repeat(LAGS, SIZES)  # every point its sweep's lag, in file order; the key frame's own points 0
+    assert sweep.sweep.tolist() == np.repeat([0, 1, 2], SIZES).tolist()  # the near return of sweep 2 is gone
+    np.testing.assert_array_equal(sweep.time_lag, want.astype(np.float32))
+    # mmdet3d's arithmetic, ts = key timestamp / 1e6 and points_sweep[:, 4] = ts - sweep_ts, agrees to the
+    # resolution of float64 seconds since 1970 (2.4e-7 s), which the difference of the integer microseconds avoids
+    mm = np.repeat([T_US[0] / 1e6 - t / 1e6 for t in T_US], SIZES)
+    np.testing.assert_allclose(sweep.time_lag, mm, rtol=0, atol=5e-7)
+    pts = sweep.model_points()
+    assert pts.shape == (sum(SIZES), 5) and pts.dtype == np.float32 and TIME_LAG_COLUMN == 4
+    np.testing.assert_array_equal(pts[:, 4], want.astype(np.float32))
+    np.testing.assert_array_equal(pts[:, :4], sweep.points[:, :4])  # x, y, z, intensity unchanged
+    np.testing.assert_array_equal(pts[:, 3], np.repeat([0.0, 10.0, 20.0], SIZES))
+    # two sweeps: the chain is cut, the lags of the remaining points are the same
+    two = load_sample_lidar(nuscenes_sweep_record(tmp_path, "sd0", sd, cs, ep, np.eye(4), sweeps=2))
+    np.testing.assert_array_equal(two.time_lag, np.repeat(LAGS[:2], SIZES[:2]).astype(np.float32))
+    with pytest.raises(ValueError, match=r"time_lag: expected \(2,\) finite seconds >= 0"):
+        model_points(pts[:2], [0.0, -0.1])
+    with pytest.raises(ValueError, match=r"points: expected an array of shape \(N, >= 4\)"):
+        model_points(pts[:, :3])
+
+
+def test_loaded_lags_follow_the_sweep_index(nuscenes_root):
+    sweep = NuScenesLidar(nuscenes_root).load("sd0", sweeps=3)
+    for k, lag in enumerate((0.0, 0.05, 0.1)):  # the fixture's clocks: 1000, 999.95, 999.9 s
+        np.testing.assert_array_equal(sweep.time_lag[sweep.sweep == k], np.float32(lag))
+    np.testing.assert_array_equal(sweep.model_points()[:, 4], sweep.time_lag)

@@ -41,7 +41,8 @@ def test_nuscenes_key_sweep_reaches_the_model(nuscenes_root):
         # is this sweep's own (level) ego pose, so no ego motion is involved
         want = (AXES @ _fx.matrix(calib) @ np.c_[raw[:, :3], np.ones(len(raw))].T).T[:, :3]
         np.testing.assert_allclose(got[:, :3], want, atol=1e-4)
-        np.testing.assert_array_equal(got[:, 3:], raw[:, 3:])
+        np.testing.assert_array_equal(got[:, 3], raw[:, 3])  # intensity
+        assert got.shape[1] == 5 and not got[:, 4].any()  # the key frame's time lag (0) in place of the ring
         # and the static world points sit where the map frame's global -> ego chain puts them
         for i, p in enumerate(nuscenes_root.static):
             np.testing.assert_allclose(got[i, :3], _nus_geomap(p, ep)[:3], atol=1e-4)
@@ -68,6 +69,8 @@ def test_nuscenes_previous_sweep_is_motion_compensated(nuscenes_root):
     np.testing.assert_array_equal(got[n:, 3], prev[:-1, 3])
     lidar = s.load_lidar()
     np.testing.assert_allclose(lidar.time_lag, [0.0] * n + [0.05] * (n - 1), atol=1e-9)
+    # the model's column 4: the time lag, the key sweep 0 and the earlier one 50 ms (the fixture's clocks)
+    np.testing.assert_array_equal(got[:, 4], np.float32([0.0] * n + [0.05] * (n - 1)))
 
 
 def test_missing_or_absent_sweeps_are_clear_errors(nuscenes_root, tmp_path):
@@ -118,7 +121,7 @@ def test_av2_nearest_sweep_reaches_the_model(av2_log, tmp_path):
     chain = AXES @ lift @ np.linalg.inv(_pose(av2_log, av2_log.refs[0])) @ _pose(av2_log, sweeps[0])
     np.testing.assert_allclose(got[:, :3], (chain @ np.c_[ego, np.ones(4)].T).T[:, :3], atol=1e-4)
     np.testing.assert_array_equal(got[:, 3], c["intensity"])
-    np.testing.assert_array_equal(got[:, 4], c["laser_number"])
+    assert not got[:, 4].any()  # one sweep: time lag 0 (mmdet3d's layout drops the laser number)
     # the ego motion over the 20 ms matters: without it the points would be off by decimetres
     no_motion = (AXES @ lift @ np.c_[ego, np.ones(4)].T).T[:, :3]
     assert np.abs(got[:, :3] - no_motion).max() > 0.1

@@ -149,3 +149,52 @@ def test_lidar_changes_the_fused_features():
         a = net.bev_features({**cam, "points": pts, "num_points": n})
         b = net.bev_features({**cam, "points": pts, "num_points": torch.tensor([0])})
     assert not torch.allclose(a, b)
+
+
+def _first_layer_input(net, pts, pillar, centres, n):
+    seen = []
+    h = net.layer1[0].register_forward_hook(lambda m, i, o: seen.append(i[0].detach().clone()))
+    out = net(pts, pillar, centres, n)
+    h.remove()
+    return seen[0], out
+
+
+def test_time_lag_is_a_pillar_feature():
+    from geomap.model.pillars import PillarFeatureNet
+
+    torch.manual_seed(0)
+    net = PillarFeatureNet(8).eval()
+    assert net.in_features == 10 and net.layer1[0].in_features == 10
+    assert PillarFeatureNet(8, time_lag=False).layer1[0].in_features == 9
+    pts = torch.tensor([[1.0, 2.0, 0.5, 51.0, 0.0], [1.2, 2.4, -0.5, 102.0, 0.05], [7.0, 3.0, 0.0, 0.0, 0.1]],
+                       dtype=torch.float64)
+    net = net.double()
+    pillar = torch.tensor([0, 0, 1])
+    centres = torch.tensor([[1.25, 2.25], [1.25, 2.25], [7.25, 3.25]], dtype=torch.float64)  # per point
+    feats, out = _first_layer_input(net, pts, pillar, centres, 2)
+    # by hand, point 1: xyz, intensity / 255, its time lag, offsets to the pillar mean (1.1, 2.2, 0), to the centre
+    want = [1.2, 2.4, -0.5, 0.4, 0.05, 0.1, 0.2, -0.5, -0.05, 0.15]
+    torch.testing.assert_close(feats[1], torch.tensor(want, dtype=torch.float64))
+    assert feats[2, 4] == 0.1 and feats[0, 4] == 0.0
+    # points without the column (D = 4) are the key frame's: lag 0, the same as a zero column 4
+    zero = pts.clone()
+    zero[:, 4] = 0
+    torch.testing.assert_close(net(pts[:, :4], pillar, centres, 2), net(zero, pillar, centres, 2))
+    assert not torch.allclose(out, net(zero, pillar, centres, 2))  # the lag changes the features
+    # time_lag=False: column 4 is not read (a sweep without it works as before)
+    old = PillarFeatureNet(8, time_lag=False).double().eval()
+    torch.testing.assert_close(old(pts, pillar, centres, 2), old(zero, pillar, centres, 2))
+    assert _first_layer_input(old, pts, pillar, centres, 2)[0].shape == (3, 9)
+    with pytest.raises(TypeError, match="time_lag: expected a bool"):
+        PillarFeatureNet(8, time_lag=1)
+
+
+def test_network_pillar_width_follows_the_config():
+    net = MapVRNet(ModelConfig.tiny(input="lidar"))
+    assert net.lidar_encoder.pfn.layer1[0].in_features == 10
+    off = MapVRNet(ModelConfig.tiny(input="fusion", pillar_time_lag=False))
+    assert off.lidar_encoder.pfn.layer1[0].in_features == 9
+    with pytest.raises(TypeError, match="pillar_time_lag: expected a bool"):
+        ModelConfig.tiny(input="lidar", pillar_time_lag="yes")
+    pts, n = pad_points([_cloud(40, seed=5).float()[:, :4], _cloud(10, seed=6).float()[:, :4]])  # no lag column
+    assert net({"points": pts, "num_points": n})["logits"][-1].shape[0] == 2
