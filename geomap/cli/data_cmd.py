@@ -3,9 +3,10 @@
 - ``geomap data av2 LOG_DIR --out F.json [--rate HZ] [--virtual N] [--seed S]``
 - ``geomap data synthetic --frames N [--seed S] [--split train|val] --out F.json``
 - ``geomap data nuscenes MAP.json --poses POSES.json --out F.json [--extended]``
-- ``geomap data nuscenes DATAROOT --version v1.0-mini --split val --out F.json [--extended]``
-  (keyframes with their six cameras: ``meta["camera_sample"]`` holds image paths and calibration)
-- ``geomap data av2-sensor LOG_DIR --out F.json [--rate HZ] [--tolerance-ms MS]``
+- ``geomap data nuscenes DATAROOT --version v1.0-mini --split val --out F.json [--extended]
+  [--lidar-sweeps K]`` (keyframes with their six cameras: ``meta["camera_sample"]`` holds image
+  paths and calibration, and the ``LIDAR_TOP`` key frame with the ``K - 1`` sweeps before it)
+- ``geomap data av2-sensor LOG_DIR --out F.json [--rate HZ] [--tolerance-ms MS] [--lidar-tolerance-ms MS]``
 - ``geomap data show F.json --frame K --out K.png``
 
 Output files use the AP_raster toolkit layout (a JSON list of ``{"gt", "dt": [],
@@ -119,13 +120,25 @@ def _write_samples(samples, args, extra: str = "") -> int:
     return 0
 
 
+def _lidar_summary(samples) -> str:
+    """One line on the samples' LiDAR records: how many carry one and how many sweeps each."""
+    counts = [len(s.lidar["sweeps"]) for s in samples if s.lidar is not None]
+    if not counts:
+        return f"LiDAR: none of the {len(samples)} samples carries a sweep record"
+    return (f"LiDAR: {len(counts)} of {len(samples)} samples carry a sweep record, {min(counts)} to "
+            f"{max(counts)} sweeps each ({sum(counts)} sweep files in all)")
+
+
 def _nuscenes(args) -> int:
     if args.poses is None:  # a dataroot: the keyframes of a split with their six cameras
         from ..data.nuscenes_samples import nuscenes_samples
         _check(args, [])
         samples = nuscenes_samples(args.map_json, args.version, args.split, canvas=_canvas(args),
-                                   classes=_classes(args), progress=not args.quiet)
-        return _write_samples(samples, args)
+                                   classes=_classes(args), progress=not args.quiet, lidar_sweeps=args.lidar_sweeps)
+        return _write_samples(samples, args, _lidar_summary(samples))
+    if args.lidar_sweeps != 1:
+        raise ValueError(f"--lidar-sweeps: only with a DATAROOT (camera samples), not with MAP.json --poses "
+                         f"(got --lidar-sweeps {args.lidar_sweeps})")
     from ..data.nuscenes import load_nuscenes_map, nuscenes_frames
     _check(args, [args.map_json, args.poses])
     path = Path(args.poses)
@@ -142,11 +155,15 @@ def _nuscenes(args) -> int:
 
 def _av2_sensor(args) -> int:
     from ..data.av2_sensor import av2_sensor_samples
+    for flag, v in (("--tolerance-ms", args.tolerance_ms), ("--lidar-tolerance-ms", args.lidar_tolerance_ms)):
+        if not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"{flag}: expected a finite number of milliseconds >= 0, got {v}")
     _check(args, [])
     res = av2_sensor_samples(args.log_dir, rate=args.rate, tolerance_ms=args.tolerance_ms, canvas=_canvas(args),
-                             progress=not args.quiet)
+                             progress=not args.quiet, lidar_tolerance_ms=args.lidar_tolerance_ms)
     return _write_samples(res.samples, args, f"skipped {len(res.skipped)} reference images (cameras or pose "
-                                             f"beyond {args.tolerance_ms} ms)")
+                                             f"beyond {args.tolerance_ms} ms, or no LiDAR sweep within "
+                                             f"{args.lidar_tolerance_ms} ms)\n{_lidar_summary(res.samples)}")
 
 
 def _show(args) -> int:
@@ -199,6 +216,9 @@ def register(subparsers) -> None:
                    help="MapTR's split by scene name (train/val of v1.0-mini are mini_train/mini_val)")
     p.add_argument("--extended", action="store_true",
                    help="nuScenes Map (extended) classes: + stop_line, intersection, carpark_area (ids 3-5)")
+    p.add_argument("--lidar-sweeps", type=int_range(0), default=1, metavar="K",
+                   help="with DATAROOT: LIDAR_TOP sweeps in each sample's record, the key frame and the K - 1 "
+                        "before it (fewer where the chain ends; 0: no LiDAR record; default 1)")
     p.add_argument("--out", required=True, help="output JSON (toolkit layout)")
     _add_range(p)
     p.set_defaults(func=_nuscenes)
@@ -210,6 +230,9 @@ def register(subparsers) -> None:
     p.add_argument("--rate", type=float, default=2.0, help="samples per second of the reference camera (0: all)")
     p.add_argument("--tolerance-ms", type=float, default=25.0,
                    help="largest camera/pose time offset to the reference camera (default 25 ms)")
+    p.add_argument("--lidar-tolerance-ms", type=float, default=50.0,
+                   help="logs with sensors/lidar: largest offset of the nearest sweep to the reference camera "
+                        "(default 50 ms; a sample without one is skipped)")
     _add_range(p)
     p.set_defaults(func=_av2_sensor)
 
