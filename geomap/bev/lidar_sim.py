@@ -4,7 +4,10 @@
 y forward, z up, road at ``z = 0``) into a triangle mesh (trimesh): a ground plane, raised
 curbs along the ``boundary`` lines (kerbs of ``curb_height`` x ``curb_width``), vehicle boxes
 standing in the lanes (the same :func:`~geomap.bev.views.place_occluders` boxes the synthetic
-cameras see for the same seed) and poles beside the curbs. The ground also carries a painted
+cameras see for the same seed) and poles beside the curbs; with an
+:class:`~geomap.bev.scene.Appearance` also the building facades and the trees and bushes the
+synthetic cameras draw (the same :mod:`geomap.bev.scene` placement for the same seed: one
+world for camera and LiDAR). The ground also carries a painted
 marking raster (``divider`` paint, solid / dashed / double as the frame's meta says, and
 zebra stripes of ``ped_crossing``) so that markings return a higher intensity, as
 retro-reflective paint does on real LiDAR.
@@ -25,7 +28,7 @@ is installed and its pure-Python one otherwise (same hits, slower).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
@@ -39,10 +42,12 @@ from ._frame_args import check_frame_args, meta_list
 __all__ = ["LidarConfig", "LidarScene", "beam_directions", "marking_mask", "build_lidar_scene", "simulate_sweep",
            "SURFACES"]
 
-SURFACES = ("ground", "curb", "vehicle", "pole")
+SURFACES = ("ground", "curb", "vehicle", "pole", "facade", "vegetation")
 """Surface kinds of the scene's faces (``LidarScene.face_kind`` indexes this tuple)."""
 
-_REFLECTIVITY = {"ground": 0.08, "paint": 0.55, "curb": 0.22, "vehicle": 0.12, "pole": 0.3}
+_REFLECTIVITY = {"ground": 0.08, "paint": 0.55, "curb": 0.22, "vehicle": 0.12, "pole": 0.3, "facade": 0.2,
+                 "vegetation": 0.1}
+_CROWN_SUBDIVISIONS = 2  # icosphere of a crown: 320 faces, within 1.8 % of the radius of the sphere
 
 
 @dataclass(frozen=True)
@@ -141,6 +146,10 @@ class LidarScene:
         markings: ``(H, W)`` float32 paint coverage in ``[0, 1]`` of the ground over ``canvas``.
         canvas: the :class:`~geomap.render.Canvas` of ``markings`` (row 0 = ``y_min``).
         boxes: ``(K, 6)`` vehicle boxes ``(x, y, yaw, length, width, height)``.
+        poles: ``(P, 3)`` ``(x, y, height)`` (:func:`~geomap.bev.scene.scene_poles`).
+        facades: ``(F, 7)`` facade pieces (:func:`~geomap.bev.scene.place_facades`; none without
+            an appearance asking for them).
+        vegetation: ``(V, 5)`` trees and bushes (:func:`~geomap.bev.scene.place_vegetation`).
     """
 
     mesh: object
@@ -148,6 +157,9 @@ class LidarScene:
     markings: np.ndarray
     canvas: Canvas
     boxes: np.ndarray
+    poles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    facades: np.ndarray = field(default_factory=lambda: np.zeros((0, 7)))
+    vegetation: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
 
 
 def beam_directions(cfg: LidarConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -351,11 +363,10 @@ def _scene_surface(relief, seed):
     return GroundRelief.from_seed(int(seed), float(relief)) if relief > 0 else None
 
 
-def _scene_parts(frame, cfg, canvas, classes, seed, surface):
-    """``({kind: [trimesh]}, vehicle boxes (K, 6))`` of a frame's scene."""
+def _scene_parts(frame, cfg, canvas, classes, seed, surface, appearance):
+    """``({kind: [trimesh]}, vehicle boxes (K, 6), {poles, facades, vegetation})`` of a frame's scene."""
     import trimesh
 
-    from .scene import place_poles as _poles
     from .views import place_occluders
 
     r = float(cfg.max_range) + 10.0
@@ -364,7 +375,7 @@ def _scene_parts(frame, cfg, canvas, classes, seed, surface):
                                  faces=[[0, 1, 2], [0, 2, 3]], process=False)
     else:
         ground = _height_field(r, surface, float(cfg.ground_step))
-    parts = {"ground": [ground], "curb": [], "vehicle": [], "pole": []}
+    parts = {"ground": [ground], "curb": [], "vehicle": []}
     if cfg.curb_height > 0:
         for e in frame.gt:
             if classes.name(e.class_id) != "boundary":
@@ -379,19 +390,52 @@ def _scene_parts(frame, cfg, canvas, classes, seed, surface):
         t = trimesh.transformations.rotation_matrix(yaw, [0, 0, 1])
         t[:3, 3] = [x, y, height / 2 + float(_heights(surface, [x, y]))]
         parts["vehicle"].append(trimesh.creation.box((width, length, height), transform=t))
-    rng = np.random.default_rng(int(seed) + 32452843)
-    div = [e.points for e in frame.gt if classes.name(e.class_id) == "divider" and len(e.points)]
-    for c in _poles(frame, classes, rng, float(cfg.pole_spacing), np.concatenate(div) if div else np.zeros((0, 2))):
-        height = rng.uniform(4.0, 7.0)
+    objects = _roadside(frame, cfg, classes, seed, appearance)
+    parts.update(_roadside_meshes(objects, surface))
+    return parts, boxes, objects
+
+
+def _roadside(frame, cfg, classes, seed, appearance) -> dict:
+    """The placements of poles, facades and vegetation (:mod:`geomap.bev.scene`, as the cameras')."""
+    from .scene import Appearance, place_facades, place_vegetation, scene_poles
+
+    if appearance is not None and not isinstance(appearance, Appearance):
+        raise TypeError(f"appearance: expected an Appearance or None, got {type(appearance).__name__}")
+    a = appearance if appearance is not None else Appearance()
+    spacing = float(a.poles) if a.poles > 0 else float(cfg.pole_spacing)
+    return {"poles": scene_poles(frame, classes=classes, seed=int(seed), spacing=spacing),
+            "facades": place_facades(frame, classes=classes, seed=int(seed)) if a.facades else np.zeros((0, 7)),
+            "vegetation": place_vegetation(frame, classes=classes, seed=int(seed), density=float(a.vegetation))}
+
+
+def _roadside_meshes(objects, surface) -> dict:
+    """Meshes of the roadside objects, sized as the cameras draw them: poles (0.12 m cylinders),
+    facades (vertical walls from 0.3 m below their lower base corner), trunks (0.15 m) and crowns."""
+    import trimesh
+
+    def cylinder(x, y, radius, height):
         t = np.eye(4)
-        t[:3, 3] = [c[0], c[1], height / 2 + float(_heights(surface, c))]
-        parts["pole"].append(trimesh.creation.cylinder(0.12, height, sections=8, transform=t))
-    return parts, boxes
+        t[:3, 3] = [x, y, height / 2 + float(_heights(surface, [x, y]))]
+        return trimesh.creation.cylinder(radius, height, sections=8, transform=t)
+
+    out = {"pole": [cylinder(x, y, 0.12, h) for x, y, h in objects["poles"]], "facade": [], "vegetation": []}
+    for x0, y0, x1, y1, height, _grey, _hue in objects["facades"]:
+        z0 = min(float(_heights(surface, [x0, y0])), float(_heights(surface, [x1, y1]))) - 0.3
+        v = [[x0, y0, z0], [x1, y1, z0], [x1, y1, z0 + height], [x0, y0, z0 + height]]
+        out["facade"].append(trimesh.Trimesh(vertices=v, faces=[[0, 1, 2], [0, 2, 3]], process=False))
+    for x, y, trunk, radius, _green in objects["vegetation"]:
+        if trunk > 0:
+            out["vegetation"].append(cylinder(x, y, 0.15, trunk))
+        crown = trimesh.creation.icosphere(subdivisions=_CROWN_SUBDIVISIONS, radius=radius)
+        crown.apply_translation([x, y, float(_heights(surface, [x, y])) + trunk + radius * (0.8 if trunk > 0 else 0.6)])
+        out["vegetation"].append(crown)
+    return out
 
 
 def build_lidar_scene(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canvas: Canvas = Canvas(),
-                      classes: ClassTable = DEFAULT_CLASSES, seed: int = 0, relief=0.0) -> LidarScene:
-    """The 3D scene of a frame: ground, curbs, vehicles and poles, plus the marking raster.
+                      classes: ClassTable = DEFAULT_CLASSES, seed: int = 0, relief=0.0,
+                      appearance=None) -> LidarScene:
+    """The 3D scene of a frame: ground, curbs, vehicles, poles (facades, vegetation), plus the marking raster.
 
     A flat ground (``relief=0``) is one plane at ``z = 0`` with box curbs. A non-flat one is the
     synthetic cameras' height field (:meth:`~geomap.bev.relief.GroundRelief.from_seed` of
@@ -399,6 +443,12 @@ def build_lidar_scene(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canv
     ``cfg.ground_step`` metres (vertices at the exact height, linear in between); curbs then
     follow it (strips resampled every ``ground_step``), vehicles and poles stand on its height
     at their centre.
+
+    An ``appearance`` (:class:`~geomap.bev.scene.Appearance`, the synthetic cameras' roadside
+    world) adds its building facades (vertical walls, ``facades=True``) and its trees and bushes
+    (``vegetation`` per 100 m: trunk cylinders and icosphere crowns), and its poles replace the
+    ``cfg.pole_spacing`` ones when ``appearance.poles > 0``: the objects the cameras of the same
+    seed draw, at the same places and sizes.
 
     Args:
         frame: the frame (ego BEV metres).
@@ -408,6 +458,7 @@ def build_lidar_scene(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canv
         classes: the class table.
         seed: vehicle placement (as :func:`~geomap.bev.views.place_occluders`), poles, relief.
         relief: strength ``>= 0`` of the non-flat ground (0: flat) or a ``GroundRelief``.
+        appearance: the roadside world (``None``: poles of ``cfg.pole_spacing`` only).
 
     Returns:
         A :class:`LidarScene`.
@@ -421,6 +472,11 @@ def build_lidar_scene(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canv
         >>> cfg = LidarConfig(max_range=10, ground_step=2.0, num_vehicles=0)  # 40 m: 20 x 20 cells
         >>> len(build_lidar_scene(MapFrame(), cfg, relief=1.0).mesh.faces)
         800
+        >>> from geomap.bev.scene import Appearance
+        >>> s = build_lidar_scene(MapFrame(gt=[MapElement(2, [[8.0, -30.0], [8.0, 30.0]])]),
+        ...                       LidarConfig(num_vehicles=0), appearance=Appearance(facades=True))
+        >>> "facade" in [SURFACES[k] for k in np.unique(s.face_kind)], len(s.facades) > 0
+        (True, True)
     """
     import trimesh
 
@@ -429,7 +485,7 @@ def build_lidar_scene(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canv
         raise TypeError(f"cfg: expected a LidarConfig, got {type(cfg).__name__}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise TypeError(f"seed: expected a non-negative int, got {seed!r}")
-    parts, boxes = _scene_parts(frame, cfg, canvas, classes, seed, _scene_surface(relief, seed))
+    parts, boxes, objects = _scene_parts(frame, cfg, canvas, classes, seed, _scene_surface(relief, seed), appearance)
     meshes, kinds = [], []
     for k, name in enumerate(SURFACES):
         for m in parts[name]:
@@ -440,7 +496,7 @@ def build_lidar_scene(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canv
     w = max(1, int(round((canvas.x_range[1] - canvas.x_range[0]) / cfg.marking_resolution)))
     fine = canvas.resized(h, w)
     return LidarScene(mesh, np.concatenate(kinds), marking_mask(frame, fine, classes=classes, seed=int(seed)),
-                      fine, boxes)
+                      fine, boxes, **objects)
 
 
 def _cast(mesh, origin, dirs):
@@ -475,7 +531,7 @@ def _intensity(scene, kind, loc, dirs, normals, rng, noise):
 
 def simulate_sweep(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canvas: Canvas = Canvas(),
                    classes: ClassTable = DEFAULT_CLASSES, seed: int = 0, scene: LidarScene | None = None,
-                   relief=0.0) -> np.ndarray:
+                   relief=0.0, appearance=None) -> np.ndarray:
     """One revolution of the spinning LiDAR in the frame's scene.
 
     Args:
@@ -486,8 +542,9 @@ def simulate_sweep(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canvas:
         seed: the scene's vehicles and poles and the sensor noise (dropout, range and
             intensity noise); equal seeds give equal sweeps.
         scene: a prebuilt :func:`build_lidar_scene` (else built from ``frame``, ``seed`` and
-            ``relief``).
+            ``relief`` and ``appearance``).
         relief: the non-flat ground of the scene (:func:`build_lidar_scene`); 0: flat.
+        appearance: the roadside world of the scene (:func:`build_lidar_scene`); None: poles only.
 
     Returns:
         ``(N, 5)`` float32 ``(x, y, z, intensity, ring)`` in the ego frame (x right, y
@@ -502,7 +559,8 @@ def simulate_sweep(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canvas:
         [10.596, 10.596, 10.596, 10.596]
     """
     if scene is None:
-        scene = build_lidar_scene(frame, cfg, canvas=canvas, classes=classes, seed=seed, relief=relief)
+        scene = build_lidar_scene(frame, cfg, canvas=canvas, classes=classes, seed=seed, relief=relief,
+                                  appearance=appearance)
     elif not isinstance(scene, LidarScene):
         raise TypeError(f"scene: expected a LidarScene or None, got {type(scene).__name__}")
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 86028121])

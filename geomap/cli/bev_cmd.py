@@ -157,9 +157,10 @@ def run_views(args) -> int:
     view_seed = args.view_seed if args.view_seed is not None else (args.seed or 0)
     rig = _rig(args.rig, args.image_size)
     steps.update()
+    appearance = parse_appearance(args.appearance)
     with torch.no_grad():
         views = render_views(frame, rig, canvas, seed=view_seed, occluders=not args.no_occluders,
-                             relief=args.relief, appearance=parse_appearance(args.appearance))
+                             relief=args.relief, appearance=appearance)
         steps.update()
         bev, cov = lift_to_bev(views["images"], rig, canvas)
     steps.update()
@@ -174,21 +175,24 @@ def run_views(args) -> int:
     _write_png(out / "bev_lifted.png", lifted)
     _write_png(out / "coverage.png", coverage)
     _overview(out / "overview.png", rig, cams, painted, lifted, coverage, canvas, name)
-    n_lidar = 0 if args.no_lidar else _lidar_pngs(out, frame, rig, canvas, view_seed, cams, not args.no_occluders)
+    n_lidar = 0 if args.no_lidar else _lidar_pngs(out, frame, rig, canvas, view_seed, cams, not args.no_occluders,
+                                                  (args.relief, appearance))
     steps.update()
     steps.close()
     print(f"{name}: {len(rig)} cameras {rig.image_size[0]}x{rig.image_size[1]}, "  # --quiet: only the bar
           f"coverage {float(cov.mean()):.1%} of the canvas, wrote {len(rig) + 4 + n_lidar} PNGs to {out}")
 
 
-def _lidar_pngs(out, frame, rig, canvas, seed, cams, occluders) -> int:
-    """The scene's synthetic sweep in BEV (intensity) and in every camera (depth); returns the PNG count."""
+def _lidar_pngs(out, frame, rig, canvas, seed, cams, occluders, world=(0.0, None)) -> int:
+    """The scene's synthetic sweep in BEV (intensity) and in every camera (depth), on the cameras'
+    ``world`` ``(relief, appearance)``; returns the PNG count."""
     import cv2
     import torch
 
     from geomap.bev.lidar_sim import LidarConfig, simulate_sweep
 
-    pts = simulate_sweep(frame, LidarConfig(num_vehicles=None if occluders else 0), canvas=canvas, seed=seed)
+    pts = simulate_sweep(frame, LidarConfig(num_vehicles=None if occluders else 0), canvas=canvas, seed=seed,
+                         relief=world[0], appearance=world[1])
     h, w = canvas.size
     uv = np.floor(canvas.to_pixels(pts[:, :2].astype(np.float64))).astype(np.int64)
     ok = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)

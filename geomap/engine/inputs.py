@@ -17,8 +17,10 @@ Input options (``data.input`` of a config):
   follow (:func:`geomap.bev.resize_crop`).
 - ``lidar``: a synthetic spinning-LiDAR sweep of the frame's 3D scene
   (:func:`geomap.bev.lidar_sim.simulate_sweep`: ground, curbs, the camera option's vehicle
-  boxes for the same seed, poles, on the cameras' ``relief``; brighter returns on paint), ``(N, 5)`` points per sample,
-  padded per batch with their counts ``num_points``.
+  boxes for the same seed, poles, on the cameras' ``relief``, and the facades and vegetation of
+  the cameras' ``appearance``; brighter returns on paint), ``(N, 5)`` points ``(x, y, z,
+  intensity, time_lag)`` per sample (:func:`geomap.data.lidar.model_points`; time lag 0 for a
+  synthetic sweep), padded per batch with their counts ``num_points``.
 - ``fusion``: the camera option's inputs and the ``lidar`` option's points of the same scene.
 
 Frames of real camera samples (nuScenes, Argoverse 2 sensor logs: :func:`sensor_frames`, or a
@@ -259,15 +261,18 @@ class InputBuilder:
         return self._camera_sample(frame, seed)
 
     def _sweep(self, frame, seed: int) -> np.ndarray:
-        """``(N, 5)`` float32 points: a real sample's sweep, or the synthetic one of the frame."""
+        """``(N, 5)`` float32 ``(x, y, z, intensity, time_lag)``: a real sample's (accumulated)
+        sweep, or the synthetic one of the frame (one sweep: time lag 0)."""
+        from geomap.data.lidar import model_points
         from geomap.data.samples import CameraSample
 
         if CameraSample.has_sample(frame):
-            return CameraSample.from_frame(frame).load_lidar().points
+            return CameraSample.from_frame(frame).load_lidar().model_points()
         from geomap.bev.lidar_sim import LidarConfig, simulate_sweep
 
-        return simulate_sweep(frame, self.lidar or LidarConfig(), canvas=self.canvas, classes=self.classes,
-                              seed=int(seed) % (2 ** 31), relief=self.relief)  # the cameras' seed and ground
+        return model_points(simulate_sweep(frame, self.lidar or LidarConfig(), canvas=self.canvas, classes=self.classes,
+                                           seed=int(seed) % (2 ** 31), relief=self.relief,  # the cameras' seed,
+                                           appearance=self.appearance))  # ground and roadside world
 
     def _camera_sample(self, frame, seed: int) -> dict:
         from geomap.bev import lift_to_bev, render_views, resize_crop
