@@ -113,3 +113,16 @@ def test_objects_stand_on_the_relief():
     top = trunk + radius * (0.8 if trunk > 0 else 0.6) + radius + ground(x, y)
     near = np.hypot(veg[:, 0] - x, veg[:, 1] - y) <= radius + 1e-9
     assert veg[near, 2].max() == pytest.approx(top, abs=1e-9)  # the icosphere's top vertex on the crown
+
+
+def test_the_lidar_input_sees_the_cameras_appearance():
+    from geomap.engine.inputs import InputBuilder
+
+    cfg, app = _cfg(position=(0.0, 0.94, 1.84)), Appearance(facades=True)
+    canvas = Canvas().resized(64, 32)
+    got = InputBuilder("lidar", canvas, lidar=cfg, appearance=app).sample(FRAME, 3)["points"].numpy()
+    want = simulate_sweep(FRAME, cfg, canvas=canvas, seed=3, appearance=app)
+    assert len(want) == 1 and got.shape == (1, 5)  # the facade's return, in the model's layout (time lag 0)
+    np.testing.assert_array_equal(got[:, :4], want[:, :4])
+    assert got[0, 4] == 0.0
+    assert len(InputBuilder("lidar", canvas, lidar=cfg).sample(FRAME, 3)["points"]) == 0

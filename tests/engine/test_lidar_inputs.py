@@ -109,7 +109,8 @@ def test_relief_reaches_the_sweep(option):
                      relief=cfg.data.relief)
     got = b.sample(frame, 7)["points"].numpy()
     want = simulate_sweep(frame, cfg.lidar_config(), canvas=canvas, seed=7, relief=1.0)
-    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(got[:, :4], want[:, :4])
+    assert got.shape[1] == 5 and not got[:, 4].any()  # the model's column 4: a synthetic sweep's time lag, 0
     flat = InputBuilder(option, canvas, image_size=(32, 56), lidar=cfg.lidar_config()).sample(frame, 7)["points"]
     assert len(flat) != len(got) or not np.allclose(flat.numpy(), got)
     # the ground returns lie on the cameras' relief of the same seed (to the 1 m mesh's accuracy)
