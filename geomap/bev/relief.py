@@ -23,7 +23,7 @@ import torch.nn.functional as F
 from ..render.canvas import Canvas
 from .rig import CameraRig
 
-__all__ = ["GroundRelief", "relief_hits", "render_relief_ground"]
+__all__ = ["GroundRelief", "RaisedGround", "relief_hits", "render_relief_ground"]
 
 
 @dataclass(frozen=True)
@@ -75,13 +75,52 @@ class GroundRelief:
         return self._raw(xy[..., 0], xy[..., 1]) - self._raw(zero, zero)
 
 
+@dataclass(frozen=True, eq=False)
+class RaisedGround:
+    """A height field plus raised areas: ``base`` (a :class:`GroundRelief`) and a BEV raster of
+    extra heights (sidewalks), bilinear between pixel centres and 0 beyond the canvas.
+
+    Args:
+        base: the ground below.
+        raised: ``(H, W)`` extra height (m) on ``canvas`` (row 0 = ``y_min``), e.g. the
+            sidewalk height inside the sidewalks and 0 elsewhere.
+        canvas: the raster's canvas.
+
+    Example:
+        >>> c = Canvas(height=4, width=2)  # 15 x 15 m pixels
+        >>> g = RaisedGround(GroundRelief(), torch.tensor([[0.0, 0.0], [0.0, 0.2], [0.0, 0.2], [0.0, 0.0]]), c)
+        >>> g.height(torch.tensor([[7.5, -7.5], [-7.5, -7.5], [0.0, -7.5], [40.0, 0.0]])).tolist()
+        [0.20000000298023224, 0.0, 0.10000000149011612, 0.0]
+    """
+
+    base: GroundRelief
+    raised: torch.Tensor
+    canvas: Canvas
+
+    def __post_init__(self):
+        if not isinstance(self.raised, torch.Tensor) or tuple(self.raised.shape) != tuple(self.canvas.size):
+            got = tuple(self.raised.shape) if isinstance(self.raised, torch.Tensor) else type(self.raised).__name__
+            raise ValueError(f"raised: expected a tensor of the canvas size {tuple(self.canvas.size)}, got {got}")
+
+    def height(self, xy: torch.Tensor) -> torch.Tensor:
+        """Heights ``(...)`` of ego-frame points ``(..., 2)``: the base's plus the raised raster's."""
+        c = self.canvas
+        gx = (xy[..., 0] - c.x_range[0]) / (c.x_range[1] - c.x_range[0]) * 2 - 1
+        gy = (xy[..., 1] - c.y_range[0]) / (c.y_range[1] - c.y_range[0]) * 2 - 1
+        grid = torch.stack([gx, gy], -1).reshape(1, 1, -1, 2).to(self.raised.dtype)
+        r = self.raised.to(grid.device)
+        up = F.grid_sample(r[None, None], grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+        return self.base.height(xy) + up.reshape(xy.shape[:-1]).to(xy.dtype)
+
+
 def relief_hits(rig: CameraRig, relief: GroundRelief, rays: torch.Tensor, t_max: float = 300.0, steps: int = 192,
                 iters: int = 12) -> tuple[torch.Tensor, torch.Tensor]:
     """Where every pixel ray first meets the relief.
 
     Args:
         rig: ``C`` cameras (centres above the surface).
-        relief: the height field.
+        relief: the height field: a :class:`GroundRelief`, a :class:`RaisedGround` or anything
+            with their ``height(xy)``.
         rays: ``(C, h, w, 3)`` :func:`~geomap.bev.lift.pixel_rays` (unit camera depth).
         t_max: farthest camera depth searched (m).
         steps: geometric march samples between 0.3 m and ``t_max`` (3.7 % apart by default): a

@@ -22,10 +22,12 @@ import numpy as np
 from ..classes import DEFAULT_CLASSES, ClassTable
 from ..data.elements import MapFrame
 
-__all__ = ["Appearance", "place_poles", "scene_poles", "place_facades", "place_vegetation", "outward_side"]
+__all__ = ["Appearance", "place_poles", "scene_poles", "place_facades", "place_sidewalks", "place_vegetation",
+           "outward_side", "SIDEWALK_HEIGHT"]
 
 POLE_SEED = 32452843  # seed offset of the pole stream (the LiDAR scene's)
 _WORLD_SEED = 49979687
+SIDEWALK_HEIGHT = 0.15  # m: the sidewalks stand this high above the road (the LiDAR scene's curb height)
 
 
 @dataclass(frozen=True)
@@ -200,11 +202,32 @@ def _walk(points, start, step_fn):
         t += step_fn()
 
 
+def _facade_layout(frame, classes, seed):
+    """Per boundary ``(points, side, gap, pieces)``: the outward side, sidewalk width and the
+    facade rows of :func:`place_facades` (one random stream, drawn boundary by boundary)."""
+    rng = np.random.default_rng(int(seed) + _WORLD_SEED)
+    div = _dividers(frame, classes)
+    for p in _lines(frame, classes, "boundary"):
+        side = outward_side(p, div)
+        gap = rng.uniform(3.0, 6.0)
+        pts = list(_walk(p, 0.0, lambda: rng.uniform(6.0, 20.0)))
+        ends = pts[1:] + [(p[-1], pts[-1][1])] if pts else []
+        rows = []
+        for (a, da), (b, db) in zip(pts, ends):
+            na, nb = side * np.array([-da[1], da[0]]), side * np.array([-db[1], db[0]])
+            qa, qb = a + gap * na, b + gap * nb
+            if np.hypot(*(qb - qa)) < 0.5:
+                continue
+            rows.append((qa[0], qa[1], qb[0], qb[1], rng.uniform(4.0, 14.0), rng.uniform(0.3, 0.85), rng.random()))
+        yield p, side, gap, rows
+
+
 def place_facades(frame: MapFrame, *, classes: ClassTable = DEFAULT_CLASSES, seed: int = 0) -> np.ndarray:
     """Building facades beyond each boundary: vertical wall pieces 6 to 20 m long, 4 to 14 m high.
 
     Each boundary gets a sidewalk 3 to 6 m wide (by seed) on its outer side
-    (:func:`outward_side`); the facade pieces follow the boundary at that distance.
+    (:func:`outward_side`, :func:`place_sidewalks`); the facade pieces follow the boundary at that
+    distance.
 
     Returns:
         ``(K, 7)`` float64 ``(x0, y0, x1, y1, height, grey, hue)``: the piece's base segment
@@ -216,21 +239,40 @@ def place_facades(frame: MapFrame, *, classes: ClassTable = DEFAULT_CLASSES, see
         >>> bool((f[:, [0, 2]] > 7.9).all() and (f[:, [0, 2]] < 11.1).all())  # 3-6 m beyond x = 5
         True
     """
-    rng = np.random.default_rng(int(seed) + _WORLD_SEED)
-    div = _dividers(frame, classes)
-    out = []
-    for p in _lines(frame, classes, "boundary"):
-        side = outward_side(p, div)
-        gap = rng.uniform(3.0, 6.0)
-        pts = list(_walk(p, 0.0, lambda: rng.uniform(6.0, 20.0)))
-        ends = pts[1:] + [(p[-1], pts[-1][1])] if pts else []
-        for (a, da), (b, db) in zip(pts, ends):
-            na, nb = side * np.array([-da[1], da[0]]), side * np.array([-db[1], db[0]])
-            qa, qb = a + gap * na, b + gap * nb
-            if np.hypot(*(qb - qa)) < 0.5:
-                continue
-            out.append((qa[0], qa[1], qb[0], qb[1], rng.uniform(4.0, 14.0), rng.uniform(0.3, 0.85), rng.random()))
+    out = [r for _, _, _, rows in _facade_layout(frame, classes, seed) for r in rows]
     return np.array(out, np.float64).reshape(-1, 7)
+
+
+def place_sidewalks(frame: MapFrame, *, classes: ClassTable = DEFAULT_CLASSES, seed: int = 0) -> list:
+    """The sidewalks between the boundaries and their facades (:func:`place_facades`, same seed).
+
+    Each boundary segment ``a -> b`` gives the rectangle from it to its copy shifted ``gap``
+    metres to the outer side; each inner vertex adds the triangle that closes the outer corner
+    (the fan between its two segments' offsets). Their union is the sidewalk.
+
+    Returns:
+        A list of convex polygons, ``(4, 2)`` or ``(3, 2)`` float64 (metres, counter-clockwise
+        or clockwise); empty without boundaries.
+
+    Example:
+        >>> from geomap.data import MapElement
+        >>> f = MapFrame(gt=[MapElement(2, [[5.0, -30.0], [5.0, 30.0]])])
+        >>> (poly,) = place_sidewalks(f, seed=0)
+        >>> gap = float(poly[2, 0] - 5.0)  # the seed's sidewalk width, the facades' distance
+        >>> poly[:, 1].tolist(), 3.0 <= gap <= 6.0, bool(np.allclose(place_facades(f, seed=0)[:, 0], 5.0 + gap))
+        ([-30.0, 30.0, 30.0, -30.0], True, True)
+    """
+    out = []
+    for p, side, gap, _ in _facade_layout(frame, classes, seed):
+        d = np.diff(p, axis=0)
+        length = np.linalg.norm(d, axis=1)
+        keep = length > 1e-6
+        a, b, d = p[:-1][keep], p[1:][keep], d[keep] / length[keep, None]
+        n = side * gap * np.stack([-d[:, 1], d[:, 0]], 1)
+        out += [np.stack([a[i], b[i], b[i] + n[i], a[i] + n[i]]) for i in range(len(a))]
+        out += [np.stack([b[i], b[i] + n[i], b[i] + n[i + 1]]) for i in range(len(a) - 1)
+                if np.linalg.norm(n[i] - n[i + 1]) > 1e-9]
+    return out
 
 
 def place_vegetation(frame: MapFrame, *, classes: ClassTable = DEFAULT_CLASSES, seed: int = 0,

@@ -307,11 +307,11 @@ def _box_corners(box, margin=0.0):
     return np.array(corners)
 
 
-def _ground_views(tex, rig, canvas, surface, relief):
+def _ground_views(tex, rig, canvas, surface, march):
     """The textured ground in every camera: ``(C, 3, h, w)`` image, ``(C, h, w)`` on-canvas,
     ``(C, h, w, 3)`` rays, ``(C, h, w)`` ground depth and ``(C, h, w, 2)`` ground hits."""
     rays = pixel_rays(rig)
-    if relief > 0:
+    if march:  # a surface that is not the plane z = 0
         ground, on_canvas, t_ground, xy = render_relief_ground(tex, rig, canvas, surface, rays)
     else:
         ground, on_canvas = _render_ground(tex, rig, canvas, 0.0)
@@ -494,8 +494,12 @@ def render_views(frame: MapFrame, rig: CameraRig, canvas: Canvas, *, classes: Cl
         ``occluders`` ``(K, 6)`` boxes of :func:`place_occluders`; ``relief`` the
         :class:`GroundRelief` (flat when ``relief=0``); ``depth`` ``(C, 1, h, w)`` camera depth
         of the surface each pixel shows (``inf``: sky). With an ``appearance`` that adds objects
-        also ``poles``, ``facades``, ``vegetation`` and ``sun`` (:func:`~geomap.bev.world.draw_world`);
-        its objects count in ``occluder_mask``.
+        also ``poles``, ``facades``, ``vegetation``, ``sidewalks``, ``shadows`` and ``sun``
+        (:func:`~geomap.bev.world.draw_world`); its objects count in ``occluder_mask``. With
+        ``appearance.facades`` the sidewalks are paved and raised
+        (:func:`~geomap.bev.world.prepare_ground`: ``relief`` is then a
+        :class:`~geomap.bev.relief.RaisedGround`); with ``appearance.lighting > 0`` the facades,
+        boxes and poles cast shadows on the ground texture.
 
     Example:
         >>> from geomap.data import MapElement
@@ -514,16 +518,18 @@ def render_views(frame: MapFrame, rig: CameraRig, canvas: Canvas, *, classes: Cl
         raise TypeError(f"appearance: expected an Appearance or None, got {type(appearance).__name__}")
     rng = np.random.default_rng(seed + 104729)
     tex = paint_bev(frame, canvas, classes=classes, seed=seed, dtype=rig.dtype, device=rig.device)
-    tex = world.vary_texture(tex, seed, appearance.texture)
     surface = GroundRelief.from_seed(seed, relief)
-    ground, on_canvas, rays, t_ground, xy = _ground_views(tex, rig, canvas, surface, relief)
-    img, horizon = _sky_and_haze(rng, tex, ground, on_canvas, rays, t_ground)
     boxes = (place_occluders(frame, canvas, classes=classes, seed=seed, count=num_occluders) if occluders
              else torch.zeros(0, 6, dtype=torch.float64))
+    tex, surface, scene = world.prepare_ground(tex, surface, frame, canvas, boxes, appearance, classes=classes,
+                                               seed=seed)
+    ground, on_canvas, rays, t_ground, xy = _ground_views(tex, rig, canvas, surface, relief > 0 or
+                                                          bool(scene["sidewalks"]))
+    img, horizon = _sky_and_haze(rng, tex, ground, on_canvas, rays, t_ground)
     sun = world.sample_light(seed, appearance.lighting)[0] if appearance.lighting > 0 else None
     occ, depth = _draw_occluders(img, boxes, rng, rig, surface, rays, t_ground, xy, sun)
-    extra = (world.draw_world(img, depth, occ, frame, rig, surface, rays, horizon, appearance, classes=classes,
-                              seed=seed) if appearance.enabled else {})
+    extra = (world.draw_world(img, depth, occ, scene, rig, surface, rays, horizon, appearance, seed=seed)
+             if appearance.enabled else {})
     if noise:
         _photometry(img, rng, seed)
     img = img.clamp_(0, 1)

@@ -23,11 +23,16 @@ import math
 import numpy as np
 import torch
 
-from .scene import Appearance, place_facades, place_vegetation, scene_poles
+from ..render.canvas import Canvas
+from .relief import RaisedGround
+from .scene import SIDEWALK_HEIGHT, Appearance, place_facades, place_sidewalks, place_vegetation, scene_poles
 
-__all__ = ["draw_world", "sample_light", "vary_texture", "apply_fog"]
+__all__ = ["draw_world", "prepare_ground", "world_scene", "sample_light", "vary_texture", "apply_fog",
+           "sidewalk_labels", "pave_sidewalks", "shadow_polygons", "cast_shadows"]
 
 _LIGHT_SEED = 86028121
+_AMBIENT = 0.45  # the share of an object's light that is not direct sun (its Lambert floor)
+_POLE_RADIUS = 0.12
 
 
 def sample_light(seed: int, strength: float) -> tuple[np.ndarray, float]:
@@ -69,6 +74,238 @@ def vary_texture(tex: torch.Tensor, seed: int, strength: float) -> torch.Tensor:
     tint = rng.normal(0.0, 0.04 * strength, 3)
     gain = torch.as_tensor(1.0 + stain, dtype=tex.dtype, device=tex.device)[None]
     return (tex * gain + torch.as_tensor(tint, dtype=tex.dtype, device=tex.device)[:, None, None]).clamp_(0, 1)
+
+
+def sidewalk_labels(polygons: list, canvas: Canvas) -> np.ndarray:
+    """Rasterise sidewalk pieces: ``(H, W)`` int32, ``k + 1`` at the pixel centres inside piece
+    ``k`` (the last piece wins where they overlap), 0 elsewhere; no anti-aliasing.
+
+    Args:
+        polygons: convex ``(P, 2)`` pieces in metres (:func:`~geomap.bev.scene.place_sidewalks`).
+        canvas: the BEV raster.
+
+    Example:
+        >>> sq = np.array([[0.0, 0.0], [15.0, 0.0], [15.0, 30.0], [0.0, 30.0]])
+        >>> sidewalk_labels([sq], Canvas(height=4, width=4)).tolist()  # 7.5 m pixels
+        [[0, 0, 0, 0], [0, 0, 0, 0], [0, 0, 1, 1], [0, 0, 1, 1]]
+    """
+    from .views import _SHIFT, _cv_pts
+
+    import cv2
+
+    labels = np.zeros(canvas.size, np.int32)
+    for k, poly in enumerate(polygons):
+        poly = np.asarray(poly, np.float64)
+        if poly.ndim != 2 or poly.shape[1] != 2 or len(poly) < 3:
+            raise ValueError(f"polygons[{k}]: expected a (P >= 3, 2) array, got shape {poly.shape}")
+        cv2.fillConvexPoly(labels, _cv_pts(canvas, poly), k + 1, cv2.LINE_8, _SHIFT)
+    return labels
+
+
+def _piece_frames(polygons):
+    """Per piece an origin on the boundary, the boundary direction and whether it is a corner fan."""
+    origin = np.array([p[0] for p in polygons], np.float64).reshape(-1, 2)
+    edge = np.array([p[1] - p[0] for p in polygons], np.float64).reshape(-1, 2)
+    edge /= np.maximum(np.linalg.norm(edge, axis=1, keepdims=True), 1e-12)
+    fan = np.array([len(p) == 3 for p in polygons], bool)
+    edge[fan] = np.stack([edge[fan, 1], -edge[fan, 0]], 1)  # a fan's first edge is a normal
+    return origin, edge, fan
+
+
+def pave_sidewalks(tex: torch.Tensor, polygons: list, canvas: Canvas, seed: int, labels=None) -> torch.Tensor:
+    """Concrete paving on the sidewalks of a BEV texture ``(3, H, W)`` (a new tensor).
+
+    Square slabs (0.9 to 1.6 m, along the boundary) of a light concrete grey, each slab's tone
+    varied, with dark joints; the first 0.2 m from the boundary keep the painted curb stone.
+
+    Args:
+        tex: the ground texture on ``canvas``.
+        polygons: the sidewalk pieces (:func:`~geomap.bev.scene.place_sidewalks`).
+        canvas: the texture's canvas.
+        seed: the sample seed (colour, slab size).
+        labels: :func:`sidewalk_labels` of the pieces when already computed.
+
+    Example:
+        >>> sq = np.array([[5.0, -30.0], [5.0, 30.0], [9.0, 30.0], [9.0, -30.0]])
+        >>> t = pave_sidewalks(torch.full((3, 64, 32), 0.3), [sq], Canvas(height=64, width=32), 0)
+        >>> bool(t[:, :, 22].mean() > 0.4), bool((t[:, :, :20] == 0.3).all())  # x = 7.0 m paved
+        (True, True)
+    """
+    labels = sidewalk_labels(polygons, canvas) if labels is None else labels
+    inside = labels > 0
+    if not inside.any():
+        return tex
+    rng = np.random.default_rng(int(seed) + _LIGHT_SEED + 2)
+    base = np.clip(rng.uniform(0.52, 0.68) + rng.normal(0.0, 0.015, 3), 0, 1)
+    slab = rng.uniform(0.9, 1.6)
+    origin, along, fan = _piece_frames(polygons)
+    k = labels[inside] - 1
+    rel = canvas.pixel_centres(torch.float64).numpy()[inside] - origin[k]
+    s = (rel * along[k]).sum(1)
+    r = rel[:, 1] * along[k, 0] - rel[:, 0] * along[k, 1]
+    gi, gj = np.floor(s / slab), np.floor(r / slab)
+    tone = 1.0 + 0.08 * (np.modf(np.abs(np.sin(gi * 12.9898 + gj * 78.233 + seed % 1000) * 43758.5453))[0] - 0.5)
+    fs, fr = s / slab - gi, r / slab - gj
+    joint = np.minimum(np.minimum(fs, 1 - fs), np.minimum(fr, 1 - fr)) * slab
+    mpp = float(np.mean(canvas.metres_per_pixel))
+    shade = tone * (1.0 - 0.35 * min(1.0, 0.15 / mpp) * np.clip(1.0 - joint / mpp, 0.0, 1.0))  # ~5 cm joints
+    curb = np.where(fan[k], np.hypot(rel[:, 0], rel[:, 1]), np.abs(r)) < 0.2
+    out = tex.clone()
+    rows, cols = np.nonzero(inside)
+    keep = ~curb
+    paving = torch.as_tensor((base[:, None] * shade[None, keep]), dtype=tex.dtype, device=tex.device)
+    out[:, torch.as_tensor(rows[keep]), torch.as_tensor(cols[keep])] = paving.clamp_(0, 1)
+    return out
+
+
+def _hull(pts):
+    """Convex hull of ``(P, 2)`` points, counter-clockwise (Andrew's monotone chain)."""
+    pts = sorted(map(tuple, np.asarray(pts, np.float64)))
+
+    def half(seq):
+        out = []
+        for p in seq:
+            while len(out) >= 2 and ((out[-1][0] - out[-2][0]) * (p[1] - out[-2][1])
+                                     - (out[-1][1] - out[-2][1]) * (p[0] - out[-2][0])) <= 0:
+                out.pop()
+            out.append(p)
+        return out[:-1]
+
+    return np.array(half(pts) + half(pts[::-1]), np.float64).reshape(-1, 2)
+
+
+def shadow_polygons(sun, facades=None, boxes=None, poles=None) -> list:
+    """The ground shadows of upright prisms lit by ``sun``: each footprint swept along the sun.
+
+    A point at height ``z`` over ``p`` falls on the ground at ``p - z (sun_x, sun_y) / sun_z``;
+    the shadow of a prism of height ``h`` over a convex footprint ``F`` is the convex hull of
+    ``F`` and ``F`` shifted by ``h`` times that offset.
+
+    Args:
+        sun: ``(3,)`` unit direction towards the sun, ``sun_z > 0``.
+        facades: ``(K, 7)`` :func:`~geomap.bev.scene.place_facades` rows (a wall over its base
+            segment, ``height`` high).
+        boxes: ``(B, 6)`` vehicle boxes ``(x, y, yaw, length, width, height)``.
+        poles: ``(N, 3)`` ``(x, y, height)`` (a 0.12 m radius, as a square).
+
+    Returns:
+        A list of convex ``(P, 2)`` polygons (metres, counter-clockwise).
+
+    Example:
+        >>> sun = np.array([1.0, 0.0, 1.0]) / np.sqrt(2.0)  # 45 degrees up in +x: shadows go to -x
+        >>> shadow_polygons(sun, facades=np.array([[10.0, -5.0, 10.0, 5.0, 4.0, 0.5, 0.5]]))[0].tolist()
+        [[6.0, -5.0], [10.0, -5.0], [10.0, 5.0], [6.0, 5.0]]
+    """
+    sun = np.asarray(sun, np.float64)
+    if sun.shape != (3,) or not sun[2] > 0:
+        raise ValueError(f"sun: expected a (3,) direction with sun_z > 0, got {sun.tolist()}")
+    step = -sun[:2] / sun[2]
+    prisms = [(np.array([[x0, y0], [x1, y1]]), h) for x0, y0, x1, y1, h, *_ in
+              np.asarray(facades if facades is not None else np.zeros((0, 7)), np.float64).reshape(-1, 7)]
+    for x, y, yaw, length, width, h in np.asarray(boxes if boxes is not None else np.zeros((0, 6)),
+                                                  np.float64).reshape(-1, 6):
+        c, s = math.cos(yaw), math.sin(yaw)
+        u, v = np.array([c, s]) * width / 2, np.array([-s, c]) * length / 2
+        prisms.append((np.array([x, y]) + np.array([u + v, u - v, -u - v, -u + v]), h))
+    r = _POLE_RADIUS
+    for x, y, h in np.asarray(poles if poles is not None else np.zeros((0, 3)), np.float64).reshape(-1, 3):
+        prisms.append((np.array([[x - r, y - r], [x + r, y - r], [x + r, y + r], [x - r, y + r]]), h))
+    return [_hull(np.concatenate([foot, foot + h * step])) for foot, h in prisms]
+
+
+def cast_shadows(tex: torch.Tensor, polygons: list, canvas: Canvas, sun) -> torch.Tensor:
+    """Darken a BEV texture ``(3, H, W)`` inside shadow polygons (a new tensor).
+
+    Shaded like the objects (:func:`draw_world`): the lit ground gets ``0.45 + 0.55 sun_z`` of
+    the light, the shadow only the ambient 0.45, so a shadowed texel keeps
+    ``0.45 / (0.45 + 0.55 sun_z)`` of its colour (anti-aliased edges, overlaps darken once).
+
+    Args:
+        tex: the ground texture on ``canvas``.
+        polygons: convex ``(P, 2)`` shadow polygons in metres (:func:`shadow_polygons`).
+        canvas: the texture's canvas.
+        sun: ``(3,)`` unit direction towards the sun.
+
+    Example:
+        >>> sun = np.array([0.0, 0.6, 0.8])
+        >>> sq = np.array([[0.0, 0.0], [15.0, 0.0], [15.0, 30.0], [0.0, 30.0]])
+        >>> t = cast_shadows(torch.ones(3, 4, 4), [sq], Canvas(height=4, width=4), sun)
+        >>> round(float(t[0, 3, 3]), 4), float(t[0, 0, 0]), round(0.45 / (0.45 + 0.55 * 0.8), 4)
+        (0.5056, 1.0, 0.5056)
+    """
+    from .views import _SHIFT, _cv_pts
+
+    import cv2
+
+    if not polygons:
+        return tex
+    mask = np.zeros(canvas.size, np.uint8)
+    for poly in polygons:
+        cv2.fillConvexPoly(mask, _cv_pts(canvas, poly), 255, cv2.LINE_AA, _SHIFT)
+    keep = _AMBIENT / (_AMBIENT + (1.0 - _AMBIENT) * float(sun[2]))
+    dark = torch.as_tensor(mask.astype(np.float32) / 255.0, dtype=tex.dtype, device=tex.device)
+    return tex * (1.0 - (1.0 - keep) * dark)
+
+
+def world_scene(frame, appearance: Appearance, *, classes, seed: int) -> dict:
+    """The placements of an :class:`Appearance`: ``poles`` ``(N, 3)``, ``facades`` ``(K, 7)``,
+    ``vegetation`` ``(V, 5)`` and ``sidewalks`` (a list of pieces; with the facades only).
+
+    Example:
+        >>> from geomap.data import MapFrame
+        >>> from geomap.classes import DEFAULT_CLASSES
+        >>> sorted(world_scene(MapFrame(), Appearance(), classes=DEFAULT_CLASSES, seed=0))
+        ['facades', 'poles', 'sidewalks', 'vegetation']
+    """
+    return {"poles": scene_poles(frame, classes=classes, seed=seed, spacing=appearance.poles)
+            if appearance.poles > 0 else np.zeros((0, 3)),
+            "facades": place_facades(frame, classes=classes, seed=seed) if appearance.facades else np.zeros((0, 7)),
+            "vegetation": place_vegetation(frame, classes=classes, seed=seed, density=appearance.vegetation),
+            "sidewalks": place_sidewalks(frame, classes=classes, seed=seed) if appearance.facades else []}
+
+
+def prepare_ground(tex, surface, frame, canvas, boxes, appearance: Appearance, *, classes, seed: int):
+    """The ground of an :class:`Appearance` before it is rendered.
+
+    Paves and raises the sidewalks (by :data:`~geomap.bev.scene.SIDEWALK_HEIGHT`) when
+    ``appearance.facades``, varies the texture, and with ``appearance.lighting > 0`` darkens the
+    ground shadows of the facades, vehicle boxes and poles under the sample's sun.
+
+    Args:
+        tex: ``(3, H, W)`` painted ground on ``canvas``.
+        surface: the :class:`~geomap.bev.relief.GroundRelief` of the sample.
+        frame, canvas: the sample's map and BEV canvas.
+        boxes: ``(B, 6)`` vehicle boxes.
+        appearance, classes, seed: as :func:`draw_world`.
+
+    Returns:
+        ``(tex, surface, scene)``: the texture, the surface (a
+        :class:`~geomap.bev.relief.RaisedGround` over ``surface`` when there are sidewalks) and
+        :func:`world_scene` with ``shadows`` (polygons) added.
+
+    Example:
+        >>> from geomap.bev.relief import GroundRelief
+        >>> from geomap.data import MapFrame
+        >>> from geomap.classes import DEFAULT_CLASSES
+        >>> t = torch.rand(3, 8, 4)
+        >>> t2, s, sc = prepare_ground(t, GroundRelief(), MapFrame(), Canvas(height=8, width=4), np.zeros((0, 6)),
+        ...                            Appearance(), classes=DEFAULT_CLASSES, seed=0)
+        >>> bool(torch.equal(t2, t)), type(s).__name__, sc["shadows"]
+        (True, 'GroundRelief', [])
+    """
+    scene = world_scene(frame, appearance, classes=classes, seed=seed)
+    if scene["sidewalks"]:
+        labels = sidewalk_labels(scene["sidewalks"], canvas)
+        tex = pave_sidewalks(tex, scene["sidewalks"], canvas, seed, labels=labels)
+        raised = torch.as_tensor((labels > 0) * SIDEWALK_HEIGHT, dtype=tex.dtype, device=tex.device)
+        surface = RaisedGround(surface, raised, canvas)
+    tex = vary_texture(tex, seed, appearance.texture)
+    scene["shadows"] = []
+    if appearance.lighting > 0:
+        sun = sample_light(seed, appearance.lighting)[0]
+        scene["shadows"] = shadow_polygons(sun, scene["facades"], np.asarray(boxes, np.float64), scene["poles"])
+        tex = cast_shadows(tex, scene["shadows"], canvas, sun)
+    return tex, surface, scene
 
 
 def apply_fog(img: torch.Tensor, distance: torch.Tensor, density: float, colour: torch.Tensor) -> torch.Tensor:
@@ -226,29 +463,23 @@ def _wet(img, rays, road, sun, wet, sky):
     img.copy_(torch.where(road[:, None], wet_img, img))
 
 
-def draw_world(img, depth, occ, frame, rig, surface, rays, horizon, appearance: Appearance, *, classes,
-               seed: int) -> dict:
+def draw_world(img, depth, occ, scene, rig, surface, rays, horizon, appearance: Appearance, *, seed: int) -> dict:
     """Add the :class:`Appearance`'s world and weather to the views (in place).
 
     Args:
         img: ``(C, 3, h, w)`` views (road, sky, vehicle boxes), modified in place.
         depth: ``(C, h, w)`` camera depth of what each pixel shows (``inf``: sky), updated.
         occ: ``(C, h, w)`` bool occluder mask, updated with the new objects.
-        frame, rig, surface, rays: the sample (its map, cameras, relief and pixel rays).
+        scene: the sample's placements (:func:`world_scene`, as :func:`prepare_ground` returns it).
+        rig, surface, rays: the sample's cameras, ground surface and pixel rays.
         horizon: ``(3,)`` horizon colour of the sample's sky (wet reflections, fog colour).
         appearance: what to add.
-        classes: the class table of the frame.
         seed: the sample seed.
 
     Returns:
-        dict with ``poles`` ``(N, 3)``, ``facades`` ``(K, 7)``, ``vegetation`` ``(V, 5)``
-        (:mod:`geomap.bev.scene`'s placements) and ``sun`` ``(3,)``.
+        ``scene`` with ``sun`` ``(3,)`` added.
     """
     sun, bright = sample_light(seed, appearance.lighting)
-    scene = {"poles": scene_poles(frame, classes=classes, seed=seed, spacing=appearance.poles)
-             if appearance.poles > 0 else np.zeros((0, 3)),
-             "facades": place_facades(frame, classes=classes, seed=seed) if appearance.facades else np.zeros((0, 7)),
-             "vegetation": place_vegetation(frame, classes=classes, seed=seed, density=appearance.vegetation)}
     dt, dev = img.dtype, img.device
     sun_t = torch.as_tensor(sun, dtype=dt, device=dev)
     road = torch.isfinite(depth) & ~occ

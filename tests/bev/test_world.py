@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -12,7 +13,7 @@ from geomap.bev import CameraRig, render_views
 from geomap.bev.lift import pixel_rays
 from geomap.bev.scene import (Appearance, outward_side, place_facades, place_poles, place_vegetation,
                               scene_poles)
-from geomap.bev.world import apply_fog, sample_light
+from geomap.bev.world import apply_fog, sample_light, sidewalk_labels
 from geomap.classes import DEFAULT_CLASSES
 from geomap.data import MapElement, MapFrame
 from geomap.render.canvas import Canvas
@@ -122,10 +123,25 @@ class TestDrawing:
         assert checked >= 3
 
     def test_only_the_new_objects_change_the_image(self):
-        _, plain, out = plain_and(Appearance(poles=8.0, facades=True, vegetation=8.0))
+        _, plain, out = plain_and(Appearance(poles=8.0, vegetation=8.0))
         changed = (out["images"] != plain["images"]).any(1)
         assert torch.equal(changed, out["occluder_mask"][:, 0] & ~plain["occluder_mask"][:, 0])
-        assert float(changed.float().mean()) > 0.05
+        assert float(changed.float().mean()) > 0.02
+        # facades also pave and raise their sidewalks: the other changed ground pixels all see one
+        rig, plain, out = plain_and(Appearance(facades=True))
+        # (the raised ground is ray-marched: the road's hits move by float rounding, hence the tolerance)
+        changed = ((out["images"] - plain["images"]).abs() > 1e-4).any(1) & ~out["occluder_mask"][:, 0]
+        near = cv2.dilate((sidewalk_labels(out["sidewalks"], CANVAS) > 0).astype(np.uint8), np.ones((3, 3)))
+        rays = pixel_rays(rig)
+        seen = torch.zeros_like(changed)
+        for o in (plain, out):
+            xy = (rig.centres[:, None, None] + o["depth"][:, 0, ..., None] * rays)[..., :2]
+            pix = CANVAS.to_pixels(torch.nan_to_num(xy, posinf=1e6, neginf=-1e6).double()).floor().long()
+            ok = (pix[..., 0] >= 0) & (pix[..., 0] < CANVAS.width) & (pix[..., 1] >= 0) & (pix[..., 1] < CANVAS.height)
+            pix = pix.clamp(min=0)
+            hit = torch.from_numpy(near)[pix[..., 1].clamp(max=CANVAS.height - 1), pix[..., 0].clamp(max=CANVAS.width - 1)]
+            seen |= ~ok | (hit > 0)  # beyond the canvas: the texture's mean colour, paving included
+        assert float(changed.float().mean()) > 0.02 and not bool((changed & ~seen).any())
 
     def test_hit_points_lie_on_the_objects(self):
         rig, _, out = plain_and(Appearance(poles=8.0, facades=True, vegetation=8.0), size=(48, 84))
@@ -133,9 +149,13 @@ class TestDrawing:
         occ = out["occluder_mask"][:, 0]
         pts = (rig.centres[:, None, None] + out["depth"][:, 0, ..., None] * rays)[occ].numpy()  # (M, 3)
         dist = np.full(len(pts), np.inf)
+        def base(x, y):  # the ground under an object: the raised sidewalk there
+            return float(out["relief"].height(torch.tensor([x, y], dtype=torch.float64)))
+
         for x, y, hgt in out["poles"]:
             r = np.hypot(pts[:, 0] - x, pts[:, 1] - y)
-            dist = np.minimum(dist, np.where((pts[:, 2] >= -1e-6) & (pts[:, 2] <= hgt + 1e-6), abs(r - 0.12), np.inf))
+            z = pts[:, 2] - base(x, y)
+            dist = np.minimum(dist, np.where((z >= -1e-6) & (z <= hgt + 1e-6), abs(r - 0.12), np.inf))
         for x0, y0, x1, y1, hgt, _, _ in out["facades"]:
             a, b = np.array([x0, y0]), np.array([x1, y1])
             u = (b - a) / np.linalg.norm(b - a)
@@ -146,8 +166,8 @@ class TestDrawing:
         for x, y, trunk, radius, _ in out["vegetation"]:
             if trunk > 0:
                 r = np.hypot(pts[:, 0] - x, pts[:, 1] - y)
-                dist = np.minimum(dist, np.where(pts[:, 2] <= trunk + 1e-6, abs(r - 0.15), np.inf))
-            c = np.array([x, y, trunk + radius * (0.8 if trunk > 0 else 0.6)])
+                dist = np.minimum(dist, np.where(pts[:, 2] - base(x, y) <= trunk + 1e-6, abs(r - 0.15), np.inf))
+            c = np.array([x, y, base(x, y) + trunk + radius * (0.8 if trunk > 0 else 0.6)])
             dist = np.minimum(dist, abs(np.linalg.norm(pts - c, axis=1) - radius))
         assert len(pts) > 100 and dist.max() < 1e-3
 
