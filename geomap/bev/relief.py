@@ -89,8 +89,8 @@ class RaisedGround:
     Example:
         >>> c = Canvas(height=4, width=2)  # 15 x 15 m pixels
         >>> g = RaisedGround(GroundRelief(), torch.tensor([[0.0, 0.0], [0.0, 0.2], [0.0, 0.2], [0.0, 0.0]]), c)
-        >>> g.height(torch.tensor([[7.5, -7.5], [-7.5, -7.5], [0.0, -7.5], [40.0, 0.0]])).tolist()
-        [0.20000000298023224, 0.0, 0.10000000149011612, 0.0]
+        >>> [round(v, 6) for v in g.height(torch.tensor([[7.5, -7.5], [-7.5, -7.5], [0.0, -7.5], [40.0, 0.0]])).tolist()]
+        [0.2, 0.0, 0.1, 0.0]
     """
 
     base: GroundRelief
@@ -105,9 +105,9 @@ class RaisedGround:
     def height(self, xy: torch.Tensor) -> torch.Tensor:
         """Heights ``(...)`` of ego-frame points ``(..., 2)``: the base's plus the raised raster's."""
         c = self.canvas
-        gx = (xy[..., 0] - c.x_range[0]) / (c.x_range[1] - c.x_range[0]) * 2 - 1
-        gy = (xy[..., 1] - c.y_range[0]) / (c.y_range[1] - c.y_range[0]) * 2 - 1
-        grid = torch.stack([gx, gy], -1).reshape(1, 1, -1, 2).to(self.raised.dtype)
+        span = xy.new_tensor([c.x_range[1] - c.x_range[0], c.y_range[1] - c.y_range[0]])
+        lo = xy.new_tensor([c.x_range[0], c.y_range[0]])
+        grid = ((xy.reshape(1, 1, -1, 2) - lo) * (2.0 / span) - 1.0).to(self.raised.dtype)
         r = self.raised.to(grid.device)
         up = F.grid_sample(r[None, None], grid, mode="bilinear", padding_mode="zeros", align_corners=False)
         return self.base.height(xy) + up.reshape(xy.shape[:-1]).to(xy.dtype)
@@ -127,6 +127,9 @@ def relief_hits(rig: CameraRig, relief: GroundRelief, rays: torch.Tensor, t_max:
             grazing ray that dips under a crest for less than one step may pass it.
         iters: bisection steps after the first sign change.
 
+    Only the rays still above the surface are marched on (sky rays to ``t_max``); each ray's
+    arithmetic is that of marching all of them together.
+
     Returns:
         ``t`` ``(C, h, w)`` camera depth of the hit (``inf`` where none) and ``xyz`` ``(C, h, w, 3)``
         (0 where none).
@@ -138,31 +141,40 @@ def relief_hits(rig: CameraRig, relief: GroundRelief, rays: torch.Tensor, t_max:
         >>> bool(torch.allclose(t[0, -1], ground_hits(rig)[0][0, -1], rtol=1e-3))  # flat: the plane
         True
     """
-    c = rig.centres[:, None, None, :]
+    shape = rays.shape[:3]
+    o = rig.centres[:, None, None, :].expand_as(rays).reshape(-1, 3)
+    d = rays.reshape(-1, 3)
 
-    def f(t):  # ray height above the surface at camera depth t
-        p = c + t[..., None] * rays
-        return p[..., 2] - relief.height(p[..., :2])
+    def f(idx, t):  # ray height above the surface at camera depth t (rays idx)
+        p = o[idx] + t[:, None] * d[idx]
+        return p[:, 2] - relief.height(p[:, :2])
 
     ts = torch.logspace(math.log10(0.3), math.log10(t_max), steps, dtype=rays.dtype, device=rays.device)
-    lo = torch.zeros(rays.shape[:3], dtype=rays.dtype, device=rays.device)
+    n = d.shape[0]
+    lo = torch.zeros(n, dtype=rays.dtype, device=rays.device)
     hi = torch.full_like(lo, float("inf"))
-    found = torch.zeros_like(lo, dtype=torch.bool)
-    prev = lo.clone()
-    for t in ts:
-        below = (f(torch.full_like(lo, float(t))) <= 0) & ~found
-        lo = torch.where(below, prev, lo)
-        hi = torch.where(below, torch.full_like(lo, float(t)), hi)
-        found |= below
-        prev = torch.where(found, prev, torch.full_like(lo, float(t)))
-    hi_f = torch.where(found, hi, torch.ones_like(hi))
+    active = torch.arange(n, device=rays.device)  # rays not below the surface yet: only those are marched
+    prev = 0.0
+    for t in ts.tolist():
+        if not len(active):
+            break
+        below = f(active, torch.full((len(active),), t, dtype=rays.dtype, device=rays.device)) <= 0
+        hit = active[below]
+        lo[hit], hi[hit] = prev, t
+        active, prev = active[~below], t
+    found = torch.isfinite(hi)
+    idx = found.nonzero()[:, 0]
+    a, b = lo[idx], hi[idx]
     for _ in range(iters):
-        mid = 0.5 * (lo + hi_f)
-        below = f(mid) <= 0
-        hi_f = torch.where(below, mid, hi_f)
-        lo = torch.where(below, lo, mid)
-    t = torch.where(found, 0.5 * (lo + hi_f), torch.full_like(lo, float("inf")))
-    xyz = torch.where(found[..., None], c + torch.where(found, t, 0.0)[..., None] * rays, torch.zeros_like(rays))
+        mid = 0.5 * (a + b)
+        below = f(idx, mid) <= 0
+        b = torch.where(below, mid, b)
+        a = torch.where(below, a, mid)
+    t = torch.full_like(lo, float("inf"))
+    t[idx] = 0.5 * (a + b)
+    xyz = torch.zeros_like(d)
+    xyz[idx] = o[idx] + t[idx, None] * d[idx]
+    t, xyz = t.reshape(shape), xyz.reshape(*shape, 3)
     return t, xyz
 
 
