@@ -1,6 +1,8 @@
 """The non-flat synthetic ground: ray hits on the height field, and flat-ground lifting becomes wrong."""
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
@@ -57,3 +59,43 @@ def test_flat_ground_lifting_is_wrong_on_the_relief():
         err[rel] = float((bev - out["bev_texture"])[m].abs().mean())
         assert out["relief"].crown == pytest.approx(0.0) if rel == 0 else out["relief"].crown > 0
     assert err[1.5] > 3 * err[0.0]
+
+
+def _dense_march(rig, relief, rays, t_max=300.0, steps=192, iters=12):
+    """Reference: every ray marched at every step (the plain formulation of relief_hits)."""
+    c = rig.centres[:, None, None, :]
+
+    def f(t):
+        p = c + t[..., None] * rays
+        return p[..., 2] - relief.height(p[..., :2])
+
+    lo = torch.zeros(rays.shape[:3], dtype=rays.dtype)
+    hi = torch.full_like(lo, float("inf"))
+    found = torch.zeros_like(lo, dtype=torch.bool)
+    prev = lo.clone()
+    for t in torch.logspace(math.log10(0.3), math.log10(t_max), steps, dtype=rays.dtype):
+        below = (f(torch.full_like(lo, float(t))) <= 0) & ~found
+        lo, hi = torch.where(below, prev, lo), torch.where(below, torch.full_like(lo, float(t)), hi)
+        found |= below
+        prev = torch.where(found, prev, torch.full_like(lo, float(t)))
+    b = torch.where(found, hi, torch.ones_like(hi))
+    for _ in range(iters):
+        mid = 0.5 * (lo + b)
+        below = f(mid) <= 0
+        b, lo = torch.where(below, mid, b), torch.where(below, lo, mid)
+    return torch.where(found, 0.5 * (lo + b), torch.full_like(lo, float("inf")))
+
+
+def test_marching_only_the_active_rays_matches_the_dense_march():
+    from geomap.bev.relief import RaisedGround
+
+    rig = CameraRig.nuscenes((12, 20))
+    rays = pixel_rays(rig)
+    canvas = Canvas(height=60, width=30)
+    raised = torch.zeros(canvas.size)
+    raised[:, 20:25] = 0.15  # a raised strip, as a sidewalk
+    for relief in (GroundRelief.from_seed(5, 1.5), RaisedGround(GroundRelief.from_seed(1, 1.0), raised, canvas)):
+        t, _ = relief_hits(rig, relief, rays)
+        ref = _dense_march(rig, relief, rays)
+        assert torch.equal(torch.isinf(t), torch.isinf(ref)) and bool(torch.isinf(t).any())
+        torch.testing.assert_close(t[torch.isfinite(t)], ref[torch.isfinite(ref)], rtol=1e-6, atol=1e-6)
