@@ -54,3 +54,31 @@ def test_maptr_tiny_gpu_config_builds_and_steps_on_cpu(tmp_path):
     assert tr.step == 1 and math.isfinite(tr.history[-1]["loss"])
     assert torch.equal(stem, tr.net.backbone.conv1.weight)  # frozen stage
     assert not torch.equal(l4, tr.net.backbone.layer4[0].conv1.weight)
+
+
+def test_camera_world_cpu_builds_the_model_and_a_batch_of_the_rich_world():
+    from geomap.bev.scene import Appearance
+    from geomap.engine.stream import collate_train
+
+    cfg = load_config(CONFIGS / "camera_world_cpu.yaml",
+                      ["data.image_size=[32, 56]", "data.train_frames=2", "data.val_frames=1", "data.workers=0",
+                       "model.num_queries=6"])
+    assert cfg.appearance_config() == Appearance.rich()  # the rich world, as documented in its header
+    assert cfg.data.relief > 0 and cfg.data.rig_jitter != (0.0, 0.0) and cfg.data.input == "camera"
+    mc = cfg.model_config()
+    assert mc.lifting.kind == "gkt" and mc.lifting.kernel == (3, 5) and mc.bev_size == (50, 25)
+    tr = Trainer(cfg, progress=False)
+    inputs, targets = collate_train([tr.train_set[(k, k)] for k in range(2)])
+    assert inputs["images"].shape == (2, 6, 3, 32, 56) and inputs["cam_to_ego"].shape == (2, 6, 4, 4)
+    assert not torch.equal(inputs["cam_to_ego"][0], inputs["cam_to_ego"][1])  # rig jitter per sample
+    with torch.no_grad():
+        out = tr.net(inputs)
+    assert out["logits"][-1].shape == (2, 6, 3) and bool(torch.isfinite(out["points"][-1]).all())
+    # the views are the rich world's: the same sample without the appearance differs
+    from geomap.engine.inputs import InputBuilder
+
+    b = tr.builder
+    plain = InputBuilder("camera", tr.canvas, image_size=b.image_size, classes=tr.classes, image_scale=b.image_scale,
+                         rig_jitter=b.rig_jitter, relief=b.relief)
+    frame = tr.train_set.dataset[0]["frame"]
+    assert not torch.equal(plain.sample(frame, 5)["images"], b.sample(frame, 5)["images"])
