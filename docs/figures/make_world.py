@@ -1,8 +1,9 @@
 """Draw docs/figures/world.png: the synthetic camera world of one frame, plain and with an Appearance.
 
 Rows: the CAM_FRONT, CAM_FRONT_RIGHT and CAM_FRONT_LEFT views of synthetic frame 3 (non-flat ground, ``relief=1``) as the plain
-views, with ``Appearance.rich()`` (poles, facades, trees and bushes, per-sample light, light fog,
-texture variation) and with ``Appearance.rich()`` plus dense fog and a wet road.
+views, with ``Appearance.rich()`` (poles, facades behind raised paved sidewalks, trees and bushes,
+per-sample light with cast shadows, light fog, texture variation) and with ``Appearance.rich()``
+plus dense fog and a wet road.
 
     python docs/figures/make_world.py        # about 20 s on one CPU core
 """
