@@ -1,14 +1,21 @@
 """The two training recipes of the MapVR paper: ``maptr`` (baseline) and ``mapvr``.
 
-Weights are the paper's (MapVR, NeurIPS 2023) and its public code's:
+Weights are the paper's (MapVR, NeurIPS 2023) and its public code's, but for ``mapvr``'s
+direction term:
 
 ========== ============================== ==================================
 recipe     loss                           Hungarian matching cost
 ========== ============================== ==================================
 maptr      focal 2, L1 5, GT-dir 0.005    focal 2, L1 5
 mapvr      focal 2, L1 1, dice 15,        focal 2, L1 1, dice 10
-           self-dir 0.002
+           half-angle self-dir 0.05
 ========== ============================== ==================================
+
+The paper's self-direction term is ``1 - cos`` of consecutive predicted segments with weight
+0.002 (``dir_mode="self", dir_weight=0.002``). ``1 - cos`` has no gradient where a polyline
+folds back on itself, and with the paper's weak L1 the dice term leaves the points free to
+slide along a line out of order, so the predicted lines zig-zag. ``mapvr`` uses the half-angle
+form ``1 - cos(theta / 2)`` (``dir_mode="self_half"``) with weight 0.05, which pulls at reversals.
 
 Soft rendering uses ``tau_line = 2``, ``tau_polygon = 4`` (squared pixel distance), masks at
 256 x 128 for the loss and 128 x 64 for the matching cost. ``mapvr`` renders the ground truth
@@ -18,8 +25,8 @@ does: its dice weight 15 was tuned for that pull; with the exact backward the di
 outweighs L1 and slides the points along the lines out of order (zig-zag polylines).
 
 >>> r = get_recipe("mapvr")
->>> r.dice_weight, r.match_dice_weight, r.dir_mode, r.line_grad
-(15.0, 10.0, 'self', 'public')
+>>> r.dice_weight, r.match_dice_weight, r.dir_mode, r.dir_weight, r.line_grad
+(15.0, 10.0, 'self_half', 0.05, 'public')
 >>> get_recipe("maptr", l1_weight=2.0).l1_weight
 2.0
 """
@@ -178,8 +185,8 @@ class Recipe:
 RECIPES: dict[str, Recipe] = {
     "maptr": Recipe(name="maptr", cls_weight=2.0, l1_weight=5.0, dice_weight=0.0, dir_weight=0.005,
                     dir_mode="gt", match_cls_weight=2.0, match_l1_weight=5.0, match_dice_weight=0.0),
-    "mapvr": Recipe(name="mapvr", cls_weight=2.0, l1_weight=1.0, dice_weight=15.0, dir_weight=0.002,
-                    dir_mode="self", match_cls_weight=2.0, match_l1_weight=1.0, match_dice_weight=10.0,
+    "mapvr": Recipe(name="mapvr", cls_weight=2.0, l1_weight=1.0, dice_weight=15.0, dir_weight=0.05,
+                    dir_mode="self_half", match_cls_weight=2.0, match_l1_weight=1.0, match_dice_weight=10.0,
                     gt_render="fixed", line_grad="public"),
 }
 """The named recipes (the paper's weights)."""

@@ -210,7 +210,7 @@ def _reference_loss(recipe, gts, logits_l, points_l, matches, size, canvas=Canva
                     dice = dice + 1 - (2 * (pm * gm).sum() + 1) / (pm.sum() + gm.sum() + 1)
                 pm_m, gt_m = pred * span, variant * span
                 dp = pm_m[1:] - pm_m[:-1]
-                if recipe.dir_mode == "self":
+                if recipe.dir_mode == "self":  # the paper's MapVR
                     for i in range(dp.shape[0] - 1):
                         dirl = dirl + 1 - torch.nn.functional.cosine_similarity(dp[i], dp[i + 1], dim=0, eps=0)
                 elif recipe.dir_mode == "self_half":  # 1 - cos(theta / 2) = 1 - sqrt((1 + cos) / 2)
@@ -231,7 +231,7 @@ def _reference_loss(recipe, gts, logits_l, points_l, matches, size, canvas=Canva
 
 @pytest.mark.parametrize("name,polygon_render,extra", [
     ("maptr", "polygon", {}), ("mapvr", "polygon", {}), ("mapvr", "line", {}),
-    ("mapvr", "polygon", {"l1_weight": 5.0, "l1_polygon_weight": 0.5, "dir_mode": "self_half", "dir_weight": 0.3}),
+    ("mapvr", "polygon", {"l1_weight": 5.0, "l1_polygon_weight": 0.5, "dir_mode": "self", "dir_weight": 0.3}),
 ])
 def test_criterion_matches_reference(name, polygon_render, extra):
     recipe = get_recipe(name, loss_render_size=(40, 20), match_render_size=(20, 10), polygon_render=polygon_render,
@@ -400,7 +400,7 @@ class TestExceptions:
 
     def test_recipes(self):
         r = get_recipe("mapvr")
-        assert (r.cls_weight, r.l1_weight, r.dice_weight, r.dir_weight) == (2.0, 1.0, 15.0, 0.002)
+        assert (r.cls_weight, r.l1_weight, r.dice_weight, r.dir_weight, r.dir_mode) == (2.0, 1.0, 15.0, 0.05, "self_half")
         assert (r.match_cls_weight, r.match_l1_weight, r.match_dice_weight) == (2.0, 1.0, 10.0)
         m = get_recipe("maptr")
         assert (m.cls_weight, m.l1_weight, m.dice_weight, m.dir_weight, m.dir_mode) == (2.0, 5.0, 0.0, 0.005, "gt")
