@@ -175,6 +175,10 @@ def load_model(checkpoint, device=None):
     state = load_checkpoint(checkpoint)
     if not isinstance(state.get("model_config"), dict) or not isinstance(state.get("config"), dict):
         raise ValueError(f"checkpoint {str(checkpoint)!r}: has no model/run config (not written by geomap train)")
+    if "pillar_time_lag" not in state["model_config"]:  # written before the points' time lag (9 pillar inputs)
+        state["model_config"]["pillar_time_lag"] = False
+        if isinstance(state["config"].get("model"), dict):
+            state["config"]["model"]["pillar_time_lag"] = False
     try:
         cfg = TrainConfig.from_dict(state["config"])  # typed and validated
         if cfg.model_config().to_dict() != ModelConfig.from_dict(state["model_config"]).to_dict():

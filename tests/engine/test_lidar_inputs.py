@@ -116,3 +116,22 @@ def test_relief_reaches_the_sweep(option):
     # the ground returns lie on the cameras' relief of the same seed (to the 1 m mesh's accuracy)
     z_ground = GroundRelief.from_seed(7, 1.0).height(torch.as_tensor(got[:, :2], dtype=torch.float64)).numpy()
     assert np.median(np.abs(got[:, 2] - z_ground)) < 0.05 < np.median(np.abs(got[:, 2]))
+
+
+def test_a_checkpoint_from_before_the_time_lag_loads(tmp_path):
+    # checkpoints written before the points carried a time lag have no pillar_time_lag and 9 pillar inputs
+    import torch
+
+    from geomap.engine.checkpoint import save_checkpoint
+    from geomap.engine.predict import load_model
+    from geomap.model import MapVRNet
+
+    cfg = TrainConfig.from_dict({"data": {"input": "lidar"}, "model": {"pillar_time_lag": False}})
+    old = MapVRNet(cfg.model_config())
+    config, model_config = cfg.to_dict(), cfg.model_config().to_dict()
+    del config["model"]["pillar_time_lag"], model_config["pillar_time_lag"]
+    path = save_checkpoint(tmp_path / "old.pt", model=old, step=1, config=config, model_config=model_config)
+    net, got = load_model(path)
+    assert got.model_config().pillar_time_lag is False
+    for (k, a), b in zip(old.state_dict().items(), net.state_dict().values()):
+        assert torch.equal(a, b), k
