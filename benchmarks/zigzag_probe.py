@@ -29,20 +29,21 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 from _machine import cpu_name
 
-VARIANTS = {  # each changes one field from mapvr with the exact line backward
+PAPER = {"line_grad": "exact", "dir_mode": "self", "dir_weight": 0.002}  # the paper's terms, exact backward
+VARIANTS = {  # each changes a field or two from the paper's mapvr with the exact line backward
     "maptr": ("maptr", {}),
-    "mapvr exact": ("mapvr", {"line_grad": "exact"}),
-    "mapvr public (the default)": ("mapvr", {}),
-    "mapvr exact gt_render=dense": ("mapvr", {"line_grad": "exact", "gt_render": "dense"}),
-    "mapvr exact dice 5": ("mapvr", {"line_grad": "exact", "dice_weight": 5.0}),
-    "mapvr exact dice 0": ("mapvr", {"line_grad": "exact", "dice_weight": 0.0}),
-    "mapvr exact l1 5": ("mapvr", {"line_grad": "exact", "l1_weight": 5.0}),
-    "mapvr exact dir self 0.02": ("mapvr", {"line_grad": "exact", "dir_weight": 0.02}),
-    "mapvr exact dir 0": ("mapvr", {"line_grad": "exact", "dir_weight": 0.0}),
-    "mapvr exact dir gt 0.005": ("mapvr", {"line_grad": "exact", "dir_mode": "gt", "dir_weight": 0.005}),
-    "mapvr exact dir self_half 0.02": ("mapvr", {"line_grad": "exact", "dir_mode": "self_half", "dir_weight": 0.02}),
-    "mapvr exact dir self_half 0.1": ("mapvr", {"line_grad": "exact", "dir_mode": "self_half", "dir_weight": 0.1}),
-    "mapvr public dir self_half 0.02": ("mapvr", {"dir_mode": "self_half", "dir_weight": 0.02}),
+    "mapvr paper exact": ("mapvr", PAPER),
+    "mapvr paper public": ("mapvr", {**PAPER, "line_grad": "public"}),
+    "mapvr paper exact gt_render=dense": ("mapvr", {**PAPER, "gt_render": "dense"}),
+    "mapvr paper exact dice 5": ("mapvr", {**PAPER, "dice_weight": 5.0}),
+    "mapvr paper exact dice 0": ("mapvr", {**PAPER, "dice_weight": 0.0}),
+    "mapvr paper exact l1 5": ("mapvr", {**PAPER, "l1_weight": 5.0}),
+    "mapvr paper exact dir self 0.02": ("mapvr", {**PAPER, "dir_weight": 0.02}),
+    "mapvr paper exact dir 0": ("mapvr", {**PAPER, "dir_weight": 0.0}),
+    "mapvr paper exact dir gt 0.005": ("mapvr", {**PAPER, "dir_mode": "gt", "dir_weight": 0.005}),
+    "mapvr paper exact dir self_half 0.02": ("mapvr", {**PAPER, "dir_mode": "self_half", "dir_weight": 0.02}),
+    "mapvr exact (half-angle 0.05)": ("mapvr", {"line_grad": "exact"}),
+    "mapvr (the default: public, half-angle 0.05)": ("mapvr", {}),
 }
 
 
@@ -122,6 +123,8 @@ def main(argv=None) -> int:
     for name, r in rows.items():
         lines.append(f"| {name} | {r['jaggedness']:.3f} | {r['spacing_cv']:.3f} | {r['point_dist_m']:.3f} | "
                      f"{r['time_s']:.0f} |")
+    lines += ["", "`paper`: the paper's mapvr terms (self-direction `1 - cos` at 0.002), with the exact or the public "
+              "kernel's line backward; the rows without it use the `mapvr` default's half-angle self-direction at 0.05."]
     args.out.write_text("\n".join(lines) + "\n")
     (args.out.with_suffix(".json")).write_text(json.dumps({"command": cmd, "rows": rows}, indent=1))
     print("\n".join(lines))
