@@ -248,13 +248,18 @@ def write_aggregates(results_dir: Path, runs_dir: Path) -> list[Path]:
                       f"`{agg['command']}`", ""] + _table(agg) + [""]
         _keep_analysis(results_dir / "train_ablations.md", lines)
         written += [results_dir / "train_ablations.json", results_dir / "train_ablations.md"]
+        # every ablation's seed-0 curve beside the comparison's seed 0 of each recipe
+        seed0 = [r for t, rs in tags.items() for r in rs if r["seed"] == 0]
+        curves = draw_compare_curves(seed0, results_dir / "train_ablations_curves.png",
+                                     group=lambda r: f"{r['recipe']} {r['tag']}")
+        written += [curves] if curves else []
     return written
 
 
-def draw_compare_curves(runs: list[dict], path: Path) -> Path | None:
+def draw_compare_curves(runs: list[dict], path: Path, group=None) -> Path | None:
     """The synthetic validation curves (AP_raster, AP_Chamfer, jaggedness against the step) of
-    every run, one colour per recipe, one line per seed. Returns the PNG path (``None`` without
-    curves)."""
+    every run, one colour per recipe (or per ``group(run)``, a label), one line per seed.
+    Returns the PNG path (``None`` without curves)."""
     runs = [r for r in runs if r.get("curve")]
     if not runs:
         return None
@@ -266,13 +271,17 @@ def draw_compare_curves(runs: list[dict], path: Path) -> Path | None:
     from geomap._io import save_figure
 
     colours = {"maptr": "tab:blue", "mapvr": "tab:red"}
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    if group is not None:  # one colour per group label, a line per run
+        labels = sorted({group(r) for r in runs})
+        colours = {g: plt.get_cmap("tab20")(i % 20) for i, g in enumerate(labels)}
+    name = group or (lambda r: r["recipe"])
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8) if group is None else (15, 5))
     for ax, (key, label) in zip(axes, (("ap_raster", "AP_raster"), ("ap_chamfer", "AP_Chamfer"),
                                        ("jaggedness", "jaggedness (score >= 0.3)"))):
-        for r in sorted(runs, key=lambda r: (r["recipe"], r["seed"])):
+        for r in sorted(runs, key=lambda r: (name(r), r["seed"])):
             pts = [(c["step"], c[key]) for c in r["curve"] if c.get(key) is not None]
-            ax.plot(*zip(*pts), color=colours.get(r["recipe"], "k"), alpha=0.8, lw=1.2,
-                    label=f"{r['recipe']} seed {r['seed']}")
+            ax.plot(*zip(*pts), color=colours.get(name(r), "k"), alpha=0.8, lw=1.2,
+                    label=f"{name(r)} seed {r['seed']}")
         ax.set_xlabel("step")
         ax.set_title(f"{label}, synthetic val", fontsize=9)
         ax.grid(alpha=0.3)

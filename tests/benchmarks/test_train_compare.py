@@ -62,6 +62,13 @@ def test_write_aggregates(tmp_path):
     abl = json.loads((tmp_path / "train_ablations.json").read_text())["ablations"]
     assert abl["dice5"]["recipes"]["mapvr"]["synthetic"]["ap_chamfer"]["mean"] == 52.0
     assert math.isclose(abl["dice5"]["recipes"]["mapvr"]["jaggedness"]["synthetic"]["mean"], 0.1)
+    # with curves, the ablations' figure (one colour per recipe and tag) is drawn too
+    curve = [{"step": s, "ap_chamfer": 1.0 * s, "ap_raster": 0.5 * s, "jaggedness": 0.1} for s in (1, 2)]
+    for p in runs_dir.glob("*/*.json"):
+        p.write_text(json.dumps(dict(json.loads(p.read_text()), curve=curve)))
+    written = write_aggregates(tmp_path, runs_dir)
+    assert (tmp_path / "train_ablations_curves.png").read_bytes()[:4] == b"\x89PNG"
+    assert tmp_path / "train_ablations_curves.png" in written
 
 
 def test_bev_picture_of_the_lowest_paired_seed(tmp_path):
