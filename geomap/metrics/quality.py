@@ -89,27 +89,18 @@ def spacing_cv(points) -> float:
     return float(s.std() / s.mean())
 
 
-def _resample(p: np.ndarray, n: int) -> np.ndarray:
-    """``n`` points equally spaced by arc length along ``p`` (``np.interp``; ends kept)."""
-    seg = np.hypot(*np.diff(p, axis=0).T)
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
-    if cum[-1] <= 0:
-        return np.repeat(p[:1], n, axis=0)
-    keep = np.concatenate([[True], seg > 0])
-    t = np.linspace(0.0, cum[-1], n)
-    return np.stack([np.interp(t, cum[keep], p[keep, 0]), np.interp(t, cum[keep], p[keep, 1])], axis=1)
-
-
 def _resample_many(polylines: list[np.ndarray], n: int) -> list[np.ndarray]:
-    """:func:`_resample` of every polyline, all those of one point count at once (the last point
-    at or before each target arc length by comparison, chunked to bound memory)."""
+    """Each polyline resampled to ``n`` points equally spaced by arc length (ends kept; a polyline
+    of zero length gives ``n`` copies of its first point), all those of one point count at once:
+    the last point at or before each target arc length by comparison, chunked to bound memory."""
     out: list = [None] * len(polylines)
     sizes = np.array([len(p) for p in polylines], dtype=np.int64)
     t01 = np.linspace(0.0, 1.0, n)
     for P in np.unique(sizes):
         idx = np.flatnonzero(sizes == P)
-        for lo in range(0, idx.size, max(1, 4_000_000 // (n * int(P)))):
-            rows = idx[lo:lo + max(1, 4_000_000 // (n * int(P)))]
+        chunk = max(1, 4_000_000 // (n * int(P)))
+        for lo in range(0, idx.size, chunk):
+            rows = idx[lo:lo + chunk]
             p = np.stack([np.asarray(polylines[i], dtype=np.float64) for i in rows])  # (e, P, 2)
             seg = np.hypot(*np.moveaxis(np.diff(p, axis=1), -1, 0))
             cum = np.concatenate([np.zeros((len(rows), 1)), np.cumsum(seg, axis=1)], axis=1)
@@ -120,8 +111,9 @@ def _resample_many(polylines: list[np.ndarray], n: int) -> list[np.ndarray]:
                 frac = np.where(c1 > c0, (t - c0) / (c1 - c0), 0.0)
             a, b = np.take_along_axis(p, j[..., None], 1), np.take_along_axis(p, j[..., None] + 1, 1)
             res = a + frac[..., None] * (b - a)
-            res[:, -1] = np.where((cum[:, -1] > 0)[:, None], p[:, -1], p[:, 0])  # ends kept
-            res[cum[:, -1] <= 0] = p[cum[:, -1] <= 0, :1]
+            res[:, -1] = p[:, -1]  # ends kept
+            flat = cum[:, -1] <= 0
+            res[flat] = p[flat, :1]
             for k, i in enumerate(rows):
                 out[i] = res[k]
     return out

@@ -288,9 +288,7 @@ class SetCriterion(nn.Module):
         diff = (points[b_idx, q_idx] - batch.perms[g_idx, k_idx]).abs().sum((-2, -1))
         w = self.recipe.l1_polygon_weight
         if w is not None and self.recipe.l1_weight > 0:  # per class: polygons get w / l1_weight
-            poly = torch.zeros(max(self.classes.ids) + 1, dtype=torch.bool, device=diff.device)
-            poly[list(self.classes.polygon_ids)] = True
-            diff = torch.where(poly[batch.labels[g_idx]], diff * (w / self.recipe.l1_weight), diff)
+            diff = torch.where(batch.is_polygon[g_idx], diff * (w / self.recipe.l1_weight), diff)
         return diff.sum() / batch.num_gts
 
     def loss_dice(self, layer, logits, points, matched, batch) -> torch.Tensor:
@@ -349,7 +347,9 @@ class SetCriterion(nn.Module):
         render = lambda size: render_targets(targets, size, r, self.classes, self.renderer, dtype, device)[0]  # noqa: E731
         span = torch.tensor([self.canvas.x_range[1] - self.canvas.x_range[0],
                              self.canvas.y_range[1] - self.canvas.y_range[0]], dtype=dtype, device=device)
+        is_polygon = torch.isin(labels, torch.tensor(self.classes.polygon_ids, dtype=labels.dtype, device=device))
         return _Batch(labels=labels, num_gts=max(num_gts, 1.0), offsets=offsets, perms=perms, span=span,
+                      is_polygon=is_polygon,
                       match_masks=render(r.match_render_size) if r.match_dice_weight > 0 else None,
                       loss_masks=render(r.loss_render_size) if r.dice_weight > 0 else None)
 
@@ -374,6 +374,7 @@ class _Batch:
     offsets: list                 # sample b's ground truths are rows offsets[b]:offsets[b + 1]
     perms: torch.Tensor | None    # (G, K, N, 2) their variants (padded to the batch's K)
     span: torch.Tensor            # (2,) metres per normalized unit
+    is_polygon: torch.Tensor      # (G,) bool: ground truth of a polygon class
     match_masks: torch.Tensor | None
     loss_masks: torch.Tensor | None
     dice: tuple | None = None     # per layer (M,) dice of the matched predictions

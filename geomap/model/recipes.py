@@ -125,6 +125,9 @@ class Recipe:
         if v is not None:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0 or v == float("inf"):
                 raise ValueError(f"l1_polygon_weight: expected None or a finite number >= 0, got {v!r}")
+            if v > 0 and self.l1_weight == 0:
+                raise ValueError(f"l1_polygon_weight: {v!r} > 0 needs l1_weight > 0 (the L1 term is off), "
+                                 f"got l1_weight={self.l1_weight!r}")
             set_("l1_polygon_weight", float(v))
         if not 0.0 <= float(self.focal_alpha) <= 1.0:
             raise ValueError(f"focal_alpha: expected a value in [0, 1], got {self.focal_alpha!r}")

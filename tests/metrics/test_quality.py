@@ -126,7 +126,16 @@ def test_batched_figures_equal_the_per_element_loop():
 
 
 def test_batched_resampling_equals_np_interp():
-    from geomap.metrics.quality import _resample, _resample_many
+    from geomap.metrics.quality import _resample_many
+
+    def _resample(p, n):  # the reference: np.interp per polyline, zero-length segments dropped
+        seg = np.hypot(*np.diff(p, axis=0).T)
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        if cum[-1] <= 0:
+            return np.repeat(p[:1], n, axis=0)
+        keep = np.concatenate([[True], seg > 0])
+        t = np.linspace(0.0, cum[-1], n)
+        return np.stack([np.interp(t, cum[keep], p[keep, 0]), np.interp(t, cum[keep], p[keep, 1])], axis=1)
 
     rng = np.random.default_rng(1)
     lines = []

@@ -417,6 +417,8 @@ class TestExceptions:
             get_recipe("mapvr", gt_render="sparse")
         with pytest.raises(ValueError, match="l1_polygon_weight"):
             get_recipe("mapvr", l1_polygon_weight=-1.0)
+        with pytest.raises(ValueError, match="needs l1_weight > 0"):
+            get_recipe("mapvr", l1_weight=0.0, l1_polygon_weight=1.0)
         with pytest.raises(ValueError, match="dir_mode"):
             get_recipe("mapvr", dir_mode="half")
         assert get_recipe("mapvr", l1_polygon_weight=2).l1_polygon_weight == 2.0
