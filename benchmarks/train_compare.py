@@ -102,7 +102,7 @@ def run_one(recipe: str, seed: int, args, av2_frames_list) -> dict:
     out.update({"step_time_s": result["step_time_s"], "wall_s": wall,
                 "budget": {"steps": cfg.train.steps, "batch_size": cfg.train.batch_size,
                            "samples": cfg.train.steps * cfg.train.batch_size, "train_frames": cfg.data.train_frames,
-                           "val_frames": cfg.data.val_frames, "queries": args.queries, "lr": args.lr,
+                           "val_frames": cfg.data.val_frames, "queries": cfg.model.num_queries, "lr": cfg.train.lr,
                            "config": Path(args.config).name},
                 "final_loss": train_recs[-1]["loss"] if train_recs else None,
                 "curve": [{"step": r["step"], **{k: r[k]["mean"] for k in METRICS if k in r},
@@ -336,12 +336,12 @@ def _child_argv(args, recipe: str, seed: int) -> list[str]:
 
 
 def add_run_arguments(ap, *, steps: int, batch: int, train_frames: int, val_frames: int, runs: str,
-                      quick: str, val_every: int = 100) -> None:
+                      quick: str, val_every: int = 100, queries: int = 30) -> None:
     """The options every training study shares (budget, data, threads, output folders)."""
     ap.add_argument("--steps", type=int, default=steps)
     ap.add_argument("--batch", type=int, default=batch)
     ap.add_argument("--lr", type=float, default=2e-3)
-    ap.add_argument("--queries", type=int, default=30,
+    ap.add_argument("--queries", type=int, default=queries,
                     help="instance queries (synthetic frames hold about 5-20 elements; 50 in MapTR)")
     ap.add_argument("--train-frames", type=int, default=train_frames)
     ap.add_argument("--val-frames", type=int, default=val_frames)
@@ -357,7 +357,7 @@ def add_run_arguments(ap, *, steps: int, batch: int, train_frames: int, val_fram
 def _parse(argv):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_run_arguments(ap, steps=5000, batch=4, train_frames=2048, val_frames=64, runs="train_compare",
-                      quick="a smoke run: 12 steps, 8 val frames", val_every=250)
+                      quick="a smoke run: 12 steps, 8 val frames", val_every=250, queries=50)
     ap.add_argument("--config", type=Path, default=ROOT / "configs" / "baseline_cpu.yaml",
                     help="the runs' config (model, data, schedule); the options here override it")
     ap.add_argument("--av2-frames", type=int, default=48)

@@ -11,7 +11,7 @@ device: cpu
 out_dir: runs/baseline_cpu
 model:
   preset: tiny
-  num_queries: 30
+  num_queries: 50   # 30 -> 50: +10.6 AP_Chamfer at 5,000 steps (train_tuning.md, section 5)
   bev_size: [64, 32]
 data:
   source: synthetic
