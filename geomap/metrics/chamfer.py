@@ -25,6 +25,11 @@ import numpy as np
 import shapely
 
 from ._pool import worker_pool
+
+try:  # the compiled loops; without numba the NumPy functions below compute the same numbers
+    from . import _chamfer_kernels as _kernels
+except ImportError:  # pragma: no cover - numba is a dependency
+    _kernels = None
 from ._frames import PackedFrame, begin_evaluation, chunked, pack_frame
 from .config import ChamferConfig, config_or_default
 
@@ -195,6 +200,8 @@ def chamfer_scores(pred, gt, buffer: float = 2.0) -> np.ndarray:
 
 def _chunks(R):
     """Chunk centres ``(N, c, 2)`` (float32) and radii ``(N, c)`` of resampled lines ``(N, n, 2)``."""
+    if _kernels is not None:
+        return _kernels.chunks(np.ascontiguousarray(R, np.float64))
     N, n = R.shape[:2]
     c = -(-n // _CHUNK)
     pad = c * _CHUNK - n
@@ -292,25 +299,33 @@ def _block_minima(Pch, Gch, pi, gj):
     return rmin, cmin
 
 
-def _prefilter_sure(P, G, mins, width, min_len=5.0, margin=0.5):
-    """Conservative test that the width-buffers of P and G intersect (True = surely).
+def _line_lengths(L):
+    """``(N,)`` polyline lengths of lines ``(N, n, 2)``."""
+    dx = L[:, 1:, 0] - L[:, :-1, 0]
+    dy = L[:, 1:, 1] - L[:, :-1, 1]
+    return np.sqrt(dx * dx + dy * dy).sum(-1)
+
+
+def _prefilter_sure(P, G, ii, jj, mins, width, min_len=5.0, margin=0.5):
+    """Conservative test that the width-buffers of ``P[ii]`` and ``G[jj]`` intersect (True = surely).
 
     A point ``p_i`` (interior vertex of P, away from its ends) lies within ``m_i`` of a vertex of
     G whose distance to G's endpoints exceeds ``2 m_i + margin``: its nearest point on G is not
     an endpoint, so with ``m_i <= width - 0.1`` it is inside G's flat-capped buffer; it is on P,
-    so inside P's buffer."""
-    K, n = P.shape[:2]
-
-    def length(L):
-        dx = L[:, 1:, 0] - L[:, :-1, 0]
-        dy = L[:, 1:, 1] - L[:, :-1, 1]
-        return np.sqrt(dx * dx + dy * dy).sum(-1)
+    so inside P's buffer. ``mins`` ``(K, n)``: each point of ``P[ii]``'s distance to ``G[jj]``."""
+    n = P.shape[1]
+    pu, pinv = np.unique(ii, return_inverse=True)
+    gu, ginv = np.unique(jj, return_inverse=True)
+    long_enough = (_line_lengths(P[pu]) >= min_len)[pinv] & (_line_lengths(G[gu]) >= min_len)[ginv]
+    if _kernels is not None:
+        return _kernels.prefilter_sure(P, G, ii, jj, mins, long_enough, float(width), float(margin))
 
     def dist(a, b):
         dx = a[..., 0] - b[..., 0]
         dy = a[..., 1] - b[..., 1]
         return np.sqrt(dx * dx + dy * dy)
 
+    P, G = P[ii], G[jj]
     Pi = P[:, 1:n - 1]
     m = mins[:, 1:n - 1]
     ok = m <= width - 0.1
@@ -318,7 +333,7 @@ def _prefilter_sure(P, G, mins, width, min_len=5.0, margin=0.5):
     ok &= dist(Pi, G[:, -1:]) > 3 * m + margin
     ok &= dist(Pi, P[:, :1]) > margin
     ok &= dist(Pi, P[:, -1:]) > margin
-    return ok.any(-1) & (length(P) >= min_len) & (length(G) >= min_len)
+    return ok.any(-1) & long_enough
 
 
 # ---------------------------------------------------------------------------------------------
@@ -330,55 +345,116 @@ class _Compiled:
         self.class_ids = cfg.classes.ids
         self.tmax = max(cfg.thresholds)
         self.dense = self.tmax >= 100  # pruning needs unscored pairs (-100) to lose
+        ids = np.asarray(self.class_ids, np.int64)
+        self._sorted = np.argsort(ids, kind="stable")
+        self._ids_sorted = ids[self._sorted]
+
+    def position(self, cls: np.ndarray) -> np.ndarray:
+        """The positions in the class table of class ids ``cls`` (all of them in the table)."""
+        return self._sorted[np.searchsorted(self._ids_sorted, cls)]
+
+
+class _Instances:
+    """The instances of one side (ground truth or predictions) of a chunk of frames: instance
+    ``k`` (frame ``frame[k]``, class position ``cls[k]`` in the class table) owns the points
+    ``pts[start[k]:start[k] + length[k]]``."""
+
+    def __init__(self, pts, cls, start, length, frame, score, resample):
+        self.pts, self.cls, self.start, self.length = pts, cls, start, length
+        self.frame, self.score, self.resample = frame, score, resample
+
+    def __len__(self):
+        return len(self.start)
+
+    def boxes(self) -> np.ndarray:
+        """``(N, 4)`` boxes ``(xmin, ymin, xmax, ymax)`` of the raw points (the resampled points
+        lie on the polyline, so inside these boxes)."""
+        if _kernels is not None:
+            return _kernels.raw_boxes(self.pts, self.start, self.length)
+        if not len(self):
+            return np.zeros((0, 4))
+        out = np.empty((len(self), 4))
+        for k, (s, n) in enumerate(zip(self.start.tolist(), self.length.tolist())):
+            q = self.pts[s:s + n]
+            out[k, :2], out[k, 2:] = q.min(0), q.max(0)
+        return out
+
+    def resampled(self, needed, n: int) -> np.ndarray:
+        """``(N, n, 2)`` resampled points of the instances ``needed`` (other rows stay zero);
+        instances with ``resample`` False keep their ``n`` raw points."""
+        out = np.zeros((len(self), n, 2))
+        needed = np.asarray(needed, np.int64)
+        todo, raw = needed[self.resample[needed]], needed[~self.resample[needed]]
+        if len(todo):
+            if _kernels is not None:
+                out[todo] = _kernels.resample_rows(self.pts, self.start, self.length, todo, n)
+            else:
+                out[todo] = resample_polylines([self.points(k) for k in todo.tolist()], num=n)
+        for k in raw.tolist():
+            out[k] = self.points(k)
+        return out
+
+    def points(self, k: int) -> np.ndarray:
+        return self.pts[self.start[k]:self.start[k] + self.length[k]]
+
+
+def _short_gt_error(f, k):
+    return ValueError(f"{f.where}, gt[{k}], field 'pts': a ground truth needs at least 2 points for AP_Chamfer, "
+                      f"got {int(f.gt_off[k + 1] - f.gt_off[k])} (MapTR's evaluator crashes on it; "
+                      f"ChamferConfig(skip_short_gt=True) skips such instances)")
 
 
 def _collect_chunk(frames, comp):
-    """Instances of a chunk of frames, not yet resampled: per frame (gt list, dt list) of
-    records ``[class, raw points, score, needs_resampling]``."""
+    """The chunk's ground truths and predictions as two :class:`_Instances`. Predictions with
+    fewer than 2 points are dropped (MapTR's evaluator skips them); so are such ground truths
+    with ``skip_short_gt`` (otherwise they are an error)."""
     cfg = comp.cfg
-    n = cfg.num_samples
-    per_frame = []
-    for f in frames:
-        gts, dts = [], []
-        for k in range(len(f.gt_cls)):
-            p = f.gt_points(k)
-            if len(p) < 2:
-                if cfg.skip_short_gt:
-                    continue
-                raise ValueError(f"{f.where}, gt[{k}], field 'pts': a ground truth needs at least 2 points for "
-                                 f"AP_Chamfer, got {len(p)} (MapTR's evaluator crashes on it; "
-                                 f"ChamferConfig(skip_short_gt=True) skips such instances)")
-            gts.append([int(f.gt_cls[k]), p, None, True])
-        for k in range(len(f.dt_cls)):
-            p = f.dt_points(k)
-            if len(p) < 2:
-                continue
-            dts.append([int(f.dt_cls[k]), p, float(f.dt_score[k]), not (cfg.resample_exact_length and len(p) == n)])
-        per_frame.append((gts, dts))
-    return per_frame
+    sides = []
+    for key in ("gt", "dt"):
+        pts, cls, start, length, frame, score = [], [], [], [], [], []
+        base = 0
+        for fi, f in enumerate(frames):
+            off = f.gt_off if key == "gt" else f.dt_off
+            lens = np.diff(off)
+            keep = lens >= 2
+            if key == "gt" and not keep.all() and not cfg.skip_short_gt:
+                raise _short_gt_error(f, int(np.flatnonzero(~keep)[0]))
+            pts.append(f.gt_pts if key == "gt" else f.dt_pts)
+            cls.append((f.gt_cls if key == "gt" else f.dt_cls)[keep])
+            start.append(off[:-1][keep] + base)
+            length.append(lens[keep])
+            frame.append(np.full(int(keep.sum()), fi, np.int64))
+            if key == "dt":
+                score.append(f.dt_score[keep])
+            base += int(off[-1])
+        cat = lambda parts, dtype: np.concatenate(parts) if parts else np.zeros(0, dtype)  # noqa: E731
+        length = cat(length, np.int64)
+        resample = np.ones(len(length), bool)
+        if key == "dt" and cfg.resample_exact_length:
+            resample = length != cfg.num_samples
+        flat = np.concatenate(pts) if pts else np.zeros((0, 2))
+        sides.append(_Instances(np.ascontiguousarray(flat, np.float64), comp.position(cat(cls, np.int64)),
+                                cat(start, np.int64), length, cat(frame, np.int64),
+                                cat(score, np.float64) if key == "dt" else None, resample))
+    return sides
 
 
-def _raw_boxes(recs):
-    """``(N, 4)`` boxes ``(xmin, ymin, xmax, ymax)`` of the raw points (the resampled points lie
-    on the polyline, so inside these boxes)."""
-    if not recs:
-        return np.zeros((0, 4))
-    pts = np.concatenate([r[1] for r in recs])
-    off = np.concatenate([[0], np.cumsum([len(r[1]) for r in recs])[:-1]])
-    return np.stack([np.minimum.reduceat(pts[:, 0], off), np.minimum.reduceat(pts[:, 1], off),
-                     np.maximum.reduceat(pts[:, 0], off), np.maximum.reduceat(pts[:, 1], off)], 1)
-
-
-def _resampled(recs, needed, n):
-    """``(N, n, 2)`` resampled points of the records (rows not in ``needed`` stay zero)."""
-    out = np.zeros((len(recs), n, 2))
-    todo = [i for i in needed if recs[i][3]]
-    raw = [i for i in needed if not recs[i][3]]
-    if todo:
-        out[todo] = resample_polylines([recs[i][1] for i in todo], num=n)
-    for i in raw:
-        out[i] = recs[i][1]
-    return out
+def _pair_scores(P, G, Pc, Pr, Gc, Gr, ii, jj):
+    """Exact scores ``(K,)`` and each prediction point's distance to the ground truth ``(K, n)``
+    of pairs ``(P[ii], G[jj])``, from the blocks that can hold a minimum."""
+    K, n = len(ii), P.shape[1]
+    if _kernels is not None:
+        rows, cols = _kernels.pair_minima(P, G, Pc, Pr, Gc, Gr, ii, jj)
+        ab, ba = np.sqrt(rows), np.sqrt(cols)
+        return -(ba.mean(-1) + ab.mean(-1)) / 2, ab
+    sc, mins = np.empty(K), np.empty((K, n))
+    if n % _CHUNK:
+        _chamfer_exact(P[ii], G[jj], sc, mins)
+        return sc, mins
+    for s in range(0, K, 256):
+        e = s + 256
+        _chamfer_blocked(P[ii[s:e]], G[jj[s:e]], Pc[ii[s:e]], Pr[ii[s:e]], Gc[jj[s:e]], Gr[jj[s:e]], sc[s:e], mins[s:e])
+    return sc, mins
 
 
 def _best_matches(P, Gt, ii, jj, comp):
@@ -391,37 +467,31 @@ def _best_matches(P, Gt, ii, jj, comp):
     if len(ii) == 0:
         return best, arg
     # 1) (bounding boxes: done by the caller on the raw points)
-    if len(ii):
-        # 2) chunk bounds (instances involved only)
-        pu, pinv = np.unique(ii, return_inverse=True)
-        gu, ginv = np.unique(jj, return_inverse=True)
-        Pc, Pr = _chunks(P[pu])
-        Gc, Gr = _chunks(Gt[gu])
+    # 2) chunk bounds (instances involved only)
+    pu, pinv = np.unique(ii, return_inverse=True)
+    gu, ginv = np.unique(jj, return_inverse=True)
+    Pu, Gu = P[pu], Gt[gu]
+    Pc, Pr = _chunks(Pu)
+    Gc, Gr = _chunks(Gu)
+    if _kernels is not None:
+        lb = _kernels.pair_lower_bounds(Pc, Pr, Gc, Gr, pinv, ginv)
+    else:
         lb = np.empty(len(ii))
         for s in range(0, len(ii), 512):
             e = s + 512
             lb[s:e] = _lower_bounds(Pc[pinv[s:e]], Pr[pinv[s:e]], Gc[ginv[s:e]], Gr[ginv[s:e]])
-        keep = lb <= comp.tmax + 1e-4
-        ii, jj = ii[keep], jj[keep]
+    keep = lb <= comp.tmax + 1e-4
+    ii, jj, pinv, ginv = ii[keep], jj[keep], pinv[keep], ginv[keep]
     if len(ii) == 0:
         return best, arg
     # 3) exact scores of the remaining pairs (only the blocks that can hold a minimum)
-    sc = np.empty(len(ii))
-    mins = np.empty((len(ii), P.shape[1]))
-    if P.shape[1] % _CHUNK == 0:
-        pinv, ginv = pinv[keep], ginv[keep]
-        for s in range(0, len(ii), 256):
-            e = s + 256
-            _chamfer_blocked(P[ii[s:e]], Gt[jj[s:e]], Pc[pinv[s:e]], Pr[pinv[s:e]], Gc[ginv[s:e]], Gr[ginv[s:e]],
-                             sc[s:e], mins[s:e])
-    else:
-        _chamfer_exact(P[ii], Gt[jj], sc, mins)
+    sc, mins = _pair_scores(Pu, Gu, Pc, Pr, Gc, Gr, pinv, ginv)
     cand = sc >= -comp.tmax
     ii, jj, sc, mins = ii[cand], jj[cand], sc[cand], mins[cand]
     if len(ii) == 0:
         return best, arg
     # 4) the buffer pre-filter: a surely-true test, shapely buffers for the rest
-    sure = _prefilter_sure(P[ii], Gt[jj], mins, cfg.buffer)
+    sure = _prefilter_sure(P, Gt, ii, jj, mins, cfg.buffer)
     if not sure.all():
         rest = np.flatnonzero(~sure)
         pu, gu = np.unique(ii[rest]), np.unique(jj[rest])
@@ -470,22 +540,12 @@ def _evaluate_chunk(args):
     cfg = comp.cfg
     cids = comp.class_ids
     C = len(cids)
-    cpos = {c: i for i, c in enumerate(cids)}
-    per_frame = _collect_chunk(frames, comp)
+    gts, dts = _collect_chunk(frames, comp)
     n = cfg.num_samples
-    d_rec, g_rec = [], []
-    d_key, g_key = [], []
-    for fi, (gts, dts) in enumerate(per_frame):
-        for x in gts:
-            g_rec.append(x)
-            g_key.append(fi * C + cpos[x[0]])
-        for x in dts:
-            d_rec.append(x)
-            d_key.append(fi * C + cpos[x[0]])
-    nkeys = len(per_frame) * C
-    d_key = np.array(d_key, np.int64)
-    g_key = np.array(g_key, np.int64)
-    d_score = np.array([x[2] for x in d_rec], np.float64)
+    d_key = dts.frame * C + dts.cls
+    g_key = gts.frame * C + gts.cls
+    nkeys = len(frames) * C
+    d_score = dts.score
     # all same-frame same-class pairs
     g_order = np.argsort(g_key, kind="stable")
     g_count = np.bincount(g_key, minlength=nkeys)
@@ -493,8 +553,8 @@ def _evaluate_chunk(args):
     g_local = np.empty(len(g_key), np.int64)
     g_local[g_order] = np.arange(len(g_key)) - g_start[g_key[g_order]]
     if comp.dense:
-        P = _resampled(d_rec, range(len(d_rec)), n)
-        Gt = _resampled(g_rec, range(len(g_rec)), n)
+        P = dts.resampled(np.arange(len(dts)), n)
+        Gt = gts.resampled(np.arange(len(gts)), n)
         best = np.full(len(P), -np.inf)
         arg = np.full(len(P), -1, np.int64)
     else:
@@ -505,18 +565,18 @@ def _evaluate_chunk(args):
         if len(ii):
             # chamfer >= distance between the boxes of the raw points: most pairs end here,
             # before anything is resampled
-            db, gb = _raw_boxes(d_rec), _raw_boxes(g_rec)
+            db, gb = dts.boxes(), gts.boxes()
             gap = np.maximum(np.maximum(gb[jj, :2] - db[ii, 2:], db[ii, :2] - gb[jj, 2:]), 0.0)
             keep = np.sqrt(gap[:, 0] * gap[:, 0] + gap[:, 1] * gap[:, 1]) <= comp.tmax + _MARGIN
             ii, jj = ii[keep], jj[keep]
-        P = _resampled(d_rec, np.unique(ii).tolist(), n)
-        Gt = _resampled(g_rec, np.unique(jj).tolist(), n)
+        P = dts.resampled(np.unique(ii), n)
+        Gt = gts.resampled(np.unique(jj), n)
         best, arg = _best_matches(P, Gt, ii, jj, comp)
     d_by_key = np.argsort(d_key, kind="stable")
     d_count = np.bincount(d_key, minlength=nkeys)
     d_start = np.concatenate([[0], np.cumsum(d_count)[:-1]])
     out = []
-    for fi in range(len(per_frame)):
+    for fi in range(len(frames)):
         res = {}
         for ci, cid in enumerate(cids):
             key = fi * C + ci

@@ -105,7 +105,8 @@ class TestScores:
         sc = np.empty(len(P))
         mins = np.empty((len(P), 100))
         _chamfer_exact(P, G, sc, mins)
-        sure = _prefilter_sure(P, G, mins, 2.0)
+        idx = np.arange(len(P))
+        sure = _prefilter_sure(P, G, idx, idx, mins, 2.0)
         truth = shapely.intersects(_buffers(P, 2.0), _buffers(G, 2.0))
         assert sure.sum() > 300  # the test does decide most near pairs
         assert not np.any(sure & ~truth)
