@@ -20,17 +20,27 @@ the other's buffer core) before falling back to shapely buffers.
 """
 from __future__ import annotations
 
+import copy
 
 import numpy as np
 import shapely
 
 from ._pool import worker_pool
 
-try:  # the compiled loops; without numba the NumPy functions below compute the same numbers
-    from . import _chamfer_kernels as _kernels
-except ImportError:  # pragma: no cover - numba is a dependency
-    _kernels = None
-from ._frames import PackedFrame, begin_evaluation, chunked, pack_frame
+# Loading the compiled loops (numba, from its cache) costs about half a second of CPU, which a
+# run over fewer frames than this does not win back; the NumPy functions below compute the same
+# numbers (bit for bit) and serve those runs, and any run when numba cannot be imported.
+KERNEL_MIN_FRAMES = 800
+
+
+def _load_kernels():
+    """The compiled loops (:mod:`geomap.metrics._chamfer_kernels`), or ``None`` without numba."""
+    try:
+        from . import _chamfer_kernels
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return None
+    return _chamfer_kernels
+from ._frames import PackedFrame, begin_evaluation, chunked, frame_count, pack_frame
 from .config import ChamferConfig, config_or_default
 
 __all__ = ["ap_chamfer", "ChamferEvaluator", "resample_polylines", "chamfer_scores", "voc_ap"]
@@ -198,10 +208,11 @@ def chamfer_scores(pred, gt, buffer: float = 2.0) -> np.ndarray:
     return out
 
 
-def _chunks(R):
-    """Chunk centres ``(N, c, 2)`` (float32) and radii ``(N, c)`` of resampled lines ``(N, n, 2)``."""
-    if _kernels is not None:
-        return _kernels.chunks(np.ascontiguousarray(R, np.float64))
+def _chunks(R, kern=None):
+    """Chunk centres ``(N, c, 2)`` (float32) and radii ``(N, c)`` of resampled lines ``(N, n, 2)``
+    (``kern``: the compiled loops, or ``None`` for NumPy)."""
+    if kern is not None:
+        return kern.chunks(np.ascontiguousarray(R, np.float64))
     N, n = R.shape[:2]
     c = -(-n // _CHUNK)
     pad = c * _CHUNK - n
@@ -306,7 +317,7 @@ def _line_lengths(L):
     return np.sqrt(dx * dx + dy * dy).sum(-1)
 
 
-def _prefilter_sure(P, G, ii, jj, mins, width, min_len=5.0, margin=0.5):
+def _prefilter_sure(P, G, ii, jj, mins, width, min_len=5.0, margin=0.5, kern=None):
     """Conservative test that the width-buffers of ``P[ii]`` and ``G[jj]`` intersect (True = surely).
 
     A point ``p_i`` (interior vertex of P, away from its ends) lies within ``m_i`` of a vertex of
@@ -317,8 +328,8 @@ def _prefilter_sure(P, G, ii, jj, mins, width, min_len=5.0, margin=0.5):
     pu, pinv = np.unique(ii, return_inverse=True)
     gu, ginv = np.unique(jj, return_inverse=True)
     long_enough = (_line_lengths(P[pu]) >= min_len)[pinv] & (_line_lengths(G[gu]) >= min_len)[ginv]
-    if _kernels is not None:
-        return _kernels.prefilter_sure(P, G, ii, jj, mins, long_enough, float(width), float(margin))
+    if kern is not None:
+        return kern.prefilter_sure(P, G, ii, jj, mins, long_enough, float(width), float(margin))
 
     def dist(a, b):
         dx = a[..., 0] - b[..., 0]
@@ -345,6 +356,7 @@ class _Compiled:
         self.class_ids = cfg.classes.ids
         self.tmax = max(cfg.thresholds)
         self.dense = self.tmax >= 100  # pruning needs unscored pairs (-100) to lose
+        self.use_kernels = None  # compiled loops: None = decided by the run's size (ap_chamfer)
         ids = np.asarray(self.class_ids, np.int64)
         self._sorted = np.argsort(ids, kind="stable")
         self._ids_sorted = ids[self._sorted]
@@ -359,9 +371,9 @@ class _Instances:
     ``k`` (frame ``frame[k]``, class position ``cls[k]`` in the class table) owns the points
     ``pts[start[k]:start[k] + length[k]]``."""
 
-    def __init__(self, pts, cls, start, length, frame, score, resample):
+    def __init__(self, pts, cls, start, length, frame, score, resample, kern):
         self.pts, self.cls, self.start, self.length = pts, cls, start, length
-        self.frame, self.score, self.resample = frame, score, resample
+        self.frame, self.score, self.resample, self.kern = frame, score, resample, kern
 
     def __len__(self):
         return len(self.start)
@@ -369,8 +381,8 @@ class _Instances:
     def boxes(self) -> np.ndarray:
         """``(N, 4)`` boxes ``(xmin, ymin, xmax, ymax)`` of the raw points (the resampled points
         lie on the polyline, so inside these boxes)."""
-        if _kernels is not None:
-            return _kernels.raw_boxes(self.pts, self.start, self.length)
+        if self.kern is not None:
+            return self.kern.raw_boxes(self.pts, self.start, self.length)
         if not len(self):
             return np.zeros((0, 4))
         out = np.empty((len(self), 4))
@@ -386,8 +398,8 @@ class _Instances:
         needed = np.asarray(needed, np.int64)
         todo, raw = needed[self.resample[needed]], needed[~self.resample[needed]]
         if len(todo):
-            if _kernels is not None:
-                out[todo] = _kernels.resample_rows(self.pts, self.start, self.length, todo, n)
+            if self.kern is not None:
+                out[todo] = self.kern.resample_rows(self.pts, self.start, self.length, todo, n)
             else:
                 out[todo] = resample_polylines([self.points(k) for k in todo.tolist()], num=n)
         for k in raw.tolist():
@@ -404,7 +416,7 @@ def _short_gt_error(f, k):
                       f"ChamferConfig(skip_short_gt=True) skips such instances)")
 
 
-def _collect_chunk(frames, comp):
+def _collect_chunk(frames, comp, kern=None):
     """The chunk's ground truths and predictions as two :class:`_Instances`. Predictions with
     fewer than 2 points are dropped (MapTR's evaluator skips them); so are such ground truths
     with ``skip_short_gt`` (otherwise they are an error)."""
@@ -435,16 +447,16 @@ def _collect_chunk(frames, comp):
         flat = np.concatenate(pts) if pts else np.zeros((0, 2))
         sides.append(_Instances(np.ascontiguousarray(flat, np.float64), comp.position(cat(cls, np.int64)),
                                 cat(start, np.int64), length, cat(frame, np.int64),
-                                cat(score, np.float64) if key == "dt" else None, resample))
+                                cat(score, np.float64) if key == "dt" else None, resample, kern))
     return sides
 
 
-def _pair_scores(P, G, Pc, Pr, Gc, Gr, ii, jj):
+def _pair_scores(P, G, Pc, Pr, Gc, Gr, ii, jj, kern=None):
     """Exact scores ``(K,)`` and each prediction point's distance to the ground truth ``(K, n)``
     of pairs ``(P[ii], G[jj])``, from the blocks that can hold a minimum."""
     K, n = len(ii), P.shape[1]
-    if _kernels is not None:
-        rows, cols = _kernels.pair_minima(P, G, Pc, Pr, Gc, Gr, ii, jj)
+    if kern is not None:
+        rows, cols = kern.pair_minima(P, G, Pc, Pr, Gc, Gr, ii, jj)
         ab, ba = np.sqrt(rows), np.sqrt(cols)
         return -(ba.mean(-1) + ab.mean(-1)) / 2, ab
     sc, mins = np.empty(K), np.empty((K, n))
@@ -457,7 +469,7 @@ def _pair_scores(P, G, Pc, Pr, Gc, Gr, ii, jj):
     return sc, mins
 
 
-def _best_matches(P, Gt, ii, jj, comp):
+def _best_matches(P, Gt, ii, jj, comp, kern=None):
     """For candidate pairs (ii, jj) of same-frame same-class instances (already pruned by their
     bounding boxes): the best score and its ground truth per prediction (``-inf`` / -1 where no
     pair can match at the largest threshold)."""
@@ -471,10 +483,10 @@ def _best_matches(P, Gt, ii, jj, comp):
     pu, pinv = np.unique(ii, return_inverse=True)
     gu, ginv = np.unique(jj, return_inverse=True)
     Pu, Gu = P[pu], Gt[gu]
-    Pc, Pr = _chunks(Pu)
-    Gc, Gr = _chunks(Gu)
-    if _kernels is not None:
-        lb = _kernels.pair_lower_bounds(Pc, Pr, Gc, Gr, pinv, ginv)
+    Pc, Pr = _chunks(Pu, kern)
+    Gc, Gr = _chunks(Gu, kern)
+    if kern is not None:
+        lb = kern.pair_lower_bounds(Pc, Pr, Gc, Gr, pinv, ginv)
     else:
         lb = np.empty(len(ii))
         for s in range(0, len(ii), 512):
@@ -485,13 +497,13 @@ def _best_matches(P, Gt, ii, jj, comp):
     if len(ii) == 0:
         return best, arg
     # 3) exact scores of the remaining pairs (only the blocks that can hold a minimum)
-    sc, mins = _pair_scores(Pu, Gu, Pc, Pr, Gc, Gr, pinv, ginv)
+    sc, mins = _pair_scores(Pu, Gu, Pc, Pr, Gc, Gr, pinv, ginv, kern)
     cand = sc >= -comp.tmax
     ii, jj, sc, mins = ii[cand], jj[cand], sc[cand], mins[cand]
     if len(ii) == 0:
         return best, arg
     # 4) the buffer pre-filter: a surely-true test, shapely buffers for the rest
-    sure = _prefilter_sure(P, Gt, ii, jj, mins, cfg.buffer)
+    sure = _prefilter_sure(P, Gt, ii, jj, mins, cfg.buffer, kern=kern)
     if not sure.all():
         rest = np.flatnonzero(~sure)
         pu, gu = np.unique(ii[rest]), np.unique(jj[rest])
@@ -540,7 +552,8 @@ def _evaluate_chunk(args):
     cfg = comp.cfg
     cids = comp.class_ids
     C = len(cids)
-    gts, dts = _collect_chunk(frames, comp)
+    kern = _load_kernels() if comp.use_kernels is not False else None
+    gts, dts = _collect_chunk(frames, comp, kern)
     n = cfg.num_samples
     d_key = dts.frame * C + dts.cls
     g_key = gts.frame * C + gts.cls
@@ -571,7 +584,7 @@ def _evaluate_chunk(args):
             ii, jj = ii[keep], jj[keep]
         P = dts.resampled(np.unique(ii), n)
         Gt = gts.resampled(np.unique(jj), n)
-        best, arg = _best_matches(P, Gt, ii, jj, comp)
+        best, arg = _best_matches(P, Gt, ii, jj, comp, kern)
     d_by_key = np.argsort(d_key, kind="stable")
     d_count = np.bincount(d_key, minlength=nkeys)
     d_start = np.concatenate([[0], np.cumsum(d_count)[:-1]])
@@ -629,6 +642,9 @@ class ChamferEvaluator:
 
     Args:
         config: the :class:`ChamferConfig`.
+        kernels: use the compiled loops (numba); ``None`` (default): :func:`ap_chamfer` decides
+            by the number of frames (``KERNEL_MIN_FRAMES``), :meth:`add_frames` uses them. The
+            numbers are the same either way.
 
     Example:
         >>> ev = ChamferEvaluator()
@@ -637,9 +653,12 @@ class ChamferEvaluator:
         0.0
     """
 
-    def __init__(self, config: ChamferConfig | None = None):
+    def __init__(self, config: ChamferConfig | None = None, kernels: bool | None = None):
         self.config = config = config_or_default(config, ChamferConfig)
+        if kernels not in (None, True, False):
+            raise TypeError(f"kernels: expected None, True or False, got {kernels!r}")
         self._comp = _Compiled(config)
+        self._comp.use_kernels = kernels
         self._parts = {cid: [] for cid in config.classes.ids}
         self._count = 0
 
@@ -742,9 +761,14 @@ def ap_chamfer(frames, config: ChamferConfig | None = None, *, progress: bool = 
         0.0
     """
     ev = evaluator if evaluator is not None else ChamferEvaluator(config)
+    comp = ev._comp
+    if comp.use_kernels is None:  # small runs: NumPy (loading the compiled loops would cost more)
+        n = frame_count(frames)
+        comp = copy.copy(comp)
+        comp.use_kernels = n is None or n >= KERNEL_MIN_FRAMES
     packed, bar = begin_evaluation(frames, ev.config.classes, workers, progress, "AP_Chamfer")
     try:
-        jobs = ((chunk, ev._comp) for chunk in chunked(packed, 32))
+        jobs = ((chunk, comp) for chunk in chunked(packed, 32))
         if workers == 1:
             for job in jobs:
                 r = _evaluate_chunk(job)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from geomap.metrics import ChamferConfig, ap_chamfer, resample_polylines
+from geomap.metrics import ChamferConfig, ChamferEvaluator, ap_chamfer, resample_polylines
 from geomap.metrics import chamfer
 from geomap.metrics import _chamfer_kernels as K
 from tests.metrics import gen
@@ -54,11 +54,10 @@ def test_raw_boxes():
 
 
 @pytest.mark.parametrize("n", [100, 37, 3])
-def test_chunks_equal_numpy(n, monkeypatch):
+def test_chunks_equal_numpy(n):
     R = resample_polylines(_polylines(2, 200), num=n)
-    got = K.chunks(R)
-    monkeypatch.setattr(chamfer, "_kernels", None)
-    want = chamfer._chunks(R)
+    got = chamfer._chunks(R, K)
+    want = chamfer._chunks(R, None)
     for g, w in zip(got, want):
         assert g.dtype == w.dtype == np.float32
         np.testing.assert_array_equal(g, w)
@@ -82,7 +81,7 @@ def test_pair_bounds_and_minima(n):
     np.testing.assert_array_equal(ab, mins)
 
 
-def test_prefilter_kernel_equals_numpy(monkeypatch):
+def test_prefilter_kernel_equals_numpy():
     rng = np.random.default_rng(4)
     polys = _polylines(4, 300)
     R = resample_polylines(polys)
@@ -91,18 +90,32 @@ def test_prefilter_kernel_equals_numpy(monkeypatch):
     ii[:1000] = jj[:1000]  # near pairs, where the test decides
     _, mins = np.empty(len(ii)), np.empty((len(ii), 100))
     chamfer._chamfer_exact(R[ii], G[jj], np.empty(len(ii)), mins)
-    got = chamfer._prefilter_sure(R, G, ii, jj, mins, 2.0)
-    monkeypatch.setattr(chamfer, "_kernels", None)
-    want = chamfer._prefilter_sure(R, G, ii, jj, mins, 2.0)
+    got = chamfer._prefilter_sure(R, G, ii, jj, mins, 2.0, kern=K)
+    want = chamfer._prefilter_sure(R, G, ii, jj, mins, 2.0, kern=None)
     assert want.sum() > 200
     np.testing.assert_array_equal(got, want)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
-def test_metric_equal_without_kernels(seed, monkeypatch):
+def test_metric_equal_without_kernels(seed):
     """The whole metric (every threshold and class) is the same number with and without numba."""
     frames = gen.make_frames(seed, 24, many=(seed == 1))
     cfg = ChamferConfig(skip_short_gt=True)
-    fast = ap_chamfer(frames, cfg)
-    monkeypatch.setattr(chamfer, "_kernels", None)
-    assert ap_chamfer(frames, cfg) == fast
+    fast = ap_chamfer(frames, evaluator=ChamferEvaluator(cfg, kernels=True))
+    assert ap_chamfer(frames, evaluator=ChamferEvaluator(cfg, kernels=False)) == fast
+    assert ap_chamfer(frames, cfg) == fast  # 24 frames: the NumPy path by default
+
+
+def test_kernels_chosen_by_size(monkeypatch):
+    calls = []
+    monkeypatch.setattr(chamfer, "_load_kernels", lambda: calls.append(1) or K)
+    frames = gen.make_frames(0, 4)
+    ap_chamfer(frames)
+    assert not calls  # below KERNEL_MIN_FRAMES
+    monkeypatch.setattr(chamfer, "KERNEL_MIN_FRAMES", 4)
+    ap_chamfer(frames)
+    assert calls
+    ap_chamfer(iter(frames[:2]))  # a stream of unknown length: the kernels
+    assert len(calls) == 2
+    with pytest.raises(TypeError, match="kernels"):
+        ChamferEvaluator(kernels="yes")
