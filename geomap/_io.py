@@ -8,7 +8,8 @@
   ``os.replace`` once complete. Frames, results, plots, glb scenes and checkpoints use it.
 - :func:`read_frames` / :func:`write_frames`: the toolkit frames file (a JSON list of
   ``{"gt", "dt", "sample_token", "ego_pose", "meta"}``), re-exported by ``geomap.data`` and
-  ``geomap.metrics`` (as ``load_frames`` / ``save_frames``).
+  ``geomap.metrics`` (as ``load_frames`` / ``save_frames``); :func:`read_frame_list` holds the
+  file-level checks that every reader of that layout shares.
 - :func:`gc_paused`: reading and building frames runs with the garbage collector paused.
 - :class:`FileFormatError`: a file's content is wrong (a ``ValueError`` and a ``TypeError``,
   so that either ``except`` catches it); the message names the file and the field.
@@ -29,7 +30,7 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator
 
 __all__ = ["FileFormatError", "gc_paused", "read_json", "atomic_path", "write_json", "write_bytes", "save_figure", "check_not_input",
-           "read_frames", "write_frames", "TMP_GLOB"]
+           "read_frames", "read_frame_list", "write_frames", "TMP_GLOB"]
 
 TMP_GLOB = ".*.tmp*"  # the temporary files of atomic_path (a crash may leave one behind)
 
@@ -97,14 +98,20 @@ def read_json(path, what: str = "JSON file") -> Any:
         ...
         FileNotFoundError: frames file not found: /no/such/file.json
     """
+    return _parse_json(path, what)[0]
+
+
+def _parse_json(path, what: str) -> tuple[Any, bytes]:
+    """:func:`read_json`'s value and the file's raw bytes."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"{what} not found: {path}")
     if not path.is_file():
         raise FileFormatError(f"{path}: expected a {what}, got a directory or special file")
+    raw = path.read_bytes()
     try:
         with gc_paused():  # millions of new lists: the collector's passes would cost more than the parse
-            return json.loads(path.read_bytes(), object_pairs_hook=_pairs)
+            return json.loads(raw, object_pairs_hook=_pairs), raw
     except (json.JSONDecodeError, UnicodeDecodeError, _Strict, RecursionError) as e:
         raise FileFormatError(f"{path}: not valid JSON ({e})") from None
 
@@ -270,7 +277,37 @@ def read_frames(path, *, allow_empty: bool = False) -> list:
     """
     from .data.elements import MapFrame
 
-    data = read_json(path, "frames file")
+    def build(d, i, raw):
+        f = MapFrame.from_toolkit(d, i)
+        return f, f.sample_token
+
+    return read_frame_list(path, build, allow_empty=allow_empty)
+
+
+def read_frame_list(path, build, *, allow_empty: bool = False) -> list:
+    """The file-level checks of a toolkit frames file, each frame made by ``build``.
+
+    The file is a JSON list of frames (or ``{"frames": [...]}``), not empty unless
+    ``allow_empty``; every frame has ``gt`` and ``dt``; sample tokens are unique.
+
+    Args:
+        path: the file.
+        build: ``build(d, i, raw) -> (frame, sample_token)`` for frame dict ``d`` at index ``i``
+            (``raw``: the file's bytes); its ``TypeError``/``ValueError`` become
+            :class:`FileFormatError` naming the file.
+        allow_empty: accept a file with no frames.
+
+    Returns:
+        The frames ``build`` made, in file order.
+
+    Example:
+        >>> import tempfile, os
+        >>> p = os.path.join(tempfile.mkdtemp(), "f.json")
+        >>> write_json({"frames": [{"gt": [], "dt": [], "sample_token": "a"}]}, p)
+        >>> read_frame_list(p, lambda d, i, raw: (i, d.get("sample_token")))
+        [0]
+    """
+    data, raw = _parse_json(path, "frames file")
     if isinstance(data, dict) and set(data) == {"frames"}:
         data = data["frames"]
     if not isinstance(data, list):
@@ -283,14 +320,14 @@ def read_frames(path, *, allow_empty: bool = False) -> list:
         try:
             if isinstance(d, dict) and ("gt" not in d or "dt" not in d):
                 raise ValueError(f"frame {i}: missing field '{'gt' if 'gt' not in d else 'dt'}'")
-            f = MapFrame.from_toolkit(d, i)
+            f, tok = build(d, i, raw)
         except (TypeError, ValueError) as e:
             raise FileFormatError(f"{path}: {e}") from None
-        if f.sample_token is not None:
-            if f.sample_token in tokens:
-                raise FileFormatError(f"{path}: frame {i}, field 'sample_token': {f.sample_token!r} is also "
-                                      f"frame {tokens[f.sample_token]}'s (tokens must be unique)")
-            tokens[f.sample_token] = i
+        if tok is not None:
+            if tok in tokens:
+                raise FileFormatError(f"{path}: frame {i}, field 'sample_token': {tok!r} is also "
+                                      f"frame {tokens[tok]}'s (tokens must be unique)")
+            tokens[tok] = i
         out.append(f)
     return out
 

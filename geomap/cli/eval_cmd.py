@@ -24,7 +24,9 @@ __all__ = ["register"]
 
 
 def _frames(args):
-    from ..metrics.io import load_frames, load_maptr
+    """The frames of FRAMES.json packed once (metrics and quality share them), or MapTR's files' frames."""
+    from ..classes import ClassTable
+    from ..metrics.io import load_maptr, read_packed
 
     if args.pred or args.gt:
         if not (args.pred and args.gt):
@@ -34,7 +36,7 @@ def _frames(args):
         return load_maptr(args.pred, args.gt)
     if not args.frames:
         raise ValueError("FRAMES.json: missing (or give --pred RESULTS.json --gt GT.json)")
-    return load_frames(args.frames)
+    return read_packed(args.frames, ClassTable.named(args.classes))
 
 
 def _run(args):

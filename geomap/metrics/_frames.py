@@ -6,9 +6,11 @@ Errors name the frame (index and sample token), the instance and the field.
 """
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import dataclass
+from itertools import chain
 from typing import Iterable, Iterator
 
 import numpy as np
@@ -16,7 +18,7 @@ import numpy as np
 from ..classes import ClassTable
 from ..data.elements import MapElement, MapFrame
 
-__all__ = ["PackedFrame", "pack_frame", "iter_packed", "chunked"]
+__all__ = ["PackedFrame", "pack_frame", "pack_toolkit", "iter_packed", "chunked"]
 
 
 @dataclass
@@ -103,12 +105,121 @@ def pack_frame(frame, index: int, table: ClassTable) -> PackedFrame:
     return PackedFrame(index, frame.sample_token, gc, go, gp, dc, ds, do, dp)
 
 
+class _Doubt(Exception):
+    """The fast packer cannot vouch for a frame: the slow path decides (and words any error)."""
+
+
+_BIG = 2.0 ** 63  # beyond int64: a lone element of such ints is refused by MapElement, not so in a float row
+
+
+@functools.lru_cache(maxsize=16)
+def _known(ids: tuple) -> np.ndarray:
+    """``known[c]``: whether ``c`` is one of ``ids`` (non-negative ints), for ``0 <= c < len(known)``."""
+    known = np.zeros(max(ids, default=-1) + 1, bool)
+    known[list(ids)] = True
+    return known
+
+
+def _fast_side(items, ids: np.ndarray, need_score: bool):
+    """Class ids, scores, offsets and points of one side (``gt`` or ``dt``) of a toolkit dict,
+    or :class:`_Doubt` wherever the result might differ from :class:`MapElement`'s checks
+    (``ids``: :func:`_known`'s table)."""
+    if type(items) is not list:
+        raise _Doubt
+    n = len(items)
+    if n == 0:
+        return np.empty(0, np.int64), np.zeros(0, np.float64), np.zeros(1, np.int64), np.zeros((0, 2), np.float64)
+    cls = np.array([it["class"] for it in items])
+    if cls.dtype != np.int64 or cls.shape != (n,) or cls.min() < 0 or cls.max() >= ids.size or not ids[cls].all():
+        raise _Doubt
+    if need_score:
+        score = np.array([it["score"] for it in items])
+        if score.dtype.kind not in "if" or score.shape != (n,):
+            raise _Doubt
+        score = score.astype(np.float64)
+        if not np.isfinite(score).all():
+            raise _Doubt
+    else:
+        score = np.zeros(n, np.float64)
+    pts = [it["pts"] for it in items]
+    rows = list(chain.from_iterable(pts))
+    if set(map(type, pts)) != {list} or (rows and (set(map(type, rows)) != {list} or set(map(len, rows)) != {2})):
+        raise _Doubt  # every element a list of [x, y] rows
+    off = np.zeros(n + 1, np.int64)
+    np.cumsum(np.fromiter(map(len, pts), np.int64, n), out=off[1:])
+    flat = np.array(list(chain.from_iterable(rows))) if rows else np.zeros(0, np.float64)
+    if flat.dtype.kind not in "if" or flat.shape != (2 * len(rows),):
+        raise _Doubt
+    arr = flat.astype(np.float64, copy=False).reshape(-1, 2)
+    if arr.size and not (np.isfinite(arr).all() and np.abs(arr).max() < _BIG):
+        raise _Doubt
+    return cls, score, off, arr
+
+
+def pack_toolkit(d, index: int, table: ClassTable, *, bools_absent: bool = False) -> PackedFrame:
+    """Validate and pack one toolkit frame dict, without building elements on the way.
+
+    The same result as ``pack_frame(MapFrame.from_toolkit(d, index), index, table)``, array
+    for array and dtype for dtype; whatever this packer cannot vouch for (any error, an
+    unexpected type or shape) goes through that slow path, so errors are worded as it words them.
+
+    Args:
+        d: ``{"gt": [{"class", "pts"}], "dt": [{"class", "pts", "score"}], ...}`` as parsed from JSON.
+        index: position of the frame in the input (for error messages).
+        table: the class table; unknown class ids are an error.
+        bools_absent: the caller guarantees that ``d`` holds no ``True``/``False`` anywhere (e.g. the
+            raw JSON has no ``true``/``false`` token): numpy would read a boolean mixed into
+            numbers as a number, while an all-boolean element is an error. Without this
+            guarantee the slow path packs the frame.
+
+    Returns:
+        The :class:`PackedFrame`.
+
+    Example:
+        >>> from geomap.classes import DEFAULT_CLASSES
+        >>> d = {"gt": [{"class": 1, "pts": [[0, 0], [1.5, 1]]}], "dt": [], "sample_token": "t"}
+        >>> f = pack_toolkit(d, 3, DEFAULT_CLASSES, bools_absent=True)
+        >>> f.where, f.gt_pts.tolist(), f.gt_off.tolist(), f.dt_cls.dtype
+        ('frame 3 (t)', [[0.0, 0.0], [1.5, 1.0]], [0, 2], dtype('int64'))
+    """
+    f = pack_toolkit_fast(d, index, table, bools_absent)
+    return f if f is not None else pack_frame(MapFrame.from_toolkit(d, index), index, table)
+
+
+def pack_toolkit_fast(d, index: int, table: ClassTable, bools_absent: bool) -> PackedFrame | None:
+    """:func:`pack_toolkit`'s fast path alone: ``None`` where it cannot vouch for the frame."""
+    if not bools_absent or type(d) is not dict:
+        return None
+    try:
+        ids = _known(table.ids)
+        gc, _, go, gp = _fast_side(d.get("gt", []), ids, False)
+        dc, ds, do, dp = _fast_side(d.get("dt", []), ids, True)
+        token = d.get("sample_token")
+        MapFrame(gt=[], dt=[], sample_token=token, ego_pose=d.get("ego_pose"), meta=d.get("meta", {}))
+    except Exception:  # noqa: BLE001 - any doubt: the slow path decides and words the error
+        return None
+    return PackedFrame(index, token, gc, go, gp, dc, ds, do, dp)
+
+
+def _check_classes(f: PackedFrame, table: ClassTable) -> PackedFrame:
+    """A frame packed beforehand, checked against this table (it may have been packed with another)."""
+    ids = np.fromiter(table.ids, np.int64)
+    for key, cls in (("gt", f.gt_cls), ("dt", f.dt_cls)):
+        bad = np.flatnonzero(~np.isin(cls, ids))
+        if bad.size:
+            k = int(bad[0])
+            raise ValueError(f"{f.where}, {key}[{k}], field 'class': unknown class id {int(cls[k])} "
+                             f"(the class table has {list(table.ids)})")
+    return f
+
+
 def iter_packed(frames: Iterable, table: ClassTable) -> Iterator[PackedFrame]:
-    """Pack frames lazily (streaming: nothing is kept)."""
-    if isinstance(frames, (dict, MapFrame)):
+    """Pack frames lazily (streaming: nothing is kept); :class:`PackedFrame` s pass through, their
+    class ids checked against ``table``."""
+    if isinstance(frames, (dict, MapFrame, PackedFrame)):
         raise TypeError("frames: expected an iterable of frames, got a single frame")
     for i, f in enumerate(frames):
-        yield pack_frame(f, i, table)
+        yield _check_classes(f, table) if isinstance(f, PackedFrame) else pack_frame(f, i, table)
 
 
 def chunked(it: Iterable, n: int) -> Iterator[list]:

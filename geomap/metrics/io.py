@@ -6,6 +6,8 @@
   "cls_name", "type", "confidence_level"}``, and ground truth ``{"GTs": [{"sample_token",
   "vectors": [{"pts", "pts_num", "cls_name", "type"}]}]}``; frames are paired by sample token.
 
+:func:`read_packed` reads the toolkit layout straight into the metrics' packed frames.
+
 Errors name the file, the frame (index or token), the instance and the field. Writers never
 leave a half-written file (:func:`geomap._io.atomic_path`). The toolkit reader and writer are
 :func:`geomap._io.read_frames` / :func:`geomap._io.write_frames`, re-exported here as
@@ -27,13 +29,14 @@ from __future__ import annotations
 
 import math
 
-from .._io import FileFormatError, gc_paused, read_json, write_json
+from .._io import FileFormatError, gc_paused, read_frame_list, read_json, write_json
 from .._io import read_frames as load_frames
 from .._io import write_frames as save_frames
 from ..classes import DEFAULT_CLASSES, ClassTable
 from ..data.elements import MapElement, MapFrame
+from ._frames import PackedFrame, pack_frame, pack_toolkit_fast
 
-__all__ = ["load_frames", "save_frames", "load_maptr", "write_maptr", "write_json", "read_json"]
+__all__ = ["load_frames", "read_packed", "save_frames", "load_maptr", "write_maptr", "write_json", "read_json"]
 
 
 def _as_frame(f, i):
@@ -42,6 +45,57 @@ def _as_frame(f, i):
     if isinstance(f, dict):
         return MapFrame.from_toolkit(f, i)
     raise TypeError(f"frame {i}: expected a MapFrame or a toolkit dict, got {type(f).__name__}")
+
+
+@gc_paused()  # hundreds of thousands of new lists and arrays, none garbage
+def read_packed(path, table: ClassTable = DEFAULT_CLASSES, *, allow_empty: bool = False) -> list[PackedFrame]:
+    """Read a toolkit frames file straight into :class:`~geomap.metrics._frames.PackedFrame` s.
+
+    The same checks, errors and arrays as packing :func:`load_frames`' frames with
+    ``table``, without building elements on the way (``pack_toolkit``'s fast path, for files
+    without any ``true``/``false`` token). What only the packing finds (an unknown class id,
+    a prediction whose score is ``null``) is reported after the rest of the file is read, as
+    when the frames were read first and packed by a metric.
+
+    Args:
+        path: the frames file.
+        table: the class table; unknown class ids are an error.
+        allow_empty: accept a file with no frames.
+
+    Returns:
+        One packed frame per frame of the file, in file order.
+
+    Raises:
+        FileNotFoundError: no such file.
+        FileFormatError: malformed content, or an unknown class id (naming the file, frame,
+            instance and field).
+
+    Example:
+        >>> import tempfile, os
+        >>> p = os.path.join(tempfile.mkdtemp(), "frames.json")
+        >>> write_json([{"gt": [{"class": 2, "pts": [[0, 0], [4, 3]]}], "dt": []}], p)
+        >>> f, = read_packed(p)
+        >>> f.gt_cls.tolist(), f.gt_pts.tolist()
+        ([2], [[0.0, 0.0], [4.0, 3.0]])
+    """
+    state = {"bools": None, "pending": None}
+
+    def build(d, i, raw):
+        if state["bools"] is None:  # a boolean mixed into numbers would pass numpy: no fast path then
+            state["bools"] = b"true" in raw or b"false" in raw
+        f = pack_toolkit_fast(d, i, table, not state["bools"])
+        if f is None:
+            frame = MapFrame.from_toolkit(d, i)
+            try:
+                f = pack_frame(frame, i, table)
+            except ValueError as e:  # an unknown class: after the file's own checks, as before
+                state["pending"] = state["pending"] or e
+        return f, d.get("sample_token")
+
+    frames = read_frame_list(path, build, allow_empty=allow_empty)
+    if state["pending"] is not None:
+        raise FileFormatError(f"{path}: {state['pending']}")
+    return frames
 
 
 # ---------------------------------------------------------------------------------------------

@@ -168,7 +168,8 @@ def polyline_quality(frames: Iterable, *, score_threshold: float = 0.3, classes:
     """Jaggedness and spacing CV of the predictions and of the ground truth (the floor).
 
     Args:
-        frames: :class:`~geomap.data.MapFrame` or toolkit dicts with ``gt`` and ``dt``.
+        frames: :class:`~geomap.data.MapFrame` or toolkit dicts with ``gt`` and ``dt``, or frames
+            packed beforehand (``read_packed``: not packed again, their class ids checked).
         score_threshold: predictions scoring at least this are measured.
         classes: the class table of the frames.
         max_turn: turning angle (degrees) above which an interior point counts as jagged.
