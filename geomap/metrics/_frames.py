@@ -109,7 +109,7 @@ class _Doubt(Exception):
     """The fast packer cannot vouch for a frame: the slow path decides (and words any error)."""
 
 
-_BIG = 2.0 ** 63  # beyond int64: a lone element of such ints is refused by MapElement, not so in a float row
+_BIG = 2.0 ** 63  # ints beyond int64 make MapElement's array one of objects (refused): such values go the slow way
 
 
 @functools.lru_cache(maxsize=16)
@@ -117,7 +117,13 @@ def _known(ids: tuple) -> np.ndarray:
     """``known[c]``: whether ``c`` is one of ``ids`` (non-negative ints), for ``0 <= c < len(known)``."""
     known = np.zeros(max(ids, default=-1) + 1, bool)
     known[list(ids)] = True
+    known.flags.writeable = False  # shared by every caller (cached)
     return known
+
+
+def _all_known(cls: np.ndarray, known: np.ndarray) -> bool:
+    """Whether every id of the int64 array ``cls`` is known (``known``: :func:`_known`'s table)."""
+    return not cls.size or (cls.min() >= 0 and cls.max() < known.size and bool(known[cls].all()))
 
 
 def _fast_side(items, ids: np.ndarray, need_score: bool):
@@ -130,7 +136,7 @@ def _fast_side(items, ids: np.ndarray, need_score: bool):
     if n == 0:
         return np.empty(0, np.int64), np.zeros(0, np.float64), np.zeros(1, np.int64), np.zeros((0, 2), np.float64)
     cls = np.array([it["class"] for it in items])
-    if cls.dtype != np.int64 or cls.shape != (n,) or cls.min() < 0 or cls.max() >= ids.size or not ids[cls].all():
+    if cls.dtype != np.int64 or cls.shape != (n,) or not _all_known(cls, ids):
         raise _Doubt
     if need_score:
         score = np.array([it["score"] for it in items])
@@ -203,11 +209,10 @@ def pack_toolkit_fast(d, index: int, table: ClassTable, bools_absent: bool) -> P
 
 def _check_classes(f: PackedFrame, table: ClassTable) -> PackedFrame:
     """A frame packed beforehand, checked against this table (it may have been packed with another)."""
-    ids = np.fromiter(table.ids, np.int64)
+    known = _known(table.ids)
     for key, cls in (("gt", f.gt_cls), ("dt", f.dt_cls)):
-        bad = np.flatnonzero(~np.isin(cls, ids))
-        if bad.size:
-            k = int(bad[0])
+        if not _all_known(cls, known):
+            k = int(np.flatnonzero(~np.isin(cls, table.ids))[0])
             raise ValueError(f"{f.where}, {key}[{k}], field 'class': unknown class id {int(cls[k])} "
                              f"(the class table has {list(table.ids)})")
     return f
