@@ -17,7 +17,8 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["resample_rows", "raw_boxes", "chunks", "pair_lower_bounds", "pair_minima", "prefilter_sure"]
+__all__ = ["resample_rows", "raw_boxes", "chunks", "pair_lower_bounds", "pair_minima", "prefilter_sure",
+           "match_groups"]
 
 _CHUNK = 5
 
@@ -29,12 +30,15 @@ def resample_rows(pts, start, length, rows, num):
     GEOS's ``LengthIndexedLine.extractPoint`` walk at NumPy's ``linspace`` distances, as
     ``chamfer.resample_polylines`` computes it (each instance has at least 2 points)."""
     out = np.empty((len(rows), num, 2))
+    width = 1
+    for r in range(len(rows)):
+        width = max(width, length[rows[r]])
+    seg = np.empty(width)
+    cum = np.empty(width)
     for r in range(len(rows)):
         k = rows[r]
         s0, L = start[k], length[k]
         nseg = L - 1
-        seg = np.empty(nseg)
-        cum = np.empty(nseg)
         acc = 0.0
         for j in range(nseg):
             dx = pts[s0 + j + 1, 0] - pts[s0 + j, 0]
@@ -204,16 +208,34 @@ def chunks(R):
 
 
 @numba.njit(cache=True, nogil=True)
-def prefilter_sure(P, G, ii, jj, mins, long_enough, width, margin):
-    """``chamfer._prefilter_sure`` for pairs ``(P[ii], G[jj])``: True where an interior point of
-    the prediction (away from its ends) is within ``m_i <= width - 0.1`` of the ground truth and
-    more than ``3 m_i + margin`` from its endpoints; ``long_enough`` ``(K,)`` is the length test."""
+def _line_length(L, k):
+    acc = 0.0
+    for i in range(L.shape[1] - 1):
+        dx = L[k, i + 1, 0] - L[k, i, 0]
+        dy = L[k, i + 1, 1] - L[k, i, 1]
+        acc += math.sqrt(dx * dx + dy * dy)
+    return acc
+
+
+@numba.njit(cache=True, nogil=True)
+def prefilter_sure(P, G, ii, jj, mins, width, min_len, margin):
+    """``chamfer._prefilter_sure`` for pairs ``(P[ii], G[jj])``: True where both lines are longer
+    than ``min_len`` and an interior point of the prediction (away from its ends) is within
+    ``m_i <= width - 0.1`` of the ground truth and more than ``3 m_i + margin`` from its
+    endpoints. The lengths are summed in order, not pairwise as NumPy sums: a length within
+    ``1e-9`` of ``min_len`` counts as too short (the test only ever says "surely")."""
     K, n = len(ii), P.shape[1]
     out = np.zeros(K, np.bool_)
+    plen = np.full(P.shape[0], -1.0)
+    glen = np.full(G.shape[0], -1.0)
     for q in range(K):
-        if not long_enough[q]:
-            continue
         p, g = ii[q], jj[q]
+        if plen[p] < 0:
+            plen[p] = _line_length(P, p)
+        if glen[g] < 0:
+            glen[g] = _line_length(G, g)
+        if not (plen[p] >= min_len + 1e-9 and glen[g] >= min_len + 1e-9):
+            continue
         for i in range(1, n - 1):
             m = mins[q, i]
             if not m <= width - 0.1:
@@ -232,3 +254,35 @@ def prefilter_sure(P, G, ii, jj, mins, long_enough, width, margin):
                 out[q] = True
                 break
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def match_groups(best, arg, order, group_start, n_gt, thresholds):
+    """MapTR's greedy matching (``custom_tpfp_gen``) of every (frame, class) group of a chunk.
+
+    Group ``g`` holds the predictions ``group_start[g]:group_start[g + 1]``; ``order`` lists
+    each group's positions by descending score (NumPy's sort, computed by the caller);
+    ``best``/``arg`` are each prediction's best score and ground truth (local index in its
+    group, any value where ``best`` is ``-inf``). Returns ``tp, fp`` ``(T, D)`` float32."""
+    T, D = len(thresholds), len(best)
+    tp = np.zeros((T, D), np.float32)
+    fp = np.zeros((T, D), np.float32)
+    for g in range(len(n_gt)):
+        s, e = group_start[g], group_start[g + 1]
+        if e == s:
+            continue
+        if n_gt[g] == 0:
+            fp[:, s:e] = 1
+            continue
+        covered = np.zeros(n_gt[g], np.bool_)
+        for t in range(T):
+            covered[:] = False
+            lim = -thresholds[t]
+            for q in range(s, e):
+                i = order[q]
+                if best[i] >= lim and not covered[arg[i]]:
+                    covered[arg[i]] = True
+                    tp[t, i] = 1
+                else:
+                    fp[t, i] = 1
+    return tp, fp

@@ -325,11 +325,11 @@ def _prefilter_sure(P, G, ii, jj, mins, width, min_len=5.0, margin=0.5, kern=Non
     an endpoint, so with ``m_i <= width - 0.1`` it is inside G's flat-capped buffer; it is on P,
     so inside P's buffer. ``mins`` ``(K, n)``: each point of ``P[ii]``'s distance to ``G[jj]``."""
     n = P.shape[1]
+    if kern is not None:
+        return kern.prefilter_sure(P, G, ii, jj, mins, float(width), float(min_len), float(margin))
     pu, pinv = np.unique(ii, return_inverse=True)
     gu, ginv = np.unique(jj, return_inverse=True)
     long_enough = (_line_lengths(P[pu]) >= min_len)[pinv] & (_line_lengths(G[gu]) >= min_len)[ginv]
-    if kern is not None:
-        return kern.prefilter_sure(P, G, ii, jj, mins, long_enough, float(width), float(margin))
 
     def dist(a, b):
         dx = a[..., 0] - b[..., 0]
@@ -421,33 +421,32 @@ def _collect_chunk(frames, comp, kern=None):
     fewer than 2 points are dropped (MapTR's evaluator skips them); so are such ground truths
     with ``skip_short_gt`` (otherwise they are an error)."""
     cfg = comp.cfg
+
+    def cat(parts, empty):
+        return np.concatenate(parts) if parts else empty
+
+    i64 = np.zeros(0, np.int64)
     sides = []
     for key in ("gt", "dt"):
-        pts, cls, start, length, frame, score = [], [], [], [], [], []
-        base = 0
-        for fi, f in enumerate(frames):
-            off = f.gt_off if key == "gt" else f.dt_off
-            lens = np.diff(off)
-            keep = lens >= 2
-            if key == "gt" and not keep.all() and not cfg.skip_short_gt:
-                raise _short_gt_error(f, int(np.flatnonzero(~keep)[0]))
-            pts.append(f.gt_pts if key == "gt" else f.dt_pts)
-            cls.append((f.gt_cls if key == "gt" else f.dt_cls)[keep])
-            start.append(off[:-1][keep] + base)
-            length.append(lens[keep])
-            frame.append(np.full(int(keep.sum()), fi, np.int64))
-            if key == "dt":
-                score.append(f.dt_score[keep])
-            base += int(off[-1])
-        cat = lambda parts, dtype: np.concatenate(parts) if parts else np.zeros(0, dtype)  # noqa: E731
-        length = cat(length, np.int64)
+        offs = [getattr(f, f"{key}_off") for f in frames]
+        counts = np.array([len(o) - 1 for o in offs], np.int64)
+        npts = np.array([o[-1] for o in offs], np.int64)
+        start = cat([o[:-1] for o in offs], i64) + np.repeat(np.cumsum(npts) - npts, counts)
+        length = cat([np.diff(o) for o in offs], i64)
+        keep = length >= 2
+        if key == "gt" and not keep.all() and not cfg.skip_short_gt:
+            first = int(np.flatnonzero(~keep)[0])
+            fi = int(np.searchsorted(np.cumsum(counts), first, side="right"))
+            raise _short_gt_error(frames[fi], first - int(counts[:fi].sum()))
+        cls = cat([getattr(f, f"{key}_cls") for f in frames], i64)[keep]
+        pts = cat([getattr(f, f"{key}_pts") for f in frames], np.zeros((0, 2)))
+        score = cat([f.dt_score for f in frames], np.zeros(0))[keep] if key == "dt" else None
+        start, length = start[keep], length[keep]
         resample = np.ones(len(length), bool)
         if key == "dt" and cfg.resample_exact_length:
             resample = length != cfg.num_samples
-        flat = np.concatenate(pts) if pts else np.zeros((0, 2))
-        sides.append(_Instances(np.ascontiguousarray(flat, np.float64), comp.position(cat(cls, np.int64)),
-                                cat(start, np.int64), length, cat(frame, np.int64),
-                                cat(score, np.float64) if key == "dt" else None, resample, kern))
+        sides.append(_Instances(np.ascontiguousarray(pts, np.float64), comp.position(cls), start, length,
+                                np.repeat(np.arange(len(frames)), counts)[keep], score, resample, kern))
     return sides
 
 
@@ -547,6 +546,28 @@ def _match_group(scores, best, arg, n_gt, thresholds):
     return tp, fp
 
 
+def _match_chunk(kern, n_frames, cids, d_by_key, d_count, g_count, d_score, best, arg, g_local, cfg):
+    """The per-frame results of :func:`_evaluate_chunk` from the compiled matching of all its
+    (frame, class) groups at once (the same numbers as :func:`_match_group` per group)."""
+    C = len(cids)
+    scores = d_score[d_by_key]
+    ai = arg[d_by_key]
+    local = np.zeros(len(ai), np.int64)  # unmatched: 0 (its best score is -inf)
+    local[ai >= 0] = g_local[ai[ai >= 0]]
+    start = np.zeros(len(d_count) + 1, np.int64)
+    np.cumsum(d_count, out=start[1:])
+    order = np.arange(len(scores))
+    for key in np.flatnonzero(d_count > 1).tolist():  # MapTR's sort of each group (quicksort)
+        s, e = start[key], start[key + 1]
+        order[s:e] = s + np.argsort(-scores[s:e])
+    tp, fp = kern.match_groups(best[d_by_key], local, order, start, g_count,
+                               np.asarray(cfg.thresholds, np.float64))
+    starts, ng = start.tolist(), g_count.tolist()
+    return [{cid: (ng[fi * C + ci], scores[starts[fi * C + ci]:starts[fi * C + ci + 1]],
+                   tp[:, starts[fi * C + ci]:starts[fi * C + ci + 1]], fp[:, starts[fi * C + ci]:starts[fi * C + ci + 1]])
+             for ci, cid in enumerate(cids)} for fi in range(n_frames)]
+
+
 def _evaluate_chunk(args):
     frames, comp = args
     cfg = comp.cfg
@@ -587,6 +608,8 @@ def _evaluate_chunk(args):
         best, arg = _best_matches(P, Gt, ii, jj, comp, kern)
     d_by_key = np.argsort(d_key, kind="stable")
     d_count = np.bincount(d_key, minlength=nkeys)
+    if kern is not None and not comp.dense:
+        return _match_chunk(kern, len(frames), cids, d_by_key, d_count, g_count, d_score, best, arg, g_local, cfg)
     d_start = np.concatenate([[0], np.cumsum(d_count)[:-1]])
     out = []
     for fi in range(len(frames)):

@@ -93,7 +93,35 @@ def test_prefilter_kernel_equals_numpy():
     got = chamfer._prefilter_sure(R, G, ii, jj, mins, 2.0, kern=K)
     want = chamfer._prefilter_sure(R, G, ii, jj, mins, 2.0, kern=None)
     assert want.sum() > 200
-    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(got, want)  # (the kernel's lengths are summed in order: equal here)
+    # a length within 1e-9 of the minimum counts as too short in the kernel (never a false "surely")
+    line = resample_polylines([np.array([[0.0, 0.0], [5.0, 0.0]]), np.array([[0.0, 0.5], [5.0, 0.5]])])
+    idx0, idx1 = np.array([0]), np.array([1])
+    near = np.full((1, 100), 0.5)
+    assert not chamfer._prefilter_sure(line, line, idx0, idx1, near, 2.0, kern=K)[0]
+    assert chamfer._prefilter_sure(line, line, idx0, idx1, near, 2.0, min_len=4.9, kern=K)[0]
+
+
+def test_match_groups_equals_match_group():
+    rng = np.random.default_rng(6)
+    thresholds = (0.5, 1.0, 1.5)
+    groups = []
+    for _ in range(300):
+        d, ng = int(rng.integers(0, 30)), int(rng.integers(0, 6))
+        scores = rng.choice([0.1, 0.5, 0.9], d) if rng.random() < 0.3 else rng.random(d)  # ties too
+        best = np.where(rng.random(d) < 0.2, -np.inf, -rng.random(d) * 2)
+        arg = rng.integers(0, max(ng, 1), d)
+        groups.append((scores, best, arg, ng))
+    start = np.concatenate([[0], np.cumsum([len(g[0]) for g in groups])]).astype(np.int64)
+    scores = np.concatenate([g[0] for g in groups])
+    order = np.concatenate([s + np.argsort(-g[0]) for s, g in zip(start, groups)]).astype(np.int64)
+    tp, fp = K.match_groups(np.concatenate([g[1] for g in groups]), np.concatenate([g[2] for g in groups]),
+                            order, start, np.array([g[3] for g in groups], np.int64), np.array(thresholds))
+    assert len(scores) == tp.shape[1]
+    for k, (sc, best, arg, ng) in enumerate(groups):
+        want_tp, want_fp = chamfer._match_group(sc, best, arg, ng, thresholds)
+        np.testing.assert_array_equal(tp[:, start[k]:start[k + 1]], want_tp)
+        np.testing.assert_array_equal(fp[:, start[k]:start[k + 1]], want_fp)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
