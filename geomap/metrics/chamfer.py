@@ -431,8 +431,9 @@ def _collect_chunk(frames, comp, kern=None):
         offs = [getattr(f, f"{key}_off") for f in frames]
         counts = np.array([len(o) - 1 for o in offs], np.int64)
         npts = np.array([o[-1] for o in offs], np.int64)
-        start = cat([o[:-1] for o in offs], i64) + np.repeat(np.cumsum(npts) - npts, counts)
-        length = cat([np.diff(o) for o in offs], i64)
+        begin = cat([o[:-1] for o in offs], i64)
+        length = cat([o[1:] for o in offs], i64) - begin
+        start = begin + np.repeat(np.cumsum(npts) - npts, counts)
         keep = length >= 2
         if key == "gt" and not keep.all() and not cfg.skip_short_gt:
             first = int(np.flatnonzero(~keep)[0])

@@ -89,19 +89,24 @@ def spacing_cv(points) -> float:
     return float(s.std() / s.mean())
 
 
-def _resample_many(polylines: list[np.ndarray], n: int) -> list[np.ndarray]:
-    """Each polyline resampled to ``n`` points equally spaced by arc length (ends kept; a polyline
-    of zero length gives ``n`` copies of its first point), all those of one point count at once:
-    the last point at or before each target arc length by comparison, chunked to bound memory."""
-    out: list = [None] * len(polylines)
-    sizes = np.array([len(p) for p in polylines], dtype=np.int64)
+def _gather(pts: np.ndarray, start: np.ndarray, size: int) -> np.ndarray:
+    """``(e, size, 2)``: the ``size`` points from each of ``start`` in the flat ``pts``."""
+    return pts[start[:, None] + np.arange(size)[None, :]]
+
+
+def _resample_many(pts: np.ndarray, start: np.ndarray, length: np.ndarray, n: int) -> np.ndarray:
+    """``(E, n, 2)``: each polyline ``pts[start[k]:start[k] + length[k]]`` (at least 2 points)
+    resampled to ``n`` points equally spaced by arc length (ends kept; a polyline of zero length
+    gives ``n`` copies of its first point), all those of one point count at once: the last point
+    at or before each target arc length by comparison, chunked to bound memory."""
+    out = np.empty((len(start), n, 2))
     t01 = np.linspace(0.0, 1.0, n)
-    for P in np.unique(sizes):
-        idx = np.flatnonzero(sizes == P)
+    for P in np.unique(length):
+        idx = np.flatnonzero(length == P)
         chunk = max(1, 4_000_000 // (n * int(P)))
         for lo in range(0, idx.size, chunk):
             rows = idx[lo:lo + chunk]
-            p = np.stack([np.asarray(polylines[i], dtype=np.float64) for i in rows])  # (e, P, 2)
+            p = _gather(pts, start[rows], int(P))  # (e, P, 2)
             seg = np.hypot(*np.moveaxis(np.diff(p, axis=1), -1, 0))
             cum = np.concatenate([np.zeros((len(rows), 1)), np.cumsum(seg, axis=1)], axis=1)
             t = cum[:, -1:] * t01[None]  # (e, n)
@@ -114,32 +119,31 @@ def _resample_many(polylines: list[np.ndarray], n: int) -> list[np.ndarray]:
             res[:, -1] = p[:, -1]  # ends kept
             flat = cum[:, -1] <= 0
             res[flat] = p[flat, :1]
-            for k, i in enumerate(rows):
-                out[i] = res[k]
+            out[rows] = res
     return out
 
 
-def _element_stats(polylines: list[np.ndarray], max_turn: float):
-    """Per element: interior points, jagged interior points and spacing CV, as :func:`turning_angles`
-    and :func:`spacing_cv` give them, computed for all elements of one point count at once.
+def _element_stats(pts: np.ndarray, start: np.ndarray, length: np.ndarray, max_turn: float):
+    """Per element ``pts[start[k]:start[k] + length[k]]``: interior points, jagged interior
+    points and spacing CV, as :func:`turning_angles` and :func:`spacing_cv` give them, computed
+    for all elements of one point count at once.
 
     Returns:
-        ``(turns, jagged, cv)``, each ``(E,)`` in the order of ``polylines`` (``cv`` nan without
+        ``(turns, jagged, cv)``, each ``(E,)`` in the order of the elements (``cv`` nan without
         a non-zero segment).
     """
-    E = len(polylines)
+    E = len(start)
     turns, jagged, cv = np.zeros(E, dtype=np.int64), np.zeros(E, dtype=np.int64), np.full(E, math.nan)
-    sizes = np.array([len(p) for p in polylines], dtype=np.int64)
-    for P in np.unique(sizes):
-        idx = np.flatnonzero(sizes == P)
+    for P in np.unique(length):
+        idx = np.flatnonzero(length == P)
         if P < 2:
             continue
-        arr = np.stack([polylines[i] for i in idx]).astype(np.float64, copy=False)  # (e, P, 2)
+        arr = _gather(pts, start[idx], int(P))  # (e, P, 2)
         if not np.isfinite(arr).all():
             raise ValueError("points: expected finite coordinates, got NaN or inf")
         d = np.diff(arr, axis=1)
-        length = np.hypot(d[..., 0], d[..., 1])
-        nz = length > 0
+        length_ = np.hypot(d[..., 0], d[..., 1])
+        nz = length_ > 0
         cnt = nz.sum(1)
         # non-zero segments first, in order (the scalar functions drop the zero ones)
         dc = np.take_along_axis(d, np.argsort(~nz, axis=1, kind="stable")[..., None], axis=1)
@@ -149,10 +153,33 @@ def _element_stats(polylines: list[np.ndarray], max_turn: float):
         turns[idx] = np.maximum(cnt - 1, 0)
         jagged[idx] = ((ang > max_turn) & valid).sum(1)
         with np.errstate(invalid="ignore", divide="ignore"):
-            mean = np.where(nz, length, 0.0).sum(1) / cnt
-            std = np.sqrt(np.where(nz, (length - mean[:, None]) ** 2, 0.0).sum(1) / cnt)
+            mean = np.where(nz, length_, 0.0).sum(1) / cnt
+            std = np.sqrt(np.where(nz, (length_ - mean[:, None]) ** 2, 0.0).sum(1) / cnt)
             cv[idx] = np.where(cnt > 0, std / mean, math.nan)
     return turns, jagged, cv
+
+
+def _flat_elements(frames, classes):
+    """The frames' predictions and ground truths as flat arrays: ``(pts, start, length, cls,
+    score)`` per side (``score`` None for the ground truth)."""
+    parts = {"dt": ([], [], [], []), "gt": ([], [], [], [])}
+    for pf in iter_packed(frames, classes):
+        for key in ("dt", "gt"):
+            pts, off, cls, score = parts[key]
+            pts.append(getattr(pf, f"{key}_pts"))
+            off.append(getattr(pf, f"{key}_off"))
+            cls.append(getattr(pf, f"{key}_cls"))
+            score.append(pf.dt_score)
+    out = {}
+    for key, (pts, off, cls, score) in parts.items():
+        counts = np.array([len(o) - 1 for o in off], np.int64)
+        npts = np.array([o[-1] for o in off], np.int64)
+        cat = lambda xs, empty: np.concatenate(xs) if xs else empty  # noqa: E731
+        start = cat([o[:-1] for o in off], np.zeros(0, np.int64)) + np.repeat(np.cumsum(npts) - npts, counts)
+        length = cat([o[1:] for o in off], np.zeros(0, np.int64)) - cat([o[:-1] for o in off], np.zeros(0, np.int64))
+        out[key] = (cat(pts, np.zeros((0, 2))), start, length,
+                    cat(cls, np.zeros(0, np.int64)), cat(score, np.zeros(0)) if key == "dt" else None)
+    return out
 
 
 def _summary(stats, mask: np.ndarray) -> dict:
@@ -195,23 +222,26 @@ def polyline_quality(frames: Iterable, *, score_threshold: float = 0.3, classes:
         raise TypeError(f"score_threshold: expected a number, got {type(score_threshold).__name__}")
     if not 0.0 < float(max_turn) < 180.0:
         raise ValueError(f"max_turn: expected degrees in (0, 180), got {max_turn!r}")
-    preds, gts = [], []  # (class id, points)
-    for pf in iter_packed(frames, classes):
-        preds += [(int(pf.dt_cls[k]), pf.dt_points(k)) for k in range(len(pf.dt_cls))
-                  if pf.dt_score[k] >= score_threshold]
-        gts += [(int(pf.gt_cls[k]), pf.gt_points(k)) for k in range(len(pf.gt_cls))]
+    flat = _flat_elements(frames, classes)
+    pts, start, length, cls, score = flat["dt"]
+    keep = score >= score_threshold
+    preds = (pts, start[keep], length[keep], cls[keep])
+    pts, start, length, cls, _ = flat["gt"]
     if gt_points is None:
-        counts = [len(p) for _, p in preds]
+        counts = preds[2].tolist()
         gt_points = max(set(counts), key=counts.count) if counts else 20
-    if gt_points and gts:
-        gts = [g for g in gts if len(g[1]) >= 2]
-        gts = list(zip([c for c, _ in gts], _resample_many([g for _, g in gts], int(gt_points))))
+    if gt_points and len(start):
+        keep = length >= 2
+        n = int(gt_points)
+        res = _resample_many(pts, start[keep], length[keep], n)
+        gts = (res.reshape(-1, 2), np.arange(len(res), dtype=np.int64) * n, np.full(len(res), n, np.int64), cls[keep])
+    else:
+        gts = (pts, start, length, cls)
     out = {}
-    for key, items in (("pred", preds), ("gt", gts)):
-        stats = _element_stats([p for _, p in items], max_turn)
-        cls = np.array([c for c, _ in items], dtype=np.int64)
-        out[key] = _summary(stats, np.ones(len(items), dtype=bool))
-        out[key]["per_class"] = {classes.name(cid): _summary(stats, cls == cid) for cid in classes.ids}
+    for key, (p, st, ln, c) in (("pred", preds), ("gt", gts)):
+        stats = _element_stats(p, st, ln, max_turn)
+        out[key] = _summary(stats, np.ones(len(st), dtype=bool))
+        out[key]["per_class"] = {classes.name(cid): _summary(stats, c == cid) for cid in classes.ids}
     return {**out, "score_threshold": float(score_threshold)}
 
 

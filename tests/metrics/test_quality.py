@@ -146,6 +146,8 @@ def test_batched_resampling_equals_np_interp():
         lines.append(p)
     lines.append(np.ones((4, 2)))  # all points equal
     lines.append(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 0.0]]))  # zero-length last segment
+    lens = np.array([len(p) for p in lines])
+    flat, start = np.concatenate(lines), np.concatenate([[0], np.cumsum(lens)[:-1]])
     for n in (2, 5, 20):
-        for got, p in zip(_resample_many(lines, n), lines):
+        for got, p in zip(_resample_many(flat, start, lens, n), lines):
             np.testing.assert_allclose(got, _resample(p, n), rtol=0, atol=1e-12)
