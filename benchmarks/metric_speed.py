@@ -215,7 +215,8 @@ def _write_results(args, argv, rows, n_pub, size):
             "evaluators' to 1e-12 on the same file. Baselines: the public evaluators run as published "
             "(`benchmarks/public_evaluators.py`)" + (f", on the first {n_pub} frames and scaled linearly to "
                                                      f"{args.frames}" if n_pub != args.frames else "") +
-            ".\n\n" + table + "\n")
+            ". AP_Chamfer's compiled loops (numba, used from 800 frames on) were compiled and cached on disk "
+            "before the timed runs, as after a first run.\n\n" + table + "\n")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp_out = out.with_suffix(".tmp")
@@ -246,6 +247,9 @@ def main(argv=None):
     size = full["frames"].stat().st_size / 1e6
     print(f"wrote {args.frames} frames in {time.perf_counter() - t0:.0f} s: {full['frames'].name} {size:.1f} MB, "
           f"MapTR files {full['pred'].stat().st_size / 1e6:.1f} + {full['gt'].stat().st_size / 1e6:.1f} MB", flush=True)
+    # AP_Chamfer's compiled loops (numba) are compiled once and cached on disk: do it before timing
+    subprocess.run([sys.executable, "-c", "from geomap.metrics._chamfer_kernels import warm; warm()"], check=True,
+                   cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
     rows = []
     for metric, public_name in (("raster", "AP_raster toolkit, 1 process"), ("chamfer", "MapTR, 2 processes")):
         t_pub, m_pub = _public(metric, sub, tmp / f"public_{metric}.json")

@@ -286,3 +286,22 @@ def match_groups(best, arg, order, group_start, n_gt, thresholds):
                 else:
                     fp[t, i] = 1
     return tp, fp
+
+
+def warm() -> None:
+    """Compile (or load from numba's cache) every loop now, on tiny inputs: a benchmark calls it
+    so that its timed runs measure the metric, not the one-time compilation.
+
+    Example:
+        >>> warm()
+    """
+    pts = np.array([[0.0, 0.0], [3.0, 0.0]])
+    one = np.zeros(1, np.int64)
+    two = np.full(1, 2, np.int64)
+    R = resample_rows(pts, one, two, one, 100)
+    raw_boxes(pts, one, two)
+    c, r = chunks(R)
+    pair_lower_bounds(c, r, c, r, one, one)
+    pair_minima(R, R, c, r, c, r, one, one)
+    prefilter_sure(R, R, one, one, np.zeros((1, 100)), 2.0, 5.0, 0.5)
+    match_groups(np.zeros(1), one, one, np.array([0, 1]), np.ones(1, np.int64), np.array([0.5]))
