@@ -18,7 +18,7 @@ import numpy as np
 from ..classes import ClassTable
 from ..data.elements import MapElement, MapFrame
 
-__all__ = ["PackedFrame", "pack_frame", "pack_toolkit", "iter_packed", "chunked"]
+__all__ = ["PackedFrame", "FlatSide", "flat_side", "pack_frame", "pack_toolkit", "iter_packed", "chunked"]
 
 
 @dataclass
@@ -216,6 +216,47 @@ def _check_classes(f: PackedFrame, table: ClassTable) -> PackedFrame:
             raise ValueError(f"{f.where}, {key}[{k}], field 'class': unknown class id {int(cls[k])} "
                              f"(the class table has {list(table.ids)})")
     return f
+
+
+@dataclass
+class FlatSide:
+    """One side (``"gt"`` or ``"dt"``) of a list of packed frames as flat arrays: instance ``k``
+    (of frame ``frame[k]``, class id ``cls[k]``, ``score[k]`` for predictions) owns the points
+    ``pts[start[k]:start[k] + length[k]]``."""
+
+    pts: np.ndarray     # (P, 2) float64
+    cls: np.ndarray     # (N,) int64
+    start: np.ndarray   # (N,) int64
+    length: np.ndarray  # (N,) int64
+    frame: np.ndarray   # (N,) int64, non-decreasing
+    score: np.ndarray | None  # (N,) float64 for "dt", None for "gt"
+
+
+def flat_side(frames: list, key: str) -> FlatSide:
+    """Concatenate side ``key`` (``"gt"`` or ``"dt"``) of packed frames (one concatenation per array).
+
+    Example:
+        >>> from geomap.classes import DEFAULT_CLASSES
+        >>> fs = [pack_frame({"gt": [{"class": 0, "pts": [[0, 0], [1, 1]]}], "dt": []}, i, DEFAULT_CLASSES)
+        ...       for i in range(2)]
+        >>> s = flat_side(fs, "gt")
+        >>> s.start.tolist(), s.length.tolist(), s.frame.tolist(), s.score
+        ([0, 2], [2, 2], [0, 1], None)
+    """
+    def cat(parts, empty):
+        return np.concatenate(parts) if parts else empty
+
+    i64 = np.zeros(0, np.int64)
+    offs = [getattr(f, f"{key}_off") for f in frames]
+    counts = np.array([len(o) - 1 for o in offs], np.int64)
+    npts = np.array([o[-1] for o in offs], np.int64)
+    begin = cat([o[:-1] for o in offs], i64)
+    return FlatSide(pts=cat([getattr(f, f"{key}_pts") for f in frames], np.zeros((0, 2))),
+                    cls=cat([getattr(f, f"{key}_cls") for f in frames], i64),
+                    start=begin + np.repeat(np.cumsum(npts) - npts, counts),
+                    length=cat([o[1:] for o in offs], i64) - begin,
+                    frame=np.repeat(np.arange(len(frames)), counts),
+                    score=cat([f.dt_score for f in frames], np.zeros(0)) if key == "dt" else None)
 
 
 def iter_packed(frames: Iterable, table: ClassTable) -> Iterator[PackedFrame]:

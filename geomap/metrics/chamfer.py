@@ -26,7 +26,13 @@ import numpy as np
 import shapely
 
 from ._pool import worker_pool
+from ._frames import PackedFrame, begin_evaluation, chunked, flat_side, frame_count, pack_frame
+from .config import ChamferConfig, config_or_default
 
+__all__ = ["ap_chamfer", "ChamferEvaluator", "resample_polylines", "chamfer_scores", "voc_ap"]
+
+_CHUNK = 5
+_MARGIN = 1e-6
 # Loading the compiled loops (numba, from its cache) costs about half a second of CPU, which a
 # run over fewer frames than this does not win back; the NumPy functions below compute the same
 # numbers (bit for bit) and serve those runs, and any run when numba cannot be imported.
@@ -40,13 +46,6 @@ def _load_kernels():
     except ImportError:  # pragma: no cover - numba is a dependency
         return None
     return _chamfer_kernels
-from ._frames import PackedFrame, begin_evaluation, chunked, frame_count, pack_frame
-from .config import ChamferConfig, config_or_default
-
-__all__ = ["ap_chamfer", "ChamferEvaluator", "resample_polylines", "chamfer_scores", "voc_ap"]
-
-_CHUNK = 5
-_MARGIN = 1e-6
 
 
 # ---------------------------------------------------------------------------------------------
@@ -385,11 +384,11 @@ class _Instances:
             return self.kern.raw_boxes(self.pts, self.start, self.length)
         if not len(self):
             return np.zeros((0, 4))
-        out = np.empty((len(self), 4))
-        for k, (s, n) in enumerate(zip(self.start.tolist(), self.length.tolist())):
-            q = self.pts[s:s + n]
-            out[k, :2], out[k, 2:] = q.min(0), q.max(0)
-        return out
+        # reduce over [start, end) and discard the gaps [end, next start); one sentinel row keeps
+        # the last end a valid index
+        idx = np.stack([self.start, self.start + self.length], 1).ravel()
+        x = np.concatenate([self.pts, self.pts[:1]])
+        return np.concatenate([np.minimum.reduceat(x, idx, axis=0)[::2], np.maximum.reduceat(x, idx, axis=0)[::2]], 1)
 
     def resampled(self, needed, n: int) -> np.ndarray:
         """``(N, n, 2)`` resampled points of the instances ``needed`` (other rows stay zero);
@@ -421,33 +420,21 @@ def _collect_chunk(frames, comp, kern=None):
     fewer than 2 points are dropped (MapTR's evaluator skips them); so are such ground truths
     with ``skip_short_gt`` (otherwise they are an error)."""
     cfg = comp.cfg
-
-    def cat(parts, empty):
-        return np.concatenate(parts) if parts else empty
-
-    i64 = np.zeros(0, np.int64)
     sides = []
     for key in ("gt", "dt"):
-        offs = [getattr(f, f"{key}_off") for f in frames]
-        counts = np.array([len(o) - 1 for o in offs], np.int64)
-        npts = np.array([o[-1] for o in offs], np.int64)
-        begin = cat([o[:-1] for o in offs], i64)
-        length = cat([o[1:] for o in offs], i64) - begin
-        start = begin + np.repeat(np.cumsum(npts) - npts, counts)
-        keep = length >= 2
+        side = flat_side(frames, key)
+        keep = side.length >= 2
         if key == "gt" and not keep.all() and not cfg.skip_short_gt:
             first = int(np.flatnonzero(~keep)[0])
-            fi = int(np.searchsorted(np.cumsum(counts), first, side="right"))
-            raise _short_gt_error(frames[fi], first - int(counts[:fi].sum()))
-        cls = cat([getattr(f, f"{key}_cls") for f in frames], i64)[keep]
-        pts = cat([getattr(f, f"{key}_pts") for f in frames], np.zeros((0, 2)))
-        score = cat([f.dt_score for f in frames], np.zeros(0))[keep] if key == "dt" else None
-        start, length = start[keep], length[keep]
+            fi = int(side.frame[first])
+            raise _short_gt_error(frames[fi], first - int(np.searchsorted(side.frame, fi)))
+        length = side.length[keep]
         resample = np.ones(len(length), bool)
         if key == "dt" and cfg.resample_exact_length:
             resample = length != cfg.num_samples
-        sides.append(_Instances(np.ascontiguousarray(pts, np.float64), comp.position(cls), start, length,
-                                np.repeat(np.arange(len(frames)), counts)[keep], score, resample, kern))
+        sides.append(_Instances(np.ascontiguousarray(side.pts, np.float64), comp.position(side.cls[keep]),
+                                side.start[keep], length, side.frame[keep],
+                                side.score[keep] if side.score is not None else None, resample, kern))
     return sides
 
 
@@ -564,9 +551,15 @@ def _match_chunk(kern, n_frames, cids, d_by_key, d_count, g_count, d_score, best
     tp, fp = kern.match_groups(best[d_by_key], local, order, start, g_count,
                                np.asarray(cfg.thresholds, np.float64))
     starts, ng = start.tolist(), g_count.tolist()
-    return [{cid: (ng[fi * C + ci], scores[starts[fi * C + ci]:starts[fi * C + ci + 1]],
-                   tp[:, starts[fi * C + ci]:starts[fi * C + ci + 1]], fp[:, starts[fi * C + ci]:starts[fi * C + ci + 1]])
-             for ci, cid in enumerate(cids)} for fi in range(n_frames)]
+    out = []
+    for fi in range(n_frames):
+        res = {}
+        for ci, cid in enumerate(cids):
+            key = fi * C + ci
+            s, e = starts[key], starts[key + 1]
+            res[cid] = (ng[key], scores[s:e], tp[:, s:e], fp[:, s:e])
+        out.append(res)
+    return out
 
 
 def _evaluate_chunk(args):
@@ -679,7 +672,7 @@ class ChamferEvaluator:
 
     def __init__(self, config: ChamferConfig | None = None, kernels: bool | None = None):
         self.config = config = config_or_default(config, ChamferConfig)
-        if kernels not in (None, True, False):
+        if kernels is not None and not isinstance(kernels, bool):
             raise TypeError(f"kernels: expected None, True or False, got {kernels!r}")
         self._comp = _Compiled(config)
         self._comp.use_kernels = kernels

@@ -25,7 +25,7 @@ from typing import Iterable
 import numpy as np
 
 from ..classes import DEFAULT_CLASSES, ClassTable
-from ._frames import iter_packed
+from ._frames import flat_side, iter_packed
 
 __all__ = ["turning_angles", "jaggedness", "spacing_cv", "polyline_quality", "format_quality"]
 
@@ -159,29 +159,6 @@ def _element_stats(pts: np.ndarray, start: np.ndarray, length: np.ndarray, max_t
     return turns, jagged, cv
 
 
-def _flat_elements(frames, classes):
-    """The frames' predictions and ground truths as flat arrays: ``(pts, start, length, cls,
-    score)`` per side (``score`` None for the ground truth)."""
-    parts = {"dt": ([], [], [], []), "gt": ([], [], [], [])}
-    for pf in iter_packed(frames, classes):
-        for key in ("dt", "gt"):
-            pts, off, cls, score = parts[key]
-            pts.append(getattr(pf, f"{key}_pts"))
-            off.append(getattr(pf, f"{key}_off"))
-            cls.append(getattr(pf, f"{key}_cls"))
-            score.append(pf.dt_score)
-    out = {}
-    for key, (pts, off, cls, score) in parts.items():
-        counts = np.array([len(o) - 1 for o in off], np.int64)
-        npts = np.array([o[-1] for o in off], np.int64)
-        cat = lambda xs, empty: np.concatenate(xs) if xs else empty  # noqa: E731
-        start = cat([o[:-1] for o in off], np.zeros(0, np.int64)) + np.repeat(np.cumsum(npts) - npts, counts)
-        length = cat([o[1:] for o in off], np.zeros(0, np.int64)) - cat([o[:-1] for o in off], np.zeros(0, np.int64))
-        out[key] = (cat(pts, np.zeros((0, 2))), start, length,
-                    cat(cls, np.zeros(0, np.int64)), cat(score, np.zeros(0)) if key == "dt" else None)
-    return out
-
-
 def _summary(stats, mask: np.ndarray) -> dict:
     turns, jagged, cv = (x[mask] for x in stats)
     n_turns, cvs = int(turns.sum()), cv[~np.isnan(cv)]
@@ -222,11 +199,11 @@ def polyline_quality(frames: Iterable, *, score_threshold: float = 0.3, classes:
         raise TypeError(f"score_threshold: expected a number, got {type(score_threshold).__name__}")
     if not 0.0 < float(max_turn) < 180.0:
         raise ValueError(f"max_turn: expected degrees in (0, 180), got {max_turn!r}")
-    flat = _flat_elements(frames, classes)
-    pts, start, length, cls, score = flat["dt"]
-    keep = score >= score_threshold
-    preds = (pts, start[keep], length[keep], cls[keep])
-    pts, start, length, cls, _ = flat["gt"]
+    packed = list(iter_packed(frames, classes))
+    dt, gt = flat_side(packed, "dt"), flat_side(packed, "gt")
+    keep = dt.score >= score_threshold
+    preds = (dt.pts, dt.start[keep], dt.length[keep], dt.cls[keep])
+    pts, start, length, cls = gt.pts, gt.start, gt.length, gt.cls
     if gt_points is None:
         counts = preds[2].tolist()
         gt_points = max(set(counts), key=counts.count) if counts else 20

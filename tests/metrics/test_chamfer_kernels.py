@@ -51,6 +51,11 @@ def test_raw_boxes():
     pts, start, lens = _flat(polys)
     want = np.array([[p[:, 0].min(), p[:, 1].min(), p[:, 0].max(), p[:, 1].max()] for p in polys])
     np.testing.assert_array_equal(K.raw_boxes(pts, start, lens), want)
+    # the NumPy path, on instances with gaps between them (dropped short ones) and the last one at the end
+    keep = np.arange(len(polys)) % 3 != 1
+    keep[-1] = True
+    inst = chamfer._Instances(pts, None, start[keep], lens[keep], None, None, None, None)
+    np.testing.assert_array_equal(inst.boxes(), want[keep])
 
 
 @pytest.mark.parametrize("n", [100, 37, 3])
@@ -88,7 +93,7 @@ def test_prefilter_kernel_equals_numpy():
     G = resample_polylines([p + rng.normal(size=p.shape) * rng.choice([0.1, 1.0]) for p in polys])
     ii, jj = rng.integers(0, len(R), 2000), rng.integers(0, len(G), 2000)
     ii[:1000] = jj[:1000]  # near pairs, where the test decides
-    _, mins = np.empty(len(ii)), np.empty((len(ii), 100))
+    mins = np.empty((len(ii), 100))
     chamfer._chamfer_exact(R[ii], G[jj], np.empty(len(ii)), mins)
     got = chamfer._prefilter_sure(R, G, ii, jj, mins, 2.0, kern=K)
     want = chamfer._prefilter_sure(R, G, ii, jj, mins, 2.0, kern=None)
@@ -145,5 +150,6 @@ def test_kernels_chosen_by_size(monkeypatch):
     assert calls
     ap_chamfer(iter(frames[:2]))  # a stream of unknown length: the kernels
     assert len(calls) == 2
-    with pytest.raises(TypeError, match="kernels"):
-        ChamferEvaluator(kernels="yes")
+    for bad in ("yes", 1, 0):
+        with pytest.raises(TypeError, match="kernels"):
+            ChamferEvaluator(kernels=bad)
