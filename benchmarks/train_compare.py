@@ -103,6 +103,7 @@ def run_one(recipe: str, seed: int, args, av2_frames_list) -> dict:
                 "budget": {"steps": cfg.train.steps, "batch_size": cfg.train.batch_size,
                            "samples": cfg.train.steps * cfg.train.batch_size, "train_frames": cfg.data.train_frames,
                            "val_frames": cfg.data.val_frames, "queries": cfg.model.num_queries, "lr": cfg.train.lr,
+                           "decay_frac": cfg.train.decay_frac, "min_lr_ratio": cfg.train.min_lr_ratio,
                            "config": Path(args.config).name},
                 "final_loss": train_recs[-1]["loss"] if train_recs else None,
                 "curve": [{"step": r["step"], **{k: r[k]["mean"] for k in METRICS if k in r},
@@ -110,6 +111,16 @@ def run_one(recipe: str, seed: int, args, av2_frames_list) -> dict:
                           for r in tr.history if r["kind"] == "val"],
                 "command": args.command, "machine": args.machine})
     return out
+
+
+def _schedule(budget: dict) -> str:
+    """The budget line's words for a cosine that ends before the last step (older runs: none)."""
+    frac = budget.get("decay_frac", 1.0)
+    if frac >= 1.0:
+        return ""
+    end = round(frac * budget["steps"])
+    return (f", cosine to {budget['min_lr_ratio']:g} x lr at step {end} ({frac:g} of the steps), then held "
+            "there")
 
 
 # -- aggregation ---------------------------------------------------------------------------
@@ -232,7 +243,7 @@ def write_aggregates(results_dir: Path, runs_dir: Path) -> list[Path]:
                  f"Command: `{agg['command']}`", "", f"Machine: {agg['machine']}. Shared with other jobs: times "
                  "are noisy.", "", f"Budget per run: {b['steps']} steps x batch {b['batch_size']} = {b['samples']} "
                  f"samples from {b['train_frames']} synthetic frames; tiny model ({b['queries']} queries), lr "
-                 f"{b['lr']}; {b['val_frames']} synthetic val frames. AP in points (0-100), mean ± std over "
+                 f"{b['lr']}{_schedule(b)}; {b['val_frames']} synthetic val frames. AP in points (0-100), mean ± std over "
                  "seeds; jaggedness of predictions scoring >= 0.3 (the ground truth's in brackets).", ""]
         _keep_analysis(results_dir / "train_compare.md", lines + _table(agg) + [""])
         written += [results_dir / "train_compare.json", results_dir / "train_compare.md"]

@@ -27,6 +27,10 @@ train:
   batch_size: 4
   warmup_steps: 250
   lr: 2.0e-3
+  # the cosine ends at step 4,000 and the last 1,000 steps hold its floor (MapTR's 1e-3 x lr): with a
+  # cosine to the last step the final gain of the decay always falls in the last 20 % of the curve,
+  # so that the tail could not show that the schedule has run its course (train_compare.md)
+  decay_frac: 0.8
   val_every: 500
   ckpt_every: 500
 eval:

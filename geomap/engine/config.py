@@ -163,6 +163,10 @@ class TrainSection:
     warmup_steps: int = _num(20, ge=0)
     warmup_ratio: float = _num(1.0 / 3.0, ge=0.0, le=1.0)
     min_lr_ratio: float = _num(1e-3, ge=0.0, le=1.0)
+    # the cosine reaches min_lr_ratio at this fraction of `steps`, then the rate stays there (1.0: at
+    # `steps`, MapTR's schedule; < 1 leaves a tail at the floor whose validation curve shows that the
+    # schedule has run its course)
+    decay_frac: float = _num(1.0, gt=0.0, le=1.0)
     amp: bool = True
     val_every: int = _num(100, gt=0)
     ckpt_every: int = _num(100, gt=0)
@@ -260,6 +264,10 @@ class TrainConfig:
             lo, hi = getattr(self.data, k)
             if not lo < hi:
                 raise ValueError(f"data.{k}: expected (min, max) with min < max, got {(lo, hi)}")
+        if self.train.decay_frac < 1.0 and self.train.warmup_steps >= self.train.decay_frac * self.train.steps:
+            raise ValueError(f"train.decay_frac: the cosine must end after the warm-up, got decay_frac "
+                             f"{self.train.decay_frac} x steps {self.train.steps} <= warmup_steps "
+                             f"{self.train.warmup_steps}")
         if not self.eval.metrics:
             raise ValueError(f"eval.metrics: expected a non-empty list of 'raster'/'chamfer', got {self.eval.metrics}")
         if "av2" in (self.data.source, self.data.val_source) and not self.data.av2_log:
@@ -512,8 +520,9 @@ def _check_ranges(section, path: str) -> None:
             continue
         v = getattr(section, f.name)
         what = "an integer" if isinstance(v, int) else "a value"
-        if meta.get("le") is not None and not meta["ge"] <= v <= meta["le"]:
-            raise ValueError(f"{path}.{f.name}: expected {what} in [{meta['ge']:g}, {meta['le']:g}], got {v}")
+        if meta.get("le") is not None and not (v <= meta["le"] and (v > meta["gt"] if meta["ge"] is None else v >= meta["ge"])):
+            low = f"[{meta['ge']:g}" if meta["ge"] is not None else f"({meta['gt']:g}"
+            raise ValueError(f"{path}.{f.name}: expected {what} in {low}, {meta['le']:g}], got {v}")
         for op, ok in (("gt", lambda a, b: a > b), ("ge", lambda a, b: a >= b)):
             if meta.get(op) is not None and not ok(v, meta[op]):
                 sign = ">" if op == "gt" else ">="

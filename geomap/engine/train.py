@@ -50,7 +50,8 @@ class NonFiniteError(RuntimeError):
 
 def lr_factor(step: int, t: TrainSection) -> float:
     """Learning-rate multiplier at ``step``: linear warm-up from ``warmup_ratio`` to 1 over
-    ``warmup_steps``, then cosine decay to ``min_lr_ratio`` at ``steps`` (MapTR's schedule).
+    ``warmup_steps``, then cosine decay to ``min_lr_ratio`` at ``decay_frac * steps`` (MapTR's
+    schedule with the default ``decay_frac`` 1), held there for the remaining steps.
 
     Args:
         step: optimisation steps done.
@@ -61,7 +62,7 @@ def lr_factor(step: int, t: TrainSection) -> float:
     """
     if step < t.warmup_steps:
         return t.warmup_ratio + (1.0 - t.warmup_ratio) * step / t.warmup_steps
-    span = max(1, t.steps - t.warmup_steps)
+    span = max(1.0, t.decay_frac * t.steps - t.warmup_steps)
     progress = min(1.0, (step - t.warmup_steps) / span)
     return t.min_lr_ratio + (1.0 - t.min_lr_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
 

@@ -24,6 +24,19 @@ class TestSchedule:
         assert lr_factor(60, t) == pytest.approx(0.5)           # half-way through the cosine
         assert lr_factor(110, t) == pytest.approx(0.0, abs=1e-12)
 
+    def test_decay_frac_holds_the_floor(self):
+        t = TrainConfig.from_dict({}, ["train.steps=100", "train.warmup_steps=10", "train.warmup_ratio=0.25",
+                                       "train.min_lr_ratio=0.01", "train.decay_frac=0.5"]).train
+        assert lr_factor(10, t) == pytest.approx(1.0)
+        assert lr_factor(30, t) == pytest.approx(0.01 + 0.99 * 0.5)   # half-way from 10 to 50
+        assert lr_factor(50, t) == pytest.approx(0.01)                # the cosine ends at 0.5 x 100
+        for step in (51, 80, 100):
+            assert lr_factor(step, t) == pytest.approx(0.01)
+
+    def test_decay_frac_must_end_after_warmup(self):
+        with pytest.raises(ValueError, match="train.decay_frac"):
+            TrainConfig.from_dict({}, ["train.steps=100", "train.warmup_steps=40", "train.decay_frac=0.3"])
+
     def test_optimizer_follows_schedule(self, tiny_cfg):
         tr = Trainer(tiny_cfg(steps=4), progress=False)
         assert tr.optimizer.param_groups[0]["lr"] == pytest.approx(2e-3 * tr.cfg.train.warmup_ratio)
