@@ -77,6 +77,34 @@ def _pairs(pairs):
     return d
 
 
+_DOUBT = object()
+_DIGITS_AS_ZERO = bytes.maketrans(b"123456789", b"000000000")
+
+
+def _loads_fast(raw: bytes) -> Any:
+    """``raw`` parsed by orjson (about twice as fast as :mod:`json` with the duplicate-key hook), or
+    ``_DOUBT`` wherever the result might differ from the strict :mod:`json` parse's: orjson missing
+    or refusing the text (``NaN``, ...; :mod:`json` then decides and words the error), a backslash
+    in the text, a run of 19 digits (orjson reads integers beyond 64 bits as floats), or a
+    duplicate key (orjson keeps the last one silently).
+
+    Without a backslash every ``"`` delimits a string and strings hold their characters as they
+    are, so the colons of the text are its strings' colons plus one per key; orjson's dump of the
+    value keeps the strings, so it has fewer colons exactly when a duplicate key was dropped."""
+    try:
+        import orjson
+    except ImportError:  # pragma: no cover - a dependency; kept optional for vendored installs
+        return _DOUBT
+    if b"\\" in raw or raw.translate(_DIGITS_AS_ZERO).find(b"0" * 19) >= 0:
+        return _DOUBT
+    try:
+        value = orjson.loads(raw)
+        same_keys = orjson.dumps(value).count(b":") == raw.count(b":")
+    except (orjson.JSONDecodeError, orjson.JSONEncodeError):
+        return _DOUBT
+    return value if same_keys else _DOUBT
+
+
 def read_json(path, what: str = "JSON file") -> Any:
     """Parse the JSON file at ``path`` strictly.
 
@@ -111,7 +139,8 @@ def _parse_json(path, what: str) -> tuple[Any, bytes]:
     raw = path.read_bytes()
     try:
         with gc_paused():  # millions of new lists: the collector's passes would cost more than the parse
-            return json.loads(raw, object_pairs_hook=_pairs), raw
+            fast = _loads_fast(raw)
+            return (json.loads(raw, object_pairs_hook=_pairs) if fast is _DOUBT else fast), raw
     except (json.JSONDecodeError, UnicodeDecodeError, _Strict, RecursionError) as e:
         raise FileFormatError(f"{path}: not valid JSON ({e})") from None
 
