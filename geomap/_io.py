@@ -313,7 +313,7 @@ def read_frames(path, *, allow_empty: bool = False) -> list:
     return read_frame_list(path, build, allow_empty=allow_empty)
 
 
-def read_frame_list(path, build, *, allow_empty: bool = False) -> list:
+def read_frame_list(path, build, *, allow_empty: bool = False, build_all=None) -> list:
     """The file-level checks of a toolkit frames file, each frame made by ``build``.
 
     The file is a JSON list of frames (or ``{"frames": [...]}``), not empty unless
@@ -325,9 +325,13 @@ def read_frame_list(path, build, *, allow_empty: bool = False) -> list:
             (``raw``: the file's bytes); its ``TypeError``/``ValueError`` become
             :class:`FileFormatError` naming the file.
         allow_empty: accept a file with no frames.
+        build_all: optional ``build_all(frames, raw) -> list | None``, tried on the whole list of
+            frame dicts first: a list (one frame per dict, each with ``.token``) replaces
+            ``build`` (the file-level checks still run, in the same order); ``None`` leaves it to
+            ``build``.
 
     Returns:
-        The frames ``build`` made, in file order.
+        The frames ``build`` (or ``build_all``) made, in file order.
 
     Example:
         >>> import tempfile, os
@@ -344,12 +348,13 @@ def read_frame_list(path, build, *, allow_empty: bool = False) -> list:
                               f"got {type(data).__name__}")
     if not data and not allow_empty:
         raise FileFormatError(f"{path}: no frames (an empty list)")
+    made = build_all(data, raw) if build_all is not None else None
     out, tokens = [], {}
     for i, d in enumerate(data):
         try:
             if isinstance(d, dict) and ("gt" not in d or "dt" not in d):
                 raise ValueError(f"frame {i}: missing field '{'gt' if 'gt' not in d else 'dt'}'")
-            f, tok = build(d, i, raw)
+            f, tok = (made[i], made[i].token) if made is not None else build(d, i, raw)
         except (TypeError, ValueError) as e:
             raise FileFormatError(f"{path}: {e}") from None
         if tok is not None:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import functools
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from itertools import chain
 from typing import Iterable, Iterator
 
@@ -18,7 +18,8 @@ import numpy as np
 from ..classes import ClassTable
 from ..data.elements import MapElement, MapFrame
 
-__all__ = ["PackedFrame", "FlatSide", "flat_side", "pack_frame", "pack_toolkit", "iter_packed", "chunked"]
+__all__ = ["PackedFrame", "FlatSide", "flat_side", "pack_frame", "pack_toolkit", "pack_toolkit_many", "iter_packed",
+           "chunked"]
 
 
 @dataclass
@@ -35,6 +36,9 @@ class PackedFrame:
     dt_score: np.ndarray
     dt_off: np.ndarray
     dt_pts: np.ndarray
+    # set by the packers: (the class table's ids, gt_cls, dt_cls) when those arrays were checked
+    # against that table, so that a metric given the same table does not check them again
+    checked: tuple | None = field(default=None, compare=False, repr=False)
 
     @property
     def where(self) -> str:
@@ -102,7 +106,7 @@ def pack_frame(frame, index: int, table: ClassTable) -> PackedFrame:
     where = f"frame {index}" + (f" ({frame.sample_token})" if frame.sample_token is not None else "")
     gc, _, go, gp = _pack(frame.gt, where, "gt", table, False)
     dc, ds, do, dp = _pack(frame.dt, where, "dt", table, True)
-    return PackedFrame(index, frame.sample_token, gc, go, gp, dc, ds, do, dp)
+    return PackedFrame(index, frame.sample_token, gc, go, gp, dc, ds, do, dp, (table.ids, gc, dc))
 
 
 class _Doubt(Exception):
@@ -204,11 +208,64 @@ def pack_toolkit_fast(d, index: int, table: ClassTable, bools_absent: bool) -> P
         MapFrame(gt=[], dt=[], sample_token=token, ego_pose=d.get("ego_pose"), meta=d.get("meta", {}))
     except Exception:  # noqa: BLE001 - any doubt: the slow path decides and words the error
         return None
-    return PackedFrame(index, token, gc, go, gp, dc, ds, do, dp)
+    return PackedFrame(index, token, gc, go, gp, dc, ds, do, dp, (table.ids, gc, dc))
+
+
+def pack_toolkit_many(ds, table: ClassTable, bools_absent: bool) -> list[PackedFrame] | None:
+    """Every frame of a parsed toolkit file packed at once, or ``None`` where
+    :func:`pack_toolkit_fast` could not vouch for one of them (the caller then packs frame by frame).
+
+    The same arrays as :func:`pack_toolkit_fast` frame by frame: each side of all frames is
+    checked and converted as one list (one ``np.array`` over all points instead of one per
+    frame), then cut into frames; a frame's arrays are views into the whole file's.
+
+    Args:
+        ds: the file's frame dicts, as parsed from JSON.
+        table: the class table; unknown class ids are a doubt (the caller's slow path words them).
+        bools_absent: as :func:`pack_toolkit`'s.
+
+    Returns:
+        One :class:`PackedFrame` per frame, or ``None``.
+
+    Example:
+        >>> from geomap.classes import DEFAULT_CLASSES
+        >>> ds = [{"gt": [{"class": 1, "pts": [[0, 0], [1.5, 1]]}], "dt": []}, {"gt": [], "dt": []}]
+        >>> a, b = pack_toolkit_many(ds, DEFAULT_CLASSES, True)
+        >>> a.gt_pts.tolist(), a.gt_off.tolist(), b.gt_off.tolist(), b.gt_pts.shape
+        ([[0.0, 0.0], [1.5, 1.0]], [0, 2], [0], (0, 2))
+    """
+    if not bools_absent or type(ds) is not list or not ds or set(map(type, ds)) != {dict}:
+        return None
+    try:
+        ids = _known(table.ids)
+        sides = []
+        for key, need_score in (("gt", False), ("dt", True)):
+            per = [d[key] for d in ds]
+            if set(map(type, per)) != {list}:
+                return None
+            bounds = np.zeros(len(ds) + 1, np.int64)
+            np.cumsum(np.fromiter(map(len, per), np.int64, len(per)), out=bounds[1:])
+            sides.append((bounds, *_fast_side(list(chain.from_iterable(per)), ids, need_score)))
+        tokens = [d.get("sample_token") for d in ds]
+        for d, token in zip(ds, tokens):
+            MapFrame(gt=[], dt=[], sample_token=token, ego_pose=d.get("ego_pose"), meta=d.get("meta", {}))
+    except Exception:  # noqa: BLE001 - any doubt: the caller packs frame by frame
+        return None
+    (gb, gc, _, go, gp), (db, dc, ds_, do, dp) = sides
+    out = []
+    for i, token in enumerate(tokens):
+        g0, g1, d0, d1 = gb[i], gb[i + 1], db[i], db[i + 1]
+        goff, doff = go[g0:g1 + 1] - go[g0], do[d0:d1 + 1] - do[d0]
+        fg, fd = gc[g0:g1], dc[d0:d1]
+        out.append(PackedFrame(i, token, fg, goff, gp[go[g0]:go[g1]], fd, ds_[d0:d1], doff, dp[do[d0]:do[d1]],
+                               (table.ids, fg, fd)))
+    return out
 
 
 def _check_classes(f: PackedFrame, table: ClassTable) -> PackedFrame:
     """A frame packed beforehand, checked against this table (it may have been packed with another)."""
+    if f.checked is not None and f.checked[0] == table.ids and f.checked[1] is f.gt_cls and f.checked[2] is f.dt_cls:
+        return f
     known = _known(table.ids)
     for key, cls in (("gt", f.gt_cls), ("dt", f.dt_cls)):
         if not _all_known(cls, known):

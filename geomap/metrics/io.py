@@ -34,7 +34,7 @@ from .._io import read_frames as load_frames
 from .._io import write_frames as save_frames
 from ..classes import DEFAULT_CLASSES, ClassTable
 from ..data.elements import MapElement, MapFrame
-from ._frames import PackedFrame, pack_frame, pack_toolkit_fast
+from ._frames import PackedFrame, pack_frame, pack_toolkit_fast, pack_toolkit_many
 
 __all__ = ["load_frames", "read_packed", "save_frames", "load_maptr", "write_maptr", "write_json", "read_json"]
 
@@ -92,7 +92,10 @@ def read_packed(path, table: ClassTable = DEFAULT_CLASSES, *, allow_empty: bool 
                 state["pending"] = state["pending"] or e
         return f, d.get("sample_token")
 
-    frames = read_frame_list(path, build, allow_empty=allow_empty)
+    def build_all(ds, raw):
+        return pack_toolkit_many(ds, table, not (b"true" in raw or b"false" in raw))
+
+    frames = read_frame_list(path, build, allow_empty=allow_empty, build_all=build_all)
     if state["pending"] is not None:
         raise FileFormatError(f"{path}: {state['pending']}")
     return frames

@@ -29,6 +29,20 @@ from ._frames import flat_side, iter_packed
 
 __all__ = ["turning_angles", "jaggedness", "spacing_cv", "polyline_quality", "format_quality"]
 
+# From this many elements (predictions and ground truths together) the compiled loops of
+# :mod:`geomap.metrics._quality_kernels` measure them: loading them from numba's cache costs more
+# than the NumPy functions below take on fewer.
+KERNEL_MIN_ELEMENTS = 20_000
+
+
+def _load_kernels():
+    """The compiled loops, or ``None`` without numba."""
+    try:
+        from . import _quality_kernels
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return None
+    return _quality_kernels
+
 
 def _segments(points) -> np.ndarray:
     """``(S, 2)`` non-zero segment vectors of a ``(P, 2)`` polyline."""
@@ -207,16 +221,19 @@ def polyline_quality(frames: Iterable, *, score_threshold: float = 0.3, classes:
     if gt_points is None:
         counts = preds[2].tolist()
         gt_points = max(set(counts), key=counts.count) if counts else 20
+    kernels = _load_kernels() if len(preds[1]) + len(start) >= KERNEL_MIN_ELEMENTS else None
     if gt_points and len(start):
         keep = length >= 2
         n = int(gt_points)
-        res = _resample_many(pts, start[keep], length[keep], n)
+        res = (_resample_many(pts, start[keep], length[keep], n) if kernels is None
+               else kernels.resample_many(pts, start[keep], length[keep], np.linspace(0.0, 1.0, n)))
         gts = (res.reshape(-1, 2), np.arange(len(res), dtype=np.int64) * n, np.full(len(res), n, np.int64), cls[keep])
     else:
         gts = (pts, start, length, cls)
     out = {}
     for key, (p, st, ln, c) in (("pred", preds), ("gt", gts)):
-        stats = _element_stats(p, st, ln, max_turn)
+        stats = (_element_stats(p, st, ln, max_turn) if kernels is None
+                 else kernels.element_stats(p, st, ln, float(max_turn)))
         out[key] = _summary(stats, np.ones(len(st), dtype=bool))
         out[key]["per_class"] = {classes.name(cid): _summary(stats, c == cid) for cid in classes.ids}
     return {**out, "score_threshold": float(score_threshold)}

@@ -12,7 +12,7 @@ from geomap.classes import DEFAULT_CLASSES, ClassTable
 from geomap.cli import main
 from geomap.data import MapFrame
 from geomap.metrics import polyline_quality
-from geomap.metrics._frames import iter_packed, pack_frame, pack_toolkit, pack_toolkit_fast
+from geomap.metrics._frames import iter_packed, pack_frame, pack_toolkit, pack_toolkit_fast, pack_toolkit_many
 from geomap.metrics.io import read_packed
 from tests.metrics import gen
 
@@ -126,6 +126,22 @@ def _write(tmp_path, name, obj):
     return p
 
 
+def test_whole_file_packer_equals_frame_by_frame():
+    frames = _valid_frames()
+    doubtful = [i for i, d in enumerate(frames) if pack_toolkit_fast(d, i, DEFAULT_CLASSES, True) is None]
+    assert doubtful == [2, 5]
+    assert pack_toolkit_many(frames, DEFAULT_CLASSES, True) is None  # one doubt: frame by frame
+    ok = [d for i, d in enumerate(frames) if i not in doubtful]
+    many = pack_toolkit_many(ok, DEFAULT_CLASSES, True)
+    assert len(many) == len(ok)
+    for i, (a, d) in enumerate(zip(many, ok)):
+        _same(a, _slow(d, i))
+        _same(a, pack_toolkit_fast(d, i, DEFAULT_CLASSES, True))
+    assert pack_toolkit_many(ok, DEFAULT_CLASSES, False) is None  # no guarantee on booleans
+    assert pack_toolkit_many(ok + [{"gt": []}], DEFAULT_CLASSES, True) is None  # a missing side
+    assert pack_toolkit_many(ok, ClassTable({0: ("divider", "line")}), True) is None  # an unknown class
+
+
 def test_reader_equals_read_frames_then_pack(tmp_path):
     frames = _valid_frames()
     for name, body in (("list.json", frames), ("wrapped.json", {"frames": frames})):
@@ -185,6 +201,11 @@ def test_packed_frames_pass_through_checked_against_the_table():
     frames = gen.make_frames(8, 4)
     packed = [pack_toolkit(f, i, DEFAULT_CLASSES, bools_absent=True) for i, f in enumerate(frames)]
     assert repr(polyline_quality(packed)) == repr(polyline_quality(frames))  # repr: nan == nan
+    f = packed[0]
+    assert f.checked[0] == DEFAULT_CLASSES.ids  # the packer's check is remembered ...
+    f.gt_cls = np.full_like(f.gt_cls, 5)       # ... for those arrays only
+    with pytest.raises(ValueError, match="unknown class id 5"):
+        list(iter_packed([f], DEFAULT_CLASSES))
 
 
 def test_eval_cli_prints_and_writes_what_it_did_before(tmp_path, capsys, monkeypatch):
