@@ -42,11 +42,11 @@ from ._frame_args import check_frame_args, meta_list
 __all__ = ["LidarConfig", "LidarScene", "beam_directions", "marking_mask", "build_lidar_scene", "simulate_sweep",
            "SURFACES"]
 
-SURFACES = ("ground", "curb", "vehicle", "pole", "facade", "vegetation")
+SURFACES = ("ground", "curb", "vehicle", "pole", "facade", "vegetation", "sidewalk")
 """Surface kinds of the scene's faces (``LidarScene.face_kind`` indexes this tuple)."""
 
 _REFLECTIVITY = {"ground": 0.08, "paint": 0.55, "curb": 0.22, "vehicle": 0.12, "pole": 0.3, "facade": 0.2,
-                 "vegetation": 0.1}
+                 "vegetation": 0.1, "sidewalk": 0.18}  # sidewalk: light concrete, brighter than asphalt
 _CROWN_SUBDIVISIONS = 2  # icosphere of a crown: 320 faces, within 1.8 % of the radius of the sphere
 
 
@@ -150,6 +150,8 @@ class LidarScene:
         facades: ``(F, 7)`` facade pieces (:func:`~geomap.bev.scene.place_facades`; none without
             an appearance asking for them).
         vegetation: ``(V, 5)`` trees and bushes (:func:`~geomap.bev.scene.place_vegetation`).
+        sidewalks: the raised sidewalk pieces, convex ``(3 or 4, 2)`` polygons
+            (:func:`~geomap.bev.scene.place_sidewalks`; with the facades only).
     """
 
     mesh: object
@@ -160,6 +162,7 @@ class LidarScene:
     poles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     facades: np.ndarray = field(default_factory=lambda: np.zeros((0, 7)))
     vegetation: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
+    sidewalks: list = field(default_factory=list)
 
 
 def beam_directions(cfg: LidarConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -352,6 +355,59 @@ def _curb_strip(polyline, width, height, surface, step, embed=0.1):
     return trimesh.Trimesh(vertices=v, faces=np.concatenate(faces), process=False)
 
 
+def _piece_top(poly, step):
+    """Top vertices ``(V, 2)`` of a sidewalk piece, its boundary loop (indices) and its triangles:
+    a parallelogram ``a, b, b + n, a + n`` (:func:`~geomap.bev.scene.place_sidewalks`) as a grid
+    of cells of at most ``step`` m, a corner triangle as itself."""
+    p = np.asarray(poly, np.float64)
+    if len(p) == 3:
+        return p, np.arange(3), np.array([[0, 1, 2]])
+    a, u, v = p[0], p[1] - p[0], p[3] - p[0]
+    ku, kv = (max(1, int(math.ceil(np.linalg.norm(e) / step - 1e-9))) for e in (u, v))
+    s, t = np.meshgrid(np.linspace(0, 1, ku + 1), np.linspace(0, 1, kv + 1), indexing="ij")
+    xy = (a + s[..., None] * u + t[..., None] * v).reshape(-1, 2)
+    idx = np.arange((ku + 1) * (kv + 1)).reshape(ku + 1, kv + 1)
+    loop = np.concatenate([idx[:, 0], idx[-1, 1:], idx[-2::-1, -1], idx[0, -2:0:-1]])
+    c = idx[:-1, :-1].ravel()
+    tris = np.concatenate([np.stack([c, c + kv + 1, c + kv + 2], 1), np.stack([c, c + kv + 2, c + 1], 1)])
+    return xy, loop, tris
+
+
+def _sidewalk_slab(poly, height, surface, step, embed=0.1):
+    """A raised sidewalk piece as a closed prism following the ground: its top ``height`` m above
+    the ground (vertices every ``<= step`` m at the exact ground height), its walls down to
+    ``embed`` m below it."""
+    import trimesh
+
+    xy, loop, tris = _piece_top(poly, step)
+    z = _heights(surface, xy)
+    n = len(xy)
+    v = np.concatenate([np.concatenate([xy, (z + height)[:, None]], 1), np.concatenate([xy, (z - embed)[:, None]], 1)])
+    a, b = loop, np.roll(loop, -1)
+    walls = np.concatenate([np.stack([a, b, b + n], 1), np.stack([a, b + n, a + n], 1)])
+    faces = np.concatenate([tris, walls, tris[:, ::-1] + n])
+    return trimesh.Trimesh(vertices=v, faces=faces, process=False)
+
+
+def _on_sidewalks(pieces, xy) -> np.ndarray:
+    """Whether each point ``(..., 2)`` lies in one of the convex pieces (edges included)."""
+    xy = np.asarray(xy, np.float64)
+    inside = np.zeros(xy.shape[:-1], bool)
+    for p in pieces:
+        p = np.asarray(p, np.float64)
+        e = np.roll(p, -1, axis=0) - p
+        cross = e[:, 0] * (xy[..., None, 1] - p[:, 1]) - e[:, 1] * (xy[..., None, 0] - p[:, 0])
+        inside |= (cross >= 0).all(-1) | (cross <= 0).all(-1)
+    return inside
+
+
+def _stand(surface, pieces, x, y) -> float:
+    """The height an object standing at ``(x, y)`` stands on: the ground, plus the sidewalk's."""
+    from .scene import SIDEWALK_HEIGHT
+
+    return float(_heights(surface, [x, y])) + (SIDEWALK_HEIGHT if _on_sidewalks(pieces, [x, y]) else 0.0)
+
+
 def _scene_surface(relief, seed):
     """None (flat) or the :class:`~geomap.bev.relief.GroundRelief` of ``relief``."""
     from .relief import GroundRelief
@@ -392,12 +448,15 @@ def _scene_parts(frame, cfg, canvas, classes, seed, surface, appearance):
         parts["vehicle"].append(trimesh.creation.box((width, length, height), transform=t))
     objects = _roadside(frame, cfg, classes, seed, appearance)
     parts.update(_roadside_meshes(objects, surface))
+    from .scene import SIDEWALK_HEIGHT
+
+    parts["sidewalk"] = [_sidewalk_slab(p, SIDEWALK_HEIGHT, surface, float(cfg.ground_step)) for p in objects["sidewalks"]]
     return parts, boxes, objects
 
 
 def _roadside(frame, cfg, classes, seed, appearance) -> dict:
     """The placements of poles, facades and vegetation (:mod:`geomap.bev.scene`, as the cameras')."""
-    from .scene import Appearance, place_facades, place_vegetation, scene_poles
+    from .scene import Appearance, place_facades, place_sidewalks, place_vegetation, scene_poles
 
     if appearance is not None and not isinstance(appearance, Appearance):
         raise TypeError(f"appearance: expected an Appearance or None, got {type(appearance).__name__}")
@@ -405,7 +464,8 @@ def _roadside(frame, cfg, classes, seed, appearance) -> dict:
     spacing = float(a.poles) if a.poles > 0 else float(cfg.pole_spacing)
     return {"poles": scene_poles(frame, classes=classes, seed=int(seed), spacing=spacing),
             "facades": place_facades(frame, classes=classes, seed=int(seed)) if a.facades else np.zeros((0, 7)),
-            "vegetation": place_vegetation(frame, classes=classes, seed=int(seed), density=float(a.vegetation))}
+            "vegetation": place_vegetation(frame, classes=classes, seed=int(seed), density=float(a.vegetation)),
+            "sidewalks": place_sidewalks(frame, classes=classes, seed=int(seed)) if a.facades else []}
 
 
 def _roadside_meshes(objects, surface) -> dict:
@@ -413,9 +473,11 @@ def _roadside_meshes(objects, surface) -> dict:
     facades (vertical walls from 0.3 m below their lower base corner), trunks (0.15 m) and crowns."""
     import trimesh
 
+    pieces = objects["sidewalks"]
+
     def cylinder(x, y, radius, height):
         t = np.eye(4)
-        t[:3, 3] = [x, y, height / 2 + float(_heights(surface, [x, y]))]
+        t[:3, 3] = [x, y, height / 2 + _stand(surface, pieces, x, y)]
         return trimesh.creation.cylinder(radius, height, sections=8, transform=t)
 
     out = {"pole": [cylinder(x, y, 0.12, h) for x, y, h in objects["poles"]], "facade": [], "vegetation": []}
@@ -427,7 +489,7 @@ def _roadside_meshes(objects, surface) -> dict:
         if trunk > 0:
             out["vegetation"].append(cylinder(x, y, 0.15, trunk))
         crown = trimesh.creation.icosphere(subdivisions=_CROWN_SUBDIVISIONS, radius=radius)
-        crown.apply_translation([x, y, float(_heights(surface, [x, y])) + trunk + radius * (0.8 if trunk > 0 else 0.6)])
+        crown.apply_translation([x, y, _stand(surface, pieces, x, y) + trunk + radius * (0.8 if trunk > 0 else 0.6)])
         out["vegetation"].append(crown)
     return out
 

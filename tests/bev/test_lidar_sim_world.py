@@ -110,7 +110,11 @@ def test_objects_stand_on_the_relief():
     np.testing.assert_allclose(lows, want, atol=1e-9)  # the cameras' wall base: 0.3 m below its lower corner
     x, y, trunk, radius, _ = scene.vegetation[0]
     veg = scene.mesh.vertices[scene.mesh.faces[scene.face_kind == SURFACES.index("vegetation")].ravel()]
-    top = trunk + radius * (0.8 if trunk > 0 else 0.6) + radius + ground(x, y)
+    from geomap.bev.lidar_sim import _on_sidewalks
+    from geomap.bev.scene import SIDEWALK_HEIGHT
+
+    stand = ground(x, y) + SIDEWALK_HEIGHT * bool(_on_sidewalks(scene.sidewalks, [x, y]))  # on the sidewalk: its top
+    top = trunk + radius * (0.8 if trunk > 0 else 0.6) + radius + stand
     near = np.hypot(veg[:, 0] - x, veg[:, 1] - y) <= radius + 1e-9
     assert veg[near, 2].max() == pytest.approx(top, abs=1e-9)  # the icosphere's top vertex on the crown
 
@@ -126,3 +130,82 @@ def test_the_lidar_input_sees_the_cameras_appearance():
     np.testing.assert_array_equal(got[:, :4], want[:, :4])
     assert got[0, 4] == 0.0
     assert len(InputBuilder("lidar", canvas, lidar=cfg).sample(FRAME, 3)["points"]) == 0
+
+
+def _down(scene, xy):
+    """The first hit of a ray straight down from 50 m above each ``(x, y)``: ``(z, surface)``."""
+    from geomap.bev.lidar_sim import _cast
+
+    z, kinds = [], []
+    for x, y in xy:
+        ray, loc, tri = _cast(scene.mesh, np.array([x, y, 50.0]), np.array([[0.0, 0.0, -1.0]]))
+        z.append(float(loc[0, 2]))
+        kinds.append(SURFACES[scene.face_kind[tri[0]]])
+    return np.array(z), kinds
+
+
+def test_sidewalks_are_raised_slabs_of_the_cameras_pieces():
+    from geomap.bev.lidar_sim import _on_sidewalks, _sidewalk_slab
+    from geomap.bev.scene import SIDEWALK_HEIGHT, place_sidewalks
+
+    seed = 3
+    pieces = place_sidewalks(FRAME, seed=seed)
+    scene = build_lidar_scene(FRAME, _cfg(), seed=seed, appearance=Appearance(facades=True))
+    assert len(scene.sidewalks) == len(pieces) and all(np.array_equal(a, b) for a, b in zip(scene.sidewalks, pieces))
+    gap = float(pieces[0][2, 0] - 5.0)  # the sidewalk's width beyond the boundary at x = 5
+    # straight down: on the road the ground (or the curb within 0.15 m of the boundary), on the
+    # sidewalk its top, 0.15 m up; beyond the facades' line the ground again
+    xs = [2.0, 5.0 + 0.5 * gap, 5.0 + gap - 0.2, 5.0 + gap + 2.0]
+    z, kinds = _down(scene, [(x, 0.5) for x in xs])
+    assert kinds == ["ground", "sidewalk", "sidewalk", "ground"]
+    np.testing.assert_allclose(z, [0.0, SIDEWALK_HEIGHT, SIDEWALK_HEIGHT, 0.0], atol=1e-9)
+    assert _on_sidewalks(pieces, np.array([[5.0 + 0.5 * gap, 0.5], [2.0, 0.5]])).tolist() == [True, False]
+    # a closed prism: watertight, its volume the piece's area x (height + embedding)
+    slab = _sidewalk_slab(pieces[0], SIDEWALK_HEIGHT, None, 1.0)
+    area = abs(np.cross(pieces[0][1] - pieces[0][0], pieces[0][3] - pieces[0][0]))
+    assert slab.is_watertight
+    assert abs(slab.volume) == pytest.approx(area * (SIDEWALK_HEIGHT + 0.1), rel=1e-9)
+    # without facades there are no sidewalks
+    plain = build_lidar_scene(FRAME, _cfg(), seed=seed, appearance=Appearance(vegetation=6.0))
+    assert plain.sidewalks == [] and "sidewalk" not in {SURFACES[k] for k in np.unique(plain.face_kind)}
+
+
+def test_sidewalks_follow_the_relief_and_carry_the_plants():
+    from geomap.bev.lidar_sim import _heights, _scene_surface
+    from geomap.bev.scene import SIDEWALK_HEIGHT
+
+    seed, relief = 3, 1.0
+    app = Appearance(facades=True, vegetation=6.0)
+    scene = build_lidar_scene(FRAME, _cfg(ground_step=0.5), seed=seed, relief=relief, appearance=app)
+    surface = _scene_surface(relief, seed)
+    gap = float(scene.sidewalks[0][2, 0] - 5.0)
+    xy = np.array([(5.0 + f * gap, y) for f in (0.3, 0.6) for y in (-20.0, -3.0, 11.0, 24.0)])
+    z, kinds = _down(scene, xy)
+    assert set(kinds) == {"sidewalk"}
+    # vertices at the exact height every 0.5 m, linear between: within a few millimetres
+    np.testing.assert_allclose(z, _heights(surface, xy) + SIDEWALK_HEIGHT, atol=5e-3)
+    assert np.ptp(z) > 0.05  # the relief is visible on the sidewalk
+    # a trunk on the sidewalk stands on its top: its lowest vertex is the slab's height there
+    trees = scene.vegetation[scene.vegetation[:, 2] > 0]
+    x, y = trees[0, :2]
+    near = scene.mesh.vertices[scene.mesh.faces[scene.face_kind == SURFACES.index("vegetation")].ravel()]
+    near = near[np.hypot(near[:, 0] - x, near[:, 1] - y) < 0.16]  # the trunk's cylinder
+    assert near[:, 2].min() == pytest.approx(float(_heights(surface, [x, y])) + SIDEWALK_HEIGHT, abs=1e-9)
+
+
+def test_sweep_sees_the_sidewalk_brighter_than_asphalt():
+    seed = 3
+    cfg = LidarConfig(dropout=0.0, range_noise_m=0.0, intensity_noise=0.0, num_vehicles=0, pole_spacing=0.0,
+                      beams=16, azimuth_step_deg=2.0)
+    pts = simulate_sweep(FRAME, cfg, seed=seed, appearance=Appearance(facades=True))
+    from geomap.bev.scene import place_sidewalks
+    from geomap.bev.lidar_sim import _on_sidewalks
+
+    pieces = place_sidewalks(FRAME, seed=seed)
+    gap = float(pieces[0][2, 0] - 5.0)  # the facades stand at x = 5 + gap, the outer edge
+    on = _on_sidewalks(pieces, pts[:, :2]) & (pts[:, 0] > 5.3) & (pts[:, 0] < 5.0 + gap - 0.1)
+    low = pts[:, 2] < 0.5
+    assert (on & low).sum() > 10
+    np.testing.assert_allclose(pts[on & low, 2], 0.15, atol=1e-5)  # the slab's top
+    road = (pts[:, 0] < 4.0) & (pts[:, 0] > 0.5) & low
+    assert pts[on & low, 3].mean() > 1.5 * pts[road, 3].mean()
