@@ -85,7 +85,8 @@ def run_one(recipe: str, seed: int, args, av2_frames_list) -> dict:
             f"train.val_every={args.val_every}", f"train.ckpt_every={args.steps}", f"seed={seed}",
             f"data.train_frames={args.train_frames}", f"data.val_frames={args.val_frames}",
             f"train.warmup_steps={max(1, args.steps // 20)}", f"out_dir={args.runs / args.tag / f'{recipe}_seed{seed}'}",
-            f"name={recipe}", f"train.lr={args.lr}", f"model.num_queries={args.queries}", *args.set]
+            f"name={recipe}", f"train.lr={args.lr}", f"model.num_queries={args.queries}",
+            f"train.decay_frac={args.decay_frac}", *args.set]
     cfg = load_config(args.config, over)
     tr, result, wall = fit_fresh(cfg, quiet=args.quiet)
     val = result["last_val"]
@@ -338,7 +339,7 @@ def draw_compare_bev(runs: list[dict], path: Path, recipes=("maptr", "mapvr")) -
 def _child_argv(args, recipe: str, seed: int) -> list[str]:
     argv = [sys.executable, __file__, "--recipes", recipe, "--seeds", str(seed), "--jobs", "1", "--tag", args.tag,
             "--steps", str(args.steps), "--batch", str(args.batch), "--lr", str(args.lr), "--queries",
-            str(args.queries), "--train-frames", str(args.train_frames), "--val-frames", str(args.val_frames),
+            str(args.queries), "--decay-frac", str(args.decay_frac), "--train-frames", str(args.train_frames), "--val-frames", str(args.val_frames),
             "--av2-frames", str(args.av2_frames), "--val-every", str(args.val_every), "--threads",
             str(args.threads), "--runs", str(args.runs), "--out", str(args.out), "--config", str(args.config), "--quiet"]
     for s in args.set:
@@ -372,6 +373,9 @@ def _parse(argv):
     ap.add_argument("--config", type=Path, default=ROOT / "configs" / "baseline_cpu.yaml",
                     help="the runs' config (model, data, schedule); the options here override it")
     ap.add_argument("--av2-frames", type=int, default=48)
+    ap.add_argument("--decay-frac", type=float, default=0.8,
+                    help="the cosine ends at this fraction of the steps and holds its floor after (train.decay_frac;"
+                         " 0.8: the last 20 %% of the curve shows whether the schedule has run its course)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="config override for every run (an ablation; use with --tag)")

@@ -27,10 +27,10 @@ train:
   batch_size: 4
   warmup_steps: 250
   lr: 2.0e-3
-  # the cosine ends at step 4,000 and the last 1,000 steps hold its floor (MapTR's 1e-3 x lr): with a
-  # cosine to the last step the final gain of the decay always falls in the last 20 % of the curve,
-  # so that the tail could not show that the schedule has run its course (train_compare.md)
-  decay_frac: 0.8
+  # decay_frac 1 (the default): the cosine runs to the last step, the best model for the budget
+  # (56.8 AP_Chamfer over 3 seeds). benchmarks/train_compare.py sets 0.8 (the cosine ends at step
+  # 4,000, the last 1,000 hold its floor) so that the curve's last 20 % can show that the schedule
+  # has run its course; that costs about 5 AP_Chamfer (train_compare.md)
   val_every: 500
   ckpt_every: 500
 eval:

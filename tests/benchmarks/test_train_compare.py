@@ -88,3 +88,24 @@ def test_bev_picture_of_the_lowest_paired_seed(tmp_path):
     path = draw_compare_bev(runs, tmp_path / "bev.png")
     assert path.read_bytes()[:4] == b"\x89PNG"
     assert draw_compare_bev(runs[-1:], tmp_path / "none.png") is None and not (tmp_path / "none.png").exists()
+
+
+def test_decay_frac_reaches_the_runs_schedule(monkeypatch, tmp_path):
+    import benchmarks.train_compare as tc
+
+    seen = {}
+
+    def fake_fit(cfg, quiet):
+        seen["train"] = cfg.train
+        raise RuntimeError("stop")
+
+    monkeypatch.setattr(tc, "fit_fresh", fake_fit)
+    for argv, want in (([], 0.8), (["--decay-frac", "1.0"], 1.0)):
+        args = tc._parse(["--quick", "--runs", str(tmp_path), *argv])
+        args.machine = "m"
+        with pytest.raises(RuntimeError, match="stop"):
+            tc.run_one("maptr", 0, args, [])
+        assert seen["train"].decay_frac == want
+    assert tc._schedule({"decay_frac": 0.8, "steps": 5000, "min_lr_ratio": 1e-3}).startswith(
+        ", cosine to 0.001 x lr at step 4000")
+    assert tc._schedule({"steps": 10}) == ""  # runs from before the option: a cosine to the end
