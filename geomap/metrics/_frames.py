@@ -7,6 +7,7 @@ Errors name the frame (index and sample token), the instance and the field.
 from __future__ import annotations
 
 import functools
+import importlib
 import itertools
 import math
 from dataclasses import dataclass, field
@@ -323,6 +324,15 @@ def iter_packed(frames: Iterable, table: ClassTable) -> Iterator[PackedFrame]:
         raise TypeError("frames: expected an iterable of frames, got a single frame")
     for i, f in enumerate(frames):
         yield _check_classes(f, table) if isinstance(f, PackedFrame) else pack_frame(f, i, table)
+
+
+def load_kernels(module: str):
+    """A module of compiled loops of this package (``"_chamfer_kernels"``, ``"_quality_kernels"``),
+    or ``None`` where numba cannot be imported (the NumPy functions then compute the same)."""
+    try:
+        return importlib.import_module(f"{__package__}.{module}")
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return None
 
 
 def chunked(it: Iterable, n: int) -> Iterator[list]:

@@ -26,7 +26,7 @@ import numpy as np
 import shapely
 
 from ._pool import worker_pool
-from ._frames import PackedFrame, begin_evaluation, chunked, flat_side, frame_count, pack_frame
+from ._frames import PackedFrame, begin_evaluation, chunked, flat_side, frame_count, load_kernels, pack_frame
 from .config import ChamferConfig, config_or_default
 
 __all__ = ["ap_chamfer", "ChamferEvaluator", "resample_polylines", "chamfer_scores", "voc_ap"]
@@ -41,11 +41,7 @@ KERNEL_MIN_FRAMES = 800
 
 def _load_kernels():
     """The compiled loops (:mod:`geomap.metrics._chamfer_kernels`), or ``None`` without numba."""
-    try:
-        from . import _chamfer_kernels
-    except ImportError:  # pragma: no cover - numba is a dependency
-        return None
-    return _chamfer_kernels
+    return load_kernels("_chamfer_kernels")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -25,7 +25,7 @@ from typing import Iterable
 import numpy as np
 
 from ..classes import DEFAULT_CLASSES, ClassTable
-from ._frames import flat_side, iter_packed
+from ._frames import flat_side, iter_packed, load_kernels
 
 __all__ = ["turning_angles", "jaggedness", "spacing_cv", "polyline_quality", "format_quality"]
 
@@ -33,15 +33,6 @@ __all__ = ["turning_angles", "jaggedness", "spacing_cv", "polyline_quality", "fo
 # :mod:`geomap.metrics._quality_kernels` measure them: loading them from numba's cache costs more
 # than the NumPy functions below take on fewer.
 KERNEL_MIN_ELEMENTS = 20_000
-
-
-def _load_kernels():
-    """The compiled loops, or ``None`` without numba."""
-    try:
-        from . import _quality_kernels
-    except ImportError:  # pragma: no cover - numba is a dependency
-        return None
-    return _quality_kernels
 
 
 def _segments(points) -> np.ndarray:
@@ -221,7 +212,7 @@ def polyline_quality(frames: Iterable, *, score_threshold: float = 0.3, classes:
     if gt_points is None:
         counts = preds[2].tolist()
         gt_points = max(set(counts), key=counts.count) if counts else 20
-    kernels = _load_kernels() if len(preds[1]) + len(start) >= KERNEL_MIN_ELEMENTS else None
+    kernels = load_kernels("_quality_kernels") if len(preds[1]) + len(start) >= KERNEL_MIN_ELEMENTS else None
     if gt_points and len(start):
         keep = length >= 2
         n = int(gt_points)
