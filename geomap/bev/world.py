@@ -174,12 +174,18 @@ def _hull(pts):
     return np.array(half(pts) + half(pts[::-1]), np.float64).reshape(-1, 2)
 
 
-def shadow_polygons(sun, facades=None, boxes=None, poles=None) -> list:
-    """The ground shadows of upright prisms lit by ``sun``: each footprint swept along the sun.
+def shadow_polygons(sun, facades=None, boxes=None, poles=None, *, vegetation=None, surface=None) -> list:
+    """The ground shadows of the scene's objects lit by ``sun``, draped over ``surface``.
 
-    A point at height ``z`` over ``p`` falls on the ground at ``p - z (sun_x, sun_y) / sun_z``;
-    the shadow of a prism of height ``h`` over a convex footprint ``F`` is the convex hull of
-    ``F`` and ``F`` shifted by ``h`` times that offset.
+    On a flat ground (``surface=None``) a point at height ``z`` over ``p`` falls at
+    ``p - z (sun_x, sun_y) / sun_z``: the shadow of an upright prism of height ``h`` over a convex
+    footprint ``F`` is the convex hull of ``F`` and ``F`` shifted by ``h`` times that offset. On a
+    surface (the relief, with the raised sidewalks) each object stands where the views stand it,
+    and each top point falls where the ray from it away from the sun first meets the surface
+    (marched in 0.25 m steps of height, then bisected): a shadow on a slope that falls away is
+    longer, one on a rise or on the sidewalk step shorter. A tree's crown (a sphere) casts the
+    hull of its silhouette circle's shadow, its trunk that of a 0.15 m post. The hull of a wall's
+    sampled top edge (every metre) stands for a shadow that a curved ground would bend.
 
     Args:
         sun: ``(3,)`` unit direction towards the sun, ``sun_z > 0``.
@@ -187,6 +193,9 @@ def shadow_polygons(sun, facades=None, boxes=None, poles=None) -> list:
             segment, ``height`` high).
         boxes: ``(B, 6)`` vehicle boxes ``(x, y, yaw, length, width, height)``.
         poles: ``(N, 3)`` ``(x, y, height)`` (a 0.12 m radius, as a square).
+        vegetation: ``(V, 5)`` :func:`~geomap.bev.scene.place_vegetation` rows.
+        surface: ``None`` (flat ground at 0) or an object with ``height(xy) -> z`` on torch
+            tensors (:class:`~geomap.bev.relief.GroundRelief`, :class:`~geomap.bev.relief.RaisedGround`).
 
     Returns:
         A list of convex ``(P, 2)`` polygons (metres, counter-clockwise).
@@ -200,17 +209,83 @@ def shadow_polygons(sun, facades=None, boxes=None, poles=None) -> list:
     if sun.shape != (3,) or not sun[2] > 0:
         raise ValueError(f"sun: expected a (3,) direction with sun_z > 0, got {sun.tolist()}")
     step = -sun[:2] / sun[2]
-    prisms = [(np.array([[x0, y0], [x1, y1]]), h) for x0, y0, x1, y1, h, *_ in
-              np.asarray(facades if facades is not None else np.zeros((0, 7)), np.float64).reshape(-1, 7)]
-    for x, y, yaw, length, width, h in np.asarray(boxes if boxes is not None else np.zeros((0, 6)),
-                                                  np.float64).reshape(-1, 6):
+    casters = _casters(sun, facades, boxes, poles, vegetation, surface)  # [(foot (F, 2), tops (T, 3))]
+    if surface is None:
+        return [_hull(np.concatenate([foot, tops[:, :2] + tops[:, 2:] * step])) for foot, tops in casters]
+    counts = [len(tops) for _, tops in casters]
+    fall = np.split(_drape(np.concatenate([t for _, t in casters] or [np.zeros((0, 3))]), step, surface),
+                    np.cumsum(counts)[:-1])
+    return [_hull(np.concatenate([foot, q])) for (foot, _), q in zip(casters, fall)]
+
+
+def _rows(a, width):
+    return np.asarray(a if a is not None else np.zeros((0, width)), np.float64).reshape(-1, width)
+
+
+def _casters(sun, facades, boxes, poles, vegetation, surface):
+    """Per object its footprint on the ground ``(F, 2)`` and the points that bound its shadow
+    ``(T, 3)`` (absolute heights; on a flat ground objects stand at 0)."""
+    def base(x, y):
+        return 0.0 if surface is None else float(surface.height(torch.tensor([x, y], dtype=torch.float64)))
+
+    def prism(foot, z_top):
+        return foot, np.concatenate([foot, np.full((len(foot), 1), z_top)], 1)
+
+    def square(x, y, r):
+        return np.array([[x - r, y - r], [x + r, y - r], [x + r, y + r], [x - r, y + r]])
+
+    out = []
+    for x0, y0, x1, y1, h, *_ in _rows(facades, 7):
+        z0 = 0.0 if surface is None else min(base(x0, y0), base(x1, y1)) - 0.3  # as the views draw it
+        n = 2 if surface is None else max(2, int(math.ceil(math.hypot(x1 - x0, y1 - y0))) + 1)  # every metre
+        top = np.concatenate([np.linspace([x0, y0], [x1, y1], n), np.full((n, 1), z0 + h)], 1)
+        out.append((np.array([[x0, y0], [x1, y1]]), top))
+    for x, y, yaw, length, width, h in _rows(boxes, 6):
         c, s = math.cos(yaw), math.sin(yaw)
         u, v = np.array([c, s]) * width / 2, np.array([-s, c]) * length / 2
-        prisms.append((np.array([x, y]) + np.array([u + v, u - v, -u - v, -u + v]), h))
-    r = _POLE_RADIUS
-    for x, y, h in np.asarray(poles if poles is not None else np.zeros((0, 3)), np.float64).reshape(-1, 3):
-        prisms.append((np.array([[x - r, y - r], [x + r, y - r], [x + r, y + r], [x - r, y + r]]), h))
-    return [_hull(np.concatenate([foot, foot + h * step])) for foot, h in prisms]
+        out.append(prism(np.array([x, y]) + np.array([u + v, u - v, -u - v, -u + v]), base(x, y) + h))
+    for x, y, h in _rows(poles, 3):
+        out.append(prism(square(x, y, _POLE_RADIUS), base(x, y) + h))
+    e1 = np.cross(sun, [0.0, 0.0, 1.0])
+    e1 = e1 / np.linalg.norm(e1) if np.linalg.norm(e1) > 1e-9 else np.array([1.0, 0.0, 0.0])
+    e2 = np.cross(sun, e1)
+    ang = np.linspace(0.0, 2 * np.pi, 24, endpoint=False)[:, None]
+    for x, y, trunk, radius, _green in _rows(vegetation, 5):
+        z0 = base(x, y)
+        if trunk > 0:
+            out.append(prism(square(x, y, 0.15), z0 + trunk))
+        centre = np.array([x, y, z0 + trunk + radius * (0.8 if trunk > 0 else 0.6)])
+        rim = centre + radius * (np.cos(ang) * e1 + np.sin(ang) * e2)  # the silhouette seen from the sun
+        rim[:, 2] = np.maximum(rim[:, 2], z0)  # a bush's buried part: its rim at the ground
+        out.append((np.zeros((0, 2)), rim))
+    return out
+
+
+def _drape(points, step, surface, dz=0.25, iters=40):
+    """Where the ray from each point ``(M, 3)`` along ``(step, -1)`` per metre of height first
+    meets ``surface``: ``(M, 2)``."""
+    def gap(tau):  # the ray's height above the surface after a drop of tau
+        xy = points[:, :2] + tau[:, None] * step
+        return points[:, 2] - tau - surface.height(torch.from_numpy(xy)).numpy()
+
+    if not len(points):
+        return np.zeros((0, 2))
+    lo = np.zeros(len(points))
+    hi = np.full(len(points), np.nan)
+    limit = points[:, 2].max() + 50.0
+    tau = 0.0
+    while np.isnan(hi).any() and tau < limit:  # march to the first drop where the ray is at or below the ground
+        tau += dz
+        t = np.full(len(points), tau)
+        below = np.isnan(hi) & (gap(t) <= 0)
+        hi[below] = tau
+        lo[np.isnan(hi)] = tau
+    hi[np.isnan(hi)] = limit
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        above = gap(mid) > 0
+        lo, hi = np.where(above, mid, lo), np.where(above, hi, mid)
+    return points[:, :2] + hi[:, None] * step
 
 
 def cast_shadows(tex: torch.Tensor, polygons: list, canvas: Canvas, sun) -> torch.Tensor:
@@ -303,7 +378,8 @@ def prepare_ground(tex, surface, frame, canvas, boxes, appearance: Appearance, *
     scene["shadows"] = []
     if appearance.lighting > 0:
         sun = sample_light(seed, appearance.lighting)[0]
-        scene["shadows"] = shadow_polygons(sun, scene["facades"], np.asarray(boxes, np.float64), scene["poles"])
+        scene["shadows"] = shadow_polygons(sun, scene["facades"], np.asarray(boxes, np.float64), scene["poles"],
+                                           vegetation=scene["vegetation"], surface=surface)
         tex = cast_shadows(tex, scene["shadows"], canvas, sun)
     return tex, surface, scene
 

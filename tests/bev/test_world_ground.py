@@ -121,6 +121,42 @@ class TestShadows:
         with pytest.raises(ValueError, match="sun"):
             shadow_polygons(np.array([0.0, 0.0, -1.0]))
 
+    def test_tree_crown_shadow_is_the_spheres_ellipse(self):
+        e = math.radians(40.0)
+        sun = np.array([math.cos(e), 0.0, math.sin(e)])  # from +x, 40 degrees up
+        x, y, trunk, r = 3.0, -2.0, 2.5, 1.5
+        trunk_poly, crown = shadow_polygons(sun, vegetation=np.array([[x, y, trunk, r, 0.5]]))
+        centre_z = trunk + 0.8 * r
+        mid = np.array([x - centre_z / math.tan(e), y])  # the centre's shadow
+        d = crown - mid
+        np.testing.assert_allclose([d[:, 0].min(), d[:, 0].max()], [-r / math.sin(e), r / math.sin(e)], atol=1e-9)
+        np.testing.assert_allclose([d[:, 1].min(), d[:, 1].max()], [-r, r], atol=1e-9)
+        assert trunk_poly[:, 0].min() == pytest.approx(x - 0.15 - trunk / math.tan(e))
+
+    def test_shadows_drape_over_slopes_and_the_sidewalk_step(self):
+        class Plane:  # z = a x, or a 0.15 m step for x < -2
+            def __init__(self, a=0.0, step=False):
+                self.a, self.step = a, step
+
+            def height(self, xy):
+                z = self.a * xy[..., 0]
+                return z + 0.15 * (xy[..., 0] < -2.0).to(xy.dtype) if self.step else z
+
+        sun = np.array([1.0, 0.0, 1.0]) / math.sqrt(2.0)  # from +x, 45 degrees: a drop of 1 per metre
+        pole = np.array([[0.0, 0.0, 4.0]])
+        tip = lambda s: shadow_polygons(sun, poles=pole, surface=s)[0][:, 0].min()  # noqa: E731
+        xc = -0.12  # the pole's square: its top corner nearest the shadow's end
+        assert tip(None) == pytest.approx(xc - 4.0)
+        assert tip(Plane()) == pytest.approx(xc - 4.0, abs=1e-9)
+        # the ground falls towards the shadow (rises along +x): 4 - t = a (xc - t) at t = (4 - a xc) / (1 - a)
+        for a in (0.1, -0.1):  # a fall: longer; a rise: shorter
+            assert tip(Plane(a=a)) == pytest.approx(xc - (4.0 - a * xc) / (1.0 - a), abs=1e-9)
+        assert tip(Plane(step=True)) == pytest.approx(xc - 3.85, abs=1e-9)  # onto a raised sidewalk
+        # a wall standing on a slope: its base 0.3 m below its lower end, as the views draw it
+        wall = np.array([[0.0, -5.0, 0.0, 5.0, 4.0, 0.5, 0.5]])
+        (poly,) = shadow_polygons(sun, facades=wall, surface=Plane(a=0.1))
+        assert poly[:, 0].min() == pytest.approx(-3.7 / 0.9, abs=1e-9)
+
     def test_texture_darkened_inside_only(self):
         sun = np.array([0.6, 0.0, 0.8])
         sq = np.array([[-4.0, -4.0], [4.0, -4.0], [4.0, 4.0], [-4.0, 4.0]])
