@@ -23,6 +23,26 @@ from ._values import int_range
 __all__ = ["register"]
 
 
+# AP_raster's compute is most of its run: on 6,019 frames a second process took it from 19.9 to 13.6 s
+# (benchmarks/results/metric_speed.md, 2 cores); AP_Chamfer's parse and packing stay in the parent, a
+# second process gave it nothing (8.41 vs 8.48 s). Below this many frames the pool's start costs more.
+RASTER_WORKERS_MIN_FRAMES = 1000
+
+
+def raster_workers(n_frames: int, cpus: int | None = None) -> int:
+    """``geomap eval``'s default worker count for AP_raster: 2 from ``RASTER_WORKERS_MIN_FRAMES``
+    frames on, where the machine has 2 or more CPU cores; else 1.
+
+    Example:
+        >>> raster_workers(6019, cpus=2), raster_workers(6019, cpus=1), raster_workers(500, cpus=8)
+        (2, 1, 1)
+    """
+    import os
+
+    cpus = os.cpu_count() if cpus is None else cpus
+    return 2 if n_frames >= RASTER_WORKERS_MIN_FRAMES and (cpus or 1) >= 2 else 1
+
+
 def _frames(args):
     """The frames of FRAMES.json packed once (metrics and quality share them), or MapTR's files' frames."""
     from ..classes import ClassTable
@@ -85,12 +105,13 @@ def _metrics(args, which, frames):
         from ..metrics.raster import RasterEvaluator, ap_raster
 
         rev = RasterEvaluator(RasterConfig(classes=classes))
-        out["raster"] = ap_raster(frames, progress=progress, workers=args.workers, evaluator=rev)
+        workers = args.workers if args.workers is not None else raster_workers(len(frames))
+        out["raster"] = ap_raster(frames, progress=progress, workers=workers, evaluator=rev)
     if which in ("chamfer", "all"):
         from ..metrics.chamfer import ChamferConfig, ChamferEvaluator, ap_chamfer
 
         cev = ChamferEvaluator(ChamferConfig(skip_short_gt=args.skip_short_gt, classes=classes))
-        out["chamfer"] = ap_chamfer(frames, progress=progress, workers=args.workers, evaluator=cev)
+        out["chamfer"] = ap_chamfer(frames, progress=progress, workers=args.workers or 1, evaluator=cev)
     return out, rev, cev
 
 
@@ -129,7 +150,9 @@ def register(subparsers) -> None:
         q.add_argument("--gt", metavar="GT.json", help="MapTR ground-truth file (with --pred)")
         q.add_argument("--out", metavar="RESULTS.json", help="write the results as JSON")
         q.add_argument("--plot", metavar="DIR", help="write precision-recall curves per class as PNG")
-        q.add_argument("--workers", type=int_range(1), default=1, help="worker processes (default 1)")
+        q.add_argument("--workers", type=int_range(1), default=None,
+                       help=f"worker processes (default: 2 for AP_raster on >= {RASTER_WORKERS_MIN_FRAMES} frames "
+                            "with >= 2 CPU cores, else 1)")
         q.add_argument("--classes", default="default", choices=("default", "nuscenes_extended"),
                        help="class table (default: MapTR's 3 classes; nuscenes_extended adds stop_line, "
                             "intersection, carpark_area)")

@@ -128,3 +128,26 @@ def test_lazy_packages():
     assert geomap.Canvas().size == (256, 128) and geomap.data.MapFrame is not None
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         geomap.render.nope  # noqa: B018
+
+
+def test_default_workers_two_for_large_raster_runs_only(tmp_path, monkeypatch):
+    import geomap.metrics.chamfer as chamfer
+    import geomap.metrics.raster as raster
+    from geomap.cli import eval_cmd
+
+    seen = {}
+    real_r, real_c = raster.ap_raster, chamfer.ap_chamfer
+    monkeypatch.setattr(raster, "ap_raster", lambda f, **kw: seen.setdefault("raster", kw["workers"]) and real_r(f, **kw))
+    monkeypatch.setattr(chamfer, "ap_chamfer", lambda f, **kw: seen.setdefault("chamfer", kw["workers"]) and real_c(f, **kw))
+    frame = {"gt": [{"class": 0, "pts": [[0, 0], [5, 5]]}], "dt": [{"class": 0, "pts": [[0, 0], [5, 5]], "score": 0.9}]}
+    p = tmp_path / "f.json"
+    p.write_text(json.dumps([frame] * 3))
+    assert main(["eval", "all", str(p), "--quiet"]) == 0
+    assert seen == {"raster": 1, "chamfer": 1}  # 3 frames: no pool
+    monkeypatch.setattr(eval_cmd, "RASTER_WORKERS_MIN_FRAMES", 2)
+    seen.clear()
+    assert main(["eval", "all", str(p), "--quiet"]) == 0
+    assert seen == {"raster": eval_cmd.raster_workers(3, None), "chamfer": 1}
+    seen.clear()
+    assert main(["eval", "all", str(p), "--quiet", "--workers", "1"]) == 0
+    assert seen == {"raster": 1, "chamfer": 1}  # an explicit count wins
