@@ -473,6 +473,8 @@ def _roadside_meshes(objects, surface) -> dict:
     facades (vertical walls from 0.3 m below their lower base corner), trunks (0.15 m) and crowns."""
     import trimesh
 
+    from .scene import crown_height
+
     pieces = objects["sidewalks"]
 
     def cylinder(x, y, radius, height):
@@ -489,7 +491,7 @@ def _roadside_meshes(objects, surface) -> dict:
         if trunk > 0:
             out["vegetation"].append(cylinder(x, y, 0.15, trunk))
         crown = trimesh.creation.icosphere(subdivisions=_CROWN_SUBDIVISIONS, radius=radius)
-        crown.apply_translation([x, y, _stand(surface, pieces, x, y) + trunk + radius * (0.8 if trunk > 0 else 0.6)])
+        crown.apply_translation([x, y, _stand(surface, pieces, x, y) + crown_height(trunk, radius)])
         out["vegetation"].append(crown)
     return out
 

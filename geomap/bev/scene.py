@@ -23,7 +23,7 @@ from ..classes import DEFAULT_CLASSES, ClassTable
 from ..data.elements import MapFrame
 
 __all__ = ["Appearance", "place_poles", "scene_poles", "place_facades", "place_sidewalks", "place_vegetation",
-           "outward_side", "SIDEWALK_HEIGHT"]
+           "outward_side", "crown_height", "SIDEWALK_HEIGHT"]
 
 POLE_SEED = 32452843  # seed offset of the pole stream (the LiDAR scene's)
 _WORLD_SEED = 49979687
@@ -273,6 +273,17 @@ def place_sidewalks(frame: MapFrame, *, classes: ClassTable = DEFAULT_CLASSES, s
         out += [np.stack([b[i], b[i] + n[i], b[i] + n[i + 1]]) for i in range(len(a) - 1)
                 if np.linalg.norm(n[i] - n[i + 1]) > 1e-9]
     return out
+
+
+def crown_height(trunk: float, radius: float) -> float:
+    """Height of a plant's crown centre above the ground it stands on (a tree's sphere sits on
+    its trunk, a bush's is partly buried), as cameras, LiDAR and shadows place it.
+
+    Example:
+        >>> crown_height(2.0, 1.0), crown_height(0.0, 1.0)
+        (2.8, 0.6)
+    """
+    return trunk + radius * (0.8 if trunk > 0 else 0.6)
 
 
 def place_vegetation(frame: MapFrame, *, classes: ClassTable = DEFAULT_CLASSES, seed: int = 0,

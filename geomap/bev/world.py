@@ -25,7 +25,7 @@ import torch
 
 from ..render.canvas import Canvas
 from .relief import RaisedGround
-from .scene import SIDEWALK_HEIGHT, Appearance, place_facades, place_sidewalks, place_vegetation, scene_poles
+from .scene import SIDEWALK_HEIGHT, Appearance, crown_height, place_facades, place_sidewalks, place_vegetation, scene_poles
 
 __all__ = ["draw_world", "prepare_ground", "world_scene", "sample_light", "vary_texture", "apply_fog",
            "sidewalk_labels", "pave_sidewalks", "shadow_polygons", "cast_shadows"]
@@ -218,6 +218,11 @@ def shadow_polygons(sun, facades=None, boxes=None, poles=None, *, vegetation=Non
     return [_hull(np.concatenate([foot, q])) for (foot, _), q in zip(casters, fall)]
 
 
+def _ground(surface, x, y) -> float:
+    """The surface's height at one point ``(x, y)``: where an object there stands."""
+    return float(surface.height(torch.tensor([x, y], dtype=torch.float64)))
+
+
 def _rows(a, width):
     return np.asarray(a if a is not None else np.zeros((0, width)), np.float64).reshape(-1, width)
 
@@ -226,7 +231,7 @@ def _casters(sun, facades, boxes, poles, vegetation, surface):
     """Per object its footprint on the ground ``(F, 2)`` and the points that bound its shadow
     ``(T, 3)`` (absolute heights; on a flat ground objects stand at 0)."""
     def base(x, y):
-        return 0.0 if surface is None else float(surface.height(torch.tensor([x, y], dtype=torch.float64)))
+        return 0.0 if surface is None else _ground(surface, x, y)
 
     def prism(foot, z_top):
         return foot, np.concatenate([foot, np.full((len(foot), 1), z_top)], 1)
@@ -254,7 +259,7 @@ def _casters(sun, facades, boxes, poles, vegetation, surface):
         z0 = base(x, y)
         if trunk > 0:
             out.append(prism(square(x, y, 0.15), z0 + trunk))
-        centre = np.array([x, y, z0 + trunk + radius * (0.8 if trunk > 0 else 0.6)])
+        centre = np.array([x, y, z0 + crown_height(trunk, radius)])
         rim = centre + radius * (np.cos(ang) * e1 + np.sin(ang) * e2)  # the silhouette seen from the sun
         rim[:, 2] = np.maximum(rim[:, 2], z0)  # a bush's buried part: its rim at the ground
         out.append((np.zeros((0, 2)), rim))
@@ -450,7 +455,7 @@ def _prims(scene, surface, sun, dt, dev):
         return torch.as_tensor(np.asarray(v, np.float64), dtype=dt, device=dev)
 
     def base(x, y):
-        return float(surface.height(torch.tensor([x, y], dtype=torch.float64)))
+        return _ground(surface, x, y)
 
     def box(x0, y0, x1, y1, z0, z1):
         return T([(x, y, z) for x in (x0, x1) for y in (y0, y1) for z in (z0, z1)])
@@ -474,7 +479,7 @@ def _prims(scene, surface, sun, dt, dev):
             out.append((box(x - 0.3, y - 0.3, x + 0.3, y + 0.3, z0, z0 + trunk),
                         lambda o, d, x=x, y=y, z0=z0, hh=trunk: _shaded(_cylinder(o, d, x, y, 0.15, z0, z0 + hh),
                                                                         T([0.33, 0.24, 0.15]), sun_t)))
-        c = T([x, y, z0 + trunk + radius * (0.8 if trunk > 0 else 0.6)])
+        c = T([x, y, z0 + crown_height(trunk, radius)])
         leaf = T([0.12 + 0.12 * green, 0.3 + 0.25 * green, 0.08 + 0.1 * green])
         out.append((box(x - radius, y - radius, x + radius, y + radius, float(c[2]) - radius, float(c[2]) + radius),
                     lambda o, d, c=c, r=radius, leaf=leaf: _foliage(_sphere(o, d, c, r), leaf, sun_t)))

@@ -80,9 +80,11 @@ def read_packed(path, table: ClassTable = DEFAULT_CLASSES, *, allow_empty: bool 
     """
     state = {"bools": None, "pending": None}
 
+    def build_all(ds, raw):  # called first, once: a boolean mixed into numbers would pass numpy
+        state["bools"] = b"true" in raw or b"false" in raw
+        return pack_toolkit_many(ds, table, not state["bools"])
+
     def build(d, i, raw):
-        if state["bools"] is None:  # a boolean mixed into numbers would pass numpy: no fast path then
-            state["bools"] = b"true" in raw or b"false" in raw
         f = pack_toolkit_fast(d, i, table, not state["bools"])
         if f is None:
             frame = MapFrame.from_toolkit(d, i)
@@ -91,9 +93,6 @@ def read_packed(path, table: ClassTable = DEFAULT_CLASSES, *, allow_empty: bool 
             except ValueError as e:  # an unknown class: after the file's own checks, as before
                 state["pending"] = state["pending"] or e
         return f, d.get("sample_token")
-
-    def build_all(ds, raw):
-        return pack_toolkit_many(ds, table, not (b"true" in raw or b"false" in raw))
 
     frames = read_frame_list(path, build, allow_empty=allow_empty, build_all=build_all)
     if state["pending"] is not None:

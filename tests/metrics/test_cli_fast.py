@@ -145,9 +145,10 @@ def test_default_workers_two_for_large_raster_runs_only(tmp_path, monkeypatch):
     assert main(["eval", "all", str(p), "--quiet"]) == 0
     assert seen == {"raster": 1, "chamfer": 1}  # 3 frames: no pool
     monkeypatch.setattr(eval_cmd, "RASTER_WORKERS_MIN_FRAMES", 2)
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)  # a 2-core machine, whatever runs the test
     seen.clear()
     assert main(["eval", "all", str(p), "--quiet"]) == 0
-    assert seen == {"raster": eval_cmd.raster_workers(3, None), "chamfer": 1}
+    assert seen == {"raster": 2, "chamfer": 1}
     seen.clear()
     assert main(["eval", "all", str(p), "--quiet", "--workers", "1"]) == 0
     assert seen == {"raster": 1, "chamfer": 1}  # an explicit count wins
