@@ -6,12 +6,18 @@ of steps; only ``data.input`` (``camera`` | ``lidar`` | ``fusion``) and ``train.
 change. The camera input is six synthetic 96 x 160 views, the LiDAR input a synthetic 32-beam
 sweep of the same scene (same vehicles). All runs are scored with AP_raster and AP_Chamfer per
 class on the same held-out synthetic frames; validation every ``--val-every`` steps gives the
-curves. Runs are sequential (one training process at a time).
+curves.
 
-    python benchmarks/fusion_compare.py [--steps 300] [--batch 2] [--quick]
+Each run writes its own file (``<out>/fusion_runs/<input>_<recipe>_seed<seed>.json``) as it
+ends, so a study can run over several sessions and be aggregated from whatever has finished;
+``--jobs 2`` runs two of them at once (separate processes, one thread each).
+
+    python benchmarks/fusion_compare.py [--steps 300] [--batch 2] [--jobs 2] [--quick]
+    python benchmarks/fusion_compare.py --aggregate
 
 Writes ``benchmarks/results/fusion_compare.{md,json}``, ``fusion_compare_curves.png`` and
-``fusion_compare_bev.png`` (the predictions of every run on one validation frame).
+``fusion_compare_bev.png`` (the predictions of every run on one validation frame). A
+hand-written ``## Analysis`` section of the markdown file is kept when it is rewritten.
 """
 from __future__ import annotations
 
@@ -24,13 +30,14 @@ from pathlib import Path
 
 if __package__:  # imported as benchmarks.fusion_compare (by the tests)
     from ._machine import cpu_name
-    from .train_compare import CLASSES, add_run_arguments, fit_fresh
+    from .train_compare import CLASSES, _keep_analysis, add_run_arguments, compact_frame, fit_fresh, run_children
 else:  # run as a script: its own folder is on sys.path
     from _machine import cpu_name
-    from train_compare import CLASSES, add_run_arguments, fit_fresh
+    from train_compare import CLASSES, _keep_analysis, add_run_arguments, compact_frame, fit_fresh, run_children
 
 ROOT = Path(__file__).resolve().parents[1]
 LABEL = {"camera": "C", "lidar": "L", "fusion": "C & L"}
+BUDGET_KEYS = ("steps", "batch_size", "lr", "queries", "train_frames", "val_frames", "seed")
 
 
 def _fmt(d):
@@ -38,7 +45,13 @@ def _fmt(d):
     return " / ".join(f"{d[c]:.1f}" if d.get(c, -100) >= 0 else "n/a" for c in CLASSES) + f" / **{d['mean']:.1f}**"
 
 
+def run_path(out: Path, inp: str, recipe: str, seed: int) -> Path:
+    """The per-run result file of one input and recipe."""
+    return Path(out) / "fusion_runs" / f"{inp}_{recipe}_seed{seed}.json"
+
+
 def run_one(inp: str, recipe: str, args) -> dict:
+    """Train one input / recipe pair; its metrics, curves, step time, budget and one predicted frame."""
     from geomap.engine.config import load_config
 
     name = f"{inp}_{recipe}"
@@ -49,37 +62,66 @@ def run_one(inp: str, recipe: str, args) -> dict:
             f"train.lr={args.lr}", f"model.num_queries={args.queries}"]
     cfg = load_config(ROOT / "configs" / "fusion_cpu.yaml", over)
     tr, result, wall = fit_fresh(cfg, quiet=args.quiet)
-    preds = tr.predict(tr.val_frames[:1])
-    train_recs = [r for r in tr.history if r["kind"] == "train"]
+    pred0 = tr.predict(tr.val_frames[:1])[0]
+    records = [{"kind": "train", "step": r["step"], "loss": r["loss"]} for r in tr.history if r["kind"] == "train"]
+    records += [{"kind": "val", "step": r["step"], **{k: {"mean": r[k]["mean"]} for k in ("ap_raster", "ap_chamfer")}}
+                for r in tr.history if r["kind"] == "val"]
+    train_recs = [r for r in records if r["kind"] == "train"]
     return {"input": inp, "recipe": recipe, "metrics": {k: result["last_val"][k] for k in ("ap_raster", "ap_chamfer")},
             "step_time_s": result["step_time_s"], "wall_s": wall,
             "params": sum(p.numel() for p in tr.net.parameters()),
             "final_loss": train_recs[-1]["loss"] if train_recs else None,
-            "log": str(tr.log_path), "pred0": preds[0], "canvas": tr.canvas}
+            "budget": {"steps": args.steps, "batch_size": args.batch, "lr": args.lr, "queries": args.queries,
+                       "train_frames": args.train_frames, "val_frames": args.val_frames, "seed": args.seed},
+            "records": records, "pred0": compact_frame(pred0.to_toolkit()),
+            "canvas": {"x_range": list(tr.canvas.x_range), "y_range": list(tr.canvas.y_range),
+                       "height": tr.canvas.height, "width": tr.canvas.width},
+            "command": args.command, "machine": args.machine}
 
 
-def write_outputs(results: dict, args, out: Path) -> None:
+def load_runs(out: Path) -> list[dict]:
+    """Every per-run file under ``out/fusion_runs``, in input (C, L, C & L) then recipe order.
+
+    Raises:
+        ValueError: when the runs' budgets (steps, batch, lr, queries, frames, seed) differ: a
+            table of runs trained differently would compare nothing.
+    """
+    runs = [json.loads(p.read_text()) for p in sorted((Path(out) / "fusion_runs").glob("*_seed*.json"))]
+    runs.sort(key=lambda r: (list(LABEL).index(r["input"]), r["recipe"]))
+    budgets = {json.dumps({k: r["budget"][k] for k in BUDGET_KEYS}, sort_keys=True) for r in runs}
+    if len(budgets) > 1:
+        raise ValueError(f"fusion_runs: the runs' budgets differ ({sorted(budgets)}); move the old files away "
+                         "or rerun them with one budget")
+    return runs
+
+
+def write_outputs(runs: list[dict], out: Path) -> list[Path]:
+    """The study's table (markdown and JSON), curves and BEV picture from the per-run results."""
+    from geomap.data import MapFrame
     from geomap.engine.viz import plot_learning_curves, save_bev
+    from geomap.render import Canvas
 
+    if not runs:
+        raise ValueError("runs: expected at least one finished run, got none")
     out.mkdir(parents=True, exist_ok=True)
+    b = runs[0]["budget"]
     keep = ("input", "recipe", "metrics", "step_time_s", "wall_s", "params", "final_loss")
-    payload = {"command": args.command, "machine": args.machine, "seed": args.seed, "steps": args.steps,
-               "batch_size": args.batch, "lr": args.lr, "queries": args.queries, "val_frames": args.val_frames,
+    payload = {"command": runs[0]["command"], "machine": runs[0]["machine"], **b,
                "units": "AP in points (0-100); per class and mean",
-               "runs": {k: {f: v[f] for f in keep} for k, v in results.items()}}
+               "runs": {f"{r['input']}_{r['recipe']}": {f: r[f] for f in keep} for r in runs}}
     (out / "fusion_compare.json").write_text(json.dumps(payload, indent=1))
-    plot_learning_curves({f"{LABEL[r['input']]} {r['recipe']}": r["log"] for r in results.values()},
-                         out / "fusion_compare_curves.png",
-                         title=f"C / L / C & L x maptr / mapvr, {args.steps} steps x batch {args.batch}")
-    runs = list(results.values())
-    save_bev([r["pred0"] for r in runs], out / "fusion_compare_bev.png", runs[0]["canvas"], score_threshold=0.3,
-             titles=[f"{LABEL[r['input']]} {r['recipe']}" for r in runs])
+    label = lambda r: f"{LABEL[r['input']]} {r['recipe']}"  # noqa: E731
+    plot_learning_curves({label(r): r["records"] for r in runs}, out / "fusion_compare_curves.png",
+                         title=f"C / L / C & L x maptr / mapvr, {b['steps']} steps x batch {b['batch_size']}")
+    frames = [MapFrame.from_toolkit(r["pred0"], 0) for r in runs]
+    save_bev(frames, out / "fusion_compare_bev.png", Canvas(**runs[0]["canvas"]), score_threshold=0.3,
+             titles=[label(r) for r in runs])
     lines = ["# C vs L vs C & L, maptr vs mapvr (fusion_compare.py)", "",
-             f"Command: `{args.command}`", "", f"Machine: {args.machine}.", "",
-             f"Budget per run: {args.steps} steps x batch {args.batch} = {args.steps * args.batch} samples from "
-             f"{args.train_frames} synthetic frames, seed {args.seed}, lr {args.lr}; tiny model "
-             f"(`configs/fusion_cpu.yaml`, {args.queries} instance queries x 20 points); camera: 6 synthetic "
-             f"views 96 x 160; LiDAR: synthetic 32-beam sweep, 0.3 m pillars. Validation: {args.val_frames} "
+             f"Command: `{runs[0]['command']}`", "", f"Machine: {runs[0]['machine']}.", "",
+             f"Budget per run: {b['steps']} steps x batch {b['batch_size']} = {b['steps'] * b['batch_size']} samples "
+             f"from {b['train_frames']} synthetic frames, seed {b['seed']}, lr {b['lr']}; tiny model "
+             f"(`configs/fusion_cpu.yaml`, {b['queries']} instance queries x 20 points); camera: 6 synthetic "
+             f"views 96 x 160; LiDAR: synthetic 32-beam sweep, 0.3 m pillars. Validation: {b['val_frames']} "
              f"held-out synthetic frames.", "",
              "AP in points (0-100), `divider / ped_crossing / boundary / **mean**`:", "",
              "| input | recipe | AP_raster | AP_Chamfer | parameters | median step (s) | wall (s) |",
@@ -91,7 +133,18 @@ def write_outputs(results: dict, args, out: Path) -> None:
     lines += ["", "Curves: `fusion_compare_curves.png`; predictions on validation frame 0: `fusion_compare_bev.png`.",
               "The paper (nuScenes, 24 epochs): fusion raises both metrics, and MapVR keeps its AP_raster gain "
               "with LiDAR.", ""]
-    (out / "fusion_compare.md").write_text("\n".join(lines))
+    _keep_analysis(out / "fusion_compare.md", lines)
+    return [out / f"fusion_compare.{ext}" for ext in ("md", "json")] + \
+        [out / "fusion_compare_curves.png", out / "fusion_compare_bev.png"]
+
+
+def _child_argv(args, inp: str, recipe: str) -> list[str]:
+    argv = [sys.executable, __file__, "--inputs", inp, "--recipes", recipe, "--jobs", "1", "--seed", str(args.seed),
+            "--steps", str(args.steps), "--batch", str(args.batch), "--lr", str(args.lr), "--queries",
+            str(args.queries), "--train-frames", str(args.train_frames), "--val-frames", str(args.val_frames),
+            "--val-every", str(args.val_every), "--threads", str(args.threads), "--runs", str(args.runs),
+            "--out", str(args.out)]
+    return argv + (["--quiet"] if args.quiet else [])
 
 
 def main(argv=None) -> int:
@@ -100,23 +153,31 @@ def main(argv=None) -> int:
                       quick="a smoke run: 6 steps, 4 val frames")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--inputs", nargs="+", default=["camera", "lidar", "fusion"], choices=list(LABEL))
+    ap.add_argument("--jobs", type=int, default=1, help="runs at once (separate processes, one thread each)")
+    ap.add_argument("--aggregate", action="store_true", help="only aggregate the per-run files")
     args = ap.parse_args(argv)
     if args.quick:
         args.steps, args.val_frames, args.val_every, args.train_frames = 6, 4, 3, 16
     args.command = "python benchmarks/fusion_compare.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    import torch
+    pairs = [(inp, recipe) for inp in args.inputs for recipe in args.recipes]
+    if not args.aggregate and args.jobs > 1 and len(pairs) > 1:
+        code = run_children([_child_argv(args, *p) for p in pairs], args.jobs, args.threads)
+    elif not args.aggregate:
+        import torch
 
-    torch.set_num_threads(args.threads)
-    args.machine = (f"{cpu_name()} ({platform.machine()}, {os.cpu_count()} cores visible, shared with other "
-                    f"jobs during the run: times are noisy), torch {torch.__version__}, CPU, {args.threads} thread(s)")
-    results = {}
-    for inp in args.inputs:
-        for recipe in args.recipes:
-            results[f"{inp}_{recipe}"] = r = run_one(inp, recipe, args)
-            write_outputs(results, args, args.out)  # partial results survive an interruption
+        torch.set_num_threads(args.threads)
+        args.machine = (f"{cpu_name()} ({platform.machine()}, {os.cpu_count()} cores visible), torch "
+                        f"{torch.__version__}, CPU, {args.threads} thread(s)")
+        for inp, recipe in pairs:
+            r = run_one(inp, recipe, args)
+            path = run_path(args.out, inp, recipe, args.seed)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(r))  # each run survives an interruption of the next
             print(json.dumps({k: r[k] for k in ("input", "recipe", "metrics", "step_time_s", "wall_s")}))
-    print((args.out / "fusion_compare.md").read_text())
-    return 0
+        code = 0
+    for p in write_outputs(load_runs(args.out), args.out):
+        print(f"written {p}")
+    return code
 
 
 if __name__ == "__main__":

@@ -347,6 +347,17 @@ def _child_argv(args, recipe: str, seed: int) -> list[str]:
     return argv
 
 
+def run_children(argvs: list[list[str]], jobs: int, threads: int) -> int:
+    """Run the child command lines, ``jobs`` at a time, each with ``threads`` OpenMP threads.
+
+    Returns:
+        The largest exit code (0 when every child succeeded).
+    """
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
+    with ThreadPoolExecutor(jobs) as pool:
+        return max(pool.map(lambda argv: subprocess.call(argv, env=env), argvs))
+
+
 def add_run_arguments(ap, *, steps: int, batch: int, train_frames: int, val_frames: int, runs: str,
                       quick: str, val_every: int = 100, queries: int = 30) -> None:
     """The options every training study shares (budget, data, threads, output folders)."""
@@ -400,11 +411,9 @@ def main(argv=None) -> int:
         return 0
     jobs = [(r, s) for s in args.seeds for r in args.recipes]
     if args.jobs > 1 and len(jobs) > 1:
-        env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
-        with ThreadPoolExecutor(args.jobs) as pool:
-            codes = list(pool.map(lambda j: subprocess.call(_child_argv(args, *j), env=env), jobs))
+        code = run_children([_child_argv(args, *j) for j in jobs], args.jobs, args.threads)
         write_aggregates(args.out, per_run)
-        return max(codes)
+        return code
     import torch
 
     torch.set_num_threads(args.threads)
