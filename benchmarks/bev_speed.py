@@ -13,6 +13,10 @@ second on one core), nuScenes rig at 448 x 800, BEV canvas 600 x 300 (0.1 m) ove
 - ``FeatureLifter`` forward + backward at model size (6 cameras, 64 channels at stride 16,
   BEV 200 x 100, 4 heights). Baseline: the same projection, then a Python loop over cameras and
   heights (one ``grid_sample`` per pair).
+- ``relief_hits``: where the rays of six 64 x 112 views (the camera study's size) meet a
+  relief with two raised sidewalk strips. Baseline: the same march without the surface bound
+  (every ray from the first sample, sky rays to the end); ours: only the samples where a ray
+  can be below the bound. The hits are identical (tested bit for bit).
 - ``frame``: ``paint_bev`` + ``render_views`` (sky, boxes, noise) + ``lift_to_bev``, the full
   one-frame cost of ``geomap views`` without PNG writing, compared with the 1 s budget.
 
@@ -45,6 +49,7 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "bev_speed.md"
 IMAGE = (448, 800)
 CANVAS = (600, 300)
+RELIEF_IMAGE = (64, 112)  # the camera study's views (configs/camera_cpu.yaml)
 
 
 def _rss_mib() -> float:
@@ -162,6 +167,21 @@ def build_case(name):
             (num / cnt.clamp(min=1)).sum().backward()
         return run
 
+    if name.startswith("relief_hits"):
+        from geomap.bev.lift import pixel_rays
+        from geomap.bev.relief import GroundRelief, RaisedGround, relief_hits
+
+        small = CameraRig.nuscenes(RELIEF_IMAGE)
+        raised = torch.zeros(canvas.size)
+        raised[:, 95:105] = raised[:, 195:205] = 0.15  # two sidewalk strips
+        relief = RaisedGround(GroundRelief.from_seed(4, 1.0), raised, canvas)
+        rays = pixel_rays(small)
+        if name == "relief_hits/full":  # no surface bound: every ray marched from the first sample
+            class Unbounded:
+                height = staticmethod(relief.height)
+            return lambda: relief_hits(small, Unbounded(), rays)
+        return lambda: relief_hits(small, relief, rays)
+
     if name == "frame/ours":
         def run():
             out = render_views(frame, rig, canvas, seed=4)
@@ -204,6 +224,7 @@ ROWS = [
     ("lift_to_bev 6 x 448 x 800 -> 600 x 300", "lift_to_bev/opencv", "lift_to_bev/ours"),
     ("lift_to_bev (dense reference)", "lift_to_bev/dense", "lift_to_bev/ours"),
     ("FeatureLifter fwd+bwd 6 x 64 x 28 x 50 -> 200 x 100, 4 heights", "FeatureLifter/loop", "FeatureLifter/ours"),
+    ("relief_hits 6 x 64 x 112 (camera_cpu's views), relief + sidewalks", "relief_hits/full", "relief_hits/ours"),
     ("frame: paint + render_views + lift_to_bev", None, "frame/ours"),
 ]
 

@@ -74,6 +74,25 @@ class GroundRelief:
         zero = xy.new_zeros(())
         return self._raw(xy[..., 0], xy[..., 1]) - self._raw(zero, zero)
 
+    def surface_bound(self) -> tuple[float, float, float, float, float]:
+        """A bound of the surface: ``(gx, gy, c, u, lip)`` with
+        ``height(x, y) <= gx x + gy y + c + min(u, lip * |(x, y)|)`` everywhere.
+
+        The grade is the bound's plane; the hills add at most their amplitudes less their value
+        at the origin (``u``) and at most their slope times the distance from the origin, where
+        the height is 0 (``lip``); a crown ``>= 0`` only lowers the ground, a negative one rises
+        by at most ``|crown|`` per metre off the centre line (then ``u`` is ``inf``).
+
+        Example:
+            >>> GroundRelief(grade=(0.01, 0.0), hills=((0.5, 0.1, 0.0, 0.0),)).surface_bound()
+            (0.01, 0.0, 0.0, 0.5, 0.05)
+        """
+        u = sum(abs(a) - a * math.sin(ph) for a, _, _, ph in self.hills)
+        lip = sum(abs(a) * math.hypot(kx, ky) for a, kx, ky, _ in self.hills)
+        if self.crown < 0:
+            u, lip = math.inf, lip - self.crown
+        return float(self.grade[0]), float(self.grade[1]), 0.0, float(u), float(lip)
+
 
 @dataclass(frozen=True, eq=False)
 class RaisedGround:
@@ -112,6 +131,18 @@ class RaisedGround:
         up = F.grid_sample(r[None, None], grid, mode="bilinear", padding_mode="zeros", align_corners=False)
         return self.base.height(xy) + up.reshape(xy.shape[:-1]).to(xy.dtype)
 
+    def surface_bound(self) -> tuple[float, float, float, float, float]:
+        """The base's :meth:`GroundRelief.surface_bound`, raised by the highest raised pixel.
+
+        Example:
+            >>> c = Canvas(height=4, width=2)
+            >>> RaisedGround(GroundRelief(), torch.full((4, 2), 0.25), c).surface_bound()
+            (0.0, 0.0, 0.25, 0.0, 0.0)
+        """
+        gx, gy, c, u, lip = self.base.surface_bound()
+        top = float(self.raised.max()) if self.raised.numel() else 0.0
+        return gx, gy, c + max(top, 0.0), u, lip
+
 
 def relief_hits(rig: CameraRig, relief: GroundRelief, rays: torch.Tensor, t_max: float = 300.0, steps: int = 192,
                 iters: int = 12) -> tuple[torch.Tensor, torch.Tensor]:
@@ -127,8 +158,11 @@ def relief_hits(rig: CameraRig, relief: GroundRelief, rays: torch.Tensor, t_max:
             grazing ray that dips under a crest for less than one step may pass it.
         iters: bisection steps after the first sign change.
 
-    Only the rays still above the surface are marched on (sky rays to ``t_max``); each ray's
-    arithmetic is that of marching all of them together.
+    Only the rays still above the surface are marched on; each ray's arithmetic is that of
+    marching all of them together. Where the relief gives a ``surface_bound()`` (see
+    :meth:`GroundRelief.surface_bound`), a ray is marched only over the samples at which it can
+    be below that bound (elsewhere no sample can be below the surface), and not at all where it
+    never is (the sky): the brackets, and so the hits, are those of the full march.
 
     Returns:
         ``t`` ``(C, h, w)`` camera depth of the hit (``inf`` where none) and ``xyz`` ``(C, h, w, 3)``
@@ -153,11 +187,20 @@ def relief_hits(rig: CameraRig, relief: GroundRelief, rays: torch.Tensor, t_max:
     n = d.shape[0]
     lo = torch.zeros(n, dtype=rays.dtype, device=rays.device)
     hi = torch.full_like(lo, float("inf"))
-    active = torch.arange(n, device=rays.device)  # rays not below the surface yet: only those are marched
+    first, last = _march_window(o, d, ts, getattr(relief, "surface_bound", lambda: None)())
+    order = torch.argsort(first, stable=True)  # rays join the march at their first sample
+    joins = torch.searchsorted(first[order], torch.arange(len(ts) + 1, device=rays.device))
+    marched = int(joins[-1])  # rays with a window at all
+    active = order[:0]  # rays not below the surface yet, within their window: only those are marched
     prev = 0.0
-    for t in ts.tolist():
+    for k, t in enumerate(ts.tolist()):
+        active = torch.cat([active, order[joins[k]:joins[k + 1]]])
+        active = active[last[active] >= k]
         if not len(active):
-            break
+            if joins[k + 1] >= marched:
+                break
+            prev = t
+            continue
         below = f(active, torch.full((len(active),), t, dtype=rays.dtype, device=rays.device)) <= 0
         hit = active[below]
         lo[hit], hi[hit] = prev, t
@@ -176,6 +219,46 @@ def relief_hits(rig: CameraRig, relief: GroundRelief, rays: torch.Tensor, t_max:
     xyz[idx] = o[idx] + t[idx, None] * d[idx]
     t, xyz = t.reshape(shape), xyz.reshape(*shape, 3)
     return t, xyz
+
+
+def _linear_window(a: torch.Tensor, b: torch.Tensor, tt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per ray, the first and last sample index of ``tt`` (ascending) where ``a + b t <= 0``,
+    widened by one sample on both sides; ``(len(tt), -1)`` where there is none."""
+    m = len(tt)
+    cross = (-a / torch.where(b == 0, torch.ones_like(b), b)).contiguous()  # where a + b t = 0
+    first = torch.zeros(a.shape, dtype=torch.long, device=a.device)
+    last = torch.full_like(first, m - 1)
+    down = b < 0
+    first = torch.where(down & (a > 0), (torch.searchsorted(tt, cross.clamp(min=0)) - 1).clamp(min=0), first)
+    last = torch.where((b > 0) & (a <= 0), torch.searchsorted(tt, cross, right=True).clamp(max=m - 1), last)
+    never = (~down & (a > 0)) | ((b > 0) & (cross < tt[0]))
+    return torch.where(never, m, first), torch.where(never, -1, last)
+
+
+def _march_window(o: torch.Tensor, d: torch.Tensor, ts: torch.Tensor, bound) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per ray, the first and last march sample (indices into ``ts``) at which the ray can be at
+    or below the surface ``bound`` ``(gx, gy, c, u, lip)`` (:meth:`GroundRelief.surface_bound`);
+    ``first = len(ts)`` where it never is. Without a bound: every sample.
+
+    Along the ray, the height above the bound's plane is ``q0 + t s`` (linear in the depth
+    ``t``), and the distance from the origin is at most ``r0 + t r1``: the ray can be below
+    the surface only where ``q0 + t s <= u`` and ``q0 + t s <= lip (r0 + t r1)``, two intervals
+    of ``t``. A 1 cm margin covers rounding.
+    """
+    m, n = len(ts), o.shape[0]
+    if bound is None:
+        return (torch.zeros(n, dtype=torch.long, device=o.device),
+                torch.full((n,), m - 1, dtype=torch.long, device=o.device))
+    gx, gy, c, u, lip = bound
+    o, d, tt = o.double(), d.double(), ts.double().contiguous()
+    q0 = o[:, 2] - gx * o[:, 0] - gy * o[:, 1] - c - 0.01
+    s = d[:, 2] - gx * d[:, 0] - gy * d[:, 1]
+    first, last = _linear_window(q0 - lip * o[:, :2].norm(dim=1), s - lip * d[:, :2].norm(dim=1), tt)
+    if math.isfinite(u):
+        f2, l2 = _linear_window(q0 - u, s, tt)
+        first, last = torch.maximum(first, f2), torch.minimum(last, l2)
+    empty = first > last
+    return torch.where(empty, m, first), torch.where(empty, -1, last)
 
 
 def render_relief_ground(texture: torch.Tensor, rig: CameraRig, canvas: Canvas, relief: GroundRelief,

@@ -99,3 +99,51 @@ def test_marching_only_the_active_rays_matches_the_dense_march():
         ref = _dense_march(rig, relief, rays)
         assert torch.equal(torch.isinf(t), torch.isinf(ref)) and bool(torch.isinf(t).any())
         torch.testing.assert_close(t[torch.isfinite(t)], ref[torch.isfinite(ref)], rtol=1e-6, atol=1e-6)
+
+
+def _reliefs():
+    from geomap.bev.relief import RaisedGround
+
+    canvas = Canvas(height=60, width=30)
+    raised = torch.zeros(canvas.size, dtype=torch.float64)
+    raised[:, 20:25] = 0.15  # a raised strip, as a sidewalk
+    return [GroundRelief.from_seed(5, 1.5), GroundRelief.from_seed(2, 3.0),
+            GroundRelief(grade=(0.03, -0.04), hills=((0.8, 0.2, 0.1, 1.0), (0.3, -0.05, 0.3, 4.0)), crown=-0.02),
+            GroundRelief(grade=(0.0, 0.08)),  # a steep climb ahead: rays above the horizon still hit
+            RaisedGround(GroundRelief.from_seed(1, 1.0), raised, canvas)]
+
+
+@pytest.mark.parametrize("k", range(5))
+def test_surface_bound_holds_everywhere(k):
+    relief = _reliefs()[k]
+    gx, gy, c, u, lip = relief.surface_bound()
+    g = torch.Generator().manual_seed(k)
+    xy = (torch.rand(20000, 2, generator=g, dtype=torch.float64) - 0.5) * torch.tensor([600.0, 600.0])
+    xy[:5000] *= 0.02  # near the origin, where the cone is the tighter bound
+    bound = gx * xy[:, 0] + gy * xy[:, 1] + c + torch.minimum(torch.tensor(u, dtype=torch.float64),
+                                                              lip * xy.norm(dim=1))
+    assert bool((relief.height(xy) <= bound + 1e-9).all())
+
+
+def test_windowed_march_matches_the_dense_march_on_bounds_of_every_kind():
+    from geomap.bev.relief import _march_window
+
+    for relief in _reliefs():
+        for height in (1.6, 0.4):  # cameras above and inside the hills' envelope
+            rig = CameraRig.nuscenes((12, 20), dtype=torch.float64)
+            lift = torch.zeros(4, 4, dtype=torch.float64)
+            lift[2, 3] = height - float(rig.centres[:, 2].mean())
+            rig = CameraRig(rig.names, rig.intrinsics, rig.cam_to_ego + lift, rig.image_size)
+            rays = pixel_rays(rig)
+            t, _ = relief_hits(rig, relief, rays)
+            ref = _dense_march(rig, relief, rays)
+            assert torch.equal(torch.isinf(t), torch.isinf(ref))
+            assert torch.equal(t[torch.isfinite(t)], ref[torch.isfinite(ref)])
+    # the window does skip: on the flat world every ray above the horizon is never marched
+    rig = CameraRig.nuscenes((12, 20), dtype=torch.float64)
+    rays = pixel_rays(rig)
+    o = rig.centres[:, None, None, :].expand_as(rays).reshape(-1, 3)
+    ts = torch.logspace(math.log10(0.3), math.log10(300.0), 192, dtype=torch.float64)
+    first, last = _march_window(o, rays.reshape(-1, 3), ts, GroundRelief().surface_bound())
+    up = rays.reshape(-1, 3)[:, 2] >= 0
+    assert bool((first[up] == 192).all()) and bool((first[~up] > 0).any()) and bool((last[~up] == 191).all())
