@@ -8,10 +8,16 @@ curves (loss and validation APs) and the step time split into data (waiting for 
 criterion (matching and losses, forward and backward, timed by ``_timing.TimedCriterion``) and
 network (the rest: network forward and backward, optimizer) are recorded.
 
-    python benchmarks/camera_compare.py [--steps 150] [--val-every 50] [--quick]
+Each variant writes its own file (``<out>/camera_runs/<variant>_seed<seed>.json``) as it ends,
+so that a study can run over several sessions and be aggregated from what has finished;
+``--jobs 2`` runs two variants at once (separate processes, one thread each).
 
-Writes ``benchmarks/results/camera_compare.{md,json}`` and ``camera_compare_curves.png``. At CPU
-scale this is a short run of one seed: the numbers say what this budget gives, nothing more.
+    python benchmarks/camera_compare.py [--steps 150] [--val-every 50] [--jobs 2] [--quick]
+    python benchmarks/camera_compare.py --aggregate
+
+Writes ``benchmarks/results/camera_compare.{md,json}`` and ``camera_compare_curves.png`` (a
+hand-written ``## Analysis`` section of the markdown file is kept). At CPU scale this is a run of
+one seed: the numbers say what its budget gives, nothing more.
 """
 from __future__ import annotations
 
@@ -24,11 +30,16 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from _machine import cpu_name  # noqa: E402
+from train_compare import _keep_analysis, load_same_budget, run_children  # noqa: E402
+
 VARIANTS = {  # name: (lifting kind, recipe)
     "ipm_mapvr": ("ipm", "mapvr"),
     "gkt_mapvr": ("gkt", "mapvr"),
     "gkt_maptr": ("gkt", "maptr"),
 }
+BUDGET_KEYS = ("steps", "train_frames", "val_frames", "seed", "set")
 
 
 def _sync(device):
@@ -38,6 +49,7 @@ def _sync(device):
 
 
 def run_variant(name, args):
+    """Train one variant; its APs, curves, step-time split and budget (JSON-able)."""
     import numpy as np
     from _timing import TimedCriterion
 
@@ -48,10 +60,12 @@ def run_variant(name, args):
     over = [f"model.lifting.kind={kind}", f"train.recipe={recipe}", f"train.steps={args.steps}",
             f"train.val_every={args.val_every}", f"train.ckpt_every={args.steps}", f"seed={args.seed}",
             f"data.train_frames={args.train_frames}", f"data.val_frames={args.val_frames}",
-            f"out_dir={ROOT / 'runs' / 'camera_compare' / name}", f"name={name}"]
+            f"out_dir={Path(args.runs) / name}", f"name={name}"]
     cfg = load_config(ROOT / "configs" / "camera_cpu.yaml", over + list(args.set))
     t0 = time.perf_counter()
     tr = Trainer(cfg, progress=False)
+    if tr.log_path.exists():
+        tr.log_path.unlink()
     timed = tr.criterion = TimedCriterion(tr.criterion, sync=_sync(tr.device))
     res = tr.fit(curves=False)
     wall = time.perf_counter() - t0
@@ -63,7 +77,7 @@ def run_variant(name, args):
     val = [r for r in tr.history if r["kind"] == "val"]
     last = res["last_val"]
     return {
-        "lifting": kind, "recipe": recipe, "wall_s": wall,
+        "variant": name, "lifting": kind, "recipe": recipe, "wall_s": wall,
         "params": sum(p.numel() for p in tr.net.parameters()),
         "ap_raster": last["ap_raster"], "ap_chamfer": last["ap_chamfer"],
         "median_step_s": float(np.median([r["step_time_s"] for r in train])),
@@ -73,6 +87,9 @@ def run_variant(name, args):
         "time_split": split,
         "loss": [(r["step"], r["loss"]) for r in train],
         "val": [(r["step"], r["ap_raster"]["mean"], r["ap_chamfer"]["mean"]) for r in val],
+        "budget": {"steps": args.steps, "train_frames": args.train_frames, "val_frames": args.val_frames,
+                   "seed": args.seed, "set": list(args.set)},
+        "command": args.command, "machine": args.machine,
     }
 
 
@@ -95,39 +112,25 @@ def plot(results, path):
         a.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
+    plt.close(fig)
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=150)
-    ap.add_argument("--val-every", type=int, default=50)
-    ap.add_argument("--train-frames", type=int, default=256)
-    ap.add_argument("--val-frames", type=int, default=16)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--quick", action="store_true", help="3 steps each, for a smoke run")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="extra config override for every variant (e.g. data.appearance.poles=20)")
-    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
-    args = ap.parse_args()
-    if args.quick:
-        args.steps, args.val_every, args.train_frames, args.val_frames = 3, 3, 8, 4
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    from _machine import cpu_name
-
-    results = {name: run_variant(name, args) for name in VARIANTS}
-    out = Path(args.out)
+def write_outputs(runs: list[dict], out: Path, stem: str) -> list[Path]:
+    """The study's table (markdown, JSON) and curves from the per-variant results."""
+    if not runs:
+        raise ValueError("runs: expected at least one finished variant, got none")
+    results = {r["variant"]: r for r in sorted(runs, key=lambda r: list(VARIANTS).index(r["variant"]))}
+    first = next(iter(results.values()))
+    b, cmd, machine = first["budget"], first["command"], first["machine"]
     out.mkdir(parents=True, exist_ok=True)
-    stem = "camera_compare_quick" if args.quick else "camera_compare"
-    machine = f"{cpu_name()}, {os.cpu_count()} cores, torch threads {os.environ.get('OMP_NUM_THREADS', '?')}"
-    cmd = "python benchmarks/camera_compare.py " + " ".join(sys.argv[1:])
-    (out / f"{stem}.json").write_text(json.dumps({"command": cmd, "machine": machine, "steps": args.steps,
-                                                 "results": results}, indent=1))
+    (out / f"{stem}.json").write_text(json.dumps({"command": cmd, "machine": machine, "steps": b["steps"],
+                                                 "budget": b, "results": results}, indent=1))
     plot(results, out / f"{stem}_curves.png")
-    lines = [f"# Camera input study ({'quick smoke run' if args.quick else 'short CPU run'})", "",
-             f"`{cmd}` on {machine}, {platform.python_version()}; {args.steps} steps x batch 2 per variant, "
-             f"one seed ({args.seed}), {args.train_frames} training frames, {args.val_frames} validation frames; "
-             "`configs/camera_cpu.yaml` (non-flat world, rig jitter, resize augmentation).", "",
-             "| variant | lifting | recipe | params | AP_raster | AP_Chamfer | data s | network s | criterion s "
+    lines = [f"# Camera input study ({'quick smoke run' if stem.endswith('quick') else 'CPU run'})", "",
+             f"`{cmd}` on {machine}; {b['steps']} steps x batch 2 per variant, one seed ({b['seed']}), "
+             f"{b['train_frames']} training frames, {b['val_frames']} validation frames; `configs/camera_cpu.yaml` "
+             f"(non-flat world, rig jitter, resize augmentation){', overrides ' + ' '.join(b['set']) if b['set'] else ''}.",
+             "", "| variant | lifting | recipe | params | AP_raster | AP_Chamfer | data s | network s | criterion s "
              "| step (net + crit) s | wall s |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in results.items():
@@ -139,12 +142,58 @@ def main():
         per = ", ".join(f"{c} {r['ap_raster'].get(c, 0):.1f} / {r['ap_chamfer'].get(c, 0):.1f}"
                         for c in ("divider", "ped_crossing", "boundary"))
         lines.append(f"- {name}: {per}")
-    lines += ["", f"Curves: `{stem}_curves.png`. Times are per-step medians over the run (shared 2-core machine): "
-              "data = waiting for the batch; criterion = matching + losses, forward and backward on detached "
-              "outputs; network = the rest of the step (network forward and backward, optimizer)."]
-    (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    lines += ["", f"Curves: `{stem}_curves.png`. Times are per-step medians over the run: data = waiting for the "
+              "batch; criterion = matching + losses, forward and backward on detached outputs; network = the rest "
+              "of the step (network forward and backward, optimizer).", ""]
+    _keep_analysis(out / f"{stem}.md", lines)
+    return [out / f"{stem}.md", out / f"{stem}.json", out / f"{stem}_curves.png"]
+
+
+def _child_argv(args, name: str) -> list[str]:
+    argv = [sys.executable, __file__, "--variants", name, "--jobs", "1", "--steps", str(args.steps), "--val-every",
+            str(args.val_every), "--train-frames", str(args.train_frames), "--val-frames", str(args.val_frames),
+            "--seed", str(args.seed), "--out", str(args.out), "--runs", str(args.runs)]
+    return argv + [a for s in args.set for a in ("--set", s)] + (["--quick"] if args.quick else [])
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=150)
+    ap.add_argument("--val-every", type=int, default=50)
+    ap.add_argument("--train-frames", type=int, default=256)
+    ap.add_argument("--val-frames", type=int, default=16)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    ap.add_argument("--jobs", type=int, default=1, help="variants at once (separate processes, one thread each)")
+    ap.add_argument("--aggregate", action="store_true", help="only aggregate the per-variant files")
+    ap.add_argument("--quick", action="store_true", help="3 steps each, for a smoke run")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="extra config override for every variant (e.g. data.appearance.poles=20)")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
+    ap.add_argument("--runs", default=str(ROOT / "runs" / "camera_compare"), help="training logs and checkpoints")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.steps, args.val_every, args.train_frames, args.val_frames = 3, 3, 8, 4
+    out = Path(args.out)
+    stem = "camera_compare_quick" if args.quick else "camera_compare"
+    folder = out / ("camera_runs_quick" if args.quick else "camera_runs")
+    args.command = "python benchmarks/camera_compare.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    args.machine = (f"{cpu_name()}, {os.cpu_count()} cores, torch threads {os.environ.get('OMP_NUM_THREADS', '?')}, "
+                    f"Python {platform.python_version()}")
+    code = 0
+    if args.aggregate:
+        pass
+    elif args.jobs > 1 and len(args.variants) > 1:
+        code = run_children([_child_argv(args, v) for v in args.variants], args.jobs, 1)
+    else:
+        for name in args.variants:
+            r = run_variant(name, args)
+            folder.mkdir(parents=True, exist_ok=True)
+            (folder / f"{name}_seed{args.seed}.json").write_text(json.dumps(r))  # survives the next one's failure
+    for p in write_outputs(load_same_budget(folder, BUDGET_KEYS), out, stem):
+        print(f"written {p}")
+    return code
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -30,10 +30,12 @@ from pathlib import Path
 
 if __package__:  # imported as benchmarks.fusion_compare (by the tests)
     from ._machine import cpu_name
-    from .train_compare import CLASSES, _keep_analysis, add_run_arguments, compact_frame, fit_fresh, run_children
+    from .train_compare import (CLASSES, _keep_analysis, add_run_arguments, compact_frame, fit_fresh,
+                                load_same_budget, run_children)
 else:  # run as a script: its own folder is on sys.path
     from _machine import cpu_name
-    from train_compare import CLASSES, _keep_analysis, add_run_arguments, compact_frame, fit_fresh, run_children
+    from train_compare import (CLASSES, _keep_analysis, add_run_arguments, compact_frame, fit_fresh,
+                               load_same_budget, run_children)
 
 ROOT = Path(__file__).resolve().parents[1]
 LABEL = {"camera": "C", "lidar": "L", "fusion": "C & L"}
@@ -83,16 +85,10 @@ def load_runs(out: Path) -> list[dict]:
     """Every per-run file under ``out/fusion_runs``, in input (C, L, C & L) then recipe order.
 
     Raises:
-        ValueError: when the runs' budgets (steps, batch, lr, queries, frames, seed) differ: a
-            table of runs trained differently would compare nothing.
+        ValueError: when the runs' budgets (steps, batch, lr, queries, frames, seed) differ.
     """
-    runs = [json.loads(p.read_text()) for p in sorted((Path(out) / "fusion_runs").glob("*_seed*.json"))]
-    runs.sort(key=lambda r: (list(LABEL).index(r["input"]), r["recipe"]))
-    budgets = {json.dumps({k: r["budget"][k] for k in BUDGET_KEYS}, sort_keys=True) for r in runs}
-    if len(budgets) > 1:
-        raise ValueError(f"fusion_runs: the runs' budgets differ ({sorted(budgets)}); move the old files away "
-                         "or rerun them with one budget")
-    return runs
+    runs = load_same_budget(Path(out) / "fusion_runs", BUDGET_KEYS)
+    return sorted(runs, key=lambda r: (list(LABEL).index(r["input"]), r["recipe"]))
 
 
 def write_outputs(runs: list[dict], out: Path) -> list[Path]:

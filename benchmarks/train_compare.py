@@ -358,6 +358,21 @@ def run_children(argvs: list[list[str]], jobs: int, threads: int) -> int:
         return max(pool.map(lambda argv: subprocess.call(argv, env=env), argvs))
 
 
+def load_same_budget(folder: Path, keys: tuple[str, ...]) -> list[dict]:
+    """Every per-run JSON file of ``folder`` (sorted by name), checked to share one budget.
+
+    Raises:
+        ValueError: when the runs' ``budget`` entries differ on ``keys``: a table of runs
+            trained differently would compare nothing.
+    """
+    runs = [json.loads(p.read_text()) for p in sorted(Path(folder).glob("*_seed*.json"))]
+    budgets = {json.dumps({k: r["budget"].get(k) for k in keys}, sort_keys=True) for r in runs}
+    if len(budgets) > 1:
+        raise ValueError(f"{Path(folder).name}: the runs' budgets differ ({sorted(budgets)}); move the old "
+                         "files away or rerun them with one budget")
+    return runs
+
+
 def add_run_arguments(ap, *, steps: int, batch: int, train_frames: int, val_frames: int, runs: str,
                       quick: str, val_every: int = 100, queries: int = 30) -> None:
     """The options every training study shares (budget, data, threads, output folders)."""

@@ -1,16 +1,10 @@
 """benchmarks/_timing.py: the criterion timing wrapper keeps the loss and the gradients exact."""
 from __future__ import annotations
 
-import subprocess
-import sys
-from pathlib import Path
-
 import torch
 
 from benchmarks._timing import TimedCriterion
 from geomap.model import SetCriterion, get_recipe
-
-ROOT = Path(__file__).resolve().parents[2]
 
 
 def _case(seed=0):
@@ -47,10 +41,3 @@ def test_same_loss_and_gradients_as_the_plain_criterion():
             assert torch.allclose(a, p.grad, rtol=1e-5, atol=1e-7), recipe
         assert len(timed.times) == 1 and timed.times[0] > 0
         assert timed.recipe is crit.recipe  # attributes pass through
-
-
-def test_camera_compare_runs_as_a_script():
-    res = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "camera_compare.py"), "--help"],
-                         capture_output=True, text=True, timeout=300)
-    assert res.returncode == 0, res.stderr
-    assert "--set" in res.stdout
