@@ -162,7 +162,8 @@ def test_sidewalks_are_raised_slabs_of_the_cameras_pieces():
     assert _on_sidewalks(pieces, np.array([[5.0 + 0.5 * gap, 0.5], [2.0, 0.5]])).tolist() == [True, False]
     # a closed prism: watertight, its volume the piece's area x (height + embedding)
     slab = _sidewalk_slab(pieces[0], SIDEWALK_HEIGHT, None, 1.0)
-    area = abs(np.cross(pieces[0][1] - pieces[0][0], pieces[0][3] - pieces[0][0]))
+    (ax, ay), (bx, by) = pieces[0][1] - pieces[0][0], pieces[0][3] - pieces[0][0]
+    area = abs(ax * by - ay * bx)  # the parallelogram's area (a rectangle piece)
     assert slab.is_watertight
     assert abs(slab.volume) == pytest.approx(area * (SIDEWALK_HEIGHT + 0.1), rel=1e-9)
     # without facades there are no sidewalks
