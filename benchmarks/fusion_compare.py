@@ -156,6 +156,7 @@ def main(argv=None) -> int:
         args.steps, args.val_frames, args.val_every, args.train_frames = 6, 4, 3, 16
     args.command = "python benchmarks/fusion_compare.py " + " ".join(argv if argv is not None else sys.argv[1:])
     pairs = [(inp, recipe) for inp in args.inputs for recipe in args.recipes]
+    code = 0
     if not args.aggregate and args.jobs > 1 and len(pairs) > 1:
         code = run_children([_child_argv(args, *p) for p in pairs], args.jobs, args.threads)
     elif not args.aggregate:
@@ -170,7 +171,6 @@ def main(argv=None) -> int:
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps(r))  # each run survives an interruption of the next
             print(json.dumps({k: r[k] for k in ("input", "recipe", "metrics", "step_time_s", "wall_s")}))
-        code = 0
     for p in write_outputs(load_runs(args.out), args.out):
         print(f"written {p}")
     return code

@@ -70,3 +70,9 @@ def test_runs_as_a_script():
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
     assert "--jobs" in res.stdout and "--aggregate" in res.stdout and "--set" in res.stdout
+
+
+def test_aggregate_only_rebuilds_the_outputs_from_the_files(tmp_path):
+    _write(tmp_path / "camera_runs", _variant("gkt_mapvr", 8.0))
+    assert camera_compare.main(["--aggregate", "--out", str(tmp_path)]) == 0
+    assert "| gkt_mapvr | gkt | mapvr |" in (tmp_path / "camera_compare.md").read_text()

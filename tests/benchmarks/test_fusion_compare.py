@@ -87,3 +87,9 @@ def test_children_get_one_input_and_recipe_each(tmp_path):
     assert argv[argv.index("--inputs") + 1] == "lidar" and argv[argv.index("--recipes") + 1] == "mapvr"
     assert argv[argv.index("--jobs") + 1] == "1" and argv[argv.index("--seed") + 1] == "3"
     assert "--quiet" in argv
+
+
+def test_aggregate_only_rebuilds_the_outputs_from_the_files(tmp_path):
+    _write(tmp_path, _run("lidar", "mapvr", 12.0))
+    assert fusion_compare.main(["--aggregate", "--out", str(tmp_path)]) == 0
+    assert "| L | mapvr | 12.0 / 6.0 / 0.0 / **6.0** |" in (tmp_path / "fusion_compare.md").read_text()
