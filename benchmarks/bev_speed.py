@@ -74,6 +74,26 @@ def _frame():
                            MapElement(1, [[-8.0, 10.0], [8.0, 10.0], [8.0, 13.0], [-8.0, 13.0]])])
 
 
+def _relief_case(name, canvas):
+    """The relief_hits cases: six views of the camera study's size over a relief with sidewalks."""
+    import torch
+
+    from geomap.bev import CameraRig
+    from geomap.bev.lift import pixel_rays
+    from geomap.bev.relief import GroundRelief, RaisedGround, relief_hits
+
+    small = CameraRig.nuscenes(RELIEF_IMAGE)
+    raised = torch.zeros(canvas.size)
+    raised[:, 95:105] = raised[:, 195:205] = 0.15  # two sidewalk strips
+    relief = RaisedGround(GroundRelief.from_seed(4, 1.0), raised, canvas)
+    rays = pixel_rays(small)
+    if name == "relief_hits/full":  # no surface bound: every ray marched from the first sample
+        class Unbounded:
+            height = staticmethod(relief.height)
+        return lambda: relief_hits(small, Unbounded(), rays)
+    return lambda: relief_hits(small, relief, rays)
+
+
 def build_case(name):
     """Returns (fn, description) with inputs prepared."""
     import cv2
@@ -168,19 +188,7 @@ def build_case(name):
         return run
 
     if name.startswith("relief_hits"):
-        from geomap.bev.lift import pixel_rays
-        from geomap.bev.relief import GroundRelief, RaisedGround, relief_hits
-
-        small = CameraRig.nuscenes(RELIEF_IMAGE)
-        raised = torch.zeros(canvas.size)
-        raised[:, 95:105] = raised[:, 195:205] = 0.15  # two sidewalk strips
-        relief = RaisedGround(GroundRelief.from_seed(4, 1.0), raised, canvas)
-        rays = pixel_rays(small)
-        if name == "relief_hits/full":  # no surface bound: every ray marched from the first sample
-            class Unbounded:
-                height = staticmethod(relief.height)
-            return lambda: relief_hits(small, Unbounded(), rays)
-        return lambda: relief_hits(small, relief, rays)
+        return _relief_case(name, canvas)
 
     if name == "frame/ours":
         def run():
