@@ -65,10 +65,10 @@ def run_one(inp: str, recipe: str, args) -> dict:
     cfg = load_config(ROOT / "configs" / "fusion_cpu.yaml", over)
     tr, result, wall = fit_fresh(cfg, quiet=args.quiet)
     pred0 = tr.predict(tr.val_frames[:1])[0]
-    records = [{"kind": "train", "step": r["step"], "loss": r["loss"]} for r in tr.history if r["kind"] == "train"]
-    records += [{"kind": "val", "step": r["step"], **{k: {"mean": r[k]["mean"]} for k in ("ap_raster", "ap_chamfer")}}
-                for r in tr.history if r["kind"] == "val"]
-    train_recs = [r for r in records if r["kind"] == "train"]
+    train_recs = [{"kind": "train", "step": r["step"], "loss": r["loss"]} for r in tr.history if r["kind"] == "train"]
+    records = train_recs + [{"kind": "val", "step": r["step"], **{k: {"mean": r[k]["mean"]} for k in ("ap_raster",
+                                                                                               "ap_chamfer")}}
+                            for r in tr.history if r["kind"] == "val"]
     return {"input": inp, "recipe": recipe, "metrics": {k: result["last_val"][k] for k in ("ap_raster", "ap_chamfer")},
             "step_time_s": result["step_time_s"], "wall_s": wall,
             "params": sum(p.numel() for p in tr.net.parameters()),

@@ -140,8 +140,7 @@ class RaisedGround:
             (0.0, 0.0, 0.25, 0.0, 0.0)
         """
         gx, gy, c, u, lip = self.base.surface_bound()
-        top = float(self.raised.max()) if self.raised.numel() else 0.0
-        return gx, gy, c + max(top, 0.0), u, lip
+        return gx, gy, c + max(float(self.raised.max()), 0.0), u, lip
 
 
 def relief_hits(rig: CameraRig, relief: GroundRelief, rays: torch.Tensor, t_max: float = 300.0, steps: int = 192,
