@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from .camera_config import BackboneConfig, LiftingConfig, _choice, _DictMixin
+from .pillars import PILLAR_FEATURES
 
 __all__ = ["ModelConfig", "BackboneConfig", "LiftingConfig"]
 
@@ -86,6 +87,9 @@ class ModelConfig(_DictMixin):
         pillar_time_lag: the pillar feature net reads each point's time lag (column 4 of the
             points, seconds to the key frame; 0 for points with 4 columns), as MapTR's fusion
             setting feeds mmdet3d's multi-sweep points.
+        pillar_features: ``"metres"`` (PointPillars' decorated points, positions and offsets
+            in metres) or ``"unit"`` (positions scaled to ``[-1, 1]`` over the range, offsets in
+            pillar widths; see :class:`geomap.model.pillars.PillarEncoder`).
     """
 
     input: str = "bev"
@@ -119,6 +123,7 @@ class ModelConfig(_DictMixin):
     pillar_channels: int = 32
     lidar_channels: int = 64
     pillar_time_lag: bool = True
+    pillar_features: str = "metres"
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731  (frozen dataclass)
@@ -169,6 +174,7 @@ class ModelConfig(_DictMixin):
             raise ValueError(f"pillar_size: expected positive sizes, got {self.pillar_size}")
         if not isinstance(self.pillar_time_lag, bool):
             raise TypeError(f"pillar_time_lag: expected a bool, got {self.pillar_time_lag!r}")
+        _choice(self.pillar_features, "pillar_features", PILLAR_FEATURES)
 
     # -- presets --------------------------------------------------------------------------
     @classmethod

@@ -108,7 +108,8 @@ class MapVRNet(nn.Module):
         if cfg.input in ("lidar", "fusion"):
             self.lidar_encoder = PillarEncoder(cfg.x_range, cfg.y_range, cfg.pc_z_range, cfg.pillar_size,
                                                pillar_channels=cfg.pillar_channels, out_channels=cfg.lidar_channels,
-                                               bev_size=cfg.bev_size, time_lag=cfg.pillar_time_lag)
+                                               bev_size=cfg.bev_size, time_lag=cfg.pillar_time_lag,
+                                               features=cfg.pillar_features)
             if cfg.input == "lidar":
                 self.bev_encoder = BEVEncoder(cfg.lidar_channels, D, cfg.bev_encoder_blocks)
             else:

@@ -34,7 +34,9 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-__all__ = ["pillar_index", "scatter_mean", "scatter_max", "PillarFeatureNet", "PillarEncoder", "ConvFuser",
+PILLAR_FEATURES = ("metres", "unit")
+
+__all__ = ["PILLAR_FEATURES", "pillar_index", "scatter_mean", "scatter_max", "PillarFeatureNet", "PillarEncoder", "ConvFuser",
            "check_points_input", "pad_points"]
 
 
@@ -192,6 +194,10 @@ class PillarFeatureNet(nn.Module):
             intensity`` and, with ``time_lag``, column 4; intensity is divided by 255).
         time_lag: use each point's time lag (column 4, seconds; 0 where the points have only
             4 columns) as a feature.
+        position_centre, position_scale: the decorated ``x, y, z`` are ``(xyz - centre) /
+            scale`` (defaults: metres as given).
+        offset_scale: the offsets to the pillar mean and centre are divided by it (default 1:
+            metres).
 
     Example:
         >>> net = PillarFeatureNet(8)
@@ -202,10 +208,16 @@ class PillarFeatureNet(nn.Module):
 
     IN_FEATURES = 9  # x, y, z, intensity, 3 offsets to the pillar mean, 2 offsets to its centre (+ time lag)
 
-    def __init__(self, channels: int = 32, *, time_lag: bool = True):
+    def __init__(self, channels: int = 32, *, time_lag: bool = True, position_centre=(0.0, 0.0, 0.0),
+                 position_scale=(1.0, 1.0, 1.0), offset_scale: float = 1.0):
         super().__init__()
         if not isinstance(time_lag, bool):
             raise TypeError(f"time_lag: expected a bool, got {time_lag!r}")
+        self.position_centre = _three(position_centre, "position_centre")
+        self.position_scale = _three(position_scale, "position_scale", positive=True)
+        self.offset_scale = float(offset_scale)
+        if not math.isfinite(self.offset_scale) or self.offset_scale <= 0:
+            raise ValueError(f"offset_scale: expected a positive number, got {offset_scale!r}")
         self.time_lag = time_lag
         self.in_features = self.IN_FEATURES + int(time_lag)
         self.layer1 = nn.Sequential(nn.Linear(self.in_features, channels, bias=False), nn.LayerNorm(channels),
@@ -213,18 +225,39 @@ class PillarFeatureNet(nn.Module):
         self.layer2 = nn.Sequential(nn.Linear(2 * channels, channels, bias=False), nn.LayerNorm(channels),
                                     nn.ReLU(inplace=True))
 
+    def decorate(self, points, pillar, centres, num_pillars: int) -> torch.Tensor:
+        """The decorated points ``(M, in_features)``: position, intensity / 255, (time lag),
+        offsets to the pillar's point mean, offsets to its centre (see the class)."""
+        xyz = points[:, :3]
+        mean = scatter_mean(xyz, pillar, num_pillars)[pillar]
+        pos = xyz
+        if self.position_centre != (0.0, 0.0, 0.0) or self.position_scale != (1.0, 1.0, 1.0):
+            pos = (xyz - xyz.new_tensor(self.position_centre)) / xyz.new_tensor(self.position_scale)
+        cols = [pos, points[:, 3:4] / 255.0]
+        if self.time_lag:
+            cols.append(points[:, 4:5] if points.shape[1] > 4 else points.new_zeros(len(points), 1))
+        offsets = torch.cat([xyz - mean, xyz[:, :2] - centres], 1)
+        if self.offset_scale != 1.0:
+            offsets = offsets / self.offset_scale
+        return torch.cat(cols + [offsets], 1)
+
     def forward(self, points, pillar, centres, num_pillars: int) -> torch.Tensor:
         """Pillar features ``(P, C)`` from points ``(M, >= 4)``, their pillar ``(M,)`` int64
         in ``[0, P)`` and their pillar centres ``(M, 2)`` (x, y)."""
-        xyz = points[:, :3]
-        mean = scatter_mean(xyz, pillar, num_pillars)[pillar]
-        cols = [xyz, points[:, 3:4] / 255.0]
-        if self.time_lag:
-            cols.append(points[:, 4:5] if points.shape[1] > 4 else points.new_zeros(len(points), 1))
-        feats = torch.cat(cols + [xyz - mean, xyz[:, :2] - centres], 1)
-        h = self.layer1(feats)
+        h = self.layer1(self.decorate(points, pillar, centres, num_pillars))
         h = torch.cat([h, scatter_max(h, pillar, num_pillars)[pillar]], 1)
         return scatter_max(self.layer2(h), pillar, num_pillars)
+
+
+def _three(values, name: str, *, positive: bool = False) -> tuple[float, float, float]:
+    try:
+        out = tuple(float(v) for v in values)
+    except (TypeError, ValueError):
+        out = ()
+    if len(out) != 3 or not all(math.isfinite(v) and (v > 0 or not positive) for v in out):
+        want = "three positive numbers" if positive else "three finite numbers"
+        raise ValueError(f"{name}: expected {want} (x, y, z), got {values!r}")
+    return out
 
 
 def _conv(cin, cout, stride=1):
@@ -243,6 +276,9 @@ class PillarEncoder(nn.Module):
         bev_size: ``(Hb, Wb)`` output grid (the camera BEV's).
         time_lag: the pillar feature net reads each point's time lag (column 4; see
             :class:`PillarFeatureNet`).
+        features: ``"metres"``: the decorated positions and offsets in metres (PointPillars');
+            ``"unit"``: positions divided to ``[-1, 1]`` over the range (``z`` over
+            ``z_range``) and offsets in pillar widths (the mean of ``pillar_size``).
 
     Example:
         >>> enc = PillarEncoder((-15.0, 15.0), (-30.0, 30.0), (-5.0, 3.0), (0.3, 0.3), bev_size=(50, 25))
@@ -251,14 +287,23 @@ class PillarEncoder(nn.Module):
     """
 
     def __init__(self, x_range, y_range, z_range, pillar_size, *, pillar_channels: int = 32, out_channels: int = 64,
-                 bev_size=(50, 25), time_lag: bool = True):
+                 bev_size=(50, 25), time_lag: bool = True, features: str = "metres"):
         super().__init__()
+        if features not in PILLAR_FEATURES:
+            raise ValueError(f"features: expected one of {PILLAR_FEATURES}, got {features!r}")
+        self.features = features
         self.x_range, self.y_range, self.z_range = tuple(x_range), tuple(y_range), tuple(z_range)
         self.pillar_size = tuple(float(v) for v in pillar_size)
         w, h = _grid_shape(self.x_range, self.y_range, self.pillar_size)
         self.grid = (h, w)
         self.bev_size = tuple(int(v) for v in bev_size)
-        self.pfn = PillarFeatureNet(pillar_channels, time_lag=time_lag)
+        scale = {}
+        if features == "unit":
+            ranges = (self.x_range, self.y_range, self.z_range)
+            scale = dict(position_centre=[(lo + hi) / 2 for lo, hi in ranges],
+                         position_scale=[(hi - lo) / 2 for lo, hi in ranges],
+                         offset_scale=sum(self.pillar_size) / 2)
+        self.pfn = PillarFeatureNet(pillar_channels, time_lag=time_lag, **scale)
         self.stages = max(0, int(math.floor(math.log2(max(1.0, min(h / self.bev_size[0], w / self.bev_size[1]))))))
         layers, c = [], pillar_channels
         for _ in range(self.stages):

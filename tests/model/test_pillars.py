@@ -198,3 +198,34 @@ def test_network_pillar_width_follows_the_config():
         ModelConfig.tiny(input="lidar", pillar_time_lag="yes")
     pts, n = pad_points([_cloud(40, seed=5).float()[:, :4], _cloud(10, seed=6).float()[:, :4]])  # no lag column
     assert net({"points": pts, "num_points": n})["logits"][-1].shape[0] == 2
+
+
+def test_unit_pillar_features_by_hand():
+    from geomap.model.pillars import PillarFeatureNet
+
+    enc = PillarEncoder(XR, YR, ZR, (0.3, 0.3), features="unit")
+    pfn = enc.pfn
+    assert pfn.position_centre == (0.0, 0.0, -1.0) and pfn.position_scale == (15.0, 30.0, 4.0)
+    assert pfn.offset_scale == 0.3
+    pts = torch.tensor([[1.0, 2.0, 0.5, 51.0, 0.0], [1.2, 2.4, -0.5, 102.0, 0.05]], dtype=torch.float64)
+    centres = torch.tensor([[1.25, 2.25], [1.25, 2.25]], dtype=torch.float64)
+    feats = pfn.double().decorate(pts, torch.tensor([0, 0]), centres, 1)
+    # by hand, point 1: (1.2 / 15, 2.4 / 30, (-0.5 + 1) / 4), 102 / 255, lag 0.05, offsets / 0.3
+    want = [0.08, 0.08, 0.125, 0.4, 0.05, 0.1 / 0.3, 0.2 / 0.3, -0.5 / 0.3, -0.05 / 0.3, 0.15 / 0.3]
+    torch.testing.assert_close(feats[1], torch.tensor(want, dtype=torch.float64))
+    # the metres features are PointPillars' (unchanged by the option's default)
+    metres = PillarEncoder(XR, YR, ZR, (0.3, 0.3)).pfn.double()
+    assert metres.position_scale == (1.0, 1.0, 1.0) and metres.offset_scale == 1.0
+    torch.testing.assert_close(metres.decorate(pts, torch.tensor([0, 0]), centres, 1)[1],
+                               torch.tensor([1.2, 2.4, -0.5, 0.4, 0.05, 0.1, 0.2, -0.5, -0.05, 0.15],
+                                            dtype=torch.float64))
+    net = MapVRNet(ModelConfig.tiny(input="lidar", pillar_features="unit"))
+    assert net.lidar_encoder.features == "unit" and net.lidar_encoder.pfn.offset_scale == 0.3
+    with pytest.raises(ValueError, match="pillar_features: expected one of"):
+        ModelConfig.tiny(input="lidar", pillar_features="cm")
+    with pytest.raises(ValueError, match="features: expected one of"):
+        PillarEncoder(XR, YR, ZR, (0.3, 0.3), features="cm")
+    with pytest.raises(ValueError, match="position_scale: expected three positive numbers"):
+        PillarFeatureNet(8, position_scale=(1.0, 0.0, 1.0))
+    with pytest.raises(ValueError, match="offset_scale: expected a positive number"):
+        PillarFeatureNet(8, offset_scale=-1)
