@@ -12,7 +12,7 @@ Each run writes its own file (``<out>/fusion_runs/<input>_<recipe>_seed<seed>.js
 ends, so a study can run over several sessions and be aggregated from whatever has finished;
 ``--jobs 2`` runs two of them at once (separate processes, one thread each).
 
-    python benchmarks/fusion_compare.py [--steps 300] [--batch 2] [--jobs 2] [--quick]
+    python benchmarks/fusion_compare.py [--steps 300] [--batch 2] [--jobs 2] [--quick] [--set KEY=VALUE ...]
     python benchmarks/fusion_compare.py --aggregate
 
 Writes ``benchmarks/results/fusion_compare.{md,json}``, ``fusion_compare_curves.png`` and
@@ -39,7 +39,7 @@ else:  # run as a script: its own folder is on sys.path
 
 ROOT = Path(__file__).resolve().parents[1]
 LABEL = {"camera": "C", "lidar": "L", "fusion": "C & L"}
-BUDGET_KEYS = ("steps", "batch_size", "lr", "queries", "train_frames", "val_frames", "seed")
+BUDGET_KEYS = ("steps", "batch_size", "lr", "queries", "train_frames", "val_frames", "seed", "set")
 
 
 def _fmt(d):
@@ -61,7 +61,7 @@ def run_one(inp: str, recipe: str, args) -> dict:
             f"train.batch_size={args.batch}", f"train.val_every={args.val_every}", f"train.ckpt_every={args.steps}",
             f"seed={args.seed}", f"data.train_frames={args.train_frames}", f"data.val_frames={args.val_frames}",
             f"train.warmup_steps={max(1, args.steps // 20)}", f"out_dir={args.runs / name}", f"name={name}",
-            f"train.lr={args.lr}", f"model.num_queries={args.queries}"]
+            f"train.lr={args.lr}", f"model.num_queries={args.queries}", *args.set]
     cfg = load_config(ROOT / "configs" / "fusion_cpu.yaml", over)
     tr, result, wall = fit_fresh(cfg, quiet=args.quiet)
     pred0 = tr.predict(tr.val_frames[:1])[0]
@@ -74,7 +74,8 @@ def run_one(inp: str, recipe: str, args) -> dict:
             "params": sum(p.numel() for p in tr.net.parameters()),
             "final_loss": train_recs[-1]["loss"] if train_recs else None,
             "budget": {"steps": args.steps, "batch_size": args.batch, "lr": args.lr, "queries": args.queries,
-                       "train_frames": args.train_frames, "val_frames": args.val_frames, "seed": args.seed},
+                       "train_frames": args.train_frames, "val_frames": args.val_frames, "seed": args.seed,
+                       **({"set": list(args.set)} if args.set else {})},
             "records": records, "pred0": compact_frame(pred0.to_toolkit()),
             "canvas": {"x_range": list(tr.canvas.x_range), "y_range": list(tr.canvas.y_range),
                        "height": tr.canvas.height, "width": tr.canvas.width},
@@ -118,7 +119,7 @@ def write_outputs(runs: list[dict], out: Path) -> list[Path]:
              f"from {b['train_frames']} synthetic frames, seed {b['seed']}, lr {b['lr']}; tiny model "
              f"(`configs/fusion_cpu.yaml`, {b['queries']} instance queries x 20 points); camera: 6 synthetic "
              f"views 96 x 160; LiDAR: synthetic 32-beam sweep, 0.3 m pillars. Validation: {b['val_frames']} "
-             f"held-out synthetic frames.", "",
+             f"held-out synthetic frames." + (f" Overrides: `{' '.join(b['set'])}`." if b.get("set") else ""), "",
              "AP in points (0-100), `divider / ped_crossing / boundary / **mean**`:", "",
              "| input | recipe | AP_raster | AP_Chamfer | parameters | median step (s) | wall (s) |",
              "|---|---|---|---|---|---|---|"]
@@ -140,6 +141,7 @@ def _child_argv(args, inp: str, recipe: str) -> list[str]:
             str(args.queries), "--train-frames", str(args.train_frames), "--val-frames", str(args.val_frames),
             "--val-every", str(args.val_every), "--threads", str(args.threads), "--runs", str(args.runs),
             "--out", str(args.out)]
+    argv += [a for kv in args.set for a in ("--set", kv)]
     return argv + (["--quiet"] if args.quiet else [])
 
 
@@ -151,6 +153,8 @@ def main(argv=None) -> int:
     ap.add_argument("--inputs", nargs="+", default=["camera", "lidar", "fusion"], choices=list(LABEL))
     ap.add_argument("--jobs", type=int, default=1, help="runs at once (separate processes, one thread each)")
     ap.add_argument("--aggregate", action="store_true", help="only aggregate the per-run files")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a config override for every run (e.g. model.pillar_features=unit); recorded in the budget")
     args = ap.parse_args(argv)
     if args.quick:
         args.steps, args.val_frames, args.val_every, args.train_frames = 6, 4, 3, 16

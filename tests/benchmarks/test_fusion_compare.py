@@ -75,6 +75,16 @@ def test_runs_of_different_budgets_are_refused(tmp_path):
         fusion_compare.load_runs(tmp_path)
 
 
+def test_runs_with_other_overrides_are_refused(tmp_path):
+    _write(tmp_path, _run("lidar", "maptr"))
+    assert len(fusion_compare.load_runs(tmp_path)) == 1
+    unit = _run("lidar", "mapvr")
+    unit["budget"]["set"] = ["model.pillar_features=unit"]
+    _write(tmp_path, unit)
+    with pytest.raises(ValueError, match="budgets differ"):
+        fusion_compare.load_runs(tmp_path)
+
+
 def test_no_finished_run_is_a_clear_error(tmp_path):
     with pytest.raises(ValueError, match="at least one finished run"):
         fusion_compare.write_outputs(fusion_compare.load_runs(tmp_path), tmp_path)
@@ -82,11 +92,14 @@ def test_no_finished_run_is_a_clear_error(tmp_path):
 
 def test_children_get_one_input_and_recipe_each(tmp_path):
     args = argparse.Namespace(seed=3, steps=10, batch=2, lr=1e-3, queries=4, train_frames=8, val_frames=2,
-                              val_every=5, threads=1, runs=tmp_path / "r", out=tmp_path / "o", quiet=True)
+                              val_every=5, threads=1, runs=tmp_path / "r", out=tmp_path / "o", quiet=True,
+                              set=["model.pillar_features=unit", "train.lr=0.001"])
     argv = fusion_compare._child_argv(args, "lidar", "mapvr")
     assert argv[argv.index("--inputs") + 1] == "lidar" and argv[argv.index("--recipes") + 1] == "mapvr"
     assert argv[argv.index("--jobs") + 1] == "1" and argv[argv.index("--seed") + 1] == "3"
     assert "--quiet" in argv
+    sets = [argv[i + 1] for i, a in enumerate(argv) if a == "--set"]
+    assert sets == ["model.pillar_features=unit", "train.lr=0.001"]  # every child gets the overrides
 
 
 def test_aggregate_only_rebuilds_the_outputs_from_the_files(tmp_path):
