@@ -76,3 +76,22 @@ def test_aggregate_only_rebuilds_the_outputs_from_the_files(tmp_path):
     _write(tmp_path / "camera_runs", _variant("gkt_mapvr", 8.0))
     assert camera_compare.main(["--aggregate", "--out", str(tmp_path)]) == 0
     assert "| gkt_mapvr | gkt | mapvr |" in (tmp_path / "camera_compare.md").read_text()
+
+
+def test_bev_picture_and_jaggedness_when_the_files_have_them(tmp_path):
+    frame = {"gt": [{"class": 0, "pts": [[0.0, -10.0], [0.0, 10.0]]}],
+             "dt": [{"class": 0, "pts": [[0.5, -10.0], [0.5, 10.0]], "score": 0.9}]}
+    canvas = {"x_range": [-15.0, 15.0], "y_range": [-30.0, 30.0], "height": 200, "width": 100}
+    for name, jag in (("ipm_mapvr", 0.125), ("gkt_mapvr", 0.0625)):
+        _write(tmp_path / "camera_runs", {**_variant(name), "pred0": frame, "canvas": canvas, "jaggedness": jag})
+    assert camera_compare.main(["--aggregate", "--out", str(tmp_path)]) == 0
+    md = (tmp_path / "camera_compare.md").read_text()
+    assert (tmp_path / "camera_compare_bev.png").stat().st_size > 1000 and "`camera_compare_bev.png`" in md
+    assert "ipm_mapvr 0.125, gkt_mapvr 0.062" in md
+
+
+def test_older_files_without_predictions_get_no_bev_picture(tmp_path):
+    _write(tmp_path / "camera_runs", _variant("gkt_mapvr", 8.0))
+    assert camera_compare.main(["--aggregate", "--out", str(tmp_path)]) == 0
+    assert not (tmp_path / "camera_compare_bev.png").exists()
+    assert "gkt_mapvr -" in (tmp_path / "camera_compare.md").read_text()
