@@ -150,13 +150,13 @@ def write_outputs(runs: list[dict], out: Path, stem: str) -> list[Path]:
         per = ", ".join(f"{c} {r['ap_raster'].get(c, 0):.1f} / {r['ap_chamfer'].get(c, 0):.1f}"
                         for c in ("divider", "ped_crossing", "boundary"))
         lines.append(f"- {name}: {per}")
-    lines += ["", f"Curves: `{stem}_curves.png`"
-              + (f"; predictions (score >= 0.3) over the ground truth of validation frame 0: `{bev.name}`" if bev else "")
-              + ". Polyline jaggedness (share of interior points turning by more than 90 degrees, predictions scoring "
-              ">= 0.3): " + ", ".join(f"{n} {r['jaggedness']:.3f}" if r.get("jaggedness") is not None else f"{n} -"
-                                       for n, r in results.items()) + ". Times are per-step medians over the run: data = waiting for the "
-              "batch; criterion = matching + losses, forward and backward on detached outputs; network = the rest "
-              "of the step (network forward and backward, optimizer).", ""]
+    pictures = f"; predictions (score >= 0.3) over the ground truth of validation frame 0: `{bev.name}`" if bev else ""
+    jag = ", ".join(f"{n} {r['jaggedness']:.3f}" if r.get("jaggedness") is not None else f"{n} -"
+                    for n, r in results.items())
+    lines += ["", f"Curves: `{stem}_curves.png`{pictures}. Polyline jaggedness (share of interior points turning "
+              f"by more than 90 degrees, predictions scoring >= 0.3): {jag}. Times are per-step medians over the run: "
+              "data = waiting for the batch; criterion = matching + losses, forward and backward on detached outputs; "
+              "network = the rest of the step (network forward and backward, optimizer).", ""]
     _keep_analysis(out / f"{stem}.md", lines)
     return [out / f"{stem}.md", out / f"{stem}.json", out / f"{stem}_curves.png"] + ([bev] if bev else [])
 

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
-from _machine import cpu_name
+from _machine import cpu_name  # noqa: E402  (run as a script: its own folder is on sys.path)
 
 CHANGES = {
     "intensity -> 0": lambda p: _with_column(p, 3, torch.zeros_like(p[..., 3])),

@@ -36,8 +36,8 @@ from torch.nn import functional as F
 
 PILLAR_FEATURES = ("metres", "unit")
 
-__all__ = ["PILLAR_FEATURES", "pillar_index", "scatter_mean", "scatter_max", "PillarFeatureNet", "PillarEncoder", "ConvFuser",
-           "check_points_input", "pad_points"]
+__all__ = ["PILLAR_FEATURES", "pillar_index", "scatter_mean", "scatter_max", "PillarFeatureNet", "PillarEncoder",
+           "ConvFuser", "check_points_input", "pad_points"]
 
 
 def pad_points(clouds) -> tuple[torch.Tensor, torch.Tensor]:
@@ -215,7 +215,10 @@ class PillarFeatureNet(nn.Module):
             raise TypeError(f"time_lag: expected a bool, got {time_lag!r}")
         self.position_centre = _three(position_centre, "position_centre")
         self.position_scale = _three(position_scale, "position_scale", positive=True)
-        self.offset_scale = float(offset_scale)
+        try:
+            self.offset_scale = float(offset_scale)
+        except (TypeError, ValueError):
+            self.offset_scale = math.nan
         if not math.isfinite(self.offset_scale) or self.offset_scale <= 0:
             raise ValueError(f"offset_scale: expected a positive number, got {offset_scale!r}")
         self.time_lag = time_lag

@@ -229,3 +229,5 @@ def test_unit_pillar_features_by_hand():
         PillarFeatureNet(8, position_scale=(1.0, 0.0, 1.0))
     with pytest.raises(ValueError, match="offset_scale: expected a positive number"):
         PillarFeatureNet(8, offset_scale=-1)
+    with pytest.raises(ValueError, match="offset_scale: expected a positive number, got 'wide'"):
+        PillarFeatureNet(8, offset_scale="wide")
