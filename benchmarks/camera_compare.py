@@ -34,7 +34,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from _machine import cpu_name  # noqa: E402
-from train_compare import _keep_analysis, compact_frame, load_same_budget, run_children  # noqa: E402
+from train_compare import (_keep_analysis, first_frame_record, load_same_budget, run_children,  # noqa: E402
+                           save_first_frames)
 
 VARIANTS = {  # name: (lifting kind, recipe)
     "ipm_mapvr": ("ipm", "mapvr"),
@@ -78,7 +79,6 @@ def run_variant(name, args):
              for r, c in zip(train, timed.times)]
     val = [r for r in tr.history if r["kind"] == "val"]
     last = res["last_val"]
-    pred0 = tr.predict(tr.val_frames[:1])[0]
     return {
         "variant": name, "lifting": kind, "recipe": recipe, "wall_s": wall,
         "params": sum(p.numel() for p in tr.net.parameters()),
@@ -92,10 +92,7 @@ def run_variant(name, args):
         "val": [(r["step"], r["ap_raster"]["mean"], r["ap_chamfer"]["mean"]) for r in val],
         "budget": {"steps": args.steps, "train_frames": args.train_frames, "val_frames": args.val_frames,
                    "seed": args.seed, "set": list(args.set)},
-        "jaggedness": last.get("quality", {}).get("pred", {}).get("jaggedness"),
-        "pred0": compact_frame(pred0.to_toolkit()),
-        "canvas": {"x_range": list(tr.canvas.x_range), "y_range": list(tr.canvas.y_range),
-                   "height": tr.canvas.height, "width": tr.canvas.width},
+        "jaggedness": last["quality"]["pred"]["jaggedness"], **first_frame_record(tr),
         "command": args.command, "machine": args.machine,
     }
 
@@ -133,7 +130,9 @@ def write_outputs(runs: list[dict], out: Path, stem: str) -> list[Path]:
     (out / f"{stem}.json").write_text(json.dumps({"command": cmd, "machine": machine, "steps": b["steps"],
                                                  "budget": b, "results": results}, indent=1))
     plot(results, out / f"{stem}_curves.png")
-    bev = _plot_bev(results, out / f"{stem}_bev.png")
+    bev = None
+    if all("pred0" in r for r in results.values()):  # older files have no predictions
+        bev = save_first_frames(list(results.values()), out / f"{stem}_bev.png", list(results))
     lines = [f"# Camera input study ({'quick smoke run' if stem.endswith('quick') else 'CPU run'})", "",
              f"`{cmd}` on {machine}; {b['steps']} steps x batch 2 per variant, one seed ({b['seed']}), "
              f"{b['train_frames']} training frames, {b['val_frames']} validation frames; `configs/camera_cpu.yaml` "
@@ -159,19 +158,6 @@ def write_outputs(runs: list[dict], out: Path, stem: str) -> list[Path]:
               "network = the rest of the step (network forward and backward, optimizer).", ""]
     _keep_analysis(out / f"{stem}.md", lines)
     return [out / f"{stem}.md", out / f"{stem}.json", out / f"{stem}_curves.png"] + ([bev] if bev else [])
-
-
-def _plot_bev(results: dict, path: Path) -> Path | None:
-    """Every variant's predictions on validation frame 0 over its ground truth (None for older files)."""
-    if not all("pred0" in r for r in results.values()):
-        return None
-    from geomap.data import MapFrame
-    from geomap.engine.viz import save_bev
-    from geomap.render import Canvas
-
-    frames = [MapFrame.from_toolkit(r["pred0"], 0) for r in results.values()]
-    return save_bev(frames, path, Canvas(**next(iter(results.values()))["canvas"]), score_threshold=0.3,
-                    titles=list(results))
 
 
 def _child_argv(args, name: str) -> list[str]:

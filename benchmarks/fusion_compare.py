@@ -30,12 +30,12 @@ from pathlib import Path
 
 if __package__:  # imported as benchmarks.fusion_compare (by the tests)
     from ._machine import cpu_name
-    from .train_compare import (CLASSES, _keep_analysis, add_run_arguments, compact_frame, fit_fresh,
-                                load_same_budget, run_children)
+    from .train_compare import (CLASSES, _keep_analysis, add_run_arguments, first_frame_record, fit_fresh,
+                                load_same_budget, run_children, save_first_frames)
 else:  # run as a script: its own folder is on sys.path
     from _machine import cpu_name
-    from train_compare import (CLASSES, _keep_analysis, add_run_arguments, compact_frame, fit_fresh,
-                               load_same_budget, run_children)
+    from train_compare import (CLASSES, _keep_analysis, add_run_arguments, first_frame_record, fit_fresh,
+                               load_same_budget, run_children, save_first_frames)
 
 ROOT = Path(__file__).resolve().parents[1]
 LABEL = {"camera": "C", "lidar": "L", "fusion": "C & L"}
@@ -64,7 +64,6 @@ def run_one(inp: str, recipe: str, args) -> dict:
             f"train.lr={args.lr}", f"model.num_queries={args.queries}", *args.set]
     cfg = load_config(ROOT / "configs" / "fusion_cpu.yaml", over)
     tr, result, wall = fit_fresh(cfg, quiet=args.quiet)
-    pred0 = tr.predict(tr.val_frames[:1])[0]
     train_recs = [{"kind": "train", "step": r["step"], "loss": r["loss"]} for r in tr.history if r["kind"] == "train"]
     records = train_recs + [{"kind": "val", "step": r["step"], **{k: {"mean": r[k]["mean"]} for k in ("ap_raster",
                                                                                                "ap_chamfer")}}
@@ -76,9 +75,7 @@ def run_one(inp: str, recipe: str, args) -> dict:
             "budget": {"steps": args.steps, "batch_size": args.batch, "lr": args.lr, "queries": args.queries,
                        "train_frames": args.train_frames, "val_frames": args.val_frames, "seed": args.seed,
                        **({"set": list(args.set)} if args.set else {})},
-            "records": records, "pred0": compact_frame(pred0.to_toolkit()),
-            "canvas": {"x_range": list(tr.canvas.x_range), "y_range": list(tr.canvas.y_range),
-                       "height": tr.canvas.height, "width": tr.canvas.width},
+            "records": records, **first_frame_record(tr),
             "command": args.command, "machine": args.machine}
 
 
@@ -94,9 +91,7 @@ def load_runs(out: Path) -> list[dict]:
 
 def write_outputs(runs: list[dict], out: Path) -> list[Path]:
     """The study's table (markdown and JSON), curves and BEV picture from the per-run results."""
-    from geomap.data import MapFrame
-    from geomap.engine.viz import plot_learning_curves, save_bev
-    from geomap.render import Canvas
+    from geomap.engine.viz import plot_learning_curves
 
     if not runs:
         raise ValueError("runs: expected at least one finished run, got none")
@@ -110,9 +105,7 @@ def write_outputs(runs: list[dict], out: Path) -> list[Path]:
     label = lambda r: f"{LABEL[r['input']]} {r['recipe']}"  # noqa: E731
     plot_learning_curves({label(r): r["records"] for r in runs}, out / "fusion_compare_curves.png",
                          title=f"C / L / C & L x maptr / mapvr, {b['steps']} steps x batch {b['batch_size']}")
-    frames = [MapFrame.from_toolkit(r["pred0"], 0) for r in runs]
-    save_bev(frames, out / "fusion_compare_bev.png", Canvas(**runs[0]["canvas"]), score_threshold=0.3,
-             titles=[label(r) for r in runs])
+    save_first_frames(runs, out / "fusion_compare_bev.png", [label(r) for r in runs])
     lines = ["# C vs L vs C & L, maptr vs mapvr (fusion_compare.py)", "",
              f"Command: `{runs[0]['command']}`", "", f"Machine: {runs[0]['machine']}.", "",
              f"Budget per run: {b['steps']} steps x batch {b['batch_size']} = {b['steps'] * b['batch_size']} samples "

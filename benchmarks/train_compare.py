@@ -75,6 +75,24 @@ def compact_frame(d: dict, score: float = 0.3) -> dict:
                    for e in d["dt"] if e["score"] >= score]}
 
 
+def first_frame_record(tr) -> dict:
+    """A trained run's predictions on its first validation frame (:func:`compact_frame`) and its
+    canvas: what :func:`save_first_frames` draws."""
+    c = tr.canvas
+    return {"pred0": compact_frame(tr.predict(tr.val_frames[:1])[0].to_toolkit()),
+            "canvas": {"x_range": list(c.x_range), "y_range": list(c.y_range), "height": c.height, "width": c.width}}
+
+
+def save_first_frames(runs: list[dict], path: Path, titles: list[str]) -> Path:
+    """The runs' :func:`first_frame_record` predictions side by side over the ground truth (PNG)."""
+    from geomap.data import MapFrame
+    from geomap.engine.viz import save_bev
+    from geomap.render import Canvas
+
+    frames = [MapFrame.from_toolkit(r["pred0"], 0) for r in runs]
+    return save_bev(frames, path, Canvas(**runs[0]["canvas"]), score_threshold=0.3, titles=titles)
+
+
 def run_one(recipe: str, seed: int, args, av2_frames_list) -> dict:
     """Train one recipe from one seed; its metrics, polyline quality, step time and budget."""
     from geomap.engine.config import load_config
