@@ -80,7 +80,7 @@ def _relief_case(name, canvas):
 
     from geomap.bev import CameraRig
     from geomap.bev.lift import pixel_rays
-    from geomap.bev.relief import GroundRelief, RaisedGround, relief_hits
+    from geomap.sim.relief import GroundRelief, RaisedGround, relief_hits
 
     small = CameraRig.nuscenes(RELIEF_IMAGE)
     raised = torch.zeros(canvas.size)

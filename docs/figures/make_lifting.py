@@ -19,7 +19,8 @@ import matplotlib.patches as patches  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 
-from geomap.bev import CameraRig, kernel_offsets, lift_to_bev, render_views  # noqa: E402
+from geomap.bev import CameraRig, kernel_offsets, lift_to_bev  # noqa: E402
+from geomap.sim import render_views  # noqa: E402
 from geomap.data import synthetic_frame  # noqa: E402
 from geomap.render.canvas import Canvas  # noqa: E402
 

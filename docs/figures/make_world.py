@@ -16,8 +16,8 @@ import cv2
 import numpy as np
 import torch
 
-from geomap.bev import CameraRig, render_views
-from geomap.bev.scene import Appearance
+from geomap.bev import CameraRig
+from geomap.sim import Appearance, render_views
 from geomap.data import synthetic_frame
 from geomap.render.canvas import Canvas
 

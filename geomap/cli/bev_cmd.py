@@ -38,7 +38,7 @@ def register(subparsers) -> None:
     p.add_argument("--no-occluders", action="store_true", help="no vehicle boxes")
     p.add_argument("--relief", type=float, default=0.0, help="strength of the non-flat ground (default 0: flat)")
     p.add_argument("--appearance", nargs="+", default=None, metavar="KEY=VALUE",
-                   help="the roadside world and weather: 'rich' and/or fields of geomap.bev.scene.Appearance, "
+                   help="the roadside world and weather: 'rich' and/or fields of geomap.sim.Appearance, "
                         "e.g. --appearance rich fog=0.01 wet=0.5 (default: none)")
     p.add_argument("--no-lidar", action="store_true", help="no LiDAR sweep PNGs")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -92,7 +92,7 @@ def _write_png(path: Path, rgb: np.ndarray) -> None:
 
 
 def parse_appearance(tokens):
-    """``--appearance`` tokens -> :class:`geomap.bev.scene.Appearance` (``None``: None).
+    """``--appearance`` tokens -> :class:`geomap.sim.Appearance` (``None``: None).
 
     ``rich`` starts from :meth:`Appearance.rich`; ``KEY=VALUE`` sets a field (``facades`` takes
     true / false, the others numbers).
@@ -103,7 +103,7 @@ def parse_appearance(tokens):
     """
     from dataclasses import fields, replace
 
-    from geomap.bev.scene import Appearance
+    from geomap.sim import Appearance
 
     if tokens is None:
         return None
@@ -131,7 +131,8 @@ def run_views(args) -> int:
     import torch
     from tqdm import tqdm
 
-    from geomap.bev import lift_to_bev, render_views
+    from geomap.bev import lift_to_bev
+    from geomap.sim import render_views
     from geomap.render.canvas import Canvas
 
     out = Path(args.out)
@@ -189,7 +190,7 @@ def _lidar_pngs(out, frame, rig, canvas, seed, cams, occluders, world=(0.0, None
     import cv2
     import torch
 
-    from geomap.bev.lidar_sim import LidarConfig, simulate_sweep
+    from geomap.sim import LidarConfig, simulate_sweep
 
     pts = simulate_sweep(frame, LidarConfig(num_vehicles=None if occluders else 0), canvas=canvas, seed=seed,
                          relief=world[0], appearance=world[1])

@@ -14,7 +14,7 @@ A config has six sections (see ``configs/*.yaml``), each a dataclass, nested all
   BEV range, the input option (``raster`` = a noisy painted BEV map, ``lift`` = camera images
   lifted to BEV, ``camera`` = the camera images themselves, ``lidar`` = a synthetic LiDAR sweep,
   ``fusion`` = camera images and the sweep), the noise of the raster input, overrides of
-  :class:`geomap.bev.lidar_sim.LidarConfig` for the synthetic sweeps (``data.lidar``) and the
+  :class:`geomap.sim.LidarConfig` for the synthetic sweeps (``data.lidar``) and the
   polygon permutation variants (``perm_pattern``);
 - ``train``: steps, batch, optimiser, schedule, logging;
 - ``eval``: post-processing and metrics of the periodic validation;
@@ -48,8 +48,8 @@ import yaml
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
 
-from geomap.bev.lidar_sim import LidarConfig
-from geomap.bev.scene import Appearance
+from geomap.sim import LidarConfig
+from geomap.sim import Appearance
 from geomap.model.config import ModelConfig
 from geomap.model.recipes import Recipe, get_recipe
 
@@ -107,9 +107,9 @@ def _override_section(name: str, source, first: tuple | None = None, exclude=())
 
 
 LidarSection = _override_section("LidarSection", LidarConfig)
-LidarSection.__doc__ = """``data.lidar``: :class:`geomap.bev.lidar_sim.LidarConfig` fields to override."""
+LidarSection.__doc__ = """``data.lidar``: :class:`geomap.sim.LidarConfig` fields to override."""
 AppearanceSection = _override_section("AppearanceSection", Appearance)
-AppearanceSection.__doc__ = """``data.appearance``: :class:`geomap.bev.scene.Appearance` fields (the synthetic
+AppearanceSection.__doc__ = """``data.appearance``: :class:`geomap.sim.Appearance` fields (the synthetic
 camera world: poles, facades, vegetation, lighting, fog, wet road, texture; all off by default)."""
 
 
@@ -315,7 +315,7 @@ class TrainConfig:
             raise type(e)(f"model.{e}") from None
 
     def lidar_config(self) -> LidarConfig:
-        """The synthetic LiDAR: :class:`geomap.bev.lidar_sim.LidarConfig` with the fields set in
+        """The synthetic LiDAR: :class:`geomap.sim.LidarConfig` with the fields set in
         ``data.lidar``.
 
         Example:
@@ -328,7 +328,7 @@ class TrainConfig:
             raise ValueError(f"data.lidar: {e}") from None
 
     def appearance_config(self) -> Appearance:
-        """The synthetic camera world: :class:`geomap.bev.scene.Appearance` with the fields set in
+        """The synthetic camera world: :class:`geomap.sim.Appearance` with the fields set in
         ``data.appearance``.
 
         Example:

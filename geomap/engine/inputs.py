@@ -6,7 +6,7 @@ Input options (``data.input`` of a config):
   per class (class id modulo 3): elements dropped, shifted, bent, truncated, false fragments
   added, blurred and noised (:func:`noisy_raster`), so that the network has to clean and
   vectorize it rather than copy it. Cheap: the CPU experiments use it.
-- ``lift``: synthetic camera images (:func:`geomap.bev.render_views`) lifted back to the BEV
+- ``lift``: synthetic camera images (:func:`geomap.sim.render_views`) lifted back to the BEV
   plane (:func:`geomap.bev.lift_to_bev`): a (3, H, W) BEV image with the projection's blur and
   occlusions.
 - ``camera``: the camera images with each sample's own intrinsics and camera-to-ego matrices,
@@ -15,13 +15,15 @@ Input options (``data.input`` of a config):
   pitch / roll and height change: the images are rendered with, and the model receives, the
   jittered rig) and, for training, a random resize + crop of the images whose intrinsics
   follow (:func:`geomap.bev.resize_crop`).
-- ``lidar``: a synthetic spinning-LiDAR sweep of the frame's 3D scene
-  (:func:`geomap.bev.lidar_sim.simulate_sweep`: ground, curbs, the camera option's vehicle
-  boxes for the same seed, poles, on the cameras' ``relief``, and the facades and vegetation of
-  the cameras' ``appearance``; brighter returns on paint), ``(N, 5)`` points ``(x, y, z,
+- ``lidar``: a synthetic spinning-LiDAR sweep of the sample's scene
+  (:func:`geomap.sim.simulate_sweep`: ground, curbs, the scene's vehicle boxes, poles, facades
+  and vegetation on its ``relief``; brighter returns on paint), ``(N, 5)`` points ``(x, y, z,
   intensity, time_lag)`` per sample (:func:`geomap.data.lidar.model_points`; time lag 0 for a
   synthetic sweep), padded per batch with their counts ``num_points``.
 - ``fusion``: the camera option's inputs and the ``lidar`` option's points of the same scene.
+
+Each synthetic sample is one :class:`geomap.sim.Scene` (:meth:`InputBuilder.scene`), built once
+and read by the cameras and the LiDAR.
 
 Frames of real camera samples (nuScenes, Argoverse 2 sensor logs: :func:`sensor_frames`, or a
 frames file of ``geomap data nuscenes|av2-sensor``) give the lift and camera options their own
@@ -164,7 +166,7 @@ class InputBuilder:
         noise: :class:`geomap.engine.config.NoiseConfig` of the raster option.
         image_size: ``(h, w)`` of the camera images (lift and camera options).
         classes: the class table.
-        lidar: the :class:`geomap.bev.lidar_sim.LidarConfig` of the lidar and fusion options
+        lidar: the :class:`geomap.sim.LidarConfig` of the lidar and fusion options
             (``None``: its defaults).
         image_scale: ``(lo, hi)`` range of the random resize factor of the camera option
             (training augmentation; the images are cropped or zero-padded back to
@@ -172,9 +174,9 @@ class InputBuilder:
         rig_jitter: ``(degrees, metres)``: per-sample uniform body pitch and roll in
             ``+-degrees`` and height change in ``+-metres`` of the rig (lift and camera options).
         relief: strength of the non-flat ground of the synthetic world (grades, hills, crown;
-            :class:`geomap.bev.GroundRelief`), seen by the cameras and the synthetic LiDAR; 0: flat.
+            :class:`geomap.sim.GroundRelief`), seen by the cameras and the synthetic LiDAR; 0: flat.
         appearance: the synthetic views' roadside world and weather
-            (:class:`geomap.bev.scene.Appearance`; ``None``: none).
+            (:class:`geomap.sim.Appearance`; ``None``: none).
 
     Example:
         >>> from geomap.data import MapElement, MapFrame
@@ -242,50 +244,79 @@ class InputBuilder:
         r = self.rig
         return CameraRig(r.names, r.intrinsics, body.to(r.dtype) @ r.cam_to_ego, r.image_size)
 
+    @property
+    def lidar_config(self):
+        """The synthetic LiDAR (:class:`geomap.sim.LidarConfig`; its defaults when ``lidar`` is None)."""
+        from geomap.sim import LidarConfig
+
+        return self.lidar or LidarConfig()
+
+    def scene(self, frame, seed: int):
+        """The synthetic world of one sample (:func:`geomap.sim.make_scene`), the one scene that
+        the cameras and the LiDAR of the sample see: the map's ground with the builder's
+        ``relief`` and ``appearance``; with the LiDAR options its vehicle count and, unless the
+        appearance has poles, its poles (``LidarConfig.num_vehicles`` / ``pole_spacing``)."""
+        import dataclasses
+
+        from geomap.sim import Appearance, make_scene
+
+        a = self.appearance or Appearance()
+        count = None
+        if self.option in ("lidar", "fusion"):
+            cfg = self.lidar_config
+            count = cfg.num_vehicles
+            if a.poles <= 0 and cfg.pole_spacing > 0:
+                a = dataclasses.replace(a, poles=float(cfg.pole_spacing))
+        return make_scene(frame, canvas=self.canvas, classes=self.classes, seed=int(seed) % (2 ** 31),
+                          relief=self.relief, appearance=a, num_occluders=count, dtype=self.rig.dtype)
+
     def sample(self, frame, seed: int) -> dict:
         """Inputs of one frame: ``{"bev": (3, H, W)}`` or ``{"images": (C, 3, h, w),
         "intrinsics": (C, 3, 3), "cam_to_ego": (C, 4, 4)}``, ``{"points": (N, 5)}`` or both
         (float32, CPU).
 
-        A frame carrying a real camera sample (``geomap data nuscenes`` / ``av2-sensor``)
-        gives its own images and calibration (:func:`sample_rig`) to the lift and camera options
-        and its own LiDAR sweep (in its ego frame) to the lidar and fusion options, which
-        otherwise simulate the synthetic sweep of the frame's map."""
-        if self.option in ("lidar", "fusion"):
-            pts = self._sweep(frame, seed)
-            if self.option == "lidar":
-                return {"points": torch.from_numpy(pts)}
-            return {**self._camera_sample(frame, seed), "points": torch.from_numpy(pts)}
+        A synthetic frame gets one :meth:`scene`, which the cameras (lift, camera, fusion) and
+        the LiDAR (lidar, fusion) read. A frame carrying a real camera sample (``geomap data
+        nuscenes`` / ``av2-sensor``) gives its own images and calibration (:func:`sample_rig`)
+        to the lift and camera options and its own LiDAR sweep (in its ego frame) to the lidar
+        and fusion options instead."""
         if self.option == "raster":
             return {"bev": noisy_raster(frame, self.canvas, seed=seed, noise=self.noise, classes=self.classes)}
-        return self._camera_sample(frame, seed)
+        from geomap.data.samples import CameraSample
 
-    def _sweep(self, frame, seed: int) -> np.ndarray:
+        scene = None if CameraSample.has_sample(frame) else self.scene(frame, seed)
+        out = {}
+        if self.option != "lidar":
+            out.update(self._camera_sample(frame, seed, scene))
+        if self.option in ("lidar", "fusion"):
+            out["points"] = torch.from_numpy(self._sweep(frame, scene))
+        return out
+
+    def _sweep(self, frame, scene) -> np.ndarray:
         """``(N, 5)`` float32 ``(x, y, z, intensity, time_lag)``: a real sample's (accumulated)
-        sweep, or the synthetic one of the frame (one sweep: time lag 0)."""
+        sweep, or the synthetic one of the scene (one sweep: time lag 0)."""
         from geomap.data.lidar import model_points
-        from geomap.data.samples import CameraSample
 
-        if CameraSample.has_sample(frame):
+        if scene is None:
+            from geomap.data.samples import CameraSample
+
             return CameraSample.from_frame(frame).load_lidar().model_points()
-        from geomap.bev.lidar_sim import LidarConfig, simulate_sweep
+        from geomap.sim import simulate_sweep
 
-        return model_points(simulate_sweep(frame, self.lidar or LidarConfig(), canvas=self.canvas, classes=self.classes,
-                                           seed=int(seed) % (2 ** 31), relief=self.relief,  # the cameras' seed,
-                                           appearance=self.appearance))  # ground and roadside world
+        return model_points(simulate_sweep(scene, self.lidar_config))
 
-    def _camera_sample(self, frame, seed: int) -> dict:
-        from geomap.bev import lift_to_bev, render_views, resize_crop
-        from geomap.data.samples import CameraSample
+    def _camera_sample(self, frame, seed: int, scene) -> dict:
+        from geomap.bev import lift_to_bev, resize_crop
+        from geomap.sim import render_views
 
         rng = np.random.default_rng(sample_seed(seed, 0x5CA1E))
-        if CameraSample.has_sample(frame):
+        if scene is None:
+            from geomap.data.samples import CameraSample
+
             images, rig = sample_rig(CameraSample.from_frame(frame), self.image_size)
         else:
             rig = self.jittered_rig(rng)
-            views = render_views(frame, rig, self.canvas, classes=self.classes, seed=int(seed) % (2 ** 31),
-                                 relief=self.relief, appearance=self.appearance)
-            images = torch.as_tensor(views["images"], dtype=torch.float32)
+            images = torch.as_tensor(render_views(scene, rig)["images"], dtype=torch.float32)
         if self.option == "lift":
             bev, _coverage = lift_to_bev(images, rig, self.canvas)
             return {"bev": bev.float()}

@@ -144,7 +144,7 @@ def draw_camera_views(frame, rig, canvas, path, *, images=None, seed: int = 0, c
         rig: a :class:`geomap.bev.CameraRig` (``rig.project``, ``rig.names``).
         canvas: the BEV canvas of the synthetic images.
         path: the PNG file.
-        images: ``(C, 3, h, w)`` images; default: rendered with :func:`geomap.bev.render_views`.
+        images: ``(C, 3, h, w)`` images; default: rendered with :func:`geomap.sim.render_views`.
         seed: seed of the rendered images.
         classes: the class table.
         score_threshold: predictions below it are not drawn.
@@ -165,7 +165,7 @@ def draw_camera_views(frame, rig, canvas, path, *, images=None, seed: int = 0, c
     import torch
 
     if images is None:
-        from geomap.bev import render_views
+        from geomap.sim import render_views
 
         images = render_views(frame, rig, canvas, classes=classes, seed=seed)["images"]
     images = torch.as_tensor(images).detach().cpu().float()

@@ -57,7 +57,7 @@ def test_maptr_tiny_gpu_config_builds_and_steps_on_cpu(tmp_path):
 
 
 def test_camera_world_cpu_builds_the_model_and_a_batch_of_the_rich_world():
-    from geomap.bev.scene import Appearance
+    from geomap.sim import Appearance
     from geomap.engine.stream import collate_train
 
     cfg = load_config(CONFIGS / "camera_world_cpu.yaml",

@@ -90,7 +90,8 @@ class TestInputBuilder:
 def test_camera_augmentation_and_rig_jitter_keep_calibration():
     """Per-sample calibration: a jittered rig stays rigid, resize/crop moves the intrinsics as the
     image (a ground point projects to the same image content: tests/bev/test_augment.py)."""
-    from geomap.bev import CameraRig, render_views, resize_crop
+    from geomap.bev import CameraRig, resize_crop
+    from geomap.sim import render_views
 
     b = InputBuilder("camera", CANVAS, image_size=(32, 56), image_scale=(0.8, 1.25), rig_jitter=(2.0, 0.1))
     s1, s2 = b.sample(_frame(), 3), b.sample(_frame(), 4)

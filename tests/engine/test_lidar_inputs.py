@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from geomap.bev.lidar_sim import LidarConfig, build_lidar_scene
+from geomap.sim import LidarConfig, build_lidar_scene
 from geomap.data import MapDataset, SyntheticWorld
 from geomap.engine.config import TrainConfig, load_config
 from geomap.engine.inputs import InputBuilder, sample_seed
@@ -36,7 +36,8 @@ def test_lidar_samples_are_seeded_and_padded():
 
 
 def test_sweep_sees_the_camera_vehicles():
-    from geomap.bev import CameraRig, render_views
+    from geomap.bev import CameraRig
+    from geomap.sim import render_views
 
     canvas = Canvas().resized(64, 32)
     frame = SyntheticWorld(length=1)[0]
@@ -98,8 +99,8 @@ def test_train_cli_on_lidar_configs(tmp_path, capsys, config):
 
 @pytest.mark.parametrize("option", ["lidar", "fusion"])
 def test_relief_reaches_the_sweep(option):
-    from geomap.bev.lidar_sim import simulate_sweep
-    from geomap.bev.relief import GroundRelief
+    from geomap.sim import simulate_sweep
+    from geomap.sim import GroundRelief
 
     cfg = TrainConfig.from_dict({"data": {"input": option, "relief": 1.0, "image_size": [32, 56],
                                           "lidar": {"beams": 8, "azimuth_step_deg": 2.0}}})

@@ -6,7 +6,8 @@ import math
 import pytest
 import torch
 
-from geomap.bev import CameraRig, GroundRelief, lift_to_bev, pixel_rays, relief_hits, render_views
+from geomap.bev import CameraRig, lift_to_bev, pixel_rays
+from geomap.sim import GroundRelief, relief_hits, render_views
 from geomap.bev.lift import ground_hits
 from geomap.data import MapElement, MapFrame
 from geomap.render.canvas import Canvas
@@ -87,7 +88,7 @@ def _dense_march(rig, relief, rays, t_max=300.0, steps=192, iters=12):
 
 
 def test_marching_only_the_active_rays_matches_the_dense_march():
-    from geomap.bev.relief import RaisedGround
+    from geomap.sim.relief import RaisedGround
 
     rig = CameraRig.nuscenes((12, 20))
     rays = pixel_rays(rig)
@@ -102,7 +103,7 @@ def test_marching_only_the_active_rays_matches_the_dense_march():
 
 
 def _reliefs():
-    from geomap.bev.relief import RaisedGround
+    from geomap.sim.relief import RaisedGround
 
     canvas = Canvas(height=60, width=30)
     raised = torch.zeros(canvas.size, dtype=torch.float64)
@@ -126,7 +127,7 @@ def test_surface_bound_holds_everywhere(k):
 
 
 def test_windowed_march_matches_the_dense_march_on_bounds_of_every_kind():
-    from geomap.bev.relief import _march_window
+    from geomap.sim.relief import _march_window
 
     for relief in _reliefs():
         for height in (1.6, 0.4):  # cameras above and inside the hills' envelope

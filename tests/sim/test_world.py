@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 import torch
 
-from geomap.bev import CameraRig, render_views
+from geomap.bev import CameraRig
+from geomap.sim import render_views
 from geomap.bev.lift import pixel_rays
-from geomap.bev.scene import (Appearance, outward_side, place_facades, place_poles, place_vegetation,
+from geomap.sim import (Appearance, outward_side, place_facades, place_poles, place_vegetation,
                               scene_poles)
-from geomap.bev.world import apply_fog, sample_light, sidewalk_labels
+from geomap.sim import apply_fog, sample_light, sidewalk_labels
 from geomap.classes import DEFAULT_CLASSES
 from geomap.data import MapElement, MapFrame
 from geomap.render.canvas import Canvas
@@ -43,7 +44,7 @@ class TestScene:
 
     def test_same_poles_as_the_lidar_scene(self):
         pytest.importorskip("trimesh")
-        from geomap.bev.lidar_sim import SURFACES, LidarConfig, build_lidar_scene
+        from geomap.sim.lidar import SURFACES, LidarConfig, build_lidar_scene
 
         s = build_lidar_scene(road(), LidarConfig(num_vehicles=0, pole_spacing=12.0), seed=4)
         faces = s.mesh.faces[s.face_kind == SURFACES.index("pole")]

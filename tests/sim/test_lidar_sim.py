@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from geomap.bev.lidar_sim import (SURFACES, LidarConfig, beam_directions, build_lidar_scene, marking_mask,
+from geomap.sim.lidar import (SURFACES, LidarConfig, beam_directions, build_lidar_scene, marking_mask,
                                   simulate_sweep)
 from geomap.data import MapElement, MapFrame
 from geomap.render import Canvas
@@ -66,7 +66,7 @@ def test_vehicle_points_lie_on_the_boxes():
     cfg = _clean(num_vehicles=4, azimuth_step_deg=1.0)
     scene = build_lidar_scene(frame, cfg, seed=3)
     assert len(scene.boxes) >= 1
-    pts = simulate_sweep(frame, cfg, seed=3, scene=scene)
+    pts = simulate_sweep(scene.world, cfg, meshes=scene)  # the meshes of the scene, read once
     high = pts[pts[:, 2] > 0.05]
     assert len(high) > 20
     # every raised return is on the surface of one of the boxes (distance to its boundary ~ 0)
@@ -154,8 +154,8 @@ def test_errors():
         simulate_sweep("not a frame")
     with pytest.raises(ValueError, match="class id 9"):
         simulate_sweep(MapFrame(gt=[MapElement(9, [[0, 0], [1, 1]])]))
-    with pytest.raises(TypeError, match="scene"):
-        simulate_sweep(MapFrame(), scene=3)
+    with pytest.raises(TypeError, match="meshes: expected a LidarScene"):
+        simulate_sweep(MapFrame(), meshes=3)
 
 
 def test_views_cli_draws_the_sweep(tmp_path):
@@ -179,8 +179,8 @@ def test_views_cli_draws_the_sweep(tmp_path):
 
 
 # -- a non-flat ground ----------------------------------------------------------------------
-from geomap.bev.lidar_sim import _cast  # noqa: E402
-from geomap.bev.relief import GroundRelief  # noqa: E402
+from geomap.sim.lidar import _cast  # noqa: E402
+from geomap.sim.relief import GroundRelief  # noqa: E402
 
 
 def _curvature_bound(relief: GroundRelief) -> float:

@@ -1,16 +1,13 @@
-"""A synthetic spinning LiDAR: sweeps ray-cast against a 3D scene built from a frame's map.
+"""The synthetic spinning LiDAR: sweeps ray-cast against the meshes of a :class:`~geomap.sim.Scene`.
 
-:func:`build_lidar_scene` turns a :class:`~geomap.data.MapFrame` (ego BEV frame, x right,
-y forward, z up, road at ``z = 0``) into a triangle mesh (trimesh): a ground plane, raised
-curbs along the ``boundary`` lines (kerbs of ``curb_height`` x ``curb_width``), vehicle boxes
-standing in the lanes (the same :func:`~geomap.bev.views.place_occluders` boxes the synthetic
-cameras see for the same seed) and poles beside the curbs; with an
-:class:`~geomap.bev.scene.Appearance` also the building facades and the trees and bushes the
-synthetic cameras draw (the same :mod:`geomap.bev.scene` placement for the same seed: one
-world for camera and LiDAR). The ground also carries a painted
-marking raster (``divider`` paint, solid / dashed / double as the frame's meta says, and
-zebra stripes of ``ped_crossing``) so that markings return a higher intensity, as
-retro-reflective paint does on real LiDAR.
+:func:`lidar_meshes` turns a scene (ego frame, x right, y forward, z up) into a triangle mesh
+(trimesh): its ground (a plane, or the relief's triangulated height field), raised curbs along
+the ``boundary`` lines (kerbs of ``curb_height`` x ``curb_width``), the scene's vehicle boxes,
+poles, building facades, trees and bushes and raised sidewalks: the objects the cameras of the
+same scene draw, at the same places and sizes. The ground also carries a painted marking raster
+(``divider`` paint, solid / dashed / double as the frame's meta says, and zebra stripes of
+``ped_crossing``) so that markings return a higher intensity, as retro-reflective paint does on
+real LiDAR.
 
 :func:`simulate_sweep` casts the rays of a spinning LiDAR (:class:`LidarConfig`: beams at
 fixed elevation angles, an azimuth step, a range limit, per-ray dropout, Gaussian range
@@ -20,13 +17,15 @@ noise) from the sensor position and returns the hits as ``(N, 5)`` float32
 is installed and its pure-Python one otherwise (same hits, slower).
 
 >>> from geomap.data import MapElement, MapFrame
+>>> from geomap.sim import make_scene
 >>> cfg = LidarConfig(beams=4, azimuth_step_deg=10.0, dropout=0.0, range_noise_m=0.0)
->>> pts = simulate_sweep(MapFrame(gt=[MapElement(2, [[8.0, -30.0], [8.0, 30.0]])]), cfg, seed=0)
+>>> pts = simulate_sweep(make_scene(MapFrame(gt=[MapElement(2, [[8.0, -30.0], [8.0, 30.0]])])), cfg)
 >>> pts.shape[1], pts.dtype, bool((pts[:, 4] < 4).all())
 (5, dtype('float32'), True)
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -37,11 +36,18 @@ import torch
 from ..classes import DEFAULT_CLASSES, ClassTable
 from ..data.elements import MapFrame
 from ..render.canvas import Canvas
-from ._frame_args import check_frame_args, meta_list
+from ._common import check_frame_args, check_range, dashes, meta_list, offset
+from .appearance import Appearance
+from .placement import MAX_OCCLUDERS, SIDEWALK_HEIGHT, crown_height
+from .scene import Scene, make_scene
 
-__all__ = ["LidarConfig", "LidarScene", "beam_directions", "marking_mask", "build_lidar_scene", "simulate_sweep",
-           "SURFACES"]
+__all__ = ["LidarConfig", "LidarScene", "beam_directions", "marking_mask", "lidar_meshes", "build_lidar_scene",
+           "simulate_sweep", "SURFACES", "MAX_RAYS"]
 
+MAX_RAYS = 2_000_000  # the most rays of one sweep
+MAX_GROUND_CELLS = 2000  # the most cells across the ground's height field
+_LIMITS = (("range_noise_m", 0.0, 1.0), ("intensity_noise", 0.0, 1.0), ("curb_height", 0.0, 1.0),
+           ("curb_width", 0.01, 2.0), ("marking_resolution", 0.02, 1.0), ("ground_step", 0.05, 20.0))
 SURFACES = ("ground", "curb", "vehicle", "pole", "facade", "vegetation", "sidewalk")
 """Surface kinds of the scene's faces (``LidarScene.face_kind`` indexes this tuple)."""
 
@@ -52,28 +58,35 @@ _CROWN_SUBDIVISIONS = 2  # icosphere of a crown: 320 faces, within 1.8 % of the 
 
 @dataclass(frozen=True)
 class LidarConfig:
-    """A spinning LiDAR and the synthetic scene around it.
+    """A spinning LiDAR, and the sizes of the LiDAR's view of a scene (curbs, ground mesh, paint raster).
 
     Defaults follow nuScenes' ``LIDAR_TOP`` (a 32-beam sensor, elevations -30.67 to +10.67
     degrees, mounted 1.84 m above the road, 0.94 m ahead of the ego origin).
 
     Args:
-        beams: number of lasers (rings); ring 0 is the lowest beam.
+        beams: number of lasers (rings) in ``[1, 256]``; ring 0 is the lowest beam.
         elevation_deg: ``(lowest, highest)`` elevation in degrees, beams evenly spaced; or
             ``elevations`` gives every beam's angle explicitly.
-        elevations: optional explicit per-beam elevations in degrees (length ``beams``).
-        azimuth_step_deg: horizontal angle between two firings.
-        min_range, max_range: returns outside ``[min_range, max_range]`` metres are dropped.
-        dropout: probability that a return is lost.
-        range_noise_m: standard deviation of the Gaussian range noise.
-        intensity_noise: relative standard deviation of the intensity noise.
-        position: sensor origin ``(x, y, z)`` in the ego frame (metres).
-        curb_height, curb_width: size of the raised curbs along boundaries.
-        num_vehicles: vehicle boxes (``None``: 2 to 6 by seed, as the synthetic cameras).
-        pole_spacing: mean distance between poles along boundaries (``0``: no poles).
-        marking_resolution: metres per pixel of the painted-marking raster.
-        ground_step: spacing (m) of the triangulated height field of a non-flat ground (the
-            ``relief`` of :func:`build_lidar_scene`) and of the curb strips on it.
+        elevations: optional explicit per-beam elevations in degrees (length ``beams``, each
+            in ``(-90, 90)``).
+        azimuth_step_deg: horizontal angle between two firings, in ``[0.01, 360]``; a sweep has
+            at most 2,000,000 rays (``beams * 360 / azimuth_step_deg``).
+        min_range, max_range: returns outside ``[min_range, max_range]`` metres are dropped;
+            ``0 <= min_range < max_range``, ``max_range`` in ``[0.1, 500]``.
+        dropout: probability in ``[0, 1)`` that a return is lost.
+        range_noise_m: standard deviation of the Gaussian range noise, in ``[0, 1]`` m.
+        intensity_noise: relative standard deviation of the intensity noise, in ``[0, 1]``.
+        position: sensor origin ``(x, y, z)`` in the ego frame (metres, finite).
+        curb_height, curb_width: size of the raised curbs along boundaries, in ``[0, 1]`` and
+            ``[0.01, 2]`` m.
+        num_vehicles: vehicle boxes in ``[0, 50]`` of a scene made from a frame by
+            :func:`build_lidar_scene` / :func:`simulate_sweep` (``None``: 2 to 6 by seed).
+        pole_spacing: mean distance between poles along boundaries of a scene made from a frame
+            (0: none, else in ``[1, 500]`` m; an appearance's poles win).
+        marking_resolution: metres per pixel of the painted-marking raster, in ``[0.02, 1]``.
+        ground_step: spacing (m, in ``[0.05, 20]``) of the triangulated height field of a
+            non-flat ground and of the curb strips on it; at most 2,000 cells across
+            ``2 (max_range + 10)``.
 
     Example:
         >>> LidarConfig().beams, LidarConfig(beams=1, elevation_deg=(-10, -10)).beams
@@ -98,35 +111,41 @@ class LidarConfig:
     ground_step: float = 1.0
 
     def __post_init__(self):
-        if isinstance(self.beams, bool) or not isinstance(self.beams, int) or self.beams < 1:
-            raise ValueError(f"beams: expected a positive int, got {self.beams!r}")
+        check_range("beams", self.beams, 1, 256, integer=True)
         if self.elevations is not None:
             el = tuple(float(e) for e in self.elevations)
             if len(el) != self.beams:
                 raise ValueError(f"elevations: expected {self.beams} angles (one per beam), got {len(el)}")
+            if not all(-90 < e < 90 for e in el):
+                raise ValueError(f"elevations: expected angles in (-90, 90) degrees, got {self.elevations!r}")
             object.__setattr__(self, "elevations", el)
         lo, hi = (float(v) for v in self.elevation_deg)
         if not (-90 < lo <= hi < 90):
             raise ValueError(f"elevation_deg: expected -90 < lowest <= highest < 90, got {self.elevation_deg!r}")
         object.__setattr__(self, "elevation_deg", (lo, hi))
-        if not 0 < float(self.azimuth_step_deg) <= 360:
-            raise ValueError(f"azimuth_step_deg: expected a value in (0, 360], got {self.azimuth_step_deg!r}")
+        check_range("azimuth_step_deg", self.azimuth_step_deg, 0.01, 360.0)
+        rays = self.beams * math.ceil(360.0 / float(self.azimuth_step_deg) - 1e-9)
+        if rays > MAX_RAYS:
+            raise ValueError(f"beams, azimuth_step_deg: expected at most {MAX_RAYS} rays per sweep "
+                             f"(beams * 360 / azimuth_step_deg), got {rays}")
+        check_range("max_range", self.max_range, 0.1, 500.0)
         if not 0 <= float(self.min_range) < float(self.max_range):
             raise ValueError(f"min_range, max_range: expected 0 <= min_range < max_range, got "
                              f"{self.min_range!r}, {self.max_range!r}")
         if not 0 <= float(self.dropout) < 1:
             raise ValueError(f"dropout: expected a probability in [0, 1), got {self.dropout!r}")
-        for name in ("range_noise_m", "intensity_noise", "pole_spacing", "curb_height"):
-            if not float(getattr(self, name)) >= 0:
-                raise ValueError(f"{name}: expected a value >= 0, got {getattr(self, name)!r}")
-        for name in ("curb_width", "marking_resolution", "ground_step"):
-            if not float(getattr(self, name)) > 0:
-                raise ValueError(f"{name}: expected a value > 0, got {getattr(self, name)!r}")
-        if len(tuple(self.position)) != 3:
-            raise ValueError(f"position: expected (x, y, z), got {self.position!r}")
+        for name, lo, hi in _LIMITS:
+            check_range(name, getattr(self, name), lo, hi)
+        check_range("pole_spacing", self.pole_spacing, 1.0, 500.0, zero=True)
+        cells = math.ceil(2 * (float(self.max_range) + 10.0) / float(self.ground_step) - 1e-9)
+        if cells > MAX_GROUND_CELLS:
+            raise ValueError(f"ground_step: expected at most {MAX_GROUND_CELLS} cells across the ground "
+                             f"(2 (max_range + 10) / ground_step), got {cells}")
+        if len(tuple(self.position)) != 3 or not all(math.isfinite(float(v)) for v in self.position):
+            raise ValueError(f"position: expected finite (x, y, z), got {self.position!r}")
         object.__setattr__(self, "position", tuple(float(v) for v in self.position))
-        if self.num_vehicles is not None and (isinstance(self.num_vehicles, bool) or int(self.num_vehicles) < 0):
-            raise ValueError(f"num_vehicles: expected None or an int >= 0, got {self.num_vehicles!r}")
+        if self.num_vehicles is not None:
+            check_range("num_vehicles", self.num_vehicles, 0, MAX_OCCLUDERS, integer=True)
 
     @property
     def beam_elevations(self) -> np.ndarray:
@@ -146,12 +165,13 @@ class LidarScene:
         markings: ``(H, W)`` float32 paint coverage in ``[0, 1]`` of the ground over ``canvas``.
         canvas: the :class:`~geomap.render.Canvas` of ``markings`` (row 0 = ``y_min``).
         boxes: ``(K, 6)`` vehicle boxes ``(x, y, yaw, length, width, height)``.
-        poles: ``(P, 3)`` ``(x, y, height)`` (:func:`~geomap.bev.scene.scene_poles`).
-        facades: ``(F, 7)`` facade pieces (:func:`~geomap.bev.scene.place_facades`; none without
+        poles: ``(P, 3)`` ``(x, y, height)`` (:func:`~geomap.sim.placement.scene_poles`).
+        facades: ``(F, 7)`` facade pieces (:func:`~geomap.sim.placement.place_facades`; none without
             an appearance asking for them).
-        vegetation: ``(V, 5)`` trees and bushes (:func:`~geomap.bev.scene.place_vegetation`).
+        vegetation: ``(V, 5)`` trees and bushes (:func:`~geomap.sim.placement.place_vegetation`).
         sidewalks: the raised sidewalk pieces, convex ``(3 or 4, 2)`` polygons
-            (:func:`~geomap.bev.scene.place_sidewalks`; with the facades only).
+            (:func:`~geomap.sim.placement.place_sidewalks`; with the facades only).
+        world: the :class:`~geomap.sim.Scene` the meshes were built from.
     """
 
     mesh: object
@@ -163,6 +183,7 @@ class LidarScene:
     facades: np.ndarray = field(default_factory=lambda: np.zeros((0, 7)))
     vegetation: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
     sidewalks: list = field(default_factory=list)
+    world: Scene | None = None
 
 
 def beam_directions(cfg: LidarConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -239,8 +260,6 @@ def marking_mask(frame: MapFrame, canvas: Canvas, *, classes: ClassTable = DEFAU
         >>> bool(m[300, 150] > 0.5), float(m[300, 140])
         (True, 0.0)
     """
-    from .views import _dashes, _offset  # the camera painter's dash and offset geometry
-
     check_frame_args(frame, canvas, classes)
     h, w = canvas.size
     out = np.zeros((h, w), np.uint8)
@@ -262,9 +281,9 @@ def marking_mask(frame: MapFrame, canvas: Canvas, *, classes: ClassTable = DEFAU
             continue
         style = styles[k] if styles and name == "divider" else "solid"
         if style == "double_solid":
-            pieces = [_offset(e.points, 0.15), _offset(e.points, -0.15)]
+            pieces = [offset(e.points, 0.15), offset(e.points, -0.15)]
         elif style == "dashed":
-            pieces = _dashes(e.points, 3.0, 5.0, rng.uniform(0, 8.0))
+            pieces = dashes(e.points, 3.0, 5.0, rng.uniform(0, 8.0))
         else:
             pieces = [e.points]
         for piece in pieces:  # paint 0.15 m wide with flat ends
@@ -357,7 +376,7 @@ def _curb_strip(polyline, width, height, surface, step, embed=0.1):
 
 def _piece_top(poly, step):
     """Top vertices ``(V, 2)`` of a sidewalk piece, its boundary loop (indices) and its triangles:
-    a parallelogram ``a, b, b + n, a + n`` (:func:`~geomap.bev.scene.place_sidewalks`) as a grid
+    a parallelogram ``a, b, b + n, a + n`` (:func:`~geomap.sim.placement.place_sidewalks`) as a grid
     of cells of at most ``step`` m, a corner triangle as itself."""
     p = np.asarray(poly, np.float64)
     if len(p) == 3:
@@ -403,27 +422,12 @@ def _on_sidewalks(pieces, xy) -> np.ndarray:
 
 def _stand(surface, pieces, x, y) -> float:
     """The height an object standing at ``(x, y)`` stands on: the ground, plus the sidewalk's."""
-    from .scene import SIDEWALK_HEIGHT
-
     return float(_heights(surface, [x, y])) + (SIDEWALK_HEIGHT if _on_sidewalks(pieces, [x, y]) else 0.0)
 
 
-def _scene_surface(relief, seed):
-    """None (flat) or the :class:`~geomap.bev.relief.GroundRelief` of ``relief``."""
-    from .relief import GroundRelief
-
-    if isinstance(relief, GroundRelief):
-        return relief
-    if isinstance(relief, bool) or not isinstance(relief, (int, float)) or not relief >= 0:
-        raise ValueError(f"relief: expected a strength >= 0 or a GroundRelief, got {relief!r}")
-    return GroundRelief.from_seed(int(seed), float(relief)) if relief > 0 else None
-
-
-def _scene_parts(frame, cfg, canvas, classes, seed, surface, appearance):
-    """``({kind: [trimesh]}, vehicle boxes (K, 6), {poles, facades, vegetation})`` of a frame's scene."""
+def _scene_parts(scene: Scene, cfg: LidarConfig, surface) -> dict:
+    """``{kind: [trimesh]}`` of a scene: ground, curbs, vehicles, roadside objects, sidewalks."""
     import trimesh
-
-    from .views import place_occluders
 
     r = float(cfg.max_range) + 10.0
     if surface is None:
@@ -433,61 +437,42 @@ def _scene_parts(frame, cfg, canvas, classes, seed, surface, appearance):
         ground = _height_field(r, surface, float(cfg.ground_step))
     parts = {"ground": [ground], "curb": [], "vehicle": []}
     if cfg.curb_height > 0:
-        for e in frame.gt:
-            if classes.name(e.class_id) != "boundary":
+        for e in scene.frame.gt:
+            if scene.classes.name(e.class_id) != "boundary":
                 continue
             if surface is None:
                 parts["curb"] += _segment_boxes(e.points, cfg.curb_width, cfg.curb_height)
             else:
                 strip = _curb_strip(e.points, cfg.curb_width, cfg.curb_height, surface, float(cfg.ground_step))
                 parts["curb"] += [strip] if strip is not None else []
-    boxes = place_occluders(frame, canvas, classes=classes, seed=int(seed), count=cfg.num_vehicles).numpy()
-    for x, y, yaw, length, width, height in boxes:  # standing on the ground at their centre, as in the cameras
+    for x, y, yaw, length, width, height in scene.vehicles.numpy():  # standing on the ground at their centre
         t = trimesh.transformations.rotation_matrix(yaw, [0, 0, 1])
         t[:3, 3] = [x, y, height / 2 + float(_heights(surface, [x, y]))]
         parts["vehicle"].append(trimesh.creation.box((width, length, height), transform=t))
-    objects = _roadside(frame, cfg, classes, seed, appearance)
-    parts.update(_roadside_meshes(objects, surface))
-    from .scene import SIDEWALK_HEIGHT
-
-    parts["sidewalk"] = [_sidewalk_slab(p, SIDEWALK_HEIGHT, surface, float(cfg.ground_step)) for p in objects["sidewalks"]]
-    return parts, boxes, objects
+    parts.update(_roadside_meshes(scene, surface))
+    parts["sidewalk"] = [_sidewalk_slab(p, SIDEWALK_HEIGHT, surface, float(cfg.ground_step)) for p in scene.sidewalks]
+    return parts
 
 
-def _roadside(frame, cfg, classes, seed, appearance) -> dict:
-    """The placements of poles, facades and vegetation (:mod:`geomap.bev.scene`, as the cameras')."""
-    from .scene import Appearance, place_facades, place_sidewalks, place_vegetation, scene_poles
-
-    if appearance is not None and not isinstance(appearance, Appearance):
-        raise TypeError(f"appearance: expected an Appearance or None, got {type(appearance).__name__}")
-    a = appearance if appearance is not None else Appearance()
-    spacing = float(a.poles) if a.poles > 0 else float(cfg.pole_spacing)
-    return {"poles": scene_poles(frame, classes=classes, seed=int(seed), spacing=spacing),
-            "facades": place_facades(frame, classes=classes, seed=int(seed)) if a.facades else np.zeros((0, 7)),
-            "vegetation": place_vegetation(frame, classes=classes, seed=int(seed), density=float(a.vegetation)),
-            "sidewalks": place_sidewalks(frame, classes=classes, seed=int(seed)) if a.facades else []}
-
-
-def _roadside_meshes(objects, surface) -> dict:
-    """Meshes of the roadside objects, sized as the cameras draw them: poles (0.12 m cylinders),
-    facades (vertical walls from 0.3 m below their lower base corner), trunks (0.15 m) and crowns."""
+def _roadside_meshes(scene: Scene, surface) -> dict:
+    """Meshes of the scene's roadside objects, sized as the cameras draw them: poles (0.12 m
+    cylinders), facades (vertical walls from 0.3 m below their lower base corner), trunks
+    (0.15 m) and crowns."""
     import trimesh
 
-    from .scene import crown_height
-
-    pieces = objects["sidewalks"]
+    pieces = scene.sidewalks
 
     def cylinder(x, y, radius, height):
         t = np.eye(4)
         t[:3, 3] = [x, y, height / 2 + _stand(surface, pieces, x, y)]
         return trimesh.creation.cylinder(radius, height, sections=8, transform=t)
 
-    out = {"pole": [cylinder(x, y, 0.12, h) for x, y, h in objects["poles"]], "facade": [], "vegetation": []}
-    for x0, y0, x1, y1, height, _grey, _hue in objects["facades"]:
+    out = {"pole": [cylinder(x, y, 0.12, h) for x, y, h in scene.poles], "facade": [], "vegetation": []}
+    for x0, y0, x1, y1, height, _grey, _hue in scene.facades:
         z0 = min(float(_heights(surface, [x0, y0])), float(_heights(surface, [x1, y1]))) - 0.3
         v = [[x0, y0, z0], [x1, y1, z0], [x1, y1, z0 + height], [x0, y0, z0 + height]]
         out["facade"].append(trimesh.Trimesh(vertices=v, faces=[[0, 1, 2], [0, 2, 3]], process=False))
-    for x, y, trunk, radius, _green in objects["vegetation"]:
+    for x, y, trunk, radius, _green in scene.vegetation:
         if trunk > 0:
             out["vegetation"].append(cylinder(x, y, 0.15, trunk))
         crown = trimesh.creation.icosphere(subdivisions=_CROWN_SUBDIVISIONS, radius=radius)
@@ -496,71 +481,88 @@ def _roadside_meshes(objects, surface) -> dict:
     return out
 
 
-def build_lidar_scene(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canvas: Canvas = Canvas(),
-                      classes: ClassTable = DEFAULT_CLASSES, seed: int = 0, relief=0.0,
-                      appearance=None) -> LidarScene:
-    """The 3D scene of a frame: ground, curbs, vehicles, poles (facades, vegetation), plus the marking raster.
+def frame_scene(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canvas: Canvas = Canvas(),
+                classes: ClassTable = DEFAULT_CLASSES, seed: int = 0, relief=0.0, appearance=None) -> Scene:
+    """The :class:`~geomap.sim.Scene` a LiDAR config asks for around a frame: vehicles as
+    ``cfg.num_vehicles``, poles every ``cfg.pole_spacing`` m unless the appearance has its own.
 
-    A flat ground (``relief=0``) is one plane at ``z = 0`` with box curbs. A non-flat one is the
-    synthetic cameras' height field (:meth:`~geomap.bev.relief.GroundRelief.from_seed` of
-    ``seed`` and the strength ``relief``, or a given ``GroundRelief``) triangulated every
-    ``cfg.ground_step`` metres (vertices at the exact height, linear in between); curbs then
-    follow it (strips resampled every ``ground_step``), vehicles and poles stand on its height
-    at their centre.
+    Example:
+        >>> s = frame_scene(MapFrame(), LidarConfig(num_vehicles=3))
+        >>> len(s.vehicles), s.appearance.poles
+        (3, 20.0)
+    """
+    if appearance is not None and not isinstance(appearance, Appearance):
+        raise TypeError(f"appearance: expected an Appearance or None, got {type(appearance).__name__}")
+    a = appearance if appearance is not None else Appearance()
+    if a.poles <= 0 and cfg.pole_spacing > 0:
+        a = dataclasses.replace(a, poles=float(cfg.pole_spacing))
+    return make_scene(frame, canvas=canvas, classes=classes, seed=seed, appearance=a, relief=relief,
+                      num_occluders=cfg.num_vehicles)
 
-    An ``appearance`` (:class:`~geomap.bev.scene.Appearance`, the synthetic cameras' roadside
-    world) adds its building facades (vertical walls, ``facades=True``) and its trees and bushes
-    (``vegetation`` per 100 m: trunk cylinders and icosphere crowns), and its poles replace the
-    ``cfg.pole_spacing`` ones when ``appearance.poles > 0``: the objects the cameras of the same
-    seed draw, at the same places and sizes.
+
+def lidar_meshes(scene: Scene, cfg: LidarConfig = LidarConfig()) -> LidarScene:
+    """The LiDAR's view of a scene: its ground, curbs, vehicles, poles, facades, vegetation and
+    sidewalks as one triangle mesh, plus the painted-marking raster.
+
+    A flat ground is one plane at ``z = 0`` with box curbs. A non-flat one is the scene's
+    relief triangulated every ``cfg.ground_step`` metres (vertices at the exact height, linear
+    in between); curbs then follow it (strips resampled every ``ground_step``), vehicles and
+    poles stand on its height at their centre, objects on a sidewalk on its top.
 
     Args:
-        frame: the frame (ego BEV metres).
-        cfg: sizes of curbs, vehicle count, pole spacing, marking resolution, range (the
-            ground extends ``max_range + 10`` m around the ego), ground mesh step.
-        canvas: the range vehicles are placed in (and the marking raster covers).
-        classes: the class table.
-        seed: vehicle placement (as :func:`~geomap.bev.views.place_occluders`), poles, relief.
-        relief: strength ``>= 0`` of the non-flat ground (0: flat) or a ``GroundRelief``.
-        appearance: the roadside world (``None``: poles of ``cfg.pole_spacing`` only).
+        scene: the :class:`~geomap.sim.Scene`.
+        cfg: sizes of curbs, marking resolution, range (the ground extends ``max_range + 10`` m
+            around the ego), ground mesh step.
 
     Returns:
         A :class:`LidarScene`.
 
     Example:
         >>> from geomap.data import MapElement
-        >>> s = build_lidar_scene(MapFrame(gt=[MapElement(2, [[8.0, -30.0], [8.0, 30.0]])]),
-        ...                       LidarConfig(num_vehicles=0, pole_spacing=0))
+        >>> from geomap.sim import make_scene
+        >>> s = lidar_meshes(make_scene(MapFrame(gt=[MapElement(2, [[8.0, -30.0], [8.0, 30.0]])]), num_occluders=0))
         >>> [SURFACES[k] for k in np.unique(s.face_kind)], round(float(s.mesh.bounds[1, 2]), 2)
         (['ground', 'curb'], 0.15)
-        >>> cfg = LidarConfig(max_range=10, ground_step=2.0, num_vehicles=0)  # 40 m: 20 x 20 cells
-        >>> len(build_lidar_scene(MapFrame(), cfg, relief=1.0).mesh.faces)
-        800
-        >>> from geomap.bev.scene import Appearance
-        >>> s = build_lidar_scene(MapFrame(gt=[MapElement(2, [[8.0, -30.0], [8.0, 30.0]])]),
-        ...                       LidarConfig(num_vehicles=0), appearance=Appearance(facades=True))
-        >>> "facade" in [SURFACES[k] for k in np.unique(s.face_kind)], len(s.facades) > 0
-        (True, True)
     """
     import trimesh
 
-    check_frame_args(frame, canvas, classes)
+    if not isinstance(scene, Scene):
+        raise TypeError(f"scene: expected a Scene, got {type(scene).__name__}")
     if not isinstance(cfg, LidarConfig):
         raise TypeError(f"cfg: expected a LidarConfig, got {type(cfg).__name__}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise TypeError(f"seed: expected a non-negative int, got {seed!r}")
-    parts, boxes, objects = _scene_parts(frame, cfg, canvas, classes, seed, _scene_surface(relief, seed), appearance)
+    parts = _scene_parts(scene, cfg, None if scene.flat else scene.relief)
     meshes, kinds = [], []
     for k, name in enumerate(SURFACES):
         for m in parts[name]:
             meshes.append(m)
             kinds.append(np.full(len(m.faces), k, np.int8))
     mesh = trimesh.util.concatenate(meshes)
-    h = max(1, int(round((canvas.y_range[1] - canvas.y_range[0]) / cfg.marking_resolution)))
-    w = max(1, int(round((canvas.x_range[1] - canvas.x_range[0]) / cfg.marking_resolution)))
-    fine = canvas.resized(h, w)
-    return LidarScene(mesh, np.concatenate(kinds), marking_mask(frame, fine, classes=classes, seed=int(seed)),
-                      fine, boxes, **objects)
+    c = scene.canvas
+    h = max(1, int(round((c.y_range[1] - c.y_range[0]) / cfg.marking_resolution)))
+    w = max(1, int(round((c.x_range[1] - c.x_range[0]) / cfg.marking_resolution)))
+    fine = c.resized(h, w)
+    return LidarScene(mesh, np.concatenate(kinds), marking_mask(scene.frame, fine, classes=scene.classes, seed=scene.seed),
+                      fine, scene.vehicles.numpy(), poles=scene.poles, facades=scene.facades,
+                      vegetation=scene.vegetation, sidewalks=list(scene.sidewalks), world=scene)
+
+
+def build_lidar_scene(scene, cfg: LidarConfig = LidarConfig(), **scene_options) -> LidarScene:
+    """The LiDAR meshes of a :class:`~geomap.sim.Scene` (:func:`lidar_meshes`), or of the scene
+    of a frame (:func:`frame_scene` with ``scene_options``: ``canvas``, ``classes``, ``seed``,
+    ``relief``, ``appearance``).
+
+    Example:
+        >>> cfg = LidarConfig(max_range=10, ground_step=2.0, num_vehicles=0, pole_spacing=0)  # 20 x 20 cells
+        >>> len(build_lidar_scene(MapFrame(), cfg, relief=1.0).mesh.faces)
+        800
+    """
+    if not isinstance(scene, Scene):
+        if not isinstance(cfg, LidarConfig):
+            raise TypeError(f"cfg: expected a LidarConfig, got {type(cfg).__name__}")
+        scene = frame_scene(scene, cfg, **scene_options)
+    elif scene_options:
+        raise TypeError(f"build_lidar_scene: a Scene takes no scene options, got {sorted(scene_options)}")
+    return lidar_meshes(scene, cfg)
 
 
 def _cast(mesh, origin, dirs):
@@ -593,22 +595,18 @@ def _intensity(scene, kind, loc, dirs, normals, rng, noise):
     return np.clip(val, 0.0, 255.0)
 
 
-def simulate_sweep(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canvas: Canvas = Canvas(),
-                   classes: ClassTable = DEFAULT_CLASSES, seed: int = 0, scene: LidarScene | None = None,
-                   relief=0.0, appearance=None) -> np.ndarray:
-    """One revolution of the spinning LiDAR in the frame's scene.
+def simulate_sweep(scene, cfg: LidarConfig = LidarConfig(), *, meshes: LidarScene | None = None,
+                   seed: int | None = None, **scene_options) -> np.ndarray:
+    """One revolution of the spinning LiDAR in a scene.
 
     Args:
-        frame: the frame (ego BEV metres).
+        scene: the :class:`~geomap.sim.Scene`; or a :class:`~geomap.data.MapFrame`, whose
+            scene is then made for this call (:func:`frame_scene` with ``seed`` and
+            ``scene_options``: ``canvas``, ``classes``, ``relief``, ``appearance``).
         cfg: the sensor (:class:`LidarConfig`).
-        canvas: the range of vehicle placement and of the marking raster.
-        classes: the class table.
-        seed: the scene's vehicles and poles and the sensor noise (dropout, range and
-            intensity noise); equal seeds give equal sweeps.
-        scene: a prebuilt :func:`build_lidar_scene` (else built from ``frame``, ``seed`` and
-            ``relief`` and ``appearance``).
-        relief: the non-flat ground of the scene (:func:`build_lidar_scene`); 0: flat.
-        appearance: the roadside world of the scene (:func:`build_lidar_scene`); None: poles only.
+        meshes: the scene's prebuilt :func:`lidar_meshes` (else built from ``scene``).
+        seed: the sensor noise (dropout, range and intensity noise); default the scene's seed.
+            Equal seeds give equal sweeps.
 
     Returns:
         ``(N, 5)`` float32 ``(x, y, z, intensity, ring)`` in the ego frame (x right, y
@@ -616,23 +614,29 @@ def simulate_sweep(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canvas:
         hit within ``[min_range, max_range]`` and dropped returns are absent.
 
     Example:
-        >>> cfg = LidarConfig(beams=1, elevation_deg=(-10, -10), azimuth_step_deg=90, dropout=0,
-        ...                   range_noise_m=0, num_vehicles=0)
-        >>> pts = simulate_sweep(MapFrame(), cfg)
+        >>> from geomap.sim import make_scene
+        >>> cfg = LidarConfig(beams=1, elevation_deg=(-10, -10), azimuth_step_deg=90, dropout=0, range_noise_m=0)
+        >>> pts = simulate_sweep(make_scene(MapFrame(), num_occluders=0), cfg)
         >>> np.round(np.linalg.norm(pts[:, :3] - np.array(cfg.position), axis=1), 3).tolist()
         [10.596, 10.596, 10.596, 10.596]
     """
-    if scene is None:
-        scene = build_lidar_scene(frame, cfg, canvas=canvas, classes=classes, seed=seed, relief=relief,
-                                  appearance=appearance)
-    elif not isinstance(scene, LidarScene):
-        raise TypeError(f"scene: expected a LidarScene or None, got {type(scene).__name__}")
+    if not isinstance(cfg, LidarConfig):
+        raise TypeError(f"cfg: expected a LidarConfig, got {type(cfg).__name__}")
+    if not isinstance(scene, Scene):
+        scene = frame_scene(scene, cfg, seed=0 if seed is None else seed, **scene_options)
+    elif scene_options:
+        raise TypeError(f"simulate_sweep: a Scene takes no scene options, got {sorted(scene_options)}")
+    if meshes is None:
+        meshes = lidar_meshes(scene, cfg)
+    elif not isinstance(meshes, LidarScene):
+        raise TypeError(f"meshes: expected a LidarScene or None, got {type(meshes).__name__}")
+    seed = scene.seed if seed is None else seed
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 86028121])
     dirs, ring = beam_directions(cfg)
     keep = rng.random(len(dirs)) >= float(cfg.dropout)
     dirs, ring = dirs[keep], ring[keep]
     origin = np.asarray(cfg.position, np.float64)
-    ray, loc, tri = _cast(scene.mesh, origin, dirs)
+    ray, loc, tri = _cast(meshes.mesh, origin, dirs)
     dirs, ring = dirs[ray], ring[ray]
     rng_m = np.linalg.norm(loc - origin, axis=1)
     if cfg.range_noise_m > 0:
@@ -640,6 +644,6 @@ def simulate_sweep(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canvas:
     ok = (rng_m >= cfg.min_range) & (rng_m <= cfg.max_range)
     dirs, ring, tri, rng_m = dirs[ok], ring[ok], tri[ok], rng_m[ok]
     xyz = origin + rng_m[:, None] * dirs
-    kind = scene.face_kind[tri]
-    inten = _intensity(scene, kind, xyz, dirs, scene.mesh.face_normals[tri], rng, float(cfg.intensity_noise))
+    kind = meshes.face_kind[tri]
+    inten = _intensity(meshes, kind, xyz, dirs, meshes.mesh.face_normals[tri], rng, float(cfg.intensity_noise))
     return np.concatenate([xyz, inten[:, None], ring[:, None]], axis=1).astype(np.float32)

@@ -21,7 +21,7 @@ import torch
 import torch.nn.functional as F
 
 from ..render.canvas import Canvas
-from .rig import CameraRig
+from ..bev.rig import CameraRig
 
 __all__ = ["GroundRelief", "RaisedGround", "relief_hits", "render_relief_ground"]
 

@@ -9,11 +9,12 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from geomap.bev import CameraRig, render_views
+from geomap.bev import CameraRig
+from geomap.sim import render_views
 from geomap.bev.lift import pixel_rays
-from geomap.bev.relief import GroundRelief, RaisedGround
-from geomap.bev.scene import Appearance, place_facades, place_sidewalks
-from geomap.bev.world import cast_shadows, sample_light, shadow_polygons, sidewalk_labels
+from geomap.sim.relief import GroundRelief, RaisedGround
+from geomap.sim import Appearance, place_facades, place_sidewalks
+from geomap.sim import cast_shadows, sample_light, shadow_polygons, sidewalk_labels
 from geomap.data import MapElement, MapFrame
 from geomap.render.canvas import Canvas
 

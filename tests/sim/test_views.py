@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from geomap.bev import CameraRig, lift_to_bev, paint_bev, place_occluders, render_views
+from geomap.bev import CameraRig, lift_to_bev
+from geomap.sim import paint_bev, place_occluders, render_views
 from geomap.classes import ClassTable
 from geomap.data import MapElement, MapFrame
 from geomap.render.canvas import Canvas

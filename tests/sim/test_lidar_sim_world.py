@@ -5,9 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from geomap.bev import CameraRig, render_views
-from geomap.bev.lidar_sim import SURFACES, LidarConfig, build_lidar_scene, simulate_sweep
-from geomap.bev.scene import Appearance, place_facades, place_vegetation, scene_poles
+from geomap.bev import CameraRig
+from geomap.sim import render_views
+from geomap.sim.lidar import SURFACES, LidarConfig, build_lidar_scene, simulate_sweep
+from geomap.sim import Appearance, place_facades, place_vegetation, scene_poles
 from geomap.data import MapElement, MapFrame
 from geomap.render import Canvas
 
@@ -96,7 +97,7 @@ def test_objects_stand_on_the_relief():
     app = Appearance(facades=True, vegetation=6.0)
     scene = build_lidar_scene(FRAME, LidarConfig(num_vehicles=0, pole_spacing=0.0, max_range=40.0), seed=seed,
                               relief=relief, appearance=app)
-    from geomap.bev.relief import GroundRelief
+    from geomap.sim.relief import GroundRelief
     import torch
 
     surf = GroundRelief.from_seed(seed, relief)
@@ -110,8 +111,8 @@ def test_objects_stand_on_the_relief():
     np.testing.assert_allclose(lows, want, atol=1e-9)  # the cameras' wall base: 0.3 m below its lower corner
     x, y, trunk, radius, _ = scene.vegetation[0]
     veg = scene.mesh.vertices[scene.mesh.faces[scene.face_kind == SURFACES.index("vegetation")].ravel()]
-    from geomap.bev.lidar_sim import _on_sidewalks
-    from geomap.bev.scene import SIDEWALK_HEIGHT
+    from geomap.sim.lidar import _on_sidewalks
+    from geomap.sim import SIDEWALK_HEIGHT
 
     stand = ground(x, y) + SIDEWALK_HEIGHT * bool(_on_sidewalks(scene.sidewalks, [x, y]))  # on the sidewalk: its top
     top = trunk + radius * (0.8 if trunk > 0 else 0.6) + radius + stand
@@ -134,7 +135,7 @@ def test_the_lidar_input_sees_the_cameras_appearance():
 
 def _down(scene, xy):
     """The first hit of a ray straight down from 50 m above each ``(x, y)``: ``(z, surface)``."""
-    from geomap.bev.lidar_sim import _cast
+    from geomap.sim.lidar import _cast
 
     z, kinds = [], []
     for x, y in xy:
@@ -145,8 +146,8 @@ def _down(scene, xy):
 
 
 def test_sidewalks_are_raised_slabs_of_the_cameras_pieces():
-    from geomap.bev.lidar_sim import _on_sidewalks, _sidewalk_slab
-    from geomap.bev.scene import SIDEWALK_HEIGHT, place_sidewalks
+    from geomap.sim.lidar import _on_sidewalks, _sidewalk_slab
+    from geomap.sim import SIDEWALK_HEIGHT, place_sidewalks
 
     seed = 3
     pieces = place_sidewalks(FRAME, seed=seed)
@@ -172,13 +173,14 @@ def test_sidewalks_are_raised_slabs_of_the_cameras_pieces():
 
 
 def test_sidewalks_follow_the_relief_and_carry_the_plants():
-    from geomap.bev.lidar_sim import _heights, _scene_surface
-    from geomap.bev.scene import SIDEWALK_HEIGHT
+    from geomap.sim import SIDEWALK_HEIGHT, GroundRelief
+    from geomap.sim.lidar import _heights
 
     seed, relief = 3, 1.0
     app = Appearance(facades=True, vegetation=6.0)
     scene = build_lidar_scene(FRAME, _cfg(ground_step=0.5), seed=seed, relief=relief, appearance=app)
-    surface = _scene_surface(relief, seed)
+    surface = GroundRelief.from_seed(seed, relief)  # the scene's relief, as the cameras'
+    assert scene.world.relief == surface and not scene.world.flat
     gap = float(scene.sidewalks[0][2, 0] - 5.0)
     xy = np.array([(5.0 + f * gap, y) for f in (0.3, 0.6) for y in (-20.0, -3.0, 11.0, 24.0)])
     z, kinds = _down(scene, xy)
@@ -199,8 +201,8 @@ def test_sweep_sees_the_sidewalk_brighter_than_asphalt():
     cfg = LidarConfig(dropout=0.0, range_noise_m=0.0, intensity_noise=0.0, num_vehicles=0, pole_spacing=0.0,
                       beams=16, azimuth_step_deg=2.0)
     pts = simulate_sweep(FRAME, cfg, seed=seed, appearance=Appearance(facades=True))
-    from geomap.bev.scene import place_sidewalks
-    from geomap.bev.lidar_sim import _on_sidewalks
+    from geomap.sim import place_sidewalks
+    from geomap.sim.lidar import _on_sidewalks
 
     pieces = place_sidewalks(FRAME, seed=seed)
     gap = float(pieces[0][2, 0] - 5.0)  # the facades stand at x = 5 + gap, the outer edge

@@ -1,10 +1,8 @@
-"""The roadside world of a synthetic frame, shared by the camera views and the LiDAR scene.
+"""Where the objects of a synthetic world stand: vehicles, poles, facades, sidewalks, vegetation.
 
-:class:`Appearance` says what the synthetic camera world shows beyond the painted road and the
-vehicle boxes (poles, building facades, vegetation) and how it looks (lighting, fog, a wet
-road, texture variation); all of it off by default. The placement functions are pure numpy and
-depend only on the frame and the seed, so that the camera views and the LiDAR scene of one
-sample put the same poles in the same places (:func:`scene_poles`).
+Pure numpy functions of the map frame and the seed (each object kind draws from its own random
+stream), called once per sample by :func:`~geomap.sim.make_scene`; the
+:class:`~geomap.sim.Scene` holds their results for every sensor.
 
 >>> from geomap.data import MapElement, MapFrame
 >>> f = MapFrame(gt=[MapElement(2, [[8.0, -30.0], [8.0, 30.0]]), MapElement(0, [[0.0, -30.0], [0.0, 30.0]])])
@@ -15,82 +13,22 @@ sample put the same poles in the same places (:func:`scene_poles`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
 
 import numpy as np
+import torch
 
 from ..classes import DEFAULT_CLASSES, ClassTable
 from ..data.elements import MapFrame
+from ..render.canvas import Canvas
+from ._common import check_frame_args, check_range, check_seed
 
-__all__ = ["Appearance", "place_poles", "scene_poles", "place_facades", "place_sidewalks", "place_vegetation",
+__all__ = ["place_occluders", "place_poles", "scene_poles", "place_facades", "place_sidewalks", "place_vegetation",
            "outward_side", "crown_height", "SIDEWALK_HEIGHT"]
 
-POLE_SEED = 32452843  # seed offset of the pole stream (the LiDAR scene's)
+POLE_SEED = 32452843  # seed offset of the pole stream
 _WORLD_SEED = 49979687
-SIDEWALK_HEIGHT = 0.15  # m: the sidewalks stand this high above the road (the LiDAR scene's curb height)
-
-
-@dataclass(frozen=True)
-class Appearance:
-    """What the synthetic camera world contains and how it is lit (all off: the plain views).
-
-    Args:
-        poles: mean spacing (m) of poles along the boundaries, the LiDAR scene's poles
-            (0: none; the LiDAR's default is 20).
-        facades: building facades beyond the boundaries (a sidewalk 3 to 6 m wide between).
-        vegetation: trees and bushes on the sidewalks, about this many per 100 m of boundary.
-        lighting: strength of the per-sample light (sun direction and brightness drawn by seed;
-            0: the fixed light of the plain views).
-        fog: fog density (1 / m): a surface at distance ``d`` keeps ``exp(-fog d)`` of its
-            contrast against the fog colour (0: no fog).
-        wet: wetness of the road in ``[0, 1]``: darker asphalt, sky reflection rising at grazing
-            angles and a sun glint.
-        texture: strength of an extra per-sample tint and large-scale stain of the ground
-            texture (0: none).
-
-    Example:
-        >>> Appearance().enabled, Appearance(fog=0.02).enabled
-        (False, True)
-        >>> Appearance(wet=2.0)
-        Traceback (most recent call last):
-        ...
-        ValueError: wet: expected a value in [0, 1], got 2.0
-    """
-
-    poles: float = 0.0
-    facades: bool = False
-    vegetation: float = 0.0
-    lighting: float = 0.0
-    fog: float = 0.0
-    wet: float = 0.0
-    texture: float = 0.0
-
-    def __post_init__(self):
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if f.name == "facades":
-                if not isinstance(v, (bool, np.bool_)):
-                    raise TypeError(f"facades: expected a bool, got {v!r}")
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise ValueError(f"{f.name}: expected a finite value >= 0, got {v!r}")
-        if self.wet > 1:
-            raise ValueError(f"wet: expected a value in [0, 1], got {self.wet!r}")
-
-    @property
-    def enabled(self) -> bool:
-        """Whether anything differs from the plain views."""
-        return any(bool(getattr(self, f.name)) for f in fields(self))
-
-    @classmethod
-    def rich(cls) -> "Appearance":
-        """Everything on at moderate strength (the documented example world).
-
-        Example:
-            >>> Appearance.rich().facades
-            True
-        """
-        return cls(poles=20.0, facades=True, vegetation=6.0, lighting=1.0, fog=0.004, wet=0.0, texture=0.5)
+SIDEWALK_HEIGHT = 0.15  # m: the sidewalks stand this high above the road (the LiDAR's default curb height)
+MAX_OCCLUDERS = 50  # the most vehicle boxes a scene asks for
 
 
 def _lines(frame, classes, name):
@@ -148,13 +86,13 @@ def place_poles(frame: MapFrame, classes: ClassTable, rng: np.random.Generator, 
 
 def scene_poles(frame: MapFrame, *, classes: ClassTable = DEFAULT_CLASSES, seed: int = 0,
                 spacing: float = 20.0) -> np.ndarray:
-    """The poles of a sample: positions and heights, the same in the LiDAR scene of the same seed.
+    """The poles of a sample: positions and heights.
 
     Args:
         frame: the frame.
         classes: the class table.
         seed: the sample seed.
-        spacing: mean spacing along the boundaries (m); ``<= 0``: none.
+        spacing: mean spacing along the boundaries (m): 0 (none) or in ``[1, 500]``.
 
     Returns:
         ``(N, 3)`` float64 ``(x, y, height)``, heights 4 to 7 m.
@@ -163,6 +101,7 @@ def scene_poles(frame: MapFrame, *, classes: ClassTable = DEFAULT_CLASSES, seed:
         >>> scene_poles(MapFrame(), seed=0).shape
         (0, 3)
     """
+    spacing = check_range("spacing", spacing, 1.0, 500.0, zero=True)
     rng = np.random.default_rng(int(seed) + POLE_SEED)
     pos = place_poles(frame, classes, rng, float(spacing), _dividers(frame, classes))
     return np.array([(c[0], c[1], rng.uniform(4.0, 7.0)) for c in pos], np.float64).reshape(-1, 3)
@@ -292,7 +231,7 @@ def place_vegetation(frame: MapFrame, *, classes: ClassTable = DEFAULT_CLASSES, 
 
     Args:
         frame, classes, seed: as :func:`place_facades`.
-        density: plants per 100 m of boundary (about; spacing jittered); ``<= 0``: none.
+        density: plants per 100 m of boundary (about; spacing jittered), in ``[0, 50]`` (0: none).
 
     Returns:
         ``(K, 5)`` float64 ``(x, y, trunk height, crown radius, green)``; a bush has trunk height
@@ -305,7 +244,7 @@ def place_vegetation(frame: MapFrame, *, classes: ClassTable = DEFAULT_CLASSES, 
         >>> len(v) > 2, bool((v[:, 0] > 6.4).all())
         (True, True)
     """
-    if density <= 0:
+    if check_range("density", density, 0.0, 50.0) == 0:
         return np.zeros((0, 5))
     rng = np.random.default_rng(int(seed) + _WORLD_SEED + 1)
     div = _dividers(frame, classes)
@@ -319,3 +258,71 @@ def place_vegetation(frame: MapFrame, *, classes: ClassTable = DEFAULT_CLASSES, 
             out.append((q[0], q[1], rng.uniform(1.8, 3.0) if tree else 0.0,
                         rng.uniform(1.0, 2.0) if tree else rng.uniform(0.4, 0.8), rng.random()))
     return np.array(out, np.float64).reshape(-1, 5)
+
+
+def place_occluders(frame: MapFrame, canvas: Canvas, *, classes: ClassTable = DEFAULT_CLASSES, seed: int = 0,
+                    count: int | None = None) -> torch.Tensor:
+    """Vehicle-like boxes standing in the lanes: next to dividers, aligned with them.
+
+    Args:
+        frame: the frame whose dividers guide the placement (random placement without any).
+        canvas: the range to place them in.
+        classes: class table of the frame.
+        seed: the random stream.
+        count: number of boxes in ``[0, 50]`` (default 2 to 6 by seed); fewer when no free
+            spot is found.
+
+    Returns:
+        ``(K, 6)`` float64 ``(x, y, yaw, length, width, height)``: footprint centre (metres),
+        yaw of the length axis counter-clockwise from ``+y`` (radians), sizes (metres). Boxes
+        keep clear of the ego vehicle (|x| < 2.5 m, -5 < y < 6 m) and of each other.
+
+    Example:
+        >>> place_occluders(MapFrame(), Canvas(), seed=0, count=3).shape
+        torch.Size([3, 6])
+    """
+    check_frame_args(frame, canvas, classes)
+    rng = np.random.default_rng(check_seed(seed) + 7919)
+    if count is not None:
+        check_range("count", count, 0, MAX_OCCLUDERS, integer=True)
+    n = int(rng.integers(2, 7)) if count is None else int(count)
+    lines = [e.points for e in frame.gt if len(e.points) >= 2 and classes.name(e.class_id) == "divider"]
+    boxes = []
+    for _ in range(60 * max(n, 1)):
+        if len(boxes) >= n:
+            break
+        c, yaw = _box_spot(rng, lines, canvas)
+        if c is None:
+            continue
+        length, width, height = rng.uniform(3.8, 5.2), rng.uniform(1.7, 2.0), rng.uniform(1.4, 1.9)
+        if any(math.hypot(c[0] - bx, c[1] - by) < 0.5 * (length + bl) + 0.5 for bx, by, _, bl, _, _ in boxes):
+            continue
+        boxes.append((float(c[0]), float(c[1]), float(yaw), length, width, height))
+    return torch.tensor(boxes, dtype=torch.float64).reshape(-1, 6)
+
+
+def _box_spot(rng, lines, canvas):
+    """A candidate box centre and yaw beside a random divider segment (anywhere on the canvas
+    without dividers); ``(None, None)`` off the canvas, in the ego's clearance or on a
+    degenerate segment."""
+    (x0, x1), (y0, y1) = canvas.x_range, canvas.y_range
+    if lines:
+        p = lines[int(rng.integers(0, len(lines)))]
+        i = int(rng.integers(0, len(p) - 1))
+        a, b = p[i], p[i + 1]
+        t = rng.random()
+        d = b - a
+        norm = float(np.hypot(*d))
+        if norm < 1e-6:
+            return None, None
+        d = d / norm
+        c = a + t * (b - a) + rng.choice([-1.0, 1.0]) * rng.uniform(1.5, 2.0) * np.array([-d[1], d[0]])
+        yaw = math.atan2(-d[0], d[1]) + rng.normal(0, 0.05) + (math.pi if rng.random() < 0.3 else 0.0)
+    else:
+        c = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)])
+        yaw = rng.normal(0, 0.1)
+    if not (x0 <= c[0] <= x1 and y0 <= c[1] <= y1):
+        return None, None
+    if abs(c[0]) < 2.5 + 1.0 and -5.0 - 2.5 < c[1] < 6.0 + 2.5:
+        return None, None
+    return c, yaw
