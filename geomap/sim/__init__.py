@@ -19,7 +19,8 @@ geometry the cameras use (rigs, homographies, ray directions) is :mod:`geomap.be
 """
 from .appearance import APPEARANCE_RANGES, Appearance
 from .camera import render_views
-from .lidar import LidarConfig, LidarScene, build_lidar_scene, frame_scene, lidar_meshes, marking_mask, simulate_sweep
+from .lidar import (SURFACES, LidarConfig, LidarScene, build_lidar_scene, frame_scene, lidar_meshes, marking_mask,
+                    simulate_sweep)
 from .light import apply_fog, sample_light, shadow_polygons
 from .paint import cast_shadows, paint_bev, pave_sidewalks, sidewalk_labels, vary_texture
 from .placement import (SIDEWALK_HEIGHT, crown_height, outward_side, place_facades, place_occluders, place_poles,
@@ -30,7 +31,7 @@ from .scene import Scene, make_scene
 __all__ = [
     "Scene", "make_scene", "Appearance", "APPEARANCE_RANGES",
     "render_views", "LidarConfig", "LidarScene", "lidar_meshes", "build_lidar_scene", "frame_scene", "simulate_sweep",
-    "marking_mask", "paint_bev", "pave_sidewalks", "sidewalk_labels", "vary_texture", "cast_shadows",
+    "marking_mask", "SURFACES", "paint_bev", "pave_sidewalks", "sidewalk_labels", "vary_texture", "cast_shadows",
     "sample_light", "shadow_polygons", "apply_fog",
     "place_occluders", "place_poles", "scene_poles", "place_facades", "place_sidewalks", "place_vegetation",
     "outward_side", "crown_height", "SIDEWALK_HEIGHT",
