@@ -1,4 +1,4 @@
-"""Speed and memory of geomap.bev: camera rendering and ground lifting for one frame.
+"""Speed and memory of geomap.sim's camera rendering and geomap.bev's ground lifting for one frame.
 
 Cases (the target: rendering and lifting 6 views of 448 x 800 for one frame in well under a
 second on one core), nuScenes rig at 448 x 800, BEV canvas 600 x 300 (0.1 m) over the default
@@ -101,8 +101,8 @@ def build_case(name):
     import torch
     import torch.nn.functional as F
 
-    from geomap.bev import (CameraRig, FeatureLifter, ground_homographies, ground_visibility,
-                            lift_to_bev, paint_bev, render_ground, render_views)
+    from geomap.bev import CameraRig, FeatureLifter, ground_homographies, ground_visibility, lift_to_bev, render_ground
+    from geomap.sim import paint_bev, render_views
     from geomap.render.canvas import Canvas
 
     rig = CameraRig.nuscenes(IMAGE)

@@ -1,8 +1,9 @@
 """geomap: online HD-map vectorization from the rasterization side (MapVR).
 
 Subpackages: ``geomap.render`` (soft and hard rasterizers, the Canvas), ``geomap.bev``
-(cameras <-> bird's-eye view), ``geomap.metrics`` (AP_raster, AP_Chamfer), ``geomap.data``
-(map elements from Argoverse 2, nuScenes, a synthetic world), ``geomap.model`` (MapVR).
+(cameras <-> bird's-eye view), ``geomap.sim`` (the synthetic world and its sensors),
+``geomap.metrics`` (AP_raster, AP_Chamfer), ``geomap.data`` (map elements from Argoverse 2,
+nuScenes, synthetic maps), ``geomap.model`` (MapVR).
 Subpackages and the names below are imported on first use: ``import geomap`` loads no torch.
 """
 from ._lazy import lazy_exports

@@ -117,7 +117,12 @@ def smooth_noise(rng: np.random.Generator, h: int, w: int, cell: float, amplitud
 
 def cv_pts(canvas: Canvas, pts) -> np.ndarray:
     """Metres ``(P, 2)`` -> OpenCV fixed-point pixel coordinates ``(P, 2)`` int32 (integer pixel
-    centres, :data:`SHIFT` fractional bits)."""
+    centres, :data:`SHIFT` fractional bits).
+
+    Example:
+        >>> cv_pts(Canvas(height=4, width=2), [[-7.5, -22.5]]).tolist()  # the centre of pixel (0, 0)
+        [[0, 0]]
+    """
     pix = canvas.to_pixels(np.asarray(pts, dtype=np.float64)) - 0.5
     return np.round(pix * (1 << SHIFT)).astype(np.int32)
 

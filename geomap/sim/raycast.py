@@ -123,6 +123,18 @@ def draw_vehicles(img, scene, rig, rays, t_ground, xy):
 
     Returns:
         The ``(C, h, w)`` bool vehicle mask and the camera depth ``(C, h, w)`` of what is seen.
+
+    Example:
+        >>> from geomap.bev import CameraRig, ground_hits
+        >>> from geomap.data import MapFrame
+        >>> from geomap.sim import make_scene
+        >>> rig, s = CameraRig.nuscenes((16, 28)), make_scene(MapFrame(), num_occluders=3, seed=1)
+        >>> rays = pixel_rays(rig)
+        >>> t, xy = ground_hits(rig, 0.0, rays)
+        >>> img = torch.zeros(6, 3, 16, 28)
+        >>> occ, depth = draw_vehicles(img, s, rig, rays, t, xy)
+        >>> bool(occ.any()), bool((depth[occ] < t[occ]).all())  # boxes stand in front of the road
+        (True, True)
     """
     c_n, _, h, w = img.shape
     dt, dev = img.dtype, img.device
@@ -258,6 +270,18 @@ def draw_objects(img, depth, occ, scene, rig):
             occ: ``(C, h, w)`` bool object mask.
         scene: the :class:`~geomap.sim.Scene`.
         rig: the cameras.
+
+    Example:
+        >>> from geomap.bev import CameraRig
+        >>> from geomap.data import MapElement, MapFrame
+        >>> from geomap.sim import Appearance, make_scene
+        >>> rig = CameraRig.nuscenes((16, 28))
+        >>> s = make_scene(MapFrame(gt=[MapElement(2, [[4.0, -30.0], [4.0, 30.0]])]), appearance=Appearance(poles=5.0))
+        >>> img, occ = torch.zeros(6, 3, 16, 28), torch.zeros(6, 16, 28, dtype=torch.bool)
+        >>> depth = torch.full((6, 16, 28), float("inf"))
+        >>> draw_objects(img, depth, occ, s, rig)
+        >>> bool(occ.any()), bool(torch.isfinite(depth[occ]).all())
+        (True, True)
     """
     prims = _prims(scene, scene.sun, img.dtype, img.device)
     if not prims:

@@ -96,7 +96,13 @@ class Scene:
     camera_stream: dict
 
     def camera_rng(self) -> np.random.Generator:
-        """A new generator at :attr:`camera_stream` (each call starts at the same state)."""
+        """A new generator at :attr:`camera_stream` (each call starts at the same state).
+
+        Example:
+            >>> s = make_scene(MapFrame(), canvas=Canvas(height=8, width=4))
+            >>> s.camera_rng().random() == s.camera_rng().random()
+            True
+        """
         g = np.random.Generator(np.random.PCG64())
         g.bit_generator.state = self.camera_stream
         return g
