@@ -246,7 +246,13 @@ class InputBuilder:
 
     @property
     def lidar_config(self):
-        """The synthetic LiDAR (:class:`geomap.sim.LidarConfig`; its defaults when ``lidar`` is None)."""
+        """The synthetic LiDAR (:class:`geomap.sim.LidarConfig`; its defaults when ``lidar`` is None).
+
+        Example:
+            >>> from geomap.render import Canvas
+            >>> InputBuilder("lidar", Canvas()).lidar_config.beams
+            32
+        """
         from geomap.sim import LidarConfig
 
         return self.lidar or LidarConfig()
@@ -255,7 +261,17 @@ class InputBuilder:
         """The synthetic world of one sample (:func:`geomap.sim.make_scene`), the one scene that
         the cameras and the LiDAR of the sample see: the map's ground with the builder's
         ``relief`` and ``appearance``; with the LiDAR options its vehicle count and, unless the
-        appearance has poles, its poles (``LidarConfig.num_vehicles`` / ``pole_spacing``)."""
+        appearance has poles, its poles (``LidarConfig.num_vehicles`` / ``pole_spacing``).
+
+        Example:
+            >>> from geomap.data import MapElement, MapFrame
+            >>> from geomap.render import Canvas
+            >>> f = MapFrame(gt=[MapElement(2, [[6.0, -30.0], [6.0, 30.0]])])
+            >>> fusion = InputBuilder("fusion", Canvas().resized(64, 32)).scene(f, seed=3)
+            >>> camera = InputBuilder("camera", Canvas().resized(64, 32)).scene(f, seed=3)
+            >>> len(fusion.poles) > 0, len(camera.poles), bool((fusion.vehicles == camera.vehicles).all())
+            (True, 0, True)
+        """
         import dataclasses
 
         from geomap.sim import Appearance, make_scene
