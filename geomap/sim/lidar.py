@@ -46,6 +46,7 @@ __all__ = ["LidarConfig", "LidarScene", "beam_directions", "marking_mask", "lida
 
 MAX_RAYS = 2_000_000  # the most rays of one sweep
 MAX_GROUND_CELLS = 2000  # the most cells across the ground's height field
+MAX_MARKING_PIXELS = 8192 * 8192  # the largest paint raster
 _LIMITS = (("range_noise_m", 0.0, 1.0), ("intensity_noise", 0.0, 1.0), ("curb_height", 0.0, 1.0),
            ("curb_width", 0.01, 2.0), ("marking_resolution", 0.02, 1.0), ("ground_step", 0.05, 20.0))
 SURFACES = ("ground", "curb", "vehicle", "pole", "facade", "vegetation", "sidewalk")
@@ -511,8 +512,9 @@ def lidar_meshes(scene: Scene, cfg: LidarConfig = LidarConfig()) -> LidarScene:
 
     Args:
         scene: the :class:`~geomap.sim.Scene`.
-        cfg: sizes of curbs, marking resolution, range (the ground extends ``max_range + 10`` m
-            around the ego), ground mesh step.
+        cfg: sizes of curbs, marking resolution (a paint raster of at most 8192 x 8192 pixels
+            over the scene's canvas), range (the ground extends ``max_range + 10`` m around the
+            ego), ground mesh step.
 
     Returns:
         A :class:`LidarScene`.
@@ -540,6 +542,9 @@ def lidar_meshes(scene: Scene, cfg: LidarConfig = LidarConfig()) -> LidarScene:
     c = scene.canvas
     h = max(1, int(round((c.y_range[1] - c.y_range[0]) / cfg.marking_resolution)))
     w = max(1, int(round((c.x_range[1] - c.x_range[0]) / cfg.marking_resolution)))
+    if h * w > MAX_MARKING_PIXELS:
+        raise ValueError(f"marking_resolution: expected a paint raster of at most {MAX_MARKING_PIXELS} pixels over "
+                         f"the scene's canvas, got {h} x {w} at {cfg.marking_resolution} m")
     fine = c.resized(h, w)
     return LidarScene(mesh, np.concatenate(kinds), marking_mask(scene.frame, fine, classes=scene.classes, seed=scene.seed),
                       fine, scene.vehicles.numpy(), poles=scene.poles, facades=scene.facades,

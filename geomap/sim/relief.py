@@ -22,6 +22,7 @@ import torch.nn.functional as F
 
 from ..render.canvas import Canvas
 from ..bev.rig import CameraRig
+from ._common import check_range
 
 __all__ = ["GroundRelief", "RaisedGround", "relief_hits", "render_relief_ground"]
 
@@ -43,7 +44,7 @@ class GroundRelief:
     @classmethod
     def from_seed(cls, seed: int, strength: float = 1.0) -> "GroundRelief":
         """Random relief: grades up to 4 %, two hills up to 0.6 m over 25-80 m, crown up to 2.5 %,
-        all times ``strength`` (0: flat).
+        all times ``strength`` (0: flat; a scene accepts strengths up to 5).
 
         Example:
             >>> GroundRelief.from_seed(0, strength=0.0).height(torch.tensor([[3.0, 20.0]])).tolist()
@@ -152,10 +153,10 @@ def relief_hits(rig: CameraRig, relief: GroundRelief, rays: torch.Tensor, t_max:
         relief: the height field: a :class:`GroundRelief`, a :class:`RaisedGround` or anything
             with their ``height(xy)``.
         rays: ``(C, h, w, 3)`` :func:`~geomap.bev.lift.pixel_rays` (unit camera depth).
-        t_max: farthest camera depth searched (m).
-        steps: geometric march samples between 0.3 m and ``t_max`` (3.7 % apart by default): a
-            grazing ray that dips under a crest for less than one step may pass it.
-        iters: bisection steps after the first sign change.
+        t_max: farthest camera depth searched, in ``[1, 10000]`` m.
+        steps: geometric march samples between 0.3 m and ``t_max``, in ``[2, 4096]`` (3.7 % apart
+            by default): a grazing ray that dips under a crest for less than one step may pass it.
+        iters: bisection steps after the first sign change, in ``[0, 64]``.
 
     Only the rays still above the surface are marched on; each ray's arithmetic is that of
     marching all of them together. Where the relief gives a ``surface_bound()`` (see
@@ -174,6 +175,9 @@ def relief_hits(rig: CameraRig, relief: GroundRelief, rays: torch.Tensor, t_max:
         >>> bool(torch.allclose(t[0, -1], ground_hits(rig)[0][0, -1], rtol=1e-3))  # flat: the plane
         True
     """
+    check_range("t_max", t_max, 1.0, 10000.0)
+    check_range("steps", steps, 2, 4096, integer=True)
+    check_range("iters", iters, 0, 64, integer=True)
     shape = rays.shape[:3]
     o = rig.centres[:, None, None, :].expand_as(rays).reshape(-1, 3)
     d = rays.reshape(-1, 3)

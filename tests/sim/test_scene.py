@@ -165,6 +165,22 @@ class TestBounds:
             make_scene(ROAD, canvas=Canvas().resized(8192, 4096))
         assert len(make_scene(ROAD, canvas=CANVAS, num_occluders=0).vehicles) == 0
 
+    def test_ray_march_and_paint_raster_bounds(self):
+        from geomap.bev import pixel_rays
+        from geomap.sim import GroundRelief, relief_hits
+
+        rig = CameraRig.nuscenes((4, 8))
+        with pytest.raises(ValueError, match=r"steps: expected an int in \[2, 4096\], got 1000000000"):
+            relief_hits(rig, GroundRelief(), pixel_rays(rig), steps=10 ** 9)
+        with pytest.raises(ValueError, match=r"iters: expected an int in \[0, 64\], got 100"):
+            relief_hits(rig, GroundRelief(), pixel_rays(rig), iters=100)
+        with pytest.raises(ValueError, match=r"t_max: expected a value in \[1.0, 10000.0\], got 1e\+300"):
+            relief_hits(rig, GroundRelief(), pixel_rays(rig), t_max=1e300)
+        wide = make_scene(ROAD, canvas=Canvas(x_range=(-300.0, 300.0), y_range=(-300.0, 300.0), height=64, width=64),
+                          num_occluders=0)
+        with pytest.raises(ValueError, match=r"marking_resolution: expected a paint raster of at most 67108864 pixels"):
+            lidar_meshes(wide, LidarConfig(marking_resolution=0.05))
+
     def test_placement_bounds(self):
         from geomap.sim import place_vegetation, scene_poles
 
