@@ -44,9 +44,11 @@ MOVED_MODULES = {
 }
 
 
-def _warn(old: str, new: str) -> None:
+def _warn(old: str, new: str, stacklevel: int) -> None:
+    """The DeprecationWarning, attributed to the user's line ``stacklevel`` frames up (import
+    machinery frames are skipped by :mod:`warnings`)."""
     warnings.warn(f"{old} moved to {new}; import it from there (the old name will be removed)",
-                  DeprecationWarning, stacklevel=3)
+                  DeprecationWarning, stacklevel=stacklevel + 1)
 
 
 def moved_attribute(name: str):
@@ -55,12 +57,16 @@ def moved_attribute(name: str):
     Raises:
         AttributeError: ``name`` is not a moved name.
     """
-    if name in MOVED_MODULES:
-        return importlib.import_module(f"geomap.bev.{name}")
+    if name in MOVED_MODULES:  # ``from geomap.bev import lidar_sim``: warn here, at the user's line
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            module = importlib.import_module(f"geomap.bev.{name}")
+        _warn(module.__name__, " / ".join(MOVED_MODULES[name]), 3)
+        return module
     module = MOVED_NAMES.get(name)
     if module is None:
         raise AttributeError(f"module 'geomap.bev' has no attribute {name!r}")
-    _warn(f"geomap.bev.{name}", f"geomap.sim.{name}")
+    _warn(f"geomap.bev.{name}", f"geomap.sim.{name}", 3)  # this, geomap.bev.__getattr__, the user
     return getattr(importlib.import_module(module), name)
 
 
@@ -78,7 +84,7 @@ class MovedFinder(importlib.abc.MetaPathFinder, importlib.abc.Loader):
 
     def exec_module(self, module):
         targets = [importlib.import_module(t) for t in MOVED_MODULES[module.__name__.rpartition(".")[2]]]
-        _warn(module.__name__, " / ".join(t.__name__ for t in targets))
+        _warn(module.__name__, " / ".join(t.__name__ for t in targets), 2)  # this, (importlib), the user
 
         def __getattr__(attr):
             for t in targets:

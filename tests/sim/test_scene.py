@@ -224,6 +224,22 @@ class TestDeprecatedPaths:
         with pytest.raises(AttributeError, match="moved to"):
             module.no_such_name  # noqa: B018
 
+    def test_the_warning_names_the_users_line(self, monkeypatch):
+        import geomap.bev
+
+        with pytest.warns(DeprecationWarning) as rec:
+            geomap.bev.simulate_sweep  # noqa: B018
+        assert rec[0].filename == __file__
+        for old in ("lidar_sim", "views"):
+            monkeypatch.delitem(sys.modules, f"geomap.bev.{old}", raising=False)
+            monkeypatch.delattr(geomap.bev, old, raising=False)
+        with pytest.warns(DeprecationWarning) as rec:
+            import geomap.bev.lidar_sim  # noqa: F401
+        assert rec[0].filename == __file__
+        with pytest.warns(DeprecationWarning) as rec:
+            from geomap.bev import views  # noqa: F401
+        assert [r.filename for r in rec] == [__file__]
+
     def test_from_import_and_unknown_names(self):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", DeprecationWarning)
