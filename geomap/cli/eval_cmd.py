@@ -126,12 +126,11 @@ def _quality(args, frames) -> str:
 
 def _print(out) -> None:
     from ..metrics.raster import raster_summary
-    from ..metrics.report import chamfer_table, raster_table
+    from ..metrics.report import chamfer_table, raster_table, summary_line
 
     if "raster" in out:
         print(raster_table(out["raster"]))
-        summ = raster_summary(out["raster"])
-        print("AP_raster (paper): " + "  ".join(f"{k} {v:.4f}" for k, v in summ.items()))
+        print(summary_line("AP_raster (paper)", raster_summary(out["raster"])))
     if "chamfer" in out:
         if "raster" in out:
             print()

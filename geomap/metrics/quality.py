@@ -230,21 +230,30 @@ def polyline_quality(frames: Iterable, *, score_threshold: float = 0.3, classes:
     return {**out, "score_threshold": float(score_threshold)}
 
 
+def _value(v: float, elements: int, none: str = "no predictions") -> str:
+    return f"- ({none})" if elements == 0 else ("-" if math.isnan(v) else f"{v:.3f}")
+
+
 def format_quality(q: dict) -> str:
     """One line for logs: ``jaggedness pred / gt, spacing CV pred / gt``, then per class the
-    predictions' jaggedness (when ``q`` has ``per_class``).
+    predictions' jaggedness (when ``q`` has ``per_class``). Where nothing can be measured the
+    value is ``-``: ``- (no predictions)`` for a class without predictions above the score.
 
     Example:
         >>> f = {"gt": [{"class": 0, "pts": [[0, 0], [0, 9]]}],
         ...      "dt": [{"class": 0, "pts": [[0, 0], [1, 0], [0, 0.5]], "score": 0.9}]}
         >>> format_quality(polyline_quality([f])).split("; per class: ")[1]
-        'divider 1.000, ped_crossing nan, boundary nan'
+        'divider 1.000, ped_crossing - (no predictions), boundary - (no predictions)'
     """
+    pred, gt = q["pred"], q["gt"]
     line = (f"polyline quality (score >= {q['score_threshold']:g}; ground truth as the floor): "
-            f"jaggedness {q['pred']['jaggedness']:.3f} / {q['gt']['jaggedness']:.3f}, "
-            f"spacing CV {q['pred']['spacing_cv']:.3f} / {q['gt']['spacing_cv']:.3f} "
-            f"({q['pred']['elements']} / {q['gt']['elements']} elements)")
-    per = q["pred"].get("per_class")
+            f"jaggedness {_value(pred['jaggedness'], pred['elements'])} / "
+            f"{_value(gt['jaggedness'], gt['elements'], 'no ground truth')}, "
+            f"spacing CV {_value(pred['spacing_cv'], pred['elements'])} / "
+            f"{_value(gt['spacing_cv'], gt['elements'], 'no ground truth')} "
+            f"({pred['elements']} / {gt['elements']} elements)")
+    per = pred.get("per_class")
     if per:
-        line += "; per class: " + ", ".join(f"{name} {v['jaggedness']:.3f}" for name, v in per.items())
+        line += "; per class: " + ", ".join(f"{name} {_value(v['jaggedness'], v['elements'])}"
+                                            for name, v in per.items())
     return line
