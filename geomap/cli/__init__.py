@@ -10,14 +10,18 @@ user errors -- bad values or files (``ValueError``, which includes ``geomap._io.
 file-system errors on the paths given (``OSError``: missing, a directory, read-only, ...) -- are
 printed as one line ``geomap: error: ...`` with exit code 2 (``--debug`` shows the traceback).
 Anything else (a ``TypeError`` or ``KeyError`` from inside is a bug) keeps its traceback.
+
+Every parser (sub-parsers inherit the class) formats its help with :class:`HelpFormatter`: plain
+text (reST markup of docstrings used as descriptions is removed) and every option's default.
 """
 from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
 
-__all__ = ["COMMANDS", "add_command", "build_parser", "error_line", "main"]
+__all__ = ["COMMANDS", "HelpFormatter", "add_command", "build_parser", "error_line", "main", "plain_text"]
 
 COMMANDS = {  # command -> (module, one-line help)
     "eval": ("geomap.cli.eval_cmd", "AP_raster / AP_Chamfer of predictions (the public evaluators' numbers)"),
@@ -31,12 +35,66 @@ COMMANDS = {  # command -> (module, one-line help)
 
 
 def add_command(subparsers, name: str, **kwargs) -> argparse.ArgumentParser:
-    """``subparsers.add_parser(name, help=<its line in COMMANDS>, **kwargs)``."""
+    """``subparsers.add_parser(name, help=<its line in COMMANDS>, **kwargs)``, formatted by
+    :class:`HelpFormatter` (whatever ``formatter_class`` is passed)."""
+    kwargs["formatter_class"] = HelpFormatter
     return subparsers.add_parser(name, help=COMMANDS[name][1], **kwargs)
 
 
+_ROLE = re.compile(r":[a-z]+:`~?([^`]+)`")   # :func:`geomap.x` -> geomap.x
+_LITERAL = re.compile(r"``([^`]+)``")        # ``geomap eval`` -> geomap eval
+
+
+def plain_text(text: str | None) -> str | None:
+    """``text`` without reST markup: roles (``:func:`x```) and literals (````x````) become ``x``.
+
+    Args:
+        text: a help or description text (``None`` passes through).
+
+    Returns:
+        The plain text.
+
+    Example:
+        >>> plain_text("see :func:`geomap.metrics.ap_raster` and ``geomap eval all F.json``")
+        'see geomap.metrics.ap_raster and geomap eval all F.json'
+    """
+    if text is None:
+        return None
+    return _LITERAL.sub(r"\1", _ROLE.sub(r"\1", text))
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """argparse's help with every meaningful default, as plain text.
+
+    An option's help gets ``(default: X)`` unless its text already names a default or there is
+    none to show (``None``, a flag's ``False``, an empty list). A description of several lines keeps its line
+    breaks (usage examples); a one-line description is wrapped as usual.
+    """
+
+    def _get_help_string(self, action):
+        text = plain_text(action.help) or ""
+        default = action.default
+        if "%(default)" in text or "default" in text.lower() or any(default is v for v in (None, False, argparse.SUPPRESS)) \
+                or (isinstance(default, (list, tuple)) and not default):
+            return text
+        if action.option_strings or action.nargs in (argparse.OPTIONAL, argparse.ZERO_OR_MORE):
+            return f"{text} (default: %(default)s)" if text else "default: %(default)s"
+        return text
+
+    def _fill_text(self, text, width, indent):
+        text = plain_text(text)
+        if "\n" in text.strip():
+            return "".join(indent + line for line in text.strip("\n").splitlines(keepends=True))
+        return super()._fill_text(text, width, indent)
+
+
 class _Parser(argparse.ArgumentParser):
-    """Usage errors in the one-line style of every other error (sub-parsers inherit it)."""
+    """Usage errors in the one-line style of every other error (sub-parsers inherit it), help
+    formatted by :class:`HelpFormatter`."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs["formatter_class"] = HelpFormatter
+        super().__init__(*args, **kwargs)
 
     def error(self, message):
         self.exit(2, f"geomap: error: {' '.join(message.split())} (see '{self.prog} --help')\n")

@@ -31,7 +31,8 @@ def register(subparsers) -> None:
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--rig", default="nuscenes",
                    help="'nuscenes' (default) or an Argoverse 2 log / calibration folder (ring cameras)")
-    p.add_argument("--image-size", type=int, nargs=2, metavar=("H", "W"), default=(448, 800))
+    p.add_argument("--image-size", type=int, nargs=2, metavar=("H", "W"), default=(448, 800),
+                   help="camera image size in pixels (default 448 800)")
     p.add_argument("--canvas-size", type=int, nargs=2, metavar=("H", "W"), default=(600, 300),
                    help="BEV texture and lifting grid over the default 60 m x 30 m range (default 0.1 m cells)")
     p.add_argument("--view-seed", type=int, default=None, help="painting/photometry seed (default: --seed or 0)")

@@ -196,7 +196,8 @@ def register(subparsers) -> None:
     p = sub.add_parser("synthetic", help="frames of the procedural synthetic world")
     p.add_argument("--frames", type=int_range(1), required=True, help="number of frames")
     p.add_argument("--seed", type=int, default=0, help="world seed")
-    p.add_argument("--split", choices=("train", "val"), default="train")
+    p.add_argument("--split", choices=("train", "val"), default="train",
+                   help="the world's seed range (train and val frames are disjoint)")
     p.add_argument("--real-map", action="append", metavar="LOG_DIR",
                    help="mix in real Argoverse 2 map frames from this log folder (repeatable)")
     p.add_argument("--real-fraction", type=float, default=0.5, help="share of real-map frames with --real-map")
@@ -237,7 +238,7 @@ def register(subparsers) -> None:
     p.set_defaults(func=_av2_sensor)
 
     p = sub.add_parser("show", help="BEV plot of one frame of a frames file (PNG)")
-    p.add_argument("frames_json")
+    p.add_argument("frames_json", help="a frames JSON (toolkit layout: ground truth, and predictions if any)")
     p.add_argument("--frame", type=int, default=0, help="frame index")
     p.add_argument("--out", required=True, help="output PNG")
     _add_range(p)

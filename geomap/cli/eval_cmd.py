@@ -10,7 +10,9 @@ ground-truth files instead (paired by sample token). ``raster`` writes exactly t
 ``{"line": {...}, "polygon": {...}}``, ``chamfer`` writes ``{"divider": ap, ..., "mAP": m}``,
 ``all`` writes ``{"raster": ..., "chamfer": ...}``. Every command also prints the polyline
 quality (:func:`geomap.metrics.polyline_quality`: jaggedness and spacing CV of the predictions
-scoring >= 0.3, and of the ground truth as the floor).
+scoring >= 0.3, and of the ground truth as the floor). The printed tables give AP in points
+(0-100, as the papers and the training logs); the ``--out`` JSON keeps the evaluators' own
+fractions (0-1), the layout the public toolkit and MapTR write.
 """
 from __future__ import annotations
 

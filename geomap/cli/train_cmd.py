@@ -40,7 +40,7 @@ def register(subparsers) -> None:
     p.add_argument("--maptr-layout", action="store_true",
                    help="write MapTR's submission layout instead (ground truth to <stem>_gt.json)")
     p.add_argument("--device", default=None, help="cpu / cuda (default: the config's)")
-    p.add_argument("--batch-size", type=int_range(1), default=4)
+    p.add_argument("--batch-size", type=int_range(1), default=4, help="frames per forward pass")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_predict)
 
