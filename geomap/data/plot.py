@@ -11,42 +11,31 @@ from __future__ import annotations
 import numpy as np
 
 from .._io import save_figure
+from .._palette import GT_STYLE, PRED_STYLE, class_colour, style_handles
 from ..classes import DEFAULT_CLASSES, ClassTable
 from ..render.canvas import Canvas
 from .elements import MapFrame
 
-__all__ = ["plot_frame", "CLASS_COLOURS"]
-
-#: colour per class name (MapTR's visualisation colours); other classes cycle through tab10.
-CLASS_COLOURS = {"divider": "orange", "ped_crossing": "blue", "boundary": "red"}
+__all__ = ["plot_frame"]
 
 
 def draw_frame(ax, frame: MapFrame, *, canvas: Canvas = Canvas(), classes: ClassTable = DEFAULT_CLASSES,
                show_dt: bool = True, score_threshold: float = 0.0, title: str | None = None):
-    """Draw a frame on a matplotlib axis: gt solid, dt dashed, ego marker at the origin."""
-    import matplotlib.pyplot as plt
-
-    cycle = plt.get_cmap("tab10")
-    used = set()
-
-    def colour(cid):
-        name = classes.name(cid) if cid in classes else str(cid)
-        return CLASS_COLOURS.get(name, cycle(cid % 10)), name
-
-    for group, style, alpha in (("gt", "-", 1.0), ("dt", "--", 0.8)):
+    """Draw a frame on a matplotlib axis in the library's palette (:mod:`geomap._palette`):
+    ground truth thick and pale, predictions thin with a dot per point, a dot at each element's
+    first point, the ego as a black triangle; the legend names the classes and the styles."""
+    for group, style in (("gt", GT_STYLE), ("dt", PRED_STYLE)):
         if group == "dt" and not show_dt:
             continue
         for el in getattr(frame, group):
             if group == "dt" and el.score is not None and el.score < score_threshold:
                 continue
-            c, name = colour(el.class_id)
-            label = f"{name} ({group})" if (name, group) not in used else None
-            used.add((name, group))
+            c = class_colour(int(el.class_id), classes)
             p = el.points
-            ax.plot(p[:, 0], p[:, 1], style, color=c, lw=1.6, alpha=alpha, label=label)
-            ax.plot(p[:1, 0], p[:1, 1], "o", color=c, ms=2.5, alpha=alpha)
+            ax.plot(p[:, 0], p[:, 1], color=c, **style)
+            ax.plot(p[:1, 0], p[:1, 1], "o", color=c, ms=3.0)
     # ego: a triangle pointing forward (+y), about a car's size
-    ax.fill([-0.9, 0.9, 0.0], [-2.0, -2.0, 2.2], color="black", alpha=0.8, label="ego")
+    ax.fill([-0.9, 0.9, 0.0], [-2.0, -2.0, 2.2], color="black", alpha=0.8)
     x0, x1, y0, y1 = canvas.extent
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
@@ -62,8 +51,9 @@ def plot_frame(frame: MapFrame, path, *, canvas: Canvas = Canvas(), classes: Cla
     """Write a BEV plot of ``frame`` to ``path`` (PNG) and return the path.
 
     The axes are the canvas extent in metres (x right, y forward, ``origin="lower"``
-    orientation: forward is up); class colours as MapTR (divider orange, ped_crossing blue,
-    boundary red); ground truth solid, predictions dashed; the ego is a black triangle.
+    orientation: forward is up); the library's palette (:mod:`geomap._palette`, as ``geomap viz``):
+    class colours as MapTR (divider orange, ped_crossing blue, boundary red), ground truth thick
+    and pale, predictions thin with a dot per point; the ego is a black triangle.
 
     Args:
         frame: the frame to draw.
@@ -89,7 +79,8 @@ def plot_frame(frame: MapFrame, path, *, canvas: Canvas = Canvas(), classes: Cla
     fig, ax = plt.subplots(figsize=(w + 0.8, min(h, 12) + 0.6))
     try:
         draw_frame(ax, frame, canvas=canvas, classes=classes, show_dt=show_dt, score_threshold=score_threshold)
-        ax.legend(fontsize=6, loc="upper right")
+        ax.legend(handles=style_handles(classes, predictions=show_dt and bool(frame.dt)), fontsize=6,
+                  loc="upper right")
         fig.tight_layout()
         save_figure(fig, path, dpi=dpi)
     finally:

@@ -1,8 +1,10 @@
 """Pictures of a run: BEV overlays, camera views with projected vectors, learning curves (PNG).
 
-All plots use matplotlib's Agg backend. BEV plots are in metres with the canvas extent
-(x right, y forward, ``origin="lower"``): ground truth as thick pale lines, predictions as thin
-lines with their score; camera views draw both projected onto the images with ``rig.project``.
+All plots use matplotlib's Agg backend and the library's palette (:mod:`geomap._palette`: one
+colour per class, ground truth thick and pale, predictions thin with a dot per point, the same
+in ``geomap data show``). BEV plots are in metres with the canvas extent (x right, y forward,
+``origin="lower"``), the score threshold and the count of drawn predictions in the title;
+camera views draw both projected onto the images with ``rig.project``.
 """
 from __future__ import annotations
 
@@ -16,29 +18,64 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from geomap._io import FileFormatError, save_figure  # noqa: E402
+from geomap._palette import GT_STYLE, PRED_STYLE, class_colour, style_handles  # noqa: E402
 from geomap.classes import DEFAULT_CLASSES  # noqa: E402
 
-__all__ = ["draw_bev", "save_bev", "draw_camera_views", "plot_learning_curves", "read_log", "CLASS_COLOURS"]
+__all__ = ["draw_bev", "save_bev", "draw_camera_views", "plot_learning_curves", "read_log",
+           "prediction_counts"]
 
-CLASS_COLOURS = ("tab:orange", "tab:blue", "tab:green", "tab:red", "tab:purple", "tab:brown")
 
-
-def _save(fig, path) -> Path:
-    """Lay out, write (parents created) and close a figure."""
-    fig.tight_layout()
+def _save(fig, path, rect=(0, 0, 1, 1)) -> Path:
+    """Lay out (inside ``rect``, figure fractions), write (parents created) and close a figure."""
+    fig.tight_layout(rect=rect)
     try:
         return save_figure(fig, path, dpi=110)  # atomic; parents created
     finally:
         plt.close(fig)
 
 
-def _colour(cid: int) -> str:
-    return CLASS_COLOURS[cid % len(CLASS_COLOURS)]
+def _colour(cid: int, classes=DEFAULT_CLASSES) -> str:
+    return class_colour(int(cid), classes)
+
+
+def _shown(el, score_threshold: float) -> bool:
+    return el.score is None or el.score >= score_threshold
+
+
+def prediction_counts(frame, score_threshold: float = 0.3) -> tuple[int, int, float | None]:
+    """How many of a frame's predictions a picture draws.
+
+    Args:
+        frame: a :class:`geomap.data.MapFrame`.
+        score_threshold: predictions scoring below it are not drawn (unscored ones are).
+
+    Returns:
+        ``(drawn, total, best)``: the predictions drawn, all predictions, the best score
+        (``None`` without scored predictions).
+
+    Example:
+        >>> from geomap.data import MapElement, MapFrame
+        >>> f = MapFrame(dt=[MapElement(0, [[0, 0], [0, 5]], score=0.2), MapElement(2, [[1, 0], [1, 5]], score=0.6)])
+        >>> prediction_counts(f, 0.3), prediction_counts(f, 0.9)
+        ((1, 2, 0.6), (0, 2, 0.6))
+    """
+    scores = [float(e.score) for e in frame.dt if e.score is not None]
+    drawn = sum(_shown(e, score_threshold) for e in frame.dt)
+    return drawn, len(frame.dt), (max(scores) if scores else None)
+
+
+def _threshold_title(frame, score_threshold: float) -> str:
+    drawn, total, _ = prediction_counts(frame, score_threshold)
+    return f"predictions with score >= {score_threshold:g}: {drawn} of {total}"
 
 
 def draw_bev(frame, canvas, *, ax=None, classes=DEFAULT_CLASSES, score_threshold: float = 0.3,
              background=None, title: str | None = None):
     """Draw a frame's ground truth and predictions in the BEV plane.
+
+    Ground truth thick and pale, predictions thin with a dot per point, both in the class colour
+    (:mod:`geomap._palette`); the legend names the classes and the two styles, the title gives
+    the score threshold and how many predictions reach it.
 
     Args:
         frame: a :class:`geomap.data.MapFrame` (``gt`` and/or ``dt``).
@@ -70,22 +107,22 @@ def draw_bev(frame, canvas, *, ax=None, classes=DEFAULT_CLASSES, score_threshold
     for el in frame.gt:
         p = el.points
         if len(p):
-            ax.plot(p[:, 0], p[:, 1], color=_colour(el.class_id), lw=4, alpha=0.35, solid_capstyle="round")
+            ax.plot(p[:, 0], p[:, 1], color=_colour(el.class_id, classes), **GT_STYLE)
     for el in frame.dt:
-        if el.score is not None and el.score < score_threshold:
+        if not _shown(el, score_threshold):
             continue
         p = el.points
-        ax.plot(p[:, 0], p[:, 1], color=_colour(el.class_id), lw=1.2, marker=".", ms=2)
+        ax.plot(p[:, 0], p[:, 1], color=_colour(el.class_id, classes), **PRED_STYLE)
     ax.plot([0], [0], marker="^", color="k", ms=6)
     ax.set_xlim(*canvas.x_range)
     ax.set_ylim(*canvas.y_range)
     ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    handles = [plt.Line2D([], [], color=_colour(c.id), lw=2, label=c.name) for c in classes]
-    ax.legend(handles=handles, loc="upper right", fontsize=6)
-    if title:
-        ax.set_title(title, fontsize=8)
+    ax.set_xlabel("x (m, right)")
+    ax.set_ylabel("y (m, forward)")
+    ax.legend(handles=style_handles(classes, predictions=bool(frame.dt)), loc="upper right", fontsize=6)
+    lines = ([title] if title else []) + ([_threshold_title(frame, score_threshold)] if frame.dt else [])
+    if lines:
+        ax.set_title("\n".join(lines), fontsize=7)
     return ax
 
 
@@ -173,8 +210,7 @@ def draw_camera_views(frame, rig, canvas, path, *, images=None, seed: int = 0, c
     cols = 3 if c > 3 else c
     rows = int(np.ceil(c / cols))
     fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 2.2 * rows), squeeze=False)
-    elements = [(e, True) for e in frame.gt] + [(e, False) for e in frame.dt
-                                                 if e.score is None or e.score >= score_threshold]
+    elements = [(e, True) for e in frame.gt] + [(e, False) for e in frame.dt if _shown(e, score_threshold)]
     projected = []
     for el, is_gt in elements:
         p = _densify(np.asarray(el.points, dtype=np.float64))
@@ -195,12 +231,16 @@ def draw_camera_views(frame, rig, canvas, path, *, images=None, seed: int = 0, c
             if ok.sum() < 2:
                 continue
             pts = np.where(ok[:, None], uv[i], np.nan)  # breaks the line where it leaves the view
-            ax.plot(pts[:, 0], pts[:, 1], color=_colour(el.class_id), lw=3 if is_gt else 1.0,
-                    alpha=0.4 if is_gt else 1.0)
+            style = GT_STYLE if is_gt else {k: v for k, v in PRED_STYLE.items() if k not in ("marker", "ms")}
+            ax.plot(pts[:, 0], pts[:, 1], color=_colour(el.class_id, classes), **style)
         ax.set_xlim(0, w)
         ax.set_ylim(h, 0)
         ax.set_title(names[i] if i < len(names) else f"cam{i}", fontsize=7)
-    return _save(fig, path)
+    fig.legend(handles=style_handles(classes, predictions=bool(frame.dt)), loc="lower center",
+               ncol=len(classes) + 2, fontsize=6, frameon=False)
+    if frame.dt:
+        fig.suptitle(_threshold_title(frame, score_threshold), fontsize=7)
+    return _save(fig, path, rect=(0, 0.05, 1, 0.97 if frame.dt else 1))
 
 
 def read_log(path) -> list[dict]:
@@ -263,8 +303,34 @@ def _smooth(y: np.ndarray, k: int) -> np.ndarray:
     return np.concatenate([y[: k - 1] * np.nan, s])
 
 
+# line style and marker of the k-th run of a comparison (the colour is the class's)
+_RUN_STYLES = (("-", "o"), ("--", "s"), (":", "^"), ("-.", "D"))
+
+
+def _plot_val(ax, va, key, label, ls, marker) -> None:
+    """One run's validation curves of one metric: the mean thick and black, each class in its
+    colour (:mod:`geomap._palette`), the run told apart by its line style."""
+    pts = [(r["step"], r[key]) for r in va if key in r]
+    if not pts:
+        return
+    steps = [s for s, _ in pts]
+    prefix = f"{label} " if label else ""
+    ax.plot(steps, [d["mean"] for _, d in pts], color="k", marker=marker, ms=4, lw=1.8, ls=ls,
+            label=f"{prefix}mean")
+    names = [c.name for c in DEFAULT_CLASSES]  # a fixed order: the same colour per class
+    found = [c for c in pts[-1][1] if c != "mean"]
+    ordered = [c for c in names if c in found] + sorted(c for c in found if c not in names)
+    for j, cls in enumerate(ordered):
+        cid = DEFAULT_CLASSES.ids[names.index(cls)] if cls in names else len(names) + j
+        ax.plot(steps, [d.get(cls, np.nan) for _, d in pts], color=class_colour(cid), lw=1.0, ls=ls,
+                marker=marker, ms=2.5, alpha=0.9, label=f"{prefix}{cls}")
+
+
 def plot_learning_curves(runs, path, *, title: str | None = None) -> Path:
     """Loss and validation metrics against the step, for one run or several (PNG).
+
+    AP in points (0-100): the mean black, each class in its colour (the palette of every BEV
+    picture); several runs differ in line style and marker.
 
     Args:
         runs: a log path, a list of records, or ``{label: log path or records}`` to compare.
@@ -288,31 +354,21 @@ def plot_learning_curves(runs, path, *, title: str | None = None) -> Path:
     items = [(lab, read_log(r) if isinstance(r, (str, Path)) else list(r)) for lab, r in items]
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
     for k, (label, recs) in enumerate(items):
-        colour = f"C{k}"
+        ls, marker = _RUN_STYLES[k % len(_RUN_STYLES)]
+        colour = "0.15"  # black like the means: colours are the classes'
         tr = [r for r in recs if r.get("kind") == "train"]
         if tr:
             x = np.array([r["step"] for r in tr])
             y = np.array([r["loss"] for r in tr], dtype=np.float64)
-            axes[0].plot(x, y, color=colour, alpha=0.25, lw=0.8)
-            axes[0].plot(x, _smooth(y, max(1, len(y) // 30)), color=colour, lw=1.5, label=label)
+            axes[0].plot(x, y, color=colour, alpha=0.25, lw=0.8, ls=ls)
+            axes[0].plot(x, _smooth(y, max(1, len(y) // 30)), color=colour, lw=1.5, ls=ls, label=label)
         va = [r for r in recs if r.get("kind") == "val"]
         for ax, key in ((axes[1], "ap_raster"), (axes[2], "ap_chamfer")):
-            pts = [(r["step"], r[key]) for r in va if key in r]
-            if not pts:
-                continue
-            steps = [s for s, _ in pts]
-            ax.plot(steps, [d["mean"] for _, d in pts], color=colour, marker="o", lw=1.8,
-                    label=f"{label} mean" if label else "mean")
-            names = [c.name for c in DEFAULT_CLASSES]  # a fixed order: the same line style per class
-            found = [c for c in pts[-1][1] if c != "mean"]
-            ordered = [c for c in names if c in found] + sorted(c for c in found if c not in names)
-            for j, cls in enumerate(ordered):
-                ax.plot(steps, [d.get(cls, np.nan) for _, d in pts], color=colour, lw=0.8,
-                        ls=(":", "--", "-.")[j % 3], alpha=0.8, label=f"{label + ' ' if label else ''}{cls}")
+            _plot_val(ax, va, key, label, ls, marker)
     axes[0].set_title("training loss (total)")
     axes[0].set_yscale("log")
-    axes[1].set_title("val AP_raster (points)")
-    axes[2].set_title("val AP_Chamfer (points)")
+    axes[1].set_title("val AP_raster (points, 0-100)")
+    axes[2].set_title("val AP_Chamfer (points, 0-100)")
     for ax in axes:
         ax.set_xlabel("step")
         ax.grid(alpha=0.3)

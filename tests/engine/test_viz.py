@@ -52,3 +52,60 @@ def test_curves_from_log(tmp_path):
     assert out.read_bytes()[:4] == b"\x89PNG"
     with pytest.raises(FileNotFoundError, match="log: no such file"):
         read_log(tmp_path / "none.jsonl")
+
+
+def test_one_palette_for_viz_and_data_show():
+    """geomap viz and geomap data show draw a class in the same colour, ground truth thick and pale,
+    predictions thin, and the legend names both styles."""
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import to_hex
+
+    from geomap._palette import GT_STYLE, PRED_STYLE, class_colour
+    from geomap.data.plot import draw_frame
+
+    f = MapFrame(gt=[MapElement(1, [[0, 0], [4, 0], [4, 3], [0, 0]])], dt=[MapElement(1, [[0, 0.5], [4, 0.5]], 0.9)])
+    ax_viz = draw_bev(f, Canvas())
+    _, ax_show = plt.subplots()
+    draw_frame(ax_show, f)
+    blue = "#1f77b4"  # ped_crossing, MapTR's blue
+    assert class_colour(1) == blue
+    for ax in (ax_viz, ax_show):
+        drawn = [(to_hex(line.get_color()), line.get_linewidth(), line.get_alpha()) for line in ax.lines
+                 if len(line.get_xdata()) > 1]
+        assert (blue, GT_STYLE["lw"], GT_STYLE["alpha"]) in drawn and (blue, PRED_STYLE["lw"], PRED_STYLE["alpha"]) in drawn
+    labels = [t.get_text() for t in ax_viz.get_legend().get_texts()]
+    assert labels[-2:] == ["ground truth", "prediction"]
+
+
+def test_threshold_in_title_and_drawn_line():
+    from geomap.cli.train_cmd import drawn_line
+    from geomap.engine.viz import prediction_counts
+
+    f = MapFrame(gt=[MapElement(0, [[0, -10], [0, 10]])],
+                 dt=[MapElement(0, [[1, -10], [1, 10]], 0.25), MapElement(2, [[5, 0], [6, 1]], 0.1)])
+    assert prediction_counts(f, 0.3) == (0, 2, 0.25) and prediction_counts(f, 0.2) == (1, 2, 0.25)
+    ax = draw_bev(f, Canvas(), score_threshold=0.3, title="frame 0")
+    assert ax.get_title() == "frame 0\npredictions with score >= 0.3: 0 of 2"
+    assert drawn_line(f, 0.2) == "drew 1 of 2 predictions (best score 0.25, threshold 0.2)"
+    assert drawn_line(f, 0.3).endswith("none reaches the threshold, lower it with --score")
+
+
+def test_curves_colour_each_class(tmp_path, monkeypatch):
+    """Each class's validation line has its palette colour, the mean is black."""
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import to_hex
+
+    from geomap._palette import class_colour
+    from geomap.engine import viz
+
+    seen = {}
+    monkeypatch.setattr(viz, "_save", lambda fig, path, rect=None: seen.setdefault("fig", fig) and path)
+    recs = [{"kind": "train", "step": 1, "loss": 1.0},
+            {"kind": "val", "step": 1, "ap_chamfer": {"divider": 1.0, "ped_crossing": 2.0, "boundary": 3.0, "mean": 2.0}}]
+    plot_learning_curves(recs, tmp_path / "c.png")
+    ax = seen["fig"].axes[2]
+    colours = {line.get_label(): to_hex(line.get_color()) for line in ax.lines}
+    assert colours == {"mean": "#000000", "divider": class_colour(0), "ped_crossing": class_colour(1),
+                       "boundary": class_colour(2)}
+    assert len(set(colours.values())) == 4
+    plt.close(seen["fig"])
