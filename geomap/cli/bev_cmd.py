@@ -175,18 +175,84 @@ def run_views(args) -> int:
     _write_png(out / "bev_painted.png", painted)
     _write_png(out / "bev_lifted.png", lifted)
     _write_png(out / "coverage.png", coverage)
+    _coverage_plot(out / "coverage_plot.png", cov[0].cpu().numpy(), canvas, name)
     _overview(out / "overview.png", rig, cams, painted, lifted, coverage, canvas, name)
     n_lidar = 0 if args.no_lidar else _lidar_pngs(out, frame, rig, canvas, view_seed, cams, not args.no_occluders,
-                                                  (args.relief, appearance))
+                                                  (args.relief, appearance), name)
     steps.update()
     steps.close()
     print(f"{name}: {len(rig)} cameras {rig.image_size[0]}x{rig.image_size[1]}, "  # --quiet: only the bar
-          f"coverage {float(cov.mean()):.1%} of the canvas, wrote {len(rig) + 4 + n_lidar} PNGs to {out}")
+          f"coverage {float(cov.mean()):.1%} of the canvas, wrote {len(rig) + 5 + n_lidar} PNGs to {out} "
+          f"(*_plot.png and overview.png with axes in metres and legends; the other BEV PNGs one pixel per cell)")
 
 
-def _lidar_pngs(out, frame, rig, canvas, seed, cams, occluders, world=(0.0, None)) -> int:
-    """The scene's synthetic sweep in BEV (intensity) and in every camera (depth), on the cameras'
-    ``world`` ``(relief, appearance)``; returns the PNG count."""
+def _bev_axes(ax, canvas, title: str) -> None:
+    """Metres on both axes, forward up, the ego marked, a title."""
+    ax.plot([0], [0], marker="^", color="tab:red", mec="w", ms=8, ls="none", label="ego (forward up)")
+    ax.set_xlim(*canvas.x_range)
+    ax.set_ylim(*canvas.y_range)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m, right)")
+    ax.set_ylabel("y (m, forward)")
+    ax.set_title(title, fontsize=8)
+
+
+def _save_plot(fig, path) -> None:
+    import matplotlib.pyplot as plt
+
+    from geomap._io import save_figure
+
+    try:
+        fig.tight_layout()
+        save_figure(fig, path, dpi=100)
+    finally:
+        plt.close(fig)
+
+
+def _coverage_plot(path, cov: np.ndarray, canvas, title: str) -> None:
+    """Which BEV cells at least one camera sees (``cov`` ``(H, W)`` in {0, 1}, row 0 at y_min),
+    in metres, with a legend."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
+
+    fig, ax = plt.subplots(figsize=(3.6, 6.4))
+    ax.imshow(cov, origin="lower", extent=canvas.extent, cmap="gray", vmin=0, vmax=1, interpolation="nearest")
+    _bev_axes(ax, canvas, f"{title}\ncamera coverage: {float(cov.mean()):.1%} of the canvas")
+    handles = [Patch(facecolor="white", edgecolor="0.5", label="seen by >= 1 camera"),
+               Patch(facecolor="black", label="seen by none")] + ax.get_legend_handles_labels()[0]
+    ax.legend(handles=handles, loc="upper right", fontsize=6)
+    _save_plot(fig, path)
+
+
+def _lidar_plot(path, pts: np.ndarray, canvas, title: str) -> None:
+    """A sweep's points in BEV (metres), coloured by intensity, with a colour bar and a legend."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(4.2, 6.4))
+    ax.set_facecolor("black")
+    inside = ((pts[:, 0] >= canvas.x_range[0]) & (pts[:, 0] <= canvas.x_range[1])
+              & (pts[:, 1] >= canvas.y_range[0]) & (pts[:, 1] <= canvas.y_range[1]))
+    from matplotlib.lines import Line2D
+
+    sc = ax.scatter(pts[inside, 0], pts[inside, 1], c=pts[inside, 3], s=0.6, cmap="turbo", vmin=0, vmax=127.5,
+                    linewidths=0)
+    _bev_axes(ax, canvas, f"{title}\nLiDAR sweep, coloured by intensity")
+    fig.colorbar(sc, ax=ax, fraction=0.06, pad=0.02).set_label("intensity (paint returns brighter)", fontsize=7)
+    handles = [Line2D([], [], marker="o", color="tab:cyan", ms=3, ls="none",
+                      label=f"LiDAR return ({int(inside.sum())} in range)")] + ax.get_legend_handles_labels()[0]
+    ax.legend(handles=handles, loc="upper right", fontsize=6)
+    _save_plot(fig, path)
+
+
+def _lidar_pngs(out, frame, rig, canvas, seed, cams, occluders, world=(0.0, None), title: str = "") -> int:
+    """The scene's synthetic sweep in BEV (intensity; one pixel per cell and a plot in metres) and in
+    every camera (depth), on the cameras' ``world`` ``(relief, appearance)``; returns the PNG count."""
     import cv2
     import torch
 
@@ -201,6 +267,7 @@ def _lidar_pngs(out, frame, rig, canvas, seed, cams, occluders, world=(0.0, None
     bev = np.zeros((h, w, 3), np.uint8)
     bev[uv[ok, 1], uv[ok, 0]] = lut[np.clip(pts[ok, 3] * 2.0, 0, 255).astype(np.uint8)]
     _write_png(out / "lidar_bev.png", bev[::-1])
+    _lidar_plot(out / "lidar_bev_plot.png", pts, canvas, title)
     puv, valid = rig.project(torch.as_tensor(pts[:, :3], dtype=rig.dtype))
     depth = np.linalg.norm(pts[:, :3] - rig.centres.cpu().numpy()[:, None], axis=-1)  # (C, N)
     for c, name in enumerate(rig.names):
@@ -210,7 +277,7 @@ def _lidar_pngs(out, frame, rig, canvas, seed, cams, occluders, world=(0.0, None
             colour = tuple(int(x) for x in lut[int(np.clip(255 * (1 - d / 50.0), 0, 255))])
             cv2.circle(img, (int(round(u)), int(round(v))), 1, colour, -1)
         _write_png(out / f"lidar_{name}.png", img)
-    return len(rig) + 1
+    return len(rig) + 2
     return 0
 
 
@@ -232,12 +299,12 @@ def _overview(path, rig, cams, painted, lifted, coverage, canvas, title):
         ax.set_title(names[i], fontsize=9)
         ax.axis("off")
     ext = canvas.extent
-    for j, (img, label) in enumerate(((painted, "painted BEV"), (lifted, "lifted BEV"), (coverage, "coverage"))):
+    for j, (img, label) in enumerate(((painted, "painted BEV"), (lifted, "lifted BEV"), (coverage, "coverage (white: seen by >= 1 camera)"))):
         ax = fig.add_subplot(grid[nrows:, 2 * j:2 * j + 2])
         ax.imshow(img, extent=ext, cmap="gray" if img.ndim == 2 else None)  # rows already flipped: forward up
         ax.set_title(label, fontsize=9)
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
+        ax.set_xlabel("x (m, right)")
+        ax.set_ylabel("y (m, forward)")
     fig.suptitle(title)
     fig.tight_layout()
     from geomap._io import save_figure

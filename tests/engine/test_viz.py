@@ -109,3 +109,28 @@ def test_curves_colour_each_class(tmp_path, monkeypatch):
                        "boundary": class_colour(2)}
     assert len(set(colours.values())) == 4
     plt.close(seen["fig"])
+
+
+def test_views_plots_have_metre_axes_and_legends(monkeypatch, tmp_path):
+    """geomap views' coverage and LiDAR plots: axes in metres over the canvas, a legend, the data shown."""
+    import matplotlib.pyplot as plt
+
+    from geomap.cli import bev_cmd
+
+    figs = []
+    monkeypatch.setattr(bev_cmd, "_save_plot", lambda fig, path: figs.append(fig))
+    canvas = Canvas(height=20, width=10)
+    cov = np.zeros((20, 10))
+    cov[10:] = 1.0  # the forward half seen
+    bev_cmd._coverage_plot(tmp_path / "c.png", cov, canvas, "t")
+    pts = np.array([[0.0, 5.0, 0.0, 10.0], [3.0, -4.0, 0.0, 100.0], [40.0, 0.0, 0.0, 5.0]])  # the last out of range
+    bev_cmd._lidar_plot(tmp_path / "l.png", pts, canvas, "t")
+    for fig, expected in zip(figs, (["seen by >= 1 camera", "seen by none", "ego (forward up)"],
+                                    ["LiDAR return (2 in range)", "ego (forward up)"])):
+        ax = fig.axes[0]
+        assert ax.get_xlabel() == "x (m, right)" and ax.get_ylabel() == "y (m, forward)"
+        assert ax.get_xlim() == (-15.0, 15.0) and ax.get_ylim() == (-30.0, 30.0)
+        assert [t.get_text() for t in ax.get_legend().get_texts()] == expected
+        plt.close(fig)
+    assert "50.0% of the canvas" in figs[0].axes[0].get_title()
+    np.testing.assert_array_equal(figs[1].axes[0].collections[0].get_array(), [10.0, 100.0])
