@@ -444,7 +444,7 @@ def target_table(args, repeat, base_repeat):
             ratio = base["best_s"] / ours["best_s"]
             rows.append([kind, n, f"{size[0]}x{size[1]}", impl, f"{1e3 * base['best_s']:.0f}",
                          f"{base['extra_bytes'] / 2**20:.0f}", ms(ours), f"{1e3 * ours['median_s']:.2f}",
-                         f"{ours['extra_bytes'] / 2**20:.1f}", f"{ratio:.0f}x", f">= {target}x",
+                         f"{ours['extra_bytes'] / 2**20:.1f}", f"{ratio:.1f}x", f">= {target}x",
                          "yes" if ratio >= target else "NO"])
             print(fmt_row(rows[-1]), flush=True)
     return table(["case", "N", "H x W", "ours", "dense ms", "dense peak MB", "ours ms (best)", "ours ms (median)",

@@ -22,8 +22,10 @@ Usage::
     python benchmarks/resolution_sweep.py --device cuda --out benchmarks/results
 
 Writes ``<out>/resolution_sweep.md`` (``resolution_sweep_quick.md`` with ``--quick``) and
-PNG plots next to it; a hand-written reading between the markers ``<!-- reading -->`` and
-``<!-- /reading -->`` of an existing results file is kept.
+PNG plots next to it, by default in ``runs/resolution_sweep/`` (ignored by git, so a run leaves
+the checkout clean); only ``--out benchmarks/results`` rewrites the committed results. A
+hand-written reading between the markers ``<!-- reading -->`` and ``<!-- /reading -->`` of an
+existing results file is kept. The last line printed says where the results went.
 """
 from __future__ import annotations
 
@@ -37,6 +39,7 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent  # on sys.path when run as a script: `sweep` and `_machine` import
+DEFAULT_OUT = HERE.parent / "runs" / "resolution_sweep"  # ignored by git: a default run leaves the checkout clean
 
 import torch  # noqa: E402
 
@@ -462,7 +465,7 @@ def run(args, cfg: S.Config | None = None) -> dict:
 
 def write_results(res, args) -> Path:
     cfg = res["cfg"]
-    out_dir = Path(args.out)
+    out_dir = Path(args.out) if args.out is not None else DEFAULT_OUT
     out_dir.mkdir(parents=True, exist_ok=True)
     suffix = "_quick" if args.quick else ""
     path = out_dir / f"resolution_sweep{suffix}.md"
@@ -503,7 +506,9 @@ def build_argparser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="small study: fewer taus, shifts, elements and fit steps")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     p.add_argument("--dtype", default="float32", choices=("float32", "float64"))
-    p.add_argument("--out", default=str(HERE / "results"), help="results folder (default benchmarks/results)")
+    p.add_argument("--out", default=None,
+                   help="results folder (default: runs/resolution_sweep of the checkout, ignored by git); "
+                        "benchmarks/results rewrites the committed results")
     p.add_argument("--sources", nargs="+", default=["synthetic", "av2"], choices=("synthetic", "av2"))
     p.add_argument("--resolutions", nargs="+", help="override, e.g. 64x32 256x128")
     p.add_argument("--threads", type=int, default=1,
@@ -524,7 +529,10 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     res = run(args)
     path = write_results(res, args)
-    print(f"written {path}", file=sys.stderr)
+    plots_note = "" if args.no_plots else " and its plots"
+    committed = path.parent.resolve() == (HERE / "results").resolve()
+    print(f"results written to {path}{plots_note}"
+          + ("" if committed else " (not the committed results: --out benchmarks/results updates those)"))
     return 0
 
 

@@ -367,3 +367,26 @@ def test_smoke_tiny_run(tmp_path, monkeypatch):
     path.write_text(text.replace("(Write the reading", "KEEP ME (Write the reading"))
     rs.write_results(res, args)
     assert "KEEP ME" in path.read_text()
+    check_default_output_folder(res, tmp_path, monkeypatch)
+
+
+def check_default_output_folder(res, tmp_path, monkeypatch):
+    """Without --out the results go to the untracked runs/resolution_sweep/, and the last line says where."""
+    import contextlib
+    import io
+    import subprocess
+
+    root = Path(rs.__file__).resolve().parents[1]
+    assert rs.DEFAULT_OUT == root / "runs" / "resolution_sweep"
+    if (root / ".git").exists():
+        done = subprocess.run(["git", "check-ignore", "-q", str(rs.DEFAULT_OUT / "resolution_sweep_quick.md")],
+                              cwd=root)
+        assert done.returncode == 0, "runs/resolution_sweep/ must be ignored by git"
+    monkeypatch.setattr(rs, "DEFAULT_OUT", tmp_path / "default")
+    monkeypatch.setattr(rs, "run", lambda args: res)
+    stdout = io.StringIO()
+    with contextlib.redirect_stdout(stdout):
+        assert rs.main(["--quick", "--sources", "synthetic", "--quiet", "--no-plots"]) == 0
+    last = stdout.getvalue().strip().splitlines()[-1]
+    assert last == (f"results written to {tmp_path / 'default' / 'resolution_sweep_quick.md'} "
+                    "(not the committed results: --out benchmarks/results updates those)")
