@@ -346,6 +346,7 @@ def test_real_av2_elements_one_pixel_shift():
 # ----------------------------------------------------------------------------------------
 # smoke: the whole script on a tiny configuration
 # ----------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_smoke_tiny_run(tmp_path, monkeypatch):
     cfg = studies.Config(resolutions=[(32, 16), (64, 32)], taus=[2.0], poly_taus=[4.0], shift_mags=[0.5],
                          lines_per_source=3, polys_per_source=1, synthetic_frames=6, fit_steps=3,

@@ -33,6 +33,7 @@ def _probe(mode):
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not glibc_mallopt_available(), reason="needs glibc (Linux)")
 def test_retained_memory_is_reused_without_page_faults():
     system = _probe("system")

@@ -16,6 +16,7 @@ from geomap.engine.train import Trainer
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
+@pytest.mark.slow
 def test_camera_cpu_trains_with_gkt(tmp_path, capsys):
     cfg = load_config(CONFIGS / "camera_cpu.yaml")
     mc = cfg.model_config()

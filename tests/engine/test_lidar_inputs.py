@@ -48,6 +48,7 @@ def test_sweep_sees_the_camera_vehicles():
     assert set(fused) == {"images", "intrinsics", "cam_to_ego", "points"}
 
 
+@pytest.mark.slow
 def test_dataloader_workers_give_the_same_sweeps():
     canvas = Canvas().resized(64, 32)
     b = InputBuilder("lidar", canvas, lidar=SMALL)
@@ -78,6 +79,7 @@ def test_config_wiring():
         TrainConfig.from_dict({"data": {"input": "lidar"}, "model": {"input": "camera"}}).model_config()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("config", ["fusion_cpu", "lidar_cpu"])
 def test_train_cli_on_lidar_configs(tmp_path, capsys, config):
     from geomap.cli import main

@@ -27,6 +27,7 @@ def _steps(log):
     return [(r["kind"], r["step"]) for r in map(json.loads, log.read_text().splitlines())]
 
 
+@pytest.mark.slow
 def test_existing_out_dir_resume_and_log(tmp_path, config_file, capsys):
     """Training into an earlier run's out_dir is refused (names --resume and --force); a resume
     after a crash cuts the log back to the checkpoint's step and removes stale temporaries."""
@@ -62,6 +63,7 @@ def test_existing_out_dir_resume_and_log(tmp_path, config_file, capsys):
     assert [s for k, s in _steps(log) if k == "train"] == [1]
 
 
+@pytest.mark.slow
 def test_resume_refuses_other_settings(tmp_path, config_file, capsys):
     run = tmp_path / "r"
     assert main(_train_argv(tmp_path, steps=2) + ["--set", "eval.metrics=[raster]"]) == 0

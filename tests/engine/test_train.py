@@ -44,6 +44,7 @@ class TestSchedule:
 
 
 class TestResume:
+    @pytest.mark.slow
     def test_k_plus_m_equals_k_then_resume_m(self, tiny_cfg, tmp_path):
         full = Trainer(tiny_cfg(name="full", steps=6), progress=False)
         full.fit(validate=False, curves=False)
@@ -104,6 +105,7 @@ class TestNaNGuard:
 
 
 class TestOverfit:
+    @pytest.mark.slow
     def test_one_batch_loss_falls_and_ap_rises(self, tiny_cfg):
         from geomap import metrics
         clean = {f"data.noise.{k}": 0 for k in NoiseConfig().__dict__}
