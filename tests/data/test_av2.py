@@ -210,6 +210,7 @@ def test_virtual_poses(log, raw):
     assert ok >= 195
 
 
+@pytest.mark.slow
 def test_virtual_poses_beyond_map_capacity_stay_distinct(log):
     # more poses than fit at 2 m / 10 deg spacing: spacing is halved, poses stay distinct
     big = virtual_poses(log, 2000, seed=0)

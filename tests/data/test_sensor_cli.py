@@ -57,6 +57,7 @@ def test_missing_table_is_one_clear_cli_error(nuscenes_root, tmp_path, capsys):
     assert "nuScenes table folder not found" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_train_predict_eval_on_nuscenes(nuscenes_root, tmp_path, capsys):
     run = tmp_path / "run"
     args = ["train", "--config", str(CONFIGS / "nuscenes_mini_cpu.yaml"), "--quiet", "--out-dir", str(run)]
@@ -110,6 +111,7 @@ def test_eval_extended_ground_truth_as_predictions(nuscenes_root, tmp_path):
     assert result["chamfer"]["mAP"] == pytest.approx(1.0) and result["chamfer"]["carpark_area"] == pytest.approx(1.0)
 
 
+@pytest.mark.slow
 def test_train_from_frames_file_and_av2_sensor(nuscenes_root, av2_log, tmp_path):
     """The frames file alone is enough (data.source json, camera input); AV2 trains from its log."""
     frames = tmp_path / "train.json"

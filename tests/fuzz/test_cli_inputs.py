@@ -247,6 +247,7 @@ def test_av2_log(data):
 CONFIG = ROOT / "configs" / "quick_cpu.yaml"
 
 
+@pytest.mark.slow
 @FUZZ
 @given(data=st.data())
 def test_configs(data, monkeypatch):
@@ -320,6 +321,7 @@ def _resave(state, path):
                path)
 
 
+@pytest.mark.slow
 @FUZZ
 @given(data=st.data())
 def test_checkpoints(data):
@@ -357,6 +359,7 @@ LOG = [{"kind": "train", "step": s, "loss": 2.0 / s, "lr": 1e-3} for s in range(
       [{"kind": "val", "step": 5, "ap_raster": {"divider": 10.0, "mean": 10.0}, "ap_chamfer": {"mean": 5.0}}]
 
 
+@pytest.mark.slow
 @FUZZ
 @given(data=st.data())
 def test_training_logs(data):

@@ -118,6 +118,7 @@ class TestAgainstReference:
         frames = gen.make_frames(seed, 10, many=(seed == 1))
         assert_same(ap_chamfer(frames), ref.ap_chamfer_reference(frames), tol=0)
 
+    @pytest.mark.slow
     def test_mapframes_workers_and_chunks(self):
         frames = gen.make_frames(9, 40)
         mf = [MapFrame.from_toolkit(f, i) for i, f in enumerate(frames)]
