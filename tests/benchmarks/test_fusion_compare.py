@@ -51,6 +51,7 @@ def _write(tmp_path, run):
     p.write_text(json.dumps(run))
 
 
+@pytest.mark.slow
 def test_aggregates_the_per_run_files_in_input_order(tmp_path):
     for inp, rc, ap in (("fusion", "maptr", 30.0), ("camera", "mapvr", 20.0), ("lidar", "maptr", 10.0)):
         _write(tmp_path, _run(inp, rc, ap))

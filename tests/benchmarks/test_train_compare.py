@@ -71,6 +71,7 @@ def test_write_aggregates(tmp_path):
     assert tmp_path / "train_ablations_curves.png" in written
 
 
+@pytest.mark.slow
 def test_bev_picture_of_the_lowest_paired_seed(tmp_path):
     from geomap.data import MapElement, MapFrame
     from benchmarks.train_compare import draw_compare_bev

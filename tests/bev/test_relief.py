@@ -12,6 +12,7 @@ from geomap.data import MapElement, MapFrame
 from geomap.render.canvas import Canvas
 
 
+@pytest.mark.slow
 def test_hits_lie_on_the_surface_and_are_the_first_crossing():
     rig = CameraRig.nuscenes((24, 40), dtype=torch.float64)
     relief = GroundRelief.from_seed(5, strength=2.0)

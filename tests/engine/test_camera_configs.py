@@ -57,6 +57,7 @@ def test_maptr_tiny_gpu_config_builds_and_steps_on_cpu(tmp_path):
     assert not torch.equal(l4, tr.net.backbone.layer4[0].conv1.weight)
 
 
+@pytest.mark.slow
 def test_camera_world_cpu_builds_the_model_and_a_batch_of_the_rich_world():
     from geomap.bev.scene import Appearance
     from geomap.engine.stream import collate_train

@@ -105,6 +105,7 @@ def test_corrupted_checkpoint_is_refused(tmp_path, capsys):
     assert not (tmp_path / "o.json").exists()
 
 
+@pytest.mark.slow
 def test_train_and_predict_output_paths(tmp_path, config_file, capsys):
     """OSError on output paths (a folder, under a file) is one line, exit 2, for train and predict."""
     afile = tmp_path / "a_file"

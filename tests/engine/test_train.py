@@ -130,6 +130,7 @@ def _free_port():
 
 
 class TestDistributed:
+    @pytest.mark.slow
     def test_one_process_gloo_ddp_equals_plain(self, tiny_cfg, monkeypatch):
         import torch.distributed as dist
 

@@ -257,6 +257,7 @@ class TestExceptions:
             net(bad)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["maptr", "mapvr"])
 def test_overfit_one_batch(name):
     """Model + matcher + criterion learn: on one fixed batch the loss falls and the matched
