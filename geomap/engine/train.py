@@ -488,7 +488,7 @@ def _val_line(rec: dict) -> str:
     parts = [f"val @ step {rec['step']}:"]
     for key in ("ap_raster", "ap_chamfer"):
         if key in rec:
-            parts.append(f"{key} " + " ".join(f"{k}={v:.1f}" for k, v in rec[key].items()))
+            parts.append(f"{key} (points) " + " ".join(f"{k}={v:.1f}" for k, v in rec[key].items()))
     if "quality" in rec:
         q = rec["quality"]
         parts.append(f"jaggedness {q['pred']['jaggedness']:.3f} (gt {q['gt']['jaggedness']:.3f}) "
