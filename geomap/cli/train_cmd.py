@@ -166,28 +166,8 @@ def _predict(args) -> int:
     return 0
 
 
-def drawn_line(frame, threshold: float) -> str:
-    """What a BEV picture shows: ``drew N of M predictions (best score S, threshold T)``, with a
-    hint when none reaches the threshold.
-
-    Example:
-        >>> from geomap.data import MapElement, MapFrame
-        >>> f = MapFrame(dt=[MapElement(0, [[0, 0], [0, 5]], score=0.21)])
-        >>> drawn_line(f, 0.3)
-        'drew 0 of 1 predictions (best score 0.21, threshold 0.3): none reaches the threshold, lower it with --score'
-    """
-    from geomap.engine.viz import prediction_counts
-
-    drawn, total, best = prediction_counts(frame, threshold)
-    line = (f"drew {drawn} of {total} predictions (best score {'-' if best is None else f'{best:.2f}'}, "
-            f"threshold {threshold:g})")
-    if total and not drawn:
-        line += ": none reaches the threshold, lower it with --score"
-    return line
-
-
 def _viz(args) -> int:
-    from geomap.engine.viz import plot_learning_curves, save_bev
+    from geomap.engine.viz import drawn_line, plot_learning_curves, save_bev
 
     if args.log:
         runs = {}

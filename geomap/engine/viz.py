@@ -22,7 +22,7 @@ from geomap._palette import GT_STYLE, PRED_STYLE, class_colour, style_handles  #
 from geomap.classes import DEFAULT_CLASSES  # noqa: E402
 
 __all__ = ["draw_bev", "save_bev", "draw_camera_views", "plot_learning_curves", "read_log",
-           "prediction_counts"]
+           "prediction_counts", "drawn_line"]
 
 
 def _save(fig, path, rect=(0, 0, 1, 1)) -> Path:
@@ -62,6 +62,31 @@ def prediction_counts(frame, score_threshold: float = 0.3) -> tuple[int, int, fl
     scores = [float(e.score) for e in frame.dt if e.score is not None]
     drawn = sum(_shown(e, score_threshold) for e in frame.dt)
     return drawn, len(frame.dt), (max(scores) if scores else None)
+
+
+def drawn_line(frame, threshold: float) -> str:
+    """What a BEV picture shows: ``drew N of M predictions (best score S, threshold T)``, with a
+    hint when none reaches the threshold (``geomap viz`` prints it for every picture).
+
+    Args:
+        frame: a :class:`geomap.data.MapFrame`.
+        threshold: the score threshold of the picture.
+
+    Returns:
+        The line.
+
+    Example:
+        >>> from geomap.data import MapElement, MapFrame
+        >>> f = MapFrame(dt=[MapElement(0, [[0, 0], [0, 5]], score=0.21)])
+        >>> drawn_line(f, 0.3)
+        'drew 0 of 1 predictions (best score 0.21, threshold 0.3): none reaches the threshold, lower it with --score'
+    """
+    drawn, total, best = prediction_counts(frame, threshold)
+    line = (f"drew {drawn} of {total} predictions (best score {'-' if best is None else f'{best:.2f}'}, "
+            f"threshold {threshold:g})")
+    if total and not drawn:
+        line += ": none reaches the threshold, lower it with --score"
+    return line
 
 
 def _threshold_title(frame, score_threshold: float) -> str:

@@ -78,8 +78,7 @@ def test_one_palette_for_viz_and_data_show():
 
 
 def test_threshold_in_title_and_drawn_line():
-    from geomap.cli.train_cmd import drawn_line
-    from geomap.engine.viz import prediction_counts
+    from geomap.engine.viz import drawn_line, prediction_counts
 
     f = MapFrame(gt=[MapElement(0, [[0, -10], [0, 10]])],
                  dt=[MapElement(0, [[1, -10], [1, 10]], 0.25), MapElement(2, [[5, 0], [6, 1]], 0.1)])
