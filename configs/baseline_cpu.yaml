@@ -1,5 +1,5 @@
 # The CPU baseline: the tiny model at the budget where its validation curve is flat, on one core
-# (about 20 minutes for maptr, 30 for mapvr, with two runs side by side on a 2-core machine).
+# (run times with their machine: wall_s of benchmarks/results/train_runs/compare/*.json).
 # Measured against quick_cpu's input (benchmarks/results/train_tuning.md, section 3): a 256 x 128
 # input raster (0.23 m / px) and a 64 x 32 BEV grid (quick_cpu: 128 x 64 input resampled to
 # 50 x 25) gave +4.9 AP_Chamfer and +5.5 AP_raster at 3,000 steps for 1.3x the step time.

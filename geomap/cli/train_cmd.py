@@ -74,6 +74,7 @@ def _train(args) -> int:
                    allow_changes=args.allow_changes)
     val = result.get("last_val") or {}
     summary = {"step": result["step"], "checkpoint": result["checkpoint"], "step_time_s": result["step_time_s"],
+               **({"ap_unit": "points (0-100)"} if val else {}),
                **{k: val[k] for k in ("ap_raster", "ap_chamfer") if k in val}}
     print(json.dumps(summary, indent=1))
     return 0

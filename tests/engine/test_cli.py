@@ -23,6 +23,11 @@ def test_train_predict_eval_viz(tmp_path, capsys):
     printed = capsys.readouterr().out
     summary = json.loads(printed[printed.index("{"):])
     assert summary["step"] == 3 and "ap_raster" in summary and "ap_chamfer" in summary
+    assert summary["ap_unit"] == "points (0-100)"
+    from geomap.engine.train import _val_line
+
+    line = _val_line({"step": 2, "ap_raster": {"divider": 12.34, "mean": 5.0}, "ap_chamfer": {"mean": 31.71}})
+    assert line == "val @ step 2:  ap_raster (points) divider=12.3 mean=5.0  ap_chamfer (points) mean=31.7"
     run = tmp_path / "cli"
     assert (run / "last.pt").exists() and (run / "config.yaml").exists() and (run / "curves.png").exists()
     log = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
