@@ -10,7 +10,9 @@ ground-truth files instead (paired by sample token). ``raster`` writes exactly t
 ``{"line": {...}, "polygon": {...}}``, ``chamfer`` writes ``{"divider": ap, ..., "mAP": m}``,
 ``all`` writes ``{"raster": ..., "chamfer": ...}``. Every command also prints the polyline
 quality (:func:`geomap.metrics.polyline_quality`: jaggedness and spacing CV of the predictions
-scoring >= 0.3, and of the ground truth as the floor).
+scoring >= 0.3, and of the ground truth as the floor). The printed tables give AP in points
+(0-100, as the papers and the training logs); the ``--out`` JSON keeps the evaluators' own
+fractions (0-1), the layout the public toolkit and MapTR write.
 """
 from __future__ import annotations
 
@@ -126,12 +128,11 @@ def _quality(args, frames) -> str:
 
 def _print(out) -> None:
     from ..metrics.raster import raster_summary
-    from ..metrics.report import chamfer_table, raster_table
+    from ..metrics.report import chamfer_table, raster_table, summary_line
 
     if "raster" in out:
         print(raster_table(out["raster"]))
-        summ = raster_summary(out["raster"])
-        print("AP_raster (paper): " + "  ".join(f"{k} {v:.4f}" for k, v in summ.items()))
+        print(summary_line("AP_raster (paper)", raster_summary(out["raster"])))
     if "chamfer" in out:
         if "raster" in out:
             print()

@@ -40,7 +40,7 @@ def register(subparsers) -> None:
     p.add_argument("--maptr-layout", action="store_true",
                    help="write MapTR's submission layout instead (ground truth to <stem>_gt.json)")
     p.add_argument("--device", default=None, help="cpu / cuda (default: the config's)")
-    p.add_argument("--batch-size", type=int_range(1), default=4)
+    p.add_argument("--batch-size", type=int_range(1), default=4, help="frames per forward pass")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_predict)
 
@@ -74,6 +74,7 @@ def _train(args) -> int:
                    allow_changes=args.allow_changes)
     val = result.get("last_val") or {}
     summary = {"step": result["step"], "checkpoint": result["checkpoint"], "step_time_s": result["step_time_s"],
+               **({"ap_unit": "points (0-100)"} if val else {}),
                **{k: val[k] for k in ("ap_raster", "ap_chamfer") if k in val}}
     print(json.dumps(summary, indent=1))
     return 0
@@ -167,7 +168,7 @@ def _predict(args) -> int:
 
 
 def _viz(args) -> int:
-    from geomap.engine.viz import plot_learning_curves, save_bev
+    from geomap.engine.viz import drawn_line, plot_learning_curves, save_bev
 
     if args.log:
         runs = {}
@@ -200,7 +201,7 @@ def _viz(args) -> int:
         frame = data[k]
         png = save_bev(frame, out / f"frame_{k:04d}_bev.png", canvas, score_threshold=args.score,
                        titles=[frame.sample_token or f"frame {k}"])
-        print(f"wrote {png}")
+        print(f"wrote {png}: {drawn_line(frame, args.score)}")
         if args.cameras:
             from geomap.bev import CameraRig
             from geomap.engine.viz import draw_camera_views

@@ -346,6 +346,7 @@ def test_real_av2_elements_one_pixel_shift():
 # ----------------------------------------------------------------------------------------
 # smoke: the whole script on a tiny configuration
 # ----------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_smoke_tiny_run(tmp_path, monkeypatch):
     cfg = studies.Config(resolutions=[(32, 16), (64, 32)], taus=[2.0], poly_taus=[4.0], shift_mags=[0.5],
                          lines_per_source=3, polys_per_source=1, synthetic_frames=6, fit_steps=3,
@@ -367,3 +368,26 @@ def test_smoke_tiny_run(tmp_path, monkeypatch):
     path.write_text(text.replace("(Write the reading", "KEEP ME (Write the reading"))
     rs.write_results(res, args)
     assert "KEEP ME" in path.read_text()
+    check_default_output_folder(res, tmp_path, monkeypatch)
+
+
+def check_default_output_folder(res, tmp_path, monkeypatch):
+    """Without --out the results go to the untracked runs/resolution_sweep/, and the last line says where."""
+    import contextlib
+    import io
+    import subprocess
+
+    root = Path(rs.__file__).resolve().parents[1]
+    assert rs.DEFAULT_OUT == root / "runs" / "resolution_sweep"
+    if (root / ".git").exists():
+        done = subprocess.run(["git", "check-ignore", "-q", str(rs.DEFAULT_OUT / "resolution_sweep_quick.md")],
+                              cwd=root)
+        assert done.returncode == 0, "runs/resolution_sweep/ must be ignored by git"
+    monkeypatch.setattr(rs, "DEFAULT_OUT", tmp_path / "default")
+    monkeypatch.setattr(rs, "run", lambda args: res)
+    stdout = io.StringIO()
+    with contextlib.redirect_stdout(stdout):
+        assert rs.main(["--quick", "--sources", "synthetic", "--quiet", "--no-plots"]) == 0
+    last = stdout.getvalue().strip().splitlines()[-1]
+    assert last == (f"results written to {tmp_path / 'default' / 'resolution_sweep_quick.md'} "
+                    "(not the committed results: --out benchmarks/results updates those)")
