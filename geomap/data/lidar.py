@@ -2,7 +2,7 @@
 
 Every loader returns points as ``(N, 5)`` float32 ``(x, y, z, intensity, ring)`` in the geomap
 ego frame (x right, y forward, z up, metres), the layout the synthetic LiDAR
-(:func:`geomap.bev.lidar_sim.simulate_sweep`) produces, so that a model sees one format.
+(:func:`geomap.sim.simulate_sweep`) produces, so that a model sees one format.
 
 - **nuScenes** (``samples/LIDAR_TOP/*.pcd.bin`` and ``sweeps/LIDAR_TOP/*.pcd.bin``): float32
   records of five values ``(x, y, z, intensity, ring)`` in the sensor frame;
@@ -188,7 +188,7 @@ def model_points(points: np.ndarray, time_lag=None) -> np.ndarray:
 
     Args:
         points: ``(N, >= 4)`` with ``x, y, z, intensity`` first (e.g. ``(x, y, z, intensity,
-            ring)`` of a sweep file or of :func:`geomap.bev.lidar_sim.simulate_sweep`).
+            ring)`` of a sweep file or of :func:`geomap.sim.simulate_sweep`).
         time_lag: ``(N,)`` seconds from each point's sweep to the key frame (>= 0), or None for
             a single sweep (all 0).
 
