@@ -160,9 +160,9 @@ def run_views(args) -> int:
     rig = _rig(args.rig, args.image_size)
     steps.update()
     appearance = parse_appearance(args.appearance)
+    scene = _views_scene(args, frame, canvas, view_seed, appearance, rig)
     with torch.no_grad():
-        views = render_views(frame, rig, canvas, seed=view_seed, occluders=not args.no_occluders,
-                             relief=args.relief, appearance=appearance)
+        views = render_views(scene, rig)
         steps.update()
         bev, cov = lift_to_bev(views["images"], rig, canvas)
     steps.update()
@@ -178,8 +178,7 @@ def run_views(args) -> int:
     _write_png(out / "coverage.png", coverage)
     _coverage_plot(out / "coverage_plot.png", cov[0].cpu().numpy(), canvas, name)
     _overview(out / "overview.png", rig, cams, painted, lifted, coverage, canvas, name)
-    n_lidar = 0 if args.no_lidar else _lidar_pngs(out, frame, rig, canvas, view_seed, cams, not args.no_occluders,
-                                                  (args.relief, appearance), name)
+    n_lidar = 0 if args.no_lidar else _lidar_pngs(out, scene, rig, canvas, cams, name)
     steps.update()
     steps.close()
     print(f"{name}: {len(rig)} cameras {rig.image_size[0]}x{rig.image_size[1]}, "  # --quiet: only the bar
@@ -251,16 +250,28 @@ def _lidar_plot(path, pts: np.ndarray, canvas, title: str) -> None:
     _save_plot(fig, path)
 
 
-def _lidar_pngs(out, frame, rig, canvas, seed, cams, occluders, world=(0.0, None), title: str = "") -> int:
+def _views_scene(args, frame, canvas, seed: int, appearance, rig):
+    """The one synthetic world that ``geomap views`` shows to the cameras and to the LiDAR:
+    with the LiDAR on, the LiDAR config's scene (:func:`geomap.sim.frame_scene`: its poles
+    unless the appearance has its own), as a fusion sample sees it; else the cameras' own."""
+    from geomap.sim import LidarConfig, frame_scene, make_scene
+
+    if args.no_lidar:
+        return make_scene(frame, canvas=canvas, seed=seed, occluders=not args.no_occluders, relief=args.relief,
+                          appearance=appearance, dtype=rig.dtype)
+    return frame_scene(frame, LidarConfig(num_vehicles=None if not args.no_occluders else 0), canvas=canvas, seed=seed, relief=args.relief,
+                       appearance=appearance)
+
+
+def _lidar_pngs(out, scene, rig, canvas, cams, title: str = "") -> int:
     """The scene's synthetic sweep in BEV (intensity; one pixel per cell and a plot in metres) and in
-    every camera (depth), on the cameras' ``world`` ``(relief, appearance)``; returns the PNG count."""
+    every camera (depth): the same :class:`~geomap.sim.Scene` the cameras saw; returns the PNG count."""
     import cv2
     import torch
 
-    from geomap.sim import LidarConfig, simulate_sweep
+    from geomap.sim import simulate_sweep
 
-    pts = simulate_sweep(frame, LidarConfig(num_vehicles=None if occluders else 0), canvas=canvas, seed=seed,
-                         relief=world[0], appearance=world[1])
+    pts = simulate_sweep(scene)  # sensor noise seeded by the scene's seed
     h, w = canvas.size
     uv = np.floor(canvas.to_pixels(pts[:, :2].astype(np.float64))).astype(np.int64)
     ok = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
@@ -279,7 +290,6 @@ def _lidar_pngs(out, frame, rig, canvas, seed, cams, occluders, world=(0.0, None
             cv2.circle(img, (int(round(u)), int(round(v))), 1, colour, -1)
         _write_png(out / f"lidar_{name}.png", img)
     return len(rig) + 2
-    return 0
 
 
 def _overview(path, rig, cams, painted, lifted, coverage, canvas, title):

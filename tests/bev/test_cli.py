@@ -96,3 +96,31 @@ def test_export3d_flat(tmp_path, capsys):
     assert sorted(scene.geometry)[:3] == ["000_divider", "001_divider", "002_ped_crossing"]
     assert main(["export3d", str(frames_file(tmp_path)), "--out", str(out), "--sim2", "x.json"]) == 2
     assert "go together" in capsys.readouterr().err
+
+
+def test_views_cameras_and_lidar_see_one_scene(tmp_path, monkeypatch):
+    """``geomap views`` builds the world once: every object is placed once for both sensors, and
+    the LiDAR's poles (its config's default spacing) are in the camera images too."""
+    import geomap.sim.scene as scene_mod
+
+    calls = {}
+
+    def counting(fn):
+        def wrapper(*a, **k):
+            calls[fn.__name__] = calls.get(fn.__name__, 0) + 1
+            return fn(*a, **k)
+        return wrapper
+
+    for name in ("place_occluders", "scene_poles", "paint_bev"):
+        monkeypatch.setattr(scene_mod, name, counting(getattr(scene_mod, name)))
+    seen = []
+    import geomap.sim as sim
+
+    real = sim.render_views
+    monkeypatch.setattr(sim, "render_views", lambda scene, rig, **k: seen.append(scene) or real(scene, rig, **k))
+    rc = main(["views", "--seed", "3", "--out", str(tmp_path / "v"), "--image-size", "45", "80",
+               "--canvas-size", "100", "50", "--quiet"])
+    assert rc == 0
+    assert calls == {"place_occluders": 1, "scene_poles": 1, "paint_bev": 1}
+    assert len(seen) == 1 and len(seen[0].poles) > 0   # the LiDAR config's poles, seen by the cameras
+    assert (tmp_path / "v" / "lidar_bev.png").exists()
