@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator
 
 __all__ = ["FileFormatError", "gc_paused", "read_json", "atomic_path", "write_json", "write_bytes", "save_figure", "check_not_input",
+           "remove_stale_temporaries", "read_table",
            "read_frames", "read_frame_list", "write_frames", "TMP_GLOB"]
 
 TMP_GLOB = ".*.tmp*"  # the temporary files of atomic_path (a crash may leave one behind)
@@ -146,13 +147,81 @@ def _parse_json(path, what: str) -> tuple[Any, bytes]:
         raise FileFormatError(f"{path}: not valid JSON ({e})") from None
 
 
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):  # another user's live process (or no way to tell): keep its file
+        return True
+    return True
+
+
+STALE_AFTER_S = 3600.0
+"""A temporary file whose name holds no process id (an older layout) is stale after this long."""
+
+
+def remove_stale_temporaries(path) -> list[Path]:
+    """Remove the temporary files that interrupted atomic writes of ``path`` left beside it.
+
+    A temporary file of :func:`atomic_path` is named ``.<name>.<pid>.<random>.tmp<suffix>``; it
+    is stale when its process is gone (a crash, a ``kill -9``). Files of the older layout
+    (``.<name>.<random>.tmp<suffix>``, no process id) are stale after :data:`STALE_AFTER_S`
+    seconds. Temporary files of other targets and of live writers are kept.
+
+    Args:
+        path: the target file.
+
+    Returns:
+        The files removed.
+
+    Example:
+        >>> import tempfile, os
+        >>> d = tempfile.mkdtemp(); stale = os.path.join(d, ".a.json.999999999.x1.tmp.json")
+        >>> _ = open(stale, "w")
+        >>> [p.name for p in remove_stale_temporaries(os.path.join(d, "a.json"))], os.listdir(d)
+        (['.a.json.999999999.x1.tmp.json'], [])
+    """
+    import glob
+    import time
+
+    path = Path(path)
+    if not path.parent.is_dir():
+        return []
+    removed = []
+    now = time.time()
+    for name in glob.glob(glob.escape(str(path.parent / f".{path.name}.")) + "*.tmp" + glob.escape(path.suffix)):
+        p = Path(name)
+        middle = p.name[len(path.name) + 2:-len(".tmp" + path.suffix)]
+        pid = middle.split(".", 1)[0] if "." in middle else None
+        try:
+            stale = (not _pid_alive(int(pid))) if pid is not None and pid.isdigit() else \
+                now - p.stat().st_mtime > STALE_AFTER_S
+            if stale and p.is_file():
+                p.unlink()
+                removed.append(p)
+        except OSError:  # gone meanwhile, or not ours to remove
+            continue
+    return removed
+
+
+def _as_target_error(e: OSError, tmp: Path, path: Path) -> OSError:
+    """An error about the hidden temporary file, told about the target the user named."""
+    if e.filename is None or Path(str(e.filename)) in (tmp, path.parent):
+        return type(e)(e.errno, e.strerror or str(e), str(path))
+    return e
+
+
 @contextlib.contextmanager
 def atomic_path(path) -> Iterator[Path]:
     """A temporary path to write ``path``'s content to; moved over ``path`` on success.
 
     The temporary file sits in the target's folder (created if needed) and keeps its suffix
-    (writers that pick the format by extension still work). On any error it is removed and
-    the target is left as it was.
+    (writers that pick the format by extension still work); its name holds the writer's
+    process id, and the stale temporary files of the same target (a crash or ``kill -9``
+    during an earlier write) are removed first (:func:`remove_stale_temporaries`). On any
+    error it is removed and the target is left as it was; a file-system error names the
+    target, not the temporary file.
 
     Args:
         path: the final file.
@@ -172,7 +241,12 @@ def atomic_path(path) -> Iterator[Path]:
     if path.is_dir():
         raise IsADirectoryError(f"{path}: is a directory (expected a file path)")
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
+    remove_stale_temporaries(path)
+    try:
+        fd, name = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp" + path.suffix,
+                                    dir=path.parent)
+    except OSError as e:
+        raise _as_target_error(e, path.parent, path) from None
     os.close(fd)
     tmp = Path(name)
     try:
@@ -181,9 +255,11 @@ def atomic_path(path) -> Iterator[Path]:
         os.umask(mask)
         os.chmod(tmp, 0o666 & ~mask)  # as a plain open() would create it (mkstemp makes 0600)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         with contextlib.suppress(OSError):
             tmp.unlink()
+        if isinstance(e, OSError):
+            raise _as_target_error(e, tmp, path) from None
         raise
 
 
@@ -249,33 +325,126 @@ def write_json(obj, path) -> None:
     write_bytes(text.encode(), path)
 
 
-def check_not_input(out, inputs: Iterable, what: str = "--out") -> None:
-    """Refuse an output path that is one of the input files (it would be overwritten).
+def _inside(p: Path, folder: Path) -> bool:
+    try:
+        p.relative_to(folder)
+        return True
+    except ValueError:
+        return False
+
+
+def check_not_input(out, inputs: Iterable = (), what: str = "--out", *, folders: Iterable = ()) -> None:
+    """Refuse an output path that is an input file or lies inside a folder read as input.
+
+    The one guard of every command that writes: nothing it writes may land on a file it reads
+    (``inputs``) or anywhere inside a dataset folder it reads (``folders``: an Argoverse 2 log,
+    a nuScenes root), whatever the spelling (relative, ``..``, symbolic links). An output
+    folder (``geomap train``'s ``out_dir``) is checked the same way.
 
     Args:
         out: the output path (``None``: nothing to check).
-        inputs: the input paths (``None`` entries ignored).
+        inputs: the input files (``None`` entries ignored).
         what: the option name, for the message.
+        folders: the input folders (``None`` entries ignored).
+
+    Raises:
+        ValueError: naming ``what``, the output and the input it would overwrite.
 
     Example:
         >>> check_not_input("a.json", ["./a.json"])
         Traceback (most recent call last):
         ...
         ValueError: --out: a.json is also an input file (refusing to overwrite it; write elsewhere)
+        >>> check_not_input("log/frames.json", folders=["log"])
+        Traceback (most recent call last):
+        ...
+        ValueError: --out: log/frames.json is inside the input folder log (refusing to write into a dataset; write elsewhere)
     """
     if out is None:
         return
     o = Path(out)
+    ro = o.resolve()
     for i in inputs:
         if i is None:
             continue
         i = Path(i)
-        same = o.resolve() == i.resolve()
+        same = ro == i.resolve()
         if not same and o.exists() and i.exists():
             with contextlib.suppress(OSError):
                 same = os.path.samefile(o, i)
         if same:
             raise ValueError(f"{what}: {out} is also an input file (refusing to overwrite it; write elsewhere)")
+    for f in folders:
+        if f is None:
+            continue
+        rf = Path(f).resolve()
+        if _inside(ro, rf) or _inside(o.absolute(), Path(f).absolute()):
+            raise ValueError(f"{what}: {out} is inside the input folder {f} (refusing to write into a dataset; "
+                             f"write elsewhere)")
+
+
+def read_table(path, columns: Iterable[str], *, numeric: Iterable[str] = (), what: str = "table") -> dict:
+    """Read the ``columns`` of a feather (``.feather``/``.arrow``) or parquet file, checked.
+
+    The one reader of every table geomap reads (Argoverse 2 calibration, poses, scenarios,
+    LiDAR sweeps): each failure names the file; a missing column is named with the columns
+    found; ``numeric`` columns must hold finite numbers (the first bad row is named).
+
+    Args:
+        path: the file; its suffix picks the format (``.parquet``, else feather).
+        columns: the columns wanted.
+        numeric: those of ``columns`` that must be finite numbers.
+        what: what the file is, for the "not found" message.
+
+    Returns:
+        ``{column: numpy array}`` in the order of ``columns``.
+
+    Raises:
+        FileNotFoundError: no such file.
+        FileFormatError: not a readable table, a missing column, a non-numeric or non-finite value.
+
+    Example:
+        >>> import tempfile, os, pyarrow as pa, pyarrow.feather as feather
+        >>> p = os.path.join(tempfile.mkdtemp(), "t.feather")
+        >>> feather.write_feather(pa.table({"a": [1.0, 2.0]}), p)
+        >>> read_table(p, ["a"])["a"].tolist()
+        [1.0, 2.0]
+        >>> read_table(p, ["a", "fx_px"])
+        Traceback (most recent call last):
+        ...
+        geomap._io.FileFormatError: ...t.feather: missing column(s) ['fx_px'] (found ['a'])
+    """
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.feather as feather
+    import pyarrow.parquet as pq
+
+    path = Path(path)
+    columns, numeric = list(columns), set(numeric)
+    if not path.is_file():
+        raise FileNotFoundError(f"{what} not found: {path}")
+    fmt = "parquet" if path.suffix == ".parquet" else "feather"
+    try:
+        table = pq.read_table(str(path)) if fmt == "parquet" else feather.read_table(str(path))
+    except (pa.ArrowException, OSError, ValueError) as e:
+        raise FileFormatError(f"{path}: not a readable {fmt} file ({' '.join(str(e).split())[:200]})") from None
+    missing = [c for c in columns if c not in table.column_names]
+    if missing:
+        raise FileFormatError(f"{path}: missing column(s) {missing} (found {table.column_names})")
+    out = {}
+    for c in columns:
+        try:
+            a = np.asarray(table.column(c).to_numpy(zero_copy_only=False))
+        except (pa.ArrowException, ValueError) as e:
+            raise FileFormatError(f"{path}, column {c!r}: cannot be read ({e})") from None
+        if c in numeric:
+            if a.dtype.kind not in "iuf":
+                raise FileFormatError(f"{path}, column {c!r}: expected numbers, got {a.dtype}")
+            bad = np.flatnonzero(~np.isfinite(a)) if a.dtype.kind == "f" else ()
+            if len(bad):
+                raise FileFormatError(f"{path}, column {c!r}: expected finite numbers, got {a[bad[0]]} in row {bad[0]}")
+        out[c] = a
+    return out
 
 
 @gc_paused()  # building hundreds of thousands of elements: no collector passes meanwhile

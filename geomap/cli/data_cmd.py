@@ -62,11 +62,12 @@ def _why_empty(args) -> str:
     return "the input selects none"
 
 
-def _check(args, inputs) -> None:
-    """Values that enter here: checked before any work; the output may not be an input."""
+def _check(args, inputs, folders=()) -> None:
+    """Values that enter here: checked before any work; the output may not be an input file nor
+    lie inside a dataset folder read (``folders``)."""
     from .._io import check_not_input
 
-    check_not_input(args.out, inputs)
+    check_not_input(args.out, inputs, folders=folders)
     if Path(args.out).is_dir():
         raise IsADirectoryError(f"--out: {args.out} is a folder (expected a file path)")
     for k in ("x_range", "y_range"):
@@ -85,7 +86,7 @@ def _av2(args) -> int:
         raise ValueError("--rate: 0 (no logged poses) needs --virtual N > 0, else no frames are written")
     if args.seed < 0:
         raise ValueError(f"--seed: expected an integer >= 0, got {args.seed}")
-    _check(args, [])
+    _check(args, [], [args.log_dir])
     log = load_av2_log(args.log_dir)
     frames = av2_frames(log, rate=args.rate, virtual=args.virtual, seed=args.seed, canvas=_canvas(args),
                         progress=not args.quiet)
@@ -98,7 +99,7 @@ def _synthetic(args) -> int:
         raise ValueError(f"--seed: expected an integer >= 0, got {args.seed}")
     if not 0.0 <= args.real_fraction <= 1.0:
         raise ValueError(f"--real-fraction: expected a value in [0, 1], got {args.real_fraction}")
-    _check(args, [])
+    _check(args, [], args.real_map or ())
     world = SyntheticWorld(args.split, seed=args.seed, canvas=_canvas(args), length=args.frames,
                            real_maps=args.real_map or (), real_fraction=args.real_fraction)
     it = range(len(world))
@@ -132,7 +133,7 @@ def _lidar_summary(samples) -> str:
 def _nuscenes(args) -> int:
     if args.poses is None:  # a dataroot: the keyframes of a split with their six cameras
         from ..data.nuscenes_samples import nuscenes_samples
-        _check(args, [])
+        _check(args, [], [args.map_json])
         samples = nuscenes_samples(args.map_json, args.version, args.split, canvas=_canvas(args),
                                    classes=_classes(args), progress=not args.quiet, lidar_sweeps=args.lidar_sweeps)
         return _write_samples(samples, args, _lidar_summary(samples))
@@ -158,7 +159,7 @@ def _av2_sensor(args) -> int:
     for flag, v in (("--tolerance-ms", args.tolerance_ms), ("--lidar-tolerance-ms", args.lidar_tolerance_ms)):
         if not (math.isfinite(v) and v >= 0):
             raise ValueError(f"{flag}: expected a finite number of milliseconds >= 0, got {v}")
-    _check(args, [])
+    _check(args, [], [args.log_dir])
     res = av2_sensor_samples(args.log_dir, rate=args.rate, tolerance_ms=args.tolerance_ms, canvas=_canvas(args),
                              progress=not args.quiet, lidar_tolerance_ms=args.lidar_tolerance_ms)
     return _write_samples(res.samples, args, f"skipped {len(res.skipped)} reference images (cameras or pose "

@@ -256,22 +256,23 @@ class Av2Log:
     kind: str = "sensor"
 
 
-def _read_table(path: Path, reader: str):
-    import pyarrow as pa
-    import pyarrow.feather as feather
-    import pyarrow.parquet as pq
+def _read_table(path: Path, names, numeric=()):
+    """The columns ``names`` of a feather/parquet file (:func:`geomap._io.read_table`: every error
+    names the file and the column)."""
+    from .._io import read_table
 
-    try:
-        return feather.read_table(str(path)) if reader == "feather" else pq.read_table(str(path))
-    except (pa.ArrowInvalid, OSError) as e:
-        raise ValueError(f"{path}: cannot be read as {reader} ({e})") from None
+    t = read_table(path, names, numeric=numeric)
+    return [t[n] for n in names]
 
 
-def _columns(table, path, names):
-    missing = [n for n in names if n not in table.column_names]
-    if missing:
-        raise ValueError(f"{path}: missing column(s) {missing}, found {table.column_names}")
-    return [np.asarray(table.column(n).to_numpy(zero_copy_only=False)) for n in names]
+def _check_quaternions(q: np.ndarray, ts, path) -> None:
+    """Unit-length quaternions ``(N, 4)``: a zero or far-from-unit one names its row and timestamp."""
+    norm = np.linalg.norm(q, axis=-1)
+    bad = np.flatnonzero(~(np.abs(norm - 1.0) < 0.1))
+    if len(bad):
+        i = int(bad[0])
+        raise ValueError(f"{path}, row {i} (timestamp_ns {int(ts[i])}): expected a unit quaternion (qw, qx, qy, qz), "
+                         f"got {q[i].tolist()} (norm {norm[i]:.3g})")
 
 
 def _check_timestamps(ts, path, name) -> None:
@@ -286,30 +287,30 @@ def _check_timestamps(ts, path, name) -> None:
 
 
 def _sensor_poses(path: Path) -> Av2Poses:
-    t = _read_table(path, "feather")
     names = ["timestamp_ns", "qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m"]
-    ts, qw, qx, qy, qz, tx, ty, tz = cols = _columns(t, path, names)
+    ts, qw, qx, qy, qz, tx, ty, tz = cols = _read_table(path, names)
     if len(ts) == 0:
         raise ValueError(f"{path}: no poses")
+    _check_timestamps(ts, path, "timestamp_ns")
     for name, c in zip(names[1:], cols[1:]):
         if c.dtype.kind not in "iuf":
             raise ValueError(f"{path}, column {name!r}: expected numbers, got {c.dtype}")
-    _check_timestamps(ts, path, "timestamp_ns")
+        bad = np.flatnonzero(~np.isfinite(c))
+        if len(bad):
+            raise ValueError(f"{path}, row {bad[0]} (timestamp_ns {int(ts[bad[0]])}), column {name!r}: expected a "
+                             f"finite ego pose value, got {c[bad[0]]}")
+    _check_quaternions(np.stack([qw, qx, qy, qz], axis=1).astype(np.float64), ts, path)
     m = np.tile(np.eye(4), (len(ts), 1, 1))
     m[:, :3, :3] = quat_to_matrix(qw, qx, qy, qz)
     m[:, :3, 3] = np.stack([tx, ty, tz], axis=1)
-    if not np.isfinite(m).all():
-        bad = [n for n, c in zip(names[1:], cols[1:]) if not np.isfinite(c).all()]
-        bad = bad or ["qw, qx, qy, qz (a zero quaternion)"]
-        raise ValueError(f"{path}, column {bad[0]!r}: non-finite pose values")
     order = np.argsort(ts, kind="stable")
     return Av2Poses(ts.astype(np.int64)[order], m[order])
 
 
 def _scenario_poses(path: Path) -> Av2Poses:
-    t = _read_table(path, "parquet")
-    track, step, x, y, heading, start = _columns(
-        t, path, ["track_id", "timestep", "position_x", "position_y", "heading", "start_timestamp"])
+    track, step, x, y, heading, start = _read_table(
+        path, ["track_id", "timestep", "position_x", "position_y", "heading", "start_timestamp"],
+        numeric=["timestep", "position_x", "position_y", "heading", "start_timestamp"])
     sel = np.asarray([str(v) == "AV" for v in track])
     if not sel.any():
         raise ValueError(f"{path}: no ego track (track_id 'AV')")

@@ -351,12 +351,12 @@ def av2_sweep_record(path, to_ego: np.ndarray) -> dict:
 
 def _read_av2_raw(path) -> np.ndarray:
     """``(N, 5)`` float32 ``(x, y, z, intensity, laser_number)`` in the AV2 ego frame."""
-    from .av2 import _columns, _read_table
+    from .av2 import _read_table
 
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"LiDAR sweep not found: {path}")
-    x, y, z, inten, ring = _columns(_read_table(path, "feather"), path, list(AV2_LIDAR_COLUMNS[:5]))
+    x, y, z, inten, ring = _read_table(path, list(AV2_LIDAR_COLUMNS[:5]), numeric=AV2_LIDAR_COLUMNS[:5])
     pts = np.stack([x, y, z, inten, ring], axis=1).astype(np.float64)
     if not np.isfinite(pts).all():
         raise ValueError(f"{path}: non-finite point values")

@@ -53,7 +53,14 @@ from geomap.bev.scene import Appearance
 from geomap.model.config import ModelConfig
 from geomap.model.recipes import Recipe, get_recipe
 
+MIN_INPUT_SIDE = 16
+"""The smallest side of ``data.input_size`` (the BEV raster the model reads and validation scores)."""
+MAX_SIDE = 8192
+"""The largest side of ``data.input_size`` and ``data.image_size`` (pixels)."""
+
 __all__ = [
+    "MIN_INPUT_SIDE",
+    "MAX_SIDE",
     "DataConfig",
     "TrainSection",
     "EvalConfig",
@@ -128,12 +135,12 @@ class DataConfig:
     # real camera samples (source nuscenes | av2_sensor): the nuScenes root or an AV2 sensor log
     dataroot: Optional[str] = None
     version: str = "v1.0-mini"  # nuScenes table folder
-    lidar_sweeps: int = _num(1, ge=0)  # nuscenes lidar/fusion: LIDAR_TOP sweeps accumulated per sample
-    av2_virtual: int = _num(64, ge=0)
+    lidar_sweeps: int = _num(1, ge=0, le=64)  # nuscenes lidar/fusion: LIDAR_TOP sweeps accumulated per sample
+    av2_virtual: int = _num(64, ge=0, le=1_000_000)
     train_json: Optional[str] = None
     val_json: Optional[str] = None
-    train_frames: int = _num(256, gt=0)
-    val_frames: int = _num(32, gt=0)
+    train_frames: int = _num(256, gt=0, le=10_000_000)
+    val_frames: int = _num(32, gt=0, le=1_000_000)
     val_source: Literal["synthetic", "av2", "json", "nuscenes", "av2_sensor"] = "synthetic"
     input: Literal["raster", "lift", "camera", "lidar", "fusion"] = "raster"
     x_range: tuple[float, float] = (-15.0, 15.0)
@@ -145,7 +152,7 @@ class DataConfig:
     relief: float = 0.0  # camera/lift/lidar/fusion: strength of the non-flat synthetic ground (0: flat)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     perm_pattern: Literal["v2", "v3", "resampled", "resampled_both"] = "v2"
-    workers: int = _num(0, ge=0)
+    workers: int = _num(0, ge=0, le=256)
     lidar: LidarSection = field(default_factory=LidarSection)  # LidarConfig overrides (lidar, fusion inputs)
     appearance: AppearanceSection = field(default_factory=AppearanceSection)  # camera/lift: the synthetic world
 
@@ -155,7 +162,7 @@ class TrainSection:
     """Optimisation, schedule and logging."""
 
     steps: int = _num(200, gt=0)
-    batch_size: int = _num(2, gt=0)
+    batch_size: int = _num(2, gt=0, le=4096)
     lr: float = _num(6e-4, gt=0.0)
     backbone_lr_mult: float = _num(0.1, ge=0.0)
     weight_decay: float = _num(0.01, ge=0.0)
@@ -178,10 +185,10 @@ class TrainSection:
 class EvalConfig:
     """Post-processing (MapTR's: sigmoid, top-k over queries x classes) and metrics."""
 
-    max_det: int = _num(50, gt=0)
-    score_threshold: float = 0.0
+    max_det: int = _num(50, gt=0, le=10_000)
+    score_threshold: float = _num(0.0, ge=0.0, le=1.0)
     metrics: List[Literal["raster", "chamfer"]] = field(default_factory=lambda: ["raster", "chamfer"])
-    workers: int = 1
+    workers: int = _num(1, gt=0, le=256)
 
 
 ModelSection = _override_section("ModelSection", ModelConfig,
@@ -234,7 +241,7 @@ class TrainConfig:
         for item in overrides:
             key, value = parse_override(item)
             key = "recipe.name" if key == "train.recipe" else key
-            cfg = _merge(cfg, OmegaConf.from_dotlist([f"{key}={_dotlist_value(item)}"]))
+            cfg = _merge(cfg, _from_dotlist(key, item))
         out = OmegaConf.to_object(cfg)
         out.validate()
         return out
@@ -257,9 +264,7 @@ class TrainConfig:
         for path, section in (("data", self.data), ("data.noise", self.data.noise), ("train", self.train),
                               ("eval", self.eval)):
             _check_ranges(section, path)
-        for k in ("input_size", "image_size"):
-            if min(getattr(self.data, k)) <= 0:
-                raise ValueError(f"data.{k}: expected positive (H, W), got {getattr(self.data, k)}")
+        self._check_sizes()
         for k in ("x_range", "y_range"):
             lo, hi = getattr(self.data, k)
             if not lo < hi:
@@ -285,6 +290,21 @@ class TrainConfig:
         self.lidar_config()
         self.model_config()
         self.make_recipe()
+
+    def _check_sizes(self) -> None:
+        """Sizes the model's strides can use, and at most :data:`MAX_SIDE` pixels a side."""
+        stride = self.model_config().backbone.neck_stride if self.data.input in ("camera", "fusion", "lift") else 1
+        for k, low, why in (("input_size", MIN_INPUT_SIDE, "the BEV stem's stride 4 and the validation metrics' "
+                                                           "raster need at least this"),
+                            ("image_size", max(stride, 1), f"the image features are read at stride {stride} "
+                                                           f"(model.backbone.neck_stride)")):
+            h, w = getattr(self.data, k)
+            if min(h, w) < low or max(h, w) > MAX_SIDE:
+                raise ValueError(f"data.{k}: expected (H, W) with each side in [{low}, {MAX_SIDE}] ({why}), "
+                                 f"got {(h, w)}")
+        lo, hi = self.data.image_scale
+        if not 0 < lo <= hi <= 8:
+            raise ValueError(f"data.image_scale: expected (min, max) with 0 < min <= max <= 8, got {(lo, hi)}")
 
     # -- derived objects ---------------------------------------------------------------
     def model_config(self) -> ModelConfig:
@@ -413,7 +433,17 @@ def load_config(path, overrides: list[str] | tuple[str, ...] = ()) -> TrainConfi
         keys += ["recipe.name" for k in keys if k == "train.recipe"]
         if any(str(e).startswith((k + ":", k + "[", k + ".")) or str(e).startswith("--set") for k in keys):
             raise ValueError(str(e)) from None  # an override's value, not the file's
+        if overrides and _valid(d):  # the file alone is fine: the overrides made it wrong
+            raise ValueError(f"{e} (the config file alone is valid; this comes from --set {', '.join(keys)})") from None
         raise FileFormatError(f"config {str(path)!r}: {e}") from None
+
+
+def _valid(d) -> bool:
+    try:
+        TrainConfig.from_dict(d or {})
+    except (TypeError, ValueError):
+        return False
+    return True
 
 
 class _StrictLoader(yaml.SafeLoader):
@@ -442,11 +472,24 @@ def parse_override(item: str) -> tuple[str, Any]:
     key = item.split("=", 1)[0].strip()
     if not key or any(not part for part in key.split(".")):
         raise ValueError(f"--set: expected a dotted key like train.lr, got {key!r}")
-    value = OmegaConf.select(OmegaConf.from_dotlist([f"{key}={_dotlist_value(item)}"]), key)
+    value = OmegaConf.select(_from_dotlist(key, item), key)
     return key, OmegaConf.to_container(value) if OmegaConf.is_config(value) else value
 
 
 # -- internals ---------------------------------------------------------------------------
+def _from_dotlist(key: str, item: str):
+    """``OmegaConf.from_dotlist`` of one override; a value YAML cannot parse is a ``ValueError``
+    naming the option and the value."""
+    raw = _dotlist_value(item)
+    try:
+        return OmegaConf.from_dotlist([f"{key}={raw}"])
+    except (yaml.YAMLError, OmegaConfBaseException) as e:
+        why = " ".join(str(e).split("\n")[0].split())
+        raise ValueError(f"--set {key}: cannot read {raw!r} as a YAML value ({why}); in a flow mapping or list put "
+                         f"a space after each ':' and ',' and quote the value for the shell, e.g. "
+                         f"--set 'classes={{0: [divider, line]}}'") from None
+
+
 def _dotlist_value(item: str) -> str:
     raw = item.split("=", 1)[1]
     return raw if raw.strip() else "''"
