@@ -24,7 +24,9 @@ def register(subparsers) -> None:
                    help="override a config value, e.g. --set train.steps=100 (repeatable)")
     p.add_argument("--resume", default=None, help="continue exactly from a checkpoint")
     p.add_argument("--force", action="store_true",
-                   help="train into an out_dir that holds an earlier run, replacing it")
+                   help="train into an out_dir that holds an earlier run, replacing its last.pt, log.jsonl, "
+                        "config.yaml and curves.png: they are moved to out_dir/.replaced_run and deleted once the "
+                        "new run writes its first checkpoint (put back if it fails before)")
     p.add_argument("--allow-changes", action="store_true",
                    help="with --resume: continue although seed, recipe, data or schedule differ (not exact)")
     p.add_argument("--out-dir", default=None, help="output folder (default: the config's out_dir)")
@@ -56,9 +58,8 @@ def register(subparsers) -> None:
 
 
 def _train(args) -> int:
-    from geomap._io import write_bytes
     from geomap.engine.config import load_config
-    from geomap.engine.train import prepare_out_dir, train
+    from geomap.engine.train import train
 
     overrides = list(args.overrides)
     if args.out_dir:
@@ -66,12 +67,9 @@ def _train(args) -> int:
     cfg = load_config(args.config, overrides)
     if args.resume is not None and not Path(args.resume).is_file():
         raise FileNotFoundError(f"--resume: no such checkpoint file {args.resume!r}")
-    out = prepare_out_dir(cfg.out_dir, resume=args.resume, force=args.force)
-    import yaml
-
-    write_bytes(yaml.safe_dump(cfg.to_dict(), sort_keys=False).encode(), out / "config.yaml")
+    # every check (out_dir, data, checkpoint) runs inside train() before its first write
     result = train(cfg, resume=args.resume, progress=not args.quiet, force=args.force,
-                   allow_changes=args.allow_changes)
+                   allow_changes=args.allow_changes, write_config=True)
     val = result.get("last_val") or {}
     summary = {"step": result["step"], "checkpoint": result["checkpoint"], "step_time_s": result["step_time_s"],
                **{k: val[k] for k in ("ap_raster", "ap_chamfer") if k in val}}

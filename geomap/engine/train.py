@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import random
 import time
 from contextlib import nullcontext
@@ -39,7 +40,8 @@ from .stream import StepBatchSampler, TrainSamples, collate_train
 
 __all__ = ["Trainer", "NonFiniteError", "lr_factor", "build_frames", "seed_everything", "train",
            "evaluate_frames", "read_frames_json", "prepare_out_dir", "config_differences", "truncate_log",
-           "remove_stale_temporaries"]
+           "remove_stale_temporaries", "check_out_dir", "set_aside_run", "restore_run", "recover_replaced_run",
+           "RUN_FILES"]
 
 VAL_SEED_OFFSET = 1_000_003  # validation input noise is seeded apart from training samples
 
@@ -252,6 +254,7 @@ class Trainer:
         self.out_dir = Path(cfg.out_dir)
         self.log_path = self.out_dir / "log.jsonl"
         self.history: list[dict] = []
+        self.on_first_save = None  # called once, after the first checkpoint is written (see train)
 
     # -- state ---------------------------------------------------------------------------
     @property
@@ -264,18 +267,24 @@ class Trainer:
     def save(self, path=None) -> Path:
         """Write the full training state (atomically) to ``path`` (default ``out_dir/last.pt``)."""
         path = Path(path) if path is not None else self.out_dir / "last.pt"
-        return save_checkpoint(path, model=self.net, optimizer=self.optimizer, scheduler=self.scheduler,
-                               scaler=self.scaler, step=self.step, config=self.cfg.to_dict(),
-                               model_config=self.model_cfg.to_dict(), extra={"bad_steps": self.bad_steps})
+        out = save_checkpoint(path, model=self.net, optimizer=self.optimizer, scheduler=self.scheduler,
+                              scaler=self.scaler, step=self.step, config=self.cfg.to_dict(),
+                              model_config=self.model_cfg.to_dict(), extra={"bad_steps": self.bad_steps})
+        hook, self.on_first_save = self.on_first_save, None
+        if hook is not None:
+            hook()
+        return out
 
-    def resume(self, path, *, allow_changes: bool = False) -> int:
+    def resume(self, path, *, allow_changes: bool = False, tidy: bool = True) -> int:
         """Restore a state written by :meth:`save` (RNG included); returns the step reached.
 
         The run must be the checkpoint's: the same model config (always), and the same seed,
         recipe, data and schedule (unless ``allow_changes``; settings that do not change the
         trained weights, such as ``out_dir`` or ``eval``, may differ). ``train.steps`` below the
         checkpoint's step is refused. The log is cut back to the checkpoint's step (steps redone
-        after a crash are not logged twice) and stale temporary files are removed.
+        after a crash are not logged twice) and stale temporary files are removed (``tidy``;
+        :func:`train` does it itself once every check has passed). Nothing is written before
+        every check has passed.
         """
         from .checkpoint import set_rng_state
 
@@ -306,7 +315,7 @@ class Trainer:
                              f"({type(e).__name__}: {' '.join(str(e).split())[:300]})") from None
         self.step = step
         self.bad_steps = int(state.get("extra", {}).get("bad_steps", 0))
-        if self.dist.is_main:
+        if self.dist.is_main and tidy:
             truncate_log(self.log_path, step)
             remove_stale_temporaries(self.out_dir)
         return self.step
@@ -450,25 +459,25 @@ class Trainer:
                 bar.set_postfix(loss=f"{rec['loss']:.3f}", it_s=f"{1.0 / max(rec['step_time_s'], 1e-9):.2f}")
                 do_val = validate and self.step % t.val_every == 0 and self.step < end
                 do_ckpt = self.step % t.ckpt_every == 0
+                if self.dist.is_main and do_ckpt:  # saved before validating: a failing validation loses no step
+                    self.save()
                 if self.dist.is_main and do_val:
                     last_val = self.validate()
                     self._log(last_val)
                     if self.progress:
                         bar.write(_val_line(last_val))
-                if self.dist.is_main and do_ckpt:
-                    self.save()
                 if do_val or do_ckpt:  # the other ranks wait for rank 0 only at these steps
                     barrier(self.dist)
                 t_data = time.perf_counter()
         finally:
             bar.close()
         if self.dist.is_main:
+            self.save()  # before the last validation (the checkpoint holds no metrics)
             if validate and (last_val is None or last_val["step"] != self.step):
                 last_val = self.validate()
                 self._log(last_val)
                 if self.progress:
                     print(_val_line(last_val))
-            self.save()
             if curves:
                 from .viz import plot_learning_curves
 
@@ -572,11 +581,135 @@ def remove_stale_temporaries(out_dir) -> list[Path]:
     return stale
 
 
-def prepare_out_dir(out_dir, *, resume=None, force: bool = False) -> Path:
-    """Refuse to train into a folder holding an earlier run unless resuming it or ``force``.
+RUN_FILES = ("last.pt", "log.jsonl", "config.yaml", "curves.png")
+"""The files of a run in its ``out_dir`` (what ``--force`` replaces)."""
+REPLACED = ".replaced_run"
+"""The folder inside ``out_dir`` that holds a run replaced by ``--force`` until the new run's
+first checkpoint is written."""
 
-    With ``force`` (and no resume) the earlier run's ``last.pt``, ``log.jsonl`` and
-    ``curves.png`` are removed; stale temporaries are always removed.
+
+def _earlier(out: Path) -> list[str]:
+    return [n for n in ("last.pt", "log.jsonl") if (out / n).exists()]
+
+
+def recover_replaced_run(out_dir) -> str | None:
+    """Finish or undo a ``--force`` replacement that a crash (``kill -9``) interrupted.
+
+    When ``out_dir/.replaced_run`` holds the earlier run and the new run never wrote its first
+    checkpoint, the new run's files are removed and the earlier run is moved back; when the new
+    run has its checkpoint, the earlier run is removed (as the replacement intended).
+
+    Returns:
+        ``"restored"``, ``"removed"`` or ``None`` (nothing to do).
+
+    Example:
+        >>> import tempfile, os
+        >>> d = tempfile.mkdtemp(); os.makedirs(os.path.join(d, REPLACED))
+        >>> _ = open(os.path.join(d, REPLACED, "last.pt"), "w")
+        >>> recover_replaced_run(d), sorted(os.listdir(d))
+        ('restored', ['last.pt'])
+    """
+    import shutil
+
+    out = Path(out_dir)
+    aside = out / REPLACED
+    if not aside.is_dir():
+        return None
+    if (out / "last.pt").exists():
+        shutil.rmtree(aside)
+        return "removed"
+    restore_run(out)
+    return "restored"
+
+
+def check_out_dir(out_dir, *, resume=None, force: bool = False, inputs=(), folders=()) -> Path:
+    """Every check on ``out_dir`` before anything is written (nothing is written here).
+
+    Refused: an ``out_dir`` that is a file, lies inside a data folder or is a data file the run
+    reads (``inputs``, ``folders``), or holds an earlier run, unless that run is the one
+    resumed (``resume`` is its ``last.pt``) or ``force`` (the earlier run is then replaced,
+    see :func:`set_aside_run`).
+
+    Example:
+        >>> import tempfile, os
+        >>> d = tempfile.mkdtemp(); _ = open(os.path.join(d, "last.pt"), "w")
+        >>> check_out_dir(d)
+        Traceback (most recent call last):
+        ...
+        ValueError: out_dir ...: holds an earlier run (last.pt); ...
+    """
+    from geomap._io import check_not_input
+
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"out_dir {out}: exists and is not a folder")
+    check_not_input(out, inputs, "out_dir", folders=folders)
+    if resume is not None:
+        check_not_input(out / "log.jsonl", [resume], "out_dir")
+    earlier = _earlier(out)
+    own = resume is not None and Path(resume).resolve().parent == out.resolve()
+    if earlier and not own and not force:
+        if resume is None:
+            raise ValueError(f"out_dir {out}: holds an earlier run ({', '.join(earlier)}); continue it with "
+                             f"--resume {out / 'last.pt'}, replace it with --force, or choose another --out-dir")
+        raise ValueError(f"out_dir {out}: holds another run ({', '.join(earlier)}) than the checkpoint resumed "
+                         f"({resume}); resume into the checkpoint's own folder ({Path(resume).parent}) or an empty "
+                         f"--out-dir, or replace that run with --force")
+    if (out / REPLACED).exists():
+        raise ValueError(f"out_dir {out}: {REPLACED} is left from an interrupted --force; run again to restore it")
+    return out
+
+
+def set_aside_run(out_dir) -> Path | None:
+    """Move the run files of ``out_dir`` (:data:`RUN_FILES`) into ``out_dir/.replaced_run``.
+
+    They are removed when the new run writes its first checkpoint (:meth:`Trainer.save`), put
+    back if it fails before (:func:`restore_run`), and put back by
+    :func:`recover_replaced_run` at the next start after a ``kill -9``.
+
+    Returns:
+        The folder holding them, or ``None`` when there was nothing to move.
+
+    Example:
+        >>> import tempfile, os
+        >>> d = tempfile.mkdtemp(); _ = open(os.path.join(d, "log.jsonl"), "w")
+        >>> set_aside_run(d).name, sorted(os.listdir(d)), restore_run(d), sorted(os.listdir(d))
+        ('.replaced_run', ['.replaced_run'], True, ['log.jsonl'])
+    """
+    out = Path(out_dir)
+    present = [n for n in RUN_FILES if (out / n).exists()]
+    if not present:
+        return None
+    aside = out / REPLACED
+    aside.mkdir()
+    for n in present:
+        os.replace(out / n, aside / n)
+    return aside
+
+
+def restore_run(out_dir) -> bool:
+    """Put back the run :func:`set_aside_run` moved, removing the new run's files; ``True`` if one was.
+
+    Example:
+        >>> import tempfile
+        >>> restore_run(tempfile.mkdtemp())
+        False
+    """
+    out = Path(out_dir)
+    aside = out / REPLACED
+    if not aside.is_dir():
+        return False
+    for n in RUN_FILES:
+        (out / n).unlink(missing_ok=True)
+    for p in aside.iterdir():
+        os.replace(p, out / p.name)
+    aside.rmdir()
+    return True
+
+
+def prepare_out_dir(out_dir, *, resume=None, force: bool = False) -> Path:
+    """:func:`check_out_dir`, then (with ``force``, an earlier run and no resume of it) that run
+    moved aside (:func:`set_aside_run`) and stale temporaries removed.
 
     Example:
         >>> import tempfile, os
@@ -586,23 +719,31 @@ def prepare_out_dir(out_dir, *, resume=None, force: bool = False) -> Path:
         ...
         ValueError: out_dir ...: holds an earlier run (last.pt); ...
     """
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise NotADirectoryError(f"out_dir {out}: exists and is not a folder")
-    earlier = [n for n in ("last.pt", "log.jsonl") if (out / n).exists()]
-    if earlier and resume is None:
-        if not force:
-            raise ValueError(f"out_dir {out}: holds an earlier run ({', '.join(earlier)}); continue it with "
-                             f"--resume {out / 'last.pt'}, overwrite it with --force, or choose another --out-dir")
-        for n in ("last.pt", "log.jsonl", "curves.png"):
-            (out / n).unlink(missing_ok=True)
+    out = check_out_dir(out_dir, resume=resume, force=force)
+    own = resume is not None and Path(resume).resolve().parent == out.resolve()
+    if force and not own and _earlier(out):
+        set_aside_run(out)
     remove_stale_temporaries(out)
     return out
 
 
+def _data_paths(cfg: TrainConfig) -> tuple[list, list]:
+    """(files, folders) the run reads its data from."""
+    d = cfg.data
+    files = [d.train_json if d.source == "json" else None, d.val_json if d.val_source == "json" else None]
+    folders = [d.av2_log if "av2" in (d.source, d.val_source) else None,
+               d.dataroot if {"nuscenes", "av2_sensor"} & {d.source, d.val_source} else None]
+    return files, folders
+
+
 def train(cfg: TrainConfig, *, resume=None, progress: bool = True, force: bool = False,
-          allow_changes: bool = False) -> dict:
+          allow_changes: bool = False, write_config: bool = False) -> dict:
     """Train a config to the end (resuming from a checkpoint when given).
+
+    Every check runs before the first write: the ``out_dir`` (:func:`check_out_dir`), the data
+    (built and checked by :class:`Trainer`) and the resumed checkpoint. With ``force`` an
+    earlier run in ``out_dir`` is moved aside and removed only once this run has written its
+    first checkpoint; if this run fails before, the earlier run is put back.
 
     Args:
         cfg: the run config.
@@ -610,6 +751,7 @@ def train(cfg: TrainConfig, *, resume=None, progress: bool = True, force: bool =
         progress: show the progress bar.
         force: train into an ``out_dir`` that holds an earlier run (it is replaced).
         allow_changes: resume although seed, recipe, data or schedule differ (not exact).
+        write_config: write ``out_dir/config.yaml`` (the resolved config) before training.
 
     Returns:
         What :meth:`Trainer.fit` returns, plus ``"checkpoint"`` (the last checkpoint path).
@@ -617,12 +759,38 @@ def train(cfg: TrainConfig, *, resume=None, progress: bool = True, force: bool =
     Example:
         >>> # train(load_config("configs/quick_cpu.yaml")) trains for minutes; see docs/training.md.
     """
-    prepare_out_dir(cfg.out_dir, resume=resume, force=force)
+    import sys
+
+    recovered = recover_replaced_run(cfg.out_dir)
+    if recovered == "restored":
+        print(f"geomap: {cfg.out_dir}: an interrupted --force had set the earlier run aside; it is restored",
+              file=sys.stderr)
+    files, folders = _data_paths(cfg)
+    out = check_out_dir(cfg.out_dir, resume=resume, force=force, inputs=files, folders=folders)
     trainer = Trainer(cfg, progress=progress)
     try:
+        _ = trainer.val_frames  # built (and checked) now, not at the first validation
         if resume is not None:
-            trainer.resume(resume, allow_changes=allow_changes)
-        result = trainer.fit()
+            trainer.resume(resume, allow_changes=allow_changes, tidy=False)
+        own = resume is not None and Path(resume).resolve().parent == out.resolve()
+        aside = set_aside_run(out) if force and not own and _earlier(out) else None
+        try:
+            if resume is not None:
+                truncate_log(trainer.log_path, trainer.step)
+            remove_stale_temporaries(out)
+            if write_config:
+                import yaml
+
+                from geomap._io import write_bytes
+
+                write_bytes(yaml.safe_dump(cfg.to_dict(), sort_keys=False).encode(), out / "config.yaml")
+            if aside is not None:
+                trainer.on_first_save = lambda: recover_replaced_run(out)
+            result = trainer.fit()
+        except BaseException:
+            if aside is not None and aside.exists():  # no checkpoint of this run yet: the earlier run comes back
+                restore_run(out)
+            raise
         result["checkpoint"] = str(trainer.out_dir / "last.pt")
         return result
     finally:
