@@ -113,10 +113,16 @@ def _check_matrix(x, name, tail, batch=None):
     return x
 
 
+AV2_INTRINSICS_COLUMNS = ("sensor_name", "fx_px", "fy_px", "cx_px", "cy_px", "height_px", "width_px")
+AV2_EXTRINSICS_COLUMNS = ("sensor_name", "qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m")
+
+
 def _read_av2_calibration(calibration_dir):
     """The ``intrinsics`` and ``egovehicle_SE3_sensor`` tables of an Argoverse 2 log's
-    ``calibration/`` folder (or of the log folder holding it), as column dicts."""
-    import pyarrow.feather as feather
+    ``calibration/`` folder (or of the log folder holding it), as column dicts, checked: every
+    column present and finite (:func:`geomap._io.read_table` names the file and the column),
+    focal lengths and image sizes > 0, unit quaternions (the file and the camera named)."""
+    from geomap._io import FileFormatError, read_table
 
     d = Path(calibration_dir)
     if (d / "calibration").is_dir():
@@ -124,8 +130,21 @@ def _read_av2_calibration(calibration_dir):
     for f in ("intrinsics.feather", "egovehicle_SE3_sensor.feather"):
         if not (d / f).is_file():
             raise FileNotFoundError(f"calibration_dir: expected {f} in {d}, not found")
-    return (feather.read_table(d / "intrinsics.feather").to_pydict(),
-            feather.read_table(d / "egovehicle_SE3_sensor.feather").to_pydict())
+    ip, ep = d / "intrinsics.feather", d / "egovehicle_SE3_sensor.feather"
+    intr = read_table(ip, AV2_INTRINSICS_COLUMNS, numeric=AV2_INTRINSICS_COLUMNS[1:])
+    extr = read_table(ep, AV2_EXTRINSICS_COLUMNS, numeric=AV2_EXTRINSICS_COLUMNS[1:])
+    for i, name in enumerate(intr["sensor_name"]):
+        for col in ("fx_px", "fy_px", "height_px", "width_px"):
+            if not intr[col][i] > 0:
+                raise FileFormatError(f"{ip}, camera {name!r}: column {col!r}: expected a value > 0, got "
+                                      f"{intr[col][i]}")
+    for i, name in enumerate(extr["sensor_name"]):
+        q = [float(extr[k][i]) for k in ("qw", "qx", "qy", "qz")]
+        norm = sum(v * v for v in q) ** 0.5
+        if not abs(norm - 1.0) < 0.1:
+            raise FileFormatError(f"{ep}, camera {name!r}: expected a unit quaternion (qw, qx, qy, qz), got {q} "
+                                  f"(norm {norm:.3g})")
+    return ({k: list(v) for k, v in intr.items()}, {k: list(v) for k, v in extr.items()})
 
 
 class CameraRig:

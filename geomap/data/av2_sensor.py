@@ -31,6 +31,7 @@ time): :func:`~geomap.data.lidar.av2_sweep_record`.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -136,6 +137,36 @@ def _lidar_record(sweeps, t, pose_ts, pose_mats, to_ref, lidar_tol, tol):
     return av2_sweep_record(sweeps[j][1], to_ref @ pose_mats[p]), None
 
 
+def _check_args(cameras, reference, rate, tolerance_ms, lidar_tolerance_ms) -> None:
+    if reference not in cameras:
+        raise ValueError(f"reference: expected one of the cameras {list(cameras)}, got {reference!r}")
+    for name, v, what in (("tolerance_ms", tolerance_ms, "a number of milliseconds >= 0"),
+                          ("rate", rate, "a number of samples per second >= 0"),
+                          ("lidar_tolerance_ms", lidar_tolerance_ms, "a number of milliseconds >= 0")):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"{name}: expected {what}, got {v!r}")
+
+
+def _check_image_sizes(root: Path, stamps: dict, calib) -> None:
+    """The first image of each camera has its calibration's aspect ratio (a downsampled copy is
+    fine, a rotated or cropped one is refused, naming the file); every image is checked again when read."""
+    from PIL import Image
+
+    from .samples import ASPECT_TOLERANCE
+
+    for (c, ts), ((h, w), _, _) in zip(stamps.items(), calib):
+        p = root / "sensors" / "cameras" / c / f"{int(ts[0])}.jpg"
+        try:
+            with Image.open(p) as im:
+                w2, h2 = im.size
+        except OSError as e:
+            raise ValueError(f"{p}: cannot be read as an image ({e})") from None
+        ratio = (w2 / w) / (h2 / h)
+        if abs(ratio - 1.0) > ASPECT_TOLERANCE:
+            raise ValueError(f"{p}: the image is {h2} x {w2} (h x w), the calibration of {c} is for {h} x {w}: the "
+                             f"aspect ratio differs (x / y scale {ratio:.3g}; a rotated or cropped image?)")
+
+
 def av2_sensor_samples(log_dir, *, cameras: Sequence[str] | None = None, reference: str = "ring_front_center",
                        rate: float = 2.0, tolerance_ms: float = DEFAULT_TOLERANCE_MS, canvas: Canvas = Canvas(),
                        classes: ClassTable = DEFAULT_CLASSES, progress: bool = False,
@@ -168,19 +199,13 @@ def av2_sensor_samples(log_dir, *, cameras: Sequence[str] | None = None, referen
     from ..bev.rig import AV2_EGO_HEIGHT, AV2_RING_CAMERAS
 
     cameras = tuple(AV2_RING_CAMERAS if cameras is None else cameras)
-    if reference not in cameras:
-        raise ValueError(f"reference: expected one of the cameras {list(cameras)}, got {reference!r}")
-    if not (isinstance(tolerance_ms, (int, float)) and tolerance_ms >= 0):
-        raise ValueError(f"tolerance_ms: expected a number >= 0, got {tolerance_ms!r}")
-    if not (isinstance(rate, (int, float)) and rate >= 0):
-        raise ValueError(f"rate: expected a number of samples per second >= 0, got {rate!r}")
-    if not (isinstance(lidar_tolerance_ms, (int, float)) and lidar_tolerance_ms >= 0):
-        raise ValueError(f"lidar_tolerance_ms: expected a number >= 0, got {lidar_tolerance_ms!r}")
+    _check_args(cameras, reference, rate, tolerance_ms, lidar_tolerance_ms)
     log = load_av2_log(log_dir, require_calibration=True)
     if log.kind != "sensor":
         raise ValueError(f"{log.root}: expected a sensor log (city_SE3_egovehicle.feather), got a {log.kind} log")
     stamps = {c: camera_timestamps(log.root, c) for c in cameras}
     calib = _calibration(log, cameras, AV2_EGO_HEIGHT)
+    _check_image_sizes(log.root, stamps, calib)
     a_h = _geomap_from_av2(AV2_EGO_HEIGHT)
     a_inv = np.linalg.inv(a_h)
     tol = int(round(tolerance_ms * 1e6))

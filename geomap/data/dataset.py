@@ -36,9 +36,82 @@ from .elements import MapFrame
 from .geometry import PERM_PATTERNS, _check_n, equivalent_permutations, num_permutations, resample_polyline, \
     shifted_variants
 
-__all__ = ["MapDataset", "collate_maps", "frame_targets", "pad_targets"]
+__all__ = ["MapDataset", "collate_maps", "frame_targets", "pad_targets", "check_frames"]
 
 _KEYS = ("labels", "points", "perms", "perm_mask", "dense", "dense_lengths")
+
+
+def _name(frames, i) -> str:
+    tok = getattr(frames[i], "sample_token", None)
+    return f"frame {i}" + (f" ({tok!r})" if tok is not None else "")
+
+
+def check_frames(frames: Sequence[MapFrame], *, classes: ClassTable = DEFAULT_CLASSES, where: str = "frames",
+                 wanted: int | None = None, num_cameras: int | None = None) -> list[str]:
+    """Check a training or validation set once, when it is built (not inside a DataLoader worker).
+
+    Errors (``ValueError`` naming ``where`` and the frame): an item that is not a
+    :class:`MapFrame`, a ground-truth class id outside ``classes``, a malformed camera sample
+    (``meta["camera_sample"]``, see :class:`~geomap.data.CameraSample`), frames of different
+    camera counts (a batch stacks the cameras of its frames). Warnings (returned): fewer frames
+    than ``wanted``, a camera count other than ``num_cameras``, classes of the table that no
+    frame's ground truth holds (a source without those layers).
+
+    Args:
+        frames: the frames (a lazily generated set such as ``SyntheticWorld`` is not walked).
+        classes: the run's class table.
+        where: what the frames are, for the messages (``"data (train)"``).
+        wanted: the number of frames asked for.
+        num_cameras: the number of cameras the model expects.
+
+    Returns:
+        The warnings (empty when none).
+
+    Example:
+        >>> from geomap.data import MapElement
+        >>> f = MapFrame(gt=[MapElement(7, [[0.0, 0.0], [1.0, 1.0]])], sample_token="a")
+        >>> check_frames([f])
+        Traceback (most recent call last):
+        ...
+        ValueError: frames: frame 0 ('a'), gt[0]: class id 7 is not in the class table (ids [0, 1, 2])
+        >>> check_frames([MapFrame(gt=[MapElement(0, [[0.0, 0.0], [1.0, 1.0]])])], wanted=3)[0]
+        'frames: 3 frames asked, 1 available'
+    """
+    from .samples import CameraSample
+
+    if not isinstance(frames, (list, tuple)):
+        return []
+    ids = set(classes.ids)
+    seen: set = set()
+    cams = None
+    for i, f in enumerate(frames):
+        if not isinstance(f, MapFrame):
+            raise ValueError(f"{where}: frame {i}: expected a MapFrame, got {type(f).__name__}")
+        for j, e in enumerate(f.gt):
+            if e.class_id not in ids:
+                raise ValueError(f"{where}: {_name(frames, i)}, gt[{j}]: class id {e.class_id} is not in the class "
+                                 f"table (ids {sorted(ids)})")
+            seen.add(e.class_id)
+        if CameraSample.has_sample(f):
+            try:
+                c = len(CameraSample.from_frame(f).cameras)
+            except ValueError as e:
+                raise ValueError(f"{where}: {_name(frames, i)}: {e}") from None
+            if cams is None:
+                cams = (c, i)
+            elif c != cams[0]:
+                raise ValueError(f"{where}: {_name(frames, i)} has {c} cameras, {_name(frames, cams[1])} has "
+                                 f"{cams[0]}: one set needs one camera count (a batch stacks the cameras)")
+    warn = []
+    if wanted is not None and len(frames) < wanted:
+        warn.append(f"{where}: {wanted} frames asked, {len(frames)} available")
+    if num_cameras is not None and cams is not None and cams[0] != num_cameras:
+        warn.append(f"{where}: the frames have {cams[0]} cameras, the model config says num_cameras {num_cameras}")
+    absent = [classes.name(k) for k in sorted(ids - seen)]
+    if frames and absent:
+        warn.append(f"{where}: no ground truth of the class(es) {absent} in {len(frames)} frames (a source without "
+                    f"those map layers? their AP is left out)")
+    return warn
 
 
 def frame_targets(frame: MapFrame, *, canvas: Canvas = Canvas(), classes: ClassTable = DEFAULT_CLASSES,

@@ -25,7 +25,12 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["MapElement", "MapFrame"]
+__all__ = ["MapElement", "MapFrame", "MAX_COORD_M"]
+
+MAX_COORD_M = 1e6
+"""The largest coordinate magnitude of an element (metres): an ego frame spans tens of metres and
+a city frame tens of kilometres; beyond this a value is garbage (every command reads frames through
+:class:`MapElement`, so eval, export3d, viz and train refuse the same frames)."""
 
 
 def _as_points(points) -> np.ndarray:
@@ -52,6 +57,8 @@ def _as_points(points) -> np.ndarray:
         pts = pts.reshape(0, 2)
     if not np.isfinite(pts).all():
         raise ValueError("points: expected finite values, got NaN or inf")
+    if pts.size and np.abs(pts).max() > MAX_COORD_M:
+        raise ValueError(f"points: expected coordinates within +-{MAX_COORD_M:g} m, got {np.abs(pts).max():g}")
     return pts
 
 
@@ -88,7 +95,8 @@ class MapElement:
     Args:
         class_id: class id in the class table.
         points: ``(P, 2)`` metres, ego BEV frame; converted to float64.
-        score: confidence for predictions, ``None`` for ground truth.
+        score: confidence in ``[0, 1]`` for predictions (a raw logit is refused: both metrics
+            then read the same scores), ``None`` for ground truth.
     """
 
     class_id: int
@@ -104,8 +112,9 @@ class MapElement:
             if isinstance(self.score, (bool, np.bool_)) or not isinstance(self.score, (numbers.Real, np.floating)):
                 raise TypeError(f"score: expected a real number, got {type(self.score).__name__} {self.score!r}")
             s = float(self.score)
-            if not math.isfinite(s):
-                raise ValueError(f"score: expected a finite number, got {self.score!r}")
+            if not 0.0 <= s <= 1.0:
+                raise ValueError(f"score: expected a confidence in [0, 1], got {self.score!r} (a raw logit? apply "
+                                 f"a sigmoid first)")
             self.score = s
 
     def to_dict(self) -> dict:

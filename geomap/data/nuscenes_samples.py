@@ -143,7 +143,16 @@ def _camera(sd, calib, poses, ref_inv, root, where):
     path = Path(root) / sd["filename"]
     if not path.is_file():
         raise FileNotFoundError(f"camera image not found: {path} ({where}, sample_data {sd['token']!r})")
-    return str(path), (int(sd["height"]), int(sd["width"])), k, t
+    w = f"{where}, sample_data {sd['token']!r}"
+    return str(path), (_integer(sd, "height", w), _integer(sd, "width", w)), k, t
+
+
+def _integer(rec, key, where) -> int:
+    """``rec[key]`` as an int; a string or float names the record and the field."""
+    v = rec.get(key)
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise ValueError(f"{where}: field {key!r}: expected an integer, got {type(v).__name__} {v!r}")
+    return v
 
 
 def _sample(rec, frames, tables_idx, nmap_of, root, canvas, classes, lidar_sweeps=1) -> CameraSample:
@@ -162,11 +171,15 @@ def _sample(rec, frames, tables_idx, nmap_of, root, canvas, classes, lidar_sweep
     location = logs[scene["log_token"]]["location"]
     frame = nuscenes_frame(nmap_of(location), ref, sample_token=rec["token"], canvas=canvas, classes=classes)
     tokens = {"scene_token": scene["token"], "scene_name": scene["name"], "location": location,
-              "timestamp": int(rec["timestamp"]), "sample_data": {c: sds[c]["token"] for c in _CAMERAS}}
+              "timestamp": _integer(rec, "timestamp", where), "sample_data": {c: sds[c]["token"] for c in _CAMERAS}}
     frame.meta.update({"scene_name": scene["name"]})
     lidar = None
     if "LIDAR_TOP" in sds and lidar_sweeps > 0:
         lidar = nuscenes_sweep_record(root, sds["LIDAR_TOP"]["token"], sd_index, calib, poses, ref, sweeps=lidar_sweeps)
+        for k, sw in enumerate(lidar["sweeps"]):
+            if not Path(sw["path"]).is_file():
+                raise FileNotFoundError(f"LiDAR sweep not found: {sw['path']} ({where}, sweep {k} of its LIDAR_TOP "
+                                        f"record)")
         tokens["lidar_sample_data"] = sds["LIDAR_TOP"]["token"]
     return CameraSample(rec["token"], _CAMERAS, [c[0] for c in cams], [c[1] for c in cams],
                         np.stack([c[2] for c in cams]), np.stack([c[3] for c in cams]), ref, frame, tokens, lidar)

@@ -48,6 +48,9 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 """RGB std of MapTR's ``img_norm_cfg`` (58.395, 57.12, 57.375) / 255."""
 
 META_KEY = "camera_sample"
+ASPECT_TOLERANCE = 0.02
+"""Largest relative difference of the x and y scale between an image file and its calibrated
+size (a downsampled copy rounds each side to whole pixels)."""
 
 
 def se3(rotation, translation) -> np.ndarray:
@@ -114,15 +117,31 @@ class CameraSample:
     def __post_init__(self):
         self.cameras = tuple(str(c) for c in self.cameras)
         self.image_paths = tuple(str(p) for p in self.image_paths)
+        where = f"sample {self.sample_token!r}"
+        if isinstance(self.tokens, dict) and "timestamp" in self.tokens:
+            where += f" (timestamp {self.tokens['timestamp']})"
         c = len(self.cameras)
         if c == 0 or len(self.image_paths) != c:
-            raise ValueError(f"image_paths: expected one path per camera ({c}), got {len(self.image_paths)}")
-        self.image_sizes = np.asarray(self.image_sizes, dtype=np.int64).reshape(c, 2)
-        self.intrinsics = _array(self.intrinsics, (c, 3, 3), "intrinsics")
-        self.cam_to_ego = _array(self.cam_to_ego, (c, 4, 4), "cam_to_ego")
-        self.ego_pose = _array(self.ego_pose, (4, 4), "ego_pose")
+            raise ValueError(f"{where}: image_paths: expected one path per camera ({c}), got {len(self.image_paths)}")
+        try:
+            sizes = np.asarray(self.image_sizes, dtype=np.float64)
+            if sizes.size != 2 * c or not np.isfinite(sizes).all() or (sizes != np.round(sizes)).any():
+                raise ValueError(f"image_sizes: expected {c} integer pairs (h, w), got {self.image_sizes!r}")
+            self.image_sizes = sizes.astype(np.int64).reshape(c, 2)
+            self.intrinsics = _array(self.intrinsics, (c, 3, 3), "intrinsics")
+            self.cam_to_ego = _array(self.cam_to_ego, (c, 4, 4), "cam_to_ego")
+            self.ego_pose = _array(self.ego_pose, (4, 4), "ego_pose")
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{where}: {e}") from None
+        for i, cam in enumerate(self.cameras):
+            (h, w), k = self.image_sizes[i], self.intrinsics[i]
+            if min(h, w) < 1:
+                raise ValueError(f"{where}, camera {cam!r}: image_sizes: expected (h, w) >= 1, got {(h, w)}")
+            if not (k[0, 0] > 0 and k[1, 1] > 0):
+                raise ValueError(f"{where}, camera {cam!r}: intrinsics: expected focal lengths fx > 0 and fy > 0 "
+                                 f"(pixels), got fx {k[0, 0]}, fy {k[1, 1]}")
         if self.lidar is not None and not (isinstance(self.lidar, dict) and "sweeps" in self.lidar):
-            raise ValueError(f"lidar: expected None or a sweep record dict with 'sweeps', got {self.lidar!r}")
+            raise ValueError(f"{where}: lidar: expected None or a sweep record dict with 'sweeps', got {self.lidar!r}")
 
     def load_lidar(self):
         """The sample's LiDAR points in its geomap ego frame (:class:`geomap.data.lidar.LidarSweep`).
@@ -143,7 +162,8 @@ class CameraSample:
         """Read the ``C`` images (RGB uint8 ``(h, w, 3)``) and the intrinsics for their pixels.
 
         A file whose pixel size differs from the calibrated ``image_sizes`` (a downsampled
-        copy of the dataset) gets its intrinsics rescaled to the file's size.
+        copy of the dataset) gets its intrinsics rescaled to the file's size; one whose aspect
+        ratio differs by more than :data:`ASPECT_TOLERANCE` (rotated, cropped) is refused.
 
         Returns:
             ``(images, intrinsics (C, 3, 3))``.
@@ -153,6 +173,13 @@ class CameraSample:
             ValueError: a file cannot be decoded (named in the message).
         """
         images = [read_image(p) for p in self.image_paths]
+        for p, im, (h, w) in zip(self.image_paths, images, self.image_sizes):
+            h2, w2 = im.shape[:2]
+            ratio = (w2 / w) / (h2 / h)
+            if abs(ratio - 1.0) > ASPECT_TOLERANCE:
+                raise ValueError(f"{p}: the image is {h2} x {w2} (h x w), its calibration is for {h} x {w}: the aspect "
+                                 f"ratio differs (x / y scale {ratio:.3g}; a rotated or cropped image?), the "
+                                 f"intrinsics cannot follow")
         k = np.stack([scale_intrinsics(self.intrinsics[i], tuple(self.image_sizes[i]), im.shape[:2])
                       for i, im in enumerate(images)])
         return images, k
@@ -211,7 +238,7 @@ def read_image(path) -> np.ndarray:
 
     Raises:
         FileNotFoundError: ``"camera image not found: <path>"``.
-        ValueError: the file cannot be decoded.
+        ValueError: the file cannot be decoded, or is a JPEG cut short (no end-of-image marker).
 
     Example:
         >>> read_image("/no/such.jpg")
@@ -224,7 +251,10 @@ def read_image(path) -> np.ndarray:
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"camera image not found: {p}")
-    img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+    raw = p.read_bytes()
+    if raw[:2] == b"\xff\xd8" and not raw.rstrip(b"\x00")[-2:] == b"\xff\xd9":  # OpenCV only warns, greys the rest
+        raise ValueError(f"{p}: a truncated JPEG file ({len(raw)} bytes, no end-of-image marker)")
+    img = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_COLOR) if raw else None
     if img is None:
         raise ValueError(f"{p}: cannot be decoded as an image")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)

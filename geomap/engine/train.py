@@ -243,7 +243,7 @@ class Trainer:
                                     image_size=cfg.data.image_size, classes=self.classes, lidar=cfg.lidar_config(),
                                     image_scale=cfg.data.image_scale, rig_jitter=cfg.data.rig_jitter,
                                     relief=cfg.data.relief, appearance=cfg.appearance_config())
-        self.train_frames = build_frames(cfg, "train")
+        self.train_frames = self._checked(build_frames(cfg, "train"), "train")
         self._val_frames = None
         self.train_set = TrainSamples(MapDataset(self.train_frames, canvas=self.canvas, classes=self.classes,
                                                  num_points=self.model_cfg.num_points,
@@ -261,8 +261,25 @@ class Trainer:
     def val_frames(self):
         """The validation frames (built on first use)."""
         if self._val_frames is None:
-            self._val_frames = build_frames(self.cfg, "val")
+            self._val_frames = self._checked(build_frames(self.cfg, "val"), "val")
         return self._val_frames
+
+    def _checked(self, frames, split: str):
+        """``frames`` after :func:`geomap.data.dataset.check_frames` (its warnings go to stderr)."""
+        import sys
+
+        from geomap.data.dataset import check_frames
+
+        d = self.cfg.data
+        source = d.source if split == "train" else d.val_source
+        cams = self.model_cfg.num_cameras if d.input in ("camera", "fusion", "lift") and \
+            source in ("nuscenes", "av2_sensor", "json") else None
+        warnings = check_frames(frames, classes=self.classes, where=f"data ({split}, source {source})",
+                                wanted=d.train_frames if split == "train" else d.val_frames, num_cameras=cams)
+        if self.dist.is_main:
+            for w in warnings:
+                print(f"geomap: warning: {w}", file=sys.stderr)
+        return frames
 
     def save(self, path=None) -> Path:
         """Write the full training state (atomically) to ``path`` (default ``out_dir/last.pt``)."""

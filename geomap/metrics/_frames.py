@@ -17,7 +17,7 @@ from typing import Iterable, Iterator
 import numpy as np
 
 from ..classes import ClassTable
-from ..data.elements import MapElement, MapFrame
+from ..data.elements import MAX_COORD_M, MapElement, MapFrame
 
 __all__ = ["PackedFrame", "FlatSide", "flat_side", "pack_frame", "pack_toolkit", "pack_toolkit_many", "iter_packed",
            "chunked"]
@@ -69,6 +69,9 @@ def _pack(elems, where, key, table, need_score):
         if need_score:
             if e.score is None:
                 raise ValueError(f"{where}, {key}[{k}], field 'score': a prediction needs a score, got None")
+            if not 0.0 <= e.score <= 1.0:  # MapElement checks at creation; a score may be mutated
+                raise ValueError(f"{where}, {key}[{k}], field 'score': expected a confidence in [0, 1], got "
+                                 f"{e.score!r} (a raw logit? apply a sigmoid first)")
             score[k] = e.score
         cls[k] = c
         p = e.points
@@ -114,7 +117,6 @@ class _Doubt(Exception):
     """The fast packer cannot vouch for a frame: the slow path decides (and words any error)."""
 
 
-_BIG = 2.0 ** 63  # ints beyond int64 make MapElement's array one of objects (refused): such values go the slow way
 
 
 @functools.lru_cache(maxsize=16)
@@ -148,8 +150,8 @@ def _fast_side(items, ids: np.ndarray, need_score: bool):
         if score.dtype.kind not in "if" or score.shape != (n,):
             raise _Doubt
         score = score.astype(np.float64)
-        if not np.isfinite(score).all():
-            raise _Doubt
+        if not (np.isfinite(score).all() and (score >= 0.0).all() and (score <= 1.0).all()):
+            raise _Doubt  # MapElement words the error
     else:
         score = np.zeros(n, np.float64)
     pts = [it["pts"] for it in items]
@@ -162,7 +164,7 @@ def _fast_side(items, ids: np.ndarray, need_score: bool):
     if flat.dtype.kind not in "if" or flat.shape != (2 * len(rows),):
         raise _Doubt
     arr = flat.astype(np.float64, copy=False).reshape(-1, 2)
-    if arr.size and not (np.isfinite(arr).all() and np.abs(arr).max() < _BIG):
+    if arr.size and not (np.isfinite(arr).all() and np.abs(arr).max() <= MAX_COORD_M):
         raise _Doubt
     return cls, score, off, arr
 

@@ -769,6 +769,9 @@ def ap_chamfer(frames, config: ChamferConfig | None = None, *, progress: bool = 
         per-class AP averaged over the thresholds, per-threshold APs, and their mean over all
         classes (a class without ground truth counts as 0, as in MapTR).
 
+    Raises:
+        ValueError: no frames (as :func:`~geomap.metrics.ap_raster`), or a malformed frame.
+
     Example:
         >>> ap_chamfer([{"gt": [], "dt": []}])["mAP"]
         0.0
@@ -780,6 +783,7 @@ def ap_chamfer(frames, config: ChamferConfig | None = None, *, progress: bool = 
         comp = copy.copy(comp)
         comp.use_kernels = n is None or n >= KERNEL_MIN_FRAMES
     packed, bar = begin_evaluation(frames, ev.config.classes, workers, progress, "AP_Chamfer")
+    n = 0
     try:
         jobs = ((chunk, comp) for chunk in chunked(packed, 32))
         if workers == 1:
@@ -787,11 +791,15 @@ def ap_chamfer(frames, config: ChamferConfig | None = None, *, progress: bool = 
                 r = _evaluate_chunk(job)
                 ev.add_results(r)
                 bar.update(len(r))
+                n += len(r)
         else:
             with worker_pool(workers, preload=("geomap.metrics.chamfer",)) as pool:
                 for r in pool.imap(_evaluate_chunk, jobs):
                     ev.add_results(r)
                     bar.update(len(r))
+                    n += len(r)
     finally:
         bar.close()
+    if n == 0:
+        raise ValueError("frames: expected at least one frame, got none (AP of no frames is undefined)")
     return ev.result()

@@ -132,6 +132,9 @@ def _vector(v, where, table, need_score):
         score = v["confidence_level"]
         if isinstance(score, bool) or not isinstance(score, (int, float)) or not math.isfinite(score):
             raise FileFormatError(f"{where}, field 'confidence_level': expected a finite number, got {score!r}")
+        if not 0.0 <= score <= 1.0:
+            raise FileFormatError(f"{where}, field 'confidence_level': expected a confidence in [0, 1], got {score!r} "
+                                  f"(a raw logit? apply a sigmoid first)")
     try:
         el = MapElement(cid, v["pts"], score)
     except (TypeError, ValueError) as e:

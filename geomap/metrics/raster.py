@@ -423,6 +423,9 @@ def ap_raster(frames, config: RasterConfig | None = None, *, progress: bool = Fa
         ``{"line": {"AP,0.25:0.50,all,100": ap, ..., "Frame mIoU,divider": miou, ...},
         "polygon": {...}}``; values in [0, 1], ``-1`` for a class without ground truth.
 
+    Raises:
+        ValueError: no frames (as :func:`~geomap.metrics.ap_chamfer`), or a malformed frame.
+
     Example:
         >>> ap_raster([{"gt": [{"class": 2, "pts": [[0, 0], [0, 20]]}], "dt": []}])["line"]["AR,0.25:0.50,all,100"]
         0.0
@@ -431,11 +434,13 @@ def ap_raster(frames, config: RasterConfig | None = None, *, progress: bool = Fa
     if evaluator is not None and config is not None and evaluator.config != config:
         raise ValueError("config: differs from the evaluator's config")
     packed, bar = begin_evaluation(frames, ev.config.classes, workers, progress, "AP_raster")
+    n = 0
     try:
         if workers == 1:
             for f in packed:
                 ev.add_result(_evaluate_frame(f, ev._comp))
                 bar.update(1)
+                n += 1
         else:
             with worker_pool(workers, preload=("geomap.metrics.raster",)) as pool:
                 jobs = ((chunk, ev._comp) for chunk in chunked(packed, 64))
@@ -443,8 +448,11 @@ def ap_raster(frames, config: RasterConfig | None = None, *, progress: bool = Fa
                     for r in results:
                         ev.add_result(r)
                     bar.update(len(results))
+                    n += len(results)
     finally:
         bar.close()
+    if n == 0:
+        raise ValueError("frames: expected at least one frame, got none (AP of no frames is undefined)")
     return ev.result()
 
 

@@ -35,7 +35,14 @@ from .._checks import check_size, is_tensor
 if TYPE_CHECKING:  # imported for tensor inputs only: metres <-> pixels of numpy arrays need no torch
     import torch
 
-__all__ = ["Canvas", "AP_RASTER_CANVAS"]
+__all__ = ["Canvas", "AP_RASTER_CANVAS", "MAX_SIDE", "MAX_PIXELS", "MAX_SPAN_M"]
+
+MAX_SIDE = 16384
+"""The largest height or width of a canvas (pixels)."""
+MAX_PIXELS = 2 ** 28
+"""The largest ``height * width`` of a canvas (a float32 raster of it is 1 GiB)."""
+MAX_SPAN_M = 2e6
+"""The largest extent of ``x_range`` or ``y_range`` (metres; element coordinates stop at 1e6 m)."""
 
 
 def _check_range(value, name):
@@ -45,6 +52,8 @@ def _check_range(value, name):
         raise TypeError(f"{name}: expected a pair (min, max) of numbers, got {value!r}") from None
     if not (np.isfinite(lo) and np.isfinite(hi)) or hi <= lo:
         raise ValueError(f"{name}: expected finite (min, max) with min < max, got {value!r}")
+    if hi - lo > MAX_SPAN_M:
+        raise ValueError(f"{name}: expected an extent max - min <= {MAX_SPAN_M:g} m, got {value!r}")
     return lo, hi
 
 
@@ -63,6 +72,9 @@ def _as_points(points, name="points"):
 def _check_last_dim(points, name):
     if points.ndim < 1 or points.shape[-1] != 2:
         raise ValueError(f"{name}: expected shape (..., 2), got shape {tuple(points.shape)}")
+    finite = bool(points.isfinite().all()) if hasattr(points, "isfinite") else bool(np.isfinite(points).all())
+    if not finite:
+        raise ValueError(f"{name}: expected finite values, got NaN or inf (shape {tuple(points.shape)})")
 
 
 @dataclass(frozen=True)
@@ -72,8 +84,12 @@ class Canvas:
     Args:
         x_range: ``(x_min, x_max)`` lateral range in metres, default ``(-15, 15)``.
         y_range: ``(y_min, y_max)`` longitudinal range in metres, default ``(-30, 30)``.
-        height: rows (along ``y``), default 256.
-        width: columns (along ``x``), default 128.
+        height: rows (along ``y``), default 256; in ``[1, MAX_SIDE]``.
+        width: columns (along ``x``), default 128; in ``[1, MAX_SIDE]``, ``height * width <=
+            MAX_PIXELS``.
+
+    Raises:
+        ValueError: a range not finite, empty or wider than :data:`MAX_SPAN_M`; a size out of range.
 
     Example:
         >>> Canvas(height=480, width=240).metres_per_pixel
@@ -89,6 +105,9 @@ class Canvas:
         object.__setattr__(self, "x_range", _check_range(self.x_range, "x_range"))
         object.__setattr__(self, "y_range", _check_range(self.y_range, "y_range"))
         h, w = check_size((self.height, self.width), "(height, width)")
+        if max(h, w) > MAX_SIDE or h * w > MAX_PIXELS:
+            raise ValueError(f"(height, width): expected each side <= {MAX_SIDE} and height * width <= {MAX_PIXELS} "
+                             f"(2^28) pixels, got {(h, w)}")
         object.__setattr__(self, "height", h)
         object.__setattr__(self, "width", w)
 
@@ -227,7 +246,8 @@ class Canvas:
     def contains(self, points):
         """Boolean mask ``(...)``: the point in metres lies inside the range (edges included)."""
         p, t = _as_points(points)
-        _check_last_dim(p, "points")
+        if p.ndim < 1 or p.shape[-1] != 2:  # NaN is simply not contained
+            raise ValueError(f"points: expected shape (..., 2), got shape {tuple(p.shape)}")
         x, y = p[..., 0], p[..., 1]
         return (x >= self.x_range[0]) & (x <= self.x_range[1]) & (y >= self.y_range[0]) & (y <= self.y_range[1])
 
