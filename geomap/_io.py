@@ -207,9 +207,9 @@ def remove_stale_temporaries(path) -> list[Path]:
 
 def _as_target_error(e: OSError, tmp: Path, path: Path) -> OSError:
     """An error about the hidden temporary file, told about the target the user named."""
-    if e.filename is None or Path(str(e.filename)) in (tmp, path.parent):
-        return type(e)(e.errno, e.strerror or str(e), str(path))
-    return e
+    f = None if e.filename is None else Path(str(e.filename))
+    ours = f is None or f in (tmp, path.parent) or (f.parent == path.parent and f.name.startswith(f".{path.name}."))
+    return type(e)(e.errno, e.strerror or str(e), str(path)) if ours else e
 
 
 @contextlib.contextmanager

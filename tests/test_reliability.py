@@ -39,7 +39,7 @@ def frames_file(tmp_path):
     frames = []
     for k in range(2):
         f = synthetic_frame(k)
-        f.dt = [MapElement(e.class_id, e.points + 0.1, 0.9 - 0.1 * i) for i, e in enumerate(f.gt)]
+        f.dt = [MapElement(e.class_id, e.points + 0.1, 0.9 * 0.8 ** i) for i, e in enumerate(f.gt)]
         frames.append(f)
     path = tmp_path / "frames.json"
     write_frames(frames, path)
@@ -196,7 +196,7 @@ def test_config_values_enter_validated():
 
     with pytest.raises(ValueError, match="train.lr: expected a finite number, got inf"):
         TrainConfig.from_dict({}, ["train.lr=.inf"])
-    with pytest.raises(ValueError, match="data.train_frames: expected an integer > 0"):
+    with pytest.raises(ValueError, match=r"data.train_frames: expected an integer in \(0, 1e\+07\], got 0"):
         TrainConfig.from_dict({}, ["data.train_frames=0"])
 
 
@@ -208,21 +208,29 @@ def test_squared_must_be_a_bool():
 
 
 # -- export3d ----------------------------------------------------------------------------------
-def test_export3d_huge_coordinates(tmp_path, capsys):
-    """1e12 m used to try a 29 TiB allocation: the ribbon work is bounded for any finite input."""
+def test_huge_coordinates_one_rule_for_every_command(tmp_path, capsys):
+    """export3d wrote a +-1e12 m ribbon that eval refused: every command reads frames through
+    MapElement, whose coordinates stop at 1e6 m; the same message from each, nothing written."""
+    from geomap.data.elements import MAX_COORD_M
+
     p = tmp_path / "f.json"
-    write_frames([MapFrame(gt=[MapElement(0, [[-1e12, 0.0], [1e12, 0.0]]), MapElement(2, [[0, -5], [0, 5]])],
-                           dt=[])], p)
+    p.write_text(json.dumps([{"gt": [{"class": 2, "pts": [[0, -5], [0, 5]]}, {"class": 0, "pts": [[-1e12, 0], [1e12, 0]]}],
+                              "dt": []}]))
+    argvs = {"export3d": ["export3d", p, "--out", tmp_path / "k.glb"],
+             "eval": ["eval", "all", p, "--quiet", "--out", tmp_path / "r.json"],
+             "show": ["data", "show", p, "--out", tmp_path / "k.png"],
+             "viz": ["viz", p, "--out", tmp_path / "viz"]}
+    for name, argv in argvs.items():
+        rc, _, err = run(argv, capsys)
+        assert rc == 2, (name, err)
+        one_error_line(err, "f.json", "gt[1]", "within +-1e+06 m")
+    assert not [q for q in tmp_path.rglob("*") if q.name != "f.json" and q.is_file()]
+    write_frames([MapFrame(gt=[MapElement(0, [[-MAX_COORD_M, 0.0], [MAX_COORD_M, 0.0]])], dt=[])], p)
     rc, out, _ = run(["export3d", p, "--out", tmp_path / "k.glb"], capsys)
-    assert rc == 0 and "2 elements" in out
+    assert rc == 0  # at the limit: accepted, the ribbon work stays bounded
     import trimesh
 
-    scene = trimesh.load(tmp_path / "k.glb")
-    assert len(scene.geometry["000_divider"].vertices) <= 2 * 20_002
-    write_frames([MapFrame(gt=[MapElement(0, [[-1e200, 0.0], [1e200, 0.0]])], dt=[])], p)
-    rc, _, err = run(["export3d", p, "--out", tmp_path / "k2.glb"], capsys)
-    assert rc == 2 and not (tmp_path / "k2.glb").exists()
-    one_error_line(err, "gt[0]", "coordinates")
+    assert len(trimesh.load(tmp_path / "k.glb").geometry["000_divider"].vertices) <= 2 * 20_002
 
 
 @pytest.mark.skipif(not AV2.is_dir(), reason="Argoverse 2 sample log not available")

@@ -495,7 +495,7 @@ class Trainer:
                 self._log(last_val)
                 if self.progress:
                     print(_val_line(last_val))
-            if curves:
+            if curves and (self.history or (self.log_path.exists() and self.log_path.stat().st_size)):
                 from .viz import plot_learning_curves
 
                 plot_learning_curves(self.log_path if self.log_path.exists() else self.history,

@@ -286,6 +286,10 @@ def plot_learning_curves(runs, path, *, title: str | None = None) -> Path:
     else:
         items = [(None, runs)]
     items = [(lab, read_log(r) if isinstance(r, (str, Path)) else list(r)) for lab, r in items]
+    for (lab, recs), (_, src) in zip(items, runs.items() if isinstance(runs, dict) else [(None, runs)]):
+        if not any(r.get("kind") in ("train", "val") for r in recs if isinstance(r, dict)):
+            raise ValueError(f"{src if isinstance(src, (str, Path)) else 'runs'}: no training or validation "
+                             f"records to plot (an empty log?)")
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
     for k, (label, recs) in enumerate(items):
         colour = f"C{k}"

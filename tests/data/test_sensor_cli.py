@@ -53,7 +53,8 @@ def test_data_av2_sensor(av2_log, tmp_path, capsys):
 
 
 def test_missing_table_is_one_clear_cli_error(nuscenes_root, tmp_path, capsys):
-    assert main(["data", "nuscenes", str(tmp_path), "--out", str(tmp_path / "x.json")]) == 2
+    (tmp_path / "root").mkdir()
+    assert main(["data", "nuscenes", str(tmp_path / "root"), "--out", str(tmp_path / "x.json")]) == 2
     assert "nuScenes table folder not found" in capsys.readouterr().err
 
 

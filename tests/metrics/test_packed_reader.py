@@ -41,8 +41,8 @@ def _valid_frames():
     frames[1]["dt"].append({"class": 1, "pts": [], "score": 0.25})
     frames[2] = {"gt": [{"class": 0, "pts": [[]]}], "dt": [], "sample_token": None}  # (1, 0): no points
     frames[3].update(sample_token="tok3", ego_pose=np.eye(4).tolist(), meta={"city": "x"})
-    frames[4]["dt"].append({"class": 0, "pts": [[2 ** 62, 0.5], [-3, 7]], "score": 0.5})  # large
-    frames[5]["gt"].append({"class": 0, "pts": [[1e300, 0.5]]})  # beyond int64: the slow path's call
+    frames[4]["dt"].append({"class": 0, "pts": [[999_999, 0.5], [-3, 7]], "score": 0.5})  # large (the coordinate limit is 1e6 m)
+    frames[5]["gt"].append({"class": 0, "pts": [[-1e6, 0.5]]})  # at the coordinate limit
     frames.append({"gt": [], "dt": []})
     return frames
 
@@ -53,7 +53,7 @@ def test_fast_packer_equals_the_slow_path_on_valid_frames():
     for i, d in enumerate(frames):
         _same(pack_toolkit(d, i, DEFAULT_CLASSES, bools_absent=True), _slow(d, i))
         fast += pack_toolkit_fast(d, i, DEFAULT_CLASSES, True) is not None
-    assert fast == len(frames) - 2  # only [[]] and 1e300 went the slow way
+    assert fast == len(frames) - 1  # only [[]] went the slow way
     assert sum(len(f["gt"]) + len(f["dt"]) for f in frames) > 300
     assert pack_toolkit_fast(frames[0], 0, DEFAULT_CLASSES, False) is None  # no guarantee: slow path
 
@@ -129,7 +129,7 @@ def _write(tmp_path, name, obj):
 def test_whole_file_packer_equals_frame_by_frame():
     frames = _valid_frames()
     doubtful = [i for i, d in enumerate(frames) if pack_toolkit_fast(d, i, DEFAULT_CLASSES, True) is None]
-    assert doubtful == [2, 5]
+    assert doubtful == [2]
     assert pack_toolkit_many(frames, DEFAULT_CLASSES, True) is None  # one doubt: frame by frame
     ok = [d for i, d in enumerate(frames) if i not in doubtful]
     many = pack_toolkit_many(ok, DEFAULT_CLASSES, True)
