@@ -5,6 +5,7 @@ Each test names the defect class it closes; each failed on the code before the f
 """
 import json
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -289,3 +290,287 @@ def test_one_frame_reader():
 
     assert gd.read_frames is gm.load_frames is tr.read_frames_json is io.read_frames
     assert gd.write_frames is gm.save_frames is io.write_frames
+
+
+# -- calibration and sensor files, checked where they are read -------------------------------------
+@pytest.fixture(scope="module")
+def sensor_log(tmp_path_factory):
+    from tests.data import sensor_fixtures as fx
+
+    return fx.write_av2(tmp_path_factory.mktemp("av2_sensor")).log
+
+
+def _edit_table(path, **changes):
+    """Rewrite a feather table with columns dropped (``col=None``) or set (``col=[values]``)."""
+    import pyarrow as pa
+    import pyarrow.feather as feather
+
+    t = feather.read_table(path).to_pydict()
+    for k, v in changes.items():
+        if v is None:
+            del t[k]
+        else:
+            t[k] = v
+    feather.write_feather(pa.table(t), path)
+
+
+def _sensor_copy(sensor_log, tmp_path):
+    log = tmp_path / sensor_log.name
+    shutil.copytree(sensor_log, log)
+    return log
+
+
+@pytest.mark.parametrize("table, change, needles", [
+    ("intrinsics.feather", {"fx_px": None}, ["intrinsics.feather", "fx_px", "missing column"]),
+    ("egovehicle_SE3_sensor.feather", {"qw": None}, ["egovehicle_SE3_sensor.feather", "qw"]),
+    ("intrinsics.feather", "zero_f", ["intrinsics.feather", "ring_front_center", "fx_px", "> 0"]),
+    ("egovehicle_SE3_sensor.feather", "zero_q", ["egovehicle_SE3_sensor.feather", "unit quaternion"]),
+    ("intrinsics.feather", "truncate", ["intrinsics.feather", "not a readable feather file"]),
+    ("egovehicle_SE3_sensor.feather", "truncate", ["egovehicle_SE3_sensor.feather", "not a readable"]),
+])
+def test_calibration_files_are_checked_where_read(sensor_log, tmp_path, capsys, table, change, needles):
+    """A calibration feather missing a column crashed with KeyError in rig.py; a truncated one said
+    'Not an Arrow file' without the file; fx = fy = 0 and a zero quaternion were accepted."""
+    import pyarrow.feather as feather
+
+    log = _sensor_copy(sensor_log, tmp_path)
+    path = log / "calibration" / table
+    n = feather.read_table(path).num_rows
+    if change == "truncate":
+        path.write_bytes(path.read_bytes()[:200])
+    elif change == "zero_f":
+        _edit_table(path, fx_px=[0.0] * n, fy_px=[0.0] * n)
+    elif change == "zero_q":
+        _edit_table(path, **{k: [0.0] * n for k in ("qw", "qx", "qy", "qz")})
+    else:
+        _edit_table(path, **change)
+    out = tmp_path / "out" / "f.json"
+    rc, _, err = run(["data", "av2-sensor", log, "--quiet", "--out", out], capsys)
+    assert rc == 2, err
+    one_error_line(err, *needles)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("change, needles", [
+    ("nan", ["city_SE3_egovehicle.feather", "row 5", "timestamp_ns", "finite ego pose"]),
+    ("zero_q", ["city_SE3_egovehicle.feather", "row 5", "timestamp_ns", "unit quaternion"]),
+    ("string_ts", ["city_SE3_egovehicle.feather", "timestamp_ns", "integer nanoseconds"]),
+])
+def test_ego_pose_errors_name_the_pose(sensor_log, tmp_path, capsys, change, needles):
+    """A NaN ego pose and a zero quaternion both said 'cam_to_ego: expected finite values'."""
+    import pyarrow.feather as feather
+
+    log = _sensor_copy(sensor_log, tmp_path)
+    path = log / "city_SE3_egovehicle.feather"
+    t = feather.read_table(path).to_pydict()
+    if change == "nan":
+        t["tx_m"][5] = float("nan")
+        _edit_table(path, tx_m=t["tx_m"])
+    elif change == "zero_q":
+        for k in ("qw", "qx", "qy", "qz"):
+            t[k][5] = 0.0
+        _edit_table(path, **{k: t[k] for k in ("qw", "qx", "qy", "qz")})
+    else:
+        _edit_table(path, timestamp_ns=[str(v) for v in t["timestamp_ns"]])
+    rc, _, err = run(["data", "av2-sensor", log, "--quiet", "--out", tmp_path / "f.json"], capsys)
+    assert rc == 2
+    line = one_error_line(err, *needles)
+    if change != "string_ts":
+        assert str(sorted(t["timestamp_ns"])[5]) in line or str(t["timestamp_ns"][5]) in line
+
+
+def test_rotated_camera_image_is_refused(sensor_log, tmp_path, capsys):
+    """A rotated front camera (388 x 512 for a 512 x 388 calibration) was accepted, fx and fy
+    rescaled unevenly (ratio 1.74)."""
+    import cv2
+
+    log = _sensor_copy(sensor_log, tmp_path)
+    first = sorted((log / "sensors" / "cameras" / "ring_front_center").glob("*.jpg"))[0]
+    img = cv2.imread(str(first))
+    cv2.imwrite(str(first), cv2.rotate(img, cv2.ROTATE_90_CLOCKWISE))
+    rc, _, err = run(["data", "av2-sensor", log, "--quiet", "--out", tmp_path / "f.json"], capsys)
+    assert rc == 2
+    one_error_line(err, first.name, "aspect ratio")
+    # and where the image is read (a frames file written before the image was replaced)
+    from geomap.data.samples import CameraSample
+
+    s = CameraSample("t", ["ring_front_center"], [first], [img.shape[:2]], np.diag([100.0, 100.0, 1.0])[None],
+                     np.eye(4)[None], np.eye(4))
+    with pytest.raises(ValueError, match="aspect ratio"):
+        s.load_images()
+
+
+def test_truncated_jpeg_is_refused(tmp_path):
+    """OpenCV only warned and filled the lower half with grey."""
+    import cv2
+
+    from geomap.data.samples import read_image
+
+    p = tmp_path / "a.jpg"
+    cv2.imwrite(str(p), np.random.default_rng(0).integers(0, 255, (64, 64, 3), dtype=np.uint8))
+    assert read_image(p).shape == (64, 64, 3)
+    p.write_bytes(p.read_bytes()[: len(p.read_bytes()) // 2])
+    with pytest.raises(ValueError, match=r"a\.jpg: a truncated JPEG"):
+        read_image(p)
+
+
+def test_zero_focal_length_in_a_frames_file(tmp_path):
+    from geomap.data.samples import CameraSample
+
+    with pytest.raises(ValueError, match=r"sample 'tok' \(timestamp 7\), camera 'CAM_FRONT': intrinsics: .*fx 0.0"):
+        CameraSample("tok", ["CAM_FRONT"], ["/x.jpg"], [[900, 1600]], np.zeros((1, 3, 3)), np.eye(4)[None],
+                     np.eye(4), tokens={"timestamp": 7})
+
+
+def test_missing_nuscenes_lidar_sweep_is_named(tmp_path, capsys):
+    """A missing LiDAR file went unnoticed and was counted."""
+    from tests.data import sensor_fixtures as fx
+
+    root = fx.write_nuscenes(tmp_path / "ns").root
+    sweep = sorted((root / "samples" / "LIDAR_TOP").glob("*.pcd.bin"))[0]
+    sweep.unlink()
+    rc, _, err = run(["data", "nuscenes", root, "--split", "all", "--quiet", "--out", tmp_path / "f.json"], capsys)
+    assert rc == 2
+    one_error_line(err, "LiDAR sweep not found", sweep.name)
+
+
+def test_string_timestamp_is_named(tmp_path, capsys):
+    """A string timestamp said "invalid literal for int()"."""
+    from tests.data import sensor_fixtures as fx
+
+    root = fx.write_nuscenes(tmp_path / "ns").root
+    tab = root / "v1.0-mini" / "sample.json"
+    recs = json.loads(tab.read_text())
+    recs[0]["timestamp"] = "soon"
+    tab.write_text(json.dumps(recs))
+    rc, _, err = run(["data", "nuscenes", root, "--split", "all", "--quiet", "--out", tmp_path / "f.json"], capsys)
+    assert rc == 2
+    one_error_line(err, recs[0]["token"], "'timestamp'", "expected an integer", "'soon'")
+
+
+# -- a dataset is checked once, when it is built ----------------------------------------------------
+def _sample_frame(token, cameras):
+    from geomap.data.samples import CameraSample
+
+    c = len(cameras)
+    k = np.tile(np.diag([100.0, 100.0, 1.0]), (c, 1, 1))
+    return CameraSample(token, cameras, [f"/{n}.jpg" for n in cameras], [[32, 64]] * c, k,
+                        np.tile(np.eye(4), (c, 1, 1)), np.eye(4), frame=synthetic_frame(0)).to_frame()
+
+
+def test_check_frames_camera_counts_and_classes():
+    """6 + 7 cameras crashed in torch.stack; json frames were class-checked in a DataLoader worker."""
+    from geomap.classes import ClassTable
+    from geomap.data.dataset import check_frames
+
+    six = _sample_frame("ns", [f"C{i}" for i in range(6)])
+    seven = _sample_frame("av2", [f"R{i}" for i in range(7)])
+    with pytest.raises(ValueError, match=r"train: frame 1 \('av2'\) has 7 cameras, frame 0 \('ns'\) has 6"):
+        check_frames([six, seven], where="train")
+    bad = MapFrame(gt=[MapElement(4, [[0.0, 0.0], [1.0, 1.0]])], sample_token="x")
+    with pytest.raises(ValueError, match=r"frame 1 \('x'\), gt\[0\]: class id 4 is not in the class table"):
+        check_frames([synthetic_frame(0), bad])
+    warns = check_frames([six], classes=ClassTable.nuscenes_extended(), wanted=4, num_cameras=7)
+    assert any("4 frames asked, 1 available" in w for w in warns)
+    assert any("6 cameras" in w and "num_cameras 7" in w for w in warns)
+    assert any("stop_line" in w for w in warns)
+
+
+def test_train_json_with_unknown_class_fails_at_start(tmp_path, capsys):
+    from tests.engine.conftest import tiny_overrides
+
+    f = tmp_path / "f.json"
+    frames = [synthetic_frame(k) for k in range(3)]
+    frames[2].gt.append(MapElement(5, [[0.0, 0.0], [1.0, 1.0]]))
+    write_frames(frames, f)
+    (tmp_path / "c.yaml").write_text("{}\n")
+    over = tiny_overrides(tmp_path, name="j") + ["data.source=json", f"data.train_json={f}"]
+    argv = ["train", "--config", tmp_path / "c.yaml", "--quiet"] + [x for o in over for x in ("--set", o)]
+    rc, _, err = run(argv, capsys)
+    assert rc == 2
+    line = [ln for ln in err.splitlines() if ln.startswith("geomap: error:")][0]
+    assert "frame 2 ('synthetic_2')" in line and "class id 5" in line and "DataLoader" not in err
+    assert not (tmp_path / "j").exists()  # nothing written
+
+
+def test_fewer_frames_than_asked_warns(tmp_path, capsys):
+    from tests.engine.conftest import tiny_overrides
+
+    f = tmp_path / "f.json"
+    write_frames([synthetic_frame(k) for k in range(3)], f)
+    (tmp_path / "c.yaml").write_text("{}\n")
+    over = tiny_overrides(tmp_path, name="w", steps=1) + ["data.source=json", f"data.train_json={f}",
+                                                         "data.train_frames=50"]
+    argv = ["train", "--config", tmp_path / "c.yaml", "--quiet"] + [x for o in over for x in ("--set", o)]
+    rc, _, err = run(argv, capsys)
+    assert rc == 0, err
+    assert "geomap: warning: data (train, source json): 50 frames asked, 3 available" in err
+
+
+# -- scores, no frames, canvas, config -------------------------------------------------------------
+def test_scores_outside_unit_interval_are_refused(tmp_path, capsys):
+    """A raw logit (-2.3) was dropped by AP_raster's 0.05 threshold and kept by AP_Chamfer."""
+    p = tmp_path / "f.json"
+    line = [[0.0, -10.0], [0.0, 10.0]]
+    p.write_text(json.dumps([{"gt": [{"class": 0, "pts": line}], "dt": [{"class": 0, "pts": line, "score": -2.3}]}]))
+    rc, _, err = run(["eval", "all", p, "--quiet", "--out", tmp_path / "r.json"], capsys)
+    assert rc == 2 and not (tmp_path / "r.json").exists()
+    one_error_line(err, "f.json", "dt[0]", "score", "[0, 1]", "sigmoid")
+    with pytest.raises(ValueError, match="sigmoid"):
+        MapElement(0, line, 1.5)
+
+
+def test_no_frames_is_one_error_for_both_metrics():
+    from geomap.metrics import ap_chamfer, ap_raster
+
+    for f in (ap_raster, ap_chamfer):
+        with pytest.raises(ValueError, match="frames: expected at least one frame, got none"):
+            f([])
+
+
+def test_canvas_limits_and_nan():
+    from geomap.render.canvas import Canvas
+
+    with pytest.raises(ValueError, match=r"\(height, width\): expected each side <= 16384"):
+        Canvas(height=10 ** 6, width=10 ** 6)
+    with pytest.raises(ValueError, match=r"height \* width <= 67108864"):
+        Canvas(height=16384, width=8192)
+    assert Canvas(height=16384, width=4096).size == (16384, 4096)
+    with pytest.raises(ValueError, match="x_range: expected an extent"):
+        Canvas(x_range=(-1e7, 1e7))
+    with pytest.raises(ValueError, match="points: expected finite values"):
+        Canvas().normalize([[float("nan"), 0.0]])
+    with pytest.raises(ValueError, match="points: expected finite values"):
+        Canvas().normalize(torch.tensor([[0.0, float("inf")]]))
+
+
+def test_set_value_yaml_cannot_read(tmp_path, capsys):
+    (tmp_path / "c.yaml").write_text("{}\n")
+    rc, _, err = run(["train", "--config", tmp_path / "c.yaml", "--set", "classes={0:[divider,curve]}"], capsys)
+    assert rc == 2
+    one_error_line(err, "--set classes", "'{0:[divider,curve]}'", "space after each ':'")
+    # a cross-field error the override causes is not blamed on the (valid) file
+    rc, _, err = run(["train", "--config", tmp_path / "c.yaml", "--set", "data.source=json"], capsys)
+    assert rc == 2
+    line = one_error_line(err, "data.train_json", "--set data.source")
+    assert "c.yaml" not in line
+
+
+def test_settings_that_fail_later_fail_at_start():
+    from geomap.engine.config import TrainConfig
+
+    for o, msg in [("eval.workers=-1", "eval.workers"), ("eval.score_threshold=2", "eval.score_threshold"),
+                   ("data.input_size=[1, 1]", r"data.input_size: expected \(H, W\) with each side in \[16"),
+                   ("data.input_size=[100000, 64]", "8192"), ("train.batch_size=100000", "train.batch_size")]:
+        with pytest.raises(ValueError, match=msg):
+            TrainConfig.from_dict({}, [o])
+    with pytest.raises(ValueError, match=r"data.image_size: .*stride 16"):
+        TrainConfig.from_dict({}, ["data.input=camera", "data.image_size=[2, 2]"])
+
+
+def test_viz_log_empty(tmp_path, capsys):
+    log = tmp_path / "log.jsonl"
+    log.write_text("")
+    rc, _, err = run(["viz", "--log", log, "--out", tmp_path / "c.png"], capsys)
+    assert rc == 2 and not (tmp_path / "c.png").exists()
+    one_error_line(err, "log.jsonl", "no training or validation records")

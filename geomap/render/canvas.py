@@ -39,8 +39,8 @@ __all__ = ["Canvas", "AP_RASTER_CANVAS", "MAX_SIDE", "MAX_PIXELS", "MAX_SPAN_M"]
 
 MAX_SIDE = 16384
 """The largest height or width of a canvas (pixels)."""
-MAX_PIXELS = 2 ** 28
-"""The largest ``height * width`` of a canvas (a float32 raster of it is 1 GiB)."""
+MAX_PIXELS = 2 ** 26
+"""The largest ``height * width`` of a canvas (a float32 raster of it is 256 MiB)."""
 MAX_SPAN_M = 2e6
 """The largest extent of ``x_range`` or ``y_range`` (metres; element coordinates stop at 1e6 m)."""
 
@@ -107,7 +107,7 @@ class Canvas:
         h, w = check_size((self.height, self.width), "(height, width)")
         if max(h, w) > MAX_SIDE or h * w > MAX_PIXELS:
             raise ValueError(f"(height, width): expected each side <= {MAX_SIDE} and height * width <= {MAX_PIXELS} "
-                             f"(2^28) pixels, got {(h, w)}")
+                             f"(2^26) pixels, got {(h, w)}")
         object.__setattr__(self, "height", h)
         object.__setattr__(self, "width", w)
 
