@@ -24,7 +24,12 @@ from .._io import FileFormatError, read_json
 from . import add_command
 from ._values import check_index, int_range
 
-__all__ = ["register"]
+__all__ = ["register", "MAX_FRAMES", "MAX_RATE_HZ"]
+
+MAX_FRAMES = 1_000_000
+"""The most frames one command writes (``--frames``, ``--virtual``)."""
+MAX_RATE_HZ = 1000.0
+"""The highest ``--rate`` (the sensors log at 10 to 20 Hz)."""
 
 
 def _canvas(args):
@@ -78,10 +83,10 @@ def _check(args, inputs, folders=()) -> None:
 
 def _av2(args) -> int:
     from ..data.av2 import av2_frames, load_av2_log
-    if not (math.isfinite(args.rate) and args.rate >= 0):
-        raise ValueError(f"--rate: expected a finite number of frames per second >= 0, got {args.rate}")
-    if args.virtual < 0:
-        raise ValueError(f"--virtual: expected an integer >= 0, got {args.virtual}")
+    if not (math.isfinite(args.rate) and 0 <= args.rate <= MAX_RATE_HZ):
+        raise ValueError(f"--rate: expected a number of frames per second in [0, {MAX_RATE_HZ:g}], got {args.rate}")
+    if not 0 <= args.virtual <= MAX_FRAMES:
+        raise ValueError(f"--virtual: expected an integer in [0, {MAX_FRAMES}], got {args.virtual}")
     if args.rate == 0 and args.virtual == 0:
         raise ValueError("--rate: 0 (no logged poses) needs --virtual N > 0, else no frames are written")
     if args.seed < 0:
@@ -157,8 +162,10 @@ def _nuscenes(args) -> int:
 def _av2_sensor(args) -> int:
     from ..data.av2_sensor import av2_sensor_samples
     for flag, v in (("--tolerance-ms", args.tolerance_ms), ("--lidar-tolerance-ms", args.lidar_tolerance_ms)):
-        if not (math.isfinite(v) and v >= 0):
-            raise ValueError(f"{flag}: expected a finite number of milliseconds >= 0, got {v}")
+        if not (math.isfinite(v) and 0 <= v <= 10_000):
+            raise ValueError(f"{flag}: expected a number of milliseconds in [0, 10000], got {v}")
+    if not (math.isfinite(args.rate) and 0 <= args.rate <= MAX_RATE_HZ):
+        raise ValueError(f"--rate: expected a number of samples per second in [0, {MAX_RATE_HZ:g}], got {args.rate}")
     _check(args, [], [args.log_dir])
     res = av2_sensor_samples(args.log_dir, rate=args.rate, tolerance_ms=args.tolerance_ms, canvas=_canvas(args),
                              progress=not args.quiet, lidar_tolerance_ms=args.lidar_tolerance_ms)
@@ -195,7 +202,7 @@ def register(subparsers) -> None:
     p.set_defaults(func=_av2)
 
     p = sub.add_parser("synthetic", help="frames of the procedural synthetic world")
-    p.add_argument("--frames", type=int_range(1), required=True, help="number of frames")
+    p.add_argument("--frames", type=int_range(1, MAX_FRAMES), required=True, help=f"number of frames (1 to {MAX_FRAMES})")
     p.add_argument("--seed", type=int, default=0, help="world seed")
     p.add_argument("--split", choices=("train", "val"), default="train")
     p.add_argument("--real-map", action="append", metavar="LOG_DIR",
@@ -217,7 +224,7 @@ def register(subparsers) -> None:
                    help="MapTR's split by scene name (train/val of v1.0-mini are mini_train/mini_val)")
     p.add_argument("--extended", action="store_true",
                    help="nuScenes Map (extended) classes: + stop_line, intersection, carpark_area (ids 3-5)")
-    p.add_argument("--lidar-sweeps", type=int_range(0), default=1, metavar="K",
+    p.add_argument("--lidar-sweeps", type=int_range(0, 64), default=1, metavar="K",
                    help="with DATAROOT: LIDAR_TOP sweeps in each sample's record, the key frame and the K - 1 "
                         "before it (fewer where the chain ends; 0: no LiDAR record; default 1)")
     p.add_argument("--out", required=True, help="output JSON (toolkit layout)")

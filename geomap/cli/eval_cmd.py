@@ -65,6 +65,8 @@ def _run(args):
     from .._io import check_not_input, write_json
 
     which = args.metric
+    if not 0.0 <= args.quality_score <= 1.0:  # NaN included
+        raise ValueError(f"--quality-score: expected a score in [0, 1], got {args.quality_score}")
     inputs = (args.frames, args.pred, args.gt)
     check_not_input(args.out, inputs)
     check_not_input(args.plot, inputs, "--plot")
@@ -150,7 +152,7 @@ def register(subparsers) -> None:
         q.add_argument("--gt", metavar="GT.json", help="MapTR ground-truth file (with --pred)")
         q.add_argument("--out", metavar="RESULTS.json", help="write the results as JSON")
         q.add_argument("--plot", metavar="DIR", help="write precision-recall curves per class as PNG")
-        q.add_argument("--workers", type=int_range(1), default=None,
+        q.add_argument("--workers", type=int_range(1, 256), default=None,
                        help=f"worker processes (default: 2 for AP_raster on >= {RASTER_WORKERS_MIN_FRAMES} frames "
                             "with >= 2 CPU cores, else 1)")
         q.add_argument("--classes", default="default", choices=("default", "nuscenes_extended"),

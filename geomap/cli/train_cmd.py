@@ -42,7 +42,7 @@ def register(subparsers) -> None:
     p.add_argument("--maptr-layout", action="store_true",
                    help="write MapTR's submission layout instead (ground truth to <stem>_gt.json)")
     p.add_argument("--device", default=None, help="cpu / cuda (default: the config's)")
-    p.add_argument("--batch-size", type=int_range(1), default=4)
+    p.add_argument("--batch-size", type=int_range(1, 4096), default=4)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_predict)
 
@@ -125,10 +125,10 @@ def _predict(args) -> int:
 
     from geomap._io import check_not_input
 
-    if args.frames is not None and args.frames < 1:
-        raise ValueError(f"--frames: expected an integer >= 1, got {args.frames}")
-    if args.batch_size < 1:
-        raise ValueError(f"--batch-size: expected an integer >= 1, got {args.batch_size}")
+    if args.frames is not None and not 1 <= args.frames <= 1_000_000:
+        raise ValueError(f"--frames: expected an integer in [1, 1000000], got {args.frames}")
+    if not 1 <= args.batch_size <= 4096:
+        raise ValueError(f"--batch-size: expected an integer in [1, 4096], got {args.batch_size}")
     inputs = [args.checkpoint, args.data if Path(args.data).is_file() else None]
     check_not_input(args.out, inputs)
     if Path(args.out).is_dir():
@@ -185,8 +185,8 @@ def _viz(args) -> int:
     from geomap._io import read_frames
     from geomap.render import Canvas
 
-    if not math.isfinite(args.score):
-        raise ValueError(f"--score: expected a finite number, got {args.score}")
+    if not (math.isfinite(args.score) and 0.0 <= args.score <= 1.0):
+        raise ValueError(f"--score: expected a score in [0, 1], got {args.score}")
     data = read_frames(args.predictions)
     indices = args.frame or [0]
     for k in indices:
