@@ -574,3 +574,17 @@ def test_viz_log_empty(tmp_path, capsys):
     rc, _, err = run(["viz", "--log", log, "--out", tmp_path / "c.png"], capsys)
     assert rc == 2 and not (tmp_path / "c.png").exists()
     one_error_line(err, "log.jsonl", "no training or validation records")
+
+
+def test_nuscenes_zero_quaternion_names_the_pose(tmp_path, capsys):
+    """A zero quaternion said 'cam_to_ego: expected finite values'."""
+    from tests.data import sensor_fixtures as fx
+
+    root = fx.write_nuscenes(tmp_path / "ns").root
+    tab = root / "v1.0-mini" / "ego_pose.json"
+    recs = json.loads(tab.read_text())
+    recs[0]["rotation"] = [0, 0, 0, 0]
+    tab.write_text(json.dumps(recs))
+    rc, _, err = run(["data", "nuscenes", root, "--split", "all", "--quiet", "--out", tmp_path / "f.json"], capsys)
+    assert rc == 2
+    one_error_line(err, f"ego_pose {recs[0]['token']!r}", f"timestamp {recs[0]['timestamp']}", "unit quaternion")

@@ -147,6 +147,10 @@ def _predict(args) -> int:
             frames = [frames[i] for i in range(min(args.frames, len(frames)))]
     else:
         frames = _load_frames(args.data, cfg, args.frames)
+    if args.frames and len(frames) < args.frames:
+        import sys
+
+        print(f"geomap: warning: --frames {args.frames}: {args.data} gives {len(frames)} frames", file=sys.stderr)
     canvas = cfg.canvas()
     builder = InputBuilder(cfg.data.input, canvas, noise=cfg.data.noise, image_size=cfg.data.image_size,
                            classes=cfg.class_table(), lidar=cfg.lidar_config(), rig_jitter=cfg.data.rig_jitter,

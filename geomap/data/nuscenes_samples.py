@@ -135,6 +135,8 @@ def _camera(sd, calib, poses, ref_inv, root, where):
     if "ego_pose_token" not in sd or sd["ego_pose_token"] not in poses:
         raise ValueError(f"{where}: sample_data {sd['token']!r} refers to an unknown ego_pose")
     ep = poses[sd["ego_pose_token"]]
+    _check_record(ep, "ego_pose", where)
+    _check_record(cs, "calibrated_sensor", where)
     k = np.asarray(cs.get("camera_intrinsic") or [], dtype=np.float64)
     if k.shape != (3, 3):
         raise ValueError(f"{where}: calibrated_sensor {cs['token']!r} has no 3 x 3 camera_intrinsic")
@@ -145,6 +147,23 @@ def _camera(sd, calib, poses, ref_inv, root, where):
         raise FileNotFoundError(f"camera image not found: {path} ({where}, sample_data {sd['token']!r})")
     w = f"{where}, sample_data {sd['token']!r}"
     return str(path), (_integer(sd, "height", w), _integer(sd, "width", w)), k, t
+
+
+def _check_record(rec, kind, where) -> None:
+    """A finite ``translation`` and a unit ``rotation`` quaternion; an error names the record
+    (its token and timestamp)."""
+    name = f"{where}: {kind} {rec.get('token')!r}" + (f" (timestamp {rec['timestamp']})" if "timestamp" in rec else "")
+    for key, n in (("translation", 3), ("rotation", 4)):
+        try:
+            v = np.asarray(rec[key], dtype=np.float64)
+        except (KeyError, TypeError, ValueError):
+            raise ValueError(f"{name}: field {key!r}: expected {n} numbers, got {rec.get(key)!r}") from None
+        if v.shape != (n,) or not np.isfinite(v).all():
+            raise ValueError(f"{name}: field {key!r}: expected {n} finite numbers, got {rec[key]!r}")
+    norm = float(np.linalg.norm(np.asarray(rec["rotation"], dtype=np.float64)))
+    if not abs(norm - 1.0) < 0.1:
+        raise ValueError(f"{name}: field 'rotation': expected a unit quaternion [w, x, y, z], got {rec['rotation']!r} "
+                         f"(norm {norm:.3g})")
 
 
 def _integer(rec, key, where) -> int:
@@ -165,6 +184,9 @@ def _sample(rec, frames, tables_idx, nmap_of, root, canvas, classes, lidar_sweep
     if missing:
         raise ValueError(f"{where}: no key-frame sample_data for {missing}")
     ref_sd = sds.get("LIDAR_TOP", sds["CAM_FRONT"])
+    if ref_sd.get("ego_pose_token") not in poses:
+        raise ValueError(f"{where}: sample_data {ref_sd.get('token')!r} refers to an unknown ego_pose")
+    _check_record(poses[ref_sd["ego_pose_token"]], "ego_pose", where)
     ref = pose_from_record(poses[ref_sd["ego_pose_token"]])
     cams = [_camera(sds[c], calib, poses, np.linalg.inv(ref), root, where) for c in _CAMERAS]
     scene = scenes[rec["scene_token"]]
