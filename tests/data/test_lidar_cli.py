@@ -55,7 +55,7 @@ def test_lidar_sweeps_bad_values(nuscenes_root, tmp_path, capsys, value):
     assert main(["data", "nuscenes", str(nuscenes_root.root), "--lidar-sweeps", value,
                  "--out", str(tmp_path / "x.json")]) == 2
     err = capsys.readouterr().err
-    assert "--lidar-sweeps" in err and "expected an integer >= 0" in err and value in err
+    assert "--lidar-sweeps" in err and "expected an integer in [0, 64]" in err and value in err
     assert not (tmp_path / "x.json").exists()
 
 
@@ -72,7 +72,7 @@ def test_av2_sensor_lidar_tolerance(av2_log, tmp_path, capsys):
     out = tmp_path / "a.json"
     assert main(["data", "av2-sensor", str(av2_log.log), "--lidar-tolerance-ms", "x", "--out", str(out)]) == 2
     assert main(["data", "av2-sensor", str(av2_log.log), "--lidar-tolerance-ms", "-5", "--out", str(out)]) == 2
-    assert "--lidar-tolerance-ms: expected a finite number of milliseconds >= 0, got -5.0" in capsys.readouterr().err
+    assert "--lidar-tolerance-ms: expected a number of milliseconds in [0, 10000], got -5.0" in capsys.readouterr().err
     log = tmp_path / av2_log.log.name
     shutil.copytree(av2_log.log, log)
     pts = av2_log.pose_timestamps

@@ -59,7 +59,7 @@ def test_version_and_required_subcommands(capsys):
     assert main(["eval"]) == 2 and "required: METRIC" in capsys.readouterr().err
     assert main(["data"]) == 2 and "required: SOURCE" in capsys.readouterr().err
     assert main(["eval", "raster", "x.json", "--workers", "0"]) == 2
-    assert "--workers: expected an integer >= 1, got 0" in capsys.readouterr().err
+    assert "--workers: expected an integer in [1, 256], got 0" in capsys.readouterr().err
 
 
 def test_every_command_has_a_module_that_registers_it():
