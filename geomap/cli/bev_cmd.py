@@ -252,7 +252,8 @@ def run_export3d(args) -> int:
 
     from geomap._io import check_not_input
 
-    check_not_input(args.out, [args.frames, args.ground_height, args.sim2])
+    check_not_input(args.out, [args.frames, args.ground_height, args.sim2],
+                    folders=[Path(p).parent for p in (args.ground_height, args.sim2) if p is not None])
     frame = _read_frame(args.frames, args.frame)
     ground = None
     if (args.ground_height is None) != (args.sim2 is None):

@@ -130,7 +130,8 @@ def _predict(args) -> int:
     if not 1 <= args.batch_size <= 4096:
         raise ValueError(f"--batch-size: expected an integer in [1, 4096], got {args.batch_size}")
     inputs = [args.checkpoint, args.data if Path(args.data).is_file() else None]
-    check_not_input(args.out, inputs)
+    folders = [args.data if Path(args.data).is_dir() else None]
+    check_not_input(args.out, inputs, folders=folders)
     if Path(args.out).is_dir():
         raise IsADirectoryError(f"--out: {args.out} is a folder (expected a file path)")
     if args.maptr_layout:
@@ -139,6 +140,11 @@ def _predict(args) -> int:
         check_not_input(maptr_gt_path(args.out), inputs, "--out (its ground-truth file)")
     device = _device(args.device)
     net, cfg = load_model(args.checkpoint)
+    if args.data == "val":  # the run's own data folders and files
+        from geomap.engine.train import data_paths
+
+        files, folders = data_paths(cfg)
+        check_not_input(args.out, files, folders=folders)
     device = device or cfg.resolved_device()
     net.to(device)
     if args.data == "val":

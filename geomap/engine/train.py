@@ -41,7 +41,7 @@ from .stream import StepBatchSampler, TrainSamples, collate_train
 __all__ = ["Trainer", "NonFiniteError", "lr_factor", "build_frames", "seed_everything", "train",
            "evaluate_frames", "read_frames_json", "prepare_out_dir", "config_differences", "truncate_log",
            "remove_stale_temporaries", "check_out_dir", "set_aside_run", "restore_run", "recover_replaced_run",
-           "RUN_FILES"]
+           "RUN_FILES", "data_paths"]
 
 VAL_SEED_OFFSET = 1_000_003  # validation input noise is seeded apart from training samples
 
@@ -744,8 +744,14 @@ def prepare_out_dir(out_dir, *, resume=None, force: bool = False) -> Path:
     return out
 
 
-def _data_paths(cfg: TrainConfig) -> tuple[list, list]:
-    """(files, folders) the run reads its data from."""
+def data_paths(cfg: TrainConfig) -> tuple[list, list]:
+    """``(files, folders)`` the run reads its data from (``None`` where a source reads none):
+    nothing the run writes may land on or inside them.
+
+    Example:
+        >>> data_paths(TrainConfig.from_dict({"data": {"source": "av2", "av2_log": "logs/a"}}))
+        ([None, None], ['logs/a', None])
+    """
     d = cfg.data
     files = [d.train_json if d.source == "json" else None, d.val_json if d.val_source == "json" else None]
     folders = [d.av2_log if "av2" in (d.source, d.val_source) else None,
@@ -782,7 +788,7 @@ def train(cfg: TrainConfig, *, resume=None, progress: bool = True, force: bool =
     if recovered == "restored":
         print(f"geomap: {cfg.out_dir}: an interrupted --force had set the earlier run aside; it is restored",
               file=sys.stderr)
-    files, folders = _data_paths(cfg)
+    files, folders = data_paths(cfg)
     out = check_out_dir(cfg.out_dir, resume=resume, force=force, inputs=files, folders=folders)
     trainer = Trainer(cfg, progress=progress)
     try:

@@ -126,3 +126,20 @@ def test_a_write_error_names_the_target_not_the_temporary(tmp_path, monkeypatch)
     assert e.value.filename == str(tmp_path / "f.json") and ".tmp" not in str(e.value)
     rc, err = run_cli(["data", "synthetic", "--frames", "1", "--quiet", "--out", tmp_path / "f.json"])
     assert rc == 2 and error_lines(err) == [f"geomap: error: {tmp_path / 'f.json'}: Permission denied"], err
+
+
+def test_predict_out_inside_the_data_folder(av2_log, tmp_path):
+    ckpt = tmp_path / "c.pt"
+    ckpt.write_bytes(b"not read: the output is refused first")
+    refused(["predict", "--checkpoint", ckpt, "--data", av2_log, "--quiet", "--out", av2_log / "p.json"], av2_log)
+
+
+def test_export3d_out_beside_the_ground_raster(av2_log, tmp_path):
+    from geomap.data import synthetic_frame, write_frames
+
+    frames = tmp_path / "f.json"
+    write_frames([synthetic_frame(0)], frames)
+    npy = next((av2_log / "map").glob("*ground_height*.npy"))
+    sim2 = next((av2_log / "map").glob("*Sim2_city.json"))
+    refused(["export3d", frames, "--ground-height", npy, "--sim2", sim2, "--quiet", "--out", av2_log / "map" / "f.glb"],
+            av2_log)
