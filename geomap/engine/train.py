@@ -784,7 +784,8 @@ def train(cfg: TrainConfig, *, resume=None, progress: bool = True, force: bool =
     """
     import sys
 
-    recovered = recover_replaced_run(cfg.out_dir)
+    first_rank = os.environ.get("RANK", "0") == "0"  # under torchrun only rank 0 touches the files
+    recovered = recover_replaced_run(cfg.out_dir) if first_rank else None
     if recovered == "restored":
         print(f"geomap: {cfg.out_dir}: an interrupted --force had set the earlier run aside; it is restored",
               file=sys.stderr)
@@ -796,12 +797,14 @@ def train(cfg: TrainConfig, *, resume=None, progress: bool = True, force: bool =
         if resume is not None:
             trainer.resume(resume, allow_changes=allow_changes, tidy=False)
         own = resume is not None and Path(resume).resolve().parent == out.resolve()
-        aside = set_aside_run(out) if force and not own and _earlier(out) else None
+        main = trainer.dist.is_main
+        aside = set_aside_run(out) if main and force and not own and _earlier(out) else None
         try:
-            if resume is not None:
+            if main and resume is not None:
                 truncate_log(trainer.log_path, trainer.step)
-            remove_stale_temporaries(out)
-            if write_config:
+            if main:
+                remove_stale_temporaries(out)
+            if main and write_config:
                 import yaml
 
                 from geomap._io import write_bytes

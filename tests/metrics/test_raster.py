@@ -177,5 +177,8 @@ class TestException:
             ap_raster({"gt": [], "dt": []})
         with pytest.raises(ValueError, match="line_query"):
             ap_raster([{"gt": [vline(40)], "dt": []}], RasterConfig(line_query=(("AP", "all", "nope", 100),)))
-        with pytest.raises(ValueError, match="too far off the canvas"):
+        with pytest.raises(ValueError, match=r"gt\[0\]: field 'pts': expected coordinates within \+-1e\+06 m"):
             ap_raster([{"gt": [{"class": 0, "pts": [[0, 0], [1e12, 0]]}], "dt": []}])
+        with pytest.raises(ValueError, match="too far off the canvas"):  # 1e6 m at 2048 px/m
+            ap_raster([{"gt": [{"class": 0, "pts": [[0, 0], [1e6, 0]]}], "dt": []}],
+                      RasterConfig(x_range=(-1.0, 1.0), height=480, width=4096))
