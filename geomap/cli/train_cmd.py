@@ -24,7 +24,9 @@ def register(subparsers) -> None:
                    help="override a config value, e.g. --set train.steps=100 (repeatable)")
     p.add_argument("--resume", default=None, help="continue exactly from a checkpoint")
     p.add_argument("--force", action="store_true",
-                   help="train into an out_dir that holds an earlier run, replacing it")
+                   help="train into an out_dir that holds an earlier run, replacing its last.pt, log.jsonl, "
+                        "config.yaml and curves.png: they are moved to out_dir/.replaced_run and deleted once the "
+                        "new run writes its first checkpoint (put back if it fails before)")
     p.add_argument("--allow-changes", action="store_true",
                    help="with --resume: continue although seed, recipe, data or schedule differ (not exact)")
     p.add_argument("--out-dir", default=None, help="output folder (default: the config's out_dir)")
@@ -40,7 +42,7 @@ def register(subparsers) -> None:
     p.add_argument("--maptr-layout", action="store_true",
                    help="write MapTR's submission layout instead (ground truth to <stem>_gt.json)")
     p.add_argument("--device", default=None, help="cpu / cuda (default: the config's)")
-    p.add_argument("--batch-size", type=int_range(1), default=4, help="frames per forward pass")
+    p.add_argument("--batch-size", type=int_range(1, 4096), default=4, help="frames per forward pass")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_predict)
 
@@ -56,9 +58,8 @@ def register(subparsers) -> None:
 
 
 def _train(args) -> int:
-    from geomap._io import write_bytes
     from geomap.engine.config import load_config
-    from geomap.engine.train import prepare_out_dir, train
+    from geomap.engine.train import train
 
     overrides = list(args.overrides)
     if args.out_dir:
@@ -66,12 +67,9 @@ def _train(args) -> int:
     cfg = load_config(args.config, overrides)
     if args.resume is not None and not Path(args.resume).is_file():
         raise FileNotFoundError(f"--resume: no such checkpoint file {args.resume!r}")
-    out = prepare_out_dir(cfg.out_dir, resume=args.resume, force=args.force)
-    import yaml
-
-    write_bytes(yaml.safe_dump(cfg.to_dict(), sort_keys=False).encode(), out / "config.yaml")
+    # every check (out_dir, data, checkpoint) runs inside train() before its first write
     result = train(cfg, resume=args.resume, progress=not args.quiet, force=args.force,
-                   allow_changes=args.allow_changes)
+                   allow_changes=args.allow_changes, write_config=True)
     val = result.get("last_val") or {}
     summary = {"step": result["step"], "checkpoint": result["checkpoint"], "step_time_s": result["step_time_s"],
                **({"ap_unit": "points (0-100)"} if val else {}),
@@ -128,12 +126,13 @@ def _predict(args) -> int:
 
     from geomap._io import check_not_input
 
-    if args.frames is not None and args.frames < 1:
-        raise ValueError(f"--frames: expected an integer >= 1, got {args.frames}")
-    if args.batch_size < 1:
-        raise ValueError(f"--batch-size: expected an integer >= 1, got {args.batch_size}")
+    if args.frames is not None and not 1 <= args.frames <= 1_000_000:
+        raise ValueError(f"--frames: expected an integer in [1, 1000000], got {args.frames}")
+    if not 1 <= args.batch_size <= 4096:
+        raise ValueError(f"--batch-size: expected an integer in [1, 4096], got {args.batch_size}")
     inputs = [args.checkpoint, args.data if Path(args.data).is_file() else None]
-    check_not_input(args.out, inputs)
+    folders = [args.data if Path(args.data).is_dir() else None]
+    check_not_input(args.out, inputs, folders=folders)
     if Path(args.out).is_dir():
         raise IsADirectoryError(f"--out: {args.out} is a folder (expected a file path)")
     if args.maptr_layout:
@@ -142,6 +141,11 @@ def _predict(args) -> int:
         check_not_input(maptr_gt_path(args.out), inputs, "--out (its ground-truth file)")
     device = _device(args.device)
     net, cfg = load_model(args.checkpoint)
+    if args.data == "val":  # the run's own data folders and files
+        from geomap.engine.train import data_paths
+
+        files, folders = data_paths(cfg)
+        check_not_input(args.out, files, folders=folders)
     device = device or cfg.resolved_device()
     net.to(device)
     if args.data == "val":
@@ -150,6 +154,10 @@ def _predict(args) -> int:
             frames = [frames[i] for i in range(min(args.frames, len(frames)))]
     else:
         frames = _load_frames(args.data, cfg, args.frames)
+    if args.frames and len(frames) < args.frames:
+        import sys
+
+        print(f"geomap: warning: --frames {args.frames}: {args.data} gives {len(frames)} frames", file=sys.stderr)
     canvas = cfg.canvas()
     builder = InputBuilder(cfg.data.input, canvas, noise=cfg.data.noise, image_size=cfg.data.image_size,
                            classes=cfg.class_table(), lidar=cfg.lidar_config(), rig_jitter=cfg.data.rig_jitter,
@@ -188,8 +196,8 @@ def _viz(args) -> int:
     from geomap._io import read_frames
     from geomap.render import Canvas
 
-    if not math.isfinite(args.score):
-        raise ValueError(f"--score: expected a finite number, got {args.score}")
+    if not (math.isfinite(args.score) and 0.0 <= args.score <= 1.0):
+        raise ValueError(f"--score: expected a score in [0, 1], got {args.score}")
     data = read_frames(args.predictions)
     indices = args.frame or [0]
     for k in indices:
