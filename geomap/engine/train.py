@@ -511,14 +511,19 @@ class Trainer:
 
 
 def _val_line(rec: dict) -> str:
+    from geomap.metrics.quality import quality_value
+
     parts = [f"val @ step {rec['step']}:"]
     for key in ("ap_raster", "ap_chamfer"):
         if key in rec:
             parts.append(f"{key} (points) " + " ".join(f"{k}={v:.1f}" for k, v in rec[key].items()))
     if "quality" in rec:
         q = rec["quality"]
-        parts.append(f"jaggedness {q['pred']['jaggedness']:.3f} (gt {q['gt']['jaggedness']:.3f}) "
-                     f"spacing_cv {q['pred']['spacing_cv']:.3f} (gt {q['gt']['spacing_cv']:.3f})")
+        pred, gt = q["pred"], q["gt"]
+        parts.append(f"jaggedness {quality_value(pred['jaggedness'], pred['elements'])} "
+                     f"(gt {quality_value(gt['jaggedness'], gt['elements'], 'no ground truth')}) "
+                     f"spacing_cv {quality_value(pred['spacing_cv'], pred['elements'])} "
+                     f"(gt {quality_value(gt['spacing_cv'], gt['elements'], 'no ground truth')})")
     return "  ".join(parts)
 
 

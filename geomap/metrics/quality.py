@@ -230,7 +230,14 @@ def polyline_quality(frames: Iterable, *, score_threshold: float = 0.3, classes:
     return {**out, "score_threshold": float(score_threshold)}
 
 
-def _value(v: float, elements: int, none: str = "no predictions") -> str:
+def quality_value(v: float, elements: int, none: str = "no predictions") -> str:
+    """One polyline-quality figure for a log line: ``f"{v:.3f}"``, or ``-`` where it cannot be
+    measured (``- (no predictions)`` when no element scored above the threshold).
+
+    Example:
+        >>> quality_value(0.12345, 8), quality_value(float("nan"), 0), quality_value(float("nan"), 3)
+        ('0.123', '- (no predictions)', '-')
+    """
     return f"- ({none})" if elements == 0 else ("-" if math.isnan(v) else f"{v:.3f}")
 
 
@@ -247,13 +254,13 @@ def format_quality(q: dict) -> str:
     """
     pred, gt = q["pred"], q["gt"]
     line = (f"polyline quality (score >= {q['score_threshold']:g}; ground truth as the floor): "
-            f"jaggedness {_value(pred['jaggedness'], pred['elements'])} / "
-            f"{_value(gt['jaggedness'], gt['elements'], 'no ground truth')}, "
-            f"spacing CV {_value(pred['spacing_cv'], pred['elements'])} / "
-            f"{_value(gt['spacing_cv'], gt['elements'], 'no ground truth')} "
+            f"jaggedness {quality_value(pred['jaggedness'], pred['elements'])} / "
+            f"{quality_value(gt['jaggedness'], gt['elements'], 'no ground truth')}, "
+            f"spacing CV {quality_value(pred['spacing_cv'], pred['elements'])} / "
+            f"{quality_value(gt['spacing_cv'], gt['elements'], 'no ground truth')} "
             f"({pred['elements']} / {gt['elements']} elements)")
     per = pred.get("per_class")
     if per:
-        line += "; per class: " + ", ".join(f"{name} {_value(v['jaggedness'], v['elements'])}"
+        line += "; per class: " + ", ".join(f"{name} {quality_value(v['jaggedness'], v['elements'])}"
                                             for name, v in per.items())
     return line

@@ -184,3 +184,17 @@ def test_frames_from_a_toolkit_json(tiny_cfg, tmp_path):
     assert tr.train_frames[1].gt[0].points.tolist() == frames[1].gt[0].points.tolist()
     tr.fit(validate=False, curves=False)
     assert tr.step == 2
+
+
+def test_val_line_says_no_predictions_instead_of_nan():
+    """A validation without predictions above the score prints '- (no predictions)', not nan."""
+    from geomap.engine.train import _val_line
+
+    nan = float("nan")
+    rec = {"step": 5, "ap_chamfer": {"divider": 0.0, "mean": 0.0},
+           "quality": {"pred": {"jaggedness": nan, "spacing_cv": nan, "elements": 0},
+                       "gt": {"jaggedness": 0.0125, "spacing_cv": 0.5, "elements": 4}}}
+    line = _val_line(rec)
+    assert "nan" not in line
+    assert "jaggedness - (no predictions) (gt 0.013) spacing_cv - (no predictions) (gt 0.500)" in line
+    assert "ap_chamfer (points) divider=0.0 mean=0.0" in line
