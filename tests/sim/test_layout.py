@@ -125,7 +125,7 @@ def test_no_import_circle():
     assert _cycles(graph) == []
 
 
-@pytest.mark.parametrize("package", ["sim", "bev"])
+@pytest.mark.parametrize("package", sorted(d.name for d in ROOT.iterdir() if (d / "__init__.py").exists()))
 def test_no_function_over_80_lines(package):
     long = []
     for path in sorted((ROOT / package).rglob("*.py")):
