@@ -98,21 +98,10 @@ def test_export3d_flat(tmp_path, capsys):
     assert "go together" in capsys.readouterr().err
 
 
-def test_views_cameras_and_lidar_see_one_scene(tmp_path, monkeypatch):
+def test_views_cameras_and_lidar_see_one_scene(tmp_path, monkeypatch, count_placements):
     """``geomap views`` builds the world once: every object is placed once for both sensors, and
     the LiDAR's poles (its config's default spacing) are in the camera images too."""
-    import geomap.sim.scene as scene_mod
-
-    calls = {}
-
-    def counting(fn):
-        def wrapper(*a, **k):
-            calls[fn.__name__] = calls.get(fn.__name__, 0) + 1
-            return fn(*a, **k)
-        return wrapper
-
-    for name in ("place_occluders", "scene_poles", "paint_bev"):
-        monkeypatch.setattr(scene_mod, name, counting(getattr(scene_mod, name)))
+    calls = count_placements("place_occluders", "scene_poles", "paint_bev")
     seen = []
     import geomap.sim as sim
 

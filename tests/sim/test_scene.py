@@ -53,22 +53,12 @@ class TestScene:
         out = render_views(s, CameraRig.nuscenes((16, 28)))
         assert out["poles"] is s.poles and out["occluders"] is s.vehicles
 
-    def test_one_scene_per_sample_nothing_placed_twice(self, monkeypatch):
+    def test_one_scene_per_sample_nothing_placed_twice(self, count_placements):
         """InputBuilder's fusion sample places every object once (cameras and LiDAR share it)."""
-        import geomap.sim.scene as scene_mod
         from geomap.engine.inputs import InputBuilder
 
-        calls = {}
-
-        def counting(fn):
-            def wrapper(*a, **k):
-                calls[fn.__name__] = calls.get(fn.__name__, 0) + 1
-                return fn(*a, **k)
-            return wrapper
-
-        for name in ("place_occluders", "scene_poles", "place_facades", "place_vegetation", "place_sidewalks",
-                     "paint_bev"):
-            monkeypatch.setattr(scene_mod, name, counting(getattr(scene_mod, name)))
+        calls = count_placements("place_occluders", "scene_poles", "place_facades", "place_vegetation",
+                                 "place_sidewalks", "paint_bev")
         b = InputBuilder("fusion", CANVAS, image_size=(16, 28), lidar=SMALL, appearance=Appearance.rich())
         x = b.sample(ROAD, seed=7)
         assert x["images"].shape[:2] == (6, 3) and x["points"].shape[1] == 5
