@@ -178,7 +178,7 @@ def _show(args) -> int:
 
 
 def register(subparsers) -> None:
-    """Add ``geomap data {av2,av2-sensor,synthetic,nuscenes,show}``."""
+    """Add ``geomap data {av2,av2-sensor,synthetic,nuscenes,show,render}``."""
     data = add_command(subparsers, "data",
                        description="Write ground-truth frame files (toolkit JSON layout) and plot them.")
     sub = data.add_subparsers(dest="data_command", metavar="SOURCE", required=True)
@@ -242,3 +242,7 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, help="output PNG")
     _add_range(p)
     p.set_defaults(func=_show)
+
+    from .render_cmd import add_render_parser
+
+    add_render_parser(sub)

@@ -146,6 +146,9 @@ class DataConfig:
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     perm_pattern: Literal["v2", "v3", "resampled", "resampled_both"] = "v2"
     workers: int = _num(0, ge=0)
+    # a folder of `geomap data render` (synthetic camera / lidar / fusion / lift inputs rendered once):
+    # the training inputs are read from it instead of being rendered at each step
+    rendered: Optional[str] = None
     lidar: LidarSection = field(default_factory=LidarSection)  # LidarConfig overrides (lidar, fusion inputs)
     appearance: AppearanceSection = field(default_factory=AppearanceSection)  # camera/lift: the synthetic world
 
@@ -275,6 +278,10 @@ class TrainConfig:
         if {"nuscenes", "av2_sensor"} & {self.data.source, self.data.val_source} and not self.data.dataroot:
             raise ValueError("data.dataroot: required when data.source or data.val_source is 'nuscenes' or "
                              "'av2_sensor' (the nuScenes root or an Argoverse 2 sensor log), got None")
+        if self.data.rendered is not None and (self.data.source != "synthetic" or self.data.input == "raster"):
+            raise ValueError(f"data.rendered: reads rendered synthetic sensor inputs, so needs data.source "
+                             f"'synthetic' and data.input 'lift', 'camera', 'lidar' or 'fusion'; got source "
+                             f"{self.data.source!r}, input {self.data.input!r}")
         if self.data.source == "json" and not self.data.train_json:
             raise ValueError("data.train_json: required when data.source is 'json' (a toolkit frames JSON), got None")
         if self.data.val_source == "json" and not self.data.val_json:

@@ -212,6 +212,19 @@ class InputBuilder:
         self.lidar = lidar
         self.appearance = appearance
 
+    @classmethod
+    def from_config(cls, cfg) -> "InputBuilder":
+        """The builder of a run: ``data.input`` and the options of a :class:`~geomap.engine.config.TrainConfig`.
+
+        Example:
+            >>> from geomap.engine.config import TrainConfig
+            >>> InputBuilder.from_config(TrainConfig.from_dict({"data": {"input": "camera"}})).image_size
+            (96, 160)
+        """
+        return cls(cfg.data.input, cfg.canvas(), noise=cfg.data.noise, image_size=cfg.data.image_size,
+                   classes=cfg.class_table(), lidar=cfg.lidar_config(), image_scale=cfg.data.image_scale,
+                   rig_jitter=cfg.data.rig_jitter, relief=cfg.data.relief, appearance=cfg.appearance_config())
+
     @property
     def rig(self):
         """The camera rig (nuScenes-style, at ``image_size``) of the lift and camera options."""
@@ -286,10 +299,14 @@ class InputBuilder:
         return make_scene(frame, canvas=self.canvas, classes=self.classes, seed=int(seed) % (2 ** 31),
                           relief=self.relief, appearance=a, num_occluders=count, dtype=self.rig.dtype)
 
-    def sample(self, frame, seed: int) -> dict:
+    def sample(self, frame, seed: int, *, views: dict | None = None) -> dict:
         """Inputs of one frame: ``{"bev": (3, H, W)}`` or ``{"images": (C, 3, h, w),
         "intrinsics": (C, 3, 3), "cam_to_ego": (C, 4, 4)}``, ``{"points": (N, 5)}`` or both
         (float32, CPU).
+
+        ``views``: an optional dict that receives what :func:`geomap.sim.render_views` returned
+        for this sample's synthetic cameras (depth, ground hits, masks, ...) and ``"rig"``, the
+        (jittered) rig they were rendered with; untouched for a real or a LiDAR-only sample.
 
         A synthetic frame gets one :meth:`scene`, which the cameras (lift, camera, fusion) and
         the LiDAR (lidar, fusion) read. A frame carrying a real camera sample (``geomap data
@@ -303,7 +320,7 @@ class InputBuilder:
         scene = None if CameraSample.has_sample(frame) else self.scene(frame, seed)
         out = {}
         if self.option != "lidar":
-            out.update(self._camera_sample(frame, seed, scene))
+            out.update(self._camera_sample(frame, seed, scene, views))
         if self.option in ("lidar", "fusion"):
             out["points"] = torch.from_numpy(self._sweep(frame, scene))
         return out
@@ -321,7 +338,7 @@ class InputBuilder:
 
         return model_points(simulate_sweep(scene, self.lidar_config))
 
-    def _camera_sample(self, frame, seed: int, scene) -> dict:
+    def _camera_sample(self, frame, seed: int, scene, views: dict | None = None) -> dict:
         from geomap.bev import lift_to_bev, resize_crop
         from geomap.sim import render_views
 
@@ -332,7 +349,10 @@ class InputBuilder:
             images, rig = sample_rig(CameraSample.from_frame(frame), self.image_size)
         else:
             rig = self.jittered_rig(rng)
-            images = torch.as_tensor(render_views(scene, rig)["images"], dtype=torch.float32)
+            rendered = render_views(scene, rig)
+            images = torch.as_tensor(rendered["images"], dtype=torch.float32)
+            if views is not None:
+                views.update(rendered, rig=rig)
         if self.option == "lift":
             bev, _coverage = lift_to_bev(images, rig, self.canvas)
             return {"bev": bev.float()}

@@ -71,13 +71,15 @@ class TrainSamples(Dataset):
         dataset: a :class:`geomap.data.MapDataset` (items are dicts with ``"frame"``).
         builder: the :class:`~geomap.engine.inputs.InputBuilder`.
         seed: the run seed.
+        inputs: optional prebuilt inputs, ``inputs[i]`` the input of frame ``i`` whatever ``k``
+            (a :class:`geomap.data.rendered.RenderedDataset`).
 
     ``samples[(k, i)]`` is ``dataset[i]`` plus ``"input"`` built with seed
-    ``sample_seed(seed, k)``; ``samples[i]`` (an int) uses ``k = i`` (validation).
+    ``sample_seed(seed, k)`` (or ``inputs[i]``); ``samples[i]`` (an int) uses ``k = i`` (validation).
     """
 
-    def __init__(self, dataset, builder: InputBuilder, seed: int = 0):
-        self.dataset, self.builder, self.seed = dataset, builder, int(seed)
+    def __init__(self, dataset, builder: InputBuilder, seed: int = 0, inputs=None):
+        self.dataset, self.builder, self.seed, self.inputs = dataset, builder, int(seed), inputs
 
     def __len__(self) -> int:
         return len(self.dataset)
@@ -86,7 +88,8 @@ class TrainSamples(Dataset):
         k, i = key if isinstance(key, tuple) else (key, key)
         get = getattr(self.dataset, "get", None)  # MapDataset: a fresh draw of random variants per k
         item = dict(get(i, seed=sample_seed(self.seed, k)) if get is not None else self.dataset[i])
-        item["input"] = self.builder.sample(item["frame"], sample_seed(self.seed, k))
+        item["input"] = self.builder.sample(item["frame"], sample_seed(self.seed, k)) if self.inputs is None \
+            else self.inputs[i]
         return item
 
 

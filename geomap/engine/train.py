@@ -237,16 +237,14 @@ class Trainer:
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lambda s: lr_factor(s, t))
         self.use_amp = bool(t.amp and self.device.type == "cuda")
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.use_amp) if self.use_amp else None
-        self.builder = InputBuilder(cfg.data.input, self.canvas, noise=cfg.data.noise,
-                                    image_size=cfg.data.image_size, classes=self.classes, lidar=cfg.lidar_config(),
-                                    image_scale=cfg.data.image_scale, rig_jitter=cfg.data.rig_jitter,
-                                    relief=cfg.data.relief, appearance=cfg.appearance_config())
+        self.builder = InputBuilder.from_config(cfg)
         self.train_frames = build_frames(cfg, "train")
         self._val_frames = None
         self.train_set = TrainSamples(MapDataset(self.train_frames, canvas=self.canvas, classes=self.classes,
                                                  num_points=self.model_cfg.num_points,
                                                  perm_pattern=cfg.data.perm_pattern, seed=cfg.seed),
-                                      self.builder, seed=cfg.seed)
+                                      self.builder, seed=cfg.seed, inputs=_rendered_inputs(cfg, self.train_frames))
+        self._probe_inputs = None  # the fixed samples of the input-dependence probe (built on first use)
         self.step = 0
         self.bad_steps = 0
         self.out_dir = Path(cfg.out_dir)
@@ -398,8 +396,28 @@ class Trainer:
         from geomap.metrics.quality import polyline_quality
 
         quality = polyline_quality(preds, classes=self.classes)  # jaggedness of predictions scoring >= 0.3
+        probe = self.probe() if self.cfg.data.input != "raster" else None
         return {"kind": "val", "step": self.step, **res, "quality": quality,
+                **({"input_dependence": probe} if probe else {}),
                 "val_time_s": time.perf_counter() - t0, "frames": len(preds)}
+
+    PROBE_SAMPLES = 4  # the fixed validation samples of the input-dependence probe
+
+    def probe(self) -> dict | None:
+        """The input-dependence probe (:func:`geomap.engine.probe.probe_network`) on the first
+        :attr:`PROBE_SAMPLES` validation samples (the inputs validation gives them); None with
+        fewer than 2 validation frames."""
+        from .inputs import sample_seed
+        from .probe import probe_network
+
+        if self._probe_inputs is None:
+            frames = [self.val_frames[i] for i in range(min(self.PROBE_SAMPLES, len(self.val_frames)))]
+            if len(frames) < 2:
+                return None
+            b = self.builder.without_augmentation()
+            seed = self.cfg.seed + VAL_SEED_OFFSET
+            self._probe_inputs = b.collate([b.sample(f, sample_seed(seed, i)) for i, f in enumerate(frames)])
+        return probe_network(self.net, to_device(self._probe_inputs, self.device))
 
     # -- the loop ------------------------------------------------------------------------
     def _log(self, record: dict) -> None:
@@ -484,6 +502,22 @@ class Trainer:
         cleanup(self.dist)
 
 
+def _rendered_inputs(cfg: TrainConfig, frames):
+    """The training inputs read from ``data.rendered`` (checked against the config), or None."""
+    if cfg.data.rendered is None:
+        return None
+    from geomap.data.rendered import RenderedDataset, config_fingerprint
+
+    rendered = RenderedDataset(cfg.data.rendered)
+    rendered.check(config_fingerprint(cfg, "train"), frames=len(frames))
+    for i in sorted({0, len(frames) - 1}):  # the same world: the tokens of the first and last frames
+        token = rendered.token(i)
+        if token and token != str(getattr(frames[i], "sample_token", "")):
+            raise ValueError(f"data.rendered {cfg.data.rendered!r}: frame {i} is {token!r} there, "
+                             f"{getattr(frames[i], 'sample_token', None)!r} in this config's world")
+    return rendered
+
+
 def _val_line(rec: dict) -> str:
     parts = [f"val @ step {rec['step']}:"]
     for key in ("ap_raster", "ap_chamfer"):
@@ -493,6 +527,8 @@ def _val_line(rec: dict) -> str:
         q = rec["quality"]
         parts.append(f"jaggedness {q['pred']['jaggedness']:.3f} (gt {q['gt']['jaggedness']:.3f}) "
                      f"spacing_cv {q['pred']['spacing_cv']:.3f} (gt {q['gt']['spacing_cv']:.3f})")
+    if "input_dependence" in rec:
+        parts.append("input dependence " + " ".join(f"{k}={v:.3f}" for k, v in rec["input_dependence"].items()))
     return "  ".join(parts)
 
 

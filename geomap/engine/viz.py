@@ -286,7 +286,8 @@ def plot_learning_curves(runs, path, *, title: str | None = None) -> Path:
     else:
         items = [(None, runs)]
     items = [(lab, read_log(r) if isinstance(r, (str, Path)) else list(r)) for lab, r in items]
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    probe = any("input_dependence" in r for _, recs in items for r in recs if r.get("kind") == "val")
+    fig, axes = plt.subplots(1, 4 if probe else 3, figsize=(17 if probe else 13, 3.6))
     for k, (label, recs) in enumerate(items):
         colour = f"C{k}"
         tr = [r for r in recs if r.get("kind") == "train"]
@@ -309,6 +310,13 @@ def plot_learning_curves(runs, path, *, title: str | None = None) -> Path:
             for j, cls in enumerate(ordered):
                 ax.plot(steps, [d.get(cls, np.nan) for _, d in pts], color=colour, lw=0.8,
                         ls=(":", "--", "-.")[j % 3], alpha=0.8, label=f"{label + ' ' if label else ''}{cls}")
+        pts = [(r["step"], r["input_dependence"]) for r in va if "input_dependence" in r]
+        for j, part in enumerate(("bev", "logits", "points") if pts else ()):
+            axes[3].plot([s for s, _ in pts], [d.get(part, np.nan) for _, d in pts], color=colour, marker=".",
+                         ls=("-", "--", ":")[j], label=f"{label + ' ' if label else ''}{part}")
+    if probe:
+        axes[3].set_title("input dependence (variance share between fixed samples)")
+        axes[3].set_ylim(-0.02, 1.02)
     axes[0].set_title("training loss (total)")
     axes[0].set_yscale("log")
     axes[1].set_title("val AP_raster (points)")

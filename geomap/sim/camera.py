@@ -131,7 +131,9 @@ def render_views(scene, rig: CameraRig, canvas=None, *, noise: bool = True, **sc
         ``ground_mask`` ``(C, 1, h, w)`` bool, pixels showing the canvas ground unoccluded;
         ``occluder_mask`` ``(C, 1, h, w)`` bool; ``occluders`` ``(K, 6)`` the scene's vehicle
         boxes; ``relief`` the ground surface; ``depth`` ``(C, 1, h, w)`` camera depth of the
-        surface each pixel shows (``inf``: sky). With an appearance that asks for anything also
+        surface each pixel shows (``inf``: sky); ``ground_xy`` ``(C, h, w, 2)`` where each
+        pixel's ray meets the ground, in metres (0 where it misses; the ground is visible where
+        ``ground_mask``). With an appearance that asks for anything also
         ``poles``, ``facades``, ``vegetation``, ``sidewalks``, ``shadows`` and ``sun`` of the
         scene; its objects count in ``occluder_mask``.
 
@@ -163,4 +165,4 @@ def render_views(scene, rig: CameraRig, canvas=None, *, noise: bool = True, **sc
     img = img.clamp_(0, 1)
     return {"images": img, "bev_texture": tex, "ground": ground,
             "ground_mask": (on_canvas & ~occ)[:, None], "occluder_mask": occ[:, None], "occluders": scene.vehicles,
-            "relief": scene.surface, "depth": depth[:, None], **extra}
+            "relief": scene.surface, "depth": depth[:, None], "ground_xy": xy, **extra}
