@@ -334,7 +334,7 @@ def render_shards(out, frames: Sequence, builder, seeds: Sequence[int], fingerpr
     """Render ``frames`` (with their ``seeds``) into the shards of folder ``out``, resuming.
 
     Shards already complete (files present, checksums right) are kept; the others are rendered
-    (in ``workers`` processes) and written atomically; ``manifest.json`` lists the shards done
+    (in ``workers`` processes of one thread each) and written atomically; ``manifest.json`` lists the shards done
     and says ``complete`` at the end.
 
     Args:
@@ -387,8 +387,12 @@ def render_shards(out, frames: Sequence, builder, seeds: Sequence[int], fingerpr
         manifest["shards"] = [done[j] for j in sorted(done)]
         write_json(manifest, out / "manifest.json")
 
+    threads = torch.get_num_threads()
     try:
         if workers == 1 or len(todo) <= 1:
+            # one thread per process: the renderer's many small tensor ops wait on each other's
+            # threads (measured 40 x slower with two threads on a busy 2-core machine)
+            torch.set_num_threads(1)
             for job in todo:
                 finish(_render_one_shard(job, bar))
         else:
@@ -401,6 +405,7 @@ def render_shards(out, frames: Sequence, builder, seeds: Sequence[int], fingerpr
                     finish(record)
                     bar.update(record["count"])
     finally:
+        torch.set_num_threads(threads)
         bar.close()
     manifest["shards"] = [done[j] for j in sorted(done)]
     manifest["complete"] = len(done) == len(ranges)
