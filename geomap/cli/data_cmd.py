@@ -8,6 +8,7 @@
   paths and calibration, and the ``LIDAR_TOP`` key frame with the ``K - 1`` sweeps before it)
 - ``geomap data av2-sensor LOG_DIR --out F.json [--rate HZ] [--tolerance-ms MS] [--lidar-tolerance-ms MS]``
 - ``geomap data show F.json --frame K --out K.png``
+- ``geomap data render --config CONFIG --frames N --out DIR`` (:mod:`geomap.cli.render_cmd`)
 
 Output files use the AP_raster toolkit layout (a JSON list of ``{"gt", "dt": [],
 "sample_token", "ego_pose", "meta"}``), written atomically; progress bars go to stderr

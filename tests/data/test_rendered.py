@@ -206,3 +206,8 @@ def test_cli_render_and_resume(tmp_path, capsys):
     assert main(args) == 0 and _checksums(tmp_path / "r") == before
     assert main(args[:-1] + [str(tmp_path / "r"), "--set", "data.image_size=[8,14]"]) == 2
     assert "image_size: rendered [16, 28], config [8, 14]" in capsys.readouterr().err
+
+
+def test_worker_processes_write_the_same_shards(clean, tmp_path):
+    _render(_cfg(), tmp_path / "w", workers=2)
+    assert _checksums(tmp_path / "w") == _checksums(clean)
