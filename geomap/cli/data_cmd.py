@@ -8,6 +8,7 @@
   paths and calibration, and the ``LIDAR_TOP`` key frame with the ``K - 1`` sweeps before it)
 - ``geomap data av2-sensor LOG_DIR --out F.json [--rate HZ] [--tolerance-ms MS] [--lidar-tolerance-ms MS]``
 - ``geomap data show F.json --frame K --out K.png``
+- ``geomap data render --config CONFIG --frames N --out DIR`` (:mod:`geomap.cli.render_cmd`)
 
 Output files use the AP_raster toolkit layout (a JSON list of ``{"gt", "dt": [],
 "sample_token", "ego_pose", "meta"}``), written atomically; progress bars go to stderr
@@ -186,7 +187,7 @@ def _show(args) -> int:
 
 
 def register(subparsers) -> None:
-    """Add ``geomap data {av2,av2-sensor,synthetic,nuscenes,show}``."""
+    """Add ``geomap data {av2,av2-sensor,synthetic,nuscenes,show,render}``."""
     data = add_command(subparsers, "data",
                        description="Write ground-truth frame files (toolkit JSON layout) and plot them.")
     sub = data.add_subparsers(dest="data_command", metavar="SOURCE", required=True)
@@ -251,3 +252,7 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, help="output PNG")
     _add_range(p)
     p.set_defaults(func=_show)
+
+    from .render_cmd import add_render_parser
+
+    add_render_parser(sub)

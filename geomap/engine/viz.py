@@ -381,7 +381,8 @@ def plot_learning_curves(runs, path, *, title: str | None = None) -> Path:
         if not any(r.get("kind") in ("train", "val") for r in recs if isinstance(r, dict)):
             raise ValueError(f"{src if isinstance(src, (str, Path)) else 'runs'}: no training or validation "
                              f"records to plot (an empty log?)")
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    probe = any("input_dependence" in r for _, recs in items for r in recs if r.get("kind") == "val")
+    fig, axes = plt.subplots(1, 4 if probe else 3, figsize=(17 if probe else 13, 3.6))
     for k, (label, recs) in enumerate(items):
         ls, marker = _RUN_STYLES[k % len(_RUN_STYLES)]
         colour = "0.15"  # black like the means: colours are the classes'
@@ -394,6 +395,13 @@ def plot_learning_curves(runs, path, *, title: str | None = None) -> Path:
         va = [r for r in recs if r.get("kind") == "val"]
         for ax, key in ((axes[1], "ap_raster"), (axes[2], "ap_chamfer")):
             _plot_val(ax, va, key, label, ls, marker)
+        pts = [(r["step"], r["input_dependence"]) for r in va if "input_dependence" in r]
+        for j, part in enumerate(("bev", "logits", "points") if pts else ()):
+            axes[3].plot([s for s, _ in pts], [d.get(part, np.nan) for _, d in pts], color=colour, marker=".",
+                         ls=("-", "--", ":")[j], label=f"{label + ' ' if label else ''}{part}")
+    if probe:
+        axes[3].set_title("input dependence (variance share between fixed samples)")
+        axes[3].set_ylim(-0.02, 1.02)
     axes[0].set_title("training loss (total)")
     axes[0].set_yscale("log")
     axes[1].set_title("val AP_raster (points, 0-100)")
