@@ -35,7 +35,7 @@ def render_config(cfg, out, frames: int, *, split: str = "train", shard_size: in
     Example:
         >>> import tempfile
         >>> from geomap.engine.config import TrainConfig
-        >>> cfg = TrainConfig.from_dict({"data": {"input": "camera", "image_size": [8, 14], "input_size": [32, 16]}})
+        >>> cfg = TrainConfig.from_dict({"data": {"input": "camera", "image_size": [16, 28], "input_size": [32, 16]}})
         >>> render_config(cfg, tempfile.mkdtemp(), 2, progress=False)["complete"]
         True
     """
