@@ -223,7 +223,8 @@ class Trainer:
         self.recipe = cfg.make_recipe()  # recipe.name with the recipe fields set in the config
         # with DDP, the loss normalizer (number of ground truths) is the mean over ranks, as MapTR
         reducer = (lambda n: all_reduce_mean(n, self.dist)) if self.dist.enabled else None
-        self.criterion = SetCriterion(self.recipe, classes=self.classes, canvas=self.canvas, num_gts_reducer=reducer)
+        self.criterion = SetCriterion(self.recipe, classes=self.classes, canvas=self.canvas, num_gts_reducer=reducer,
+                                      one2many=self.model_cfg.one2many)  # MapTRv2's one-to-many group, if enabled
         if hasattr(self.criterion, "to"):
             self.criterion.to(self.device)
         t = cfg.train
@@ -330,7 +331,7 @@ class Trainer:
         amp = torch.autocast("cuda", dtype=torch.float16) if self.use_amp else nullcontext()
         with amp:
             out = self.model(inputs)
-        out = {k: (v.float() if isinstance(v, torch.Tensor) else [x.float() for x in v]) for k, v in out.items()}
+        out = _float_outputs(out)
         loss, terms = self.criterion(out, targets)
         terms = {k: float(v) for k, v in terms.items()}
         finite = torch.isfinite(loss.detach()).to(torch.float32)
@@ -482,6 +483,16 @@ class Trainer:
     def close(self) -> None:
         """Leave the process group, if any."""
         cleanup(self.dist)
+
+
+def _float_outputs(out):
+    """The network's outputs in float32 (after AMP): tensors, lists of them, nested dicts (the
+    one-to-many group)."""
+    if isinstance(out, torch.Tensor):
+        return out.float()
+    if isinstance(out, dict):
+        return {k: _float_outputs(v) for k, v in out.items()}
+    return [_float_outputs(x) for x in out]
 
 
 def _val_line(rec: dict) -> str:

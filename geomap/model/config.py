@@ -19,10 +19,60 @@ from typing import Literal
 from .camera_config import BackboneConfig, LiftingConfig, _choice, _DictMixin
 from .pillars import PILLAR_FEATURES
 
-__all__ = ["ModelConfig", "BackboneConfig", "LiftingConfig"]
+__all__ = ["ModelConfig", "BackboneConfig", "LiftingConfig", "One2ManyConfig"]
 
 _INPUTS = ("bev", "camera", "lidar", "fusion")
 _SELF_ATTN = ("full", "decoupled")
+
+
+@dataclass(frozen=True)
+class One2ManyConfig(_DictMixin):
+    """MapTRv2's auxiliary one-to-many matching (training only).
+
+    An extra group of ``queries`` instance queries runs through the decoder beside the
+    one-to-one group, the two groups masked from each other in every self-attention; it is
+    Hungarian-matched against the ground truth repeated ``k`` times and trained with the
+    recipe's terms times ``weight``. At inference it is dropped: the network returns the
+    one-to-one group only, and that group's outputs do not depend on the extra group.
+
+    Args:
+        enabled: build and train the extra group.
+        k: repeats of the ground truth the extra group is matched to (MapTRv2: 6).
+        queries: instance queries of the extra group (MapTRv2: 300, i.e. ``k`` times its
+            50 one-to-one queries).
+        weight: multiplier of the extra group's loss (MapTRv2's ``lambda_one2many``: 1).
+        render: for a rendering recipe (``mapvr``), keep the rendered dice loss and the dice
+            matching cost on the extra group too; ``False`` (default) trains it with the
+            recipe's focal, L1 and direction terms only (the rendering work grows with ``k``).
+
+    Example:
+        >>> One2ManyConfig(enabled=True, k=2, queries=100).queries
+        100
+    """
+
+    enabled: bool = False
+    k: int = 2
+    queries: int = 100
+    weight: float = 1.0
+    render: bool = False
+
+    def __post_init__(self):
+        for name in ("enabled", "render"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"one2many.{name}: expected a bool, got {getattr(self, name)!r}")
+        for name in ("k", "queries"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"one2many.{name}: expected a positive integer, got {v!r}")
+        w = self.weight
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not w >= 0 or w == float("inf"):
+            raise ValueError(f"one2many.weight: expected a finite number >= 0, got {w!r}")
+        object.__setattr__(self, "weight", float(w))
+
+    @property
+    def extra_queries(self) -> int:
+        """The extra group's size when enabled, else 0."""
+        return self.queries if self.enabled else 0
 
 
 def _pair(value, name, kind=int):
@@ -68,8 +118,10 @@ class ModelConfig(_DictMixin):
             ``"bev_seg"`` ``(B, num_classes, Hb, Wb)``, supervised when the recipe's
             ``seg_weight`` > 0. Not used at inference.
         self_attn: ``"full"`` (MapTR: one attention over all ``Q * N`` point queries) or
-            ``"decoupled"`` (across instances per point index, then within each instance:
-            ``O(Q^2 N + N^2 Q)`` instead of ``O(Q^2 N^2)``).
+            ``"decoupled"`` (MapTRv2's decoupled self-attention: across instances per point
+            index, then within each instance: ``O(Q^2 N + N^2 Q)`` instead of ``O(Q^2 N^2)``).
+        one2many: :class:`One2ManyConfig` (a dict is accepted): MapTRv2's auxiliary
+            one-to-many query group; off by default.
         bev_encoder_blocks: residual conv blocks at ``bev_size``.
         bev_stem_channels: width of the BEV-raster stem.
         image_channels: channels of camera images.
@@ -116,6 +168,7 @@ class ModelConfig(_DictMixin):
     image_std: tuple[float, ...] = (0.229, 0.224, 0.225)
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     lifting: LiftingConfig = field(default_factory=LiftingConfig)
+    one2many: One2ManyConfig = field(default_factory=One2ManyConfig)
     num_cameras: int = 6
     # LiDAR branch (input "lidar" or "fusion")
     pc_z_range: tuple[float, float] = (-5.0, 3.0)
@@ -131,6 +184,7 @@ class ModelConfig(_DictMixin):
         _choice(self.self_attn, "self_attn", _SELF_ATTN)
         set_("backbone", BackboneConfig.from_dict(self.backbone))
         set_("lifting", LiftingConfig.from_dict(self.lifting))
+        set_("one2many", One2ManyConfig.from_dict(self.one2many))
         for name in ("x_range", "y_range", "pc_z_range"):
             lo, hi = _pair(getattr(self, name), name, float)
             if not hi > lo:

@@ -9,6 +9,10 @@ head predicts ``delta`` and the points are ``sigmoid(inverse_sigmoid(ref) + delt
 reference of the next layer is that result, detached (MapTR / Deformable DETR box refine).
 The class head reads the mean of an instance's ``N`` point features.
 
+MapTRv2's one-to-many group (``num_one2many`` > 0): extra instance queries decoded with the same
+layers and heads, masked from the one-to-one queries (and they from it) in every
+self-attention (:func:`group_attention_mask`), used only in training.
+
 >>> dec = MapDecoder(16, num_queries=3, num_points=4, num_layers=2, num_heads=2, ffn_dims=32)
 >>> logits, points = dec(torch.randn(2, 16, 10, 5))
 >>> len(logits), logits[0].shape, points[-1].shape
@@ -24,7 +28,31 @@ from torch import nn
 
 from .attention import DeformableAttention, inverse_sigmoid
 
-__all__ = ["DecoderLayer", "MapDecoder"]
+__all__ = ["DecoderLayer", "MapDecoder", "group_attention_mask"]
+
+
+def group_attention_mask(num_one2one: int, num_one2many: int, device=None) -> torch.Tensor:
+    """MapTRv2's self-attention mask between the one-to-one and the one-to-many query groups.
+
+    Args:
+        num_one2one: instances of the first group (``Q``).
+        num_one2many: instances of the extra group (``Q2``).
+        device: where the mask goes.
+
+    Returns:
+        ``(Q + Q2, Q + Q2)`` bool, ``True`` where attention is NOT allowed (the convention of
+        ``torch.nn.MultiheadAttention``'s ``attn_mask``): query ``i`` may attend to key ``j`` only
+        in its own group.
+
+    Example:
+        >>> group_attention_mask(2, 1).int().tolist()
+        [[0, 0, 1], [0, 0, 1], [1, 1, 0]]
+    """
+    for name, v in (("num_one2one", num_one2one), ("num_one2many", num_one2many)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise ValueError(f"{name}: expected an integer >= 0, got {v!r}")
+    group = torch.arange(num_one2one + num_one2many, device=device) >= num_one2one
+    return group[:, None] != group[None, :]
 
 
 class DecoderLayer(nn.Module):
@@ -54,26 +82,29 @@ class DecoderLayer(nn.Module):
         self.norm_ffn = nn.LayerNorm(embed_dims)
         self.drop = nn.Dropout(dropout)
 
-    def _self_attention(self, x, pos, Q, N):
+    def _self_attention(self, x, pos, Q, N, mask=None):
         B, _, D = x.shape
         if self.mode == "full":
             q = x + pos
-            return self.norm_attn(x + self.drop(self.attn(q, q, x, need_weights=False)[0]))
-        # across instances, for each point index n: sequences of length Q
+            if mask is not None:  # instance mask -> point-query mask (q, n) x (q', n')
+                mask = mask.repeat_interleave(N, 0).repeat_interleave(N, 1)
+            return self.norm_attn(x + self.drop(self.attn(q, q, x, attn_mask=mask, need_weights=False)[0]))
+        # across instances, for each point index n: sequences of length Q (MapTRv2 masks the groups here)
         xi = x.reshape(B, Q, N, D).transpose(1, 2).reshape(B * N, Q, D)
         pi = pos.reshape(B, Q, N, D).transpose(1, 2).reshape(B * N, Q, D)
-        xi = self.norm_attn(xi + self.drop(self.attn(xi + pi, xi + pi, xi, need_weights=False)[0]))
+        xi = self.norm_attn(xi + self.drop(self.attn(xi + pi, xi + pi, xi, attn_mask=mask, need_weights=False)[0]))
         x = xi.view(B, N, Q, D).transpose(1, 2).reshape(B * Q, N, D)
         pp = pos.reshape(B * Q, N, D)
         x = self.norm_pts(x + self.drop(self.attn_pts(x + pp, x + pp, x, need_weights=False)[0]))
         return x.view(B, Q * N, D)
 
-    def forward(self, x, pos, reference, bev, Q, N):
-        """Args: x, pos ``(B, Q N, D)``; reference ``(B, Q N, 2)`` normalized; bev ``(B, D, H, W)``.
+    def forward(self, x, pos, reference, bev, Q, N, mask=None):
+        """Args: x, pos ``(B, Q N, D)``; reference ``(B, Q N, 2)`` normalized; bev ``(B, D, H, W)``;
+        mask ``(Q, Q)`` bool (``True``: instance ``i`` may not attend to instance ``j``) or ``None``.
 
         Returns: ``(B, Q N, D)``.
         """
-        x = self._self_attention(x, pos, Q, N)
+        x = self._self_attention(x, pos, Q, N, mask)
         x = self.norm_cross(x + self.drop(self.cross(x + pos, reference, bev)))
         return self.norm_ffn(x + self.drop(self.ffn(x)))
 
@@ -99,18 +130,25 @@ class MapDecoder(nn.Module):
         num_layers: ``L``.
         num_heads, num_sampling_points, ffn_dims, dropout, self_attn: see :class:`DecoderLayer`.
         reg_init: ``"zero"`` or ``"default"`` last point layer (see :meth:`reset_parameters`).
+        num_one2many: instance queries of MapTRv2's one-to-many group (0: none).
 
     Returns (forward):
-        ``(logits, points)``: lists of ``L`` tensors ``(B, Q, num_classes)`` and
-        ``(B, Q, N, 2)`` in normalized ``[0, 1]`` coordinates; the last is the final layer.
+        ``(logits, points)``: lists of ``L`` tensors ``(B, Q', num_classes)`` and
+        ``(B, Q', N, 2)`` in normalized ``[0, 1]`` coordinates; the last is the final layer.
+        ``Q' = Q`` without the one-to-many group, ``Q + num_one2many`` with it (the first ``Q``
+        are the one-to-one queries).
     """
 
     def __init__(self, embed_dims, num_queries=50, num_points=20, num_classes=3, num_layers=6, num_heads=8,
-                 num_sampling_points=4, ffn_dims=512, dropout=0.0, self_attn="full", reg_init="zero"):
+                 num_sampling_points=4, ffn_dims=512, dropout=0.0, self_attn="full", reg_init="zero",
+                 num_one2many=0):
         super().__init__()
         self.Q, self.N, self.D = num_queries, num_points, embed_dims
+        self.Q2 = int(num_one2many)
         self.reg_init = reg_init
         self.instance_embedding = nn.Embedding(num_queries, 2 * embed_dims)
+        # MapTRv2's one-to-many group: its own instance queries, the point queries shared
+        self.instance_embedding_one2many = nn.Embedding(self.Q2, 2 * embed_dims) if self.Q2 else None
         self.point_embedding = nn.Embedding(num_points, 2 * embed_dims)
         self.reference_points = nn.Linear(embed_dims, 2)
         layer = DecoderLayer(embed_dims, num_heads, num_sampling_points, ffn_dims, dropout, self_attn)
@@ -131,18 +169,24 @@ class MapDecoder(nn.Module):
             nn.init.zeros_(branch[-1].weight)
             nn.init.zeros_(branch[-1].bias)
 
-    def forward(self, bev: torch.Tensor):
-        """Args: bev ``(B, D, Hb, Wb)``. Returns: ``(logits, points)`` lists (see class doc)."""
+    def forward(self, bev: torch.Tensor, one2many: bool | None = None):
+        """Args: bev ``(B, D, Hb, Wb)``; one2many: decode the one-to-many group too (``None``:
+        when training and the group exists). Returns: ``(logits, points)`` lists (see class doc)."""
         B = bev.shape[0]
-        Q, N, D = self.Q, self.N, self.D
-        embed = (self.instance_embedding.weight[:, None, :] + self.point_embedding.weight[None, :, :]).flatten(0, 1)
+        N, D = self.N, self.D
+        inst, mask = self.instance_embedding.weight, None
+        if (self.training if one2many is None else one2many) and self.Q2:
+            inst = torch.cat([inst, self.instance_embedding_one2many.weight])
+            mask = group_attention_mask(self.Q, self.Q2, device=bev.device)
+        Q = inst.shape[0]
+        embed = (inst[:, None, :] + self.point_embedding.weight[None, :, :]).flatten(0, 1)
         pos, x = torch.split(embed, D, dim=-1)                                    # (Q N, D) each
         pos = pos[None].expand(B, -1, -1).to(bev.dtype)
         x = x[None].expand(B, -1, -1).to(bev.dtype)
         reference = self.reference_points(pos).sigmoid()                         # (B, Q N, 2)
         all_logits, all_points = [], []
         for layer, cls_head, reg_head in zip(self.layers, self.cls_branches, self.reg_branches):
-            x = layer(x, pos, reference, bev, Q, N)
+            x = layer(x, pos, reference, bev, Q, N, mask)
             points = (inverse_sigmoid(reference) + reg_head(x)).sigmoid()
             all_points.append(points.view(B, Q, N, 2))
             all_logits.append(cls_head(x.view(B, Q, N, D).mean(2)))

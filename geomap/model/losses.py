@@ -17,6 +17,10 @@ number of ground truths in the batch (``max(G, 1)``), as MapTR normalizes:
 - seg (optional, ``seg_weight`` > 0): MapTRv2's auxiliary BEV segmentation, a weighted binary
   cross-entropy of the network's ``bev_seg`` logits against the ground truths drawn at the BEV
   grid; once per call, not per decoder layer.
+- one2many (optional, ``one2many.enabled``): MapTRv2's one-to-many group (``outputs["one2many"]``)
+  matched on its own against the ground truth repeated ``k`` times (:func:`repeat_targets`), with
+  the same terms (normalized by the repeated count ``k G``) times ``one2many.weight``; without
+  ``one2many.render`` the rendered dice loss and matching cost are left out for it.
 
 All decoder layers are matched in one matcher call, only matched predictions are rendered (one
 batched call for all layers), and the ground-truth masks are rendered once per call and
@@ -38,7 +42,7 @@ from ._targets import (bev_seg_targets, check_outputs, check_targets, default_re
 from .matcher import HungarianMatcher
 from .recipes import Recipe
 
-__all__ = ["SetCriterion", "sigmoid_focal_loss", "dice_loss", "direction_cosine_loss", "self_direction_loss", "self_half_direction_loss",
+__all__ = ["SetCriterion", "repeat_targets", "sigmoid_focal_loss", "dice_loss", "direction_cosine_loss", "self_direction_loss", "self_half_direction_loss",
            "gt_direction_loss"]
 
 _COS_EPS = 1e-12  # torch.nn.CosineEmbeddingLoss's epsilon
@@ -164,6 +168,37 @@ def gt_direction_loss(points: torch.Tensor, gt_points: torch.Tensor) -> torch.Te
     return direction_cosine_loss(points[:, 1:] - points[:, :-1], gt_points[:, 1:] - gt_points[:, :-1]).sum(-1)
 
 
+def repeat_targets(targets: Mapping, k: int) -> dict:
+    """The ground truth of every sample repeated ``k`` times, for the one-to-many matching.
+
+    As MapTRv2 (``instance_list * k``, ``labels.repeat(k)``) the copies are tiled: sample ``b``'s
+    ground truths ``g_0 .. g_{n-1}`` become ``g_0 .. g_{n-1}, g_0 .. g_{n-1}, ...`` (``k n`` rows).
+
+    Args:
+        targets: the ``collate_maps`` dict; its per-sample tensors ``labels``, ``points``,
+            ``perms``, ``perm_mask`` (and ``dense``, ``dense_lengths`` when present) are repeated
+            along their first dimension, other keys are kept as they are.
+        k: repeats (>= 1).
+
+    Returns:
+        a new dict of the same layout.
+
+    Example:
+        >>> t = {"labels": [torch.tensor([0, 2])]}
+        >>> repeat_targets(t, 3)["labels"][0].tolist()
+        [0, 2, 0, 2, 0, 2]
+    """
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        raise ValueError(f"k: expected a positive integer, got {k!r}")
+    if not isinstance(targets, Mapping):
+        raise TypeError(f"targets: expected the dict of collate_maps, got {type(targets).__name__}")
+    out = dict(targets)
+    for key in ("labels", "points", "perms", "perm_mask", "dense", "dense_lengths"):
+        if key in targets:
+            out[key] = [t.repeat(k, *([1] * (t.dim() - 1))) for t in targets[key]]
+    return out
+
+
 class SetCriterion(nn.Module):
     """Matching + losses on every decoder layer.
 
@@ -179,6 +214,12 @@ class SetCriterion(nn.Module):
         num_gts_reducer: optional function applied to the batch's ground-truth count (a float64
             tensor of shape ``(1,)``) before it normalizes the terms; with DDP pass the mean over
             ranks (``all_reduce(x) / world_size``), as MapTR's ``reduce_mean``.
+        one2many: a :class:`~geomap.model.config.One2ManyConfig` (or ``None``): with ``enabled``,
+            ``outputs["one2many"]`` (the network's one-to-many group) is matched against the
+            ground truth repeated ``k`` times by a criterion of its own (:attr:`one2many_criterion`:
+            the same recipe, without its dice loss and cost unless ``render``, without the BEV
+            segmentation), and its loss times ``weight`` is added; its terms are reported as
+            ``one2many_<term>``.
 
     Call:
         ``loss, terms = criterion(outputs, targets)`` with ``outputs`` from
@@ -202,8 +243,10 @@ class SetCriterion(nn.Module):
 
     def __init__(self, recipe: Recipe, classes: ClassTable = DEFAULT_CLASSES, *, canvas: Canvas | None = None,
                  renderer: Callable | None = None, matcher: HungarianMatcher | None = None,
-                 num_gts_reducer: Callable[[torch.Tensor], torch.Tensor] | None = None):
+                 num_gts_reducer: Callable[[torch.Tensor], torch.Tensor] | None = None, one2many=None):
         super().__init__()
+        if one2many is not None and not all(hasattr(one2many, a) for a in ("enabled", "k", "weight", "render")):
+            raise TypeError(f"one2many: expected a One2ManyConfig or None, got {type(one2many).__name__}")
         if not isinstance(recipe, Recipe):
             raise TypeError(f"recipe: expected a Recipe (get_recipe('maptr'|'mapvr')), got {type(recipe).__name__}")
         if not isinstance(classes, ClassTable):
@@ -218,6 +261,14 @@ class SetCriterion(nn.Module):
         self.matcher = matcher if matcher is not None else HungarianMatcher(recipe, classes, renderer=renderer)
         self.num_gts_reducer = num_gts_reducer
         self.last_indices = None
+        self.one2many = one2many if one2many is not None and one2many.enabled else None
+        self.one2many_criterion = None
+        if self.one2many is not None:
+            sub = recipe.replace(seg_weight=0.0)
+            if not self.one2many.render:
+                sub = sub.replace(dice_weight=0.0, match_dice_weight=0.0)
+            self.one2many_criterion = SetCriterion(sub, classes, canvas=self.canvas, renderer=renderer,
+                                                   num_gts_reducer=num_gts_reducer)
 
     #: the loss terms, in the order of :attr:`terms`; each has a ``loss_<term>`` method
     TERMS = ("focal", "l1", "dice", "dir")
@@ -252,7 +303,21 @@ class SetCriterion(nn.Module):
             v = self.recipe.seg_weight * self.loss_seg(outputs, targets)
             total = total + v
             sums["seg"] = v.detach()
+        total = self._add_one2many(outputs, targets, total, sums)
         return total, {k: float(v) for k, v in sums.items()}  # one device sync per term, not per layer
+
+    def _add_one2many(self, outputs, targets, total, sums):
+        """``total`` plus the one-to-many group's weighted loss (its terms into ``sums``)."""
+        group = outputs.get("one2many") if isinstance(outputs, Mapping) else None
+        if group is None:
+            return total
+        if self.one2many_criterion is None:
+            raise ValueError("outputs['one2many']: the network returned a one-to-many group but the criterion has "
+                             "no enabled one2many config (SetCriterion(..., one2many=model_cfg.one2many))")
+        loss, terms = self.one2many_criterion(group, repeat_targets(targets, self.one2many.k))
+        w = self.one2many.weight
+        sums.update({f"one2many_{k}": w * v for k, v in terms.items()})
+        return total + w * loss
 
     def get_loss(self, term: str, layer: int, logits, points, matched, batch) -> torch.Tensor:
         """The unweighted ``term`` (``focal``, ``l1``, ``dice``, ``dir``) of one decoder layer.

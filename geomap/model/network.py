@@ -116,7 +116,7 @@ class MapVRNet(nn.Module):
                 self.fuser = ConvFuser((D, cfg.lidar_channels), D)
         self.decoder = MapDecoder(D, cfg.num_queries, cfg.num_points, cfg.num_classes, cfg.num_decoder_layers,
                                   cfg.num_heads, cfg.num_sampling_points, cfg.ffn_dims, cfg.dropout, cfg.self_attn,
-                                  reg_init=cfg.reg_init)
+                                  reg_init=cfg.reg_init, num_one2many=cfg.one2many.extra_queries)
         self.seg_head = None  # MapTRv2's auxiliary BEV segmentation (training only)
         if cfg.aux_seg:
             self.seg_head = nn.Sequential(nn.Conv2d(D, D, 3, padding=1), nn.ReLU(inplace=True),
@@ -193,12 +193,17 @@ class MapVRNet(nn.Module):
                 or ``{"points": (B, N, D), "num_points": (B,)}``, or both (fusion).
 
         Returns:
-            ``{"logits": [(B, Q, num_classes)] * L, "points": [(B, Q, N, 2)] * L}``, plus
-            ``"bev_seg"`` ``(B, num_classes, Hb, Wb)`` logits with ``cfg.aux_seg``.
+            ``{"logits": [(B, Q, num_classes)] * L, "points": [(B, Q, N, 2)] * L}`` (the one-to-one
+            queries), plus ``"bev_seg"`` ``(B, num_classes, Hb, Wb)`` logits with ``cfg.aux_seg``, plus
+            in training with ``cfg.one2many.enabled`` ``"one2many": {"logits": [(B, Q2, num_classes)] * L,
+            "points": [(B, Q2, N, 2)] * L}``, the one-to-many group (never at inference).
         """
         bev = self.bev_features(inputs)
         logits, points = self.decoder(bev)
-        out = {"logits": logits, "points": points}
+        Q = self.cfg.num_queries
+        out = {"logits": [x[:, :Q] for x in logits], "points": [x[:, :Q] for x in points]}
+        if logits[-1].shape[1] > Q:  # MapTRv2's one-to-many group (training only)
+            out["one2many"] = {"logits": [x[:, Q:] for x in logits], "points": [x[:, Q:] for x in points]}
         if self.seg_head is not None:
             out["bev_seg"] = self.seg_head(bev)
         return out
