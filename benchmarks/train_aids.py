@@ -223,13 +223,15 @@ def _cost_lines(out: Path) -> list[str]:
     if not p.exists():
         return []
     cost = json.loads(p.read_text())
-    base = cost["variants"]["baseline"]["median_step_s"]
-    lines = ["", f"Step cost (`{cost['command']}`: {cost['steps']} training steps of each variant in one process, one "
-             "after the other, medians after the first 5 steps, at initialization; "
-             f"{cost['machine']}):", "", "| variant | overrides | median step (s) | x baseline |", "|---|---|---|---|"]
+    base = cost["variants"]["baseline"]
+    lines = ["", f"Step cost (`{cost['command']}`: {cost['steps']} training steps of each variant in one process, "
+             "interleaved (one step of each in turn), medians after the first 5 steps, from initial weights; CPU = the "
+             f"process's CPU time per step, less sensitive than the wall time to the other jobs; {cost['machine']}):",
+             "", "| variant | overrides | median step wall (s) | median step CPU (s) | CPU x baseline |",
+             "|---|---|---|---|---|"]
     for name, v in cost["variants"].items():
         lines.append(f"| {name} | `{' '.join(v['overrides']) or '(none)'}` | {v['median_step_s']:.3f} | "
-                     f"{v['median_step_s'] / base:.2f} |")
+                     f"{v['median_cpu_s']:.3f} | {v['median_cpu_s'] / base['median_cpu_s']:.2f} |")
     return lines
 
 
@@ -286,24 +288,37 @@ def write_outputs(out: Path, runs: Path, partial: bool) -> list[Path]:
 
 
 def step_cost(args) -> Path:
-    """``args.step_cost`` training steps of every aid and cost-only variant, one process."""
+    """``args.step_cost`` training steps of every aid and cost-only variant, interleaved (one step of
+    each in turn, so that every variant sees the same load of a shared machine), one process, one
+    thread; per variant the median wall time and the median CPU time of the process per step."""
+    import time
+
     import torch
 
     from geomap.engine.config import load_config
+    from geomap.engine.stream import StepBatchSampler, collate_train
     from geomap.engine.train import Trainer
 
     torch.set_num_threads(args.threads)
-    variants = {**{k: v for k, v in AIDS.items()}, **COST_ONLY}
-    res = {}
+    variants = {**AIDS, **COST_ONLY}
+    trainers, loaders = {}, {}
     for name, over in variants.items():
         cfg = load_config(args.config, ["recipe.name=maptr", f"model.num_queries={args.queries}",
                                         f"train.batch_size={args.batch}", "data.train_frames=64", "data.val_frames=2",
                                         f"out_dir={args.runs / 'step_cost' / name.split(' ')[0]}", *over, *args.set])
-        tr = Trainer(cfg, progress=False)
-        tr.fit(until=args.step_cost, validate=False, curves=False)
-        times = [r["step_time_s"] for r in tr.history if r["kind"] == "train"][5:]
-        res[name] = {"overrides": over, "median_step_s": statistics.median(times), "steps": len(times)}
-        print(json.dumps({name: res[name]}), flush=True)
+        tr = trainers[name] = Trainer(cfg, progress=False)
+        sampler = StepBatchSampler(len(tr.train_set), cfg.train.batch_size, args.step_cost, seed=cfg.seed)
+        loaders[name] = iter(torch.utils.data.DataLoader(tr.train_set, batch_sampler=sampler,
+                                                         collate_fn=collate_train))
+    wall, cpu = {n: [] for n in variants}, {n: [] for n in variants}
+    for _ in range(args.step_cost):
+        for name, tr in trainers.items():
+            inputs, targets = next(loaders[name])
+            c0 = time.process_time()
+            wall[name].append(tr.train_step(inputs, targets)["step_time_s"])
+            cpu[name].append(time.process_time() - c0)
+    res = {n: {"overrides": variants[n], "median_step_s": statistics.median(wall[n][5:]),
+               "median_cpu_s": statistics.median(cpu[n][5:]), "steps": len(wall[n][5:])} for n in variants}
     path = args.out / "aids_runs" / "step_cost.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({"command": args.command, "machine": args.machine, "steps": args.step_cost,

@@ -277,3 +277,26 @@ def test_config_keys():
         One2ManyConfig(weight=-1.0)
     with pytest.raises(TypeError, match="one2many.enabled"):
         One2ManyConfig(enabled=1)
+
+
+@pytest.mark.parametrize("recipe", ["maptr", "mapvr"])
+def test_training_steps_with_one2many(tmp_path, recipe):
+    """Two training steps of the engine with the extra group: its terms are logged and finite,
+    its queries are trained, and prediction returns the one-to-one queries only."""
+    from geomap.engine.config import TrainConfig
+    from geomap.engine.train import Trainer
+
+    from ..engine.conftest import tiny_overrides
+
+    over = tiny_overrides(tmp_path, recipe=recipe, steps=2) + ["model.one2many.enabled=true", "model.one2many.k=2",
+                                                                "model.one2many.queries=6"]
+    tr = Trainer(TrainConfig.from_dict({}, over), progress=False)
+    before = tr.net.decoder.instance_embedding_one2many.weight.detach().clone()
+    tr.fit(validate=False, curves=False)
+    recs = [r for r in tr.history if r["kind"] == "train"]
+    assert len(recs) == 2 and all(math.isfinite(r["loss"]) and math.isfinite(r["one2many_l1"]) for r in recs)
+    assert ("one2many_dice" in recs[0]) and recs[0]["one2many_dice"] == 0.0   # render off: no dice on the group
+    assert not torch.equal(before, tr.net.decoder.instance_embedding_one2many.weight)
+    frame = tr.predict(tr.val_frames[:1])[0]
+    # top-50 (query, class) pairs: at most 10 x 3 from the one-to-one queries (16 x 3 with the group)
+    assert tr.cfg.eval.max_det == 50 and len(frame.to_toolkit()["dt"]) == 10 * 3
