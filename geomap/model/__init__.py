@@ -8,15 +8,15 @@
 """
 import torch  # noqa: F401  (doctest namespace)
 
-from .config import ModelConfig
-from .losses import (SetCriterion, dice_loss, gt_direction_loss, self_direction_loss, self_half_direction_loss,
-                     sigmoid_focal_loss)
+from .config import ModelConfig, One2ManyConfig
+from .losses import (SetCriterion, dice_loss, gt_direction_loss, repeat_targets, self_direction_loss,
+                     self_half_direction_loss, sigmoid_focal_loss)
 from .matcher import HungarianMatcher, dice_cost, focal_cost, points_cost
 from .network import MapVRNet
 from .recipes import RECIPES, Recipe, get_recipe
 
 __all__ = [
-    "ModelConfig", "MapVRNet", "HungarianMatcher", "SetCriterion", "Recipe", "RECIPES", "get_recipe",
+    "ModelConfig", "One2ManyConfig", "repeat_targets", "MapVRNet", "HungarianMatcher", "SetCriterion", "Recipe", "RECIPES", "get_recipe",
     "sigmoid_focal_loss", "dice_loss", "self_direction_loss", "self_half_direction_loss", "gt_direction_loss",
     "focal_cost", "points_cost", "dice_cost",
 ]
