@@ -138,32 +138,33 @@ def _name(aid: str, recipe: str) -> str:
 
 def load_runs(out: Path, runs: Path, partial: bool) -> tuple[list[dict], list[dict]]:
     """Finished runs (every aid's files; the baseline from ``train_runs/compare`` where its own
-    folder lacks a seed another aid has, when the budgets agree) and, with ``partial``, the
-    unfinished runs' curves from their logs."""
+    folder lacks a recipe and seed another aid has, when the budgets agree) and, with ``partial``,
+    the unfinished runs' curves from their logs."""
     done = []
     for p in sorted((out / "aids_runs").glob("*/*_seed*.json")):
         rec = json.loads(p.read_text())
         rec.setdefault("aid", p.parent.name)
         done.append(rec)
-    have = {(r["aid"], r["recipe"], r["seed"]) for r in done}
-    budgets = {json.dumps({k: r["budget"].get(k) for k in BUDGET_KEYS}, sort_keys=True) for r in done}
-    for recipe, seed in sorted({(r["recipe"], r["seed"]) for r in done}):
-        src = out / "train_runs" / "compare" / f"{recipe}_seed{seed}.json"
-        if ("baseline", recipe, seed) in have or not src.exists():
-            continue
-        rec = json.loads(src.read_text())
-        if json.dumps({k: rec["budget"].get(k) for k in BUDGET_KEYS}, sort_keys=True) in budgets:
-            done.append({**rec, "aid": "baseline", "tag": "baseline", "source": "train_runs/compare"})
-    if len({json.dumps({k: r["budget"].get(k) for k in BUDGET_KEYS}, sort_keys=True) for r in done}) > 1:
-        raise ValueError("aids_runs: the runs' budgets differ; move the old files away or rerun them with one budget")
     part = []
     if partial:
         have = {(r["aid"], r["recipe"], r["seed"]) for r in done}
         for log in sorted(Path(runs).glob("*/*_seed*/log.jsonl")):
             aid, (recipe, _, seed) = log.parent.parent.name, log.parent.name.rpartition("_seed")
-            if (aid, recipe, int(seed)) not in have:
+            if aid in AIDS and (aid, recipe, int(seed)) not in have:
                 rec = partial_record(log, aid, recipe, int(seed))
                 part += [rec] if rec else []
+    key = lambda r: json.dumps({k: r["budget"].get(k) for k in BUDGET_KEYS}, sort_keys=True)  # noqa: E731
+    budgets = {key(r) for r in done}
+    have = {(r["aid"], r["recipe"], r["seed"]) for r in done}
+    for recipe, seed in sorted({(r["recipe"], r["seed"]) for r in done + part}):
+        src = out / "train_runs" / "compare" / f"{recipe}_seed{seed}.json"
+        if ("baseline", recipe, seed) in have or not src.exists():
+            continue
+        rec = json.loads(src.read_text())
+        if not budgets or key(rec) in budgets:
+            done.append({**rec, "aid": "baseline", "tag": "baseline", "source": "train_runs/compare"})
+    if len({key(r) for r in done}) > 1:
+        raise ValueError("aids_runs: the runs' budgets differ; move the old files away or rerun them with one budget")
     return done, part
 
 
@@ -215,6 +216,24 @@ def _table(agg: dict) -> list[str]:
                      f"mean {last.get('ap_chamfer', float('nan')):.1f} | {_at(r['curve'], 1000)} / "
                      f"{_at(r['curve'], 2500)} / {_at(r['curve'], 4000)} | {last['jaggedness'] or float('nan'):.3f} | "
                      f"{r['step_time_s']:.3f} | - |")
+    return lines
+
+
+def _curve_table(agg: dict, every: int = 250) -> list[str]:
+    """AP_Chamfer / AP_raster of the synthetic validation at equal steps, every run (seed 0 or the
+    partial run): the comparison a partial run allows (the schedule follows the full step count)."""
+    rows = [(name, e["curve"][sorted(e["curve"])[0]]) for name, e in agg["aids"].items()]
+    rows += [(f"{name} (partial)", r["curve"]) for name, r in agg["partial"].items()]
+    if not rows:
+        return []
+    last = max(c["step"] for _, curve in rows for c in curve)
+    dense = max([r["curve"][-1]["step"] for r in agg["partial"].values()], default=0)  # every val of a partial run
+    steps = sorted(set(range(every, dense + 1, every)) | set(range(4 * every, last + 1, 4 * every)))
+    lines = ["", "Synthetic validation at equal steps, AP_Chamfer / AP_raster (mean over classes):", "",
+             "| run | " + " | ".join(f"{s:,}" for s in steps) + " |", "|---|" + "---|" * len(steps)]
+    for name, curve in rows:
+        cells = [f"{_at(curve, s)} / {_at(curve, s, 'ap_raster')}" if _at(curve, s) != "-" else "-" for s in steps]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -278,7 +297,7 @@ def write_outputs(out: Path, runs: Path, partial: bool) -> list[Path]:
              "val frames; `configs/baseline_cpu.yaml`. AP in points (0-100); jaggedness of predictions scoring >= 0.3 "
              "(the ground truth's in brackets); step = median training step; wall = the whole run with its "
              "validations.", ""]
-    lines += _table(agg) + _cost_lines(out) + [""]
+    lines += _table(agg) + _curve_table(agg) + _cost_lines(out) + [""]
     _keep_analysis(out / "train_aids.md", lines)
     written = [out / "train_aids.json", out / "train_aids.md"]
     curves = draw_compare_curves(done + part, out / "train_aids_curves.png",
