@@ -305,8 +305,9 @@ class Trainer:
         from .checkpoint import set_rng_state
 
         state = load_checkpoint(path, map_location=self.device)
-        if state.get("model_config") and state["model_config"] != self.model_cfg.to_dict():
-            diff = sorted(k for k, v in self.model_cfg.to_dict().items() if state["model_config"].get(k) != v)
+        saved_model = with_model_defaults(state.get("model_config"))
+        if saved_model and saved_model != self.model_cfg.to_dict():
+            diff = sorted(k for k, v in self.model_cfg.to_dict().items() if saved_model.get(k) != v)
             raise ValueError(f"checkpoint {str(path)!r}: its model config differs from this run's in {diff}")
         step = state.get("step")
         if isinstance(step, bool) or not isinstance(step, int) or step < 0:
@@ -588,6 +589,28 @@ def _flatten(d, prefix=""):
         else:
             out[key] = v
     return out
+
+
+def with_model_defaults(saved: dict | None) -> dict | None:
+    """A checkpoint's model config with the fields added since it was saved at their defaults
+    (e.g. ``one2many``, off), so that an older checkpoint of the same model still resumes.
+    Fields it has are kept as saved; ``None`` or a config that no longer parses is returned
+    unchanged (and the comparison then names what differs).
+
+    Example:
+        >>> from geomap.model import ModelConfig
+        >>> old = {k: v for k, v in ModelConfig().to_dict().items() if k != "one2many"}
+        >>> with_model_defaults(old) == ModelConfig().to_dict()
+        True
+    """
+    if not isinstance(saved, dict) or not saved:
+        return saved
+    from geomap.model import ModelConfig
+
+    try:
+        return {**ModelConfig(**saved).to_dict(), **saved}
+    except (TypeError, ValueError):
+        return saved
 
 
 def config_differences(saved: dict, current: dict) -> list[str]:

@@ -67,6 +67,30 @@ class TestResume:
         steps = [json.loads(line)["step"] for line in (part.out_dir / "log.jsonl").read_text().splitlines()]
         assert steps == [1, 2, 3, 4, 5, 6]
 
+    def test_checkpoint_from_before_one2many_resumes(self, tiny_cfg, tmp_path):
+        """A checkpoint saved before ``model.one2many`` existed (no such key in its model config)
+        resumes: the missing field is the default (off), the run the same."""
+        a = Trainer(tiny_cfg(name="a", steps=2), progress=False)
+        a.fit(until=1, validate=False, curves=False)
+        import hashlib
+        import io
+
+        from geomap.engine.checkpoint import FORMAT, read_checkpoint
+
+        state = read_checkpoint(a.out_dir / "last.pt")
+        del state["model_config"]["one2many"]
+        state["config"]["model"].pop("one2many", None)  # the run config holds only what was set
+        buf = io.BytesIO()
+        torch.save(state, buf)
+        old = tmp_path / "old.pt"
+        torch.save({"format": FORMAT, "sha256": hashlib.sha256(buf.getvalue()).hexdigest(),
+                    "payload": buf.getvalue()}, old)
+        b = Trainer(tiny_cfg(name="a", steps=2), progress=False)
+        assert b.resume(old) == 1
+        c = Trainer(tiny_cfg(name="c", steps=2, **{"model.one2many.enabled": True}), progress=False)
+        with pytest.raises(ValueError, match=r"its model config differs from this run's in \['one2many'\]"):
+            c.resume(old)
+
     def test_resume_rejects_other_model(self, tiny_cfg, tmp_path):
         a = Trainer(tiny_cfg(name="a", steps=1), progress=False)
         p = a.save()
