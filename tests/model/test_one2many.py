@@ -129,7 +129,7 @@ def test_extra_group_is_isolated_and_dropped_at_inference(self_attn):
     with torch.no_grad():
         net.decoder.instance_embedding_one2many.weight.mul_(-3.0).add_(1.0)
     moved = net(x)
-    assert float((moved["one2many"]["points"][-1] - out["one2many"]["points"][-1]).abs().max()) > 1e-6
+    assert float((moved["one2many"]["points"][-1] - out["one2many"]["points"][-1]).detach().abs().max()) > 1e-6
     net.eval()
     inf = net(x)
     assert sorted(inf) == ["logits", "points"]
