@@ -285,19 +285,14 @@ class InputBuilder:
             >>> len(fusion.poles) > 0, len(camera.poles), bool((fusion.vehicles == camera.vehicles).all())
             (True, 0, True)
         """
-        import dataclasses
+        from geomap.sim import frame_scene, make_scene
 
-        from geomap.sim import Appearance, make_scene
-
-        a = self.appearance or Appearance()
-        count = None
-        if self.option in ("lidar", "fusion"):
-            cfg = self.lidar_config
-            count = cfg.num_vehicles
-            if a.poles <= 0 and cfg.pole_spacing > 0:
-                a = dataclasses.replace(a, poles=float(cfg.pole_spacing))
-        return make_scene(frame, canvas=self.canvas, classes=self.classes, seed=int(seed) % (2 ** 31),
-                          relief=self.relief, appearance=a, num_occluders=count, dtype=self.rig.dtype)
+        seed = int(seed) % (2 ** 31)
+        if self.option in ("lidar", "fusion"):  # the LiDAR config's vehicles and (default) poles
+            return frame_scene(frame, self.lidar_config, canvas=self.canvas, classes=self.classes, seed=seed,
+                               relief=self.relief, appearance=self.appearance, dtype=self.rig.dtype)
+        return make_scene(frame, canvas=self.canvas, classes=self.classes, seed=seed, relief=self.relief,
+                          appearance=self.appearance, dtype=self.rig.dtype)
 
     def sample(self, frame, seed: int, *, views: dict | None = None) -> dict:
         """Inputs of one frame: ``{"bev": (3, H, W)}`` or ``{"images": (C, 3, h, w),

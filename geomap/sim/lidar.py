@@ -483,7 +483,8 @@ def _roadside_meshes(scene: Scene, surface) -> dict:
 
 
 def frame_scene(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canvas: Canvas = Canvas(),
-                classes: ClassTable = DEFAULT_CLASSES, seed: int = 0, relief=0.0, appearance=None) -> Scene:
+                classes: ClassTable = DEFAULT_CLASSES, seed: int = 0, relief=0.0, appearance=None,
+                dtype=torch.float32) -> Scene:
     """The :class:`~geomap.sim.Scene` a LiDAR config asks for around a frame: vehicles as
     ``cfg.num_vehicles``, poles every ``cfg.pole_spacing`` m unless the appearance has its own.
 
@@ -498,7 +499,7 @@ def frame_scene(frame: MapFrame, cfg: LidarConfig = LidarConfig(), *, canvas: Ca
     if a.poles <= 0 and cfg.pole_spacing > 0:
         a = dataclasses.replace(a, poles=float(cfg.pole_spacing))
     return make_scene(frame, canvas=canvas, classes=classes, seed=seed, appearance=a, relief=relief,
-                      num_occluders=cfg.num_vehicles)
+                      num_occluders=cfg.num_vehicles, dtype=dtype)
 
 
 def lidar_meshes(scene: Scene, cfg: LidarConfig = LidarConfig()) -> LidarScene:
