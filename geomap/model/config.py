@@ -122,6 +122,10 @@ class ModelConfig(_DictMixin):
             index, then within each instance: ``O(Q^2 N + N^2 Q)`` instead of ``O(Q^2 N^2)``).
         one2many: :class:`One2ManyConfig` (a dict is accepted): MapTRv2's auxiliary
             one-to-many query group; off by default.
+        blind: the input-blind control: every input tensor the network reads (the BEV raster,
+            the camera images, the LiDAR points' features) is replaced by zeros before the first
+            layer, so that the model can only learn the map prior; what it then scores is the
+            floor a model must beat to show that it reads its input (the camera ladder's floor).
         bev_encoder_blocks: residual conv blocks at ``bev_size``.
         bev_stem_channels: width of the BEV-raster stem.
         image_channels: channels of camera images.
@@ -169,6 +173,7 @@ class ModelConfig(_DictMixin):
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     lifting: LiftingConfig = field(default_factory=LiftingConfig)
     one2many: One2ManyConfig = field(default_factory=One2ManyConfig)
+    blind: bool = False
     num_cameras: int = 6
     # LiDAR branch (input "lidar" or "fusion")
     pc_z_range: tuple[float, float] = (-5.0, 3.0)
@@ -219,8 +224,9 @@ class ModelConfig(_DictMixin):
         if self.lifting.kind != "ipm" and (self.embed_dims % self.lifting.num_heads or self.embed_dims % 2):
             raise ValueError(f"embed_dims: expected an even multiple of lifting.num_heads={self.lifting.num_heads}, "
                              f"got {self.embed_dims}")
-        if not isinstance(self.aux_seg, bool):
-            raise TypeError(f"aux_seg: expected a bool, got {self.aux_seg!r}")
+        for name in ("aux_seg", "blind"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"{name}: expected a bool, got {getattr(self, name)!r}")
         if self.reg_init not in ("zero", "default"):
             raise ValueError(f"reg_init: expected 'zero' or 'default', got {self.reg_init!r}")
         set_("pillar_size", _pair(self.pillar_size, "pillar_size", float))

@@ -38,7 +38,7 @@ from .config import ModelConfig
 from .decoder import MapDecoder
 from .pillars import ConvFuser, PillarEncoder
 
-__all__ = ["MapVRNet"]
+__all__ = ["MapVRNet", "blind_inputs", "BLIND_KEYS"]
 
 
 def _check_tensor(x, name, ndim, desc, last=None):
@@ -71,6 +71,33 @@ def _camera_modules(cfg: ModelConfig) -> tuple[nn.Module, nn.Module, nn.Module]:
     else:
         lifter = SCALifter(canvas, D, D, lift.heights, lift.num_points, lift.num_heads, lift.ffn_dims, lift.dropout)
     return backbone, neck, lifter
+
+
+BLIND_KEYS = ("bev", "images", "points")
+"""The input tensors that :func:`blind_inputs` zeroes (the calibration and point counts are kept)."""
+
+
+def blind_inputs(inputs: Mapping[str, torch.Tensor]) -> dict:
+    """``inputs`` with the BEV raster, the images and the LiDAR points replaced by zeros.
+
+    The input-blind control of ``ModelConfig.blind``: the same network, shapes and calibration,
+    but nothing of the frame reaches it, so whatever it scores comes from the map prior alone.
+    LiDAR points become zeros at the ego origin (still counted by ``num_points``).
+
+    Args:
+        inputs: the network's input dict (see :meth:`MapVRNet.forward`).
+
+    Returns:
+        A new dict; other keys (``intrinsics``, ``cam_to_ego``, ``num_points``) unchanged.
+
+    Example:
+        >>> x = {"bev": torch.ones(1, 3, 4, 4), "num_points": torch.tensor([2])}
+        >>> out = blind_inputs(x)
+        >>> float(out["bev"].abs().sum()), int(out["num_points"][0]), float(x["bev"].sum())
+        (0.0, 2, 48.0)
+    """
+    return {k: (torch.zeros_like(v) if k in BLIND_KEYS and isinstance(v, torch.Tensor) else v)
+            for k, v in inputs.items()}
 
 
 class MapVRNet(nn.Module):
@@ -135,10 +162,13 @@ class MapVRNet(nn.Module):
 
     # -- forward ------------------------------------------------------------------------
     def bev_features(self, inputs: Mapping[str, torch.Tensor]) -> torch.Tensor:
-        """The BEV feature map ``(B, D, Hb, Wb)`` the decoder attends to (inputs validated)."""
+        """The BEV feature map ``(B, D, Hb, Wb)`` the decoder attends to (inputs validated; with
+        ``cfg.blind`` the input tensors are zeroed first, see :func:`blind_inputs`)."""
         if not isinstance(inputs, Mapping):
             raise TypeError(f"inputs: expected a dict of tensors, got {type(inputs).__name__}")
         cfg = self.cfg
+        if cfg.blind:
+            inputs = blind_inputs(inputs)
         if cfg.input == "lidar":
             return self.bev_encoder(self.lidar_bev(inputs))
         if cfg.input == "bev":
