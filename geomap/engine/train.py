@@ -424,7 +424,7 @@ class Trainer:
         from geomap.metrics.quality import polyline_quality
 
         quality = polyline_quality(preds, classes=self.classes)  # jaggedness of predictions scoring >= 0.3
-        probe = self.probe() if self.cfg.data.input != "raster" else None
+        probe = self.probe()  # every input: the painted raster's is the reference a sensor run is read against
         return {"kind": "val", "step": self.step, **res, "quality": quality,
                 **({"input_dependence": probe} if probe else {}),
                 "val_time_s": time.perf_counter() - t0, "frames": len(preds)}

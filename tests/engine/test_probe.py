@@ -95,4 +95,10 @@ def test_validation_logs_and_draws_the_probe(tmp_path):
     assert out.stat().st_size > 0 and set(plt.get_fignums()) == before
     raster = TrainConfig.from_dict({"data": {"input": "raster", "input_size": [32, 16], "val_frames": 2},
                                     "eval": {"metrics": ["raster"]}, "out_dir": str(tmp_path / "r")})
-    assert "input_dependence" not in Trainer(raster, progress=False).validate()
+    seen = Trainer(raster, progress=False).validate()["input_dependence"]
+    assert seen["bev"] > 0.01  # the painted raster's samples differ, and so do its BEV features
+    blind = TrainConfig.from_dict({"data": {"input": "raster", "input_size": [32, 16], "val_frames": 2},
+                                   "model": {"blind": True}, "eval": {"metrics": ["raster"]},
+                                   "out_dir": str(tmp_path / "b")})
+    probe = Trainer(blind, progress=False).validate()["input_dependence"]
+    assert probe == {"bev": 0.0, "logits": 0.0, "points": 0.0}  # input-blind: nothing differs

@@ -1,0 +1,278 @@
+"""The camera ladder: where a camera map model loses the information that its input carries.
+
+One table, one rung per input, everything else equal (the same synthetic frames and samples, the
+tiny decoder of ``configs/camera_cpu.yaml``, the mapvr recipe, the same steps, batch, learning rate
+and validation frames):
+
+- ``floor``: the input-blind control (``model.blind``: the painted raster zeroed before the first
+  layer): what the map prior alone scores; every rung must beat it to show that it reads its input;
+- ``raster``: the painted BEV raster (the input the recipe comparison uses);
+- ``lift_<world>``: the camera images lifted by the fixed flat-ground IPM into a BEV image, read by
+  the raster path (no learned image features);
+- ``ipm_<world>``: learned image features (backbone + neck) lifted by the same fixed IPM;
+- ``gkt_<world>``: learned image features lifted by GKT (learned attention around each BEV cell's
+  projected pillar);
+
+with ``<world>`` ``flat`` (flat ground, plain appearance) or ``rich`` (``data.relief=1``: grades,
+hills, a road crown; ``Appearance.rich()``: poles, facades, vegetation, sun and shadows, fog,
+texture). Rig jitter and the resize / crop augmentation of ``camera_cpu.yaml`` are kept in every
+camera rung. The camera and lift rungs read their training samples from folders that
+``geomap data render`` writes once (``--rendered``; rendered here first if absent), so the
+rungs' step times are the network's; validation frames are rendered on the fly.
+
+Per rung: AP_raster, AP_Chamfer (mean and per class), polyline jaggedness, step time, wall time,
+the learning curves, the input-dependence probe (share of the BEV features' and the predictions'
+variance that differs between 4 fixed validation samples) and the predictions on validation
+frame 0 (one BEV picture, every rung side by side).
+
+    python benchmarks/camera_ladder.py [--steps 2000] [--jobs 2] [--rungs gkt_rich floor ...]
+    python benchmarks/camera_ladder.py --aggregate
+    python benchmarks/camera_ladder.py --quick          # 3 steps each, a smoke run
+
+Writes ``camera_ladder.{md,json}`` (``rungs.<name>.{ap_raster,ap_chamfer}.{mean,<class>}``,
+``.world``), ``camera_ladder_curves.png`` and ``camera_ladder_bev.png`` under ``--out``
+(a hand-written ``## Analysis`` section of the markdown file is kept).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from _machine import cpu_name  # noqa: E402
+from train_compare import _keep_analysis, first_frame_record, load_same_budget, run_children, save_first_frames  # noqa: E402
+
+WORLDS = {
+    "flat": ["data.relief=0.0"],
+    "rich": ["data.relief=1.0", "data.appearance.poles=20.0", "data.appearance.facades=true",
+             "data.appearance.vegetation=6.0", "data.appearance.lighting=1.0", "data.appearance.fog=0.004",
+             "data.appearance.texture=0.5"],  # Appearance.rich()
+}
+# name: (world or None, data.input, extra overrides, what the rung adds)
+RUNGS = {
+    "gkt_rich": ("rich", "camera", ["model.lifting.kind=gkt"], "learned features, GKT lifting"),
+    "gkt_flat": ("flat", "camera", ["model.lifting.kind=gkt"], "learned features, GKT lifting"),
+    "ipm_rich": ("rich", "camera", ["model.lifting.kind=ipm"], "learned features, fixed IPM"),
+    "ipm_flat": ("flat", "camera", ["model.lifting.kind=ipm"], "learned features, fixed IPM"),
+    "lift_rich": ("rich", "lift", [], "images lifted by the fixed IPM, raster path"),
+    "lift_flat": ("flat", "lift", [], "images lifted by the fixed IPM, raster path"),
+    "raster": (None, "raster", [], "the painted BEV raster"),
+    "floor": (None, "raster", ["model.blind=true"], "input zeroed: the map prior alone"),
+}
+ORDER = ["floor", "raster", "lift_flat", "lift_rich", "ipm_flat", "ipm_rich", "gkt_flat", "gkt_rich"]
+CLASSES = ("divider", "ped_crossing", "boundary")
+BUDGET_KEYS = ("steps", "train_frames", "val_frames", "seed", "set", "recipe")
+
+
+def rendered_folder(args, name: str) -> Path | None:
+    """The rendered-samples folder a rung trains from (camera and lift rungs), or None."""
+    world, inp, _, _ = RUNGS[name]
+    return None if inp == "raster" else Path(args.rendered) / f"{world}_{inp}_{args.train_frames}"
+
+
+def rung_config(name: str, args, *, rendered: bool = True):
+    """The training config of one rung (``configs/camera_cpu.yaml`` plus the rung's overrides)."""
+    from geomap.engine.config import load_config
+
+    world, inp, extra, _ = RUNGS[name]
+    over = [f"data.input={inp}", f"recipe.name={args.recipe}", f"train.steps={args.steps}",
+            f"train.val_every={args.val_every}", f"train.ckpt_every={args.steps}", f"seed={args.seed}",
+            f"data.train_frames={args.train_frames}", f"data.val_frames={args.val_frames}",
+            f"out_dir={Path(args.runs) / name}", f"name=ladder_{name}"] + WORLDS.get(world, []) + extra
+    folder = rendered_folder(args, name)
+    if rendered and folder is not None:
+        over.append(f"data.rendered={folder}")
+    return load_config(ROOT / "configs" / "camera_cpu.yaml", over + list(args.set))
+
+
+def render_inputs(args, names) -> None:
+    """Render (or resume) the training samples of every camera / lift rung in ``names``."""
+    from geomap.cli.render_cmd import render_config
+
+    done = set()
+    for name in names:
+        folder = rendered_folder(args, name)
+        if folder is None or folder in done:
+            continue
+        done.add(folder)
+        t0 = time.perf_counter()
+        render_config(rung_config(name, args, rendered=False), folder, args.train_frames, workers=args.jobs,
+                      progress=not args.quiet)
+        print(f"rendered {folder} ({time.perf_counter() - t0:.0f} s)", flush=True)
+
+
+def run_rung(name: str, args) -> dict:
+    """Train one rung; its metrics, curves, probe, step times and budget (JSON-able)."""
+    import numpy as np
+
+    from geomap.engine.train import Trainer
+
+    world, inp, _, what = RUNGS[name]
+    cfg = rung_config(name, args)
+    t0 = time.perf_counter()
+    tr = Trainer(cfg, progress=not args.quiet)
+    if tr.log_path.exists():
+        tr.log_path.unlink()
+    res = tr.fit(curves=False)
+    wall = time.perf_counter() - t0
+    train = [r for r in tr.history if r["kind"] == "train"]
+    val = [r for r in tr.history if r["kind"] == "val"]
+    last = res["last_val"]
+    per = lambda m: {"mean": last[m]["mean"], **{c: last[m].get(c) for c in CLASSES}}  # noqa: E731
+    return {
+        "rung": name, "world": world or "-", "input": inp, "what": what, "wall_s": wall,
+        "params": sum(p.numel() for p in tr.net.parameters()),
+        "ap_raster": per("ap_raster"), "ap_chamfer": per("ap_chamfer"),
+        "median_step_s": float(np.median([r["step_time_s"] for r in train])),
+        "median_data_s": float(np.median([r["data_time_s"] for r in train])),
+        "loss": [(r["step"], r["loss"]) for r in train],
+        "val": [(r["step"], r["ap_raster"]["mean"], r["ap_chamfer"]["mean"]) for r in val],
+        "probe": [(r["step"], r["input_dependence"]["bev"], r["input_dependence"]["logits"])
+                  for r in val if "input_dependence" in r],
+        "jaggedness": last["quality"]["pred"]["jaggedness"], **first_frame_record(tr),
+        "budget": {"steps": args.steps, "train_frames": args.train_frames, "val_frames": args.val_frames,
+                   "seed": args.seed, "set": list(args.set), "recipe": args.recipe},
+        "command": args.command, "machine": args.machine,
+    }
+
+
+def plot(results: dict, path: Path) -> Path:
+    """Loss, AP_raster, AP_Chamfer and the BEV probe of every rung over the steps."""
+    import matplotlib
+    import numpy as np
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 4, figsize=(19, 4.2))
+    for name, r in results.items():
+        style = {"label": name, "ls": "--" if r["world"] == "rich" else "-"}
+        s, loss = zip(*r["loss"])
+        k = max(1, len(loss) // 100)  # a running mean over ~1 % of the run
+        ax[0].plot(s[k - 1:], np.convolve(loss, np.ones(k) / k, "valid"), lw=1, **style)
+        if r["val"]:
+            vs, ra, ch = zip(*r["val"])
+            ax[1].plot(vs, ra, marker="o", ms=3, **style)
+            ax[2].plot(vs, ch, marker="o", ms=3, **style)
+        if r["probe"]:
+            ps, pb, _ = zip(*r["probe"])
+            ax[3].plot(ps, pb, marker="o", ms=3, **style)
+    titles = ("training loss (running mean)", "AP_raster (points, mean of classes)",
+              "AP_Chamfer (points, mean of classes)", "input dependence of the BEV features")
+    for a, t in zip(ax, titles):
+        a.set(title=t, xlabel="step")
+        a.legend(fontsize=7)
+    ax[3].set_yscale("log")
+    fig.suptitle("camera ladder: solid = flat world, dashed = rich non-flat world; floor = input zeroed", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def _row(name: str, r: dict, floor: float | None) -> str:
+    ch, ra = r["ap_chamfer"], r["ap_raster"]
+    above = "-" if floor is None or name == "floor" else f"{ch['mean'] - floor:+.1f}"
+    probe = f"{r['probe'][-1][1]:.3f}" if r["probe"] else "-"
+    cls = " | ".join(f"{(ra.get(c) or 0):.1f} / {(ch.get(c) or 0):.1f}" for c in CLASSES)
+    jag = "-" if r["jaggedness"] is None else f"{r['jaggedness']:.3f}"
+    return (f"| {name} | {r['world']} | {r['what']} | {ra['mean']:.1f} | {ch['mean']:.1f} | {above} | {cls} | "
+            f"{jag} | {probe} | {r['median_step_s']:.3f} | {r['wall_s']:.0f} |")
+
+
+def write_outputs(runs: list[dict], out: Path, stem: str) -> list[Path]:
+    """The ladder's table (markdown, JSON), curves and BEV picture from the per-rung results."""
+    if not runs:
+        raise ValueError("runs: expected at least one finished rung, got none")
+    results = {r["rung"]: r for r in sorted(runs, key=lambda r: ORDER.index(r["rung"]))}
+    first = next(iter(results.values()))
+    b = first["budget"]
+    floor = results["floor"]["ap_chamfer"]["mean"] if "floor" in results else None
+    out.mkdir(parents=True, exist_ok=True)
+    summary = {n: {k: r[k] for k in ("world", "input", "what", "ap_raster", "ap_chamfer", "jaggedness",
+                                      "median_step_s", "wall_s", "probe", "val")} for n, r in results.items()}
+    (out / f"{stem}.json").write_text(json.dumps({"command": first["command"], "machine": first["machine"],
+                                                  "budget": b, "floor": floor, "rungs": summary}, indent=1))
+    paths = [out / f"{stem}.md", out / f"{stem}.json", plot(results, out / f"{stem}_curves.png")]
+    paths.append(save_first_frames(list(results.values()), out / f"{stem}_bev.png", list(results)))
+    lines = [f"# Camera ladder ({'quick smoke run' if stem.endswith('quick') else 'CPU run'})", "",
+             f"`{first['command']}` on {first['machine']}; {b['steps']} steps x batch 2 per rung, seed {b['seed']}, "
+             f"recipe {b['recipe']}, {b['train_frames']} training frames, {b['val_frames']} validation frames; "
+             f"`configs/camera_cpu.yaml`'s model and schedule{', overrides ' + ' '.join(b['set']) if b['set'] else ''}.",
+             "", "| rung | world | input | AP_raster | AP_Chamfer | above floor | " + " | ".join(
+                 f"{c} (R / C)" for c in CLASSES) + " | jaggedness | BEV probe | step s | wall s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines += [_row(n, r, floor) for n, r in results.items()]
+    lines += ["", f"AP in points (0-100) on the synthetic validation set; R / C = AP_raster / AP_Chamfer. BEV probe = "
+              "input dependence of the decoder's input BEV at the last validation (share of its variance that "
+              "differs between 4 fixed validation samples; the painted raster's is the reference). Curves: "
+              f"`{stem}_curves.png`; predictions (score >= 0.3) over the ground truth of validation frame 0: "
+              f"`{stem}_bev.png`. Step = median seconds per training step (one thread).", ""]
+    _keep_analysis(out / f"{stem}.md", lines)
+    return paths
+
+
+def _child_argv(args, name: str) -> list[str]:
+    argv = [sys.executable, __file__, "--rungs", name, "--jobs", "1", "--no-render"]
+    for flag in ("steps", "val_every", "train_frames", "val_frames", "seed", "recipe", "out", "runs", "rendered"):
+        argv += [f"--{flag.replace('_', '-')}", str(getattr(args, flag))]
+    return argv + [a for s in args.set for a in ("--set", s)] + [f for f in ("--quick", "--quiet") if
+                                                                 getattr(args, f[2:])]
+
+
+def _parse(argv):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--val-every", type=int, default=250)
+    ap.add_argument("--train-frames", type=int, default=512)
+    ap.add_argument("--val-frames", type=int, default=16)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--recipe", choices=("maptr", "mapvr"), default="mapvr")
+    ap.add_argument("--rungs", nargs="+", default=list(RUNGS), choices=list(RUNGS))
+    ap.add_argument("--jobs", type=int, default=1, help="rungs at once (separate processes, one thread each)")
+    ap.add_argument("--aggregate", action="store_true", help="only aggregate the per-rung files")
+    ap.add_argument("--no-render", action="store_true", help="do not render missing sample folders first")
+    ap.add_argument("--quick", action="store_true", help="3 steps each, 8 frames, for a smoke run")
+    ap.add_argument("--quiet", action="store_true", help="no progress bars")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="extra config override for every rung")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
+    ap.add_argument("--runs", default=str(ROOT / "runs" / "camera_ladder"), help="training logs and checkpoints")
+    ap.add_argument("--rendered", default=str(ROOT / "runs" / "rendered"), help="rendered training samples")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.steps, args.val_every, args.train_frames, args.val_frames = 3, 3, 4, 2
+    return args
+
+
+def main(argv=None) -> int:
+    args = _parse(argv)
+    stem = "camera_ladder_quick" if args.quick else "camera_ladder"
+    folder = Path(args.out) / f"{stem}_runs"
+    args.command = "python benchmarks/camera_ladder.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    args.machine = (f"{cpu_name()}, {os.cpu_count()} cores, torch threads {os.environ.get('OMP_NUM_THREADS', '?')}, "
+                    f"Python {platform.python_version()}")
+    code = 0
+    if not args.aggregate:
+        if not args.no_render:
+            render_inputs(args, args.rungs)
+        if args.jobs > 1 and len(args.rungs) > 1:
+            code = run_children([_child_argv(args, n) for n in args.rungs], args.jobs, 1)
+        else:
+            for name in args.rungs:
+                r = run_rung(name, args)
+                folder.mkdir(parents=True, exist_ok=True)
+                (folder / f"{name}_seed{args.seed}.json").write_text(json.dumps(r))  # survives the next one's failure
+    for p in write_outputs(load_same_budget(folder, BUDGET_KEYS), Path(args.out), stem):
+        print(f"written {p}")
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
