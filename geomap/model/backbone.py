@@ -213,7 +213,8 @@ class FPNNeck(nn.Module):
     Args:
         in_channels: the backbone's 4 stage widths (strides 4, 8, 16, 32).
         out_channels: output width.
-        out_stride: 8, 16 or 32.
+        out_stride: 4, 8, 16 or 32 (4: every stage, the stem's resolution: at 64 x 112 images
+            a 16 x 28 map where stride 16 leaves 4 x 7 cells).
 
     Example:
         >>> neck = FPNNeck((8, 16, 32, 64), 24, out_stride=16)
@@ -224,9 +225,9 @@ class FPNNeck(nn.Module):
 
     def __init__(self, in_channels, out_channels: int, out_stride: int = 16):
         super().__init__()
-        if out_stride not in (8, 16, 32):
-            raise ValueError(f"out_stride: expected 8, 16 or 32, got {out_stride!r}")
-        self.first = {8: 1, 16: 2, 32: 3}[out_stride]
+        if out_stride not in (4, 8, 16, 32):
+            raise ValueError(f"out_stride: expected 4, 8, 16 or 32, got {out_stride!r}")
+        self.first = {4: 0, 8: 1, 16: 2, 32: 3}[out_stride]
         self.lateral = nn.ModuleList(nn.Conv2d(c, out_channels, 1) for c in in_channels[self.first:])
         self.output = nn.Conv2d(out_channels, out_channels, 3, 1, 1)
         for m in self.modules():  # mmdet's xavier init of the FPN convolutions

@@ -82,7 +82,7 @@ class BackboneConfig(_DictMixin):
         weights: path of a LOCAL state dict in torchvision's layout (never downloaded).
         frozen_stages: ``-1`` none; ``k`` freezes the stem and stages ``1..k``.
         norm_eval: BatchNorms stay in eval mode while training.
-        neck_stride: output stride of the one-level FPN neck (8, 16 or 32).
+        neck_stride: output stride of the one-level FPN neck (4, 8, 16 or 32).
     """
 
     depth: int = 18
@@ -110,8 +110,8 @@ class BackboneConfig(_DictMixin):
             raise ValueError(f"backbone.norm: expected 'group' or 'batch', got {self.norm!r}")
         if not -1 <= int(self.frozen_stages) <= 4:
             raise ValueError(f"backbone.frozen_stages: expected -1..4, got {self.frozen_stages!r}")
-        if self.neck_stride not in (8, 16, 32):
-            raise ValueError(f"backbone.neck_stride: expected 8, 16 or 32, got {self.neck_stride!r}")
+        if self.neck_stride not in (4, 8, 16, 32):
+            raise ValueError(f"backbone.neck_stride: expected 4, 8, 16 or 32, got {self.neck_stride!r}")
         if self.weights is not None and not isinstance(self.weights, str):
             raise TypeError(f"backbone.weights: expected a path string or None, got {type(self.weights).__name__}")
 

@@ -84,6 +84,23 @@ def test_one_level_neck_is_maptr_fpn():
     assert neck(feats).shape == (1, 32, 4, 6)
 
 
+def test_stride4_neck_is_the_top_down_sum_of_all_stages():
+    """out_stride 4: the FPN's top-down pathway written out by hand (laterals, nearest x2, sums)."""
+    import torch.nn.functional as F
+
+    torch.manual_seed(0)
+    neck = FPNNeck((8, 16, 32, 64), 12, out_stride=4).double()
+    feats = [torch.randn(2, c, 16 // 2 ** k, 28 // 2 ** k, dtype=torch.float64) for k, c in enumerate((8, 16, 32, 64))]
+    assert len(neck.lateral) == 4
+    x = neck.lateral[3](feats[3])
+    for k in (2, 1, 0):
+        x = neck.lateral[k](feats[k]) + F.interpolate(x, size=feats[k].shape[-2:], mode="nearest")
+    torch.testing.assert_close(neck(feats), neck.output(x), rtol=0, atol=0)
+    assert neck(feats).shape == (2, 12, 16, 28)
+    with pytest.raises(ValueError, match="out_stride: expected 4, 8, 16 or 32, got 2"):
+        FPNNeck((8, 16, 32, 64), 12, out_stride=2)
+
+
 def test_backbone_weights_key_in_a_training_config(tmp_path):
     """``model.backbone.weights: PATH`` (and other backbone keys) merge into the preset's sub-config."""
     from geomap.engine.config import TrainConfig
