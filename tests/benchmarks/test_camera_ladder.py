@@ -1,0 +1,104 @@
+"""benchmarks/camera_ladder.py: the rungs' configs, aggregation and the table (no training)."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import camera_ladder  # noqa: E402
+
+
+def _args(tmp_path, **kw):
+    args = camera_ladder._parse(["--out", str(tmp_path / "out"), "--runs", str(tmp_path / "runs"),
+                                 "--rendered", str(tmp_path / "rendered")])
+    for k, v in kw.items():
+        setattr(args, k, v)
+    return args
+
+
+def _rung(name, ap, floor=False):
+    world, inp, _, what = camera_ladder.RUNGS[name]
+    per = {"mean": ap, "divider": ap * 2, "ped_crossing": 0.0, "boundary": ap}
+    s = [(0, 1.0)] if floor else [(250, 0.2)]
+    return {"rung": name, "world": world or "-", "input": inp, "what": what, "wall_s": 12.0, "params": 10,
+            "ap_raster": per, "ap_chamfer": per, "median_step_s": 0.25, "median_data_s": 0.01,
+            "loss": [(i, 1.0 / i) for i in range(1, 9)], "val": [(8, ap, ap)],
+            "probe": [(8, 0.0 if floor else 0.2, 0.1)], "jaggedness": 0.05,
+            "pred0": {"pred": [], "gt": []},
+            "canvas": {"x_range": [-15, 15], "y_range": [-30, 30], "height": 100, "width": 50},
+            "budget": {"steps": 8, "train_frames": 4, "val_frames": 2, "seed": 0, "set": [], "recipe": "mapvr"},
+            "command": "python benchmarks/camera_ladder.py --steps 8", "machine": "test"}
+
+
+def test_each_rung_config_is_the_ladder_it_claims(tmp_path):
+    args = _args(tmp_path)
+    cfgs = {n: camera_ladder.rung_config(n, args) for n in camera_ladder.RUNGS}
+    for name, cfg in cfgs.items():
+        world, inp, _, _ = camera_ladder.RUNGS[name]
+        assert cfg.data.input == inp and cfg.recipe.name == "mapvr" and cfg.train.steps == 2000
+        assert cfg.data.train_frames == 512 and cfg.model.bev_size is None  # camera_cpu's 50 x 25 BEV everywhere
+        mc = cfg.model_config()
+        assert mc.blind == (name == "floor")
+        if world == "rich":
+            assert cfg.data.relief == 1.0 and cfg.appearance_config() == camera_ladder_rich()
+        elif world == "flat":
+            assert cfg.data.relief == 0.0 and cfg.appearance_config() == type(camera_ladder_rich())()
+        assert (cfg.data.rendered is None) == (inp == "raster")
+        if cfg.data.rendered:
+            assert cfg.data.rendered == str(tmp_path / "rendered" / f"{world}_{inp}_512")
+    assert cfgs["gkt_rich"].model_config().lifting.kind == "gkt"
+    assert cfgs["ipm_flat"].model_config().lifting.kind == "ipm"
+    assert cfgs["gkt_rich_s4"].model_config().backbone.neck_stride == 4
+    assert cfgs["gkt_rich"].model_config().backbone.neck_stride == 16
+    # one folder for every rung of a world and an input: ipm and gkt train on the same samples
+    assert cfgs["ipm_rich"].data.rendered == cfgs["gkt_rich"].data.rendered == cfgs["gkt_rich_s4"].data.rendered
+
+
+def camera_ladder_rich():
+    from geomap.sim import Appearance
+
+    return Appearance.rich()
+
+
+def test_table_orders_the_rungs_and_measures_them_from_the_floor(tmp_path):
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    for r in (_rung("gkt_rich", 9.0), _rung("floor", 2.5, floor=True), _rung("raster", 30.0)):
+        (runs / f"{r['rung']}_seed0.json").write_text(json.dumps(r))
+    (tmp_path / "camera_ladder.md").write_text("old\n\n## Analysis\n\nby hand\n")
+    written = camera_ladder.write_outputs(camera_ladder.load_same_budget(runs, camera_ladder.BUDGET_KEYS),
+                                          tmp_path, "camera_ladder")
+    assert all(p.exists() and p.stat().st_size > 0 for p in written)
+    md = (tmp_path / "camera_ladder.md").read_text()
+    rows = [ln for ln in md.splitlines() if ln.startswith("| ") and not ln.startswith("| rung")]
+    assert [r.split(" | ")[0] for r in rows] == ["| floor", "| raster", "| gkt_rich"]
+    assert "| 9.0 | 9.0 | +6.5 | 18.0 / 18.0 | 0.0 / 0.0 | 9.0 / 9.0 | 0.050 | 0.200 |" in rows[2]
+    assert md.rstrip().endswith("by hand")
+    d = json.loads((tmp_path / "camera_ladder.json").read_text())
+    assert d["floor"] == 2.5 and d["rungs"]["gkt_rich"]["ap_chamfer"]["mean"] == 9.0
+    assert d["rungs"]["gkt_rich"]["world"] == "rich" and d["rungs"]["raster"]["world"] == "-"
+
+
+def test_rungs_of_different_budgets_are_refused(tmp_path):
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    a, b = _rung("floor", 1.0), _rung("raster", 2.0)
+    b["budget"]["steps"] = 9
+    for r in (a, b):
+        (runs / f"{r['rung']}_seed0.json").write_text(json.dumps(r))
+    with pytest.raises(ValueError, match="budgets differ"):
+        camera_ladder.load_same_budget(runs, camera_ladder.BUDGET_KEYS)
+    with pytest.raises(ValueError, match="at least one finished rung"):
+        camera_ladder.write_outputs([], tmp_path, "camera_ladder")
+
+
+def test_children_get_one_rung_each_and_the_budget(tmp_path):
+    args = _args(tmp_path, steps=7, set=["train.lr=1e-3"], quick=False, quiet=True)
+    argv = camera_ladder._child_argv(args, "ipm_rich")
+    assert argv[argv.index("--rungs") + 1] == "ipm_rich" and "--no-render" in argv
+    assert argv[argv.index("--steps") + 1] == "7" and argv[argv.index("--set") + 1] == "train.lr=1e-3"
+    assert "--quiet" in argv and "--quick" not in argv
