@@ -46,6 +46,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
+sys.path.insert(0, str(ROOT))  # this checkout's geomap (a worktree's), not the one installed in the environment
 from _machine import cpu_name  # noqa: E402
 from train_compare import _keep_analysis, first_frame_record, load_same_budget, run_children, save_first_frames  # noqa: E402
 
