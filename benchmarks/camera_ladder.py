@@ -150,7 +150,16 @@ def run_rung(name: str, args) -> dict:
     }
 
 
-def plot(results: dict, path: Path) -> Path:
+LADDER_TITLE = "camera ladder: solid = flat world, dashed = rich non-flat world; floor = input zeroed"
+
+
+def machine_line() -> str:
+    """The CPU, its cores, the torch threads and the Python version (the results' machine)."""
+    return (f"{cpu_name()}, {os.cpu_count()} cores, torch threads {os.environ.get('OMP_NUM_THREADS', '?')}, "
+            f"Python {platform.python_version()}")
+
+
+def plot(results: dict, path: Path, title: str = LADDER_TITLE) -> Path:
     """Loss, AP_raster, AP_Chamfer and the BEV probe of every rung over the steps."""
     import matplotlib
     import numpy as np
@@ -177,7 +186,7 @@ def plot(results: dict, path: Path) -> Path:
         a.set(title=t, xlabel="step")
         a.legend(fontsize=7)
     ax[3].set_yscale("log")
-    fig.suptitle("camera ladder: solid = flat world, dashed = rich non-flat world; floor = input zeroed", fontsize=9)
+    fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -266,8 +275,7 @@ def main(argv=None) -> int:
     stem = "camera_ladder_quick" if args.quick else "camera_ladder"
     folder = Path(args.out) / f"{stem}_runs"
     args.command = "python benchmarks/camera_ladder.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    args.machine = (f"{cpu_name()}, {os.cpu_count()} cores, torch threads {os.environ.get('OMP_NUM_THREADS', '?')}, "
-                    f"Python {platform.python_version()}")
+    args.machine = machine_line()
     code = 0
     if not args.aggregate:
         if not args.no_render:
