@@ -13,7 +13,7 @@ The synthetic world the cameras and the LiDAR see is :mod:`geomap.sim`; its form
 resolve to the same objects, with a DeprecationWarning (:mod:`geomap.bev._moved`).
 """
 from . import _moved
-from .augment import resize_crop
+from .augment import resize_crop, resize_crop_nearest
 from .export3d import GroundSurface, build_scene, export_glb, ground_heights
 from .gkt import GKTLifter, attention_weights, camera_attention, kernel_offsets
 from .homography import canvas_to_metres, ground_homographies, ground_points
@@ -25,7 +25,7 @@ __all__ = [
     "CameraRig", "NUSCENES_CAMERAS", "AV2_RING_CAMERAS", "AV2_EGO_HEIGHT", "av2_to_geomap", "geomap_to_av2",
     "ground_homographies", "canvas_to_metres", "ground_points",
     "lift_to_bev", "render_ground", "ground_visibility", "ground_hits", "pixel_rays", "FeatureLifter",
-    "GKTLifter", "SCALifter", "camera_attention", "attention_weights", "kernel_offsets", "resize_crop",
+    "GKTLifter", "SCALifter", "camera_attention", "attention_weights", "kernel_offsets", "resize_crop", "resize_crop_nearest",
     "GroundSurface", "ground_heights", "build_scene", "export_glb",
 ]
 

@@ -18,7 +18,7 @@ import torch.nn.functional as F
 
 from .._checks import check_size
 
-__all__ = ["resize_crop"]
+__all__ = ["resize_crop", "resize_crop_nearest"]
 
 
 def resize_crop(images: torch.Tensor, intrinsics: torch.Tensor, scale: float, offset: tuple[int, int],
@@ -69,3 +69,53 @@ def resize_crop(images: torch.Tensor, intrinsics: torch.Tensor, scale: float, of
     k[:, 0, 2] = sx * (intrinsics[:, 0, 2] + 0.5) - 0.5 - x0
     k[:, 1, 2] = sy * (intrinsics[:, 1, 2] + 0.5) - 0.5 - y0
     return out, k
+
+
+def resize_crop_nearest(maps: torch.Tensor, scale: float, offset: tuple[int, int], out_size: tuple[int, int],
+                        fill=0) -> torch.Tensor:
+    """The window of :func:`resize_crop` applied to per-pixel maps (masks, depth), by nearest sampling.
+
+    Output pixel ``(u', v')`` shows the input pixel whose centre is nearest to where
+    :func:`resize_crop` takes its content from: column ``floor((u' + x0 + 0.5) / sx)`` with
+    ``sx = round(w * scale) / w`` (the same per-axis factors), rows alike; pixels of the window
+    outside the resized image get ``fill`` (as the images get zeros). Values are copied, never
+    mixed, so a mask stays a mask and a depth stays metric (the camera depth of a surface does
+    not change with the image scale).
+
+    Args:
+        maps: ``(C, F, h, w)`` tensor of any dtype (e.g. bool ``(C, K, h, w)`` masks or float
+            ``(C, 1, h, w)`` depth).
+        scale: the resize factor given to :func:`resize_crop`.
+        offset: its ``(x0, y0)``.
+        out_size: its ``(h_out, w_out)``.
+        fill: value of the pixels outside the resized image (e.g. ``inf`` for a depth: no hit).
+
+    Returns:
+        ``(C, F, h_out, w_out)``, dtype of ``maps``.
+
+    Example:
+        >>> m = torch.arange(4.0).view(1, 1, 1, 4)
+        >>> resize_crop_nearest(m, 2.0, (1, 0), (2, 4)).tolist()
+        [[[[0.0, 1.0, 1.0, 2.0], [0.0, 1.0, 1.0, 2.0]]]]
+    """
+    if not isinstance(maps, torch.Tensor) or maps.dim() != 4:
+        raise ValueError(f"maps: expected a tensor (C, F, h, w), got {getattr(maps, 'shape', type(maps).__name__)}")
+    if not float(scale) > 0:
+        raise ValueError(f"scale: expected a positive factor, got {scale!r}")
+    x0, y0 = offset
+    if int(x0) != x0 or int(y0) != y0:
+        raise ValueError(f"offset: expected integer (x0, y0), got {offset!r}")
+    ho, wo = check_size(out_size, "out_size")
+    h, w = maps.shape[-2:]
+    hs, ws = max(1, round(h * float(scale))), max(1, round(w * float(scale)))
+
+    def index(n_out, start, n_resized, n_in):
+        pos = torch.arange(n_out, dtype=torch.float64) + int(start)  # pixel of the resized image
+        src = torch.floor((pos + 0.5) * (n_in / n_resized)).long().clamp_(0, n_in - 1)
+        return src.to(maps.device), ((pos >= 0) & (pos < n_resized)).to(maps.device)
+
+    rows, rows_ok = index(ho, y0, hs, h)
+    cols, cols_ok = index(wo, x0, ws, w)
+    out = maps[:, :, rows][:, :, :, cols]
+    inside = rows_ok[:, None] & cols_ok[None, :]
+    return torch.where(inside, out, torch.as_tensor(fill, dtype=maps.dtype, device=maps.device))

@@ -35,7 +35,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-__all__ = ["config_fingerprint", "pv_ground_truth", "render_sample", "render_shards", "RenderedDataset", "fingerprint_differences",
+__all__ = ["config_fingerprint", "pv_ground_truth", "render_sample", "view_truth", "crop_truth", "render_shards", "RenderedDataset", "fingerprint_differences",
            "FORMAT", "PV_LINE_WIDTH_M", "PV_RESOLUTION_M"]
 
 FORMAT = {"format": "geomap-rendered", "version": 1}
@@ -173,10 +173,66 @@ def render_sample(builder, frame, seed: int) -> dict:
     views: dict = {}
     out = {k: v.numpy() for k, v in builder.sample(frame, seed, views=views).items()}
     if views:
-        out["depth"] = views["depth"].detach().cpu().to(torch.float32).numpy()
-        out["pv_mask"] = pv_ground_truth(frame, views["ground_xy"], views["ground_mask"], builder.canvas,
-                                         builder.classes, rig=views["rig"], surface=views["relief"])
+        out.update(view_truth(builder, frame, views))
     return out
+
+
+def view_truth(builder, frame, views: dict) -> dict:
+    """The perspective-view truth of one sample's synthetic views, at the rendered size.
+
+    Args:
+        builder: the :class:`geomap.engine.inputs.InputBuilder` (its canvas and classes).
+        frame: the sample's :class:`geomap.data.MapFrame`.
+        views: the ``views`` dict :meth:`InputBuilder.sample` filled.
+
+    Returns:
+        ``{"depth": (C, 1, h, w) float32, "pv_mask": (C, K, h, w) bool}`` numpy arrays
+        (:func:`pv_ground_truth`), before any training crop (see :func:`crop_truth`).
+
+    Example:
+        >>> from geomap.data import MapFrame
+        >>> from geomap.engine.inputs import InputBuilder
+        >>> from geomap.render import Canvas
+        >>> b, views = InputBuilder("camera", Canvas().resized(32, 16), image_size=(8, 14)), {}
+        >>> _ = b.sample(MapFrame(), 0, views=views)
+        >>> {k: v.shape for k, v in view_truth(b, MapFrame(), views).items()}
+        {'depth': (6, 1, 8, 14), 'pv_mask': (6, 3, 8, 14)}
+    """
+    return {"depth": views["depth"].detach().cpu().to(torch.float32).numpy(),
+            "pv_mask": pv_ground_truth(frame, views["ground_xy"], views["ground_mask"], builder.canvas,
+                                       builder.classes, rig=views["rig"], surface=views["relief"])}
+
+
+def crop_truth(truth: dict, crop, out_size) -> dict:
+    """The truth of :func:`view_truth` under the images' training resize + crop.
+
+    ``pv_mask`` and ``depth`` go through the same window as the images
+    (:func:`geomap.bev.resize_crop_nearest`, nearest: a mask stays a mask, a depth stays
+    metric); pixels of the window outside the resized image get ``False`` and ``inf`` (no hit).
+
+    Args:
+        truth: ``{"depth": (C, 1, h, w), "pv_mask": (C, K, h, w)}`` (numpy or tensors).
+        crop: ``(scale, (x0, y0))`` (:meth:`InputBuilder.augmentation`) or ``None`` (no crop).
+        out_size: ``(h_out, w_out)``, the images' size.
+
+    Returns:
+        ``{"depth": (C, 1, h_out, w_out) float32, "pv_mask": (C, K, h_out, w_out) bool}`` tensors.
+
+    Example:
+        >>> t = {"depth": np.ones((1, 1, 4, 4), np.float32), "pv_mask": np.ones((1, 3, 4, 4), bool)}
+        >>> c = crop_truth(t, (1.0, (2, 0)), (4, 4))
+        >>> c["pv_mask"][0, 0, 0].tolist(), c["depth"][0, 0, 0].tolist()
+        ([True, True, False, False], [1.0, 1.0, inf, inf])
+    """
+    from geomap.bev import resize_crop_nearest
+
+    depth = torch.as_tensor(np.asarray(truth["depth"]), dtype=torch.float32)
+    mask = torch.as_tensor(np.asarray(truth["pv_mask"])).bool()
+    if crop is None:
+        return {"depth": depth, "pv_mask": mask}
+    scale, offset = crop
+    return {"depth": resize_crop_nearest(depth, scale, offset, out_size, fill=float("inf")),
+            "pv_mask": resize_crop_nearest(mask, scale, offset, out_size, fill=False)}
 
 
 def config_fingerprint(cfg, split: str = "train") -> dict:
@@ -489,6 +545,12 @@ class RenderedDataset(torch.utils.data.Dataset):
         tokens = self.shards[j].get("tokens") or []
         r = int(index) - int(self.shards[j]["start"])
         return tokens[r] if 0 <= r < len(tokens) else None
+
+    def seed(self, index: int) -> int:
+        """The sample seed frame ``index`` was rendered with (its training crop follows from it,
+        :meth:`geomap.engine.inputs.InputBuilder.augmentation`)."""
+        j = int(np.searchsorted(self._starts, int(index) % len(self), side="right") - 1)
+        return int(self.shards[j]["seeds"][int(index) % len(self) - int(self.shards[j]["start"])])
 
     def verify(self) -> list[str]:
         """Names of the shards whose files are missing or do not match their checksums."""

@@ -300,8 +300,10 @@ class InputBuilder:
         (float32, CPU).
 
         ``views``: an optional dict that receives what :func:`geomap.sim.render_views` returned
-        for this sample's synthetic cameras (depth, ground hits, masks, ...) and ``"rig"``, the
-        (jittered) rig they were rendered with; untouched for a real or a LiDAR-only sample.
+        for this sample's synthetic cameras (depth, ground hits, masks, ...), ``"rig"``, the
+        (jittered) rig they were rendered with, and ``"crop"``, the ``(scale, (x0, y0))`` of the
+        images' training resize + crop (``None``: none; the views are at the rig's size);
+        untouched for a real or a LiDAR-only sample.
 
         A synthetic frame gets one :meth:`scene`, which the cameras (lift, camera, fusion) and
         the LiDAR (lidar, fusion) read. A frame carrying a real camera sample (``geomap data
@@ -337,31 +339,52 @@ class InputBuilder:
         from geomap.bev import lift_to_bev, resize_crop
         from geomap.sim import render_views
 
-        rng = np.random.default_rng(sample_seed(seed, 0x5CA1E))
         if scene is None:
             from geomap.data.samples import CameraSample
 
             images, rig = sample_rig(CameraSample.from_frame(frame), self.image_size)
+            crop = self.augmentation(seed, synthetic=False)[1]
         else:
-            rig = self.jittered_rig(rng)
+            rig, crop = self.augmentation(seed)
             rendered = render_views(scene, rig)
             images = torch.as_tensor(rendered["images"], dtype=torch.float32)
             if views is not None:
-                views.update(rendered, rig=rig)
+                views.update(rendered, rig=rig, crop=crop if self.option != "lift" else None)
         if self.option == "lift":
             bev, _coverage = lift_to_bev(images, rig, self.canvas)
             return {"bev": bev.float()}
         k = torch.as_tensor(rig.intrinsics, dtype=torch.float32)
-        lo, hi = self.image_scale
-        if (lo, hi) != (1.0, 1.0):
-            s = float(rng.uniform(lo, hi))
-            h, w = self.image_size
-            dx, dy = round(w * s) - w, round(h * s) - h
-            x0 = int(rng.integers(min(0, dx), max(0, dx) + 1))
-            y0 = int(rng.integers(min(0, dy), max(0, dy) + 1))
-            images, k = resize_crop(images, k, s, (x0, y0), self.image_size)
+        if crop is not None:
+            images, k = resize_crop(images, k, crop[0], crop[1], self.image_size)
         return {"images": images, "intrinsics": k,
                 "cam_to_ego": torch.as_tensor(rig.cam_to_ego, dtype=torch.float32)}
+
+    def augmentation(self, seed: int, *, synthetic: bool = True):
+        """The random draws of one camera sample: ``(rig, crop)``.
+
+        ``rig``: the (jittered, :meth:`jittered_rig`) rig of a synthetic sample (``None`` with
+        ``synthetic=False``, a real sample: it has its own); ``crop``: ``(scale, (x0, y0))`` of
+        the training resize + crop (:func:`geomap.bev.resize_crop` to ``image_size``), or
+        ``None`` without ``image_scale``. A pure function of ``seed``: a rendered sample's crop
+        is recomputed from its seed to align its ground truth with its images.
+
+        Example:
+            >>> from geomap.render import Canvas
+            >>> b = InputBuilder("camera", Canvas(), image_size=(64, 112), image_scale=(0.9, 1.1))
+            >>> b.augmentation(3)[1] == b.augmentation(3)[1], InputBuilder("camera", Canvas()).augmentation(3)[1]
+            (True, None)
+        """
+        rng = np.random.default_rng(sample_seed(seed, 0x5CA1E))
+        rig = self.jittered_rig(rng) if synthetic else None
+        lo, hi = self.image_scale
+        if (lo, hi) == (1.0, 1.0):
+            return rig, None
+        s = float(rng.uniform(lo, hi))
+        h, w = self.image_size
+        dx, dy = round(w * s) - w, round(h * s) - h
+        x0 = int(rng.integers(min(0, dx), max(0, dx) + 1))
+        y0 = int(rng.integers(min(0, dy), max(0, dy) + 1))
+        return rig, (s, (x0, y0))
 
     @staticmethod
     def collate(samples: list[dict]) -> dict:

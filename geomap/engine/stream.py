@@ -14,7 +14,7 @@ from torch.utils.data import Dataset, Sampler
 
 from .inputs import InputBuilder, sample_seed
 
-__all__ = ["StepBatchSampler", "TrainSamples", "collate_train"]
+__all__ = ["StepBatchSampler", "TrainSamples", "collate_train", "dense_truth", "DENSE_KEYS"]
 
 
 class StepBatchSampler(Sampler):
@@ -74,12 +74,16 @@ class TrainSamples(Dataset):
         inputs: optional prebuilt inputs, ``inputs[i]`` the input of frame ``i`` whatever ``k``
             (a :class:`geomap.data.rendered.RenderedDataset`).
 
+        truth_stride: with a feature stride, items also carry the dense camera targets at that
+            stride (:func:`dense_truth`): ``"pv_seg"``, ``"depth"`` and ``"dense_valid"``.
+
     ``samples[(k, i)]`` is ``dataset[i]`` plus ``"input"`` built with seed
     ``sample_seed(seed, k)`` (or ``inputs[i]``); ``samples[i]`` (an int) uses ``k = i`` (validation).
     """
 
-    def __init__(self, dataset, builder: InputBuilder, seed: int = 0, inputs=None):
+    def __init__(self, dataset, builder: InputBuilder, seed: int = 0, inputs=None, truth_stride: int | None = None):
         self.dataset, self.builder, self.seed, self.inputs = dataset, builder, int(seed), inputs
+        self.truth_stride = truth_stride
 
     def __len__(self) -> int:
         return len(self.dataset)
@@ -88,15 +92,87 @@ class TrainSamples(Dataset):
         k, i = key if isinstance(key, tuple) else (key, key)
         get = getattr(self.dataset, "get", None)  # MapDataset: a fresh draw of random variants per k
         item = dict(get(i, seed=sample_seed(self.seed, k)) if get is not None else self.dataset[i])
+        if self.truth_stride is not None:
+            source = (self.inputs, i) if self.inputs is not None else None
+            item["input"], dense = dense_truth(self.builder, item["frame"], sample_seed(self.seed, k),
+                                               self.truth_stride, rendered=source)
+            item.update(dense)
+            return item
         item["input"] = self.builder.sample(item["frame"], sample_seed(self.seed, k)) if self.inputs is None \
             else self.inputs[i]
         return item
 
 
+def dense_truth(builder: InputBuilder, frame, seed: int, stride: int, *, rendered=None) -> tuple[dict, dict]:
+    """One sample's inputs and its dense camera targets at the feature ``stride``.
+
+    The perspective-view masks and depth of the synthetic views (rendered now, or read from a
+    rendered folder with the truth it stored) go through the images' training resize + crop
+    (recomputed from the sample's seed, :meth:`InputBuilder.augmentation`;
+    :func:`geomap.data.rendered.crop_truth`), then to the feature grid
+    (:func:`geomap.model.dense.pv_seg_targets`, :func:`~geomap.model.dense.cell_min_depth`). A
+    real sample (no synthetic views) gets empty targets and ``dense_valid`` False: its dense
+    losses are masked out.
+
+    Args:
+        builder: the run's :class:`InputBuilder` (camera or fusion option).
+        frame: the sample's frame.
+        seed: its sample seed (ignored with ``rendered``: the render's seed is used).
+        stride: the feature stride (``model.backbone.neck_stride``).
+        rendered: ``(RenderedDataset, index)`` to read the sample from, or ``None``.
+
+    Returns:
+        ``(inputs, {"pv_seg": (C, K, h', w') bool, "depth": (C, h', w') float32 (inf: none),
+        "dense_valid": bool tensor ()})``.
+
+    Example:
+        >>> from geomap.data import MapElement, MapFrame
+        >>> from geomap.render import Canvas
+        >>> b = InputBuilder("camera", Canvas().resized(32, 16), image_size=(32, 56))
+        >>> x, t = dense_truth(b, MapFrame(gt=[MapElement(0, [[0.0, -30.0], [0.0, 30.0]])]), 1, 16)
+        >>> t["pv_seg"].shape, t["depth"].shape, bool(t["dense_valid"]), bool(t["pv_seg"][0, 0].any())
+        (torch.Size([6, 3, 2, 4]), torch.Size([6, 2, 4]), True, True)
+    """
+    from geomap.data.rendered import crop_truth, view_truth
+    from geomap.model.dense import cell_min_depth, pv_seg_targets
+
+    truth, crop = None, None
+    if rendered is not None:
+        ds, i = rendered
+        rec = ds.get(i, truth=True)
+        inputs = {k: v for k, v in rec.items() if k not in ("depth", "pv_mask")}
+        if "pv_mask" in rec:
+            truth, crop = {"depth": rec["depth"], "pv_mask": rec["pv_mask"]}, builder.augmentation(ds.seed(i))[1]
+    else:
+        views: dict = {}
+        inputs = builder.sample(frame, seed, views=views)
+        if views:
+            truth, crop = view_truth(builder, frame, views), views.get("crop")
+    if "images" not in inputs:
+        raise ValueError(f"builder: dense camera targets need camera images (option 'camera' or 'fusion'), "
+                         f"got option {builder.option!r}")
+    C, _, h, w = inputs["images"].shape
+    if truth is None:  # a real sample: no rendered truth, masked out of the dense losses
+        hc, wc = -(-h // stride), -(-w // stride)
+        return inputs, {"pv_seg": torch.zeros(C, len(builder.classes.ids), hc, wc, dtype=torch.bool),
+                        "depth": torch.full((C, hc, wc), float("inf")), "dense_valid": torch.tensor(False)}
+    truth = crop_truth(truth, crop, (h, w))
+    return inputs, {"pv_seg": pv_seg_targets(truth["pv_mask"], stride),
+                    "depth": cell_min_depth(truth["depth"][:, 0], stride), "dense_valid": torch.tensor(True)}
+
+
 def collate_train(items: list[dict]) -> tuple[dict, dict]:
-    """``(inputs, targets)``: stacked input tensors and :func:`geomap.data.collate_maps` targets."""
+    """``(inputs, targets)``: stacked input tensors and :func:`geomap.data.collate_maps` targets
+    (plus the stacked dense camera targets :data:`DENSE_KEYS`, when the items have them)."""
     from geomap.data import collate_maps
 
     inputs = InputBuilder.collate([it["input"] for it in items])
-    targets = collate_maps([{k: v for k, v in it.items() if k != "input"} for it in items])
+    targets = collate_maps([{k: v for k, v in it.items() if k not in ("input",) + DENSE_KEYS} for it in items])
+    for key in DENSE_KEYS:  # the dense camera targets (TrainSamples with truth_stride), stacked
+        if key in items[0]:
+            targets[key] = torch.stack([it[key] for it in items])
     return inputs, targets
+
+
+DENSE_KEYS = ("pv_seg", "depth", "dense_valid")
+"""The dense camera targets of a training item / batch (:func:`dense_truth`)."""
