@@ -182,6 +182,9 @@ class TrainSection:
     ckpt_every: int = _num(100, gt=0)
     max_bad_steps: int = _num(20, gt=0)
     cpu_allocator: Literal["retain", "system"] = "retain"
+    # the dense warm-up: for the first N steps only the dense terms train (recipe.seg_weight,
+    # pv_seg_weight, depth_weight; the decoder's terms are skipped, its parameters get no gradient)
+    dense_warmup_steps: int = _num(0, ge=0)
 
 
 @dataclass
@@ -295,8 +298,22 @@ class TrainConfig:
             raise ValueError(f"device: expected 'auto', 'cpu' or 'cuda[:i]', got {self.device!r}")
         self.class_table()  # each raises ValueError naming the key on a bad value
         self.lidar_config()
-        self.model_config()
-        self.make_recipe()
+        self._check_dense(self.model_config(), self.make_recipe())
+
+    def _check_dense(self, model, recipe) -> None:
+        """A dense loss needs its head; the dense warm-up needs a dense loss."""
+        for weight, head in (("seg_weight", "aux_seg"), ("pv_seg_weight", "aux_pv"), ("depth_weight", "aux_depth")):
+            if getattr(recipe, weight) > 0 and not getattr(model, head):
+                raise ValueError(f"recipe.{weight}: {getattr(recipe, weight)} > 0 needs the head it trains "
+                                 f"(model.{head}=true), got model.{head}=false")
+        if self.train.dense_warmup_steps > 0 and not (recipe.seg_weight or recipe.pv_seg_weight or recipe.depth_weight):
+            raise ValueError(f"train.dense_warmup_steps: {self.train.dense_warmup_steps} > 0 trains the dense terms "
+                             f"alone, but recipe.seg_weight, pv_seg_weight and depth_weight are all 0")
+        if (recipe.pv_seg_weight > 0 or recipe.depth_weight > 0) and self.data.source != "synthetic":
+            import warnings
+
+            warnings.warn(f"recipe.pv_seg_weight / depth_weight: data.source {self.data.source!r} has no rendered "
+                          f"PV truth; its samples are masked out of the dense camera losses", stacklevel=2)
 
     def _check_sizes(self) -> None:
         """Sizes the model's strides can use, and at most :data:`MAX_SIDE` pixels a side."""

@@ -39,7 +39,7 @@ from .inputs import InputBuilder, to_device
 from .stream import StepBatchSampler, TrainSamples, collate_train
 
 __all__ = ["Trainer", "NonFiniteError", "lr_factor", "build_frames", "seed_everything", "train",
-           "evaluate_frames", "read_frames_json", "prepare_out_dir", "config_differences", "truncate_log",
+           "evaluate_frames", "read_frames_json", "prepare_out_dir", "config_differences", "with_config_defaults", "truncate_log",
            "remove_stale_temporaries", "check_out_dir", "set_aside_run", "restore_run", "recover_replaced_run",
            "RUN_FILES", "data_paths"]
 
@@ -226,7 +226,8 @@ class Trainer:
         # with DDP, the loss normalizer (number of ground truths) is the mean over ranks, as MapTR
         reducer = (lambda n: all_reduce_mean(n, self.dist)) if self.dist.enabled else None
         self.criterion = SetCriterion(self.recipe, classes=self.classes, canvas=self.canvas, num_gts_reducer=reducer,
-                                      one2many=self.model_cfg.one2many)  # MapTRv2's one-to-many group, if enabled
+                                      one2many=self.model_cfg.one2many,  # MapTRv2's one-to-many group, if enabled
+                                      depth_bins=self.model_cfg.depth_bins)
         if hasattr(self.criterion, "to"):
             self.criterion.to(self.device)
         t = cfg.train
@@ -246,7 +247,8 @@ class Trainer:
         self.train_set = TrainSamples(MapDataset(self.train_frames, canvas=self.canvas, classes=self.classes,
                                                  num_points=self.model_cfg.num_points,
                                                  perm_pattern=cfg.data.perm_pattern, seed=cfg.seed),
-                                      self.builder, seed=cfg.seed, inputs=_rendered_inputs(cfg, self.train_frames))
+                                      self.builder, seed=cfg.seed, inputs=_rendered_inputs(cfg, self.train_frames),
+                                      truth_stride=_truth_stride(self.recipe, self.model_cfg))
         self._probe_inputs = None  # the fixed samples of the input-dependence probe (built on first use)
         self.step = 0
         self.bad_steps = 0
@@ -315,7 +317,7 @@ class Trainer:
         if self.cfg.train.steps < step:
             raise ValueError(f"train.steps: {self.cfg.train.steps} is below the step of checkpoint "
                              f"{str(path)!r} ({step})")
-        diff = config_differences(state.get("config") or {}, self.cfg.to_dict())
+        diff = config_differences(with_config_defaults(state.get("config") or {}), self.cfg.to_dict())
         if diff and not allow_changes:
             raise ValueError(f"checkpoint {str(path)!r}: this run differs from the checkpoint's in "
                              f"{'; '.join(diff)} (an exact resume needs the same settings; pass --allow-changes "
@@ -343,6 +345,8 @@ class Trainer:
         for k, v in targets.items():
             if isinstance(v, list) and v and isinstance(v[0], torch.Tensor):
                 out[k] = [x.to(self.device, non_blocking=True) for x in v]
+            elif isinstance(v, torch.Tensor):  # the stacked dense camera targets
+                out[k] = v.to(self.device, non_blocking=True)
             else:
                 out[k] = v
         return out
@@ -357,7 +361,9 @@ class Trainer:
         with amp:
             out = self.model(inputs)
         out = _float_outputs(out)
-        loss, terms = self.criterion(out, targets)
+        # the dense warm-up: the first train.dense_warmup_steps steps train the dense terms alone
+        warm = {"dense_only": True} if self.step < self.cfg.train.dense_warmup_steps else {}
+        loss, terms = self.criterion(out, targets, **warm)
         terms = {k: float(v) for k, v in terms.items()}
         finite = torch.isfinite(loss.detach()).to(torch.float32)
         if self.dist.enabled:  # every rank stops together (one rank alone would leave the others waiting)
@@ -530,6 +536,13 @@ class Trainer:
         cleanup(self.dist)
 
 
+def _truth_stride(recipe, model_cfg) -> int | None:
+    """The feature stride of the dense camera targets, when the recipe trains a dense camera term."""
+    if recipe.pv_seg_weight > 0 or recipe.depth_weight > 0:
+        return model_cfg.backbone.neck_stride
+    return None
+
+
 def _rendered_inputs(cfg: TrainConfig, frames):
     """The training inputs read from ``data.rendered`` (checked against the config), or None."""
     if cfg.data.rendered is None:
@@ -611,6 +624,28 @@ def with_model_defaults(saved: dict | None) -> dict | None:
         return {**ModelConfig(**saved).to_dict(), **saved}
     except (TypeError, ValueError):
         return saved
+
+
+def with_config_defaults(saved: dict) -> dict:
+    """A checkpoint's run config with the settings added since it was saved at their defaults
+    (e.g. ``train.dense_warmup_steps``, 0), so that an older checkpoint still resumes exactly;
+    settings it has are kept as saved.
+
+    Example:
+        >>> old = {"train": {"steps": 10}}
+        >>> with_config_defaults(old)["train"]["dense_warmup_steps"], with_config_defaults(old)["train"]["steps"]
+        (0, 10)
+    """
+    def fill(d, defaults):
+        out = dict(d)
+        for k, v in defaults.items():
+            if k not in out:
+                out[k] = v
+            elif isinstance(v, dict) and isinstance(out[k], dict):
+                out[k] = fill(out[k], v)
+        return out
+
+    return fill(saved, TrainConfig().to_dict()) if isinstance(saved, dict) else saved
 
 
 def config_differences(saved: dict, current: dict) -> list[str]:

@@ -117,6 +117,19 @@ class ModelConfig(_DictMixin):
             conv to ``num_classes`` logits on the BEV features); the network then also returns
             ``"bev_seg"`` ``(B, num_classes, Hb, Wb)``, supervised when the recipe's
             ``seg_weight`` > 0. Not used at inference.
+        aux_pv: add MapTRv2's perspective-view segmentation head on the neck features of each
+            camera (:class:`geomap.model.dense.PVSegHead`: 3 x 3 conv, ReLU, 1 x 1 conv to
+            ``num_classes`` logits, bias prior 0.01); the network then also returns ``"pv_seg"``
+            ``(B, C, num_classes, h', w')`` (stride ``backbone.neck_stride``), supervised when the
+            recipe's ``pv_seg_weight`` > 0. Camera and fusion inputs only; not used at inference.
+        aux_depth: add a depth head on the neck features (:class:`geomap.model.dense.DepthHead`,
+            the same layout, ``depth_bins`` logits); the network then also returns
+            ``"depth_logits"`` ``(B, C, D, h', w')``, supervised when the recipe's
+            ``depth_weight`` > 0. Camera and fusion inputs only.
+        depth_bins: ``(min, max, step)`` metres of the depth bins (``D = round((max - min) /
+            step)``; bin ``j`` holds ``[min + j step, min + (j + 1) step)``). Default MapTRv2's
+            nuScenes ``grid_config["depth"]`` ``[1.0, 35.0, 0.5]`` (68 bins): its BEV range is
+            this one (x +-15 m, y +-30 m).
         self_attn: ``"full"`` (MapTR: one attention over all ``Q * N`` point queries) or
             ``"decoupled"`` (MapTRv2's decoupled self-attention: across instances per point
             index, then within each instance: ``O(Q^2 N + N^2 Q)`` instead of ``O(Q^2 N^2)``).
@@ -164,6 +177,9 @@ class ModelConfig(_DictMixin):
     dropout: float = 0.0
     reg_init: Literal["zero", "default"] = "zero"
     aux_seg: bool = False
+    aux_pv: bool = False
+    aux_depth: bool = False
+    depth_bins: tuple[float, float, float] = (1.0, 35.0, 0.5)
     self_attn: str = "decoupled"
     bev_encoder_blocks: int = 2
     bev_stem_channels: int = 32
@@ -224,9 +240,10 @@ class ModelConfig(_DictMixin):
         if self.lifting.kind != "ipm" and (self.embed_dims % self.lifting.num_heads or self.embed_dims % 2):
             raise ValueError(f"embed_dims: expected an even multiple of lifting.num_heads={self.lifting.num_heads}, "
                              f"got {self.embed_dims}")
-        for name in ("aux_seg", "blind"):
+        for name in ("aux_seg", "aux_pv", "aux_depth", "blind"):
             if not isinstance(getattr(self, name), bool):
                 raise TypeError(f"{name}: expected a bool, got {getattr(self, name)!r}")
+        self._check_dense()
         if self.reg_init not in ("zero", "default"):
             raise ValueError(f"reg_init: expected 'zero' or 'default', got {self.reg_init!r}")
         set_("pillar_size", _pair(self.pillar_size, "pillar_size", float))
@@ -235,6 +252,21 @@ class ModelConfig(_DictMixin):
         if not isinstance(self.pillar_time_lag, bool):
             raise TypeError(f"pillar_time_lag: expected a bool, got {self.pillar_time_lag!r}")
         _choice(self.pillar_features, "pillar_features", PILLAR_FEATURES)
+
+    def _check_dense(self) -> None:
+        """``depth_bins`` and the dense camera heads' input (camera or fusion)."""
+        try:
+            lo, hi, step = (float(v) for v in self.depth_bins)
+        except (TypeError, ValueError):
+            raise ValueError(f"depth_bins: expected (min, max, step) metres, got {self.depth_bins!r}") from None
+        if not (0 <= lo < hi and step > 0 and round((hi - lo) / step) >= 1):
+            raise ValueError(f"depth_bins: expected (min, max, step) with 0 <= min < max, step > 0 and at least "
+                             f"one bin, got {(lo, hi, step)}")
+        object.__setattr__(self, "depth_bins", (lo, hi, step))
+        for name in ("aux_pv", "aux_depth"):
+            if getattr(self, name) and self.input not in ("camera", "fusion"):
+                raise ValueError(f"{name}: the dense camera heads read image features, so need input 'camera' or "
+                                 f"'fusion', got input {self.input!r}")
 
     # -- presets --------------------------------------------------------------------------
     @classmethod

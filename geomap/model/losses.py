@@ -17,6 +17,8 @@ number of ground truths in the batch (``max(G, 1)``), as MapTR normalizes:
 - seg (optional, ``seg_weight`` > 0): MapTRv2's auxiliary BEV segmentation, a weighted binary
   cross-entropy of the network's ``bev_seg`` logits against the ground truths drawn at the BEV
   grid; once per call, not per decoder layer.
+- pv_seg, depth (optional, ``pv_seg_weight`` / ``depth_weight`` > 0): MapTRv2's dense
+  supervision of the camera branch (:mod:`geomap.model.dense`), once per call.
 - one2many (optional, ``one2many.enabled``): MapTRv2's one-to-many group (``outputs["one2many"]``)
   matched on its own against the ground truth repeated ``k`` times (:func:`repeat_targets`), with
   the same terms (normalized by the repeated count ``k G``) times ``one2many.weight``; without
@@ -39,6 +41,7 @@ from ..classes import DEFAULT_CLASSES, ClassTable
 from ..render.canvas import Canvas
 from ._targets import (bev_seg_targets, check_outputs, check_targets, default_renderer, render_normalized,
                        render_targets)
+from .dense import depth_bin_index, depth_loss, num_depth_bins, pv_seg_loss
 from .matcher import HungarianMatcher
 from .recipes import Recipe
 
@@ -220,14 +223,22 @@ class SetCriterion(nn.Module):
             the same recipe, without its dice loss and cost unless ``render``, without the BEV
             segmentation), and its loss times ``weight`` is added; its terms are reported as
             ``one2many_<term>``.
+        depth_bins: ``(min, max, step)`` metres of the network's depth bins (``model.depth_bins``),
+            used with the recipe's ``depth_weight`` > 0.
 
     Call:
         ``loss, terms = criterion(outputs, targets)`` with ``outputs`` from
         :class:`~geomap.model.MapVRNet` and ``targets`` the ``collate_maps`` dict (normalized
         coordinates). ``loss`` is a scalar tensor (the weighted sum over layers and terms);
         ``terms`` maps ``focal``, ``l1``, ``dice``, ``dir`` to their weighted contribution
-        summed over layers (floats; ``sum(terms.values()) == loss``). The last call's matching
-        of the final layer is kept in :attr:`last_indices`.
+        summed over layers (floats; ``sum(terms.values()) == loss``), plus ``seg``, ``pv_seg``
+        and ``depth`` (the dense terms, once per call) where their weights are > 0. The dense
+        camera terms read ``targets["pv_seg"]`` ``(B, C, K, h', w')``, ``targets["depth"]``
+        ``(B, C, h', w')`` (the cells' minimum depth) and ``targets["dense_valid"]`` ``(B,)``
+        (:func:`geomap.engine.stream.dense_truth`). ``criterion(outputs, targets,
+        dense_only=True)``: the dense terms alone (no matching; the warm-up of
+        ``train.dense_warmup_steps``). The last call's matching of the final layer is kept in
+        :attr:`last_indices`.
 
     Example:
         >>> from geomap.model import get_recipe
@@ -243,8 +254,10 @@ class SetCriterion(nn.Module):
 
     def __init__(self, recipe: Recipe, classes: ClassTable = DEFAULT_CLASSES, *, canvas: Canvas | None = None,
                  renderer: Callable | None = None, matcher: HungarianMatcher | None = None,
-                 num_gts_reducer: Callable[[torch.Tensor], torch.Tensor] | None = None, one2many=None):
+                 num_gts_reducer: Callable[[torch.Tensor], torch.Tensor] | None = None, one2many=None,
+                 depth_bins=(1.0, 35.0, 0.5)):
         super().__init__()
+        self.depth_bins = tuple(float(v) for v in depth_bins)
         if one2many is not None and not all(hasattr(one2many, a) for a in ("enabled", "k", "weight", "render")):
             raise TypeError(f"one2many: expected a One2ManyConfig or None, got {type(one2many).__name__}")
         if not isinstance(recipe, Recipe):
@@ -264,7 +277,7 @@ class SetCriterion(nn.Module):
         self.one2many = one2many if one2many is not None and one2many.enabled else None
         self.one2many_criterion = None
         if self.one2many is not None:
-            sub = recipe.replace(seg_weight=0.0)
+            sub = recipe.replace(seg_weight=0.0, pv_seg_weight=0.0, depth_weight=0.0)
             if not self.one2many.render:
                 sub = sub.replace(dice_weight=0.0, match_dice_weight=0.0)
             self.one2many_criterion = SetCriterion(sub, classes, canvas=self.canvas, renderer=renderer,
@@ -278,8 +291,25 @@ class SetCriterion(nn.Module):
         r = self.recipe
         return {"focal": r.cls_weight, "l1": r.l1_weight, "dice": r.dice_weight, "dir": r.dir_weight}
 
-    def forward(self, outputs, targets):
+    def dense_weights(self) -> dict:
+        """The recipe's weight of each dense term (BEV seg, PV seg, depth)."""
+        r = self.recipe
+        return {"seg": r.seg_weight, "pv_seg": r.pv_seg_weight, "depth": r.depth_weight}
+
+    def dense_terms(self, outputs, targets) -> tuple[torch.Tensor | None, dict]:
+        """``(sum, {term: weighted tensor})`` of the dense terms whose weight is > 0 (``None``, {} if none)."""
+        losses = {"seg": self.loss_seg, "pv_seg": self.loss_pv_seg, "depth": self.loss_depth}
+        out = {k: w * losses[k](outputs, targets) for k, w in self.dense_weights().items() if w > 0}
+        return (sum(out.values()) if out else None), out
+
+    def forward(self, outputs, targets, *, dense_only: bool = False):
         """See the class docstring."""
+        if dense_only:
+            total, terms = self.dense_terms(outputs, targets)
+            if total is None:
+                raise ValueError("dense_only: the recipe has no dense term (seg_weight, pv_seg_weight and "
+                                 "depth_weight are all 0)")
+            return total, {k: float(v.detach()) for k, v in terms.items()}
         logits_l, points_l = check_outputs(outputs)
         batch = self._prepare(logits_l, points_l, targets)
         # every layer is matched in one matcher call (HungarianMatcher.match_layers)
@@ -299,10 +329,10 @@ class SetCriterion(nn.Module):
                 v = weights[term] * self.get_loss(term, layer, logits, points, matched[layer], batch)
                 total = total + v
                 sums[term] = sums[term] + v.detach()
-        if self.recipe.seg_weight > 0:  # MapTRv2's auxiliary BEV segmentation (once, not per layer)
-            v = self.recipe.seg_weight * self.loss_seg(outputs, targets)
+        _, dense = self.dense_terms(outputs, targets)  # MapTRv2's auxiliary dense terms (once, not per layer)
+        for k, v in dense.items():
             total = total + v
-            sums["seg"] = v.detach()
+            sums[k] = v.detach()
         total = self._add_one2many(outputs, targets, total, sums)
         return total, {k: float(v) for k, v in sums.items()}  # one device sync per term, not per layer
 
@@ -388,6 +418,38 @@ class SetCriterion(nn.Module):
         gt = bev_seg_targets(targets, seg.shape[-2:], self.classes, device=seg.device)  # float32 0/1
         seg = seg.float()
         return F.binary_cross_entropy_with_logits(seg, gt, pos_weight=seg.new_tensor(self.recipe.seg_pos_weight))
+
+    def _dense_target(self, outputs, targets, out_key, target_key, head_flag, weight_name):
+        x = outputs.get(out_key) if isinstance(outputs, Mapping) else None
+        if not isinstance(x, torch.Tensor) or x.dim() != 5:
+            raise ValueError(f"outputs[{out_key!r}]: the recipe's {weight_name} > 0 needs (B, C, ., h', w') logits "
+                             f"(a camera or fusion model with {head_flag}=True), got "
+                             f"{tuple(x.shape) if isinstance(x, torch.Tensor) else type(x).__name__}")
+        if not isinstance(targets, Mapping) or target_key not in targets:
+            raise ValueError(f"targets[{target_key!r}]: the recipe's {weight_name} > 0 needs the dense camera targets "
+                             f"(geomap.engine.stream.dense_truth; TrainSamples(truth_stride=...))")
+        t = targets[target_key].to(x.device)
+        valid = targets.get("dense_valid")
+        valid = torch.ones(x.shape[0], dtype=torch.bool, device=x.device) if valid is None else valid.to(x.device)
+        return x.float(), t, valid.bool()
+
+    def loss_pv_seg(self, outputs, targets) -> torch.Tensor:
+        """MapTRv2's PV segmentation loss (:func:`~geomap.model.dense.pv_seg_loss`) of
+        ``outputs["pv_seg"]`` against ``targets["pv_seg"]``, samples with ``dense_valid``."""
+        x, t, valid = self._dense_target(outputs, targets, "pv_seg", "pv_seg", "aux_pv", "pv_seg_weight")
+        return pv_seg_loss(x, t, valid, self.recipe.pv_seg_pos_weight)
+
+    def loss_depth(self, outputs, targets) -> torch.Tensor:
+        """The depth loss (:func:`~geomap.model.dense.depth_loss`, ``recipe.depth_loss``) of
+        ``outputs["depth_logits"]`` against the bins of ``targets["depth"]`` (cells' minimum
+        depth), samples with ``dense_valid``."""
+        x, t, valid = self._dense_target(outputs, targets, "depth_logits", "depth", "aux_depth", "depth_weight")
+        if x.shape[2] != num_depth_bins(self.depth_bins):
+            raise ValueError(f"outputs['depth_logits']: expected {num_depth_bins(self.depth_bins)} bins (depth_bins "
+                             f"{self.depth_bins}), got {x.shape[2]}")
+        index = depth_bin_index(t, self.depth_bins)
+        index = torch.where(valid.view(-1, *([1] * (index.dim() - 1))), index, torch.full_like(index, -1))
+        return depth_loss(x, index, self.recipe.depth_loss)
 
     # -- per call ----------------------------------------------------------------------------
     def _prepare(self, logits_l, points_l, targets) -> "_Batch":

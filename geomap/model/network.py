@@ -36,6 +36,7 @@ from .backbone import FPNNeck, ResNetBackbone, load_backbone_weights
 from .bev_encoder import BEVEncoder, BEVRasterStem
 from .config import ModelConfig
 from .decoder import MapDecoder
+from .dense import DepthHead, PVSegHead, num_depth_bins
 from .pillars import ConvFuser, PillarEncoder
 
 __all__ = ["MapVRNet", "blind_inputs", "BLIND_KEYS"]
@@ -149,6 +150,9 @@ class MapVRNet(nn.Module):
             self.seg_head = nn.Sequential(nn.Conv2d(D, D, 3, padding=1), nn.ReLU(inplace=True),
                                           nn.Conv2d(D, cfg.num_classes, 1))
             nn.init.constant_(self.seg_head[-1].bias, -math.log((1 - 0.01) / 0.01))
+        # MapTRv2's dense supervision of the camera branch (training only): PV segmentation, depth
+        self.pv_head = PVSegHead(D, cfg.num_classes) if cfg.aux_pv else None
+        self.depth_head = DepthHead(D, num_depth_bins(cfg.depth_bins)) if cfg.aux_depth else None
 
     # -- parameter groups -----------------------------------------------------------------
     def backbone_parameters(self) -> list[nn.Parameter]:
@@ -164,13 +168,37 @@ class MapVRNet(nn.Module):
     def bev_features(self, inputs: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """The BEV feature map ``(B, D, Hb, Wb)`` the decoder attends to (inputs validated; with
         ``cfg.blind`` the input tensors are zeroed first, see :func:`blind_inputs`)."""
+        return self._features(inputs)[0]
+
+    def image_features(self, images: torch.Tensor) -> torch.Tensor:
+        """The neck's features ``(B, C, D, h', w')`` of camera images ``(B, C, 3, h, w)`` in
+        ``[0, 1]`` (normalized here; stride ``cfg.backbone.neck_stride``)."""
+        B, C = images.shape[:2]
+        x = images.flatten(0, 1)
+        x = (x - self.image_mean.to(x.dtype)) / self.image_std.to(x.dtype)
+        feats = self.neck(self.backbone(x))
+        return feats.view(B, C, *feats.shape[1:])
+
+    def dense_outputs(self, feats: torch.Tensor) -> dict:
+        """The dense camera heads' outputs of image features ``(B, C, D, h', w')``:
+        ``"pv_seg"`` ``(B, C, num_classes, h', w')`` with ``cfg.aux_pv``, ``"depth_logits"``
+        ``(B, C, bins, h', w')`` with ``cfg.aux_depth`` (empty without them)."""
+        out, flat = {}, feats.flatten(0, 1)
+        for key, head in (("pv_seg", self.pv_head), ("depth_logits", self.depth_head)):
+            if head is not None:
+                y = head(flat)
+                out[key] = y.view(*feats.shape[:2], *y.shape[1:])
+        return out
+
+    def _features(self, inputs: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, dict]:
+        """``(bev_features, dense_outputs)``: see :meth:`bev_features`, :meth:`dense_outputs`."""
         if not isinstance(inputs, Mapping):
             raise TypeError(f"inputs: expected a dict of tensors, got {type(inputs).__name__}")
         cfg = self.cfg
         if cfg.blind:
             inputs = blind_inputs(inputs)
         if cfg.input == "lidar":
-            return self.bev_encoder(self.lidar_bev(inputs))
+            return self.bev_encoder(self.lidar_bev(inputs)), {}
         if cfg.input == "bev":
             if "bev" not in inputs:
                 raise ValueError(f"inputs: the BEV-raster model expects key 'bev' (B, {cfg.bev_in_channels}, Hr, Wr), "
@@ -180,7 +208,7 @@ class MapVRNet(nn.Module):
             if x.shape[1] != cfg.bev_in_channels:
                 raise ValueError(f"inputs['bev']: expected shape (B, {cfg.bev_in_channels}, Hr, Wr), "
                                  f"got shape {tuple(x.shape)}")
-            return self.bev_encoder(self.stem(x))
+            return self.bev_encoder(self.stem(x)), {}
         missing = [k for k in ("images", "intrinsics", "cam_to_ego") if k not in inputs]
         if missing:
             raise ValueError(f"inputs: the camera model expects keys 'images', 'intrinsics', 'cam_to_ego', "
@@ -196,13 +224,11 @@ class MapVRNet(nn.Module):
         if tuple(K.shape[:2]) != (B, C) or tuple(T.shape[:2]) != (B, C):
             raise ValueError(f"inputs: intrinsics {tuple(K.shape)} and cam_to_ego {tuple(T.shape)} must have "
                              f"(B, C) = {(B, C)} as images {tuple(images.shape)}")
-        x = images.flatten(0, 1)
-        x = (x - self.image_mean.to(x.dtype)) / self.image_std.to(x.dtype)
-        feats = self.neck(self.backbone(x))
-        feats = feats.view(B, C, *feats.shape[1:])
+        feats = self.image_features(images)
         bev, coverage = self.lifter(feats, K.to(feats.dtype), T.to(feats.dtype), (h, w))
         bev = self.bev_encoder(torch.cat([bev, coverage.to(bev.dtype)], 1))
-        return bev if self.fuser is None else self.fuser(bev, self.lidar_bev(inputs).to(bev.dtype))
+        bev = bev if self.fuser is None else self.fuser(bev, self.lidar_bev(inputs).to(bev.dtype))
+        return bev, self.dense_outputs(feats)
 
     def lidar_bev(self, inputs: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """The LiDAR BEV map ``(B, lidar_channels, Hb, Wb)`` of ``inputs["points"]`` (B, N, D)
@@ -225,10 +251,12 @@ class MapVRNet(nn.Module):
         Returns:
             ``{"logits": [(B, Q, num_classes)] * L, "points": [(B, Q, N, 2)] * L}`` (the one-to-one
             queries), plus ``"bev_seg"`` ``(B, num_classes, Hb, Wb)`` logits with ``cfg.aux_seg``, plus
+            ``"pv_seg"`` ``(B, C, num_classes, h', w')`` with ``cfg.aux_pv`` and ``"depth_logits"``
+            ``(B, C, bins, h', w')`` with ``cfg.aux_depth`` (:meth:`dense_outputs`), plus
             in training with ``cfg.one2many.enabled`` ``"one2many": {"logits": [(B, Q2, num_classes)] * L,
             "points": [(B, Q2, N, 2)] * L}``, the one-to-many group (never at inference).
         """
-        bev = self.bev_features(inputs)
+        bev, dense = self._features(inputs)
         logits, points = self.decoder(bev)
         Q = self.cfg.num_queries
         out = {"logits": [x[:, :Q] for x in logits], "points": [x[:, :Q] for x in points]}
@@ -236,4 +264,5 @@ class MapVRNet(nn.Module):
             out["one2many"] = {"logits": [x[:, Q:] for x in logits], "points": [x[:, Q:] for x in points]}
         if self.seg_head is not None:
             out["bev_seg"] = self.seg_head(bev)
+        out.update(dense)  # pv_seg, depth_logits (cfg.aux_pv, cfg.aux_depth)
         return out

@@ -84,6 +84,17 @@ class Recipe:
             positives weighted by ``seg_pos_weight``); 0 disables it. Needs a model built
             with ``aux_seg=True``.
         seg_pos_weight: weight of the positive pixels in that loss (MapTRv2's 4.0).
+        pv_seg_weight: weight of MapTRv2's auxiliary perspective-view segmentation loss (binary
+            cross-entropy with logits of the network's ``pv_seg`` against the PV ground truth of
+            the synthetic views at the feature grid, :func:`geomap.model.dense.pv_seg_loss`;
+            MapTRv2: 2.0); 0 disables it. Needs a model built with ``aux_pv=True``.
+        pv_seg_pos_weight: weight of the positive cells in that loss (MapTRv2's pv seg: 1.0).
+        depth_weight: weight of the depth loss of the network's ``depth_logits``
+            (:func:`geomap.model.dense.depth_loss`; MapTRv2's ``loss_depth_weight`` 3.0); 0
+            disables it. Needs a model built with ``aux_depth=True``.
+        depth_loss: ``"bevdepth"`` (binary cross-entropy of every bin of the softmax against the
+            one-hot bin, BEVDepth) or ``"maptrv2"`` (MapTRv2's ``LSSTransform``: the target bins'
+            entries only, ``-log p``).
         match_dice_pruning: render, for the matching cost, only the predictions needed to prove
             the assignment optimal (lazy bounds, exact: see :class:`HungarianMatcher`);
             ``False`` renders every prediction with every geometry of its sample.
@@ -111,12 +122,17 @@ class Recipe:
     polygon_render: Literal["polygon", "line"] = "polygon"
     seg_weight: float = 0.0
     seg_pos_weight: float = 4.0
+    pv_seg_weight: float = 0.0
+    pv_seg_pos_weight: float = 1.0
+    depth_weight: float = 0.0
+    depth_loss: Literal["bevdepth", "maptrv2"] = "bevdepth"
     match_dice_pruning: bool = True
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
         for name in ("cls_weight", "l1_weight", "dice_weight", "dir_weight", "match_cls_weight",
-                     "match_l1_weight", "match_dice_weight", "focal_gamma", "seg_weight", "seg_pos_weight"):
+                     "match_l1_weight", "match_dice_weight", "focal_gamma", "seg_weight", "seg_pos_weight",
+                     "pv_seg_weight", "pv_seg_pos_weight", "depth_weight"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0 or v == float("inf"):
                 raise ValueError(f"{name}: expected a finite number >= 0, got {v!r}")
@@ -154,6 +170,8 @@ class Recipe:
             raise ValueError(f"gt_render: expected one of {_GT_RENDER}, got {self.gt_render!r}")
         if self.polygon_render not in _GEOMETRIES:
             raise ValueError(f"polygon_render: expected one of {_GEOMETRIES}, got {self.polygon_render!r}")
+        if self.depth_loss not in ("bevdepth", "maptrv2"):
+            raise ValueError(f"depth_loss: expected 'bevdepth' or 'maptrv2', got {self.depth_loss!r}")
         if self.line_grad not in _LINE_GRADS:
             raise ValueError(f"line_grad: expected one of {_LINE_GRADS}, got {self.line_grad!r}")
 
