@@ -29,6 +29,8 @@ COMMANDS = {  # command -> (module, one-line help)
     "views": ("geomap.cli.bev_cmd", "synthetic camera images, painted and lifted BEV of a frame (PNGs)"),
     "export3d": ("geomap.cli.bev_cmd", "a frame's map as a 3D glb scene (trimesh)"),
     "train": ("geomap.cli.train_cmd", "train a MapTR/MapVR model from a YAML config"),
+    "pretrain": ("geomap.cli.pretrain_cmd", "pretrain a camera config's backbone and neck on PV segmentation "
+                                            "and depth (MapTRv2's dense terms)"),
     "predict": ("geomap.cli.train_cmd", "predict map elements with a trained checkpoint"),
     "viz": ("geomap.cli.train_cmd", "draw predictions and ground truth (BEV, cameras) or learning curves"),
 }

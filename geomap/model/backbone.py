@@ -243,15 +243,16 @@ class FPNNeck(nn.Module):
         return self.output(x)
 
 
-def load_backbone_weights(backbone: nn.Module, path: str | Path) -> None:
+def load_backbone_weights(backbone: nn.Module, path: str | Path, *, what: str = "backbone") -> None:
     """Load a LOCAL state dict into ``backbone`` (classifier ``fc.*`` keys are ignored).
 
     Accepts a plain state dict or one wrapped under ``"state_dict"`` / ``"model"``, with an
     optional ``"backbone."`` / ``"module."`` prefix. Never downloads anything.
 
     Args:
-        backbone: the module to fill.
+        backbone: the module to fill (the image backbone, or its neck).
         path: file written by ``torch.save``.
+        what: the module's name in error messages (``"backbone"``, ``"neck"``).
 
     Raises:
         FileNotFoundError: the file does not exist.
@@ -266,13 +267,13 @@ def load_backbone_weights(backbone: nn.Module, path: str | Path) -> None:
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"backbone weights: no such local file {str(path)!r} (weights are never downloaded)")
+        raise FileNotFoundError(f"{what} weights: no such local file {str(path)!r} (weights are never downloaded)")
     state = torch.load(path, map_location="cpu", weights_only=True)
     for key in ("state_dict", "model"):
         if isinstance(state, dict) and key in state and isinstance(state[key], dict):
             state = state[key]
     if not isinstance(state, dict):
-        raise ValueError(f"backbone weights: expected a state dict in {str(path)!r}, got {type(state).__name__}")
+        raise ValueError(f"{what} weights: expected a state dict in {str(path)!r}, got {type(state).__name__}")
     clean = {}
     for k, v in state.items():
         for prefix in ("module.", "backbone.", "img_backbone."):
@@ -286,7 +287,7 @@ def load_backbone_weights(backbone: nn.Module, path: str | Path) -> None:
     bad_shape = sorted(k for k in set(own) & set(clean) if tuple(own[k].shape) != tuple(clean[k].shape))
     if missing or unexpected or bad_shape:
         raise ValueError(
-            f"backbone weights: {str(path)!r} does not fit the backbone: missing {missing[:5]} "
+            f"{what} weights: {str(path)!r} does not fit the {what}: missing {missing[:5]} "
             f"({len(missing)}), unexpected {unexpected[:5]} ({len(unexpected)}), shape mismatch "
             f"{bad_shape[:5]} ({len(bad_shape)}); check the backbone depth, widths, blocks and norm")
     backbone.load_state_dict(clean, strict=True)

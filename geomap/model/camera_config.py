@@ -83,6 +83,8 @@ class BackboneConfig(_DictMixin):
         frozen_stages: ``-1`` none; ``k`` freezes the stem and stages ``1..k``.
         norm_eval: BatchNorms stay in eval mode while training.
         neck_stride: output stride of the one-level FPN neck (8, 16 or 32).
+        neck_weights: path of a LOCAL state dict of the neck (:class:`FPNNeck`), e.g. the
+            ``neck.pt`` of ``geomap pretrain`` (same backbone widths, ``embed_dims`` and stride).
     """
 
     depth: int = 18
@@ -93,6 +95,7 @@ class BackboneConfig(_DictMixin):
     frozen_stages: int = -1
     norm_eval: bool = False
     neck_stride: int = 16
+    neck_weights: str | None = None
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731  (frozen dataclass)
@@ -112,8 +115,10 @@ class BackboneConfig(_DictMixin):
             raise ValueError(f"backbone.frozen_stages: expected -1..4, got {self.frozen_stages!r}")
         if self.neck_stride not in (8, 16, 32):
             raise ValueError(f"backbone.neck_stride: expected 8, 16 or 32, got {self.neck_stride!r}")
-        if self.weights is not None and not isinstance(self.weights, str):
-            raise TypeError(f"backbone.weights: expected a path string or None, got {type(self.weights).__name__}")
+        for name in ("weights", "neck_weights"):
+            v = getattr(self, name)
+            if v is not None and not isinstance(v, str):
+                raise TypeError(f"backbone.{name}: expected a path string or None, got {type(v).__name__}")
 
 
 @dataclass(frozen=True)

@@ -64,6 +64,8 @@ def _camera_modules(cfg: ModelConfig) -> tuple[nn.Module, nn.Module, nn.Module]:
     if bb.weights:
         load_backbone_weights(backbone, bb.weights)
     neck = FPNNeck(backbone.out_channels, D, bb.neck_stride)
+    if bb.neck_weights:
+        load_backbone_weights(neck, bb.neck_weights, what="neck")
     canvas = Canvas(cfg.x_range, cfg.y_range, cfg.bev_size[0], cfg.bev_size[1])
     if lift.kind == "ipm":
         lifter = FeatureLifter(canvas, heights=lift.heights)
