@@ -153,3 +153,17 @@ def test_trainer_batches_carry_the_dense_targets_and_real_samples_are_masked(tmp
 def test_dense_truth_refuses_a_builder_without_images():
     with pytest.raises(ValueError, match="camera images"):
         dense_truth(InputBuilder("lidar", Canvas().resized(32, 16)), FRAME, 0, 16)
+
+
+def test_a_default_config_builds_no_dense_targets(tmp_path):
+    from geomap.engine.config import TrainConfig
+    from geomap.engine.train import Trainer
+
+    cfg = TrainConfig.from_dict({"data": {"input": "camera", "image_size": [32, 56], "input_size": [32, 16],
+                                          "train_frames": 2, "val_frames": 2},
+                                 "train": {"steps": 1, "warmup_steps": 0}, "out_dir": str(tmp_path / "o")})
+    tr = Trainer(cfg, progress=False)
+    item = tr.train_set[(0, 0)]
+    assert tr.train_set.truth_stride is None and not {"pv_seg", "depth", "dense_valid"} & set(item)
+    b = InputBuilder.from_config(cfg)
+    assert all(torch.equal(item["input"][k], v) for k, v in b.sample(item["frame"], sample_seed(0, 0)).items())
