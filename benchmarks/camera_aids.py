@@ -12,8 +12,8 @@ ladder's frames, samples, steps and validation; :func:`camera_ladder.run_rung` t
 - ``dense``: the three dense aids together;
 - ``dense_warmup``: ``dense`` with the first 500 steps on the dense terms only
   (``train.dense_warmup_steps``: the image path learns before the map head can fit the prior);
-- ``pretrained``: ``dense`` from a backbone that ``geomap pretrain`` trained on the same rendered
-  views first (``--pretrain-steps``; its time is added to the run's wall time);
+- ``pretrained``: ``dense`` from a backbone and neck that ``geomap pretrain`` trained on the same
+  rendered views first (``--pretrain-steps``; its time is added to the run's wall time);
 - ``stride4``: the image features at stride 4 instead of 16 (``model.backbone.neck_stride=4``);
 - any other name given with ``--aid NAME=KEY=VALUE[,KEY=VALUE...]``.
 
@@ -82,6 +82,8 @@ def run_variant(name: str, args) -> dict:
     if name == "pretrained":
         weights, extra_wall = pretrain(args)
         a.set.append(f"model.backbone.weights={weights}")
+        if (weights.parent / "neck.pt").exists():  # the pretrained neck too
+            a.set.append(f"model.backbone.neck_weights={weights.parent / 'neck.pt'}")
     r = camera_ladder.run_rung(RUNG, a)
     r.update(variant=name, overrides=AIDS[name], wall_s=r["wall_s"] + extra_wall, pretrain_wall_s=extra_wall)
     r["budget"]["set"] = list(args.set)
