@@ -1,8 +1,9 @@
 """Checksums of a fixed set of synthetic sensor frames: camera views (images, depth, masks,
 textures), LiDAR scenes and sweeps, and the model inputs of every sensor option.
 
-Run as a script to (re)write ``checksums.json`` beside it; ``test_checksums.py`` recomputes the
-same cases and compares them exactly, so that a change of the simulator that alters a single
+Run as a script to (re)write ``checksums.json`` beside it (``--platform``: this CPU platform's
+``checksums_<arch>-<capability>.json``, see :func:`platform_key`); ``test_checksums.py``
+recomputes the same cases and compares them exactly with this platform's file, so that a change of the simulator that alters a single
 bit of any output is seen. The cases are small (tiny images, sparse LiDAR) to stay fast.
 
     python tests/sim/_make_checksums.py
@@ -17,6 +18,25 @@ import numpy as np
 import torch
 
 OUT = Path(__file__).with_name("checksums.json")
+"""The checksums made on the machine of the simulator move (2026-12-23); see :func:`stored_path`."""
+
+
+def platform_key() -> str:
+    """``<arch>-<torch CPU capability>``, e.g. ``x86_64-AVX2``: what decides the last bits here.
+
+    numpy and torch dispatch float32 ``exp`` / ``sin`` / ``cos`` and their reductions to kernels of
+    the CPU's widest vector unit, whose results differ in the last bits between AVX2 and AVX-512:
+    the same code gives other bytes on another CPU. Checksums are therefore stored per platform.
+    """
+    import platform
+
+    return f"{platform.machine()}-{torch.backends.cpu.get_cpu_capability()}"
+
+
+def stored_path() -> Path:
+    """The checksums of this platform (``checksums_<platform_key>.json``) if stored, else :data:`OUT`."""
+    own = OUT.with_name(f"checksums_{platform_key()}.json")
+    return own if own.exists() else OUT
 
 
 def api():
@@ -149,9 +169,12 @@ def compute() -> dict:
 
 
 if __name__ == "__main__":
+    import sys
     import time
 
+    # --platform: write this platform's file (checksums_<platform_key>.json) instead of the reference
+    out = OUT.with_name(f"checksums_{platform_key()}.json") if "--platform" in sys.argv[1:] else OUT
     t = time.perf_counter()
     res = compute()
-    OUT.write_text(json.dumps(res, indent=1, sort_keys=True) + "\n")
-    print(f"{len(res)} cases, {sum(len(v) for v in res.values())} arrays, {time.perf_counter() - t:.1f} s -> {OUT}")
+    out.write_text(json.dumps(res, indent=1, sort_keys=True) + "\n")
+    print(f"{len(res)} cases, {sum(len(v) for v in res.values())} arrays, {time.perf_counter() - t:.1f} s -> {out}")

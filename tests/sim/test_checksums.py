@@ -1,6 +1,14 @@
 """The simulator's outputs bit for bit: the same seeds give the same images, depth, masks,
 textures, LiDAR meshes and sweeps and model inputs as the checksums stored before the
-simulator became its own package (``_make_checksums.py`` wrote them on that code)."""
+simulator became its own package (``_make_checksums.py`` wrote them on that code).
+
+The last bits of float32 results depend on the CPU's vector unit (numpy's and torch's AVX2 and
+AVX-512 kernels differ), so each platform has its own stored file: ``checksums.json`` was made on
+the machine of the move; ``checksums_x86_64-AVX2.json`` by the pre-move code (4d58e06) on an
+AVX2-only machine (2026-12-24), where the moved code gives the same bytes for 412 of its 413
+arrays, the 413th being the deliberate fusion change tested below, and 47 of the 413 differ from
+the reference file; the 9 ``ground_xy`` arrays, which the pre-move code did not return, come from
+the moved code, as on the reference machine (:func:`_make_checksums.stored_path` picks the file)."""
 from __future__ import annotations
 
 import json
@@ -12,7 +20,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 import _make_checksums as mc  # noqa: E402
 
-STORED = json.loads(mc.OUT.read_text())
+STORED = json.loads(mc.stored_path().read_text())
 FUSION_PLAIN = "input/fusion/syn7/s18/r0.0/plain/[]"
 FUSION_POLES = "input/fusion/syn7/s18/r0.0/poles20/[]"
 
