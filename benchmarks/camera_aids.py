@@ -94,6 +94,7 @@ def _load(args, folder: Path) -> list[dict]:
     if "none" not in runs and ladder.exists():  # the ladder's own rung is the 'none' variant
         r = json.loads(ladder.read_text())
         if all(r["budget"].get(k) == next(iter(runs.values()), r)["budget"].get(k) for k in camera_ladder.BUDGET_KEYS):
+            camera_ladder.fill_probe_from_logs([r], Path(args.ladder_runs))
             runs["none"] = {**r, "variant": "none", "overrides": [], "pretrain_wall_s": 0.0}
     return [runs[n] for n in AIDS if n in runs]
 
@@ -120,17 +121,17 @@ def write_outputs(runs: list[dict], out: Path, stem: str = "camera_aids") -> lis
              f"`Appearance.rich()`), {b['steps']} steps x batch 2, seed {b['seed']}, recipe {b['recipe']}, "
              f"{b['train_frames']} rendered training frames, {b['val_frames']} validation frames.", "",
              "| variant | overrides | AP_raster | AP_Chamfer | vs none | " + " | ".join(
-                 f"{c} (R / C)" for c in camera_ladder.CLASSES) + " | BEV probe | step s | wall s |",
+                 f"{c} (R / C)" for c in camera_ladder.CLASSES) + " | probe: BEV / logits / points | step s | wall s |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for n, r in results.items():
         ch, ra = r["ap_chamfer"], r["ap_raster"]
         diff = "-" if base is None or n == "none" else f"{ch['mean'] - base['ap_chamfer']['mean']:+.1f}"
         cls = " | ".join(f"{(ra.get(c) or 0):.1f} / {(ch.get(c) or 0):.1f}" for c in camera_ladder.CLASSES)
-        probe = f"{r['probe'][-1][1]:.3f}" if r["probe"] else "-"
+        probe = " / ".join(f"{v:.3f}" for v in r["probe"][-1][1:]) if r["probe"] else "-"
         over = " ".join(f"`{o}`" for o in r["overrides"]) or "-"
         lines.append(f"| {n} | {over} | {ra['mean']:.1f} | {ch['mean']:.1f} | {diff} | {cls} | {probe} | "
                      f"{r['median_step_s']:.3f} | {r['wall_s']:.0f} |")
-    lines += ["", f"AP in points (0-100); BEV probe as in the ladder. Wall time includes a pretraining stage. "
+    lines += ["", f"AP in points (0-100); probe as in the ladder. Wall time includes a pretraining stage. "
               f"Curves: `{curves.name}`; predictions on validation frame 0: `{bev.name}`.", ""]
     _keep_analysis(out / f"{stem}.md", lines)
     return [out / f"{stem}.md", out / f"{stem}.json", curves, bev]
@@ -142,6 +143,8 @@ def main(argv=None) -> int:
     ap.add_argument("--aid", action="append", default=[], metavar="NAME=KEY=VALUE[,KEY=VALUE...]")
     ap.add_argument("--pretrain-steps", type=int, default=500)
     ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--ladder-runs", default=str(ROOT / "runs" / "camera_ladder"),
+                    help="the ladder's training logs (the 'none' variant's probe)")
     argv = sys.argv[1:] if argv is None else argv
     own, rest = ap.parse_known_args(argv)
     for spec in own.aid:
@@ -153,7 +156,7 @@ def main(argv=None) -> int:
     if unknown:
         raise SystemExit(f"--aids: unknown {unknown}; known: {sorted(AIDS)} (or define one with --aid)")
     args = camera_ladder._parse(rest)
-    args.pretrain_steps = own.pretrain_steps
+    args.pretrain_steps, args.ladder_runs = own.pretrain_steps, own.ladder_runs
     args.command = "python benchmarks/camera_aids.py " + " ".join(argv)
     args.machine = camera_ladder.machine_line()
     stem = "camera_aids_quick" if args.quick else "camera_aids"
@@ -161,7 +164,8 @@ def main(argv=None) -> int:
     code = 0
     if not args.aggregate:
         if own.jobs > 1 and len(own.aids) > 1:
-            children = [[sys.executable, __file__, "--aids", n, "--pretrain-steps", str(own.pretrain_steps)]
+            children = [[sys.executable, __file__, "--aids", n, "--pretrain-steps", str(own.pretrain_steps),
+                         "--ladder-runs", own.ladder_runs]
                         + [f"--aid={s}" for s in own.aid] + rest for n in own.aids]
             code = run_children(children, own.jobs, 1)
         else:

@@ -115,6 +115,21 @@ def render_inputs(args, names) -> None:
         print(f"rendered {folder} ({time.perf_counter() - t0:.0f} s)", flush=True)
 
 
+def probe_curve(records) -> list:
+    """``[(step, bev, logits, points)]``: the input-dependence probe of the validation records."""
+    return [(r["step"], *(r["input_dependence"][k] for k in ("bev", "logits", "points")))
+            for r in records if r.get("kind") == "val" and "input_dependence" in r]
+
+
+def fill_probe_from_logs(runs: list[dict], runs_dir: Path) -> None:
+    """Records written before the points' probe was kept (``(step, bev, logits)``): read the whole
+    probe from the rung's training log (``<runs_dir>/<rung>/log.jsonl``) when it is there."""
+    for r in runs:
+        log = Path(runs_dir) / r["rung"] / "log.jsonl"
+        if r["probe"] and len(r["probe"][0]) < 4 and log.exists():
+            r["probe"] = probe_curve(json.loads(line) for line in log.read_text().splitlines() if line.strip())
+
+
 def run_rung(name: str, args) -> dict:
     """Train one rung; its metrics, curves, probe, step times and budget (JSON-able)."""
     import numpy as np
@@ -141,8 +156,7 @@ def run_rung(name: str, args) -> dict:
         "median_data_s": float(np.median([r["data_time_s"] for r in train])),
         "loss": [(r["step"], r["loss"]) for r in train],
         "val": [(r["step"], r["ap_raster"]["mean"], r["ap_chamfer"]["mean"]) for r in val],
-        "probe": [(r["step"], r["input_dependence"]["bev"], r["input_dependence"]["logits"])
-                  for r in val if "input_dependence" in r],
+        "probe": probe_curve(val),
         "jaggedness": last["quality"]["pred"]["jaggedness"], **first_frame_record(tr),
         "budget": {"steps": args.steps, "train_frames": args.train_frames, "val_frames": args.val_frames,
                    "seed": args.seed, "set": list(args.set), "recipe": args.recipe},
@@ -178,7 +192,7 @@ def plot(results: dict, path: Path, title: str = LADDER_TITLE) -> Path:
             ax[1].plot(vs, ra, marker="o", ms=3, **style)
             ax[2].plot(vs, ch, marker="o", ms=3, **style)
         if r["probe"]:
-            ps, pb, _ = zip(*r["probe"])
+            ps, pb = [t[0] for t in r["probe"]], [t[1] for t in r["probe"]]
             ax[3].plot(ps, pb, marker="o", ms=3, **style)
     titles = ("training loss (running mean)", "AP_raster (points, mean of classes)",
               "AP_Chamfer (points, mean of classes)", "input dependence of the BEV features")
@@ -196,7 +210,7 @@ def plot(results: dict, path: Path, title: str = LADDER_TITLE) -> Path:
 def _row(name: str, r: dict, floor: float | None) -> str:
     ch, ra = r["ap_chamfer"], r["ap_raster"]
     above = "-" if floor is None or name == "floor" else f"{ch['mean'] - floor:+.1f}"
-    probe = f"{r['probe'][-1][1]:.3f}" if r["probe"] else "-"
+    probe = " / ".join(f"{v:.3f}" for v in r["probe"][-1][1:]) if r["probe"] else "-"
     cls = " | ".join(f"{(ra.get(c) or 0):.1f} / {(ch.get(c) or 0):.1f}" for c in CLASSES)
     jag = "-" if r["jaggedness"] is None else f"{r['jaggedness']:.3f}"
     return (f"| {name} | {r['world']} | {r['what']} | {ra['mean']:.1f} | {ch['mean']:.1f} | {above} | {cls} | "
@@ -223,12 +237,13 @@ def write_outputs(runs: list[dict], out: Path, stem: str) -> list[Path]:
              f"recipe {b['recipe']}, {b['train_frames']} training frames, {b['val_frames']} validation frames; "
              f"`configs/camera_cpu.yaml`'s model and schedule{', overrides ' + ' '.join(b['set']) if b['set'] else ''}.",
              "", "| rung | world | input | AP_raster | AP_Chamfer | above floor | " + " | ".join(
-                 f"{c} (R / C)" for c in CLASSES) + " | jaggedness | BEV probe | step s | wall s |",
+                 f"{c} (R / C)" for c in CLASSES) + " | jaggedness | probe: BEV / logits / points | step s | wall s |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     lines += [_row(n, r, floor) for n, r in results.items()]
-    lines += ["", f"AP in points (0-100) on the synthetic validation set; R / C = AP_raster / AP_Chamfer. BEV probe = "
-              "input dependence of the decoder's input BEV at the last validation (share of its variance that "
-              "differs between 4 fixed validation samples; the painted raster's is the reference). Curves: "
+    lines += ["", f"AP in points (0-100) on the synthetic validation set; R / C = AP_raster / AP_Chamfer. Probe = "
+              "input dependence at the last validation of the decoder's input BEV, the last layer's class logits "
+              "and its points (share of the variance that differs between 4 fixed validation samples; 0: the "
+              "same output whatever the frame; the painted raster's is the reference). Curves: "
               f"`{stem}_curves.png`; predictions (score >= 0.3) over the ground truth of validation frame 0: "
               f"`{stem}_bev.png`. Step = median seconds per training step (one thread).", ""]
     _keep_analysis(out / f"{stem}.md", lines)
@@ -287,7 +302,9 @@ def main(argv=None) -> int:
                 r = run_rung(name, args)
                 folder.mkdir(parents=True, exist_ok=True)
                 (folder / f"{name}_seed{args.seed}.json").write_text(json.dumps(r))  # survives the next one's failure
-    for p in write_outputs(load_same_budget(folder, BUDGET_KEYS), Path(args.out), stem):
+    runs = load_same_budget(folder, BUDGET_KEYS)
+    fill_probe_from_logs(runs, Path(args.runs))
+    for p in write_outputs(runs, Path(args.out), stem):
         print(f"written {p}")
     return code
 

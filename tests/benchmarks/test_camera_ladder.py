@@ -27,7 +27,7 @@ def _rung(name, ap, floor=False):
     return {"rung": name, "world": world or "-", "input": inp, "what": what, "wall_s": 12.0, "params": 10,
             "ap_raster": per, "ap_chamfer": per, "median_step_s": 0.25, "median_data_s": 0.01,
             "loss": [(i, 1.0 / i) for i in range(1, 9)], "val": [(8, ap, ap)],
-            "probe": [(8, 0.0 if floor else 0.2, 0.1)], "jaggedness": 0.05,
+            "probe": [(8, 0.0 if floor else 0.2, 0.1, 0.05)], "jaggedness": 0.05,
             "pred0": {"pred": [], "gt": []},
             "canvas": {"x_range": [-15, 15], "y_range": [-30, 30], "height": 100, "width": 50},
             "budget": {"steps": 8, "train_frames": 4, "val_frames": 2, "seed": 0, "set": [], "recipe": "mapvr"},
@@ -76,11 +76,23 @@ def test_table_orders_the_rungs_and_measures_them_from_the_floor(tmp_path):
     md = (tmp_path / "camera_ladder.md").read_text()
     rows = [ln for ln in md.splitlines() if ln.startswith("| ") and not ln.startswith("| rung")]
     assert [r.split(" | ")[0] for r in rows] == ["| floor", "| raster", "| gkt_rich"]
-    assert "| 9.0 | 9.0 | +6.5 | 18.0 / 18.0 | 0.0 / 0.0 | 9.0 / 9.0 | 0.050 | 0.200 |" in rows[2]
+    assert "| 9.0 | 9.0 | +6.5 | 18.0 / 18.0 | 0.0 / 0.0 | 9.0 / 9.0 | 0.050 | 0.200 / 0.100 / 0.050 |" in rows[2]
     assert md.rstrip().endswith("by hand")
     d = json.loads((tmp_path / "camera_ladder.json").read_text())
     assert d["floor"] == 2.5 and d["rungs"]["gkt_rich"]["ap_chamfer"]["mean"] == 9.0
     assert d["rungs"]["gkt_rich"]["world"] == "rich" and d["rungs"]["raster"]["world"] == "-"
+
+
+def test_an_older_record_gets_its_whole_probe_from_the_training_log(tmp_path):
+    r = _rung("gkt_rich", 3.0)
+    r["probe"] = [(8, 0.2, 0.1)]  # written before the points' probe was kept
+    log = tmp_path / "gkt_rich" / "log.jsonl"
+    log.parent.mkdir()
+    recs = [{"kind": "train", "step": 8}, {"kind": "val", "step": 8,
+                                           "input_dependence": {"bev": 0.2, "logits": 0.1, "points": 0.007}}]
+    log.write_text("\n".join(json.dumps(x) for x in recs) + "\n")
+    camera_ladder.fill_probe_from_logs([r], tmp_path)
+    assert r["probe"] == [(8, 0.2, 0.1, 0.007)]
 
 
 def test_rungs_of_different_budgets_are_refused(tmp_path):
