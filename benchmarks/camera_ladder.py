@@ -181,7 +181,7 @@ def plot(results: dict, path: Path, title: str = LADDER_TITLE) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(1, 4, figsize=(19, 4.2))
+    fig, ax = plt.subplots(1, 5, figsize=(23, 4.2))
     for name, r in results.items():
         style = {"label": name, "ls": "--" if r["world"] == "rich" else "-"}
         s, loss = zip(*r["loss"])
@@ -194,12 +194,16 @@ def plot(results: dict, path: Path, title: str = LADDER_TITLE) -> Path:
         if r["probe"]:
             ps, pb = [t[0] for t in r["probe"]], [t[1] for t in r["probe"]]
             ax[3].plot(ps, pb, marker="o", ms=3, **style)
+            if len(r["probe"][0]) > 3:
+                ax[4].plot(ps, [t[3] for t in r["probe"]], marker="o", ms=3, **style)
     titles = ("training loss (running mean)", "AP_raster (points, mean of classes)",
-              "AP_Chamfer (points, mean of classes)", "input dependence of the BEV features")
+              "AP_Chamfer (points, mean of classes)", "input dependence of the BEV features",
+              "input dependence of the predicted points")
     for a, t in zip(ax, titles):
         a.set(title=t, xlabel="step")
         a.legend(fontsize=7)
     ax[3].set_yscale("log")
+    ax[4].set_yscale("log")
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
