@@ -13,7 +13,7 @@ and validation frames):
 - ``gkt_<world>``: learned image features lifted by GKT (learned attention around each BEV cell's
   projected pillar);
 
-(``ipm_rich_s4`` / ``gkt_rich_s4``: the same with the image features at stride 4 instead of 16),
+(``ipm_<world>_s4`` / ``gkt_<world>_s4``: the same with the image features at stride 4 instead of 16),
 with ``<world>`` ``flat`` (flat ground, plain appearance) or ``rich`` (``data.relief=1``: grades,
 hills, a road crown; ``Appearance.rich()``: poles, facades, vegetation, sun and shadows, fog,
 texture). Rig jitter and the resize / crop augmentation of ``camera_cpu.yaml`` are kept in every
@@ -68,11 +68,15 @@ RUNGS = {
                     "learned features at stride 4, GKT lifting"),
     "ipm_rich_s4": ("rich", "camera", ["model.lifting.kind=ipm", "model.backbone.neck_stride=4"],
                     "learned features at stride 4, fixed IPM"),
+    "gkt_flat_s4": ("flat", "camera", ["model.lifting.kind=gkt", "model.backbone.neck_stride=4"],
+                    "learned features at stride 4, GKT lifting"),
+    "ipm_flat_s4": ("flat", "camera", ["model.lifting.kind=ipm", "model.backbone.neck_stride=4"],
+                    "learned features at stride 4, fixed IPM"),
     "raster": (None, "raster", [], "the painted BEV raster"),
     "floor": (None, "raster", ["model.blind=true"], "input zeroed: the map prior alone"),
 }
-ORDER = ["floor", "raster", "lift_flat", "lift_rich", "ipm_flat", "ipm_rich", "gkt_flat", "gkt_rich", "ipm_rich_s4",
-         "gkt_rich_s4"]
+ORDER = ["floor", "raster", "lift_flat", "lift_rich", "ipm_flat", "ipm_rich", "gkt_flat", "gkt_rich", "ipm_flat_s4",
+         "ipm_rich_s4", "gkt_flat_s4", "gkt_rich_s4"]
 DEFAULT_RUNGS = ["gkt_rich", "gkt_flat", "ipm_rich", "ipm_flat", "lift_rich", "lift_flat", "raster", "floor"]
 CLASSES = ("divider", "ped_crossing", "boundary")
 BUDGET_KEYS = ("steps", "train_frames", "val_frames", "seed", "set", "recipe")
@@ -271,8 +275,8 @@ def _parse(argv):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--recipe", choices=("maptr", "mapvr"), default="mapvr")
     ap.add_argument("--rungs", nargs="+", default=DEFAULT_RUNGS, choices=list(RUNGS),
-                    help="rungs to train (default: the eight of the ladder; also ipm_rich_s4, gkt_rich_s4: the "
-                         "backbone's neck at stride 4 instead of 16)")
+                    help="rungs to train (default: the eight of the ladder; also ipm_flat_s4, ipm_rich_s4, gkt_flat_s4, "
+                         "gkt_rich_s4: the backbone's neck at stride 4 instead of 16)")
     ap.add_argument("--jobs", type=int, default=1, help="rungs at once (separate processes, one thread each)")
     ap.add_argument("--aggregate", action="store_true", help="only aggregate the per-rung files")
     ap.add_argument("--no-render", action="store_true", help="do not render missing sample folders first")
