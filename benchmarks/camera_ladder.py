@@ -14,7 +14,8 @@ and validation frames):
   projected pillar);
 
 (``ipm_<world>_s4`` / ``gkt_<world>_s4``: the same with the image features at stride 4 instead of 16),
-with ``<world>`` ``flat`` (flat ground, plain appearance) or ``rich`` (``data.relief=1``: grades,
+(``lift_look`` / ``lift_relief``: the rich world's appearance on flat ground / its relief with the
+plain appearance), with ``<world>`` ``flat`` (flat ground, plain appearance) or ``rich`` (``data.relief=1``: grades,
 hills, a road crown; ``Appearance.rich()``: poles, facades, vegetation, sun and shadows, fog,
 texture). Rig jitter and the resize / crop augmentation of ``camera_cpu.yaml`` are kept in every
 camera rung. The camera and lift rungs read their training samples from folders that
@@ -52,6 +53,11 @@ from train_compare import _keep_analysis, first_frame_record, load_same_budget, 
 
 WORLDS = {
     "flat": ["data.relief=0.0"],
+    # the rich world's two halves apart: its look on flat ground, its ground with the plain look
+    "look": ["data.relief=0.0", "data.appearance.poles=20.0", "data.appearance.facades=true",
+             "data.appearance.vegetation=6.0", "data.appearance.lighting=1.0", "data.appearance.fog=0.004",
+             "data.appearance.texture=0.5"],
+    "relief": ["data.relief=1.0"],
     "rich": ["data.relief=1.0", "data.appearance.poles=20.0", "data.appearance.facades=true",
              "data.appearance.vegetation=6.0", "data.appearance.lighting=1.0", "data.appearance.fog=0.004",
              "data.appearance.texture=0.5"],  # Appearance.rich()
@@ -72,10 +78,12 @@ RUNGS = {
                     "learned features at stride 4, GKT lifting"),
     "ipm_flat_s4": ("flat", "camera", ["model.lifting.kind=ipm", "model.backbone.neck_stride=4"],
                     "learned features at stride 4, fixed IPM"),
+    "lift_look": ("look", "lift", [], "images lifted by the fixed IPM, raster path"),
+    "lift_relief": ("relief", "lift", [], "images lifted by the fixed IPM, raster path"),
     "raster": (None, "raster", [], "the painted BEV raster"),
     "floor": (None, "raster", ["model.blind=true"], "input zeroed: the map prior alone"),
 }
-ORDER = ["floor", "raster", "lift_flat", "lift_rich", "ipm_flat", "ipm_rich", "gkt_flat", "gkt_rich", "ipm_flat_s4",
+ORDER = ["floor", "raster", "lift_flat", "lift_look", "lift_relief", "lift_rich", "ipm_flat", "ipm_rich", "gkt_flat", "gkt_rich", "ipm_flat_s4",
          "ipm_rich_s4", "gkt_flat_s4", "gkt_rich_s4"]
 DEFAULT_RUNGS = ["gkt_rich", "gkt_flat", "ipm_rich", "ipm_flat", "lift_rich", "lift_flat", "raster", "floor"]
 CLASSES = ("divider", "ped_crossing", "boundary")
@@ -168,7 +176,8 @@ def run_rung(name: str, args) -> dict:
     }
 
 
-LADDER_TITLE = "camera ladder: solid = flat world, dashed = rich non-flat world; floor = input zeroed"
+LADDER_TITLE = ("camera ladder: solid = flat world (or none), dashed = rich non-flat world, dotted = rich look on flat "
+                "ground, dash-dot = relief with the plain look; floor = input zeroed")
 
 
 def machine_line() -> str:
@@ -187,7 +196,7 @@ def plot(results: dict, path: Path, title: str = LADDER_TITLE) -> Path:
 
     fig, ax = plt.subplots(1, 5, figsize=(23, 4.2))
     for name, r in results.items():
-        style = {"label": name, "ls": "--" if r["world"] == "rich" else "-"}
+        style = {"label": name, "ls": {"rich": "--", "look": ":", "relief": "-."}.get(r["world"], "-")}
         s, loss = zip(*r["loss"])
         k = max(1, len(loss) // 100)  # a running mean over ~1 % of the run
         ax[0].plot(s[k - 1:], np.convolve(loss, np.ones(k) / k, "valid"), lw=1, **style)
@@ -276,7 +285,8 @@ def _parse(argv):
     ap.add_argument("--recipe", choices=("maptr", "mapvr"), default="mapvr")
     ap.add_argument("--rungs", nargs="+", default=DEFAULT_RUNGS, choices=list(RUNGS),
                     help="rungs to train (default: the eight of the ladder; also ipm_flat_s4, ipm_rich_s4, gkt_flat_s4, "
-                         "gkt_rich_s4: the backbone's neck at stride 4 instead of 16)")
+                         "gkt_rich_s4: the backbone's neck at stride 4 instead of 16; lift_look, lift_relief: the rich world's "
+                         "appearance on flat ground, its relief with the plain appearance)")
     ap.add_argument("--jobs", type=int, default=1, help="rungs at once (separate processes, one thread each)")
     ap.add_argument("--aggregate", action="store_true", help="only aggregate the per-rung files")
     ap.add_argument("--no-render", action="store_true", help="do not render missing sample folders first")

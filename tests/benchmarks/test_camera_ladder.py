@@ -45,6 +45,10 @@ def test_each_rung_config_is_the_ladder_it_claims(tmp_path):
         assert mc.blind == (name == "floor")
         if world == "rich":
             assert cfg.data.relief == 1.0 and cfg.appearance_config() == camera_ladder_rich()
+        elif world == "look":
+            assert cfg.data.relief == 0.0 and cfg.appearance_config() == camera_ladder_rich()
+        elif world == "relief":
+            assert cfg.data.relief == 1.0 and cfg.appearance_config() == type(camera_ladder_rich())()
         elif world == "flat":
             assert cfg.data.relief == 0.0 and cfg.appearance_config() == type(camera_ladder_rich())()
         assert (cfg.data.rendered is None) == (inp == "raster")
