@@ -195,8 +195,9 @@ def plot(results: dict, path: Path, title: str = LADDER_TITLE) -> Path:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(1, 5, figsize=(23, 4.2))
-    for name, r in results.items():
-        style = {"label": name, "ls": {"rich": "--", "look": ":", "relief": "-."}.get(r["world"], "-")}
+    for i, (name, r) in enumerate(results.items()):
+        style = {"label": name, "ls": {"rich": "--", "look": ":", "relief": "-."}.get(r["world"], "-"),
+                 "color": plt.cm.tab20(i % 20)}
         s, loss = zip(*r["loss"])
         k = max(1, len(loss) // 100)  # a running mean over ~1 % of the run
         ax[0].plot(s[k - 1:], np.convolve(loss, np.ones(k) / k, "valid"), lw=1, **style)
