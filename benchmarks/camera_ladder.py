@@ -249,7 +249,7 @@ def write_outputs(runs: list[dict], out: Path, stem: str) -> list[Path]:
     (out / f"{stem}.json").write_text(json.dumps({"command": first["command"], "machine": first["machine"],
                                                   "budget": b, "floor": floor, "rungs": summary}, indent=1))
     paths = [out / f"{stem}.md", out / f"{stem}.json", plot(results, out / f"{stem}_curves.png")]
-    paths.append(save_first_frames(list(results.values()), out / f"{stem}_bev.png", list(results)))
+    paths.append(save_first_frames(list(results.values()), out / f"{stem}_bev.png", list(results), columns=6))
     lines = [f"# Camera ladder ({'quick smoke run' if stem.endswith('quick') else 'CPU run'})", "",
              f"`{first['command']}` on {first['machine']}; {b['steps']} steps x batch 2 per rung, seed {b['seed']}, "
              f"recipe {b['recipe']}, {b['train_frames']} training frames, {b['val_frames']} validation frames; "

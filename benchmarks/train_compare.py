@@ -83,14 +83,15 @@ def first_frame_record(tr) -> dict:
             "canvas": {"x_range": list(c.x_range), "y_range": list(c.y_range), "height": c.height, "width": c.width}}
 
 
-def save_first_frames(runs: list[dict], path: Path, titles: list[str]) -> Path:
-    """The runs' :func:`first_frame_record` predictions side by side over the ground truth (PNG)."""
+def save_first_frames(runs: list[dict], path: Path, titles: list[str], columns: int | None = None) -> Path:
+    """The runs' :func:`first_frame_record` predictions side by side over the ground truth (PNG;
+    ``columns`` panels a row, default all in one)."""
     from geomap.data import MapFrame
     from geomap.engine.viz import save_bev
     from geomap.render import Canvas
 
     frames = [MapFrame.from_toolkit(r["pred0"], 0) for r in runs]
-    return save_bev(frames, path, Canvas(**runs[0]["canvas"]), score_threshold=0.3, titles=titles)
+    return save_bev(frames, path, Canvas(**runs[0]["canvas"]), score_threshold=0.3, titles=titles, columns=columns)
 
 
 def run_one(recipe: str, seed: int, args, av2_frames_list) -> dict:

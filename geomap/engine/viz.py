@@ -152,7 +152,7 @@ def draw_bev(frame, canvas, *, ax=None, classes=DEFAULT_CLASSES, score_threshold
 
 
 def save_bev(frames, path, canvas, *, classes=DEFAULT_CLASSES, score_threshold: float = 0.3, backgrounds=None,
-             titles=None) -> Path:
+             titles=None, columns: int | None = None) -> Path:
     """Save BEV overlays of one or more frames side by side as a PNG.
 
     Args:
@@ -162,6 +162,7 @@ def save_bev(frames, path, canvas, *, classes=DEFAULT_CLASSES, score_threshold: 
         classes, score_threshold: see :func:`draw_bev`.
         backgrounds: optional per-frame images.
         titles: optional per-frame titles.
+        columns: panels per row (default: all in one row); more frames wrap to further rows.
 
     Returns:
         The path written.
@@ -173,13 +174,21 @@ def save_bev(frames, path, canvas, *, classes=DEFAULT_CLASSES, score_threshold: 
         >>> f = MapFrame(gt=[MapElement(0, [[0, -10], [0, 10]])])
         >>> save_bev(f, os.path.join(tempfile.mkdtemp(), "f.png"), Canvas()).suffix
         '.png'
+        >>> save_bev([f] * 3, os.path.join(tempfile.mkdtemp(), "g.png"), Canvas(), columns=2).suffix
+        '.png'
     """
     frames = [frames] if hasattr(frames, "gt") else list(frames)
     if not frames:
         raise ValueError("frames: expected at least one frame, got none")
-    fig, axes = plt.subplots(1, len(frames), figsize=(3.2 * len(frames), 6.0), squeeze=False)
+    if columns is not None and (isinstance(columns, bool) or not isinstance(columns, int) or columns < 1):
+        raise ValueError(f"columns: expected a positive integer or None, got {columns!r}")
+    cols = len(frames) if columns is None else min(columns, len(frames))
+    rows = -(-len(frames) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 6.0 * rows), squeeze=False)
+    for ax in axes.flat[len(frames):]:
+        ax.set_visible(False)
     for i, f in enumerate(frames):
-        draw_bev(f, canvas, ax=axes[0, i], classes=classes, score_threshold=score_threshold,
+        draw_bev(f, canvas, ax=axes[i // cols, i % cols], classes=classes, score_threshold=score_threshold,
                  background=None if backgrounds is None else backgrounds[i],
                  title=None if titles is None else titles[i])
     return _save(fig, path)

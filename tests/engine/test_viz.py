@@ -29,6 +29,17 @@ def test_bev_draws_gt_and_scored_predictions(tmp_path):
         save_bev([], tmp_path / "x.png", Canvas())
 
 
+def test_bev_panels_wrap_into_rows(tmp_path):
+    import matplotlib.image as mpimg
+
+    f = MapFrame(gt=[MapElement(0, [[0, -10], [0, 10]])])
+    one = mpimg.imread(save_bev([f] * 5, tmp_path / "row.png", Canvas()))
+    grid = mpimg.imread(save_bev([f] * 5, tmp_path / "grid.png", Canvas(), columns=3))
+    assert grid.shape[1] < one.shape[1] * 0.7 and grid.shape[0] > one.shape[0] * 1.5  # 3 wide, 2 high
+    with pytest.raises(ValueError, match="columns: expected a positive integer"):
+        save_bev([f], tmp_path / "x.png", Canvas(), columns=0)
+
+
 def test_camera_views(tmp_path):
     from geomap import bev
     from geomap.engine.viz import draw_camera_views
