@@ -176,7 +176,7 @@ def _mha_reference(attn, q_in, k_in, v_in, mask=None):
     for head in range(h):
         sl = slice(head * dh, (head + 1) * dh)
         for i in range(S):
-            scores = [float((q[i, sl] * k[j, sl]).sum()) / math.sqrt(dh)
+            scores = [float((q[i, sl] * k[j, sl]).sum().detach()) / math.sqrt(dh)
                       if mask is None or not mask[i][j] else -math.inf for j in range(S)]
             top = max(scores)
             w = [math.exp(s - top) for s in scores]
