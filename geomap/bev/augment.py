@@ -21,6 +21,18 @@ from .._checks import check_size
 __all__ = ["resize_crop", "resize_crop_nearest"]
 
 
+def _check_crop(scale, offset, out_size) -> tuple[int, int, int, int]:
+    """``(x0, y0, ho, wo)`` of a resize / crop's arguments, checked (a positive scale, an integer
+    offset, a valid output size)."""
+    if not float(scale) > 0:
+        raise ValueError(f"scale: expected a positive factor, got {scale!r}")
+    x0, y0 = offset
+    if int(x0) != x0 or int(y0) != y0:
+        raise ValueError(f"offset: expected integer (x0, y0), got {offset!r}")
+    ho, wo = check_size(out_size, "out_size")
+    return int(x0), int(y0), ho, wo
+
+
 def resize_crop(images: torch.Tensor, intrinsics: torch.Tensor, scale: float, offset: tuple[int, int],
                 out_size: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
     """Resize camera images by ``scale``, crop an ``out_size`` window at ``offset``, update ``K``.
@@ -47,13 +59,7 @@ def resize_crop(images: torch.Tensor, intrinsics: torch.Tensor, scale: float, of
     c, _, h, w = images.shape
     if not isinstance(intrinsics, torch.Tensor) or tuple(intrinsics.shape) != (c, 3, 3):
         raise ValueError(f"intrinsics: expected shape ({c}, 3, 3), got {getattr(intrinsics, 'shape', intrinsics)}")
-    if not float(scale) > 0:
-        raise ValueError(f"scale: expected a positive factor, got {scale!r}")
-    x0, y0 = offset
-    if int(x0) != x0 or int(y0) != y0:
-        raise ValueError(f"offset: expected integer (x0, y0), got {offset!r}")
-    x0, y0 = int(x0), int(y0)
-    ho, wo = check_size(out_size, "out_size")
+    x0, y0, ho, wo = _check_crop(scale, offset, out_size)
     hs, ws = max(1, round(h * float(scale))), max(1, round(w * float(scale)))
     sx, sy = ws / w, hs / h
     resized = F.interpolate(images, size=(hs, ws), mode="bilinear", align_corners=False,
@@ -100,12 +106,7 @@ def resize_crop_nearest(maps: torch.Tensor, scale: float, offset: tuple[int, int
     """
     if not isinstance(maps, torch.Tensor) or maps.dim() != 4:
         raise ValueError(f"maps: expected a tensor (C, F, h, w), got {getattr(maps, 'shape', type(maps).__name__)}")
-    if not float(scale) > 0:
-        raise ValueError(f"scale: expected a positive factor, got {scale!r}")
-    x0, y0 = offset
-    if int(x0) != x0 or int(y0) != y0:
-        raise ValueError(f"offset: expected integer (x0, y0), got {offset!r}")
-    ho, wo = check_size(out_size, "out_size")
+    x0, y0, ho, wo = _check_crop(scale, offset, out_size)
     h, w = maps.shape[-2:]
     hs, ws = max(1, round(h * float(scale))), max(1, round(w * float(scale)))
 

@@ -115,6 +115,17 @@ def test_depth_bins_by_hand():
 
 
 def test_rendered_folder_gives_the_targets_of_the_fresh_build(tmp_path):
+    # render_shards renders on one thread (and restores the count); the fresh build must too, or
+    # the images' last bits follow the thread count (the test failed when run alone on 2 threads)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        _compare_rendered_and_fresh(tmp_path)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _compare_rendered_and_fresh(tmp_path):
     from geomap.data.rendered import RenderedDataset, render_shards
 
     b = _builder()
