@@ -86,6 +86,10 @@ def _project_lines(frame, classes, canvas, rig, surface, step_m: float, shape) -
         z = surface.height(pts) if surface is not None else torch.zeros(len(pts), dtype=rig.dtype)
         uv, ok = rig.project(torch.cat([pts, torch.as_tensor(z, dtype=rig.dtype).reshape(-1, 1)], 1))
         px = torch.round(uv).long().cpu().numpy()
+        # CameraRig.project's valid range is -0.5 <= u <= w - 0.5 (and v): a point on the far edge
+        # (u = w - 0.5 exactly) rounds half to even, to w; it belongs to the last pixel
+        px[..., 0] = px[..., 0].clip(0, shape[2] - 1)
+        px[..., 1] = px[..., 1].clip(0, shape[1] - 1)
         ok = ok.cpu().numpy()
         k = classes.ids.index(el.class_id)
         for c in range(shape[0]):

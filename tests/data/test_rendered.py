@@ -181,6 +181,27 @@ def test_pv_mask_holds_the_projected_divider():
     assert not pv[~vis.numpy()[:, None].repeat(3, 1)].any()  # nothing where the ground is not seen
 
 
+def test_projected_line_on_the_image_edge_marks_the_edge_pixel():
+    """CameraRig.project accepts u = w - 0.5 and v = h - 0.5 (the far pixel edges); torch.round
+    takes those half-way values to w and h, which once indexed past the mask (seed 1 of the camera
+    ladder's rich world: 'index 112 is out of bounds for axis 3 with size 112')."""
+    from geomap.render import Canvas
+
+    class EdgeRig:  # every point projects onto the far corner's edges, in camera 0 only
+        dtype, device = torch.float64, torch.device("cpu")
+
+        def project(self, pts):
+            n = len(pts)
+            uv = torch.tensor([[[111.5, 63.5]], [[-0.5, -0.5]]], dtype=torch.float64).expand(2, n, 2)
+            return uv, torch.tensor([[True], [False]]).expand(2, n)
+
+    frame = MapFrame(gt=[MapElement(0, [[0.0, 0.0], [0.0, 1.0]])])
+    out = rd._project_lines(frame, DEFAULT_CLASSES, Canvas(), EdgeRig(), None, 0.5, (2, 64, 112))
+    assert out.shape == (2, 3, 64, 112)
+    k = DEFAULT_CLASSES.ids.index(0)
+    assert out[0, k, 63, 111] and int(out.sum()) == 1  # the last pixel, nothing in camera 1
+
+
 def test_bad_input_is_refused(clean):
     with pytest.raises(ValueError, match="ground_xy, ground_mask"):
         pv_ground_truth(MapFrame(), torch.zeros(1, 2, 2), torch.ones(1, 2, 2, dtype=torch.bool), _cfg().canvas(),
