@@ -545,16 +545,24 @@ class RenderedDataset(torch.utils.data.Dataset):
 
     def token(self, index: int) -> str | None:
         """The ``sample_token`` of frame ``index`` as recorded at render time (None if not recorded)."""
-        j = int(np.searchsorted(self._starts, int(index), side="right") - 1)
+        j, r = self._locate(index)
         tokens = self.shards[j].get("tokens") or []
-        r = int(index) - int(self.shards[j]["start"])
-        return tokens[r] if 0 <= r < len(tokens) else None
+        return tokens[r] if r < len(tokens) else None
 
     def seed(self, index: int) -> int:
         """The sample seed frame ``index`` was rendered with (its training crop follows from it,
         :meth:`geomap.engine.inputs.InputBuilder.augmentation`)."""
-        j = int(np.searchsorted(self._starts, int(index) % len(self), side="right") - 1)
-        return int(self.shards[j]["seeds"][int(index) % len(self) - int(self.shards[j]["start"])])
+        j, r = self._locate(index)
+        return int(self.shards[j]["seeds"][r])
+
+    def _locate(self, index: int) -> tuple[int, int]:
+        """``(shard, row)`` of sample ``index`` (negative counts from the end)."""
+        n = len(self)
+        if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not -n <= index < n:
+            raise IndexError(f"index: expected an integer in [{-n}, {n}), got {index!r}")
+        index = int(index) % n
+        j = int(np.searchsorted(self._starts, index, side="right") - 1)
+        return j, index - int(self._starts[j])
 
     def verify(self) -> list[str]:
         """Names of the shards whose files are missing or do not match their checksums."""
@@ -575,12 +583,8 @@ class RenderedDataset(torch.utils.data.Dataset):
 
     def get(self, index: int, *, truth: bool = True) -> dict:
         """Sample ``index``: its input tensors and, with ``truth``, ``depth`` and ``pv_mask``."""
-        n = len(self)
-        if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not -n <= index < n:
-            raise IndexError(f"index: expected an integer in [{-n}, {n}), got {index!r}")
-        index = int(index) % n
-        j = int(np.searchsorted(self._starts, index, side="right") - 1)
-        arrays, r = self._arrays(j), index - int(self._starts[j])
+        j, r = self._locate(index)
+        arrays = self._arrays(j)
         out = {}
         for key, a in arrays.items():
             if key.endswith("_offsets") or (not truth and key in ("depth", "pv_mask")):
