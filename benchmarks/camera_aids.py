@@ -37,7 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT))  # this checkout's geomap
 import camera_ladder  # noqa: E402
-from train_compare import _keep_analysis, load_same_budget, run_children, save_first_frames  # noqa: E402
+from train_compare import _keep_analysis, load_same_budget, run_named, save_first_frames  # noqa: E402
 
 BEV_SEG = ["model.aux_seg=true", "recipe.seg_weight=1.0"]
 PV_DEPTH = ["model.aux_pv=true", "model.aux_depth=true", "recipe.pv_seg_weight=2.0", "recipe.depth_weight=3.0"]
@@ -165,16 +165,9 @@ def main(argv=None) -> int:
     folder = Path(args.out) / f"{stem}_runs"
     code = 0
     if not args.aggregate:
-        if own.jobs > 1 and len(own.aids) > 1:
-            children = [[sys.executable, __file__, "--aids", n, "--pretrain-steps", str(own.pretrain_steps),
-                         "--ladder-runs", own.ladder_runs]
-                        + [f"--aid={s}" for s in own.aid] + rest for n in own.aids]
-            code = run_children(children, own.jobs, 1)
-        else:
-            for name in own.aids:
-                r = run_variant(name, args)
-                folder.mkdir(parents=True, exist_ok=True)
-                (folder / f"{name}_seed{args.seed}.json").write_text(json.dumps(r))
+        child = lambda n: ([sys.executable, __file__, "--aids", n, "--pretrain-steps", str(own.pretrain_steps),  # noqa: E731
+                            "--ladder-runs", own.ladder_runs] + [f"--aid={s}" for s in own.aid] + rest)
+        code = run_named(own.aids, own.jobs, child, lambda n: run_variant(n, args), folder, args.seed)
     for p in write_outputs(_load(args, folder), Path(args.out), stem):
         print(f"written {p}")
     return code

@@ -34,7 +34,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from _machine import cpu_name  # noqa: E402
-from train_compare import (_keep_analysis, first_frame_record, load_same_budget, run_children,  # noqa: E402
+from train_compare import (_keep_analysis, first_frame_record, load_same_budget, run_named,  # noqa: E402
                            save_first_frames)
 
 VARIANTS = {  # name: (lifting kind, recipe)
@@ -192,15 +192,9 @@ def main(argv=None) -> int:
     args.machine = (f"{cpu_name()}, {os.cpu_count()} cores, torch threads {os.environ.get('OMP_NUM_THREADS', '?')}, "
                     f"Python {platform.python_version()}")
     code = 0
-    if args.aggregate:
-        pass
-    elif args.jobs > 1 and len(args.variants) > 1:
-        code = run_children([_child_argv(args, v) for v in args.variants], args.jobs, 1)
-    else:
-        for name in args.variants:
-            r = run_variant(name, args)
-            folder.mkdir(parents=True, exist_ok=True)
-            (folder / f"{name}_seed{args.seed}.json").write_text(json.dumps(r))  # survives the next one's failure
+    if not args.aggregate:
+        code = run_named(args.variants, args.jobs, lambda v: _child_argv(args, v), lambda v: run_variant(v, args),
+                         folder, args.seed)
     for p in write_outputs(load_same_budget(folder, BUDGET_KEYS), out, stem):
         print(f"written {p}")
     return code

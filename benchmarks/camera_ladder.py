@@ -49,7 +49,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT))  # this checkout's geomap (a worktree's), not the one installed in the environment
 from _machine import cpu_name  # noqa: E402
-from train_compare import _keep_analysis, first_frame_record, load_same_budget, run_children, save_first_frames  # noqa: E402
+from train_compare import _keep_analysis, first_frame_record, load_same_budget, run_named, save_first_frames  # noqa: E402
 
 WORLDS = {
     "flat": ["data.relief=0.0"],
@@ -314,13 +314,8 @@ def main(argv=None) -> int:
     if not args.aggregate:
         if not args.no_render:
             render_inputs(args, args.rungs)
-        if args.jobs > 1 and len(args.rungs) > 1:
-            code = run_children([_child_argv(args, n) for n in args.rungs], args.jobs, 1)
-        else:
-            for name in args.rungs:
-                r = run_rung(name, args)
-                folder.mkdir(parents=True, exist_ok=True)
-                (folder / f"{name}_seed{args.seed}.json").write_text(json.dumps(r))  # survives the next one's failure
+        code = run_named(args.rungs, args.jobs, lambda n: _child_argv(args, n), lambda n: run_rung(n, args),
+                         folder, args.seed)
     runs = load_same_budget(folder, BUDGET_KEYS)
     fill_probe_from_logs(runs, Path(args.runs))
     for p in write_outputs(runs, Path(args.out), stem):

@@ -377,6 +377,20 @@ def run_children(argvs: list[list[str]], jobs: int, threads: int) -> int:
         return max(pool.map(lambda argv: subprocess.call(argv, env=env), argvs))
 
 
+def run_named(names, jobs: int, child_argv, run, folder: Path, seed: int) -> int:
+    """Run a study's named entries: in child processes (``child_argv(name)``, ``jobs`` at a time,
+    one thread each) when ``jobs`` > 1 and there are several, else here one after another, each
+    result ``run(name)`` written to ``folder/<name>_seed<seed>.json`` as it ends (so that it
+    survives the next one's failure). Returns the largest exit code (0 when all succeeded)."""
+    if jobs > 1 and len(names) > 1:
+        return run_children([child_argv(n) for n in names], jobs, 1)
+    for name in names:
+        r = run(name)
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / f"{name}_seed{seed}.json").write_text(json.dumps(r))
+    return 0
+
+
 def load_same_budget(folder: Path, keys: tuple[str, ...]) -> list[dict]:
     """Every per-run JSON file of ``folder`` (sorted by name), checked to share one budget.
 

@@ -118,3 +118,22 @@ def test_children_get_one_rung_each_and_the_budget(tmp_path):
     assert argv[argv.index("--rungs") + 1] == "ipm_rich" and "--no-render" in argv
     assert argv[argv.index("--steps") + 1] == "7" and argv[argv.index("--set") + 1] == "train.lr=1e-3"
     assert "--quiet" in argv and "--quick" not in argv
+
+
+def test_run_named_writes_each_result_as_it_ends_or_hands_them_to_children(tmp_path, monkeypatch):
+    import train_compare
+
+    done = []
+
+    def run(name):
+        if name == "b":
+            assert (tmp_path / "runs" / "a_seed3.json").exists()  # a's file is on disk before b starts
+        done.append(name)
+        return {"name": name}
+
+    assert train_compare.run_named(["a", "b"], 1, None, run, tmp_path / "runs", 3) == 0
+    assert done == ["a", "b"] and json.loads((tmp_path / "runs" / "b_seed3.json").read_text()) == {"name": "b"}
+    calls = []
+    monkeypatch.setattr(train_compare, "run_children", lambda argvs, jobs, threads: calls.append((argvs, jobs, threads)) or 5)
+    assert train_compare.run_named(["a", "b"], 2, lambda n: ["child", n], run, tmp_path / "x", 0) == 5
+    assert calls == [([["child", "a"], ["child", "b"]], 2, 1)] and not (tmp_path / "x").exists()
