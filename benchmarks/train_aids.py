@@ -50,6 +50,8 @@ AIDS = {
     "baseline": [],
     "one2many": O2M,
     "full_attn": ["model.self_attn=full"],
+    # the cheaper group: k = 2 over 50 extra queries (as many as the one-to-one group)
+    "one2many_q50": ["model.one2many.enabled=true", "model.one2many.k=2", "model.one2many.queries=50"],
 }
 #: timed only (``--step-cost``): the costs of the options that were not trained
 COST_ONLY = {
@@ -80,6 +82,8 @@ def _parse(argv):
     ap.add_argument("--aggregate", action="store_true")
     ap.add_argument("--partial", action="store_true", help="aggregate unfinished runs from their logs")
     ap.add_argument("--step-cost", type=int, default=0, metavar="STEPS")
+    ap.add_argument("--cost-variants", nargs="+", metavar="NAME",
+                    help="with --step-cost: time only these aids / cost-only variants (default: all)")
     args = ap.parse_args(argv)
     args.recipes = [r for r in args.recipes] if argv and "--recipes" in argv else ["maptr"]
     for spec in args.aid:
@@ -320,6 +324,11 @@ def step_cost(args) -> Path:
 
     torch.set_num_threads(args.threads)
     variants = {**AIDS, **COST_ONLY}
+    if args.cost_variants:
+        unknown = [n for n in args.cost_variants if n not in variants]
+        if unknown:
+            raise SystemExit(f"--cost-variants: unknown {unknown}; known: {sorted(variants)}")
+        variants = {n: variants[n] for n in args.cost_variants}
     trainers, loaders = {}, {}
     for name, over in variants.items():
         cfg = load_config(args.config, ["recipe.name=maptr", f"model.num_queries={args.queries}",
@@ -338,7 +347,8 @@ def step_cost(args) -> Path:
             cpu[name].append(time.process_time() - c0)
     res = {n: {"overrides": variants[n], "median_step_s": statistics.median(wall[n][5:]),
                "median_cpu_s": statistics.median(cpu[n][5:]), "steps": len(wall[n][5:])} for n in variants}
-    path = args.out / "aids_runs" / "step_cost.json"
+    path = args.out / "aids_runs" / ("step_cost.json" if not args.cost_variants else
+                                     f"step_cost_{'_'.join(n.split(' ')[0] for n in variants)}.json")
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({"command": args.command, "machine": args.machine, "steps": args.step_cost,
                                 "variants": res}, indent=1))
