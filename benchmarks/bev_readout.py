@@ -69,15 +69,48 @@ def readout_run(run: Path, *, train_samples: int, val_frames: int, steps: int) -
     val_f, val_m = collect_bev(tr.net, val_set, range(len(val_set)), tr.classes)
     torch.manual_seed(0)
     res = readout_scores(train_f, train_m, val_f, val_m, steps=steps)
+    from geomap.engine.readout import fit_readout
+
+    first = torch.sigmoid(fit_readout(train_f, train_m, steps=steps)(val_f[:1].float()))[0]  # the picture's frame
     names = [tr.classes.name(c) for c in range(tr.classes.num_classes)]
     out = {"readout_ap": {"mean": 100 * res["mean_ap"], **{k: 100 * v for k, v in zip(names, res["ap"])}},
            "prior_ap": {"mean": 100 * res["mean_prior_ap"], **{k: 100 * v for k, v in zip(names, res["prior_ap"])}},
            "train_samples": n, "val_frames": len(val_set), "bev_size": list(train_f.shape[-2:]),
-           "channels": int(train_f.shape[1]), "input": cfg.data.input, "wall_s": time.perf_counter() - t0}
+           "channels": int(train_f.shape[1]), "input": cfg.data.input, "wall_s": time.perf_counter() - t0,
+           "_frame0": (first.numpy(), val_m[0].numpy(), names)}
     rec = last_val(run / "log.jsonl")
     if rec is not None:
         out.update(step=rec["step"], ap_chamfer=rec["ap_chamfer"]["mean"], ap_raster=rec["ap_raster"]["mean"])
     return out
+
+
+def draw(results: dict, path: Path) -> Path:
+    """One column per run (the ground truth first), one row per class: the readout's probability
+    on validation frame 0, ego at the centre, forward up."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = list(results)
+    _, gt, names = results[runs[0]]["_frame0"]
+    fig, axes = plt.subplots(len(names), len(runs) + 1, figsize=(1.3 * (len(runs) + 1), 2.4 * len(names)),
+                             squeeze=False)
+    for r, cname in enumerate(names):
+        cols = [("ground truth", gt[r])] + [(n, results[n]["_frame0"][0][r]) for n in runs]
+        for c, (title, img) in enumerate(cols):
+            ax = axes[r][c]
+            ax.imshow(img, cmap="magma", vmin=0, vmax=1, interpolation="nearest", origin="lower")  # as draw_bev: forward up
+            ax.set_xticks([]), ax.set_yticks([])
+            if r == 0:
+                ax.set_title(title, fontsize=7)
+            if c == 0:
+                ax.set_ylabel(cname, fontsize=8)
+    fig.suptitle("BEV readout on validation frame 0: P(class) per BEV cell (0 black, 1 white)", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def _f(v) -> str:
@@ -112,6 +145,7 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=300, help="readout fitting steps")
     ap.add_argument("--quick", action="store_true", help="16 training samples, 8 validation frames, 50 steps")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--picture", action="store_true", help="also draw bev_readout.png (validation frame 0)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     args = ap.parse_args(argv)
     import torch
@@ -134,6 +168,9 @@ def main(argv=None) -> int:
     command = "python benchmarks/bev_readout.py " + " ".join(sys.argv[1:] if argv is None else argv)
     machine = f"{cpu_name()}, torch threads {args.threads}, Python {platform.python_version()}"
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.picture:
+        print(f"written {draw(results, args.out / 'bev_readout.png')}")
+    results = {n: {k: v for k, v in r.items() if not k.startswith("_")} for n, r in results.items()}
     (args.out / "bev_readout.json").write_text(json.dumps({"command": command, "machine": machine,
                                                            "runs": results}, indent=1))
     md = args.out / "bev_readout.md"
