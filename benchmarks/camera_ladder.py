@@ -15,7 +15,8 @@ and validation frames):
 
 (``ipm_<world>_s4`` / ``gkt_<world>_s4``: the same with the image features at stride 4 instead of 16),
 (``lift_look`` / ``lift_relief``: the rich world's appearance on flat ground / its relief with the
-plain appearance), with ``<world>`` ``flat`` (flat ground, plain appearance) or ``rich`` (``data.relief=1``: grades,
+plain appearance), (``gkt_<world>_pix``: GKT at stride 4 plus the images' own pixels lifted by the
+fixed IPM at the lift rungs' 128 x 64 and read by a BEV-raster stem, ``model.lifting.pixel_grid``), with ``<world>`` ``flat`` (flat ground, plain appearance) or ``rich`` (``data.relief=1``: grades,
 hills, a road crown; ``Appearance.rich()``: poles, facades, vegetation, sun and shadows, fog,
 texture). Rig jitter and the resize / crop augmentation of ``camera_cpu.yaml`` are kept in every
 camera rung. The camera and lift rungs read their training samples from folders that
@@ -78,13 +79,20 @@ RUNGS = {
                     "learned features at stride 4, GKT lifting"),
     "ipm_flat_s4": ("flat", "camera", ["model.lifting.kind=ipm", "model.backbone.neck_stride=4"],
                     "learned features at stride 4, fixed IPM"),
+    # GKT at stride 4 plus the pixels' own fixed lift at the lift rungs' 128 x 64 (model.lifting.pixel_grid)
+    "gkt_flat_pix": ("flat", "camera", ["model.lifting.kind=gkt", "model.backbone.neck_stride=4",
+                                        "model.lifting.pixel_grid=[128,64]"],
+                     "GKT of stride-4 features + the pixels lifted at 128 x 64"),
+    "gkt_rich_pix": ("rich", "camera", ["model.lifting.kind=gkt", "model.backbone.neck_stride=4",
+                                        "model.lifting.pixel_grid=[128,64]"],
+                     "GKT of stride-4 features + the pixels lifted at 128 x 64"),
     "lift_look": ("look", "lift", [], "images lifted by the fixed IPM, raster path"),
     "lift_relief": ("relief", "lift", [], "images lifted by the fixed IPM, raster path"),
     "raster": (None, "raster", [], "the painted BEV raster"),
     "floor": (None, "raster", ["model.blind=true"], "input zeroed: the map prior alone"),
 }
 ORDER = ["floor", "raster", "lift_flat", "lift_look", "lift_relief", "lift_rich", "ipm_flat", "ipm_rich", "gkt_flat", "gkt_rich", "ipm_flat_s4",
-         "ipm_rich_s4", "gkt_flat_s4", "gkt_rich_s4"]
+         "ipm_rich_s4", "gkt_flat_s4", "gkt_rich_s4", "gkt_flat_pix", "gkt_rich_pix"]
 DEFAULT_RUNGS = ["gkt_rich", "gkt_flat", "ipm_rich", "ipm_flat", "lift_rich", "lift_flat", "raster", "floor"]
 CLASSES = ("divider", "ped_crossing", "boundary")
 BUDGET_KEYS = ("steps", "train_frames", "val_frames", "seed", "set", "recipe")
@@ -287,7 +295,8 @@ def _parse(argv):
     ap.add_argument("--rungs", nargs="+", default=DEFAULT_RUNGS, choices=list(RUNGS),
                     help="rungs to train (default: the eight of the ladder; also ipm_flat_s4, ipm_rich_s4, gkt_flat_s4, "
                          "gkt_rich_s4: the backbone's neck at stride 4 instead of 16; lift_look, lift_relief: the rich world's "
-                         "appearance on flat ground, its relief with the plain appearance)")
+                         "appearance on flat ground, its relief with the plain appearance; gkt_flat_pix, gkt_rich_pix: GKT at "
+                         "stride 4 plus the pixels lifted at 128 x 64, model.lifting.pixel_grid)")
     ap.add_argument("--jobs", type=int, default=1, help="rungs at once (separate processes, one thread each)")
     ap.add_argument("--aggregate", action="store_true", help="only aggregate the per-rung files")
     ap.add_argument("--no-render", action="store_true", help="do not render missing sample folders first")

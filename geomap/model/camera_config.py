@@ -134,6 +134,12 @@ class LiftingConfig(_DictMixin):
         num_points: SCA's learned samples per head and height.
         ffn_dims: feed-forward width of the GKT / SCA encoder layer.
         dropout: dropout of the GKT / SCA encoder layer.
+        pixel_grid: ``(H, W)`` of a second, parameter-free lifting of the normalized *pixels*
+            (the images themselves, not their features) onto a fine flat-ground BEV grid, read by
+            a BEV-raster stem (two stride-2 convolutions, resampled to ``bev_size``) and
+            concatenated with the lifted features before the BEV encoder: the camera ladder's
+            fixed-IPM lift inside the camera network. ``(0, 0)`` (the default): off. Each side
+            at least 16 (the stem's stride 4), at most 1024.
     """
 
     kind: str = "ipm"
@@ -143,6 +149,7 @@ class LiftingConfig(_DictMixin):
     num_points: int = 2
     ffn_dims: int = 128
     dropout: float = 0.0
+    pixel_grid: tuple[int, int] = (0, 0)
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731  (frozen dataclass)
@@ -158,3 +165,10 @@ class LiftingConfig(_DictMixin):
         _positive(self, ("num_heads", "num_points", "ffn_dims"))
         if not 0.0 <= float(self.dropout) < 1.0:
             raise ValueError(f"lifting.dropout: expected a value in [0, 1), got {self.dropout!r}")
+        grid = self.pixel_grid
+        ok = isinstance(grid, (tuple, list)) and len(grid) == 2 and all(
+            isinstance(v, int) and not isinstance(v, bool) for v in grid)
+        if not ok or not (tuple(grid) == (0, 0) or all(16 <= v <= 1024 for v in grid)):
+            raise ValueError(f"lifting.pixel_grid: expected (0, 0) (off) or (H, W) with 16 <= H, W <= 1024, "
+                             f"got {grid!r}")
+        set_("pixel_grid", tuple(grid))

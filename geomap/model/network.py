@@ -126,11 +126,19 @@ class MapVRNet(nn.Module):
         self.cfg = cfg
         D = cfg.embed_dims
         self.backbone = None
+        self.pixel_lifter = self.pixel_stem = None  # the pixels' own fixed lift (camera: lifting.pixel_grid)
         if cfg.input in ("camera", "fusion"):
             self.backbone, self.neck, self.lifter = _camera_modules(cfg)
             self.register_buffer("image_mean", torch.tensor(cfg.image_mean).view(1, -1, 1, 1), persistent=False)
             self.register_buffer("image_std", torch.tensor(cfg.image_std).view(1, -1, 1, 1), persistent=False)
-            self.bev_encoder = BEVEncoder(D + 1, D, cfg.bev_encoder_blocks)
+            if cfg.lifting.pixel_grid != (0, 0):
+                from geomap.bev import FeatureLifter
+                from geomap.render.canvas import Canvas
+
+                self.pixel_lifter = FeatureLifter(Canvas(cfg.x_range, cfg.y_range, *cfg.lifting.pixel_grid))
+                self.pixel_stem = BEVRasterStem(cfg.image_channels + 1, cfg.bev_stem_channels, cfg.bev_size)
+            extra = 0 if self.pixel_stem is None else cfg.bev_stem_channels
+            self.bev_encoder = BEVEncoder(D + 1 + extra, D, cfg.bev_encoder_blocks)
         elif cfg.input == "bev":
             self.stem = BEVRasterStem(cfg.bev_in_channels, cfg.bev_stem_channels, cfg.bev_size)
             self.bev_encoder = BEVEncoder(cfg.bev_stem_channels, D, cfg.bev_encoder_blocks)
@@ -181,6 +189,16 @@ class MapVRNet(nn.Module):
         feats = self.neck(self.backbone(x))
         return feats.view(B, C, *feats.shape[1:])
 
+    def pixel_bev(self, images: torch.Tensor, intrinsics: torch.Tensor, cam_to_ego: torch.Tensor) -> torch.Tensor:
+        """The normalized images ``(B, C, 3, h, w)`` lifted onto the flat ground at
+        ``lifting.pixel_grid``: ``(B, 3 + 1, Hp, Wp)``, the pixels' mean over the cameras that see
+        each cell plus that coverage (0 / 1). Only with ``lifting.pixel_grid`` set."""
+        if self.pixel_lifter is None:
+            raise ValueError("pixel_bev: model.lifting.pixel_grid is (0, 0) (off)")
+        x = (images - self.image_mean.to(images.dtype)[None]) / self.image_std.to(images.dtype)[None]
+        pix, cov = self.pixel_lifter(x, intrinsics.to(x.dtype), cam_to_ego.to(x.dtype), tuple(images.shape[-2:]))
+        return torch.cat([pix, cov.to(pix.dtype)], 1)
+
     def dense_outputs(self, feats: torch.Tensor) -> dict:
         """The dense camera heads' outputs of image features ``(B, C, D, h', w')``:
         ``"pv_seg"`` ``(B, C, num_classes, h', w')`` with ``cfg.aux_pv``, ``"depth_logits"``
@@ -228,7 +246,10 @@ class MapVRNet(nn.Module):
                              f"(B, C) = {(B, C)} as images {tuple(images.shape)}")
         feats = self.image_features(images)
         bev, coverage = self.lifter(feats, K.to(feats.dtype), T.to(feats.dtype), (h, w))
-        bev = self.bev_encoder(torch.cat([bev, coverage.to(bev.dtype)], 1))
+        parts = [bev, coverage.to(bev.dtype)]
+        if self.pixel_stem is not None:  # the pixels' own fixed lift, read by a BEV-raster stem
+            parts.append(self.pixel_stem(self.pixel_bev(images, K, T)).to(bev.dtype))
+        bev = self.bev_encoder(torch.cat(parts, 1))
         bev = bev if self.fuser is None else self.fuser(bev, self.lidar_bev(inputs).to(bev.dtype))
         return bev, self.dense_outputs(feats)
 
