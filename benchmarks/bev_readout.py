@@ -69,10 +69,8 @@ def readout_run(run: Path, *, train_samples: int, val_frames: int, steps: int) -
     val_f, val_m = collect_bev(tr.net, val_set, range(len(val_set)), tr.classes)
     torch.manual_seed(0)
     res = readout_scores(train_f, train_m, val_f, val_m, steps=steps)
-    from geomap.engine.readout import fit_readout
-
-    first = torch.sigmoid(fit_readout(train_f, train_m, steps=steps)(val_f[:1].float()))[0]  # the picture's frame
-    names = [tr.classes.name(c) for c in range(tr.classes.num_classes)]
+    first = res["val_prob"][0]  # the picture's frame
+    names = list(tr.classes.names)
     out = {"readout_ap": {"mean": 100 * res["mean_ap"], **{k: 100 * v for k, v in zip(names, res["ap"])}},
            "prior_ap": {"mean": 100 * res["mean_prior_ap"], **{k: 100 * v for k, v in zip(names, res["prior_ap"])}},
            "train_samples": n, "val_frames": len(val_set), "bev_size": list(train_f.shape[-2:]),

@@ -180,9 +180,15 @@ def readout_scores(train_feats, train_masks, val_feats, val_masks, *, steps: int
     """Fit the readout on the training features and score it on the validation ones, with and
     without the features (the prior alone: the same fit on zeroed features).
 
+    Args:
+        train_feats, train_masks: ``(N, D, H, W)`` features and ``(N, C, H, W)`` masks to fit on.
+        val_feats, val_masks: ``(M, D, H, W)`` and ``(M, C, H, W)`` to score on.
+        steps: :func:`fit_readout`'s steps (both fits).
+
     Returns:
         ``{"ap", "prior_ap"}``: ``C`` per-class per-pixel APs in ``[0, 1]`` (NaN: no positives),
-        ``{"mean_ap", "mean_prior_ap"}``: their means over the classes with positives.
+        ``{"mean_ap", "mean_prior_ap"}``: their means over the classes with positives,
+        ``"val_prob"``: the fitted readout's ``(M, C, H, W)`` probabilities on the validation features.
 
     Example:
         >>> g = torch.Generator().manual_seed(1)
@@ -195,7 +201,9 @@ def readout_scores(train_feats, train_masks, val_feats, val_masks, *, steps: int
     _check(val_feats, val_masks, "val_feats")
     r = fit_readout(train_feats, train_masks, steps=steps)
     prior = fit_readout(torch.zeros_like(train_feats[:, :1]), train_masks, steps=steps)
-    ap = pixel_ap(r(val_feats.float()), val_masks)
+    logits = r(val_feats.float())
+    ap = pixel_ap(logits, val_masks)
     prior_ap = pixel_ap(prior(torch.zeros_like(val_feats[:, :1]).float()), val_masks)
     return {"ap": [float(v) for v in ap], "prior_ap": [float(v) for v in prior_ap],
-            "mean_ap": float(ap.nanmean()), "mean_prior_ap": float(prior_ap.nanmean())}
+            "mean_ap": float(ap.nanmean()), "mean_prior_ap": float(prior_ap.nanmean()),
+            "val_prob": torch.sigmoid(logits)}

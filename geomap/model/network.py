@@ -180,24 +180,33 @@ class MapVRNet(nn.Module):
         ``cfg.blind`` the input tensors are zeroed first, see :func:`blind_inputs`)."""
         return self._features(inputs)[0]
 
+    def _normalized(self, images: torch.Tensor) -> torch.Tensor:
+        """Camera images ``(B, C, 3, h, w)`` in ``[0, 1]`` less ``image_mean``, over ``image_std``."""
+        return (images - self.image_mean.to(images.dtype)[None]) / self.image_std.to(images.dtype)[None]
+
+    def _encoded(self, x: torch.Tensor) -> torch.Tensor:
+        """Backbone + neck of normalized images ``(B, C, 3, h, w)``: ``(B, C, D, h', w')``."""
+        B, C = x.shape[:2]
+        feats = self.neck(self.backbone(x.flatten(0, 1)))
+        return feats.view(B, C, *feats.shape[1:])
+
+    def _pixels_lifted(self, x: torch.Tensor, intrinsics: torch.Tensor, cam_to_ego: torch.Tensor) -> torch.Tensor:
+        """:meth:`pixel_bev` of already normalized images."""
+        if self.pixel_lifter is None:
+            raise ValueError("pixel_bev: model.lifting.pixel_grid is (0, 0) (off)")
+        pix, cov = self.pixel_lifter(x, intrinsics.to(x.dtype), cam_to_ego.to(x.dtype), tuple(x.shape[-2:]))
+        return torch.cat([pix, cov.to(pix.dtype)], 1)
+
     def image_features(self, images: torch.Tensor) -> torch.Tensor:
         """The neck's features ``(B, C, D, h', w')`` of camera images ``(B, C, 3, h, w)`` in
         ``[0, 1]`` (normalized here; stride ``cfg.backbone.neck_stride``)."""
-        B, C = images.shape[:2]
-        x = images.flatten(0, 1)
-        x = (x - self.image_mean.to(x.dtype)) / self.image_std.to(x.dtype)
-        feats = self.neck(self.backbone(x))
-        return feats.view(B, C, *feats.shape[1:])
+        return self._encoded(self._normalized(images))
 
     def pixel_bev(self, images: torch.Tensor, intrinsics: torch.Tensor, cam_to_ego: torch.Tensor) -> torch.Tensor:
         """The normalized images ``(B, C, 3, h, w)`` lifted onto the flat ground at
         ``lifting.pixel_grid``: ``(B, 3 + 1, Hp, Wp)``, the pixels' mean over the cameras that see
         each cell plus that coverage (0 / 1). Only with ``lifting.pixel_grid`` set."""
-        if self.pixel_lifter is None:
-            raise ValueError("pixel_bev: model.lifting.pixel_grid is (0, 0) (off)")
-        x = (images - self.image_mean.to(images.dtype)[None]) / self.image_std.to(images.dtype)[None]
-        pix, cov = self.pixel_lifter(x, intrinsics.to(x.dtype), cam_to_ego.to(x.dtype), tuple(images.shape[-2:]))
-        return torch.cat([pix, cov.to(pix.dtype)], 1)
+        return self._pixels_lifted(self._normalized(images), intrinsics, cam_to_ego)
 
     def dense_outputs(self, feats: torch.Tensor) -> dict:
         """The dense camera heads' outputs of image features ``(B, C, D, h', w')``:
@@ -244,11 +253,12 @@ class MapVRNet(nn.Module):
         if tuple(K.shape[:2]) != (B, C) or tuple(T.shape[:2]) != (B, C):
             raise ValueError(f"inputs: intrinsics {tuple(K.shape)} and cam_to_ego {tuple(T.shape)} must have "
                              f"(B, C) = {(B, C)} as images {tuple(images.shape)}")
-        feats = self.image_features(images)
+        x = self._normalized(images)  # once, for the features and the pixels' own lift
+        feats = self._encoded(x)
         bev, coverage = self.lifter(feats, K.to(feats.dtype), T.to(feats.dtype), (h, w))
         parts = [bev, coverage.to(bev.dtype)]
         if self.pixel_stem is not None:  # the pixels' own fixed lift, read by a BEV-raster stem
-            parts.append(self.pixel_stem(self.pixel_bev(images, K, T)).to(bev.dtype))
+            parts.append(self.pixel_stem(self._pixels_lifted(x, K, T)).to(bev.dtype))
         bev = self.bev_encoder(torch.cat(parts, 1))
         bev = bev if self.fuser is None else self.fuser(bev, self.lidar_bev(inputs).to(bev.dtype))
         return bev, self.dense_outputs(feats)
