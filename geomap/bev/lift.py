@@ -323,14 +323,16 @@ class FeatureLifter(nn.Module):
         return torch.cat([xy.expand(len(self.heights), -1, -1, -1),
                           z[:, None, None, None].expand(-1, hh, ww, 1)], dim=-1)
 
-    def sampling_grid(self, intrinsics: torch.Tensor, cam_to_ego: torch.Tensor, image_size: tuple[int, int]
-                      ) -> tuple[torch.Tensor, torch.Tensor]:
+    def sampling_grid(self, intrinsics: torch.Tensor, cam_to_ego: torch.Tensor, image_size: tuple[int, int],
+                      surface: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Normalized sample locations and validity of every grid point in every camera.
 
         Args:
             intrinsics: ``(B, C, 3, 3)`` for ``image_size``.
             cam_to_ego: ``(B, C, 4, 4)`` camera -> geomap ego.
             image_size: ``(h, w)``.
+            surface: optional ``(B, H, W)`` ground height (m) of every BEV cell of every sample;
+                it replaces ``heights`` (one sample point per cell, ``Z = 1``).
 
         Returns:
             ``grid`` ``(B, C, Z, H, W, 2)`` in ``[-1, 1]`` where valid (0 elsewhere) and
@@ -338,11 +340,17 @@ class FeatureLifter(nn.Module):
         """
         h, w = image_size
         b, c = intrinsics.shape[:2]
-        pts = self.grid_points(intrinsics.dtype, intrinsics.device).reshape(-1, 3)  # (P, 3)
         r = cam_to_ego[..., :3, :3]
         t = cam_to_ego[..., :3, 3]
+        if surface is None:
+            pts = self.grid_points(intrinsics.dtype, intrinsics.device).reshape(1, 1, -1, 3)  # (1, 1, P, 3)
+            z_n = len(self.heights)
+        else:
+            xy = self.canvas.pixel_centres(dtype=intrinsics.dtype, device=intrinsics.device)
+            pts = torch.cat([xy.expand(b, -1, -1, -1), surface.to(intrinsics.dtype)[..., None]], -1)
+            pts, z_n = pts.reshape(b, 1, -1, 3), 1
         # ego -> camera: R^T (p - t)
-        cam = torch.einsum("bcji,bcpj->bcpi", r, pts[None, None] - t[:, :, None, :])  # (B, C, P, 3)
+        cam = torch.einsum("bcji,bcpj->bcpi", r, pts - t[:, :, None, :])  # (B, C, P, 3)
         z = cam[..., 2]
         front = z > self.near
         zs = torch.where(front, z, torch.ones_like(z))
@@ -353,11 +361,10 @@ class FeatureLifter(nn.Module):
         valid = front & (gx.abs() <= 1.0) & (gy.abs() <= 1.0)
         grid = torch.where(valid[..., None], grid, torch.zeros_like(grid))
         hh, ww = self.canvas.size
-        z_n = len(self.heights)
         return grid.reshape(b, c, z_n, hh, ww, 2), valid.reshape(b, c, z_n, hh, ww)
 
     def forward(self, features: torch.Tensor, intrinsics: torch.Tensor, cam_to_ego: torch.Tensor,
-                image_size: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+                image_size: tuple[int, int], surface: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Lift ``features`` onto the BEV grid.
 
         Args:
@@ -365,15 +372,39 @@ class FeatureLifter(nn.Module):
             intrinsics: ``(B, C, 3, 3)`` intrinsics for images of ``image_size``.
             cam_to_ego: ``(B, C, 4, 4)`` camera -> geomap ego transforms.
             image_size: ``(h, w)`` of the images the intrinsics refer to.
+            surface: optional ``(B, H, W)`` ground height (m, ego frame) of every BEV cell: the
+                features are sampled where each cell's point on that surface projects, instead
+                of at the planes of ``heights`` (a lift that knows the ground; differentiable
+                in ``surface`` too).
 
         Returns:
             ``bev`` ``(B, F, H, W)`` (masked mean, 0 where unseen) and ``coverage``
             ``(B, 1, H, W)`` in ``{0, 1}`` (seen by at least one camera at one height).
+
+        Raises:
+            ValueError: ``surface`` not ``(B, H, W)`` of the canvas, or not finite.
+
+        Example:
+            >>> rig = CameraRig.nuscenes((32, 56))
+            >>> lifter = FeatureLifter(Canvas(height=20, width=10))
+            >>> feats, K, T = torch.rand(1, 6, 3, 32, 56), rig.intrinsics[None], rig.cam_to_ego[None]
+            >>> flat = lifter(feats, K, T, rig.image_size)[0]
+            >>> same = lifter(feats, K, T, rig.image_size, surface=torch.zeros(1, 20, 10))[0]
+            >>> bool(torch.allclose(flat, same, atol=1e-6))
+            True
         """
         k, tr, image_size = check_lift_inputs(features, intrinsics, cam_to_ego, image_size)
         b, c, f = features.shape[:3]
-        grid, valid = self.sampling_grid(k, tr, image_size)
-        z_n = len(self.heights)
+        if surface is not None:
+            if not isinstance(surface, torch.Tensor):
+                raise TypeError(f"surface: expected a tensor (B, H, W), got {type(surface).__name__}")
+            if tuple(surface.shape) != (b, *self.canvas.size):
+                raise ValueError(f"surface: expected shape {(b, *self.canvas.size)} (B, H, W) of the canvas, "
+                                 f"got {tuple(surface.shape)}")
+            if not bool(torch.isfinite(surface).all()):
+                raise ValueError("surface: expected finite heights, got NaN or inf")
+        grid, valid = self.sampling_grid(k, tr, image_size, surface)
+        z_n = grid.shape[2]
         hh, ww = self.canvas.size
         wgt = valid.to(features.dtype)  # (B, C, Z, H, W)
         # one grid_sample per camera (batched over samples and heights): the (B, F, Z, H, W)

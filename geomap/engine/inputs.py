@@ -191,7 +191,7 @@ class InputBuilder:
 
     def __init__(self, option: str, canvas, *, noise=None, image_size=(96, 160), classes: ClassTable = DEFAULT_CLASSES,
                  lidar=None, image_scale=(1.0, 1.0), rig_jitter=(0.0, 0.0), relief: float = 0.0,
-                 appearance=None):
+                 appearance=None, ground_height: bool = False):
         if option not in self.OPTIONS:
             raise ValueError(f"option: expected one of {list(self.OPTIONS)}, got {option!r}")
         self.option = option
@@ -211,6 +211,9 @@ class InputBuilder:
         self._rig = None
         self.lidar = lidar
         self.appearance = appearance
+        if not isinstance(ground_height, (bool, np.bool_)):
+            raise TypeError(f"ground_height: expected a bool, got {ground_height!r}")
+        self.ground_height = bool(ground_height)
 
     @classmethod
     def from_config(cls, cfg) -> "InputBuilder":
@@ -223,7 +226,8 @@ class InputBuilder:
         """
         return cls(cfg.data.input, cfg.canvas(), noise=cfg.data.noise, image_size=cfg.data.image_size,
                    classes=cfg.class_table(), lidar=cfg.lidar_config(), image_scale=cfg.data.image_scale,
-                   rig_jitter=cfg.data.rig_jitter, relief=cfg.data.relief, appearance=cfg.appearance_config())
+                   rig_jitter=cfg.data.rig_jitter, relief=cfg.data.relief, appearance=cfg.appearance_config(),
+                   ground_height=cfg.model_config().lifting.pixel_surface == "truth")
 
     @property
     def rig(self):
@@ -233,6 +237,31 @@ class InputBuilder:
 
             self._rig = CameraRig.nuscenes(image_size=self.image_size)
         return self._rig
+
+    def ground_heights(self, frame, seed: int) -> torch.Tensor:
+        """``(H, W)`` float32 height (m, ego frame) of the road surface under every cell of
+        :attr:`canvas` in the synthetic world of ``(frame, seed)``: the scene's relief
+        (:meth:`geomap.sim.GroundRelief.from_seed` of the builder's ``relief``, 0 at the ego
+        origin; the raised sidewalks are not the road's), zeros on flat ground and for a real
+        sample (its ground is not known here). The input ``ground_height`` of a sample when the
+        builder was made with ``ground_height=True``.
+
+        Example:
+            >>> from geomap.data import MapFrame
+            >>> from geomap.render import Canvas
+            >>> b = InputBuilder("camera", Canvas().resized(8, 4), relief=1.0)
+            >>> h = b.ground_heights(MapFrame(), seed=3)
+            >>> h.shape, float(InputBuilder("camera", Canvas().resized(8, 4)).ground_heights(MapFrame(), 3).abs().max())
+            (torch.Size([8, 4]), 0.0)
+        """
+        from geomap.data.samples import CameraSample
+        from geomap.sim import GroundRelief
+
+        hh, ww = self.canvas.size
+        if self.relief == 0 or CameraSample.has_sample(frame):
+            return torch.zeros(hh, ww)
+        relief = GroundRelief.from_seed(int(seed) % (2 ** 31), self.relief)  # the scene's (make_scene)
+        return relief.height(self.canvas.pixel_centres(dtype=torch.float64)).float()
 
     def without_augmentation(self) -> "InputBuilder":
         """The same builder without the training augmentation (``image_scale``), for evaluation."""
@@ -320,6 +349,8 @@ class InputBuilder:
             out.update(self._camera_sample(frame, seed, scene, views))
         if self.option in ("lidar", "fusion"):
             out["points"] = torch.from_numpy(self._sweep(frame, scene))
+        if self.ground_height and self.option in ("camera", "fusion"):
+            out["ground_height"] = self.ground_heights(frame, seed)
         return out
 
     def _sweep(self, frame, scene) -> np.ndarray:

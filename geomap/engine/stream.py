@@ -99,8 +99,16 @@ class TrainSamples(Dataset):
             item.update(dense)
             return item
         item["input"] = self.builder.sample(item["frame"], sample_seed(self.seed, k)) if self.inputs is None \
-            else self.inputs[i]
+            else with_ground_height(self.builder, item["frame"], self.inputs, i, self.inputs[i])
         return item
+
+
+def with_ground_height(builder: InputBuilder, frame, rendered, i: int, inputs: dict) -> dict:
+    """A rendered sample's inputs plus ``ground_height`` (recomputed from its seed) when the
+    builder asks for it (:meth:`InputBuilder.ground_heights`; a rendered folder does not store it)."""
+    if not builder.ground_height or "images" not in inputs:
+        return inputs
+    return {**inputs, "ground_height": builder.ground_heights(frame, rendered.seed(i))}
 
 
 def dense_truth(builder: InputBuilder, frame, seed: int, stride: int, *, rendered=None) -> tuple[dict, dict]:
@@ -140,7 +148,7 @@ def dense_truth(builder: InputBuilder, frame, seed: int, stride: int, *, rendere
     if rendered is not None:
         ds, i = rendered
         rec = ds.get(i, truth=True)
-        inputs = {k: v for k, v in rec.items() if k not in ("depth", "pv_mask")}
+        inputs = with_ground_height(builder, frame, ds, i, {k: v for k, v in rec.items() if k not in ("depth", "pv_mask")})
         if "pv_mask" in rec:
             truth, crop = {"depth": rec["depth"], "pv_mask": rec["pv_mask"]}, builder.augmentation(ds.seed(i))[1]
     else:

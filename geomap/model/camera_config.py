@@ -121,6 +121,10 @@ class BackboneConfig(_DictMixin):
                 raise TypeError(f"backbone.{name}: expected a path string or None, got {type(v).__name__}")
 
 
+PIXEL_SURFACES = ("flat", "truth")
+"""The grounds :attr:`LiftingConfig.pixel_surface` lifts the pixels onto."""
+
+
 @dataclass(frozen=True)
 class LiftingConfig(_DictMixin):
     """Camera -> BEV lifting.
@@ -140,6 +144,10 @@ class LiftingConfig(_DictMixin):
             concatenated with the lifted features before the BEV encoder: the camera ladder's
             fixed-IPM lift inside the camera network. ``(0, 0)`` (the default): off. Each side
             at least 16 (the stem's stride 4), at most 1024.
+        pixel_surface: the ground the pixels are lifted onto: ``"flat"`` (the default: the
+            plane ``z = 0`` of the ego frame) or ``"truth"`` (each cell at its own ground height,
+            the input ``ground_height`` ``(B, Hg, Wg)`` resampled to ``pixel_grid``: the synthetic
+            world's relief, an oracle that shows what a lift that knows the ground gives).
     """
 
     kind: str = "ipm"
@@ -150,6 +158,7 @@ class LiftingConfig(_DictMixin):
     ffn_dims: int = 128
     dropout: float = 0.0
     pixel_grid: tuple[int, int] = (0, 0)
+    pixel_surface: str = "flat"
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731  (frozen dataclass)
@@ -172,3 +181,7 @@ class LiftingConfig(_DictMixin):
             raise ValueError(f"lifting.pixel_grid: expected (0, 0) (off) or (H, W) with 16 <= H, W <= 1024, "
                              f"got {grid!r}")
         set_("pixel_grid", tuple(grid))
+        _choice(self.pixel_surface, "lifting.pixel_surface", PIXEL_SURFACES)
+        if self.pixel_surface != "flat" and tuple(grid) == (0, 0):
+            raise ValueError(f"lifting.pixel_surface: {self.pixel_surface!r} needs the pixel lift "
+                             f"(lifting.pixel_grid), which is (0, 0) (off)")

@@ -31,6 +31,7 @@ from typing import Mapping
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from .backbone import FPNNeck, ResNetBackbone, load_backbone_weights
 from .bev_encoder import BEVEncoder, BEVRasterStem
@@ -76,7 +77,7 @@ def _camera_modules(cfg: ModelConfig) -> tuple[nn.Module, nn.Module, nn.Module]:
     return backbone, neck, lifter
 
 
-BLIND_KEYS = ("bev", "images", "points")
+BLIND_KEYS = ("bev", "images", "points", "ground_height")
 """The input tensors that :func:`blind_inputs` zeroes (the calibration and point counts are kept)."""
 
 
@@ -190,11 +191,26 @@ class MapVRNet(nn.Module):
         feats = self.neck(self.backbone(x.flatten(0, 1)))
         return feats.view(B, C, *feats.shape[1:])
 
-    def _pixels_lifted(self, x: torch.Tensor, intrinsics: torch.Tensor, cam_to_ego: torch.Tensor) -> torch.Tensor:
+    def _pixels_lifted(self, x: torch.Tensor, intrinsics: torch.Tensor, cam_to_ego: torch.Tensor,
+                       ground_height: torch.Tensor | None = None) -> torch.Tensor:
         """:meth:`pixel_bev` of already normalized images."""
         if self.pixel_lifter is None:
             raise ValueError("pixel_bev: model.lifting.pixel_grid is (0, 0) (off)")
-        pix, cov = self.pixel_lifter(x, intrinsics.to(x.dtype), cam_to_ego.to(x.dtype), tuple(x.shape[-2:]))
+        surface = None
+        if self.cfg.lifting.pixel_surface == "truth":
+            if ground_height is None:
+                raise ValueError("inputs: model.lifting.pixel_surface='truth' lifts the pixels onto the input "
+                                 "'ground_height' (B, Hg, Wg), which is missing (InputBuilder(ground_height=True))")
+            _check_tensor(ground_height, "ground_height", 3, f"({x.shape[0]}, Hg, Wg)")
+            if ground_height.shape[0] != x.shape[0]:
+                raise ValueError(f"inputs['ground_height']: expected shape ({x.shape[0]}, Hg, Wg), "
+                                 f"got shape {tuple(ground_height.shape)}")
+            surface = ground_height.to(x.dtype)
+            if tuple(surface.shape[1:]) != tuple(self.cfg.lifting.pixel_grid):  # resampled over the same range
+                surface = F.interpolate(surface[:, None], size=self.cfg.lifting.pixel_grid, mode="bilinear",
+                                        align_corners=False)[:, 0]
+        pix, cov = self.pixel_lifter(x, intrinsics.to(x.dtype), cam_to_ego.to(x.dtype), tuple(x.shape[-2:]),
+                                     surface=surface)
         return torch.cat([pix, cov.to(pix.dtype)], 1)
 
     def image_features(self, images: torch.Tensor) -> torch.Tensor:
@@ -202,11 +218,14 @@ class MapVRNet(nn.Module):
         ``[0, 1]`` (normalized here; stride ``cfg.backbone.neck_stride``)."""
         return self._encoded(self._normalized(images))
 
-    def pixel_bev(self, images: torch.Tensor, intrinsics: torch.Tensor, cam_to_ego: torch.Tensor) -> torch.Tensor:
-        """The normalized images ``(B, C, 3, h, w)`` lifted onto the flat ground at
+    def pixel_bev(self, images: torch.Tensor, intrinsics: torch.Tensor, cam_to_ego: torch.Tensor,
+                  ground_height: torch.Tensor | None = None) -> torch.Tensor:
+        """The normalized images ``(B, C, 3, h, w)`` lifted onto the ground at
         ``lifting.pixel_grid``: ``(B, 3 + 1, Hp, Wp)``, the pixels' mean over the cameras that see
-        each cell plus that coverage (0 / 1). Only with ``lifting.pixel_grid`` set."""
-        return self._pixels_lifted(self._normalized(images), intrinsics, cam_to_ego)
+        each cell plus that coverage (0 / 1). Only with ``lifting.pixel_grid`` set. The ground is
+        the plane ``z = 0``, or with ``lifting.pixel_surface='truth'`` the heights
+        ``ground_height`` ``(B, Hg, Wg)`` (bilinearly resampled to the grid)."""
+        return self._pixels_lifted(self._normalized(images), intrinsics, cam_to_ego, ground_height)
 
     def dense_outputs(self, feats: torch.Tensor) -> dict:
         """The dense camera heads' outputs of image features ``(B, C, D, h', w')``:
@@ -258,7 +277,7 @@ class MapVRNet(nn.Module):
         bev, coverage = self.lifter(feats, K.to(feats.dtype), T.to(feats.dtype), (h, w))
         parts = [bev, coverage.to(bev.dtype)]
         if self.pixel_stem is not None:  # the pixels' own fixed lift, read by a BEV-raster stem
-            parts.append(self.pixel_stem(self._pixels_lifted(x, K, T)).to(bev.dtype))
+            parts.append(self.pixel_stem(self._pixels_lifted(x, K, T, inputs.get("ground_height"))).to(bev.dtype))
         bev = self.bev_encoder(torch.cat(parts, 1))
         bev = bev if self.fuser is None else self.fuser(bev, self.lidar_bev(inputs).to(bev.dtype))
         return bev, self.dense_outputs(feats)

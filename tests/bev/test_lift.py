@@ -310,3 +310,70 @@ class TestFeatureLifter:
             FeatureLifter(Canvas(), heights=())
         with pytest.raises(TypeError, match="canvas"):
             FeatureLifter((10, 10))
+
+
+def reference_surface_lift(features, intrinsics, cam_to_ego, image_size, canvas, surface):
+    """:func:`reference_feature_lift` with one point per cell at that sample's own ground height."""
+    b, c, f, hf, wf = features.shape
+    h, w = image_size
+    out = torch.zeros(b, f, *canvas.size, dtype=features.dtype)
+    cnt = torch.zeros(b, 1, *canvas.size, dtype=features.dtype)
+    xy = canvas.pixel_centres(dtype=features.dtype).reshape(-1, 2)
+    for bi in range(b):
+        rig = CameraRig([f"c{k}" for k in range(c)], intrinsics[bi], cam_to_ego[bi], image_size)
+        uv, valid = rig.project(torch.cat([xy, surface[bi].reshape(-1, 1)], 1))
+        for ci in range(c):
+            fu = (uv[ci, :, 0] + 0.5) * wf / w - 0.5
+            fv = (uv[ci, :, 1] + 0.5) * hf / h - 0.5
+            out[bi] += (bilinear_border(features[bi, ci], fu, fv) * valid[ci]).reshape(f, *canvas.size)
+            cnt[bi, 0] += valid[ci].reshape(canvas.size).to(features.dtype)
+    return out / cnt.clamp(min=1), (cnt > 0).to(features.dtype)
+
+
+class TestSurfaceLift:
+    """FeatureLifter(..., surface=): every cell sampled at its own ground height."""
+
+    def test_against_reference(self):
+        torch.manual_seed(4)
+        intr, ext, size = two_sample_batch()
+        canvas = Canvas(height=30, width=16)
+        feats = torch.rand(2, 6, 5, size[0] // 4, size[1] // 4, dtype=torch.float64)
+        surface = 0.8 * torch.rand(2, 30, 16, dtype=torch.float64) - 0.4
+        bev, cov = FeatureLifter(canvas)(feats, intr, ext, size, surface=surface)
+        ref, ref_cov = reference_surface_lift(feats, intr, ext, size, canvas, surface)
+        torch.testing.assert_close(cov, ref_cov)
+        torch.testing.assert_close(bev, ref, atol=1e-9, rtol=0)
+        # a non-flat surface samples other image points than the flat ground
+        flat, _ = FeatureLifter(canvas)(feats, intr, ext, size)
+        assert float((bev - flat).abs().max()) > 0.05
+
+    def test_constant_surface_is_that_plane(self):
+        torch.manual_seed(5)
+        intr, ext, size = two_sample_batch()
+        canvas = Canvas(height=12, width=6)
+        feats = torch.rand(2, 6, 3, size[0], size[1], dtype=torch.float64)
+        got = FeatureLifter(canvas)(feats, intr, ext, size, surface=torch.full((2, 12, 6), 0.7, dtype=torch.float64))
+        want = FeatureLifter(canvas, heights=(0.7,))(feats, intr, ext, size)
+        torch.testing.assert_close(got[0], want[0], atol=1e-12, rtol=0)
+        torch.testing.assert_close(got[1], want[1])
+
+    def test_gradcheck_features_and_surface(self):
+        torch.manual_seed(6)
+        intr, ext, size = two_sample_batch()
+        canvas = Canvas(height=6, width=4)
+        lifter = FeatureLifter(canvas)
+        feats = torch.rand(2, 6, 2, 4, 7, dtype=torch.float64, requires_grad=True)
+        # heights away from where a sample point crosses a feature-cell centre (bilinear kinks)
+        surface = (0.3 * torch.rand(2, 6, 4, dtype=torch.float64) + 0.1).requires_grad_(True)
+        assert torch.autograd.gradcheck(lambda x, z: lifter(x, intr, ext, size, surface=z)[0], (feats, surface))
+
+    def test_errors(self):
+        rig = CameraRig.nuscenes((32, 56))
+        lifter = FeatureLifter(Canvas(height=8, width=4))
+        k, t, f = rig.intrinsics[None], rig.cam_to_ego[None], torch.rand(1, 6, 3, 8, 14)
+        with pytest.raises(ValueError, match=r"surface: expected shape \(1, 8, 4\) \(B, H, W\) of the canvas, got \(1, 4, 8\)"):
+            lifter(f, k, t, (32, 56), surface=torch.zeros(1, 4, 8))
+        with pytest.raises(ValueError, match="surface: expected finite heights"):
+            lifter(f, k, t, (32, 56), surface=torch.full((1, 8, 4), float("nan")))
+        with pytest.raises(TypeError, match="surface: expected a tensor"):
+            lifter(f, k, t, (32, 56), surface=0.5)
