@@ -2,7 +2,9 @@
 
 The ladder's lift rungs feed the camera views, lifted onto flat ground by the fixed IPM, to the
 raster path; on the flat world that maps (AP_Chamfer 13.7), on the rich world's halves (its look on
-flat ground, its relief with the plain look) it does not (4.0 / 3.7). That is either information the
+flat ground, its relief with the plain look) it does not (4.0 / 3.7). ``pix_rich`` / ``pixz_rich``:
+the rich camera rung's own images lifted here onto the flat ground / onto the true ground (the
+relief's heights, ``FeatureLifter(surface=)``): what a lift that knows the ground gives back. That is either information the
 lift loses (the relief moves the markings off their flat-ground cells; facades, shadows and fog
 cover them) or learning that the network does not do with information that is there. This
 script measures the first without any network: the BEV readout
@@ -31,6 +33,11 @@ sys.path.insert(0, str(ROOT))  # this checkout's geomap (a worktree's), not the 
 from _machine import cpu_name  # noqa: E402
 
 WORLD_NAMES = ("flat", "look", "relief", "rich")
+# the camera rungs' images (their rendered folders, with the training resize / crop), lifted here:
+# name -> (the ladder rung whose samples they are, the ground they are lifted onto)
+CAMERA_INPUTS = {"pix_rich": ("gkt_rich_pixz", "flat"), "pixz_rich": ("gkt_rich_pixz", "truth")}
+LIFT_GRID = (128, 64)
+ALL_INPUTS = ["raster", *WORLD_NAMES, *CAMERA_INPUTS]
 
 
 def lift_features(image, grid):
@@ -58,9 +65,21 @@ def lift_features(image, grid):
     return torch.cat([F.unfold(x, 3, padding=1).view(x.shape[0], -1, hb, wb) for x in (coarse, fine)], 1)
 
 
-def collect_inputs(samples, indices, classes, grid, key):
-    """``(features, masks)`` of sample-set items: :func:`lift_features` of the input ``key`` and the
-    ground truth's BEV masks at ``grid`` (:func:`geomap.model._targets.bev_seg_targets`)."""
+def lifted(inputs: dict, lifter=None, surface: bool = False):
+    """The BEV image of a batch: the lift / raster rungs' ``bev`` input, or (camera inputs) the
+    images lifted by ``lifter`` (:class:`geomap.bev.FeatureLifter`) onto the flat ground or, with
+    ``surface``, onto the true ground ``inputs["ground_height"]``."""
+    if lifter is None:
+        return inputs["bev"].float()
+    im = inputs["images"].float()
+    return lifter(im, inputs["intrinsics"], inputs["cam_to_ego"], tuple(im.shape[-2:]),
+                  surface=inputs["ground_height"] if surface else None)[0]
+
+
+def collect_inputs(samples, indices, classes, grid, lifter=None, surface=False):
+    """``(features, masks)`` of sample-set items: :func:`lift_features` of their BEV image
+    (:func:`lifted`) and the ground truth's BEV masks at ``grid``
+    (:func:`geomap.model._targets.bev_seg_targets`)."""
     import torch
 
     from geomap.engine.stream import collate_train
@@ -70,7 +89,7 @@ def collect_inputs(samples, indices, classes, grid, key):
     keys = list(indices)
     for lo in range(0, len(keys), 16):
         inputs, targets = collate_train([samples[k] for k in keys[lo:lo + 16]])
-        feats.append(lift_features(inputs[key].float(), grid))
+        feats.append(lift_features(lifted(inputs, lifter, surface), grid))
         masks.append(bev_seg_targets(targets, grid, classes))
     return torch.cat(feats), torch.cat(masks)
 
@@ -88,20 +107,26 @@ def readout_world(name: str, args) -> dict:
     from geomap.engine.train import VAL_SEED_OFFSET, Trainer
 
     t0 = time.perf_counter()
-    rung = name if name == "raster" else f"lift_{name}"
+    rung = CAMERA_INPUTS.get(name, (name if name == "raster" else f"lift_{name}", None))[0]
     cfg = rung_config(rung, _ladder_args(args), rendered=args.rendered is not None)
     cfg = TrainConfig.from_dict(cfg.to_dict(), ["data.workers=0"])
     tr = Trainer(cfg, progress=False)
     tr.net.eval()
     with torch.no_grad():  # the decoder's BEV grid
         grid = tuple(tr.net.bev_features(collate_train([tr.train_set[0]])[0]).shape[-2:])
-    key = "bev"
+    lifter, surface = None, False
+    if name in CAMERA_INPUTS:  # the camera rung's own images, lifted here at the lift rungs' 128 x 64
+        from geomap.bev import FeatureLifter
+        from geomap.render.canvas import Canvas
+
+        lifter = FeatureLifter(Canvas(cfg.data.x_range, cfg.data.y_range, *LIFT_GRID))
+        surface = CAMERA_INPUTS[name][1] == "truth"
     n = min(args.train_samples, len(tr.train_set))
-    train_f, train_m = collect_inputs(tr.train_set, range(n), tr.classes, grid, key)
+    train_f, train_m = collect_inputs(tr.train_set, range(n), tr.classes, grid, lifter, surface)
     val_set = TrainSamples(MapDataset(tr.val_frames, canvas=tr.canvas, classes=tr.classes,
                                       num_points=tr.model_cfg.num_points, seed=cfg.seed),
                            tr.builder.without_augmentation(), seed=cfg.seed + VAL_SEED_OFFSET)
-    val_f, val_m = collect_inputs(val_set, range(len(val_set)), tr.classes, grid, key)
+    val_f, val_m = collect_inputs(val_set, range(len(val_set)), tr.classes, grid, lifter, surface)
     torch.manual_seed(0)
     res = readout_scores(train_f, train_m, val_f, val_m, steps=args.steps)
     names = list(tr.classes.names)
@@ -117,14 +142,17 @@ def table(results: dict, classes=("divider", "ped_crossing", "boundary")) -> lis
     for name, r in results.items():
         ra, pa = r["readout_ap"], r["prior_ap"]
         cls = " | ".join(f"{ra.get(c, float('nan')):.1f} ({pa.get(c, float('nan')):.1f})" for c in classes)
-        rows.append(f"| {name if name == 'raster' else 'lift_' + name} | {ra['mean']:.1f} | {pa['mean']:.1f} | "
+        label = name if name == "raster" or name in CAMERA_INPUTS else "lift_" + name
+        rows.append(f"| {label} | {ra['mean']:.1f} | {pa['mean']:.1f} | "
                     f"{ra['mean'] - pa['mean']:+.1f} | {cls} |")
     return rows
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--worlds", nargs="+", default=["raster", *WORLD_NAMES], choices=["raster", *WORLD_NAMES])
+    ap.add_argument("--worlds", nargs="+", default=ALL_INPUTS, choices=ALL_INPUTS,
+                    help="inputs: raster, lift_<world> (the lift rungs' samples), pix_rich / pixz_rich (the "
+                         "camera rung's images lifted onto the flat / the true ground)")
     ap.add_argument("--train-samples", type=int, default=256)
     ap.add_argument("--train-frames", type=int, default=512, help="the rendered folders' size (their names)")
     ap.add_argument("--val-frames", type=int, default=64)

@@ -306,6 +306,10 @@ class TrainConfig:
             if getattr(recipe, weight) > 0 and not getattr(model, head):
                 raise ValueError(f"recipe.{weight}: {getattr(recipe, weight)} > 0 needs the head it trains "
                                  f"(model.{head}=true), got model.{head}=false")
+        if recipe.height_weight > 0 and getattr(getattr(model, "lifting", None), "pixel_surface", None) != "learned":
+            raise ValueError(f"recipe.height_weight: {recipe.height_weight} > 0 trains the predicted ground height "
+                             f"(model.lifting.pixel_surface=learned), got model.lifting.pixel_surface="
+                             f"{getattr(getattr(model, 'lifting', None), 'pixel_surface', None)}")
         if self.train.dense_warmup_steps > 0 and not (recipe.seg_weight or recipe.pv_seg_weight or recipe.depth_weight):
             raise ValueError(f"train.dense_warmup_steps: {self.train.dense_warmup_steps} > 0 trains the dense terms "
                              f"alone, but recipe.seg_weight, pv_seg_weight and depth_weight are all 0")

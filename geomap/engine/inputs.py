@@ -227,7 +227,7 @@ class InputBuilder:
         return cls(cfg.data.input, cfg.canvas(), noise=cfg.data.noise, image_size=cfg.data.image_size,
                    classes=cfg.class_table(), lidar=cfg.lidar_config(), image_scale=cfg.data.image_scale,
                    rig_jitter=cfg.data.rig_jitter, relief=cfg.data.relief, appearance=cfg.appearance_config(),
-                   ground_height=cfg.model_config().lifting.pixel_surface == "truth")
+                   ground_height=cfg.model_config().lifting.pixel_surface in ("truth", "learned"))
 
     @property
     def rig(self):

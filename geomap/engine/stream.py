@@ -171,7 +171,8 @@ def dense_truth(builder: InputBuilder, frame, seed: int, stride: int, *, rendere
 
 def collate_train(items: list[dict]) -> tuple[dict, dict]:
     """``(inputs, targets)``: stacked input tensors and :func:`geomap.data.collate_maps` targets
-    (plus the stacked dense camera targets :data:`DENSE_KEYS`, when the items have them)."""
+    (plus the stacked dense camera targets :data:`DENSE_KEYS`, when the items have them, and
+    the inputs' ``ground_height``, when they have it)."""
     from geomap.data import collate_maps
 
     inputs = InputBuilder.collate([it["input"] for it in items])
@@ -179,6 +180,8 @@ def collate_train(items: list[dict]) -> tuple[dict, dict]:
     for key in DENSE_KEYS:  # the dense camera targets (TrainSamples with truth_stride), stacked
         if key in items[0]:
             targets[key] = torch.stack([it[key] for it in items])
+    if "ground_height" in inputs:  # the true ground: an input of the oracle lift, a target of the learned one
+        targets["ground_height"] = inputs["ground_height"]
     return inputs, targets
 
 

@@ -277,7 +277,7 @@ class SetCriterion(nn.Module):
         self.one2many = one2many if one2many is not None and one2many.enabled else None
         self.one2many_criterion = None
         if self.one2many is not None:
-            sub = recipe.replace(seg_weight=0.0, pv_seg_weight=0.0, depth_weight=0.0)
+            sub = recipe.replace(seg_weight=0.0, pv_seg_weight=0.0, depth_weight=0.0, height_weight=0.0)
             if not self.one2many.render:
                 sub = sub.replace(dice_weight=0.0, match_dice_weight=0.0)
             self.one2many_criterion = SetCriterion(sub, classes, canvas=self.canvas, renderer=renderer,
@@ -294,11 +294,12 @@ class SetCriterion(nn.Module):
     def dense_weights(self) -> dict:
         """The recipe's weight of each dense term (BEV seg, PV seg, depth)."""
         r = self.recipe
-        return {"seg": r.seg_weight, "pv_seg": r.pv_seg_weight, "depth": r.depth_weight}
+        return {"seg": r.seg_weight, "pv_seg": r.pv_seg_weight, "depth": r.depth_weight, "height": r.height_weight}
 
     def dense_terms(self, outputs, targets) -> tuple[torch.Tensor | None, dict]:
         """``(sum, {term: weighted tensor})`` of the dense terms whose weight is > 0 (``None``, {} if none)."""
-        losses = {"seg": self.loss_seg, "pv_seg": self.loss_pv_seg, "depth": self.loss_depth}
+        losses = {"seg": self.loss_seg, "pv_seg": self.loss_pv_seg, "depth": self.loss_depth,
+                  "height": self.loss_height}
         out = {k: w * losses[k](outputs, targets) for k, w in self.dense_weights().items() if w > 0}
         return (sum(out.values()) if out else None), out
 
@@ -418,6 +419,23 @@ class SetCriterion(nn.Module):
         gt = bev_seg_targets(targets, seg.shape[-2:], self.classes, device=seg.device)  # float32 0/1
         seg = seg.float()
         return F.binary_cross_entropy_with_logits(seg, gt, pos_weight=seg.new_tensor(self.recipe.seg_pos_weight))
+
+    def loss_height(self, outputs, targets) -> torch.Tensor:
+        """Mean absolute error (m) of ``outputs["ground_height"]`` ``(B, Hb, Wb)`` against
+        ``targets["ground_height"]`` ``(B, Hg, Wg)`` (the synthetic world's relief, bilinearly
+        resampled to the prediction's grid over the same BEV range)."""
+        pred = outputs.get("ground_height") if isinstance(outputs, Mapping) else None
+        if not isinstance(pred, torch.Tensor) or pred.dim() != 3:
+            raise ValueError(f"outputs['ground_height']: the recipe's height_weight > 0 needs (B, Hb, Wb) predicted "
+                             f"heights (a camera model with lifting.pixel_surface='learned'), got "
+                             f"{tuple(pred.shape) if isinstance(pred, torch.Tensor) else type(pred).__name__}")
+        if not isinstance(targets, Mapping) or "ground_height" not in targets:
+            raise ValueError("targets['ground_height']: the recipe's height_weight > 0 needs the true ground heights "
+                             "(samples of InputBuilder(ground_height=True); collate_train copies them)")
+        t = targets["ground_height"].to(pred.device, torch.float32)
+        if tuple(t.shape[1:]) != tuple(pred.shape[1:]):
+            t = F.interpolate(t[:, None], size=tuple(pred.shape[1:]), mode="bilinear", align_corners=False)[:, 0]
+        return (pred.float() - t).abs().mean()
 
     def _dense_target(self, outputs, targets, out_key, target_key, head_flag, weight_name):
         x = outputs.get(out_key) if isinstance(outputs, Mapping) else None

@@ -128,6 +128,7 @@ class MapVRNet(nn.Module):
         D = cfg.embed_dims
         self.backbone = None
         self.pixel_lifter = self.pixel_stem = None  # the pixels' own fixed lift (camera: lifting.pixel_grid)
+        self.height_head = None  # the ground's height for that lift (lifting.pixel_surface='learned')
         if cfg.input in ("camera", "fusion"):
             self.backbone, self.neck, self.lifter = _camera_modules(cfg)
             self.register_buffer("image_mean", torch.tensor(cfg.image_mean).view(1, -1, 1, 1), persistent=False)
@@ -138,6 +139,11 @@ class MapVRNet(nn.Module):
 
                 self.pixel_lifter = FeatureLifter(Canvas(cfg.x_range, cfg.y_range, *cfg.lifting.pixel_grid))
                 self.pixel_stem = BEVRasterStem(cfg.image_channels + 1, cfg.bev_stem_channels, cfg.bev_size)
+                if cfg.lifting.pixel_surface == "learned":  # the ground's height from the lifted features
+                    self.height_head = nn.Sequential(nn.Conv2d(D + 1, D, 3, padding=1), nn.ReLU(inplace=True),
+                                                     nn.Conv2d(D, 1, 3, padding=1))
+                    nn.init.zeros_(self.height_head[-1].weight)  # the flat ground at initialization
+                    nn.init.zeros_(self.height_head[-1].bias)
             extra = 0 if self.pixel_stem is None else cfg.bev_stem_channels
             self.bev_encoder = BEVEncoder(D + 1 + extra, D, cfg.bev_encoder_blocks)
         elif cfg.input == "bev":
@@ -197,7 +203,13 @@ class MapVRNet(nn.Module):
         if self.pixel_lifter is None:
             raise ValueError("pixel_bev: model.lifting.pixel_grid is (0, 0) (off)")
         surface = None
-        if self.cfg.lifting.pixel_surface == "truth":
+        if self.cfg.lifting.pixel_surface == "learned":
+            if ground_height is None:
+                raise ValueError("pixel_bev: model.lifting.pixel_surface='learned' needs the predicted heights "
+                                 "(B, Hb, Wb) (the network's outputs['ground_height'])")
+            surface = F.interpolate(ground_height.to(x.dtype)[:, None], size=self.cfg.lifting.pixel_grid,
+                                    mode="bilinear", align_corners=False)[:, 0]
+        elif self.cfg.lifting.pixel_surface == "truth":
             if ground_height is None:
                 raise ValueError("inputs: model.lifting.pixel_surface='truth' lifts the pixels onto the input "
                                  "'ground_height' (B, Hg, Wg), which is missing (InputBuilder(ground_height=True))")
@@ -276,11 +288,15 @@ class MapVRNet(nn.Module):
         feats = self._encoded(x)
         bev, coverage = self.lifter(feats, K.to(feats.dtype), T.to(feats.dtype), (h, w))
         parts = [bev, coverage.to(bev.dtype)]
+        dense = self.dense_outputs(feats)
         if self.pixel_stem is not None:  # the pixels' own fixed lift, read by a BEV-raster stem
-            parts.append(self.pixel_stem(self._pixels_lifted(x, K, T, inputs.get("ground_height"))).to(bev.dtype))
+            ground = inputs.get("ground_height")
+            if self.height_head is not None:  # lifted onto the ground the network predicts
+                ground = dense["ground_height"] = self.height_head(torch.cat(parts, 1))[:, 0]
+            parts.append(self.pixel_stem(self._pixels_lifted(x, K, T, ground)).to(bev.dtype))
         bev = self.bev_encoder(torch.cat(parts, 1))
         bev = bev if self.fuser is None else self.fuser(bev, self.lidar_bev(inputs).to(bev.dtype))
-        return bev, self.dense_outputs(feats)
+        return bev, dense
 
     def lidar_bev(self, inputs: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """The LiDAR BEV map ``(B, lidar_channels, Hb, Wb)`` of ``inputs["points"]`` (B, N, D)
@@ -305,6 +321,7 @@ class MapVRNet(nn.Module):
             queries), plus ``"bev_seg"`` ``(B, num_classes, Hb, Wb)`` logits with ``cfg.aux_seg``, plus
             ``"pv_seg"`` ``(B, C, num_classes, h', w')`` with ``cfg.aux_pv`` and ``"depth_logits"``
             ``(B, C, bins, h', w')`` with ``cfg.aux_depth`` (:meth:`dense_outputs`), plus
+            ``"ground_height"`` ``(B, Hb, Wb)`` (m) with ``lifting.pixel_surface='learned'``, plus
             in training with ``cfg.one2many.enabled`` ``"one2many": {"logits": [(B, Q2, num_classes)] * L,
             "points": [(B, Q2, N, 2)] * L}``, the one-to-many group (never at inference).
         """
@@ -316,5 +333,5 @@ class MapVRNet(nn.Module):
             out["one2many"] = {"logits": [x[:, Q:] for x in logits], "points": [x[:, Q:] for x in points]}
         if self.seg_head is not None:
             out["bev_seg"] = self.seg_head(bev)
-        out.update(dense)  # pv_seg, depth_logits (cfg.aux_pv, cfg.aux_depth)
+        out.update(dense)  # pv_seg, depth_logits (cfg.aux_pv, cfg.aux_depth), ground_height (learned surface)
         return out

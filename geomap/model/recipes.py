@@ -95,6 +95,9 @@ class Recipe:
         depth_loss: ``"bevdepth"`` (binary cross-entropy of every bin of the softmax against the
             one-hot bin, BEVDepth) or ``"maptrv2"`` (MapTRv2's ``LSSTransform``: the target bins'
             entries only, ``-log p``).
+        height_weight: weight of the L1 loss of the network's predicted ground height
+            (``outputs["ground_height"]``, ``lifting.pixel_surface='learned'``) against the
+            synthetic world's relief at the BEV grid (m); 0 disables it.
         match_dice_pruning: render, for the matching cost, only the predictions needed to prove
             the assignment optimal (lazy bounds, exact: see :class:`HungarianMatcher`);
             ``False`` renders every prediction with every geometry of its sample.
@@ -126,13 +129,14 @@ class Recipe:
     pv_seg_pos_weight: float = 1.0
     depth_weight: float = 0.0
     depth_loss: Literal["bevdepth", "maptrv2"] = "bevdepth"
+    height_weight: float = 0.0
     match_dice_pruning: bool = True
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
         for name in ("cls_weight", "l1_weight", "dice_weight", "dir_weight", "match_cls_weight",
                      "match_l1_weight", "match_dice_weight", "focal_gamma", "seg_weight", "seg_pos_weight",
-                     "pv_seg_weight", "pv_seg_pos_weight", "depth_weight"):
+                     "pv_seg_weight", "pv_seg_pos_weight", "depth_weight", "height_weight"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0 or v == float("inf"):
                 raise ValueError(f"{name}: expected a finite number >= 0, got {v!r}")

@@ -103,7 +103,7 @@ def test_the_network_reads_ground_height_and_refuses_it_missing():
 def test_config_and_builder_from_the_run_config():
     from geomap.engine.config import TrainConfig
 
-    with pytest.raises(ValueError, match=r"lifting\.pixel_surface: expected one of \('flat', 'truth'\)"):
+    with pytest.raises(ValueError, match=r"lifting\.pixel_surface: expected one of \('flat', 'truth', 'learned'\)"):
         LiftingConfig(pixel_grid=(32, 16), pixel_surface="hills")
     with pytest.raises(ValueError, match=r"pixel_surface: 'truth' needs the pixel lift"):
         LiftingConfig(pixel_surface="truth")
@@ -112,3 +112,70 @@ def test_config_and_builder_from_the_run_config():
     assert cfg.model_config().lifting.pixel_surface == "truth"
     assert InputBuilder.from_config(cfg).ground_height
     assert not InputBuilder.from_config(TrainConfig.from_dict({}, ["data.input=camera"])).ground_height
+
+
+# -- the learned ground (pixel_surface='learned', recipe.height_weight) -------------------------
+def test_the_learned_ground_starts_flat_and_is_trained_by_both_losses():
+    from geomap.model import SetCriterion, get_recipe
+
+    torch.manual_seed(0)
+    net = MapVRNet(_cfg(surface="learned"))
+    flat = MapVRNet(_cfg(surface="flat"))
+    flat.load_state_dict({k: v for k, v in net.state_dict().items() if not k.startswith("height_head")})
+    inputs, _ = _inputs(B=2)
+    out = net(inputs)
+    hb, wb = net.cfg.bev_size
+    assert out["ground_height"].shape == (2, hb, wb) and float(out["ground_height"].detach().abs().max()) == 0.0
+    with torch.no_grad():  # zero heights: the flat network's features exactly
+        assert torch.allclose(net.bev_features(inputs), flat.bev_features(inputs), atol=1e-6)
+    truth = torch.full((2, 24, 16), 0.3)
+    recipe = get_recipe("maptr").replace(height_weight=2.0)
+    crit = SetCriterion(recipe)
+    targets = {"labels": [torch.tensor([0]), torch.tensor([2])],
+               "points": [torch.rand(1, 20, 2), torch.rand(1, 20, 2)], "ground_height": truth}
+    _, terms = crit.dense_terms(out, targets)
+    assert abs(float(terms["height"]) - 2.0 * 0.3) < 1e-6  # weight x mean |0 - 0.3|
+    net.zero_grad()
+    terms["height"].backward()
+    assert float(net.height_head[-1].bias.grad.abs()) > 0  # the height loss reaches the head
+    net.zero_grad()
+    out = net(inputs)
+    out["logits"][-1].sum().backward()  # a map loss reaches it through the lift (past the zero init)
+    assert float(net.height_head[-1].weight.grad.abs().sum()) > 0
+
+
+def test_the_height_loss_resamples_the_truth_and_refuses_what_is_missing():
+    from geomap.model import SetCriterion, get_recipe
+
+    crit = SetCriterion(get_recipe("maptr").replace(height_weight=1.0))
+    pred = torch.zeros(1, 2, 2)
+    truth = torch.tensor([[[1.0, 1.0, 3.0, 3.0], [1.0, 1.0, 3.0, 3.0], [1.0, 1.0, 3.0, 3.0], [1.0, 1.0, 3.0, 3.0]]])
+    # bilinear to 2 x 2 over the same range: cell centres at 1/4 and 3/4 of the width -> 1 and 3
+    assert abs(float(crit.loss_height({"ground_height": pred}, {"ground_height": truth})) - 2.0) < 1e-6
+    with pytest.raises(ValueError, match=r"outputs\['ground_height'\].*pixel_surface='learned'"):
+        crit.loss_height({}, {"ground_height": truth})
+    with pytest.raises(ValueError, match=r"targets\['ground_height'\]"):
+        crit.loss_height({"ground_height": pred}, {})
+
+
+def test_collate_copies_the_ground_into_the_targets_and_the_run_config_wires_it():
+    from geomap.engine.config import TrainConfig
+    from geomap.engine.stream import collate_train
+
+    b = InputBuilder("camera", Canvas().resized(16, 8), image_size=(16, 28), relief=1.0, ground_height=True)
+    from geomap.data import MapDataset
+
+    items = [dict(MapDataset([FRAME], canvas=b.canvas)[0], input=b.sample(FRAME, s)) for s in (1, 2)]
+    inputs, targets = collate_train(items)
+    assert torch.equal(targets["ground_height"], inputs["ground_height"])
+    assert torch.equal(targets["ground_height"][1], b.ground_heights(FRAME, 2))
+    cfg = TrainConfig.from_dict({}, ["data.input=camera", "model.lifting.pixel_grid=[128,64]",
+                                     "model.lifting.pixel_surface=learned", "recipe.height_weight=1.0"])
+    assert InputBuilder.from_config(cfg).ground_height and cfg.make_recipe().height_weight == 1.0
+
+
+def test_a_height_weight_without_the_learned_ground_is_refused():
+    from geomap.engine.config import TrainConfig
+
+    with pytest.raises(ValueError, match=r"recipe\.height_weight: 1\.0 > 0 .*pixel_surface=flat"):
+        TrainConfig.from_dict({}, ["data.input=camera", "model.lifting.pixel_grid=[128,64]", "recipe.height_weight=1.0"])
