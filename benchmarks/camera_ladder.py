@@ -95,13 +95,21 @@ RUNGS = {
                                          "model.lifting.pixel_grid=[128,64]", "model.lifting.pixel_surface=learned",
                                          "recipe.height_weight=5.0"],
                       "GKT of stride-4 features + the pixels lifted onto the predicted ground at 128 x 64"),
+    # ... onto the true ground, contrast-normalized (model.lifting.pixel_contrast, sigma 2 cells)
+    "gkt_rich_pixzc": ("rich", "camera", ["model.lifting.kind=gkt", "model.backbone.neck_stride=4",
+                                          "model.lifting.pixel_grid=[128,64]", "model.lifting.pixel_surface=truth",
+                                          "model.lifting.pixel_contrast=2.0"],
+                       "GKT of stride-4 features + the pixels lifted onto the true ground, contrast-normalized"),
+    "gkt_rich_pixc": ("rich", "camera", ["model.lifting.kind=gkt", "model.backbone.neck_stride=4",
+                                         "model.lifting.pixel_grid=[128,64]", "model.lifting.pixel_contrast=2.0"],
+                      "GKT of stride-4 features + the pixels lifted at 128 x 64, contrast-normalized"),
     "lift_look": ("look", "lift", [], "images lifted by the fixed IPM, raster path"),
     "lift_relief": ("relief", "lift", [], "images lifted by the fixed IPM, raster path"),
     "raster": (None, "raster", [], "the painted BEV raster"),
     "floor": (None, "raster", ["model.blind=true"], "input zeroed: the map prior alone"),
 }
 ORDER = ["floor", "raster", "lift_flat", "lift_look", "lift_relief", "lift_rich", "ipm_flat", "ipm_rich", "gkt_flat", "gkt_rich", "ipm_flat_s4",
-         "ipm_rich_s4", "gkt_flat_s4", "gkt_rich_s4", "gkt_flat_pix", "gkt_rich_pix", "gkt_rich_pixz", "gkt_rich_pixh"]
+         "ipm_rich_s4", "gkt_flat_s4", "gkt_rich_s4", "gkt_flat_pix", "gkt_rich_pix", "gkt_rich_pixz", "gkt_rich_pixh", "gkt_rich_pixc", "gkt_rich_pixzc"]
 DEFAULT_RUNGS = ["gkt_rich", "gkt_flat", "ipm_rich", "ipm_flat", "lift_rich", "lift_flat", "raster", "floor"]
 CLASSES = ("divider", "ped_crossing", "boundary")
 BUDGET_KEYS = ("steps", "train_frames", "val_frames", "seed", "set", "recipe")

@@ -15,6 +15,7 @@ readout on the painted raster is the ceiling; on zeroed features the per-cell pr
 
     python benchmarks/lift_readout.py [--worlds flat look relief rich] [--train-samples 256] [--val-frames 64]
     python benchmarks/lift_readout.py --quick
+    python benchmarks/lift_readout.py --picture --rendered RENDERED   # lift_readout_ground.png
 
 Writes ``lift_readout.{md,json}`` under ``--out`` (a hand-written ``## Analysis`` section is kept).
 """
@@ -76,7 +77,17 @@ def lifted(inputs: dict, lifter=None, surface: bool = False):
                   surface=inputs["ground_height"] if surface else None)[0]
 
 
-def collect_inputs(samples, indices, classes, grid, lifter=None, surface=False):
+def contrast_normalized(image, sigma: float):
+    """:func:`geomap.model.contrast.local_contrast` of a lifted image over its seen cells (not all
+    zero); ``sigma`` 0: the image unchanged."""
+    if not sigma:
+        return image
+    from geomap.model.contrast import local_contrast
+
+    return local_contrast(image, (image.abs().sum(1, keepdim=True) > 0).to(image.dtype), sigma=sigma)
+
+
+def collect_inputs(samples, indices, classes, grid, lifter=None, surface=False, contrast=0.0):
     """``(features, masks)`` of sample-set items: :func:`lift_features` of their BEV image
     (:func:`lifted`) and the ground truth's BEV masks at ``grid``
     (:func:`geomap.model._targets.bev_seg_targets`)."""
@@ -89,7 +100,7 @@ def collect_inputs(samples, indices, classes, grid, lifter=None, surface=False):
     keys = list(indices)
     for lo in range(0, len(keys), 16):
         inputs, targets = collate_train([samples[k] for k in keys[lo:lo + 16]])
-        feats.append(lift_features(lifted(inputs, lifter, surface), grid))
+        feats.append(lift_features(contrast_normalized(lifted(inputs, lifter, surface), contrast), grid))
         masks.append(bev_seg_targets(targets, grid, classes))
     return torch.cat(feats), torch.cat(masks)
 
@@ -122,11 +133,11 @@ def readout_world(name: str, args) -> dict:
         lifter = FeatureLifter(Canvas(cfg.data.x_range, cfg.data.y_range, *LIFT_GRID))
         surface = CAMERA_INPUTS[name][1] == "truth"
     n = min(args.train_samples, len(tr.train_set))
-    train_f, train_m = collect_inputs(tr.train_set, range(n), tr.classes, grid, lifter, surface)
+    train_f, train_m = collect_inputs(tr.train_set, range(n), tr.classes, grid, lifter, surface, args.contrast)
     val_set = TrainSamples(MapDataset(tr.val_frames, canvas=tr.canvas, classes=tr.classes,
                                       num_points=tr.model_cfg.num_points, seed=cfg.seed),
                            tr.builder.without_augmentation(), seed=cfg.seed + VAL_SEED_OFFSET)
-    val_f, val_m = collect_inputs(val_set, range(len(val_set)), tr.classes, grid, lifter, surface)
+    val_f, val_m = collect_inputs(val_set, range(len(val_set)), tr.classes, grid, lifter, surface, args.contrast)
     torch.manual_seed(0)
     res = readout_scores(train_f, train_m, val_f, val_m, steps=args.steps)
     names = list(tr.classes.names)
@@ -134,6 +145,53 @@ def readout_world(name: str, args) -> dict:
             "prior_ap": {"mean": 100 * res["mean_prior_ap"], **{k: 100 * v for k, v in zip(names, res["prior_ap"])}},
             "train_samples": n, "val_frames": len(val_set), "bev_size": list(grid), "features": int(train_f.shape[1]),
             "input": cfg.data.input, "wall_s": time.perf_counter() - t0}
+
+
+def draw_ground(args, path: Path, frames=(0, 1, 2)) -> Path:
+    """The rich camera rung's images of a few training samples lifted onto the flat ground and
+    onto the true ground, the ground truth's outline over both, and the true ground's height."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import torch
+
+    from camera_ladder import rung_config
+    from geomap.bev import FeatureLifter
+    from geomap.engine.stream import collate_train
+    from geomap.engine.train import Trainer
+    from geomap.model._targets import bev_seg_targets
+    from geomap.render.canvas import Canvas
+
+    cfg = rung_config("gkt_rich_pixz", _ladder_args(args), rendered=args.rendered is not None)
+    tr = Trainer(cfg, progress=False)
+    lifter = FeatureLifter(Canvas(cfg.data.x_range, cfg.data.y_range, *LIFT_GRID))
+    fig, axes = plt.subplots(len(frames), 3, figsize=(7.5, 3.6 * len(frames)), squeeze=False)
+    x0, x1 = cfg.data.x_range
+    y0, y1 = cfg.data.y_range
+    ext = (x0, x1, y0, y1)
+    for row, i in zip(axes, frames):
+        inputs, targets = collate_train([tr.train_set[(i, i)]])
+        gt = bev_seg_targets(targets, LIFT_GRID, tr.classes)[0].amax(0).numpy()
+        for ax, surface, title in ((row[0], False, "lifted onto the flat ground"),
+                                   (row[1], True, "lifted onto the true ground")):
+            im = lifted(inputs, lifter, surface)[0].permute(1, 2, 0)
+            im = ((im - im.min()) / (im.max() - im.min()).clamp_min(1e-6)).numpy()
+            ax.imshow(im, origin="lower", extent=ext, aspect="equal")
+            ax.contour(gt, levels=[0.5], colors="red", linewidths=0.6, origin="lower", extent=ext)
+            ax.set_title(f"sample {i}: {title}", fontsize=8)
+        h = inputs["ground_height"][0].numpy()
+        lim = float(abs(h).max())
+        m = row[2].imshow(h, origin="lower", extent=ext, cmap="coolwarm", vmin=-lim, vmax=lim)
+        row[2].set_title("true ground height (m)", fontsize=8)
+        fig.colorbar(m, ax=row[2], fraction=0.05)
+    for ax in axes.flat:
+        ax.tick_params(labelsize=6)
+    fig.suptitle("Rich world: the flat-ground lift moves the far markings off the ground truth (red)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
 
 
 def table(results: dict, classes=("divider", "ped_crossing", "boundary")) -> list[str]:
@@ -160,6 +218,11 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--rendered", default=None, help="the ladder's rendered folders (default: render on the fly)")
     ap.add_argument("--quick", action="store_true", help="8 training samples, 4 validation frames, 30 steps")
+    ap.add_argument("--contrast", type=float, default=0.0, metavar="SIGMA",
+                    help="local contrast normalization of the lifted images first (Gaussian sigma in lifted "
+                         "pixels; 0: off), geomap.model.contrast.local_contrast")
+    ap.add_argument("--picture", action="store_true",
+                    help="only draw lift_readout_ground.png: rich camera samples lifted onto the flat and the true ground")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     args = ap.parse_args(argv)
@@ -168,6 +231,10 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     if args.quick:
         args.train_samples, args.val_frames, args.steps, args.train_frames = 8, 4, 30, 8
+    if args.picture:
+        args.out.mkdir(parents=True, exist_ok=True)
+        print(f"written {draw_ground(args, args.out / 'lift_readout_ground.png')}")
+        return 0
     from tqdm import tqdm
 
     results = {}
@@ -176,7 +243,7 @@ def main(argv=None) -> int:
     command = "python benchmarks/lift_readout.py " + " ".join(sys.argv[1:] if argv is None else argv)
     machine = f"{cpu_name()}, torch threads {args.threads}, Python {platform.python_version()}"
     args.out.mkdir(parents=True, exist_ok=True)
-    stem = "lift_readout_quick" if args.quick else "lift_readout"
+    stem = ("lift_readout_quick" if args.quick else "lift_readout") + (f"_lcn{args.contrast:g}" if args.contrast else "")
     (args.out / f"{stem}.json").write_text(json.dumps({"command": command, "machine": machine,
                                                        "inputs": results}, indent=1))
     from train_compare import _keep_analysis

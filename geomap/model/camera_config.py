@@ -151,6 +151,10 @@ class LiftingConfig(_DictMixin):
             ``"learned"`` (each cell at a height that a small head predicts from the lifted
             features, ``outputs["ground_height"]``; zero, the flat ground, at initialization;
             supervised by ``recipe.height_weight`` and by the map losses through the lift).
+        pixel_contrast: local contrast normalization of the lifted pixels before their stem
+            (:func:`geomap.model.contrast.local_contrast` over the seen cells, this Gaussian
+            sigma in pixel-grid cells): the markings' local contrast kept, the sample's light,
+            shadows, fog and stain divided out. 0 (the default): off.
     """
 
     kind: str = "ipm"
@@ -162,6 +166,7 @@ class LiftingConfig(_DictMixin):
     dropout: float = 0.0
     pixel_grid: tuple[int, int] = (0, 0)
     pixel_surface: str = "flat"
+    pixel_contrast: float = 0.0
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731  (frozen dataclass)
@@ -188,3 +193,9 @@ class LiftingConfig(_DictMixin):
         if self.pixel_surface != "flat" and tuple(grid) == (0, 0):
             raise ValueError(f"lifting.pixel_surface: {self.pixel_surface!r} needs the pixel lift "
                              f"(lifting.pixel_grid), which is (0, 0) (off)")
+        c = self.pixel_contrast
+        if isinstance(c, bool) or not isinstance(c, (int, float)) or not 0 <= c <= 64:
+            raise ValueError(f"lifting.pixel_contrast: expected a Gaussian sigma in [0, 64] cells (0: off), got {c!r}")
+        if c and tuple(grid) == (0, 0):
+            raise ValueError(f"lifting.pixel_contrast: {c} needs the pixel lift (lifting.pixel_grid), which is (0, 0) (off)")
+        set_("pixel_contrast", float(c))

@@ -223,6 +223,10 @@ class MapVRNet(nn.Module):
                                         align_corners=False)[:, 0]
         pix, cov = self.pixel_lifter(x, intrinsics.to(x.dtype), cam_to_ego.to(x.dtype), tuple(x.shape[-2:]),
                                      surface=surface)
+        if self.cfg.lifting.pixel_contrast:
+            from .contrast import local_contrast
+
+            pix = local_contrast(pix, cov.to(pix.dtype), sigma=self.cfg.lifting.pixel_contrast)
         return torch.cat([pix, cov.to(pix.dtype)], 1)
 
     def image_features(self, images: torch.Tensor) -> torch.Tensor:
@@ -236,7 +240,8 @@ class MapVRNet(nn.Module):
         ``lifting.pixel_grid``: ``(B, 3 + 1, Hp, Wp)``, the pixels' mean over the cameras that see
         each cell plus that coverage (0 / 1). Only with ``lifting.pixel_grid`` set. The ground is
         the plane ``z = 0``, or with ``lifting.pixel_surface='truth'`` the heights
-        ``ground_height`` ``(B, Hg, Wg)`` (bilinearly resampled to the grid)."""
+        ``ground_height`` ``(B, Hg, Wg)`` (bilinearly resampled to the grid). With
+        ``lifting.pixel_contrast`` the pixels are contrast-normalized (:func:`~geomap.model.contrast.local_contrast`)."""
         return self._pixels_lifted(self._normalized(images), intrinsics, cam_to_ego, ground_height)
 
     def dense_outputs(self, feats: torch.Tensor) -> dict:

@@ -179,3 +179,20 @@ def test_a_height_weight_without_the_learned_ground_is_refused():
 
     with pytest.raises(ValueError, match=r"recipe\.height_weight: 1\.0 > 0 .*pixel_surface=flat"):
         TrainConfig.from_dict({}, ["data.input=camera", "model.lifting.pixel_grid=[128,64]", "recipe.height_weight=1.0"])
+
+
+def test_pixel_contrast_normalizes_the_lifted_pixels():
+    from geomap.model.contrast import local_contrast
+
+    torch.manual_seed(0)
+    inputs, _ = _inputs(B=1)
+    plain = MapVRNet(_cfg(surface="flat"))
+    lcn = MapVRNet(_cfg(surface="flat").replace(lifting={**_cfg(surface="flat").lifting.to_dict(), "pixel_contrast": 1.5}))
+    a = plain.pixel_bev(inputs["images"], inputs["intrinsics"], inputs["cam_to_ego"])
+    b = lcn.pixel_bev(inputs["images"], inputs["intrinsics"], inputs["cam_to_ego"])
+    torch.testing.assert_close(b[:, :3], local_contrast(a[:, :3], a[:, 3:], sigma=1.5))
+    assert torch.equal(b[:, 3:], a[:, 3:])
+    with pytest.raises(ValueError, match=r"lifting\.pixel_contrast: expected a Gaussian sigma"):
+        LiftingConfig(pixel_grid=(32, 16), pixel_contrast=-1.0)
+    with pytest.raises(ValueError, match=r"lifting\.pixel_contrast: 2\.0 needs the pixel lift"):
+        LiftingConfig(pixel_contrast=2.0)
