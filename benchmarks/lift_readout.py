@@ -189,7 +189,7 @@ def draw_ground(args, path: Path, frames=(0, 1, 2)) -> Path:
         ax.tick_params(labelsize=6)
     fig.suptitle("Rich world: the flat-ground lift moves the far markings off the ground truth (red)", fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=60)
     plt.close(fig)
     return path
 
