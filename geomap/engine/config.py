@@ -313,6 +313,11 @@ class TrainConfig:
         if self.train.dense_warmup_steps > 0 and not (recipe.seg_weight or recipe.pv_seg_weight or recipe.depth_weight):
             raise ValueError(f"train.dense_warmup_steps: {self.train.dense_warmup_steps} > 0 trains the dense terms "
                              f"alone, but recipe.seg_weight, pv_seg_weight and depth_weight are all 0")
+        if recipe.height_weight > 0 and self.data.source != "synthetic":
+            import warnings
+
+            warnings.warn(f"recipe.height_weight: data.source {self.data.source!r} has no known ground; its samples' "
+                          f"ground_height is 0 (the flat ground), which the height loss then trains towards", stacklevel=2)
         if (recipe.pv_seg_weight > 0 or recipe.depth_weight > 0) and self.data.source != "synthetic":
             import warnings
 

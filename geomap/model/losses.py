@@ -292,7 +292,7 @@ class SetCriterion(nn.Module):
         return {"focal": r.cls_weight, "l1": r.l1_weight, "dice": r.dice_weight, "dir": r.dir_weight}
 
     def dense_weights(self) -> dict:
-        """The recipe's weight of each dense term (BEV seg, PV seg, depth)."""
+        """The recipe's weight of each dense term (BEV seg, PV seg, depth, ground height)."""
         r = self.recipe
         return {"seg": r.seg_weight, "pv_seg": r.pv_seg_weight, "depth": r.depth_weight, "height": r.height_weight}
 
