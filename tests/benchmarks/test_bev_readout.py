@@ -11,13 +11,18 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 
 
-@pytest.fixture(scope="module")
-def bev_readout():
+def load_script(name: str):
+    """The module of ``benchmarks/<name>.py`` (with ``benchmarks/`` on the path, as when run)."""
     sys.path.insert(0, str(ROOT / "benchmarks"))
-    spec = importlib.util.spec_from_file_location("bev_readout", ROOT / "benchmarks" / "bev_readout.py")
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
+
+
+@pytest.fixture(scope="module")
+def bev_readout():
+    return load_script("bev_readout")
 
 
 def _result(ap, prior):

@@ -1,23 +1,15 @@
 """benchmarks/lift_readout.py: the hand-made features of a lifted image and the table."""
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import pytest
 import torch
-
-ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
 def lift_readout():
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    spec = importlib.util.spec_from_file_location("lift_readout", ROOT / "benchmarks" / "lift_readout.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    from tests.benchmarks.test_bev_readout import load_script
+
+    return load_script("lift_readout")
 
 
 def test_features_are_the_area_means_and_their_neighbours(lift_readout):

@@ -197,9 +197,10 @@ def test_round_trip_bev_cameras_bev():
 
 
 # -- FeatureLifter ------------------------------------------------------------------------------
-def reference_feature_lift(features, intrinsics, cam_to_ego, image_size, canvas, heights):
+def reference_feature_lift(features, intrinsics, cam_to_ego, image_size, canvas, heights, surface=None):
     """Loops over samples, cameras and heights with CameraRig.project and bilinear sampling of a
-    feature map of stride (h / hf, w / wf): image pixel u maps to feature (u + 0.5) * wf / w - 0.5."""
+    feature map of stride (h / hf, w / wf): image pixel u maps to feature (u + 0.5) * wf / w - 0.5.
+    With ``surface`` ``(B, H, W)``: one point per cell at that sample's own height instead."""
     b, c, f, hf, wf = features.shape
     h, w = image_size
     out = torch.zeros(b, f, *canvas.size, dtype=features.dtype)
@@ -207,8 +208,9 @@ def reference_feature_lift(features, intrinsics, cam_to_ego, image_size, canvas,
     xy = canvas.pixel_centres(dtype=features.dtype).reshape(-1, 2)
     for bi in range(b):
         rig = CameraRig([f"c{k}" for k in range(c)], intrinsics[bi], cam_to_ego[bi], image_size)
-        for z in heights:
-            uv, valid = rig.project(torch.cat([xy, torch.full_like(xy[:, :1], z)], 1))
+        zs = [torch.full_like(xy[:, :1], z) for z in heights] if surface is None else [surface[bi].reshape(-1, 1)]
+        for z in zs:
+            uv, valid = rig.project(torch.cat([xy, z], 1))
             for ci in range(c):
                 fu = (uv[ci, :, 0] + 0.5) * wf / w - 0.5
                 fv = (uv[ci, :, 1] + 0.5) * hf / h - 0.5
@@ -314,20 +316,7 @@ class TestFeatureLifter:
 
 def reference_surface_lift(features, intrinsics, cam_to_ego, image_size, canvas, surface):
     """:func:`reference_feature_lift` with one point per cell at that sample's own ground height."""
-    b, c, f, hf, wf = features.shape
-    h, w = image_size
-    out = torch.zeros(b, f, *canvas.size, dtype=features.dtype)
-    cnt = torch.zeros(b, 1, *canvas.size, dtype=features.dtype)
-    xy = canvas.pixel_centres(dtype=features.dtype).reshape(-1, 2)
-    for bi in range(b):
-        rig = CameraRig([f"c{k}" for k in range(c)], intrinsics[bi], cam_to_ego[bi], image_size)
-        uv, valid = rig.project(torch.cat([xy, surface[bi].reshape(-1, 1)], 1))
-        for ci in range(c):
-            fu = (uv[ci, :, 0] + 0.5) * wf / w - 0.5
-            fv = (uv[ci, :, 1] + 0.5) * hf / h - 0.5
-            out[bi] += (bilinear_border(features[bi, ci], fu, fv) * valid[ci]).reshape(f, *canvas.size)
-            cnt[bi, 0] += valid[ci].reshape(canvas.size).to(features.dtype)
-    return out / cnt.clamp(min=1), (cnt > 0).to(features.dtype)
+    return reference_feature_lift(features, intrinsics, cam_to_ego, image_size, canvas, (), surface)
 
 
 class TestSurfaceLift:

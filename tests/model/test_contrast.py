@@ -9,43 +9,29 @@ import torch
 from geomap.model.contrast import gaussian_kernel1d, local_contrast
 
 
+def _window(H, W, i, j, r, sigma, mask_b):
+    """``(weight, ii, jj)`` of the Gaussian window around ``(i, j)``: seen pixels inside the image."""
+    for di in range(-r, r + 1):
+        for dj in range(-r, r + 1):
+            ii, jj = i + di, j + dj
+            if 0 <= ii < H and 0 <= jj < W:
+                yield math.exp(-0.5 * (di * di + dj * dj) / sigma ** 2) * float(mask_b[0, ii, jj]), ii, jj
+
+
 def reference(x, mask, sigma, eps):
-    """Per pixel: the Gaussian-weighted (over seen pixels) mean and variance of its window."""
+    """Per pixel: the Gaussian-weighted (over seen pixels) mean of its window, then the weighted
+    mean of every window pixel's squared deviation from its own mean."""
     B, C, H, W = x.shape
     r = max(1, math.ceil(3 * sigma))
-    means = torch.zeros_like(x)
-    for b in range(B):
-        for i in range(H):
-            for j in range(W):
-                if mask[b, 0, i, j] == 0:
-                    continue
-                num = torch.zeros(C, dtype=x.dtype)
-                den = 0.0
-                for di in range(-r, r + 1):
-                    for dj in range(-r, r + 1):
-                        ii, jj = i + di, j + dj
-                        if 0 <= ii < H and 0 <= jj < W:
-                            g = math.exp(-0.5 * (di * di + dj * dj) / sigma ** 2) * float(mask[b, 0, ii, jj])
-                            num += g * x[b, :, ii, jj]
-                            den += g
-                means[b, :, i, j] = num / den
-    # second pass: the variance weighs every window pixel's deviation from its own mean
-    res = torch.zeros_like(x)
-    for b in range(B):
-        for i in range(H):
-            for j in range(W):
-                if mask[b, 0, i, j] == 0:
-                    continue
-                num = torch.zeros(C, dtype=x.dtype)
-                den = 0.0
-                for di in range(-r, r + 1):
-                    for dj in range(-r, r + 1):
-                        ii, jj = i + di, j + dj
-                        if 0 <= ii < H and 0 <= jj < W:
-                            g = math.exp(-0.5 * (di * di + dj * dj) / sigma ** 2) * float(mask[b, 0, ii, jj])
-                            num += g * (x[b, :, ii, jj] - means[b, :, ii, jj]) ** 2
-                            den += g
-                res[b, :, i, j] = (x[b, :, i, j] - means[b, :, i, j]) / torch.sqrt(num / den + eps)
+    seen = [(b, i, j) for b in range(B) for i in range(H) for j in range(W) if mask[b, 0, i, j] != 0]
+    means, res = torch.zeros_like(x), torch.zeros_like(x)
+    for b, i, j in seen:
+        win = list(_window(H, W, i, j, r, sigma, mask[b]))
+        means[b, :, i, j] = sum(g * x[b, :, ii, jj] for g, ii, jj in win) / sum(g for g, _, _ in win)
+    for b, i, j in seen:
+        win = list(_window(H, W, i, j, r, sigma, mask[b]))
+        var = sum(g * (x[b, :, ii, jj] - means[b, :, ii, jj]) ** 2 for g, ii, jj in win) / sum(g for g, _, _ in win)
+        res[b, :, i, j] = (x[b, :, i, j] - means[b, :, i, j]) / torch.sqrt(var + eps)
     return res
 
 
