@@ -10,6 +10,7 @@ time), the median wall time, and the peak resident memory of the process; then t
 that take the step's CPU time (``torch.profiler``, 5 steps of the NCHW trainer).
 
     python benchmarks/camera_step_speed.py [--steps 30] [--rendered DIR] [--out benchmarks/results]
+    python benchmarks/camera_step_speed.py --variants NCHW compiled   # torch.compile: camera_step_speed_compiled.md
 
 ``--rendered``: a folder of ``geomap data render`` for the rich world (the camera ladder's
 ``rich_camera_<N>``); without it the views are rendered on the fly (the step times are the
@@ -31,6 +32,7 @@ sys.path.insert(0, str(ROOT))
 from _machine import cpu_name  # noqa: E402
 from camera_ladder import WORLDS  # noqa: E402
 
+VARIANTS = ("NCHW", "channels-last", "compiled")
 OVERRIDES = ["data.input=camera", "recipe.name=mapvr", "model.lifting.kind=gkt", "model.backbone.neck_stride=4",
              "data.val_frames=2"] + WORLDS["rich"]
 
@@ -40,6 +42,9 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=30)
     ap.add_argument("--rendered", type=Path, help="rendered rich-world folder (its frame count is used)")
     ap.add_argument("--frames", type=int, default=512, help="training frames (the rendered folder's count)")
+    ap.add_argument("--variants", nargs="+", default=["NCHW", "channels-last"], choices=list(VARIANTS),
+                    help="NCHW (the baseline, always run), channels-last, compiled (torch.compile of the network, "
+                         "inductor's C++ backend on CPU; its compile time is in the first, uncounted steps)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     args = ap.parse_args(argv)
     if args.steps < 8:
@@ -56,10 +61,12 @@ def main(argv=None) -> int:
     if args.rendered:
         over.append(f"data.rendered={args.rendered}")
     trainers, loaders, rss = {}, {}, {}
-    for name in ("NCHW", "channels-last"):
+    for name in ["NCHW"] + [v for v in args.variants if v != "NCHW"]:
         tr = Trainer(load_config(ROOT / "configs" / "camera_cpu.yaml", over), progress=False)
         if name == "channels-last":
             tr.net.to(memory_format=torch.channels_last)
+        elif name == "compiled":
+            tr.model = torch.compile(tr.net)  # the trainer steps self.model; parameters and optimizer unchanged
         trainers[name] = tr
         sampler = StepBatchSampler(len(tr.train_set), tr.cfg.train.batch_size, args.steps + 5, seed=0)
         loaders[name] = iter(torch.utils.data.DataLoader(tr.train_set, batch_sampler=sampler, collate_fn=collate_train))
@@ -83,7 +90,7 @@ def main(argv=None) -> int:
     total = sum(e.self_cpu_time_total for e in ops)
     cmd = "python benchmarks/camera_step_speed.py " + " ".join(sys.argv[1:] if argv is None else argv)
     machine = f"{cpu_name()}, torch {torch.__version__}, 1 thread, Python {platform.python_version()}"
-    lines = ["# Camera training step on CPU: channels-last and where the time goes", "",
+    lines = [f"# Camera training step on CPU: {' / '.join(trainers)} and where the time goes", "",
              f"`{cmd}` on {machine}; the camera ladder's `gkt_rich_s4` rung: six 64 x 112 views, batch 2, "
              f"GKT, features at stride 4, mapvr; {args.steps} steps of each variant, interleaved, medians after "
              f"the first 5.", "",
@@ -98,7 +105,7 @@ def main(argv=None) -> int:
     for e in ops[:15]:
         lines.append(f"| `{e.key[:60]}` | {100 * e.self_cpu_time_total / total:.1f} % | {e.count / 5:.0f} |")
     args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / "camera_step_speed.md"
+    path = args.out / ("camera_step_speed_compiled.md" if "compiled" in args.variants else "camera_step_speed.md")
     from train_compare import _keep_analysis
 
     _keep_analysis(path, lines)
