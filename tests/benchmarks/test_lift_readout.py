@@ -39,3 +39,12 @@ def test_table_row(lift_readout):
 def test_quick_run(lift_readout, tmp_path):
     assert lift_readout.main(["--quick", "--worlds", "flat", "--out", str(tmp_path)]) == 0
     assert (tmp_path / "lift_readout_quick.md").is_file()
+
+
+def test_ground_error_against_hand_values():
+    from tests.benchmarks.test_bev_readout import load_script
+
+    ge = load_script("ground_error")
+    truth = torch.tensor([[[0.0, 0.0, 2.0, 2.0]] * 4])  # (1, 4, 4): left half 0 m, right half 2 m
+    err, flat = ge.ground_mae(torch.tensor([[[0.0, 1.0]] * 2]), truth)  # resampled to (2, 2): 0 | 2
+    assert (err, flat) == (0.5, 1.0)
