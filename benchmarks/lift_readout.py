@@ -154,7 +154,6 @@ def draw_ground(args, path: Path, frames=(0, 1, 2)) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import torch
 
     from camera_ladder import rung_config
     from geomap.bev import FeatureLifter
