@@ -95,6 +95,10 @@ RUNGS = {
                                          "model.lifting.pixel_grid=[128,64]", "model.lifting.pixel_surface=learned",
                                          "recipe.height_weight=5.0"],
                       "GKT of stride-4 features + the pixels lifted onto the predicted ground at 128 x 64"),
+    # ... onto the ground measured from a LiDAR sweep of the same scene (geomap.bev.ground_from_points)
+    "gkt_rich_pixl": ("rich", "camera", ["model.lifting.kind=gkt", "model.backbone.neck_stride=4",
+                                         "model.lifting.pixel_grid=[128,64]", "model.lifting.pixel_surface=lidar"],
+                      "GKT of stride-4 features + the pixels lifted onto the LiDAR-measured ground at 128 x 64"),
     # ... onto the true ground, contrast-normalized (model.lifting.pixel_contrast, sigma 2 cells)
     "gkt_rich_pixzc": ("rich", "camera", ["model.lifting.kind=gkt", "model.backbone.neck_stride=4",
                                           "model.lifting.pixel_grid=[128,64]", "model.lifting.pixel_surface=truth",
@@ -109,7 +113,7 @@ RUNGS = {
     "floor": (None, "raster", ["model.blind=true"], "input zeroed: the map prior alone"),
 }
 ORDER = ["floor", "raster", "lift_flat", "lift_look", "lift_relief", "lift_rich", "ipm_flat", "ipm_rich", "gkt_flat", "gkt_rich", "ipm_flat_s4",
-         "ipm_rich_s4", "gkt_flat_s4", "gkt_rich_s4", "gkt_flat_pix", "gkt_rich_pix", "gkt_rich_pixz", "gkt_rich_pixh", "gkt_rich_pixc", "gkt_rich_pixzc"]
+         "ipm_rich_s4", "gkt_flat_s4", "gkt_rich_s4", "gkt_flat_pix", "gkt_rich_pix", "gkt_rich_pixz", "gkt_rich_pixl", "gkt_rich_pixh", "gkt_rich_pixc", "gkt_rich_pixzc"]
 DEFAULT_RUNGS = ["gkt_rich", "gkt_flat", "ipm_rich", "ipm_flat", "lift_rich", "lift_flat", "raster", "floor"]
 CLASSES = ("divider", "ped_crossing", "boundary")
 BUDGET_KEYS = ("steps", "train_frames", "val_frames", "seed", "set", "recipe")
@@ -117,8 +121,9 @@ BUDGET_KEYS = ("steps", "train_frames", "val_frames", "seed", "set", "recipe")
 
 def rendered_folder(args, name: str) -> Path | None:
     """The rendered-samples folder a rung trains from (camera and lift rungs), or None."""
-    world, inp, _, _ = RUNGS[name]
-    return None if inp == "raster" else Path(args.rendered) / f"{world}_{inp}_{args.train_frames}"
+    world, inp, extra, _ = RUNGS[name]
+    ground = "_lidarground" if "model.lifting.pixel_surface=lidar" in extra else ""  # its samples store that ground
+    return None if inp == "raster" else Path(args.rendered) / f"{world}_{inp}{ground}_{args.train_frames}"
 
 
 def rung_config(name: str, args, *, rendered: bool = True):

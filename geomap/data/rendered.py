@@ -245,7 +245,8 @@ def config_fingerprint(cfg, split: str = "train") -> dict:
     The synthetic world (``source``, ``seed``, ``split``, the canvas ``x_range`` / ``y_range``
     / ``input_size``, the classes), the input option, the rig and images (``image_size``,
     ``image_scale``, ``rig_jitter``), the ground ``relief``, the ``appearance``, the LiDAR (its
-    options only), the seed scheme and the perspective-view ground truth's settings.
+    options only), the seed scheme and the perspective-view ground truth's settings; with
+    ``model.lifting.pixel_surface='lidar'`` the measured ground's source and its LiDAR.
 
     Args:
         cfg: a :class:`geomap.engine.config.TrainConfig`.
@@ -272,6 +273,9 @@ def config_fingerprint(cfg, split: str = "train") -> dict:
           "appearance": dataclasses.asdict(cfg.appearance_config()), "seed_scheme": "sample_seed(seed, i)",
           "pv_line_width_m": PV_LINE_WIDTH_M, "pv_resolution_m": PV_RESOLUTION_M}
     if d.input in ("lidar", "fusion"):
+        fp["lidar"] = dataclasses.asdict(cfg.lidar_config())
+    if d.input in ("camera", "fusion") and getattr(cfg.model_config().lifting, "pixel_surface", "flat") == "lidar":
+        fp["ground"] = "lidar"  # the samples store the ground measured from a sweep of this LiDAR
         fp["lidar"] = dataclasses.asdict(cfg.lidar_config())
     return json.loads(json.dumps(fp))
 

@@ -156,6 +156,10 @@ def noisy_raster(frame, canvas, *, seed: int = 0, noise=None, classes: ClassTabl
     return torch.from_numpy(np.clip(img, 0.0, 1.0))
 
 
+GROUND_SOURCES = ("relief", "lidar")
+"""Where :class:`InputBuilder`'s ``ground_height`` comes from."""
+
+
 class InputBuilder:
     """Turns frames into the network's input dict, per sample and batched.
 
@@ -177,6 +181,12 @@ class InputBuilder:
             :class:`geomap.sim.GroundRelief`), seen by the cameras and the synthetic LiDAR; 0: flat.
         appearance: the synthetic views' roadside world and weather
             (:class:`geomap.sim.Appearance`; ``None``: none).
+        ground_height: add each camera sample's ground ``ground_height`` ``(H, W)`` (camera
+            and fusion options): the pixel lift's surface or the learned ground's target.
+        ground_source: where that ground comes from: ``"relief"`` (the synthetic world's
+            true relief, :meth:`ground_heights`) or ``"lidar"`` (measured from the sample's
+            LiDAR sweep, :meth:`lidar_ground`: the fusion option's own points, or for the camera
+            option a sweep of the same scene by ``lidar``; a real sample's own sweep).
 
     Example:
         >>> from geomap.data import MapElement, MapFrame
@@ -191,7 +201,7 @@ class InputBuilder:
 
     def __init__(self, option: str, canvas, *, noise=None, image_size=(96, 160), classes: ClassTable = DEFAULT_CLASSES,
                  lidar=None, image_scale=(1.0, 1.0), rig_jitter=(0.0, 0.0), relief: float = 0.0,
-                 appearance=None, ground_height: bool = False):
+                 appearance=None, ground_height: bool = False, ground_source: str = "relief"):
         if option not in self.OPTIONS:
             raise ValueError(f"option: expected one of {list(self.OPTIONS)}, got {option!r}")
         self.option = option
@@ -214,6 +224,9 @@ class InputBuilder:
         if not isinstance(ground_height, (bool, np.bool_)):
             raise TypeError(f"ground_height: expected a bool, got {ground_height!r}")
         self.ground_height = bool(ground_height)
+        if ground_source not in GROUND_SOURCES:
+            raise ValueError(f"ground_source: expected one of {list(GROUND_SOURCES)}, got {ground_source!r}")
+        self.ground_source = ground_source
 
     @classmethod
     def from_config(cls, cfg) -> "InputBuilder":
@@ -227,7 +240,8 @@ class InputBuilder:
         return cls(cfg.data.input, cfg.canvas(), noise=cfg.data.noise, image_size=cfg.data.image_size,
                    classes=cfg.class_table(), lidar=cfg.lidar_config(), image_scale=cfg.data.image_scale,
                    rig_jitter=cfg.data.rig_jitter, relief=cfg.data.relief, appearance=cfg.appearance_config(),
-                   ground_height=cfg.model_config().lifting.pixel_surface in ("truth", "learned"))
+                   ground_height=cfg.model_config().lifting.pixel_surface in ("truth", "lidar", "learned"),
+                   ground_source="lidar" if cfg.model_config().lifting.pixel_surface == "lidar" else "relief")
 
     @property
     def rig(self):
@@ -350,8 +364,28 @@ class InputBuilder:
         if self.option in ("lidar", "fusion"):
             out["points"] = torch.from_numpy(self._sweep(frame, scene))
         if self.ground_height and self.option in ("camera", "fusion"):
-            out["ground_height"] = self.ground_heights(frame, seed)
+            if self.ground_source == "lidar":
+                points = out["points"] if "points" in out else self._sweep(frame, scene)
+                out["ground_height"] = self.lidar_ground(points)
+            else:
+                out["ground_height"] = self.ground_heights(frame, seed)
         return out
+
+    def lidar_ground(self, points) -> torch.Tensor:
+        """``(H, W)`` float32 height (m, ego frame) of the road under every cell of
+        :attr:`canvas`, measured from a LiDAR sweep ``points`` ``(N, >=3)``
+        (:func:`geomap.bev.ground_from_points` with its defaults): the input ``ground_height``
+        of a sample with ``ground_source='lidar'``.
+
+        Example:
+            >>> from geomap.render import Canvas
+            >>> b = InputBuilder("camera", Canvas().resized(8, 4), ground_height=True, ground_source="lidar")
+            >>> b.lidar_ground(torch.tensor([[0.0, 0.0, -0.2, 9.0, 0.0]])).unique().tolist()
+            [-0.20000000298023224]
+        """
+        from geomap.bev import ground_from_points
+
+        return ground_from_points(points, self.canvas)
 
     def _sweep(self, frame, scene) -> np.ndarray:
         """``(N, 5)`` float32 ``(x, y, z, intensity, time_lag)``: a real sample's (accumulated)

@@ -104,10 +104,20 @@ class TrainSamples(Dataset):
 
 
 def with_ground_height(builder: InputBuilder, frame, rendered, i: int, inputs: dict) -> dict:
-    """A rendered sample's inputs plus ``ground_height`` (recomputed from its seed) when the
-    builder asks for it (:meth:`InputBuilder.ground_heights`; a rendered folder does not store it)."""
+    """A rendered sample's inputs plus ``ground_height`` when the builder asks for it: the
+    true relief recomputed from the sample's seed (:meth:`InputBuilder.ground_heights`), or the
+    LiDAR-measured ground (``ground_source='lidar'``) that the render stored, or measured here
+    from the stored sweep (:meth:`InputBuilder.lidar_ground`)."""
     if not builder.ground_height or "images" not in inputs:
         return inputs
+    if builder.ground_source == "lidar":
+        if "ground_height" in inputs:
+            return inputs
+        if "points" not in inputs:
+            raise ValueError(f"rendered: sample {i} has neither a stored 'ground_height' nor LiDAR 'points' to "
+                             f"measure the ground from (ground_source 'lidar'); render the folder with the config "
+                             f"of model.lifting.pixel_surface=lidar")
+        return {**inputs, "ground_height": builder.lidar_ground(inputs["points"])}
     return {**inputs, "ground_height": builder.ground_heights(frame, rendered.seed(i))}
 
 

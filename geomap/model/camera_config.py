@@ -121,7 +121,7 @@ class BackboneConfig(_DictMixin):
                 raise TypeError(f"backbone.{name}: expected a path string or None, got {type(v).__name__}")
 
 
-PIXEL_SURFACES = ("flat", "truth", "learned")
+PIXEL_SURFACES = ("flat", "truth", "lidar", "learned")
 """The grounds :attr:`LiftingConfig.pixel_surface` lifts the pixels onto."""
 
 
@@ -148,7 +148,9 @@ class LiftingConfig(_DictMixin):
             plane ``z = 0`` of the ego frame) or ``"truth"`` (each cell at its own ground height,
             the input ``ground_height`` ``(B, Hg, Wg)`` resampled to ``pixel_grid``: the synthetic
             world's relief, an oracle that shows what a lift that knows the ground gives) or
-            ``"learned"`` (each cell at a height that a small head predicts from the lifted
+            ``"lidar"`` (the same input, measured instead: :func:`geomap.bev.ground_from_points`
+            of the sample's LiDAR sweep, the synthetic sweep of its scene or a real sample's
+            own) or ``"learned"`` (each cell at a height that a small head predicts from the lifted
             features, ``outputs["ground_height"]``; zero, the flat ground, at initialization;
             supervised by ``recipe.height_weight`` and by the map losses through the lift).
         pixel_contrast: local contrast normalization of the lifted pixels before their stem

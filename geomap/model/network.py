@@ -209,9 +209,9 @@ class MapVRNet(nn.Module):
                                  "(B, Hb, Wb) (the network's outputs['ground_height'])")
             surface = F.interpolate(ground_height.to(x.dtype)[:, None], size=self.cfg.lifting.pixel_grid,
                                     mode="bilinear", align_corners=False)[:, 0]
-        elif self.cfg.lifting.pixel_surface == "truth":
+        elif self.cfg.lifting.pixel_surface in ("truth", "lidar"):
             if ground_height is None:
-                raise ValueError("inputs: model.lifting.pixel_surface='truth' lifts the pixels onto the input "
+                raise ValueError(f"inputs: model.lifting.pixel_surface={self.cfg.lifting.pixel_surface!r} lifts the pixels onto the input "
                                  "'ground_height' (B, Hg, Wg), which is missing (InputBuilder(ground_height=True))")
             _check_tensor(ground_height, "ground_height", 3, f"({x.shape[0]}, Hg, Wg)")
             if ground_height.shape[0] != x.shape[0]:
@@ -239,7 +239,7 @@ class MapVRNet(nn.Module):
         """The normalized images ``(B, C, 3, h, w)`` lifted onto the ground at
         ``lifting.pixel_grid``: ``(B, 3 + 1, Hp, Wp)``, the pixels' mean over the cameras that see
         each cell plus that coverage (0 / 1). Only with ``lifting.pixel_grid`` set. The ground is
-        the plane ``z = 0``, or with ``lifting.pixel_surface='truth'`` the heights
+        the plane ``z = 0``, or with ``lifting.pixel_surface='truth'`` / ``'lidar'`` the heights
         ``ground_height`` ``(B, Hg, Wg)`` (bilinearly resampled to the grid). With
         ``lifting.pixel_contrast`` the pixels are contrast-normalized (:func:`~geomap.model.contrast.local_contrast`)."""
         return self._pixels_lifted(self._normalized(images), intrinsics, cam_to_ego, ground_height)

@@ -103,7 +103,7 @@ def test_the_network_reads_ground_height_and_refuses_it_missing():
 def test_config_and_builder_from_the_run_config():
     from geomap.engine.config import TrainConfig
 
-    with pytest.raises(ValueError, match=r"lifting\.pixel_surface: expected one of \('flat', 'truth', 'learned'\)"):
+    with pytest.raises(ValueError, match=r"lifting\.pixel_surface: expected one of \('flat', 'truth', 'lidar', 'learned'\)"):
         LiftingConfig(pixel_grid=(32, 16), pixel_surface="hills")
     with pytest.raises(ValueError, match=r"pixel_surface: 'truth' needs the pixel lift"):
         LiftingConfig(pixel_surface="truth")
