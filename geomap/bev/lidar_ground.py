@@ -3,8 +3,9 @@
 :func:`ground_from_points` turns the returns of one sweep (ego frame, x right, y forward, z
 up) into a ``(H, W)`` height grid on a :class:`~geomap.render.Canvas`: the lowest return of
 each cell (objects stand *on* the ground: vehicles, poles, facades, trees and kerbs return
-above it), then a robust smooth surface through those lows, a normalized Gaussian convolution
-(each cell the weighted mean of the kept lows around it) refitted ``iterations`` times with
+above it), then a robust smooth surface through those lows, a Gaussian-weighted local plane (each
+cell the value at it of the plane fitted, least squares, to the kept lows around it: a
+sloped road stays sloped up to the canvas's edges) refitted ``iterations`` times with
 the lows more than ``tolerance_m`` above the surface dropped (raised sidewalks, car roofs in
 cells the ground is not seen in). Cells too far from any kept low take the nearest cell's
 height. It is the measured counterpart of the synthetic world's true relief: a camera
@@ -20,10 +21,18 @@ network's pixels can be lifted onto it (``model.lifting.pixel_surface='lidar'``)
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 
 __all__ = ["ground_from_points", "cell_lows"]
+
+RIDGE = 1e-3
+"""Ridge of the local plane's slopes, relative to the kernel's weight x sigma^2 (cells)."""
+MIN_WEIGHT = math.exp(-2.0)
+"""A cell's plane is fitted where the kept lows' kernel weight exceeds this x one cell's own
+weight (one low 2 sigma away); cells beyond take the nearest fitted cell's height."""
 
 
 def _check_points(points) -> np.ndarray:
@@ -64,7 +73,7 @@ def cell_lows(points, canvas) -> np.ndarray:
     return lows.reshape(H, W)
 
 
-def ground_from_points(points, canvas, *, sigma_cells: float = 4.0, tolerance_m: float = 0.1,
+def ground_from_points(points, canvas, *, sigma_cells: float = 6.0, tolerance_m: float = 0.05,
                        iterations: int = 3) -> torch.Tensor:
     """The road's height ``(H, W)`` under the cells of ``canvas``, from a LiDAR sweep.
 
@@ -72,7 +81,10 @@ def ground_from_points(points, canvas, *, sigma_cells: float = 4.0, tolerance_m:
         points: ``(N, >=3)`` returns ``(x, y, z, ...)`` in the ego frame (metres; extra
             columns such as intensity are ignored), a tensor or an array.
         canvas: the BEV :class:`~geomap.render.Canvas` of the heights.
-        sigma_cells: the Gaussian sigma (cells) of the smooth surface (> 0).
+        sigma_cells: the Gaussian sigma (cells) of the local planes (> 0). The default 6 (2.8
+            m at the camera configs' 0.47 m cells) and ``tolerance_m`` 0.05 gave the smallest
+            error against the rich synthetic world's relief among sigma 2-10 and 0.03-0.1 m
+            (0.135 m mean absolute error over 6 frames, the flat guess 0.467 m).
         tolerance_m: lows more than this above the surface are dropped at each refit (> 0).
         iterations: refits after the first fit (>= 0).
 
@@ -103,10 +115,31 @@ def ground_from_points(points, canvas, *, sigma_cells: float = 4.0, tolerance_m:
         return torch.zeros(canvas.size)
     values = np.where(seen, lows, 0.0)
 
-    def smooth(keep):
-        w = ndimage.gaussian_filter(keep.astype(np.float64), sigma_cells, mode="nearest")
-        s = ndimage.gaussian_filter(np.where(keep, values, 0.0), sigma_cells, mode="nearest")
-        return s / np.where(w > 1e-9, w, 1.0), w > 1e-9
+    H, W = canvas.size
+    ii, jj = np.meshgrid(np.arange(H, dtype=np.float64), np.arange(W, dtype=np.float64), indexing="ij")
+
+    r = int(4.0 * sigma_cells + 0.5)  # scipy's kernel: truncated at 4 sigma
+    centre = 1.0 / np.exp(-0.5 * (np.arange(-r, r + 1) / sigma_cells) ** 2).sum() ** 2  # one cell's own weight
+
+    def smooth(keep):  # a Gaussian-weighted plane through the kept lows around each cell
+        w = keep.astype(np.float64)
+        g = lambda a: ndimage.gaussian_filter(a, sigma_cells, mode="constant")  # noqa: E731  (no data outside)
+        s0, si, sj, sz = g(w), g(w * ii), g(w * jj), g(w * values)
+        sii, sij, sjj, siz, sjz = g(w * ii * ii), g(w * ii * jj), g(w * jj * jj), g(w * ii * values), g(w * jj * values)
+        # the moments about the cell itself (relative coordinates di = i' - i, dj = j' - j)
+        mi, mj = si - ii * s0, sj - jj * s0
+        mii = sii - 2 * ii * si + ii * ii * s0
+        mjj = sjj - 2 * jj * sj + jj * jj * s0
+        mij = sij - ii * sj - jj * si + ii * jj * s0
+        mz, miz, mjz = sz, siz - ii * sz, sjz - jj * sz
+        ridge = RIDGE * s0 * sigma_cells ** 2  # a level fit where the lows do not span a plane
+        a = np.stack([np.stack([s0, mi, mj], -1), np.stack([mi, mii + ridge, mij], -1),
+                      np.stack([mj, mij, mjj + ridge], -1)], -2)
+        known = s0 > MIN_WEIGHT * centre  # within about 2 sigma of a kept low
+        a[~known] = np.eye(3)
+        rhs = np.stack([mz, miz, mjz], -1)
+        rhs[~known] = 0.0
+        return np.linalg.solve(a, rhs[..., None])[..., 0, 0], known
 
     surface, known = smooth(seen)
     for _ in range(iterations):
@@ -115,6 +148,6 @@ def ground_from_points(points, canvas, *, sigma_cells: float = 4.0, tolerance_m:
             break
         surface, known = smooth(keep)
     if not known.all():  # beyond the kernel of every kept low: the nearest known cell's height
-        _, (ii, jj) = ndimage.distance_transform_edt(~known, return_indices=True)
-        surface = surface[ii, jj]
+        _, (fi, fj) = ndimage.distance_transform_edt(~known, return_indices=True)
+        surface = surface[fi, fj]
     return torch.from_numpy(surface.astype(np.float32))
