@@ -29,7 +29,7 @@ import torch
 __all__ = ["ground_from_points", "cell_lows"]
 
 RIDGE = 1e-3
-"""Ridge of the local plane's slopes, relative to the kernel's weight x sigma^2 (cells)."""
+"""Ridge of the local plane's slopes, relative to the kernel's weight x sigma^2 (cells, per axis)."""
 MIN_WEIGHT = math.exp(-2.0)
 """A cell's plane is fitted where the kept lows' kernel weight exceeds this x one cell's own
 weight (one low 2 sigma away); cells beyond take the nearest fitted cell's height."""
@@ -73,7 +73,7 @@ def cell_lows(points, canvas) -> np.ndarray:
     return lows.reshape(H, W)
 
 
-def ground_from_points(points, canvas, *, sigma_cells: float = 6.0, tolerance_m: float = 0.05,
+def ground_from_points(points, canvas, *, sigma_m: float = 2.8125, tolerance_m: float = 0.05,
                        iterations: int = 3) -> torch.Tensor:
     """The road's height ``(H, W)`` under the cells of ``canvas``, from a LiDAR sweep.
 
@@ -81,10 +81,11 @@ def ground_from_points(points, canvas, *, sigma_cells: float = 6.0, tolerance_m:
         points: ``(N, >=3)`` returns ``(x, y, z, ...)`` in the ego frame (metres; extra
             columns such as intensity are ignored), a tensor or an array.
         canvas: the BEV :class:`~geomap.render.Canvas` of the heights.
-        sigma_cells: the Gaussian sigma (cells) of the local planes (> 0). The default 6 (2.8
-            m at the camera configs' 0.47 m cells) and ``tolerance_m`` 0.05 gave the smallest
-            error against the rich synthetic world's relief among sigma 2-10 and 0.03-0.1 m
-            (0.135 m mean absolute error over 6 frames, the flat guess 0.467 m).
+        sigma_m: the Gaussian sigma (metres) of the local planes (> 0; in cells along each
+            axis of the canvas). The default 2.8125 m (6 of the camera configs' 0.47 m cells) and
+            ``tolerance_m`` 0.05 gave the smallest error against the rich synthetic world's
+            relief among sigma 1-5 m and 0.03-0.1 m (0.135 m mean absolute error over 6
+            frames, the flat guess 0.467 m).
         tolerance_m: lows more than this above the surface are dropped at each refit (> 0).
         iterations: refits after the first fit (>= 0).
 
@@ -103,27 +104,32 @@ def ground_from_points(points, canvas, *, sigma_cells: float = 6.0, tolerance_m:
     """
     from scipy import ndimage
 
-    if not (isinstance(sigma_cells, (int, float)) and 0 < sigma_cells <= 256):
-        raise ValueError(f"sigma_cells: expected a sigma in (0, 256] cells, got {sigma_cells!r}")
+    if not (isinstance(sigma_m, (int, float)) and 0 < sigma_m <= 1000):
+        raise ValueError(f"sigma_m: expected a sigma in (0, 1000] metres, got {sigma_m!r}")
     if not (isinstance(tolerance_m, (int, float)) and tolerance_m > 0):
         raise ValueError(f"tolerance_m: expected a tolerance > 0 (metres), got {tolerance_m!r}")
     if not (isinstance(iterations, int) and not isinstance(iterations, bool) and 0 <= iterations <= 100):
         raise ValueError(f"iterations: expected an int in [0, 100], got {iterations!r}")
+    H, W = canvas.size
+    (x0, x1), (y0, y1) = canvas.x_range, canvas.y_range
+    sigma = (sigma_m * H / (y1 - y0), sigma_m * W / (x1 - x0))  # cells along rows (y) and columns (x)
+    if min(sigma) < 0.05 or max(sigma) > 256:
+        raise ValueError(f"sigma_m: {sigma_m} m is {sigma[0]:.3g} x {sigma[1]:.3g} cells of the canvas; "
+                         f"expected 0.05-256 cells")
     lows = cell_lows(points, canvas)
     seen = np.isfinite(lows)
     if not seen.any():
         return torch.zeros(canvas.size)
     values = np.where(seen, lows, 0.0)
-
-    H, W = canvas.size
     ii, jj = np.meshgrid(np.arange(H, dtype=np.float64), np.arange(W, dtype=np.float64), indexing="ij")
-
-    r = int(4.0 * sigma_cells + 0.5)  # scipy's kernel: truncated at 4 sigma
-    centre = 1.0 / np.exp(-0.5 * (np.arange(-r, r + 1) / sigma_cells) ** 2).sum() ** 2  # one cell's own weight
+    centre = 1.0  # one cell's own weight in the kernel (scipy's: truncated at 4 sigma)
+    for sg in sigma:
+        r = int(4.0 * sg + 0.5)
+        centre /= np.exp(-0.5 * (np.arange(-r, r + 1) / sg) ** 2).sum()
 
     def smooth(keep):  # a Gaussian-weighted plane through the kept lows around each cell
         w = keep.astype(np.float64)
-        g = lambda a: ndimage.gaussian_filter(a, sigma_cells, mode="constant")  # noqa: E731  (no data outside)
+        g = lambda a: ndimage.gaussian_filter(a, sigma, mode="constant")  # noqa: E731  (no data outside)
         s0, si, sj, sz = g(w), g(w * ii), g(w * jj), g(w * values)
         sii, sij, sjj, siz, sjz = g(w * ii * ii), g(w * ii * jj), g(w * jj * jj), g(w * ii * values), g(w * jj * values)
         # the moments about the cell itself (relative coordinates di = i' - i, dj = j' - j)
@@ -132,9 +138,9 @@ def ground_from_points(points, canvas, *, sigma_cells: float = 6.0, tolerance_m:
         mjj = sjj - 2 * jj * sj + jj * jj * s0
         mij = sij - ii * sj - jj * si + ii * jj * s0
         mz, miz, mjz = sz, siz - ii * sz, sjz - jj * sz
-        ridge = RIDGE * s0 * sigma_cells ** 2  # a level fit where the lows do not span a plane
-        a = np.stack([np.stack([s0, mi, mj], -1), np.stack([mi, mii + ridge, mij], -1),
-                      np.stack([mj, mij, mjj + ridge], -1)], -2)
+        # a level fit where the lows do not span a plane
+        a = np.stack([np.stack([s0, mi, mj], -1), np.stack([mi, mii + RIDGE * s0 * sigma[0] ** 2, mij], -1),
+                      np.stack([mj, mij, mjj + RIDGE * s0 * sigma[1] ** 2], -1)], -2)
         known = s0 > MIN_WEIGHT * centre  # within about 2 sigma of a kept low
         a[~known] = np.eye(3)
         rhs = np.stack([mz, miz, mjz], -1)

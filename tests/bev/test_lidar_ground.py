@@ -26,35 +26,38 @@ def reference_lows(points, canvas):
 
 def reference_plane(values, weights, sigma):
     """A cell at a time: the weighted least-squares plane through the cells around it (Gaussian
-    weights truncated at 4 sigma, scipy's ``gaussian_filter`` default; no data outside the grid;
+    weights, ``sigma`` = (rows, columns) in cells, truncated at 4 sigma, scipy's ``gaussian_filter`` default; no data outside the grid;
     the slopes' ridge of the module), read at the cell; ``None`` where the weight is too small."""
     from geomap.bev.lidar_ground import MIN_WEIGHT, RIDGE
 
     H, W = values.shape
-    r = int(4.0 * sigma + 0.5)
-    k = np.array([math.exp(-0.5 * (a / sigma) ** 2) for a in range(-r, r + 1)])
-    k /= k.sum()
+    ri, rj = int(4.0 * sigma[0] + 0.5), int(4.0 * sigma[1] + 0.5)
+    ki = np.array([math.exp(-0.5 * (a / sigma[0]) ** 2) for a in range(-ri, ri + 1)])
+    kj = np.array([math.exp(-0.5 * (b / sigma[1]) ** 2) for b in range(-rj, rj + 1)])
+    ki, kj = ki / ki.sum(), kj / kj.sum()
     out = np.full((H, W), np.nan)
     for i in range(H):
         for j in range(W):
             rows, zs, ws = [], [], []
-            for a in range(-r, r + 1):
-                for b in range(-r, r + 1):
+            for a in range(-ri, ri + 1):
+                for b in range(-rj, rj + 1):
                     ii, jj = i + a, j + b
                     if 0 <= ii < H and 0 <= jj < W and weights[ii, jj] > 0:
                         rows.append([1.0, a, b])
                         zs.append(values[ii, jj])
-                        ws.append(k[a + r] * k[b + r])
+                        ws.append(ki[a + ri] * kj[b + rj])
             s0 = sum(ws)
-            if s0 <= MIN_WEIGHT * k[r] ** 2:
+            if s0 <= MIN_WEIGHT * ki[ri] * kj[rj]:
                 continue
             A, z, w = np.array(rows), np.array(zs), np.array(ws)
-            normal = A.T @ (w[:, None] * A) + np.diag([0.0, 1.0, 1.0]) * RIDGE * s0 * sigma ** 2
+            normal = A.T @ (w[:, None] * A) + np.diag([0.0, sigma[0] ** 2, sigma[1] ** 2]) * RIDGE * s0
             out[i, j] = np.linalg.solve(normal, A.T @ (w * z))[0]
     return out
 
 
-def reference_ground(points, canvas, sigma=6.0, tol=0.05, iterations=3):
+def reference_ground(points, canvas, sigma_m=2.8125, tol=0.05, iterations=3):
+    H, W = canvas.size
+    sigma = (sigma_m * H / (canvas.y_range[1] - canvas.y_range[0]), sigma_m * W / (canvas.x_range[1] - canvas.x_range[0]))
     lows = reference_lows(points, canvas)
     seen = np.isfinite(lows)
     if not seen.any():
@@ -64,7 +67,6 @@ def reference_ground(points, canvas, sigma=6.0, tol=0.05, iterations=3):
     for _ in range(iterations):
         keep = seen & (vals <= np.nan_to_num(surf, nan=-np.inf) + tol)
         surf = reference_plane(vals, keep, sigma)
-    H, W = canvas.size
     ki, kj = np.nonzero(np.isfinite(surf))
     out = surf.copy()
     for i in range(H):  # the nearest fitted cell (ties: any of them; the cases below have none)
@@ -92,13 +94,13 @@ def test_cell_lows_match_the_point_by_point_reference():
     assert np.allclose(got[np.isfinite(got)], want[np.isfinite(want)], atol=0, rtol=0)
 
 
-@pytest.mark.parametrize("sigma,iterations", [(1.0, 0), (1.5, 3), (0.7, 2)])
+@pytest.mark.parametrize("sigma,iterations", [(5.0, 0), (8.0, 3), (3.5, 2)])
 def test_ground_matches_the_slow_reference_on_random_sweeps(sigma, iterations):
-    rng = np.random.default_rng(int(10 * sigma) + iterations)
+    rng = np.random.default_rng(int(sigma) + iterations)
     cv = Canvas().resized(10, 6)
     # a sloped road, with a share of the returns on objects up to 2 m above it
     pts = _random_points(150, rng, cv, lambda x, y, r: 0.03 * x - 0.02 * y + (r.random(len(x)) < 0.3) * r.uniform(0, 2, len(x)))
-    got = ground_from_points(torch.from_numpy(pts), cv, sigma_cells=sigma, iterations=iterations)
+    got = ground_from_points(torch.from_numpy(pts), cv, sigma_m=sigma, iterations=iterations)
     want = reference_ground(pts, cv, sigma, 0.05, iterations)
     assert got.dtype == torch.float32 and got.shape == (10, 6)
     assert np.allclose(got.numpy(), want, atol=1e-5)
@@ -106,9 +108,9 @@ def test_ground_matches_the_slow_reference_on_random_sweeps(sigma, iterations):
 
 def test_far_cells_take_the_nearest_known_height():
     cv = Canvas().resized(16, 8)  # 3.75 m cells; one return in the first cell only
-    got = ground_from_points(np.array([[-14.0, -29.0, 0.7]]), cv, sigma_cells=0.5)
+    got = ground_from_points(np.array([[-14.0, -29.0, 0.7]]), cv, sigma_m=2.0)
     assert torch.allclose(got, torch.full((16, 8), 0.7))
-    assert np.allclose(got.numpy(), reference_ground(np.array([[-14.0, -29.0, 0.7]]), cv, 0.5), atol=1e-6)
+    assert np.allclose(got.numpy(), reference_ground(np.array([[-14.0, -29.0, 0.7]]), cv, 2.0), atol=1e-6)
 
 
 def test_objects_above_a_flat_road_are_not_its_ground():
@@ -144,8 +146,10 @@ def test_bad_input_is_refused_with_the_argument_named():
         ground_from_points(np.array([[0.0, 0.0, np.nan]]), cv)
     with pytest.raises(TypeError, match="points: expected a"):
         ground_from_points([[0.0, 0.0, 0.0]], cv)
-    with pytest.raises(ValueError, match="sigma_cells"):
-        ground_from_points(np.zeros((1, 3)), cv, sigma_cells=0)
+    with pytest.raises(ValueError, match="sigma_m"):
+        ground_from_points(np.zeros((1, 3)), cv, sigma_m=0)
+    with pytest.raises(ValueError, match=r"sigma_m: 0\.01 m is"):
+        ground_from_points(np.zeros((1, 3)), cv, sigma_m=0.01)
     with pytest.raises(ValueError, match="tolerance_m"):
         ground_from_points(np.zeros((1, 3)), cv, tolerance_m=-1.0)
     with pytest.raises(ValueError, match="iterations"):

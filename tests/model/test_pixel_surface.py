@@ -196,3 +196,72 @@ def test_pixel_contrast_normalizes_the_lifted_pixels():
         LiftingConfig(pixel_grid=(32, 16), pixel_contrast=-1.0)
     with pytest.raises(ValueError, match=r"lifting\.pixel_contrast: 2\.0 needs the pixel lift"):
         LiftingConfig(pixel_contrast=2.0)
+
+
+# -- the measured ground (pixel_surface='lidar'): the LiDAR sweep's ground ------------------------
+def _lidar_builder(option="camera", **kw):
+    from geomap.sim import LidarConfig
+
+    lidar = LidarConfig(beams=16, azimuth_step_deg=2.0)
+    return InputBuilder(option, Canvas().resized(32, 16), image_size=(16, 28), relief=1.0, lidar=lidar,
+                        ground_height=True, ground_source="lidar", **kw)
+
+
+def test_a_camera_sample_gets_the_ground_of_a_sweep_of_its_own_scene():
+    from geomap.bev import ground_from_points
+    from geomap.data.lidar import model_points
+    from geomap.sim import simulate_sweep
+
+    b = _lidar_builder()
+    s = b.sample(FRAME, 5)
+    sweep = simulate_sweep(b.scene(FRAME, 5), b.lidar_config)  # the scene the cameras saw, swept here
+    want = ground_from_points(model_points(sweep), b.canvas)
+    assert s["ground_height"].shape == (32, 16) and torch.equal(s["ground_height"], want)
+    relief = b.ground_heights(FRAME, 5)
+    assert float((s["ground_height"] - relief).abs().mean()) < 0.5 * float(relief.abs().mean())  # it measures the relief
+    plain = InputBuilder("camera", Canvas().resized(32, 16), image_size=(16, 28), relief=1.0).sample(FRAME, 5)
+    assert torch.equal(s["images"], plain["images"]) and "points" not in s  # the views unchanged, no sweep input
+    with pytest.raises(ValueError, match="ground_source: expected one of"):
+        InputBuilder("camera", Canvas(), ground_source="radar")
+
+
+def test_a_fusion_sample_measures_the_ground_from_its_own_points():
+    b = _lidar_builder("fusion")
+    s = b.sample(FRAME, 6)
+    assert torch.equal(s["ground_height"], b.lidar_ground(s["points"]))
+
+
+def test_a_rendered_folder_stores_the_measured_ground_and_the_config_fingerprints_it(tmp_path):
+    from geomap.data import MapDataset
+    from geomap.data.rendered import RenderedDataset, config_fingerprint, render_shards
+    from geomap.engine.config import TrainConfig
+    from geomap.engine.stream import TrainSamples, with_ground_height
+
+    b = _lidar_builder()
+    render_shards(tmp_path, [FRAME, FRAME], b, [11, 12], {"k": 1}, shard_size=1, progress=False)
+    ds = RenderedDataset(tmp_path)
+    samples = TrainSamples(MapDataset([FRAME, FRAME], canvas=b.canvas), b, seed=0, inputs=ds)
+    assert torch.equal(samples[(7, 1)]["input"]["ground_height"], b.sample(FRAME, 12)["ground_height"])
+    bare = {k: v for k, v in ds[0].items() if k != "ground_height"}  # a folder without it and without a sweep
+    with pytest.raises(ValueError, match="neither a stored 'ground_height' nor LiDAR 'points'"):
+        with_ground_height(b, FRAME, ds, 0, bare)
+    over = ["data.input=camera", "model.lifting.pixel_grid=[128,64]", "data.relief=1.0"]
+    lidar = config_fingerprint(TrainConfig.from_dict({}, over + ["model.lifting.pixel_surface=lidar"]))
+    truth = config_fingerprint(TrainConfig.from_dict({}, over + ["model.lifting.pixel_surface=truth"]))
+    assert lidar["ground"] == "lidar" and lidar["lidar"]["beams"] == 32 and "ground" not in truth
+    built = InputBuilder.from_config(TrainConfig.from_dict({}, over + ["model.lifting.pixel_surface=lidar"]))
+    assert built.ground_height and built.ground_source == "lidar"
+
+
+def test_the_network_lifts_onto_the_measured_ground_as_onto_the_true_one():
+    torch.manual_seed(0)
+    truth = MapVRNet(_cfg(surface="truth")).eval()
+    lidar = MapVRNet(_cfg(surface="lidar")).eval()
+    lidar.load_state_dict(truth.state_dict())
+    inputs, _ = _inputs(B=2)
+    ground = 0.5 * torch.rand(2, 24, 16) - 0.25
+    with torch.no_grad():
+        assert torch.equal(lidar.bev_features(dict(inputs, ground_height=ground)),
+                           truth.bev_features(dict(inputs, ground_height=ground)))
+    with pytest.raises(ValueError, match="pixel_surface='lidar'.*'ground_height'.*missing"):
+        lidar.bev_features(inputs)
