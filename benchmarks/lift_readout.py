@@ -4,7 +4,9 @@ The ladder's lift rungs feed the camera views, lifted onto flat ground by the fi
 raster path; on the flat world that maps (AP_Chamfer 13.7), on the rich world's halves (its look on
 flat ground, its relief with the plain look) it does not (4.0 / 3.7). ``pix_rich`` / ``pixz_rich``:
 the rich camera rung's own images lifted here onto the flat ground / onto the true ground (the
-relief's heights, ``FeatureLifter(surface=)``): what a lift that knows the ground gives back. That is either information the
+relief's heights, ``FeatureLifter(surface=)``): what a lift that knows the ground gives back;
+``pixl_rich``: onto the ground measured from a LiDAR sweep of the same scene
+(:func:`geomap.bev.ground_from_points`). That is either information the
 lift loses (the relief moves the markings off their flat-ground cells; facades, shadows and fog
 cover them) or learning that the network does not do with information that is there. This
 script measures the first without any network: the BEV readout
@@ -36,7 +38,8 @@ from _machine import cpu_name  # noqa: E402
 WORLD_NAMES = ("flat", "look", "relief", "rich")
 # the camera rungs' images (their rendered folders, with the training resize / crop), lifted here:
 # name -> (the ladder rung whose samples they are, the ground they are lifted onto)
-CAMERA_INPUTS = {"pix_rich": ("gkt_rich_pixz", "flat"), "pixz_rich": ("gkt_rich_pixz", "truth")}
+CAMERA_INPUTS = {"pix_rich": ("gkt_rich_pixz", "flat"), "pixz_rich": ("gkt_rich_pixz", "truth"),
+                 "pixl_rich": ("gkt_rich_pixl", "lidar")}  # lidar: the ground measured from a sweep (ground_from_points)
 LIFT_GRID = (128, 64)
 ALL_INPUTS = ["raster", *WORLD_NAMES, *CAMERA_INPUTS]
 
@@ -131,7 +134,7 @@ def readout_world(name: str, args) -> dict:
         from geomap.render.canvas import Canvas
 
         lifter = FeatureLifter(Canvas(cfg.data.x_range, cfg.data.y_range, *LIFT_GRID))
-        surface = CAMERA_INPUTS[name][1] == "truth"
+        surface = CAMERA_INPUTS[name][1] in ("truth", "lidar")  # onto the samples' ground_height
     n = min(args.train_samples, len(tr.train_set))
     train_f, train_m = collect_inputs(tr.train_set, range(n), tr.classes, grid, lifter, surface, args.contrast)
     val_set = TrainSamples(MapDataset(tr.val_frames, canvas=tr.canvas, classes=tr.classes,
@@ -208,8 +211,8 @@ def table(results: dict, classes=("divider", "ped_crossing", "boundary")) -> lis
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--worlds", nargs="+", default=ALL_INPUTS, choices=ALL_INPUTS,
-                    help="inputs: raster, lift_<world> (the lift rungs' samples), pix_rich / pixz_rich (the "
-                         "camera rung's images lifted onto the flat / the true ground)")
+                    help="inputs: raster, lift_<world> (the lift rungs' samples), pix_rich / pixz_rich / pixl_rich "
+                         "(the camera rung's images lifted onto the flat / the true / the LiDAR-measured ground)")
     ap.add_argument("--train-samples", type=int, default=256)
     ap.add_argument("--train-frames", type=int, default=512, help="the rendered folders' size (their names)")
     ap.add_argument("--val-frames", type=int, default=64)

@@ -52,14 +52,17 @@ def test_each_rung_config_is_the_ladder_it_claims(tmp_path):
         elif world == "flat":
             assert cfg.data.relief == 0.0 and cfg.appearance_config() == type(camera_ladder_rich())()
         assert (cfg.data.rendered is None) == (inp == "raster")
-        if cfg.data.rendered:
-            assert cfg.data.rendered == str(tmp_path / "rendered" / f"{world}_{inp}_512")
+        if cfg.data.rendered:  # the measured ground's rung: its own samples, which store that ground
+            ground = "_lidarground" if mc.lifting.pixel_surface == "lidar" else ""
+            assert cfg.data.rendered == str(tmp_path / "rendered" / f"{world}_{inp}{ground}_512")
     assert cfgs["gkt_rich"].model_config().lifting.kind == "gkt"
     assert cfgs["ipm_flat"].model_config().lifting.kind == "ipm"
     assert cfgs["gkt_rich_s4"].model_config().backbone.neck_stride == 4
     assert cfgs["gkt_rich"].model_config().backbone.neck_stride == 16
     # one folder for every rung of a world and an input: ipm and gkt train on the same samples
     assert cfgs["ipm_rich"].data.rendered == cfgs["gkt_rich"].data.rendered == cfgs["gkt_rich_s4"].data.rendered
+    assert cfgs["gkt_rich_pixl"].model_config().lifting.pixel_surface == "lidar"
+    assert cfgs["gkt_rich_pixl"].data.rendered != cfgs["gkt_rich_pixz"].data.rendered
 
 
 def camera_ladder_rich():

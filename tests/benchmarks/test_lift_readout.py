@@ -48,3 +48,11 @@ def test_ground_error_against_hand_values():
     truth = torch.tensor([[[0.0, 0.0, 2.0, 2.0]] * 4])  # (1, 4, 4): left half 0 m, right half 2 m
     err, flat = ge.ground_mae(torch.tensor([[[0.0, 1.0]] * 2]), truth)  # resampled to (2, 2): 0 | 2
     assert (err, flat) == (0.5, 1.0)
+
+
+@pytest.mark.slow
+def test_the_measured_ground_error_is_below_the_flat_guess():
+    from tests.benchmarks.test_bev_readout import load_script
+
+    err, flat = load_script("ground_error").measured_error(0, 2)  # two validation frames of the rich world
+    assert 0 < err < flat / 2, (err, flat)
