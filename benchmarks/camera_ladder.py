@@ -318,7 +318,8 @@ def _parse(argv):
                     help="rungs to train (default: the eight of the ladder; also ipm_flat_s4, ipm_rich_s4, gkt_flat_s4, "
                          "gkt_rich_s4: the backbone's neck at stride 4 instead of 16; lift_look, lift_relief: the rich world's "
                          "appearance on flat ground, its relief with the plain appearance; gkt_flat_pix, gkt_rich_pix: GKT at "
-                         "stride 4 plus the pixels lifted at 128 x 64, model.lifting.pixel_grid)")
+                         "stride 4 plus the pixels lifted at 128 x 64, model.lifting.pixel_grid; gkt_rich_pixz / pixl / pixh: "
+                         "onto the true / the LiDAR-measured / the learned ground)")
     ap.add_argument("--jobs", type=int, default=1, help="rungs at once (separate processes, one thread each)")
     ap.add_argument("--aggregate", action="store_true", help="only aggregate the per-rung files")
     ap.add_argument("--no-render", action="store_true", help="do not render missing sample folders first")
