@@ -5,7 +5,8 @@ calibration), ground-plane homographies (:func:`ground_homographies`), inverse p
 mapping (:func:`lift_to_bev`, :func:`render_ground`), pixel rays and their ground hits, the
 model's differentiable :class:`FeatureLifter` (parameter-free IPM) and the learned lifters
 :class:`GKTLifter` (geometry-guided kernel attention) and :class:`SCALifter` (BEVFormer-style
-deformable), the road's height measured from a LiDAR sweep (:func:`ground_from_points`),
+deformable), the road's height measured from a LiDAR sweep (:func:`ground_from_points`), a sweep's depth
+image per camera (:func:`points_depth`),
 camera-consistent image augmentation (:func:`resize_crop`) and the 3D export of a
 frame's map (:func:`export_glb`).
 
@@ -19,6 +20,7 @@ from .export3d import GroundSurface, build_scene, export_glb, ground_heights
 from .gkt import GKTLifter, attention_weights, camera_attention, kernel_offsets
 from .homography import canvas_to_metres, ground_homographies, ground_points
 from .lidar_ground import cell_lows, ground_from_points
+from .point_depth import points_depth
 from .lift import FeatureLifter, ground_hits, ground_visibility, lift_to_bev, pixel_rays, render_ground
 from .rig import AV2_EGO_HEIGHT, AV2_RING_CAMERAS, NUSCENES_CAMERAS, CameraRig, av2_to_geomap, geomap_to_av2
 from .sca import SCALifter
@@ -28,7 +30,7 @@ __all__ = [
     "ground_homographies", "canvas_to_metres", "ground_points",
     "lift_to_bev", "render_ground", "ground_visibility", "ground_hits", "pixel_rays", "FeatureLifter",
     "GKTLifter", "SCALifter", "camera_attention", "attention_weights", "kernel_offsets", "resize_crop", "resize_crop_nearest",
-    "GroundSurface", "ground_heights", "build_scene", "export_glb", "ground_from_points", "cell_lows",
+    "GroundSurface", "ground_heights", "build_scene", "export_glb", "ground_from_points", "cell_lows", "points_depth",
 ]
 
 _moved.install()

@@ -35,7 +35,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-__all__ = ["config_fingerprint", "pv_ground_truth", "render_sample", "view_truth", "crop_truth", "render_shards", "RenderedDataset", "fingerprint_differences",
+__all__ = ["config_fingerprint", "pv_ground_truth", "render_sample", "view_truth", "real_view_truth", "crop_truth", "render_shards", "RenderedDataset", "fingerprint_differences",
            "FORMAT", "PV_LINE_WIDTH_M", "PV_RESOLUTION_M"]
 
 FORMAT = {"format": "geomap-rendered", "version": 1}
@@ -182,7 +182,8 @@ def render_sample(builder, frame, seed: int) -> dict:
 
 
 def view_truth(builder, frame, views: dict) -> dict:
-    """The perspective-view truth of one sample's synthetic views, at the rendered size.
+    """The perspective-view truth of one sample's synthetic views, at the rendered size (a
+    real sample's, ``views["real"]``: :func:`real_view_truth`).
 
     Args:
         builder: the :class:`geomap.engine.inputs.InputBuilder` (its canvas and classes).
@@ -202,9 +203,54 @@ def view_truth(builder, frame, views: dict) -> dict:
         >>> {k: v.shape for k, v in view_truth(b, MapFrame(), views).items()}
         {'depth': (6, 1, 8, 14), 'pv_mask': (6, 3, 8, 14)}
     """
+    if views.get("real"):
+        return real_view_truth(builder, frame, views["rig"])
     return {"depth": views["depth"].detach().cpu().to(torch.float32).numpy(),
             "pv_mask": pv_ground_truth(frame, views["ground_xy"], views["ground_mask"], builder.canvas,
                                        builder.classes, rig=views["rig"], surface=views["relief"])}
+
+
+def real_view_truth(builder, frame, rig) -> dict:
+    """The perspective-view truth of a real camera sample, which has no rendered views.
+
+    ``pv_mask``: :func:`pv_ground_truth` at the pixels' hits of the flat ground ``z = 0``
+    (:func:`geomap.bev.ground_hits` of the sample's own ``rig``; no occlusion is known: a
+    marking behind a car is labelled where the ground would be). ``depth``: the sample's LiDAR
+    sweep seen from each camera (:func:`geomap.bev.points_depth`: sparse, ``inf`` where no point
+    lands; all ``inf`` when the sample has no sweep).
+
+    Args:
+        builder: the :class:`geomap.engine.inputs.InputBuilder` (its canvas and classes).
+        frame: the real sample's :class:`geomap.data.MapFrame` (its ground truth and sample).
+        rig: the sample's :class:`geomap.bev.CameraRig` at its preprocessed image size
+            (``views["rig"]`` of :meth:`InputBuilder.sample`).
+
+    Returns:
+        ``{"depth": (C, 1, h, w) float32, "pv_mask": (C, K, h, w) bool}`` numpy arrays, as
+        :func:`view_truth`.
+
+    Example:
+        >>> from geomap.bev import CameraRig
+        >>> from geomap.data import MapElement, MapFrame
+        >>> from geomap.engine.inputs import InputBuilder
+        >>> from geomap.render import Canvas
+        >>> b = InputBuilder("camera", Canvas().resized(32, 16))
+        >>> t = real_view_truth(b, MapFrame(gt=[MapElement(0, [[0.0, 2.0], [0.0, 30.0]])]), CameraRig.nuscenes((18, 32)))
+        >>> t["pv_mask"].shape, bool(t["pv_mask"][0, 0].any()), bool(np.isinf(t["depth"]).all())
+        ((6, 3, 18, 32), True, True)
+    """
+    from geomap.bev import ground_hits, ground_visibility, points_depth
+
+    _, xy = ground_hits(rig)
+    mask = ground_visibility(rig, builder.canvas)
+    pv = pv_ground_truth(frame, xy, mask, builder.canvas, builder.classes, rig=rig)
+    h, w = rig.image_size
+    depth = np.full((len(rig), 1, h, w), np.inf, np.float32)
+    from geomap.data.samples import CameraSample
+
+    if CameraSample.has_sample(frame) and CameraSample.from_frame(frame).lidar is not None:
+        depth = points_depth(CameraSample.from_frame(frame).load_lidar().model_points(), rig).numpy()
+    return {"depth": depth, "pv_mask": pv}
 
 
 def crop_truth(truth: dict, crop, out_size) -> dict:

@@ -322,7 +322,8 @@ class TrainConfig:
             import warnings
 
             warnings.warn(f"recipe.pv_seg_weight / depth_weight: data.source {self.data.source!r} has no rendered "
-                          f"PV truth; its samples are masked out of the dense camera losses", stacklevel=2)
+                          f"PV truth; its samples' truth is projected with their calibration (the map on the flat "
+                          f"ground, no occlusion; depth only where their LiDAR sweep lands)", stacklevel=2)
 
     def _check_sizes(self) -> None:
         """Sizes the model's strides can use, and at most :data:`MAX_SIDE` pixels a side."""

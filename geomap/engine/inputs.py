@@ -345,8 +345,10 @@ class InputBuilder:
         ``views``: an optional dict that receives what :func:`geomap.sim.render_views` returned
         for this sample's synthetic cameras (depth, ground hits, masks, ...), ``"rig"``, the
         (jittered) rig they were rendered with, and ``"crop"``, the ``(scale, (x0, y0))`` of the
-        images' training resize + crop (``None``: none; the views are at the rig's size);
-        untouched for a real or a LiDAR-only sample.
+        images' training resize + crop (``None``: none; the views are at the rig's size). A
+        real camera sample gives ``"rig"`` (its own calibration, at its preprocessed size),
+        ``"crop"`` and ``"real": True`` (no rendered views: :func:`geomap.data.rendered.view_truth`
+        projects its truth); a LiDAR-only sample leaves it untouched.
 
         A synthetic frame gets one :meth:`scene`, which the cameras (lift, camera, fusion) and
         the LiDAR (lidar, fusion) read. A frame carrying a real camera sample (``geomap data
@@ -409,6 +411,8 @@ class InputBuilder:
 
             images, rig = sample_rig(CameraSample.from_frame(frame), self.image_size)
             crop = self.augmentation(seed, synthetic=False)[1]
+            if views is not None:  # no rendered views: the rig (for projected truth) and the crop
+                views.update(rig=rig, crop=crop if self.option != "lift" else None, real=True)
         else:
             rig, crop = self.augmentation(seed)
             rendered = render_views(scene, rig)

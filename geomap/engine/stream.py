@@ -129,8 +129,10 @@ def dense_truth(builder: InputBuilder, frame, seed: int, stride: int, *, rendere
     (recomputed from the sample's seed, :meth:`InputBuilder.augmentation`;
     :func:`geomap.data.rendered.crop_truth`), then to the feature grid
     (:func:`geomap.model.dense.pv_seg_targets`, :func:`~geomap.model.dense.cell_min_depth`). A
-    real sample (no synthetic views) gets empty targets and ``dense_valid`` False: its dense
-    losses are masked out.
+    real camera sample (no rendered views) gets its truth projected with its own calibration
+    (:func:`geomap.data.rendered.real_view_truth`: its map on the flat ground, its LiDAR sweep's
+    depth where it has one). A sample without camera truth at all gets empty targets and
+    ``dense_valid`` False: its dense losses are masked out.
 
     Args:
         builder: the run's :class:`InputBuilder` (camera or fusion option).

@@ -153,7 +153,7 @@ def test_trainer_batches_carry_the_dense_targets_and_real_samples_are_masked(tmp
     _, targets = collate_train([tr.train_set[(0, 0)], tr.train_set[(1, 1)]])
     assert targets["pv_seg"].shape == (2, 6, 3, 2, 4) and targets["depth"].shape == (2, 6, 2, 4)
     assert targets["dense_valid"].tolist() == [True, True]
-    # a frame without synthetic views (a real camera sample) gets empty targets, masked out
+    # a sample that gives no views at all (neither rendered nor a real rig) gets empty targets, masked out
     monkeypatch.setattr(InputBuilder, "sample", lambda self, frame, seed, views=None: {
         "images": torch.zeros(6, 3, 32, 56), "intrinsics": torch.eye(3).expand(6, 3, 3),
         "cam_to_ego": torch.eye(4).expand(6, 4, 4)})
