@@ -121,39 +121,45 @@ def ground_from_points(points, canvas, *, sigma_m: float = 2.8125, tolerance_m: 
     if not seen.any():
         return torch.zeros(canvas.size)
     values = np.where(seen, lows, 0.0)
+    surface, known = _local_planes(values, seen, sigma)
+    for _ in range(iterations):
+        keep = seen & (values <= surface + tolerance_m)
+        if not keep.any():
+            break
+        surface, known = _local_planes(values, keep, sigma)
+    if not known.all():  # beyond the kernel of every kept low: the nearest known cell's height
+        _, (fi, fj) = ndimage.distance_transform_edt(~known, return_indices=True)
+        surface = surface[fi, fj]
+    return torch.from_numpy(surface.astype(np.float32))
+
+
+def _local_planes(values: np.ndarray, keep: np.ndarray, sigma) -> tuple[np.ndarray, np.ndarray]:
+    """Per cell the value at it of the Gaussian-weighted least-squares plane through the kept
+    cells around it (``sigma``: (rows, columns) in cells; no data outside the grid), and where
+    that fit is made (``known``: the kept weight exceeds :data:`MIN_WEIGHT` x one cell's own)."""
+    from scipy import ndimage
+
+    H, W = values.shape
     ii, jj = np.meshgrid(np.arange(H, dtype=np.float64), np.arange(W, dtype=np.float64), indexing="ij")
     centre = 1.0  # one cell's own weight in the kernel (scipy's: truncated at 4 sigma)
     for sg in sigma:
         r = int(4.0 * sg + 0.5)
         centre /= np.exp(-0.5 * (np.arange(-r, r + 1) / sg) ** 2).sum()
-
-    def smooth(keep):  # a Gaussian-weighted plane through the kept lows around each cell
-        w = keep.astype(np.float64)
-        g = lambda a: ndimage.gaussian_filter(a, sigma, mode="constant")  # noqa: E731  (no data outside)
-        s0, si, sj, sz = g(w), g(w * ii), g(w * jj), g(w * values)
-        sii, sij, sjj, siz, sjz = g(w * ii * ii), g(w * ii * jj), g(w * jj * jj), g(w * ii * values), g(w * jj * values)
-        # the moments about the cell itself (relative coordinates di = i' - i, dj = j' - j)
-        mi, mj = si - ii * s0, sj - jj * s0
-        mii = sii - 2 * ii * si + ii * ii * s0
-        mjj = sjj - 2 * jj * sj + jj * jj * s0
-        mij = sij - ii * sj - jj * si + ii * jj * s0
-        mz, miz, mjz = sz, siz - ii * sz, sjz - jj * sz
-        # a level fit where the lows do not span a plane
-        a = np.stack([np.stack([s0, mi, mj], -1), np.stack([mi, mii + RIDGE * s0 * sigma[0] ** 2, mij], -1),
-                      np.stack([mj, mij, mjj + RIDGE * s0 * sigma[1] ** 2], -1)], -2)
-        known = s0 > MIN_WEIGHT * centre  # within about 2 sigma of a kept low
-        a[~known] = np.eye(3)
-        rhs = np.stack([mz, miz, mjz], -1)
-        rhs[~known] = 0.0
-        return np.linalg.solve(a, rhs[..., None])[..., 0, 0], known
-
-    surface, known = smooth(seen)
-    for _ in range(iterations):
-        keep = seen & (values <= surface + tolerance_m)
-        if not keep.any():
-            break
-        surface, known = smooth(keep)
-    if not known.all():  # beyond the kernel of every kept low: the nearest known cell's height
-        _, (fi, fj) = ndimage.distance_transform_edt(~known, return_indices=True)
-        surface = surface[fi, fj]
-    return torch.from_numpy(surface.astype(np.float32))
+    w = keep.astype(np.float64)
+    g = lambda a: ndimage.gaussian_filter(a, sigma, mode="constant")  # noqa: E731  (no data outside)
+    s0, si, sj, sz = g(w), g(w * ii), g(w * jj), g(w * values)
+    sii, sij, sjj, siz, sjz = g(w * ii * ii), g(w * ii * jj), g(w * jj * jj), g(w * ii * values), g(w * jj * values)
+    # the moments about the cell itself (relative coordinates di = i' - i, dj = j' - j)
+    mi, mj = si - ii * s0, sj - jj * s0
+    mii = sii - 2 * ii * si + ii * ii * s0
+    mjj = sjj - 2 * jj * sj + jj * jj * s0
+    mij = sij - ii * sj - jj * si + ii * jj * s0
+    mz, miz, mjz = sz, siz - ii * sz, sjz - jj * sz
+    # the slopes' ridge: a level fit where the lows do not span a plane
+    a = np.stack([np.stack([s0, mi, mj], -1), np.stack([mi, mii + RIDGE * s0 * sigma[0] ** 2, mij], -1),
+                  np.stack([mj, mij, mjj + RIDGE * s0 * sigma[1] ** 2], -1)], -2)
+    known = s0 > MIN_WEIGHT * centre  # within about 2 sigma of a kept low
+    a[~known] = np.eye(3)
+    rhs = np.stack([mz, miz, mjz], -1)
+    rhs[~known] = 0.0
+    return np.linalg.solve(a, rhs[..., None])[..., 0, 0], known
