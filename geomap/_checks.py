@@ -16,6 +16,7 @@ if TYPE_CHECKING:  # imported where a tensor is checked: the canvas and the metr
 
 __all__ = [
     "check_points",
+    "check_point_cloud",
     "check_size",
     "check_positive",
     "check_lengths",
@@ -161,3 +162,25 @@ def check_same_device(**tensors: torch.Tensor) -> torch.device:
         desc = ", ".join(f"{k} on {d}" for k, d in devices.items())
         raise ValueError(f"expected all tensors on one device, got {desc}")
     return next(iter(devices.values())) if devices else torch.device("cpu")
+
+
+def check_point_cloud(points, name: str = "points"):
+    """Validate a point cloud ``(N, >=3)`` (a tensor or an array; ``x, y, z`` finite, extra
+    columns such as intensity unchecked) and return its ``(N, 3)`` float64 numpy ``x, y, z``.
+
+    Example:
+        >>> import numpy as np
+        >>> check_point_cloud(np.zeros((2, 5), np.float32)).shape
+        (2, 3)
+    """
+    import torch
+
+    if not isinstance(points, (torch.Tensor, np.ndarray)):
+        raise TypeError(f"{name}: expected a (N, >=3) tensor or array, got {type(points).__name__}")
+    p = points.detach().cpu().numpy() if isinstance(points, torch.Tensor) else np.asarray(points)
+    if p.ndim != 2 or p.shape[1] < 3:
+        raise ValueError(f"{name}: expected shape (N, >=3) (x, y, z, ...), got shape {tuple(p.shape)}")
+    p = p[:, :3].astype(np.float64)
+    if not np.isfinite(p).all():
+        raise ValueError(f"{name}: expected finite x, y, z, got NaN or inf")
+    return p

@@ -26,6 +26,8 @@ import math
 import numpy as np
 import torch
 
+from .._checks import check_point_cloud
+
 __all__ = ["ground_from_points", "cell_lows"]
 
 RIDGE = 1e-3
@@ -33,18 +35,6 @@ RIDGE = 1e-3
 MIN_WEIGHT = math.exp(-2.0)
 """A cell's plane is fitted where the kept lows' kernel weight exceeds this x one cell's own
 weight (one low 2 sigma away); cells beyond take the nearest fitted cell's height."""
-
-
-def _check_points(points) -> np.ndarray:
-    if not isinstance(points, (torch.Tensor, np.ndarray)):
-        raise TypeError(f"points: expected a (N, >=3) tensor or array, got {type(points).__name__}")
-    p = points.detach().cpu().numpy() if isinstance(points, torch.Tensor) else np.asarray(points)
-    if p.ndim != 2 or p.shape[1] < 3:
-        raise ValueError(f"points: expected shape (N, >=3) (x, y, z, ...), got shape {tuple(p.shape)}")
-    p = p[:, :3].astype(np.float64)
-    if not np.isfinite(p).all():
-        raise ValueError("points: expected finite x, y, z, got NaN or inf")
-    return p
 
 
 def cell_lows(points, canvas) -> np.ndarray:
@@ -62,7 +52,7 @@ def cell_lows(points, canvas) -> np.ndarray:
         >>> lows[2, 1], bool(np.isinf(lows[0, 0]))
         (np.float64(0.5), True)
     """
-    p = _check_points(points)
+    p = check_point_cloud(points)
     H, W = canvas.size
     (x0, x1), (y0, y1) = canvas.x_range, canvas.y_range
     j = np.floor((p[:, 0] - x0) / (x1 - x0) * W)

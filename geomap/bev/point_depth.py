@@ -18,6 +18,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from .._checks import check_point_cloud
+
 __all__ = ["points_depth"]
 
 
@@ -39,9 +41,7 @@ def points_depth(points, rig) -> torch.Tensor:
         >>> bool(torch.isinf(points_depth(np.zeros((0, 3)), CameraRig.nuscenes((9, 16)))).all())
         True
     """
-    from .lidar_ground import _check_points
-
-    p = torch.from_numpy(_check_points(points)).to(rig.dtype)
+    p = torch.from_numpy(check_point_cloud(points)).to(rig.dtype)
     h, w = rig.image_size
     c = len(rig)
     out = np.full((c, h * w), np.inf)

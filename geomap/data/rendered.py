@@ -204,13 +204,13 @@ def view_truth(builder, frame, views: dict) -> dict:
         {'depth': (6, 1, 8, 14), 'pv_mask': (6, 3, 8, 14)}
     """
     if views.get("real"):
-        return real_view_truth(builder, frame, views["rig"])
+        return real_view_truth(builder, frame, views["rig"], points=views.get("points"))
     return {"depth": views["depth"].detach().cpu().to(torch.float32).numpy(),
             "pv_mask": pv_ground_truth(frame, views["ground_xy"], views["ground_mask"], builder.canvas,
                                        builder.classes, rig=views["rig"], surface=views["relief"])}
 
 
-def real_view_truth(builder, frame, rig) -> dict:
+def real_view_truth(builder, frame, rig, *, points=None) -> dict:
     """The perspective-view truth of a real camera sample, which has no rendered views.
 
     ``pv_mask``: :func:`pv_ground_truth` at the pixels' hits of the flat ground ``z = 0``
@@ -224,6 +224,8 @@ def real_view_truth(builder, frame, rig) -> dict:
         frame: the real sample's :class:`geomap.data.MapFrame` (its ground truth and sample).
         rig: the sample's :class:`geomap.bev.CameraRig` at its preprocessed image size
             (``views["rig"]`` of :meth:`InputBuilder.sample`).
+        points: the sample's sweep ``(N, >=3)`` when already read (``views["points"]``);
+            ``None``: read here if the sample has one.
 
     Returns:
         ``{"depth": (C, 1, h, w) float32, "pv_mask": (C, K, h, w) bool}`` numpy arrays, as
@@ -240,16 +242,17 @@ def real_view_truth(builder, frame, rig) -> dict:
         ((6, 3, 18, 32), True, True)
     """
     from geomap.bev import ground_hits, ground_visibility, points_depth
+    from geomap.data.samples import CameraSample
 
     _, xy = ground_hits(rig)
     mask = ground_visibility(rig, builder.canvas)
     pv = pv_ground_truth(frame, xy, mask, builder.canvas, builder.classes, rig=rig)
+    if points is None and CameraSample.has_sample(frame):
+        sample = CameraSample.from_frame(frame)
+        points = sample.load_lidar().model_points() if sample.lidar is not None else None
     h, w = rig.image_size
-    depth = np.full((len(rig), 1, h, w), np.inf, np.float32)
-    from geomap.data.samples import CameraSample
-
-    if CameraSample.has_sample(frame) and CameraSample.from_frame(frame).lidar is not None:
-        depth = points_depth(CameraSample.from_frame(frame).load_lidar().model_points(), rig).numpy()
+    depth = (np.full((len(rig), 1, h, w), np.inf, np.float32) if points is None
+             else points_depth(points, rig).numpy())
     return {"depth": depth, "pv_mask": pv}
 
 

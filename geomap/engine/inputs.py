@@ -237,11 +237,12 @@ class InputBuilder:
             >>> InputBuilder.from_config(TrainConfig.from_dict({"data": {"input": "camera"}})).image_size
             (96, 160)
         """
+        surface = cfg.model_config().lifting.pixel_surface
         return cls(cfg.data.input, cfg.canvas(), noise=cfg.data.noise, image_size=cfg.data.image_size,
                    classes=cfg.class_table(), lidar=cfg.lidar_config(), image_scale=cfg.data.image_scale,
                    rig_jitter=cfg.data.rig_jitter, relief=cfg.data.relief, appearance=cfg.appearance_config(),
-                   ground_height=cfg.model_config().lifting.pixel_surface in ("truth", "lidar", "learned"),
-                   ground_source="lidar" if cfg.model_config().lifting.pixel_surface == "lidar" else "relief")
+                   ground_height=surface in ("truth", "lidar", "learned"),
+                   ground_source="lidar" if surface == "lidar" else "relief")
 
     @property
     def rig(self):
@@ -347,8 +348,9 @@ class InputBuilder:
         (jittered) rig they were rendered with, and ``"crop"``, the ``(scale, (x0, y0))`` of the
         images' training resize + crop (``None``: none; the views are at the rig's size). A
         real camera sample gives ``"rig"`` (its own calibration, at its preprocessed size),
-        ``"crop"`` and ``"real": True`` (no rendered views: :func:`geomap.data.rendered.view_truth`
-        projects its truth); a LiDAR-only sample leaves it untouched.
+        ``"crop"``, ``"real": True`` (no rendered views: :func:`geomap.data.rendered.view_truth`
+        projects its truth) and ``"points"``, its sweep when this sample read it (fusion option,
+        or the measured ground); a LiDAR-only sample leaves it untouched.
 
         A synthetic frame gets one :meth:`scene`, which the cameras (lift, camera, fusion) and
         the LiDAR (lidar, fusion) read. A frame carrying a real camera sample (``geomap data
@@ -363,14 +365,18 @@ class InputBuilder:
         out = {}
         if self.option != "lidar":
             out.update(self._camera_sample(frame, seed, scene, views))
+        sweep = None  # read (or ray-cast) once per sample: the input, the measured ground, the depth truth
         if self.option in ("lidar", "fusion"):
-            out["points"] = torch.from_numpy(self._sweep(frame, scene))
+            sweep = out["points"] = torch.from_numpy(self._sweep(frame, scene))
         if self.ground_height and self.option in ("camera", "fusion"):
             if self.ground_source == "lidar":
-                points = out["points"] if "points" in out else self._sweep(frame, scene)
-                out["ground_height"] = self.lidar_ground(points)
+                if sweep is None:
+                    sweep = torch.from_numpy(self._sweep(frame, scene))
+                out["ground_height"] = self.lidar_ground(sweep)
             else:
                 out["ground_height"] = self.ground_heights(frame, seed)
+        if views is not None and views.get("real") and sweep is not None:
+            views["points"] = sweep  # the real sample's depth truth reads the same sweep
         return out
 
     def lidar_ground(self, points) -> torch.Tensor:

@@ -91,3 +91,32 @@ def test_a_real_sample_without_a_sweep_has_no_depth_truth():
     b = InputBuilder("camera", Canvas().resized(32, 16))
     t = real_view_truth(b, MapFrame(gt=[MapElement(2, [[3.0, 2.0], [3.0, 30.0]])]), CameraRig.nuscenes((18, 32)))
     assert np.isinf(t["depth"]).all() and t["pv_mask"][:, 2].any()
+
+
+def test_a_real_fusion_sample_reads_its_sweep_once_for_input_and_depth(nuscenes_root, monkeypatch):
+    from geomap.data.nuscenes_samples import nuscenes_samples
+    from geomap.data.samples import CameraSample
+
+    frame = nuscenes_samples(nuscenes_root.root, "v1.0-mini", "val")[0].to_frame()
+    frame.meta = json.loads(json.dumps(frame.meta))
+    frame.gt = [MapElement(0, [[0.0, -30.0], [0.0, 30.0]])]
+    reads = []
+    load = CameraSample.load_lidar
+    monkeypatch.setattr(CameraSample, "load_lidar", lambda self: reads.append(1) or load(self))
+    b = InputBuilder("fusion", Canvas().resized(64, 32), image_size=(90, 160))
+    x, t = dense_truth(b, frame, 0, 16)
+    assert len(reads) == 1  # the input's sweep is the depth truth's
+    reads.clear()
+    views: dict = {}
+    b.sample(frame, 0, views=views)
+    from geomap.data.rendered import real_view_truth
+
+    fresh = real_view_truth(b, frame, views["rig"])  # reads the sweep itself: the same depth
+    assert len(reads) == 2 and torch.equal(views["points"], x["points"])
+    assert bool(torch.isfinite(t["depth"]).any())
+    from geomap.data.rendered import crop_truth
+    from geomap.model.dense import cell_min_depth
+
+    crop = b.augmentation(0, synthetic=False)[1]
+    want = cell_min_depth(crop_truth(fresh, crop, tuple(x["images"].shape[-2:]))["depth"][:, 0], 16)
+    assert torch.equal(t["depth"], want)
