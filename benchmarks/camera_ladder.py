@@ -99,6 +99,10 @@ RUNGS = {
     "gkt_rich_pixl": ("rich", "camera", ["model.lifting.kind=gkt", "model.backbone.neck_stride=4",
                                          "model.lifting.pixel_grid=[128,64]", "model.lifting.pixel_surface=lidar"],
                       "GKT of stride-4 features + the pixels lifted onto the LiDAR-measured ground at 128 x 64"),
+    # ... and the same with the learned features lifted by the fixed IPM instead of GKT (GKT vs IPM, paired)
+    "ipm_rich_pixl": ("rich", "camera", ["model.lifting.kind=ipm", "model.backbone.neck_stride=4",
+                                         "model.lifting.pixel_grid=[128,64]", "model.lifting.pixel_surface=lidar"],
+                      "IPM of stride-4 features + the pixels lifted onto the LiDAR-measured ground at 128 x 64"),
     # C & L: the same camera branch (onto the LiDAR-measured ground) fused with the LiDAR's pillars;
     # and L: the pillars alone (fusion_cpu.yaml's pillar grid)
     "cl_rich_pixl": ("rich", "fusion", ["model.lifting.kind=gkt", "model.backbone.neck_stride=4",
@@ -121,7 +125,7 @@ RUNGS = {
     "floor": (None, "raster", ["model.blind=true"], "input zeroed: the map prior alone"),
 }
 ORDER = ["floor", "raster", "lift_flat", "lift_look", "lift_relief", "lift_rich", "ipm_flat", "ipm_rich", "gkt_flat", "gkt_rich", "ipm_flat_s4",
-         "ipm_rich_s4", "gkt_flat_s4", "gkt_rich_s4", "gkt_flat_pix", "gkt_rich_pix", "gkt_rich_pixz", "gkt_rich_pixl", "gkt_rich_pixh", "gkt_rich_pixc", "gkt_rich_pixzc", "lidar_rich", "cl_rich_pixl"]
+         "ipm_rich_s4", "gkt_flat_s4", "gkt_rich_s4", "gkt_flat_pix", "gkt_rich_pix", "gkt_rich_pixz", "gkt_rich_pixl", "ipm_rich_pixl", "gkt_rich_pixh", "gkt_rich_pixc", "gkt_rich_pixzc", "lidar_rich", "cl_rich_pixl"]
 DEFAULT_RUNGS = ["gkt_rich", "gkt_flat", "ipm_rich", "ipm_flat", "lift_rich", "lift_flat", "raster", "floor"]
 CLASSES = ("divider", "ped_crossing", "boundary")
 BUDGET_KEYS = ("steps", "train_frames", "val_frames", "seed", "set", "recipe")

@@ -63,6 +63,10 @@ def test_each_rung_config_is_the_ladder_it_claims(tmp_path):
     assert cfgs["ipm_rich"].data.rendered == cfgs["gkt_rich"].data.rendered == cfgs["gkt_rich_s4"].data.rendered
     assert cfgs["gkt_rich_pixl"].model_config().lifting.pixel_surface == "lidar"
     assert cfgs["gkt_rich_pixl"].data.rendered != cfgs["gkt_rich_pixz"].data.rendered
+    # GKT vs IPM on the measured ground: the same samples, only the learned features' lifting differs
+    assert cfgs["ipm_rich_pixl"].data.rendered == cfgs["gkt_rich_pixl"].data.rendered
+    assert cfgs["ipm_rich_pixl"].model_config().lifting.kind == "ipm"
+    assert cfgs["ipm_rich_pixl"].model_config().lifting.pixel_surface == "lidar"
 
 
 def camera_ladder_rich():
