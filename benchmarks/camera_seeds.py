@@ -98,8 +98,9 @@ def paired(a: dict, b: dict, metric: str) -> dict | None:
 
 def table(results: dict, baseline: str | None, floor: float | None) -> list[str]:
     lines = ["| variant | seeds | AP_Chamfer mean +- std | per seed | " + " | ".join(CLASSES)
-             + " | AP_raster mean +- std | " + (f"paired vs {baseline} (AP_Chamfer) |" if baseline else ""),
-             "|---|---|---|---|" + "---|" * len(CLASSES) + "---|" + ("---|" if baseline else "")]
+             + " | AP_raster mean +- std | "
+             + (f"paired vs {baseline}: AP_Chamfer | paired vs {baseline}: AP_raster |" if baseline else ""),
+             "|---|---|---|---|" + "---|" * len(CLASSES) + "---|" + ("---|---|" if baseline else "")]
     for name, r in results.items():
         c = r["ap_chamfer"]
         row = (f"| {name} | {len(c['seeds'])} | {c['mean']:.1f} +- {c['std']:.1f} | "
@@ -107,9 +108,10 @@ def table(results: dict, baseline: str | None, floor: float | None) -> list[str]
                + " | ".join(f"{c[k]:.1f}" for k in CLASSES)
                + f" | {r['ap_raster']['mean']:.1f} +- {r['ap_raster']['std']:.1f} |")
         if baseline:
-            p = r.get("paired", {}).get("ap_chamfer")
-            row += (" - |" if name == baseline or p is None else
-                    f" {p['mean']:+.1f} +- {p['std']:.1f} ({' / '.join(f'{v:+.1f}' for v in p['seeds'].values())}) |")
+            for metric in METRICS:
+                p = r.get("paired", {}).get(metric)
+                row += (" - |" if name == baseline or p is None else
+                        f" {p['mean']:+.1f} +- {p['std']:.1f} ({' / '.join(f'{v:+.1f}' for v in p['seeds'].values())}) |")
         lines.append(row)
     if floor is not None:
         lines += ["", f"Input-blind floor (the same model, its input zeroed): AP_Chamfer {floor:.1f}."]
@@ -179,7 +181,7 @@ def main(argv=None) -> int:
 
     lines = ["# Camera variants over seeds", "", f"`{command}`", "",
              "AP_Chamfer / AP_raster on the synthetic validation frames of each run; mean +- sample std over "
-             "the seeds; the paired column is the difference to the baseline on the same seeds (same frames, "
+             "the seeds; the paired columns are the differences to the baseline on the same seeds (same frames, "
              f"same images). Curves: `{png.name}`.", ""] + table(results, args.baseline, floor)
     _keep_analysis(args.out / f"{args.stem}.md", lines)
     print("\n".join(table(results, args.baseline, floor)))

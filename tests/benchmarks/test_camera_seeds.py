@@ -25,7 +25,7 @@ def _record(path, rung, seed, chamfer, raster=1.0, steps=100, extra=()):
 
 def test_means_spreads_and_paired_differences_by_hand(cs, tmp_path):
     a = [_record(tmp_path / f"a{s}.json", "ra", s, c) for s, c in ((0, 4.0), (1, 6.0), (2, 8.0))]
-    b = [_record(tmp_path / f"b{s}.json", "rb", s, c) for s, c in ((0, 5.0), (1, 9.0))]
+    b = [_record(tmp_path / f"b{s}.json", "rb", s, c, raster=r) for s, c, r in ((0, 5.0, 2.0), (1, 9.0, 5.0))]
     floor = tmp_path / "floor.json"
     floor.write_text(json.dumps({"rungs": {"floor": {"ap_chamfer": {"mean": 1.5}}}}))
     assert cs.main(["--variant", f"a={a[0]}", *a[1:], "--variant", f"b={b[0]}", b[1], "--baseline", "a",
@@ -36,9 +36,11 @@ def test_means_spreads_and_paired_differences_by_hand(cs, tmp_path):
     assert ra["ap_chamfer"]["divider"] == 12.0 and ra["ap_chamfer"]["seeds"] == {"0": 4.0, "1": 6.0, "2": 8.0}
     p = rb["paired"]["ap_chamfer"]  # over the common seeds 0 and 1: +1 and +3
     assert p["seeds"] == {"0": 1.0, "1": 3.0} and p["mean"] == 2.0 and abs(p["std"] - 2 ** 0.5) < 1e-12
+    q = rb["paired"]["ap_raster"]  # AP_raster 2 and 5 against 1 and 1: +1 and +4
+    assert q["seeds"] == {"0": 1.0, "1": 4.0} and q["mean"] == 2.5 and abs(q["std"] - 4.5 ** 0.5) < 1e-12
     assert out["floor"] == 1.5 and out["budget"]["a"]["steps"] == 100
     md = (tmp_path / "t.md").read_text()
-    assert "| a | 3 | 6.0 +- 2.0 | 4.0 / 6.0 / 8.0 |" in md and "+2.0 +- 1.4 (+1.0 / +3.0)" in md
+    assert "| a | 3 | 6.0 +- 2.0 | 4.0 / 6.0 / 8.0 |" in md and "+2.0 +- 1.4 (+1.0 / +3.0) | +2.5 +- 2.1 (+1.0 / +4.0) |" in md
     assert (tmp_path / "t_curves.png").stat().st_size > 1000
 
 
