@@ -64,7 +64,8 @@ def postprocess(logits: torch.Tensor, points: torch.Tensor, canvas, *, max_det: 
 
 @torch.no_grad()
 def predict_frames(model, frames, builder, canvas, *, batch_size: int = 4, max_det: int = 50,
-                   score_threshold: float = 0.0, device=None, seed: int = 0, progress: bool = False) -> list[MapFrame]:
+                   score_threshold: float = 0.0, device=None, seed: int = 0, progress: bool = False,
+                   inputs=None) -> list[MapFrame]:
     """Run the network over frames and return copies with ``dt`` filled (ground truth kept).
 
     Args:
@@ -77,6 +78,9 @@ def predict_frames(model, frames, builder, canvas, *, batch_size: int = 4, max_d
         device: where to run (default: the model's device).
         seed: input seed of frame ``i`` is ``sample_seed(seed, i)`` (fixed validation noise).
         progress: show a tqdm bar.
+        inputs: optional prebuilt network inputs, ``inputs[i]`` the input dict of ``frames[i]``
+            (e.g. the samples a run trained on, read from its rendered folder); ``builder`` then
+            only collates them and ``seed`` is unused.
 
     Returns:
         A list of :class:`MapFrame` (same order, ``gt``, token and pose copied, ``dt`` set).
@@ -87,6 +91,8 @@ def predict_frames(model, frames, builder, canvas, *, batch_size: int = 4, max_d
 
     if batch_size < 1:
         raise ValueError(f"batch_size: expected an integer >= 1, got {batch_size}")
+    if inputs is not None and len(inputs) != len(frames):
+        raise ValueError(f"inputs: expected one input per frame ({len(frames)}), got {len(inputs)}")
     was_training = model.training
     model.eval()
     if device is None:
@@ -97,8 +103,9 @@ def predict_frames(model, frames, builder, canvas, *, batch_size: int = 4, max_d
         starts = range(0, len(frames), batch_size)
         for s in tqdm(starts, desc="predict", disable=not progress, unit="batch"):
             chunk = [frames[i] for i in range(s, min(s + batch_size, len(frames)))]
-            inputs = builder.collate([builder.sample(f, sample_seed(seed, s + j)) for j, f in enumerate(chunk)])
-            out = model(to_device(inputs, device, dtype))
+            items = [builder.sample(f, sample_seed(seed, s + j)) if inputs is None else inputs[s + j]
+                     for j, f in enumerate(chunk)]
+            out = model(to_device(builder.collate(items), device, dtype))
             dets = postprocess(out["logits"][-1], out["points"][-1], canvas, max_det=max_det,
                                score_threshold=score_threshold)
             for f, dt in zip(chunk, dets):

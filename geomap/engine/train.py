@@ -410,21 +410,22 @@ class Trainer:
                 "step_time_s": time.perf_counter() - t0}
 
     # -- validation ----------------------------------------------------------------------
-    def predict(self, frames=None, *, progress: bool = False):
-        """Predicted copies of ``frames`` (default: the validation frames)."""
+    def predict(self, frames=None, *, progress: bool = False, inputs=None):
+        """Predicted copies of ``frames`` (default: the validation frames); ``inputs``: optional
+        prebuilt inputs, one per frame (:func:`~geomap.engine.predict.predict_frames`)."""
         from .predict import predict_frames
 
         frames = self.val_frames if frames is None else frames
         return predict_frames(self.net, frames, self.builder.without_augmentation(), self.canvas, batch_size=self.cfg.train.batch_size,
                               max_det=self.cfg.eval.max_det, score_threshold=self.cfg.eval.score_threshold,
-                              device=self.device, seed=self.cfg.seed + VAL_SEED_OFFSET, progress=progress)
+                              device=self.device, seed=self.cfg.seed + VAL_SEED_OFFSET, progress=progress, inputs=inputs)
 
-    def validate(self, frames=None) -> dict:
+    def validate(self, frames=None, *, inputs=None) -> dict:
         """AP_raster and AP_Chamfer (points 0-100) and the polyline quality (jaggedness, spacing
         CV of predictions scoring >= 0.3 and of the ground truth) on ``frames`` (default:
-        validation frames)."""
+        validation frames), their inputs built fresh or given (``inputs``, one per frame)."""
         t0 = time.perf_counter()
-        preds = self.predict(frames)
+        preds = self.predict(frames, inputs=inputs)
         res = evaluate_frames(preds, self.cfg.eval.metrics, canvas=self.canvas, classes=self.classes,
                               workers=self.cfg.eval.workers)
         from geomap.metrics.quality import polyline_quality

@@ -69,3 +69,27 @@ def test_write_toolkit_layout(tmp_path):
     assert data == [{"gt": [{"class": 1, "pts": [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 0.0]]}],
                      "dt": [{"class": 2, "pts": [[0.0, 0.0], [2.0, 2.0]], "score": 0.25}], "sample_token": "tok"}]
     assert MapFrame.from_toolkit(data[0]).dt[0].score == 0.25
+
+
+def test_prebuilt_inputs_give_the_predictions_of_the_builder(tiny_cfg):
+    """``predict_frames(..., inputs=...)`` on the inputs the builder would build gives the same
+    detections (the ones a run trained on, read back, are scored as they were seen)."""
+    from geomap.engine.inputs import sample_seed
+    from geomap.engine.predict import predict_frames
+    from geomap.engine.train import Trainer
+
+    tr = Trainer(tiny_cfg(), progress=False)
+    frames = tr.train_frames[:3]
+    builder = tr.builder.without_augmentation()
+    fresh = predict_frames(tr.net, frames, builder, tr.canvas, batch_size=2, seed=5)
+    inputs = [builder.sample(f, sample_seed(5, i)) for i, f in enumerate(frames)]
+    given = predict_frames(tr.net, frames, builder, tr.canvas, batch_size=2, seed=123, inputs=inputs)
+    for a, b in zip(fresh, given):
+        assert [e.class_id for e in a.dt] == [e.class_id for e in b.dt] and len(a.dt) > 0
+        for ea, eb in zip(a.dt, b.dt):
+            assert ea.score == eb.score
+            np.testing.assert_array_equal(ea.points, eb.points)
+    other = predict_frames(tr.net, frames, builder, tr.canvas, batch_size=2, seed=123)
+    assert any(ea.score != eb.score for a, b in zip(fresh, other) for ea, eb in zip(a.dt, b.dt))
+    with pytest.raises(ValueError, match=r"inputs: expected one input per frame \(3\), got 2"):
+        predict_frames(tr.net, frames, builder, tr.canvas, inputs=inputs[:2])
