@@ -19,7 +19,8 @@ were learned by heart.
     python benchmarks/fit_gap.py --runs RUNS [--names gkt_rich_pixl ...] [--frames 64] \\
         [--out benchmarks/results] [--stem fit_gap]
 
-Writes ``<stem>.{md,json}`` (``runs.<name>.<split>.{ap_chamfer,ap_raster}.{mean,<class>}``) and
+Writes ``<stem>.{md,json}`` (``runs.<name>.<split>.{ap_chamfer,ap_raster}.{mean,<class>}``,
+``runs.<name>.by_layout.<split>.<layout>.{frames,ap_chamfer}``: the same per scene layout) and
 ``<stem>_bev.png`` (the first frame of each split per run: ground truth and predictions); a
 hand-written ``## Analysis`` section of the markdown is kept.
 """
@@ -76,10 +77,20 @@ def fit_gap_run(run: Path, frames: int) -> dict:
              "train_fresh": tr.predict(train),
              "val": tr.predict(list(tr.val_frames[:n]))}
     out = {split: scores(p, tr) for split, p in preds.items()}
+    out["by_layout"] = {split: by_layout(p, tr) for split, p in preds.items()}
     out.update(step=_last_step(run), frames=n, input=tr.cfg.data.input, rendered=tr.cfg.data.rendered,
                train_frames=len(tr.train_frames), wall_s=time.perf_counter() - t0,
                _frames={k: v[0] for k, v in preds.items()}, _canvas=tr.canvas, _classes=tr.classes)
     return out
+
+
+def by_layout(preds, tr) -> dict:
+    """``{layout: {"frames", "ap_chamfer"}}``: the mean AP_Chamfer of the frames of each scene
+    layout (the synthetic world's ``meta["layout"]``: straight, curve, T, X), in the order met."""
+    groups: dict = {}
+    for f in preds:
+        groups.setdefault(str((f.meta or {}).get("layout", "unknown")), []).append(f)
+    return {k: {"frames": len(v), "ap_chamfer": scores(v, tr)["ap_chamfer"]["mean"]} for k, v in groups.items()}
 
 
 def _last_step(run: Path):
@@ -102,6 +113,16 @@ def table(results: dict) -> list[str]:
                      + " / ".join(f"{c[s]['mean']:.1f}" for s in SPLITS)
                      + f" | {c['train_seen']['mean'] - c['val']['mean']:+.1f} | "
                      + " / ".join(f"{a[s]:.1f}" for s in SPLITS) + f" | {per} |")
+    layouts = sorted({k for r in results.values() for s in SPLITS for k in r.get("by_layout", {}).get(s, {})})
+    if layouts:
+        lines += ["", "AP_Chamfer by scene layout (frames in brackets), seen / fresh / val:", "",
+                  "| run | " + " | ".join(layouts) + " |", "|---|" + "---|" * len(layouts)]
+        for name, r in results.items():
+            cells = []
+            for k in layouts:
+                got = [r["by_layout"][s].get(k) for s in SPLITS]
+                cells.append(" / ".join("-" if g is None else f"{g['ap_chamfer']:.1f} ({g['frames']})" for g in got))
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return lines
 
 

@@ -47,6 +47,16 @@ def test_the_three_splits_against_the_trainer_by_hand(fit_gap, tiny_run, tmp_pat
     for m in ("ap_chamfer", "ap_raster"):
         assert out["train_seen"][m]["mean"] == pytest.approx(ref_seen[m]["mean"], abs=1e-9)
         assert out["train_fresh"][m]["mean"] == pytest.approx(ref_fresh[m]["mean"], abs=1e-9)
+    # per layout: the frames of each layout scored on their own, counts adding up to the split's
+    from geomap.engine.train import evaluate_frames
+
+    for split, frames_of in (("val", list(tr.val_frames[:2])), ("train_fresh", frames)):
+        groups, preds = out["by_layout"][split], tr.predict(frames_of)
+        assert sum(g["frames"] for g in groups.values()) == 2
+        for layout, g in groups.items():
+            subset = [p for p in preds if p.meta["layout"] == layout]  # the split's predictions of that layout
+            ref = evaluate_frames(subset, ("raster", "chamfer"), canvas=tr.canvas, classes=tr.classes)
+            assert g["frames"] == len(subset) and g["ap_chamfer"] == pytest.approx(ref["ap_chamfer"]["mean"], abs=1e-9)
     md = (tmp_path / "g.md").read_text()
     assert "| tiny | 6 | 2 |" in md
     assert (tmp_path / "g_bev.png").stat().st_size > 1000
