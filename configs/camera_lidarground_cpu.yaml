@@ -1,0 +1,57 @@
+# The camera model that maps on CPU (issue 27's 60-minute budget): camera_cpu.yaml's tiny model
+# (ResNet-18-shaped backbone, GroupNorm, from scratch; GKT lifting) on the rich non-flat world
+# (Appearance.rich(), relief 1), with what paid in benchmarks/results/camera_ladder.md and
+# camera_seeds.md:
+#   - features at stride 4 (model.backbone.neck_stride: a divider is about one pixel wide at 10 m);
+#   - the pixels' own parameter-free lift at 128 x 64 (model.lifting.pixel_grid) onto the ground
+#     measured from a LiDAR sweep of the same scene (model.lifting.pixel_surface=lidar,
+#     geomap.bev.ground_from_points; 0.15-0.19 m from the true relief, the flat guess 0.48-0.53 m);
+#     the sweep comes from data.lidar's simulated sensor, so the cameras are not the only sensor;
+#   - the auxiliary BEV segmentation loss at weight 5 (model.aux_seg, recipe.seg_weight).
+# It is the ladder's rung gkt_rich_pixl with those two overrides, at 7,000 steps on 2,048 frames
+# (tests/benchmarks/test_camera_ladder.py checks that the two are the same config). Render the
+# training frames once (their views, sweeps and measured ground: 1,467 s for 2,048 frames on one
+# core of a 2-core AMD EPYC beside a training run), then train (about 50 minutes of one core):
+#   geomap data render --config configs/camera_lidarground_cpu.yaml --frames 2048 --out runs/rendered/lidarground
+#   geomap train --config configs/camera_lidarground_cpu.yaml --set data.rendered=runs/rendered/lidarground
+# Expect AP_Chamfer about 25 on the synthetic validation frames (benchmarks/results/camera_seeds_60min.md).
+name: camera_lidarground_cpu
+seed: 0
+device: cpu
+out_dir: runs/camera_lidarground_cpu
+model:
+  preset: tiny
+  num_queries: 30
+  aux_seg: true
+  backbone: {depth: 18, widths: [16, 32, 64, 128], blocks: [1, 1, 1, 1], norm: group, neck_stride: 4}
+  lifting: {kind: gkt, heights: [0.0, 1.0], kernel: [3, 5], num_heads: 4, ffn_dims: 128,
+            pixel_grid: [128, 64], pixel_surface: lidar}
+data:
+  source: synthetic
+  val_source: synthetic
+  train_frames: 2048
+  val_frames: 16
+  input: camera
+  image_size: [64, 112]
+  image_scale: [0.9, 1.1]
+  rig_jitter: [1.0, 0.05]
+  relief: 1.0
+  workers: 1
+  appearance: {poles: 20.0, facades: true, vegetation: 6.0, lighting: 1.0, fog: 0.004, texture: 0.5}
+train:
+  recipe: mapvr
+  steps: 7000
+  batch_size: 2
+  lr: 6.0e-4
+  backbone_lr_mult: 0.1
+  weight_decay: 0.01
+  grad_clip: 35.0
+  warmup_steps: 30
+  amp: true
+  val_every: 500
+  ckpt_every: 500
+recipe:
+  seg_weight: 5.0
+eval:
+  max_det: 50
+  metrics: [raster, chamfer]
