@@ -96,6 +96,12 @@ def paired(a: dict, b: dict, metric: str) -> dict | None:
     return {"mean": m, "std": sd, "seeds": diffs}
 
 
+def _ms(v: dict, signed: bool = False) -> str:
+    """``mean +- std`` of a summary or a paired difference; the mean alone for one seed (no spread)."""
+    m = f"{v['mean']:+.1f}" if signed else f"{v['mean']:.1f}"
+    return m if len(v["seeds"]) < 2 else f"{m} +- {v['std']:.1f}"
+
+
 def table(results: dict, baseline: str | None, floor: float | None) -> list[str]:
     lines = ["| variant | seeds | AP_Chamfer mean +- std | per seed | " + " | ".join(CLASSES)
              + " | AP_raster mean +- std | "
@@ -103,15 +109,15 @@ def table(results: dict, baseline: str | None, floor: float | None) -> list[str]
              "|---|---|---|---|" + "---|" * len(CLASSES) + "---|" + ("---|---|" if baseline else "")]
     for name, r in results.items():
         c = r["ap_chamfer"]
-        row = (f"| {name} | {len(c['seeds'])} | {c['mean']:.1f} +- {c['std']:.1f} | "
+        row = (f"| {name} | {len(c['seeds'])} | {_ms(c)} | "
                + " / ".join(f"{v:.1f}" for v in c["seeds"].values()) + " | "
                + " | ".join(f"{c[k]:.1f}" for k in CLASSES)
-               + f" | {r['ap_raster']['mean']:.1f} +- {r['ap_raster']['std']:.1f} |")
+               + f" | {_ms(r['ap_raster'])} |")
         if baseline:
             for metric in METRICS:
                 p = r.get("paired", {}).get(metric)
                 row += (" - |" if name == baseline or p is None else
-                        f" {p['mean']:+.1f} +- {p['std']:.1f} ({' / '.join(f'{v:+.1f}' for v in p['seeds'].values())}) |")
+                        f" {_ms(p, signed=True)} ({' / '.join(f'{v:+.1f}' for v in p['seeds'].values())}) |")
         lines.append(row)
     if floor is not None:
         lines += ["", f"Input-blind floor (the same model, its input zeroed): AP_Chamfer {floor:.1f}."]
@@ -181,7 +187,7 @@ def main(argv=None) -> int:
 
     lines = ["# Camera variants over seeds", "", f"`{command}`", "",
              "AP_Chamfer / AP_raster on the synthetic validation frames of each run; mean +- sample std over "
-             "the seeds; the paired columns are the differences to the baseline on the same seeds (same frames, "
+             "the seeds (the mean alone for one seed); the paired columns are the differences to the baseline on the same seeds (same frames, "
              f"same images). Curves: `{png.name}`.", ""] + table(results, args.baseline, floor)
     _keep_analysis(args.out / f"{args.stem}.md", lines)
     print("\n".join(table(results, args.baseline, floor)))

@@ -42,6 +42,11 @@ def test_means_spreads_and_paired_differences_by_hand(cs, tmp_path):
     md = (tmp_path / "t.md").read_text()
     assert "| a | 3 | 6.0 +- 2.0 | 4.0 / 6.0 / 8.0 |" in md and "+2.0 +- 1.4 (+1.0 / +3.0) | +2.5 +- 2.1 (+1.0 / +4.0) |" in md
     assert (tmp_path / "t_curves.png").stat().st_size > 1000
+    # one seed: its value without a spread (a std of one value is not a spread)
+    assert cs.main(["--variant", f"a={a[0]}", "--variant", f"b={b[0]}", "--baseline", "a",
+                    "--out", str(tmp_path), "--stem", "one"]) == 0
+    md = (tmp_path / "one.md").read_text()
+    assert "| b | 1 | 5.0 | 5.0 |" in md and "| 2.0 | +1.0 (+1.0) | +1.0 (+1.0) |" in md and "+-" not in md.split("|---|")[-1]
 
 
 def test_records_of_two_budgets_or_a_repeated_seed_are_refused(cs, tmp_path):
