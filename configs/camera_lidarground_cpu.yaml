@@ -10,11 +10,13 @@
 #   - the auxiliary BEV segmentation loss at weight 5 (model.aux_seg, recipe.seg_weight).
 # It is the ladder's rung gkt_rich_pixl with those two overrides, at 7,000 steps on 2,048 frames
 # (tests/benchmarks/test_camera_ladder.py checks that the two are the same config). Render the
-# training frames once (their views, sweeps and measured ground: 1,467 s for 2,048 frames on one
-# core of a 2-core AMD EPYC beside a training run), then train (about 50 minutes of one core):
+# training frames once (their views, sweeps and measured ground: 1,266-1,467 s for 2,048 frames on
+# one core of a 2-core AMD EPYC beside another job), then train (37-50 minutes of one core there):
 #   geomap data render --config configs/camera_lidarground_cpu.yaml --frames 2048 --out runs/rendered/lidarground
 #   geomap train --config configs/camera_lidarground_cpu.yaml --set data.rendered=runs/rendered/lidarground
-# Expect AP_Chamfer about 25 on the synthetic validation frames (benchmarks/results/camera_seeds_60min.md).
+# Expect AP_Chamfer about 26 on the synthetic validation frames: 25.6 / 28.5 / 23.0 over seeds 0-2
+# (AP_raster 16.0 +- 1.8; benchmarks/results/camera_seeds_60min.md); roads yes, junctions poorly
+# (benchmarks/results/fit_gap.md).
 name: camera_lidarground_cpu
 seed: 0
 device: cpu
