@@ -44,23 +44,45 @@ def last_val(log: Path) -> dict | None:
     return recs[-1] if recs else None
 
 
+def run_names(ap, runs: Path, names) -> list[str]:
+    """The run folders to read under ``runs`` (``names``, default every ``<name>/last.pt``),
+    each checked to hold a checkpoint (``ap.error`` otherwise)."""
+    names = names or sorted(p.parent.name for p in runs.glob("*/last.pt"))
+    if not names:
+        ap.error(f"--runs: no <name>/last.pt under {runs}")
+    missing = [n for n in names if not (runs / n / "last.pt").is_file()]
+    if missing:
+        ap.error(f"--names: no last.pt for {missing} under {runs}")
+    return names
+
+
+def trainer_of(run: Path, val_frames: int):
+    """A :class:`~geomap.engine.train.Trainer` holding the weights of ``run / "last.pt"``
+    (its config, ``val_frames`` validation frames, no data workers)."""
+    from geomap.engine.config import TrainConfig
+    from geomap.engine.predict import load_model
+    from geomap.engine.train import Trainer
+
+    net, cfg = load_model(run / "last.pt")
+    cfg = TrainConfig.from_dict(cfg.to_dict(), [f"data.val_frames={val_frames}", "data.workers=0"])
+    tr = Trainer(cfg, progress=False)
+    tr.net.load_state_dict(net.state_dict())
+    return tr
+
+
 def readout_run(run: Path, *, train_samples: int, val_frames: int, steps: int) -> dict:
     """The readout of one run's checkpoint (``run / "last.pt"``): features of ``train_samples``
     training items and ``val_frames`` validation frames (the run's own validation inputs)."""
     import torch
 
     from geomap.data import MapDataset
-    from geomap.engine.config import TrainConfig
-    from geomap.engine.predict import load_model
     from geomap.engine.readout import collect_bev, readout_scores
     from geomap.engine.stream import TrainSamples
-    from geomap.engine.train import VAL_SEED_OFFSET, Trainer
+    from geomap.engine.train import VAL_SEED_OFFSET
 
     t0 = time.perf_counter()
-    net, cfg = load_model(run / "last.pt")
-    cfg = TrainConfig.from_dict(cfg.to_dict(), [f"data.val_frames={val_frames}", "data.workers=0"])
-    tr = Trainer(cfg, progress=False)
-    tr.net.load_state_dict(net.state_dict())
+    tr = trainer_of(run, val_frames)
+    cfg = tr.cfg
     n = min(train_samples, len(tr.train_set))
     train_f, train_m = collect_bev(tr.net, tr.train_set, range(n), tr.classes)
     val_set = TrainSamples(MapDataset(tr.val_frames, canvas=tr.canvas, classes=tr.classes,
@@ -151,12 +173,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     if args.quick:
         args.train_samples, args.val_frames, args.steps = 16, 8, 50
-    names = args.names or sorted(p.parent.name for p in args.runs.glob("*/last.pt"))
-    if not names:
-        ap.error(f"--runs: no <name>/last.pt under {args.runs}")
-    missing = [n for n in names if not (args.runs / n / "last.pt").is_file()]
-    if missing:
-        ap.error(f"--names: no last.pt for {missing} under {args.runs}")
+    names = run_names(ap, args.runs, args.names)
     from tqdm import tqdm
 
     results = {}

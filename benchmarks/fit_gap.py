@@ -37,24 +37,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT))  # this checkout's geomap (a worktree's), not the one installed in the environment
 from _machine import cpu_name  # noqa: E402
+from bev_readout import run_names, trainer_of  # noqa: E402
 from train_compare import _keep_analysis  # noqa: E402
 
 SPLITS = ("train_seen", "train_fresh", "val")
 CLASSES = ("divider", "ped_crossing", "boundary")
-
-
-def trainer_of(run: Path, frames: int):
-    """A :class:`~geomap.engine.train.Trainer` holding the weights of ``run / "last.pt"``
-    (its config, ``frames`` validation frames, no data workers)."""
-    from geomap.engine.config import TrainConfig
-    from geomap.engine.predict import load_model
-    from geomap.engine.train import Trainer
-
-    net, cfg = load_model(run / "last.pt")
-    cfg = TrainConfig.from_dict(cfg.to_dict(), [f"data.val_frames={frames}", "data.workers=0"])
-    tr = Trainer(cfg, progress=False)
-    tr.net.load_state_dict(net.state_dict())
-    return tr
 
 
 def scores(preds, tr) -> dict:
@@ -150,12 +137,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.frames < 1:
         ap.error(f"--frames: expected an integer >= 1, got {args.frames}")
-    names = args.names or sorted(p.parent.name for p in args.runs.glob("*/last.pt"))
-    if not names:
-        ap.error(f"--runs: no <name>/last.pt under {args.runs}")
-    missing = [n for n in names if not (args.runs / n / "last.pt").is_file()]
-    if missing:
-        ap.error(f"--names: no last.pt for {missing} under {args.runs}")
+    names = run_names(ap, args.runs, args.names)
     results = {n: fit_gap_run(args.runs / n, args.frames) for n in names}
     command = "python benchmarks/fit_gap.py " + " ".join(sys.argv[1:] if argv is None else argv)
     machine = f"{cpu_name()}, torch threads 1, Python {platform.python_version()}"
