@@ -134,7 +134,7 @@ def test_the_learned_ground_starts_flat_and_is_trained_by_both_losses():
     targets = {"labels": [torch.tensor([0]), torch.tensor([2])],
                "points": [torch.rand(1, 20, 2), torch.rand(1, 20, 2)], "ground_height": truth}
     _, terms = crit.dense_terms(out, targets)
-    assert abs(float(terms["height"]) - 2.0 * 0.3) < 1e-6  # weight x mean |0 - 0.3|
+    assert abs(float(terms["height"].detach()) - 2.0 * 0.3) < 1e-6  # weight x mean |0 - 0.3|
     net.zero_grad()
     terms["height"].backward()
     assert float(net.height_head[-1].bias.grad.abs()) > 0  # the height loss reaches the head
