@@ -44,13 +44,23 @@ SPLITS = ("train_seen", "train_fresh", "val")
 CLASSES = ("divider", "ped_crossing", "boundary")
 
 
-def scores(preds, tr) -> dict:
-    """AP_Chamfer / AP_raster (mean and per class, points 0-100) of predicted frames."""
+def scores(preds, tr, metrics=("ap_chamfer", "ap_raster")) -> dict:
+    """``{metric: {"mean", <class>}}`` (points 0-100) of predicted frames, for ``metrics``
+    among AP_Chamfer and AP_raster (only those are computed)."""
     from geomap.engine.train import evaluate_frames
 
-    res = evaluate_frames(preds, ("raster", "chamfer"), canvas=tr.canvas, classes=tr.classes,
-                          workers=tr.cfg.eval.workers)
-    return {m: {"mean": res[m]["mean"], **{c: res[m].get(c) for c in CLASSES}} for m in ("ap_chamfer", "ap_raster")}
+    res = evaluate_frames(preds, tuple(m.removeprefix("ap_") for m in metrics), canvas=tr.canvas,
+                          classes=tr.classes, workers=tr.cfg.eval.workers)
+    return {m: {"mean": res[m]["mean"], **{c: res[m].get(c) for c in CLASSES}} for m in metrics}
+
+
+def split_predictions(tr, n: int) -> dict:
+    """``{split: predicted frames}`` of the three splits (module docstring), ``n`` frames each."""
+    train = list(tr.train_frames[:n])
+    seen_inputs = [tr.train_set[i]["input"] for i in range(n)]  # item i as trained (its rendered sample)
+    return {"train_seen": tr.predict(train, inputs=seen_inputs),
+            "train_fresh": tr.predict(train),
+            "val": tr.predict(list(tr.val_frames[:n]))}
 
 
 def fit_gap_run(run: Path, frames: int) -> dict:
@@ -58,11 +68,7 @@ def fit_gap_run(run: Path, frames: int) -> dict:
     t0 = time.perf_counter()
     tr = trainer_of(run, frames)
     n = min(frames, len(tr.train_frames))
-    train = list(tr.train_frames[:n])
-    seen_inputs = [tr.train_set[i]["input"] for i in range(n)]  # item i as trained (its rendered sample)
-    preds = {"train_seen": tr.predict(train, inputs=seen_inputs),
-             "train_fresh": tr.predict(train),
-             "val": tr.predict(list(tr.val_frames[:n]))}
+    preds = split_predictions(tr, n)
     out = {split: scores(p, tr) for split, p in preds.items()}
     out["by_layout"] = {split: by_layout(p, tr) for split, p in preds.items()}
     out.update(step=_last_step(run), frames=n, input=tr.cfg.data.input, rendered=tr.cfg.data.rendered,
@@ -77,7 +83,8 @@ def by_layout(preds, tr) -> dict:
     groups: dict = {}
     for f in preds:
         groups.setdefault(str((f.meta or {}).get("layout", "unknown")), []).append(f)
-    return {k: {"frames": len(v), "ap_chamfer": scores(v, tr)["ap_chamfer"]["mean"]} for k, v in groups.items()}
+    return {k: {"frames": len(v), "ap_chamfer": scores(v, tr, ("ap_chamfer",))["ap_chamfer"]["mean"]}
+            for k, v in groups.items()}
 
 
 def _last_step(run: Path):
