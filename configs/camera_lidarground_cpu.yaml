@@ -7,15 +7,18 @@
 #     measured from a LiDAR sweep of the same scene (model.lifting.pixel_surface=lidar,
 #     geomap.bev.ground_from_points; 0.15-0.19 m from the true relief, the flat guess 0.48-0.53 m);
 #     the sweep comes from data.lidar's simulated sensor, so the cameras are not the only sensor;
-#   - the auxiliary BEV segmentation loss at weight 5 (model.aux_seg, recipe.seg_weight).
-# It is the ladder's rung gkt_rich_pixl with those two overrides, at 7,000 steps on 2,048 frames
+#   - the auxiliary BEV segmentation loss at weight 5 (model.aux_seg, recipe.seg_weight);
+#   - 50 instance queries (model.num_queries; camera_cpu.yaml has 30): junction frames hold 12-15
+#     elements on average and up to 28; paired over 3 seeds 50 queries score +2.6 +- 1.3 AP_Chamfer
+#     and +2.6 +- 2.1 AP_raster over 30 (benchmarks/results/camera_seeds_60min.md).
+# It is the ladder's rung gkt_rich_pixl with those three overrides, at 7,000 steps on 2,048 frames
 # (tests/benchmarks/test_camera_ladder.py checks that the two are the same config). Render the
 # training frames once (their views, sweeps and measured ground: 1,266-1,467 s for 2,048 frames on
-# one core of a 2-core AMD EPYC beside another job), then train (37-50 minutes of one core there):
+# one core of a 2-core AMD EPYC beside another job), then train (51-54 minutes of one core there):
 #   geomap data render --config configs/camera_lidarground_cpu.yaml --frames 2048 --out runs/rendered/lidarground
 #   geomap train --config configs/camera_lidarground_cpu.yaml --set data.rendered=runs/rendered/lidarground
-# Expect AP_Chamfer about 26 on the synthetic validation frames: 25.6 / 28.5 / 23.0 over seeds 0-2
-# (AP_raster 16.0 +- 1.8; benchmarks/results/camera_seeds_60min.md); roads yes, junctions poorly
+# Expect AP_Chamfer about 28 on the synthetic validation frames: 29.7 / 30.5 / 24.7 over seeds 0-2
+# (AP_raster 18.5 +- 0.4; benchmarks/results/camera_seeds_60min.md); roads yes, junctions poorly
 # (benchmarks/results/fit_gap.md).
 name: camera_lidarground_cpu
 seed: 0
@@ -23,7 +26,7 @@ device: cpu
 out_dir: runs/camera_lidarground_cpu
 model:
   preset: tiny
-  num_queries: 30
+  num_queries: 50
   aux_seg: true
   backbone: {depth: 18, widths: [16, 32, 64, 128], blocks: [1, 1, 1, 1], norm: group, neck_stride: 4}
   lifting: {kind: gkt, heights: [0.0, 1.0], kernel: [3, 5], num_heads: 4, ffn_dims: 128,
