@@ -9,7 +9,7 @@
 #     the sweep comes from data.lidar's simulated sensor, so the cameras are not the only sensor;
 #   - the auxiliary BEV segmentation loss at weight 5 (model.aux_seg, recipe.seg_weight);
 #   - 50 instance queries (model.num_queries; camera_cpu.yaml has 30): junction frames hold 12-15
-#     elements on average and up to 28; paired over 3 seeds 50 queries score +2.6 +- 1.3 AP_Chamfer
+#     elements on average and up to 28 (T 12.2, X 14.9 of the 2,048 training frames; docs/training.md); paired over 3 seeds 50 queries score +2.6 +- 1.3 AP_Chamfer
 #     and +2.6 +- 2.1 AP_raster over 30 (benchmarks/results/camera_seeds_60min.md).
 # It is the ladder's rung gkt_rich_pixl with those three overrides, at 7,000 steps on 2,048 frames
 # (tests/benchmarks/test_camera_ladder.py checks that the two are the same config). Render the
