@@ -10,7 +10,7 @@ input-blind floor and the budget. The curves figure draws every variant's valida
 per seed (thin) and its mean (thick).
 
     python benchmarks/camera_seeds.py --variant NAME=RECORD [RECORD ...] [--variant ...] \\
-        [--baseline NAME] [--floor RECORD] [--out benchmarks/results] [--stem camera_seeds]
+        [--baseline NAME] [--floor RECORD] [--out benchmarks/results] [--stem camera_seeds] [--title TEXT]
 
 Writes ``<stem>.{md,json}`` (layout ``results.<variant>.{ap_raster,ap_chamfer}.{mean,std,seeds,
 <class>}``, ``paired``, ``floor``, ``budget``) and ``<stem>_curves.png``; a hand-written
@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shlex
 import sys
 from pathlib import Path
 
@@ -124,8 +125,8 @@ def table(results: dict, baseline: str | None, floor: float | None) -> list[str]
     return lines
 
 
-def draw_curves(variants: dict, path: Path) -> Path:
-    """Validation AP_Chamfer against steps: every seed thin, the variant's mean thick."""
+def draw_curves(variants: dict, path: Path, title: str = "Camera variants over seeds") -> Path:
+    """Validation AP_Chamfer against steps: every seed thin, the variant's mean thick; ``title`` above it."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -142,7 +143,7 @@ def draw_curves(variants: dict, path: Path) -> Path:
         ax.plot(steps, mean, color=colour, lw=2.2, label=f"{name} ({len(curves)} seeds)")
     ax.set_xlabel("step")
     ax.set_ylabel("validation AP_Chamfer")
-    ax.set_title("camera variants over seeds: thin = one seed, thick = mean")
+    ax.set_title(f"{title}: thin = one seed, thick = mean")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -159,7 +160,11 @@ def main(argv=None) -> int:
     ap.add_argument("--floor", type=Path, help="the input-blind floor's record (a ladder JSON with rungs.floor, or a rung record)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     ap.add_argument("--stem", default="camera_seeds")
+    ap.add_argument("--title", default="Camera variants over seeds",
+                    help="the heading of <stem>.md and the title of its curves (e.g. 'C, L and C & L at one budget')")
     args = ap.parse_args(argv)
+    if not args.title.strip():
+        ap.error("--title: expected a non-empty heading, got an empty string")
     variants = {}
     for group in args.variant:
         name, _, first = group[0].partition("=")
@@ -177,15 +182,15 @@ def main(argv=None) -> int:
     if args.floor is not None:
         f = json.loads(args.floor.read_text())
         floor = float((f["rungs"]["floor"] if "rungs" in f else f)["ap_chamfer"]["mean"])
-    command = "python benchmarks/camera_seeds.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    command = "python benchmarks/camera_seeds.py " + shlex.join(sys.argv[1:] if argv is None else argv)  # quoted: it reruns
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"{args.stem}.json").write_text(json.dumps(
         {"command": command, "baseline": args.baseline, "floor": floor, "results": results,
          "budget": {name: r["budget"] for name, r in results.items()}}, indent=1))
-    png = draw_curves(variants, args.out / f"{args.stem}_curves.png")
+    png = draw_curves(variants, args.out / f"{args.stem}_curves.png", args.title)
     from train_compare import _keep_analysis
 
-    lines = ["# Camera variants over seeds", "", f"`{command}`", "",
+    lines = [f"# {args.title}", "", f"`{command}`", "",
              "AP_Chamfer / AP_raster on the synthetic validation frames of each run; mean +- sample std over "
              "the seeds (the mean alone for one seed); the paired columns are the differences to the baseline on the same seeds (same frames, "
              f"same images). Curves: `{png.name}`.", ""] + table(results, args.baseline, floor)

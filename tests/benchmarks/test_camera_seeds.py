@@ -46,6 +46,7 @@ def test_means_spreads_and_paired_differences_by_hand(cs, tmp_path):
     assert cs.main(["--variant", f"a={a[0]}", "--variant", f"b={b[0]}", "--baseline", "a",
                     "--out", str(tmp_path), "--stem", "one"]) == 0
     md = (tmp_path / "one.md").read_text()
+    assert md.startswith("# Camera variants over seeds\n")  # the default heading
     assert "| b | 1 | 5.0 | 5.0 |" in md and "| 2.0 | +1.0 (+1.0) | +1.0 (+1.0) |" in md and "+-" not in md.split("|---|")[-1]
 
 
@@ -60,3 +61,13 @@ def test_records_of_two_budgets_or_a_repeated_seed_are_refused(cs, tmp_path):
     with pytest.raises(ValueError, match="records of rungs"):
         cs.load_variant("a", [r0, r2])
     assert cs.mean_std([3.0]) == (3.0, 0.0)
+
+
+def test_title_names_the_markdown_heading_and_an_empty_one_is_refused(cs, tmp_path, capsys):
+    a = _record(tmp_path / "a0.json", "ra", 0, 4.0)
+    assert cs.main(["--variant", f"a={a}", "--out", str(tmp_path), "--stem", "t", "--title", "C, L and C & L"]) == 0
+    md = (tmp_path / "t.md").read_text()
+    assert md.startswith("# C, L and C & L\n") and "Camera variants" not in md
+    with pytest.raises(SystemExit):
+        cs.main(["--variant", f"a={a}", "--out", str(tmp_path), "--stem", "u", "--title", " "])
+    assert "--title: expected a non-empty heading" in capsys.readouterr().err
