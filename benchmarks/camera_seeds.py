@@ -29,6 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 CLASSES = ("divider", "ped_crossing", "boundary")
+DEFAULT_TITLE = "Camera variants over seeds"  # the markdown heading and the curves' title (--title)
 METRICS = ("ap_chamfer", "ap_raster")
 SAME = ("steps", "train_frames", "val_frames", "set", "recipe")  # what the seeds of a variant share
 
@@ -125,7 +126,7 @@ def table(results: dict, baseline: str | None, floor: float | None) -> list[str]
     return lines
 
 
-def draw_curves(variants: dict, path: Path, title: str = "Camera variants over seeds") -> Path:
+def draw_curves(variants: dict, path: Path, title: str = DEFAULT_TITLE) -> Path:
     """Validation AP_Chamfer against steps: every seed thin, the variant's mean thick; ``title`` above it."""
     import matplotlib
 
@@ -160,7 +161,7 @@ def main(argv=None) -> int:
     ap.add_argument("--floor", type=Path, help="the input-blind floor's record (a ladder JSON with rungs.floor, or a rung record)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     ap.add_argument("--stem", default="camera_seeds")
-    ap.add_argument("--title", default="Camera variants over seeds",
+    ap.add_argument("--title", default=DEFAULT_TITLE,
                     help="the heading of <stem>.md and the title of its curves (e.g. 'C, L and C & L at one budget')")
     args = ap.parse_args(argv)
     if not args.title.strip():
