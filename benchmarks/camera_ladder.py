@@ -212,8 +212,8 @@ def run_rung(name: str, args) -> dict:
         "val": [(r["step"], r["ap_raster"]["mean"], r["ap_chamfer"]["mean"]) for r in val],
         "probe": probe_curve(val),
         "jaggedness": last["quality"]["pred"]["jaggedness"], **first_frame_record(tr),
-        "budget": {"steps": args.steps, "train_frames": args.train_frames, "val_frames": args.val_frames,
-                   "seed": args.seed, "set": list(args.set), "recipe": args.recipe},
+        "budget": {"steps": args.steps, "batch": cfg.train.batch_size, "train_frames": args.train_frames,
+                   "val_frames": args.val_frames, "seed": args.seed, "set": list(args.set), "recipe": args.recipe},
         "command": args.command, "machine": args.machine,
     }
 
@@ -293,7 +293,7 @@ def write_outputs(runs: list[dict], out: Path, stem: str) -> list[Path]:
     paths = [out / f"{stem}.md", out / f"{stem}.json", plot(results, out / f"{stem}_curves.png")]
     paths.append(save_first_frames(list(results.values()), out / f"{stem}_bev.png", list(results), columns=6))
     lines = [f"# Camera ladder ({'quick smoke run' if stem.endswith('quick') else 'CPU run'})", "",
-             f"`{first['command']}` on {first['machine']}; {b['steps']} steps x batch 2 per rung, seed {b['seed']}, "
+             f"`{first['command']}` on {first['machine']}; {b['steps']} steps x batch {b.get('batch', 2)} per rung, seed {b['seed']}, "
              f"recipe {b['recipe']}, {b['train_frames']} training frames, {b['val_frames']} validation frames; "
              f"`configs/camera_cpu.yaml`'s model and schedule{', overrides ' + ' '.join(b['set']) if b['set'] else ''}.",
              "", "| rung | world | input | AP_raster | AP_Chamfer | above floor | " + " | ".join(

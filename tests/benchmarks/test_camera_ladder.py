@@ -162,3 +162,17 @@ def test_run_named_writes_each_result_as_it_ends_or_hands_them_to_children(tmp_p
     monkeypatch.setattr(train_compare, "run_children", lambda argvs, jobs, threads: calls.append((argvs, jobs, threads)) or 5)
     assert train_compare.run_named(["a", "b"], 2, lambda n: ["child", n], run, tmp_path / "x", 0) == 5
     assert calls == [([["child", "a"], ["child", "b"]], 2, 1)] and not (tmp_path / "x").exists()
+
+
+def test_the_table_heading_says_the_batch_the_rungs_ran_with(tmp_path):
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    r = _rung("gkt_rich", 9.0)
+    r["budget"]["batch"] = 1  # `--set train.batch_size=1`: the record says so, the heading follows it
+    (runs / "gkt_rich_seed0.json").write_text(json.dumps(r))
+    camera_ladder.write_outputs(camera_ladder.load_same_budget(runs, camera_ladder.BUDGET_KEYS), tmp_path, "ladder")
+    assert "8 steps x batch 1 per rung" in (tmp_path / "ladder.md").read_text()
+    del r["budget"]["batch"]  # a record written before the batch was kept: the ladder's batch, 2
+    (runs / "gkt_rich_seed0.json").write_text(json.dumps(r))
+    camera_ladder.write_outputs(camera_ladder.load_same_budget(runs, camera_ladder.BUDGET_KEYS), tmp_path, "ladder")
+    assert "8 steps x batch 2 per rung" in (tmp_path / "ladder.md").read_text()
