@@ -141,7 +141,7 @@ def draw_curves(variants: dict, path: Path, title: str = DEFAULT_TITLE) -> Path:
             ax.plot([s for s, _ in c], [a for _, a in c], color=colour, lw=0.8, alpha=0.45)
         steps = sorted(set.intersection(*[{s for s, _ in c} for c in curves]))
         mean = [sum(dict(c)[s] for c in curves) / len(curves) for s in steps]
-        ax.plot(steps, mean, color=colour, lw=2.2, label=f"{name} ({len(curves)} seeds)")
+        ax.plot(steps, mean, color=colour, lw=2.2, label=f"{name} ({len(curves)} seed{'s' if len(curves) != 1 else ''})")
     ax.set_xlabel("step")
     ax.set_ylabel("validation AP_Chamfer")
     ax.set_title(f"{title}: thin = one seed, thick = mean")
