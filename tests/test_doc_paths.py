@@ -1,7 +1,8 @@
 """Every file that the README, the docs and the committed results name is in the repository: a
-markdown link or image (``[text](path)``, ``![alt](path)``, ``<img src="path">``) resolves from the file that holds it, and
-a repository path in backticks (`` `benchmarks/results/fit_gap.md` ``) from the root. A result
-renamed or a picture left out of a commit then fails here, not in a reader's browser."""
+markdown link or image (``[text](path)``, ``![alt](path)``, ``<img src="path">``) resolves from the
+file that holds it, and a repository path in backticks (`` `benchmarks/results/fit_gap.md` ``) from
+the root. A result renamed or a picture left out of a commit then fails here, not in a reader's
+browser."""
 import re
 from pathlib import Path
 
