@@ -10,16 +10,20 @@
 #   - the auxiliary BEV segmentation loss at weight 5 (model.aux_seg, recipe.seg_weight);
 #   - 50 instance queries (model.num_queries; camera_cpu.yaml has 30): junction frames hold 12-15
 #     elements on average and up to 28 (T 12.2, X 14.9 of the 2,048 training frames; docs/training.md); paired over 3 seeds 50 queries score +2.6 +- 1.3 AP_Chamfer
-#     and +2.6 +- 2.1 AP_raster over 30 (benchmarks/results/camera_seeds_60min.md).
-# It is the ladder's rung gkt_rich_pixl with those three overrides, at 7,000 steps on 2,048 frames
+#     and +2.6 +- 2.1 AP_raster over 30 (benchmarks/results/camera_seeds_60min.md);
+#   - twice camera_cpu's learning rate (train.lr 1.2e-3 for 6e-4): paired over 3 seeds +2.8 +- 1.6
+#     AP_Chamfer and +3.7 +- 2.9 AP_raster, ahead on every seed; four times is not better (one seed;
+#     benchmarks/results/camera_train_60min.md).
+# It is the ladder's rung gkt_rich_pixl with those four overrides, at 7,000 steps on 2,048 frames
 # (tests/benchmarks/test_camera_ladder.py checks that the two are the same config). Render the
-# training frames once (their views, sweeps and measured ground: 1,266-1,467 s for 2,048 frames on
-# one core of a 2-core AMD EPYC beside another job), then train (51-54 minutes of one core there):
+# training frames once (their views, sweeps and measured ground: 949-1,467 s for 2,048 frames on
+# one core of a 2-core AMD EPYC beside another job), then train (43-50 minutes of one core there at
+# this learning rate, 7,000 steps of 0.32-0.36 s and 14 validations):
 #   geomap data render --config configs/camera_lidarground_cpu.yaml --frames 2048 --out runs/rendered/lidarground
 #   geomap train --config configs/camera_lidarground_cpu.yaml --set data.rendered=runs/rendered/lidarground
-# Expect AP_Chamfer about 28 on the synthetic validation frames: 29.7 / 30.5 / 24.7 over seeds 0-2
-# (AP_raster 18.5 +- 0.4; benchmarks/results/camera_seeds_60min.md); roads yes, junctions poorly
-# (benchmarks/results/fit_gap.md).
+# Expect AP_Chamfer about 31 on the synthetic validation frames: 31.2 / 35.2 / 27.2 over seeds 0-2
+# (AP_raster 22.3 +- 2.8; row lr2 of benchmarks/results/camera_train_60min.md; at lr 6e-4 it was
+# 29.7 / 30.5 / 24.7); roads yes, junctions poorly (benchmarks/results/fit_gap_lr2.md).
 name: camera_lidarground_cpu
 seed: 0
 device: cpu
@@ -47,7 +51,7 @@ train:
   recipe: mapvr
   steps: 7000
   batch_size: 2
-  lr: 6.0e-4
+  lr: 1.2e-3
   backbone_lr_mult: 0.1
   weight_decay: 0.01
   grad_clip: 35.0
