@@ -2,7 +2,7 @@
 textures), LiDAR scenes and sweeps, and the model inputs of every sensor option.
 
 Run as a script to (re)write ``checksums.json`` beside it (``--platform``: this CPU platform's
-``checksums_<arch>-<capability>.json``, see :func:`platform_key`); ``test_checksums.py``
+``checksums_<arch>-<capability>[-<vendor>-f<family>-m<model>].json``, see :func:`platform_keys`); ``test_checksums.py``
 recomputes the same cases and compares them exactly with this platform's file, so that a change of the simulator that alters a single
 bit of any output is seen. The cases are small (tiny images, sparse LiDAR) to stay fast.
 
@@ -21,22 +21,62 @@ OUT = Path(__file__).with_name("checksums.json")
 """The checksums made on the machine of the simulator move (2026-12-23); see :func:`stored_path`."""
 
 
-def platform_key() -> str:
-    """``<arch>-<torch CPU capability>``, e.g. ``x86_64-AVX2``: what decides the last bits here.
+def cpu_id(cpuinfo: str | None = None) -> str | None:
+    r"""``<vendor>-f<family>-m<model>`` of the first CPU in ``/proc/cpuinfo`` (Linux x86), else None.
+
+    Two CPUs with the same vector unit can still give other last bits: an AMD EPYC of family 26
+    (Zen 5) differs from the reference machine in 40 of the 413 arrays with unchanged code, while
+    torch calls both ``AVX512`` (2026-12-25).
+
+    >>> cpu_id("vendor_id\t: AuthenticAMD\ncpu family\t: 26\nmodel\t\t: 2\nmodel name\t: AMD EPYC\n")
+    'AuthenticAMD-f26-m2'
+    >>> cpu_id("processor : 0\n") is None
+    True
+    """
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            return None
+    fields: dict[str, str] = {}
+    for line in cpuinfo.splitlines():
+        key, sep, value = line.partition(":")
+        if sep and key.strip() not in fields:
+            fields[key.strip()] = value.strip()
+    if not all(fields.get(k) for k in ("vendor_id", "cpu family", "model")):
+        return None
+    return f"{fields['vendor_id']}-f{fields['cpu family']}-m{fields['model']}"
+
+
+def platform_keys() -> list[str]:
+    """This platform's keys, the most specific first: ``<arch>-<torch CPU capability>-<cpu_id>``, then
+    ``<arch>-<torch CPU capability>`` (e.g. ``x86_64-AVX2``): what decides the last bits here.
 
     numpy and torch dispatch float32 ``exp`` / ``sin`` / ``cos`` and their reductions to kernels of
-    the CPU's widest vector unit, whose results differ in the last bits between AVX2 and AVX-512:
-    the same code gives other bytes on another CPU. Checksums are therefore stored per platform.
+    the CPU's widest vector unit, whose results differ in the last bits between AVX2 and AVX-512,
+    and between CPU models with the same unit (:func:`cpu_id`): the same code gives other bytes on
+    another CPU. Checksums are therefore stored per platform.
     """
     import platform
 
-    return f"{platform.machine()}-{torch.backends.cpu.get_cpu_capability()}"
+    base = f"{platform.machine()}-{torch.backends.cpu.get_cpu_capability()}"
+    cid = cpu_id()
+    return ([f"{base}-{cid}"] if cid else []) + [base]
+
+
+def platform_key() -> str:
+    """The most specific of :func:`platform_keys`: the name ``--platform`` writes its file under."""
+    return platform_keys()[0]
 
 
 def stored_path() -> Path:
-    """The checksums of this platform (``checksums_<platform_key>.json``) if stored, else :data:`OUT`."""
-    own = OUT.with_name(f"checksums_{platform_key()}.json")
-    return own if own.exists() else OUT
+    """The checksums of this platform: the first ``checksums_<key>.json`` stored for
+    :func:`platform_keys` (the most specific first), else :data:`OUT` (the reference machine's)."""
+    for key in platform_keys():
+        own = OUT.with_name(f"checksums_{key}.json")
+        if own.exists():
+            return own
+    return OUT
 
 
 def api():

@@ -8,7 +8,10 @@ the machine of the move; ``checksums_x86_64-AVX2.json`` by the pre-move code (4d
 AVX2-only machine (2026-12-24), where the moved code gives the same bytes for 412 of its 413
 arrays, the 413th being the deliberate fusion change tested below, and 47 of the 413 differ from
 the reference file; the 9 ``ground_xy`` arrays, which the pre-move code did not return, come from
-the moved code, as on the reference machine (:func:`_make_checksums.stored_path` picks the file)."""
+the moved code, as on the reference machine (:func:`_make_checksums.stored_path` picks the file).
+``checksums_x86_64-AVX512-AuthenticAMD-f26-m2.json`` the same way on an AMD EPYC of family 26
+(2026-12-25), which torch also calls ``AVX512`` but whose bytes differ from the reference file in 40
+of the 422 arrays: there too the pre-move code and the moved code agree on 412 of 413."""
 from __future__ import annotations
 
 import json
@@ -46,3 +49,20 @@ def test_fusion_is_one_world(computed):
     assert new["input.points"] == old["input.points"] == poles["input.points"]
     assert new == poles
     assert new["input.images"] != old["input.images"]  # before: the cameras missed the LiDAR's poles
+
+
+def test_cpu_id_reads_vendor_family_and_model():
+    info = ("processor\t: 0\nvendor_id\t: GenuineIntel\ncpu family\t: 6\nmodel\t\t: 85\n"
+            "model name\t: Intel(R) Xeon(R)\n\nprocessor\t: 1\nvendor_id\t: OtherVendor\n")
+    assert mc.cpu_id(info) == "GenuineIntel-f6-m85"  # the first CPU's, "model name" not taken for "model"
+    assert mc.cpu_id("processor\t: 0\nvendor_id\t: ARM\n") is None  # no family / model: no key
+
+
+def test_stored_path_takes_the_most_specific_file_then_the_reference(tmp_path, monkeypatch):
+    monkeypatch.setattr(mc, "OUT", tmp_path / "checksums.json")
+    monkeypatch.setattr(mc, "platform_keys", lambda: ["x86_64-AVX512-V-f1-m2", "x86_64-AVX512"])
+    assert mc.stored_path() == tmp_path / "checksums.json"  # nothing stored for this platform
+    (tmp_path / "checksums_x86_64-AVX512.json").write_text("{}")
+    assert mc.stored_path() == tmp_path / "checksums_x86_64-AVX512.json"
+    (tmp_path / "checksums_x86_64-AVX512-V-f1-m2.json").write_text("{}")
+    assert mc.stored_path() == tmp_path / "checksums_x86_64-AVX512-V-f1-m2.json"
