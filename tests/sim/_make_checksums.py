@@ -25,7 +25,7 @@ def cpu_id(cpuinfo: str | None = None) -> str | None:
     r"""``<vendor>-f<family>-m<model>`` of the first CPU in ``/proc/cpuinfo`` (Linux x86), else None.
 
     Two CPUs with the same vector unit can still give other last bits: an AMD EPYC of family 26
-    (Zen 5) differs from the reference machine in 40 of the 413 arrays with unchanged code, while
+    (Zen 5) differs from the reference machine in 40 of the 422 arrays with unchanged code, while
     torch calls both ``AVX512`` (2026-12-25).
 
     >>> cpu_id("vendor_id\t: AuthenticAMD\ncpu family\t: 26\nmodel\t\t: 2\nmodel name\t: AMD EPYC\n")
