@@ -12,18 +12,22 @@
 #     elements on average and up to 28 (T 12.2, X 14.9 of the 2,048 training frames; docs/training.md); paired over 3 seeds 50 queries score +2.6 +- 1.3 AP_Chamfer
 #     and +2.6 +- 2.1 AP_raster over 30 (benchmarks/results/camera_seeds_60min.md);
 #   - twice camera_cpu's learning rate (train.lr 1.2e-3 for 6e-4): paired over 3 seeds +2.8 +- 1.6
-#     AP_Chamfer and +3.7 +- 2.9 AP_raster, ahead on every seed; four times is not better (one seed;
-#     benchmarks/results/camera_train_60min.md).
-# It is the ladder's rung gkt_rich_pixl with those four overrides, at 7,000 steps on 2,048 frames
+#     AP_Chamfer and +3.7 +- 2.9 AP_raster at 7,000 steps, ahead on every seed; four times is not
+#     better (one seed; benchmarks/results/camera_train_60min.md);
+#   - 10,500 steps (train.steps; 7,000 before): paired over 3 seeds +4.5 +- 2.2 AP_Chamfer and
+#     +3.6 +- 1.4 AP_raster over 7,000 at the same rate, ahead on every seed (the model was budget-bound).
+# It is the ladder's rung gkt_rich_pixl with those overrides, at 10,500 steps on 2,048 frames
 # (tests/benchmarks/test_camera_ladder.py checks that the two are the same config). Render the
-# training frames once (their views, sweeps and measured ground: 949-1,467 s for 2,048 frames on
-# one core of a 2-core AMD EPYC beside another job), then train (43-50 minutes of one core there at
-# this learning rate, 7,000 steps of 0.32-0.36 s and 14 validations):
+# training frames once (their views, sweeps and measured ground: 821-1,467 s for 2,048 frames on
+# one core of a 2-core AMD EPYC beside another job), then train (46-55 minutes of one core of a
+# Zen 5 EPYC, 10,500 steps of 0.23-0.25 s and 21 validations; on the older EPYCs' 0.32-0.36 s step
+# about 64-72 minutes, an estimate):
 #   geomap data render --config configs/camera_lidarground_cpu.yaml --frames 2048 --out runs/rendered/lidarground
 #   geomap train --config configs/camera_lidarground_cpu.yaml --set data.rendered=runs/rendered/lidarground
-# Expect AP_Chamfer about 31 on the synthetic validation frames: 31.2 / 35.2 / 27.2 over seeds 0-2
-# (AP_raster 22.3 +- 2.8; row lr2 of benchmarks/results/camera_train_60min.md; at lr 6e-4 it was
-# 29.7 / 30.5 / 24.7); roads yes, junctions poorly (benchmarks/results/fit_gap_lr2.md).
+# Expect AP_Chamfer about 35 on the synthetic validation frames: 33.2 / 41.2 / 32.6 over seeds 0-2
+# (35.7 +- 4.8, AP_raster 25.8 +- 1.4; row lr2_10500 of benchmarks/results/camera_train_60min.md; at
+# 7,000 steps 31.2 / 35.2 / 27.2); roads yes, junctions poorly (benchmarks/results/fit_gap_lr2.md).
+# On a machine with a slower core, --set train.steps=7000 keeps the hour (about 31).
 name: camera_lidarground_cpu
 seed: 0
 device: cpu
@@ -49,7 +53,7 @@ data:
   appearance: {poles: 20.0, facades: true, vegetation: 6.0, lighting: 1.0, fog: 0.004, texture: 0.5}
 train:
   recipe: mapvr
-  steps: 7000
+  steps: 10500
   batch_size: 2
   lr: 1.2e-3
   backbone_lr_mult: 0.1

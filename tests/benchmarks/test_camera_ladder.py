@@ -77,10 +77,10 @@ def camera_ladder_rich():
 
 def test_the_lidarground_config_is_the_60_minute_rung(tmp_path):
     """configs/camera_lidarground_cpu.yaml is gkt_rich_pixl + the BEV segmentation loss 5 + 50 queries
-    + twice the learning rate at the 60-minute budget (7,000 steps, 2,048 frames): the config a user runs is the one measured."""
+    + twice the learning rate at the 60-minute budget (10,500 steps, 2,048 frames): the config a user runs is the one measured."""
     from geomap.engine.config import load_config
 
-    args = camera_ladder._parse(["--rungs", "gkt_rich_pixl", "--steps", "7000", "--val-every", "500",
+    args = camera_ladder._parse(["--rungs", "gkt_rich_pixl", "--steps", "10500", "--val-every", "500",
                                  "--train-frames", "2048", "--rendered", str(tmp_path / "r"), "--runs", str(tmp_path),
                                  "--out", str(tmp_path), "--set", "model.aux_seg=true", "--set", "recipe.seg_weight=5.0",
                                  "--set", "model.num_queries=50", "--set", "train.lr=1.2e-3"])
