@@ -13,7 +13,8 @@ reproduces the comparison's AP, and then measures, per class and val set:
   (score >= 0.3, the BEV pictures' threshold) within ``t`` metres of Chamfer distance;
 - **false alarms**: the fraction of those predictions with no ground truth of their class
   within 1.5 m;
-- recall at 1.5 m by ground-truth length (short / medium / long);
+- recall at 1.5 m by ground-truth length (short / medium / long) and by how much the ground truth
+  turns (straight, bent, cornered: the sum of its heading changes);
 
 and draws the AV2 frames where the two runs' boundary recall differs most, side by side.
 
@@ -43,7 +44,26 @@ AV2_LOG = ROOT / ".." / "shared" / "data" / "av2" / "7fab2350-7eaf-3b7e-a39d-693
 THRESHOLDS = (0.5, 1.0, 1.5)
 SCORE = 0.3  # the BEV pictures' score threshold
 LENGTH_BINS = ((0.0, 10.0, "< 10 m"), (10.0, 30.0, "10-30 m"), (30.0, float("inf"), ">= 30 m"))
+TURN_BINS = ((0.0, 20.0, "< 20 deg"), (20.0, 60.0, "20-60 deg"), (60.0, 120.0, "60-120 deg"),
+             (120.0, float("inf"), ">= 120 deg"))
 FAR = 100.0  # the distance of "no candidate": MapTR's -100 score for pairs whose 2 m buffers do not meet
+
+
+def turning_deg(points) -> float:
+    """Total turning of a polyline: the sum of the absolute heading changes between its segments,
+    in degrees (zero-length segments skipped).
+
+    Example:
+        >>> turning_deg([[0, 0], [0, 5], [0, 5], [5, 5]]), turning_deg([[0, 0], [1, 0], [2, 0]])
+        (90.0, 0.0)
+    """
+    d = np.diff(np.asarray(points, np.float64), axis=0)
+    d = d[np.hypot(d[:, 0], d[:, 1]) > 1e-9]
+    if len(d) < 2:
+        return 0.0
+    h = np.arctan2(d[:, 1], d[:, 0])
+    turn = (np.diff(h) + np.pi) % (2 * np.pi) - np.pi
+    return float(np.degrees(np.abs(turn).sum()))
 
 
 def nearest_distances(frames, class_id: int, *, score: float = SCORE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -96,7 +116,8 @@ def line_table(frames, classes) -> dict:
 
     Returns:
         ``{class name: {"gt", "pred", "recall@t" for t in THRESHOLDS, "false_alarms@1.5",
-        "recall@1.5 by length": {bin: [found, total]}}}`` (fractions 0-1; ``nan`` when empty).
+        "recall@1.5 by length": {bin: [found, total]}, "recall@1.5 by turning": {bin: [found,
+        total]}}}`` (fractions 0-1; ``nan`` when empty).
 
     Example:
         >>> from geomap.classes import DEFAULT_CLASSES
@@ -117,6 +138,11 @@ def line_table(frames, classes) -> dict:
         row["recall@1.5 by length"] = {label: [int(((g <= 1.5) & (length >= lo) & (length < hi)).sum()),
                                                int(((length >= lo) & (length < hi)).sum())]
                                        for lo, hi, label in LENGTH_BINS}
+        turn = np.asarray([turning_deg(e.points) for f in frames for e in f.gt
+                           if e.class_id == cid and len(e.points) >= 2])
+        row["recall@1.5 by turning"] = {label: [int(((g <= 1.5) & (turn >= lo) & (turn < hi)).sum()),
+                                                int(((turn >= lo) & (turn < hi)).sum())]
+                                        for lo, hi, label in TURN_BINS}
         out[name] = row
     return out
 
@@ -196,31 +222,37 @@ def write_markdown(res: dict, path: Path) -> None:
     lines = [f"# Where the lines differ: {' vs '.join(recipes)} (line_diagnosis.py)", "",
              f"Command: `{res['command']}`", "", f"Machine: {res['machine']}.", "",
              f"Checkpoints: `{res['runs']}`, seeds {seeds}; predictions re-made from them reproduce the "
-             "comparison's AP (column `AP check`: this script's AP_Chamfer mean / the comparison record's).",
+             "comparison's AP (lines `AP check`: this script's AP_Chamfer mean / the comparison record's).",
              "", "Recall: ground truths with a prediction of their class (score >= 0.3) within t m of Chamfer "
              "distance; false alarms: such predictions with no ground truth of their class within 1.5 m. "
              "Counts are summed over the seeds.", ""]
     for val in res["val_sets"]:
         lines += [f"## {val}", "",
                   "| recipe | class | gt / pred (>= 0.3) | AP_Chamfer @0.5 / @1.0 / @1.5 / **mean** | recall @0.5 / @1.0 / @1.5 "
-                  "| false alarms @1.5 | recall @1.5 by gt length " + " / ".join(b[2] for b in LENGTH_BINS) + " |",
-                  "|---|---|---|---|---|---|---|"]
+                  "| false alarms @1.5 | recall @1.5 by gt length " + " / ".join(b[2] for b in LENGTH_BINS)
+                  + " | recall @1.5 by gt turning " + " / ".join(b[2] for b in TURN_BINS) + " |",
+                  "|---|---|---|---|---|---|---|---|"]
         for rc in recipes:
             agg = res["aggregate"][val][rc]
             for name, row in agg["lines"].items():
                 ap = agg["ap_chamfer"][name]
                 by_len = " / ".join(f"{f}/{t}" for f, t in row["recall@1.5 by length"].values())
+                by_turn = " / ".join(f"{f}/{t}" for f, t in row["recall@1.5 by turning"].values())
                 lines.append(f"| {rc} | {name} | {row['gt']} / {row['pred']} | "
                              + " / ".join(f"{ap[f'@{t}']:.1f}" for t in THRESHOLDS) + f" / **{ap['mean']:.1f}** | "
                              + " / ".join(_fmt(row[f"recall@{t}"]) for t in THRESHOLDS)
-                             + f" | {_fmt(row['false_alarms@1.5'])} | {by_len} |")
+                             + f" | {_fmt(row['false_alarms@1.5'])} | {by_len} | {by_turn} |")
         checks = ", ".join(f"{rc} seed {s}: {c['ours']:.2f} / {c['record']:.2f}" if c["record"] is not None
                            else f"{rc} seed {s}: {c['ours']:.2f} / (no record)"
                            for rc in recipes for s, c in res["ap_check"][val][rc].items())
         lines += ["", f"AP check ({val}): {checks}.", ""]
     if res.get("picture"):
         lines += [f"Picture: `{res['picture']}`: {res['picture_caption']}", ""]
-    path.write_text("\n".join(lines) + "\n")
+    text = "\n".join(lines) + "\n"
+    old = path.read_text() if path.is_file() else ""
+    if "\n## Analysis" in old:  # an analysis written by hand below the tables survives a re-run
+        text += old[old.index("\n## Analysis") + 1:]
+    path.write_text(text)
 
 
 def main(argv=None) -> int:

@@ -9,7 +9,7 @@ import pytest
 import shapely
 from scipy.spatial.distance import cdist
 
-from benchmarks.line_diagnosis import FAR, line_table, nearest_distances
+from benchmarks.line_diagnosis import FAR, line_table, nearest_distances, turning_deg
 from geomap.classes import DEFAULT_CLASSES
 from geomap.data import MapElement, MapFrame
 
@@ -30,6 +30,19 @@ def test_offsets_thresholds_and_gate_by_hand():
     assert (t["recall@0.5"], t["recall@1.0"], t["recall@1.5"]) == (0.2, 0.4, 0.6)
     assert t["false_alarms@1.5"] == pytest.approx(0.4) and t["gt"] == 5 and t["pred"] == 5
     assert t["recall@1.5 by length"] == {"< 10 m": [0, 0], "10-30 m": [3, 5], ">= 30 m": [0, 0]}
+    assert t["recall@1.5 by turning"] == {"< 20 deg": [3, 5], "20-60 deg": [0, 0], "60-120 deg": [0, 0],
+                                         ">= 120 deg": [0, 0]}
+
+
+def test_turning_by_hand():
+    assert turning_deg([[0, 0], [0, 5], [5, 5]]) == pytest.approx(90.0)            # a corner
+    assert turning_deg([[0, 0], [0, 5], [5, 5], [5, 0]]) == pytest.approx(180.0)    # a U
+    assert turning_deg([[0, 0], [1, 1], [2, 0], [3, 1]]) == pytest.approx(180.0)    # zigzag: two turns of 90
+    assert turning_deg([[0, 0], [0, 0]]) == 0.0 and turning_deg([[0, 0], [3, 0]]) == 0.0
+    assert turning_deg([[0, 0], [-1, 0.01], [-2, -0.01]]) == pytest.approx(np.degrees(np.arctan(0.01) + np.arctan(0.02)), abs=1e-9)  # across +-180 deg
+    f = MapFrame(gt=[MapElement(2, [[0.0, 0.0], [0.0, 10.0], [10.0, 10.0]])], dt=[MapElement(2, _line(0.0), 0.9)])
+    t = line_table([f], DEFAULT_CLASSES)["boundary"]
+    assert t["recall@1.5 by turning"]["60-120 deg"][1] == 1 and t["recall@1.5 by turning"]["< 20 deg"] == [0, 0]
 
 
 def test_score_threshold_and_class_are_respected():
@@ -88,6 +101,10 @@ def test_reloaded_run_reproduces_its_recorded_ap(tmp_path):
     check = res["ap_check"]["synthetic"]["maptr"]["0"]
     assert check["record"] is not None and check["ours"] == check["record"]
     assert res["aggregate"]["synthetic"]["maptr"]["lines"]["divider"]["gt"] > 0
-    assert "## synthetic" in (tmp_path / "diag" / "d.md").read_text()
+    md = tmp_path / "diag" / "d.md"
+    assert "## synthetic" in md.read_text()
+    md.write_text(md.read_text() + "\n## Analysis\n\nby hand\n")
+    ld.write_markdown(res, md)  # a re-run rewrites the tables and keeps the analysis
+    assert md.read_text().count("## synthetic") == 1 and md.read_text().rstrip().endswith("by hand")
     with pytest.raises(FileNotFoundError, match="no checkpoint"):
         ld.main(["--runs", str(tmp_path / "none"), "--av2-frames", "0", "--out", str(tmp_path / "diag")])
