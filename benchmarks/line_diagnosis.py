@@ -66,6 +66,11 @@ def turning_deg(points) -> float:
     return float(np.degrees(np.abs(turn).sum()))
 
 
+def _class_gts(frame, class_id: int) -> list[np.ndarray]:
+    """The frame's ground truths of a class with at least 2 points (what the distances measure)."""
+    return [np.asarray(e.points, np.float64) for e in frame.gt if e.class_id == class_id and len(e.points) >= 2]
+
+
 def nearest_distances(frames, class_id: int, *, score: float = SCORE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Chamfer distance from each ground truth of a class to the nearest prediction of that class
     (and back), MapTR's metric definition (100 resampled points, 2 m buffer gate).
@@ -92,7 +97,7 @@ def nearest_distances(frames, class_id: int, *, score: float = SCORE) -> tuple[n
 
     gd, gl, dd = [], [], []
     for f in frames:
-        gts = [np.asarray(e.points, np.float64) for e in f.gt if e.class_id == class_id and len(e.points) >= 2]
+        gts = _class_gts(f, class_id)
         dts = [np.asarray(e.points, np.float64) for e in f.dt if e.class_id == class_id and e.score >= score
                and len(e.points) >= 2]
         gl += [float(np.linalg.norm(np.diff(g, axis=0), axis=1).sum()) for g in gts]
@@ -138,8 +143,7 @@ def line_table(frames, classes) -> dict:
         row["recall@1.5 by length"] = {label: [int(((g <= 1.5) & (length >= lo) & (length < hi)).sum()),
                                                int(((length >= lo) & (length < hi)).sum())]
                                        for lo, hi, label in LENGTH_BINS}
-        turn = np.asarray([turning_deg(e.points) for f in frames for e in f.gt
-                           if e.class_id == cid and len(e.points) >= 2])
+        turn = np.asarray([turning_deg(gt) for f in frames for gt in _class_gts(f, cid)])  # aligned with g
         row["recall@1.5 by turning"] = {label: [int(((g <= 1.5) & (turn >= lo) & (turn < hi)).sum()),
                                                 int(((turn >= lo) & (turn < hi)).sum())]
                                         for lo, hi, label in TURN_BINS}
@@ -147,8 +151,9 @@ def line_table(frames, classes) -> dict:
     return out
 
 
-def per_threshold_ap(frames, canvas, classes) -> dict:
-    """AP_Chamfer (points) per class at each threshold, and the mean over thresholds (the metric)."""
+def per_threshold_ap(frames, classes) -> tuple[dict, float]:
+    """AP_Chamfer (points) per class at each threshold and its mean over thresholds (the metric), and
+    the mean over classes (mAP), with the settings of :func:`geomap.engine.train.evaluate_frames`."""
     from geomap.metrics import ChamferConfig, ap_chamfer
 
     res = ap_chamfer(frames, ChamferConfig(classes=classes, skip_short_gt=True), progress=False)
@@ -157,7 +162,7 @@ def per_threshold_ap(frames, canvas, classes) -> dict:
         row = {f"@{t}": 100.0 * float(res[f"{name}@{t}"]) for t in THRESHOLDS if f"{name}@{t}" in res}
         row["mean"] = 100.0 * float(res[name])
         out[name] = row
-    return out
+    return out, 100.0 * float(res["mAP"])
 
 
 def load_run(path: Path):
@@ -213,8 +218,8 @@ def draw_pairs(preds: dict, recipes, frames_idx, path: Path, title: str) -> Path
     return out
 
 
-def _fmt(v, scale=100.0):
-    return "-" if v != v else f"{scale * v:.1f}"
+def _fmt(v):
+    return "-" if v != v else f"{100.0 * v:.1f}"
 
 
 def write_markdown(res: dict, path: Path) -> None:
@@ -273,7 +278,7 @@ def main(argv=None) -> int:
         ap.error(f"--pictures: expected >= 0, got {args.pictures}")
     import torch
 
-    from geomap.engine.train import build_frames, evaluate_frames
+    from geomap.engine.train import build_frames
 
     torch.set_num_threads(1)
     t0 = time.perf_counter()
@@ -302,7 +307,6 @@ def main(argv=None) -> int:
                 print(f"{rc} seed {s}: predicted {len(frames)} {val} frames ({time.perf_counter() - t0:.0f} s)",
                       file=sys.stderr)
             classes = cfg.class_table()
-            canvas = cfg.canvas()
     res["val_sets"] = [v for v in ("synthetic", "av2") if any(k[0] == v for k in preds_by)]
     for val in res["val_sets"]:
         res["per_seed"][val], res["aggregate"][val], res["ap_check"][val] = {}, {}, {}
@@ -310,12 +314,11 @@ def main(argv=None) -> int:
             res["per_seed"][val][rc], res["ap_check"][val][rc] = {}, {}
             for s in args.seeds:
                 p = preds_by[(val, rc, s)]
-                ours = evaluate_frames(p, ("chamfer",), canvas=canvas, classes=classes)["ap_chamfer"]["mean"]
+                ap_by_class, ours = per_threshold_ap(p, classes)
                 rec = args.records / args.tag / f"{rc}_seed{s}.json"
                 record = json.loads(rec.read_text())[val]["ap_chamfer"]["mean"] if rec.is_file() else None
                 res["ap_check"][val][rc][s] = {"ours": ours, "record": record}
-                res["per_seed"][val][rc][s] = {"lines": line_table(p, classes),
-                                               "ap_chamfer": per_threshold_ap(p, canvas, classes)}
+                res["per_seed"][val][rc][s] = {"lines": line_table(p, classes), "ap_chamfer": ap_by_class}
             pooled = [f for s in args.seeds for f in preds_by[(val, rc, s)]]
             aps = [res["per_seed"][val][rc][s]["ap_chamfer"] for s in args.seeds]
             res["aggregate"][val][rc] = {
