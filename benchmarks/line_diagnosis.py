@@ -22,7 +22,11 @@ Usage::
 
     python benchmarks/train_compare.py --seeds 0 --jobs 2 --quiet --runs RUNS --out OUT
     python benchmarks/line_diagnosis.py --runs RUNS --seeds 0 --out benchmarks/results
+    # an ablation (train_compare.py --tag l1w5 --recipes mapvr ...) against the comparison's runs:
+    python benchmarks/line_diagnosis.py --runs RUNS --recipes maptr mapvr l1w5:mapvr --seeds 0
 
+``--recipes`` names runs as ``RECIPE`` (under ``--tag``) or ``TAG:RECIPE`` (the run of another
+``train_compare.py --tag``); each is one row group of the tables, the picture compares the first two.
 Writes ``<stem>.md``, ``<stem>.json`` and ``<stem>_bev.png`` under ``--out``.
 """
 from __future__ import annotations
@@ -176,6 +180,22 @@ def load_run(path: Path):
     return net, cfg, InputBuilder.from_config(cfg)
 
 
+def run_paths(item: str, runs: Path, records: Path, tag: str) -> tuple[Path, Path]:
+    """``(checkpoint folder, record file stem)`` of a ``--recipes`` item, ``RECIPE`` or ``TAG:RECIPE``.
+
+    Example:
+        >>> [str(p) for p in run_paths("l1w5:mapvr", Path("r"), Path("c"), "compare")]
+        ['r/l1w5/mapvr', 'c/l1w5/mapvr']
+        >>> [str(p) for p in run_paths("maptr", Path("r"), Path("c"), "compare")]
+        ['r/compare/maptr', 'c/compare/maptr']
+    """
+    run_tag, _, recipe = item.rpartition(":")
+    if not recipe or (":" in item and not run_tag):
+        raise ValueError(f"--recipes: expected RECIPE or TAG:RECIPE, got {item!r}")
+    run_tag = run_tag or tag
+    return runs / run_tag / recipe, records / run_tag / recipe
+
+
 def predict(net, cfg, builder, frames):
     """The run's predictions on ``frames`` exactly as :meth:`Trainer.predict` makes them."""
     from geomap.engine.predict import predict_frames
@@ -264,7 +284,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", type=Path, required=True, help="train_compare.py's --runs folder")
     ap.add_argument("--tag", default="compare")
-    ap.add_argument("--recipes", nargs=2, default=["maptr", "mapvr"])
+    ap.add_argument("--recipes", nargs="+", default=["maptr", "mapvr"],
+                    help="two or more runs, each RECIPE (under --tag) or TAG:RECIPE; the picture compares the first two")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--records", type=Path, default=ROOT / "benchmarks" / "results" / "train_runs",
                     help="train_compare.py's per-run records, for the AP check")
@@ -276,6 +297,14 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.pictures < 0:
         ap.error(f"--pictures: expected >= 0, got {args.pictures}")
+    if len(args.recipes) < 2 or len(set(args.recipes)) != len(args.recipes):
+        ap.error(f"--recipes: expected two or more different runs, got {args.recipes}")
+    paths = {}
+    for rc in args.recipes:
+        try:
+            paths[rc] = run_paths(rc, args.runs, args.records, args.tag)
+        except ValueError as e:
+            ap.error(str(e))
     import torch
 
     from geomap.engine.train import build_frames
@@ -298,7 +327,7 @@ def main(argv=None) -> int:
     preds_by = {}  # (val, recipe, seed) -> predicted frames
     for rc in args.recipes:
         for s in args.seeds:
-            net, cfg, builder = load_run(args.runs / args.tag / f"{rc}_seed{s}" / "last.pt")
+            net, cfg, builder = load_run(paths[rc][0].parent / f"{paths[rc][0].name}_seed{s}" / "last.pt")
             sets = dict(vals)
             if not args.no_synthetic:
                 sets = {"synthetic": build_frames(cfg, "val"), **sets}
@@ -315,7 +344,7 @@ def main(argv=None) -> int:
             for s in args.seeds:
                 p = preds_by[(val, rc, s)]
                 ap_by_class, ours = per_threshold_ap(p, classes)
-                rec = args.records / args.tag / f"{rc}_seed{s}.json"
+                rec = paths[rc][1].parent / f"{paths[rc][1].name}_seed{s}.json"
                 record = json.loads(rec.read_text())[val]["ap_chamfer"]["mean"] if rec.is_file() else None
                 res["ap_check"][val][rc][s] = {"ours": ours, "record": record}
                 res["per_seed"][val][rc][s] = {"lines": line_table(p, classes), "ap_chamfer": ap_by_class}
@@ -327,17 +356,17 @@ def main(argv=None) -> int:
     if "av2" in res["val_sets"] and args.pictures:
         s = args.seeds[0]
         bid = classes.names.index("boundary") if "boundary" in classes.names else len(classes.names) - 1
-        a, b = (boundary_recall_per_frame(preds_by[("av2", rc, s)], bid) for rc in args.recipes)
+        a, b = (boundary_recall_per_frame(preds_by[("av2", rc, s)], bid) for rc in args.recipes[:2])
         gap = np.nan_to_num(a - b, nan=-np.inf)  # frames where the first recipe finds more boundaries
         pick = [int(i) for i in np.argsort(-gap, kind="stable")[:args.pictures]]
-        pic = draw_pairs({rc: preds_by[("av2", rc, s)] for rc in args.recipes}, args.recipes, pick,
+        pic = draw_pairs({rc: preds_by[("av2", rc, s)] for rc in args.recipes[:2]}, args.recipes[:2], pick,
                          args.out / f"{args.stem}_bev.png",
                          f"seed {s}: the AV2 frames where {args.recipes[0]} finds the most boundaries that "
                          f"{args.recipes[1]} misses (recall at 1.5 m)")
         res["picture"] = str(pic.relative_to(ROOT)) if pic.is_relative_to(ROOT) else str(pic)
         res["picture_caption"] = (f"seed {s}, AV2 frames {pick} (boundary recall at 1.5 m "
                                   + ", ".join(f"{a[i]:.2f} / {b[i]:.2f}" for i in pick)
-                                  + f" for {' / '.join(args.recipes)}), one row per recipe")
+                                  + f" for {' / '.join(args.recipes[:2])}), one row per recipe")
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"{args.stem}.json").write_text(json.dumps(res, indent=1))
     write_markdown(res, args.out / f"{args.stem}.md")

@@ -3,6 +3,7 @@ reference, and the end-to-end reload of a trained run reproducing its recorded A
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -95,16 +96,24 @@ def test_reloaded_run_reproduces_its_recorded_ap(tmp_path):
     runs, out = tmp_path / "runs", tmp_path / "out"
     assert tc.main(["--quick", "--recipes", "maptr", "--seeds", "0", "--runs", str(runs), "--out", str(out),
                     "--av2-frames", "0", "--quiet"]) == 0
-    assert ld.main(["--runs", str(runs), "--recipes", "maptr", "maptr", "--records", str(out / "train_runs"),
+    # the same run under a second tag, as an ablation's (train_compare.py --tag copy) would be
+    shutil.copytree(runs / "compare", runs / "copy")
+    shutil.copytree(out / "train_runs" / "compare", out / "train_runs" / "copy")
+    assert ld.main(["--runs", str(runs), "--recipes", "maptr", "copy:maptr", "--records", str(out / "train_runs"),
                     "--av2-frames", "0", "--out", str(tmp_path / "diag"), "--stem", "d"]) == 0
     res = json.loads((tmp_path / "diag" / "d.json").read_text())
     check = res["ap_check"]["synthetic"]["maptr"]["0"]
     assert check["record"] is not None and check["ours"] == check["record"]
+    assert res["ap_check"]["synthetic"]["copy:maptr"]["0"] == check  # read from the other tag's files
+    assert "| copy:maptr | divider |" in (tmp_path / "diag" / "d.md").read_text()
     assert res["aggregate"]["synthetic"]["maptr"]["lines"]["divider"]["gt"] > 0
     md = tmp_path / "diag" / "d.md"
     assert "## synthetic" in md.read_text()
     md.write_text(md.read_text() + "\n## Analysis\n\nby hand\n")
     ld.write_markdown(res, md)  # a re-run rewrites the tables and keeps the analysis
     assert md.read_text().count("## synthetic") == 1 and md.read_text().rstrip().endswith("by hand")
+    for bad in (["maptr", "maptr"], ["maptr"], ["maptr", ":maptr"]):
+        with pytest.raises(SystemExit):
+            ld.main(["--runs", str(runs), "--recipes", *bad, "--av2-frames", "0", "--out", str(tmp_path / "diag")])
     with pytest.raises(FileNotFoundError, match="no checkpoint"):
         ld.main(["--runs", str(tmp_path / "none"), "--av2-frames", "0", "--out", str(tmp_path / "diag")])
