@@ -34,7 +34,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -42,7 +42,10 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT))
+from _machine import cpu_name  # noqa: E402
+from train_compare import _keep_analysis  # noqa: E402
 
 AV2_LOG = ROOT / ".." / "shared" / "data" / "av2" / "7fab2350-7eaf-3b7e-a39d-6937a4c1bede"
 THRESHOLDS = (0.5, 1.0, 1.5)
@@ -180,20 +183,17 @@ def load_run(path: Path):
     return net, cfg, InputBuilder.from_config(cfg)
 
 
-def run_paths(item: str, runs: Path, records: Path, tag: str) -> tuple[Path, Path]:
-    """``(checkpoint folder, record file stem)`` of a ``--recipes`` item, ``RECIPE`` or ``TAG:RECIPE``.
+def split_run(item: str, tag: str) -> tuple[str, str]:
+    """``(tag, recipe)`` of a ``--recipes`` item, ``RECIPE`` (under ``tag``) or ``TAG:RECIPE``.
 
     Example:
-        >>> [str(p) for p in run_paths("l1w5:mapvr", Path("r"), Path("c"), "compare")]
-        ['r/l1w5/mapvr', 'c/l1w5/mapvr']
-        >>> [str(p) for p in run_paths("maptr", Path("r"), Path("c"), "compare")]
-        ['r/compare/maptr', 'c/compare/maptr']
+        >>> split_run("l1w5:mapvr", "compare"), split_run("maptr", "compare")
+        (('l1w5', 'mapvr'), ('compare', 'maptr'))
     """
     run_tag, _, recipe = item.rpartition(":")
     if not recipe or (":" in item and not run_tag):
         raise ValueError(f"--recipes: expected RECIPE or TAG:RECIPE, got {item!r}")
-    run_tag = run_tag or tag
-    return runs / run_tag / recipe, records / run_tag / recipe
+    return run_tag or tag, recipe
 
 
 def predict(net, cfg, builder, frames):
@@ -273,11 +273,7 @@ def write_markdown(res: dict, path: Path) -> None:
         lines += ["", f"AP check ({val}): {checks}.", ""]
     if res.get("picture"):
         lines += [f"Picture: `{res['picture']}`: {res['picture_caption']}", ""]
-    text = "\n".join(lines) + "\n"
-    old = path.read_text() if path.is_file() else ""
-    if "\n## Analysis" in old:  # an analysis written by hand below the tables survives a re-run
-        text += old[old.index("\n## Analysis") + 1:]
-    path.write_text(text)
+    _keep_analysis(path, lines)  # an analysis written by hand below the tables survives a re-run
 
 
 def main(argv=None) -> int:
@@ -297,14 +293,12 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.pictures < 0:
         ap.error(f"--pictures: expected >= 0, got {args.pictures}")
-    if len(args.recipes) < 2 or len(set(args.recipes)) != len(args.recipes):
+    try:
+        runs_of = {rc: split_run(rc, args.tag) for rc in args.recipes}  # item -> (tag, recipe)
+    except ValueError as e:
+        ap.error(str(e))
+    if len(args.recipes) < 2 or len(set(runs_of.values())) != len(args.recipes):
         ap.error(f"--recipes: expected two or more different runs, got {args.recipes}")
-    paths = {}
-    for rc in args.recipes:
-        try:
-            paths[rc] = run_paths(rc, args.runs, args.records, args.tag)
-        except ValueError as e:
-            ap.error(str(e))
     import torch
 
     from geomap.engine.train import build_frames
@@ -321,13 +315,14 @@ def main(argv=None) -> int:
 
             vals["av2"] = list(av2_frames(AV2_LOG, virtual=args.av2_frames, seed=0, canvas=Canvas()))
     res = {"recipes": args.recipes, "seeds": args.seeds, "runs": str(args.runs), "val_sets": [],
-           "command": "python benchmarks/line_diagnosis.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-           "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores visible, torch {torch.__version__}, 1 thread",
+           "command": "python benchmarks/line_diagnosis.py " + shlex.join(argv if argv is not None else sys.argv[1:]),
+           "machine": f"{cpu_name()}, {os.cpu_count()} CPU cores visible, torch {torch.__version__}, 1 thread",
            "per_seed": {}, "aggregate": {}, "ap_check": {}}
     preds_by = {}  # (val, recipe, seed) -> predicted frames
     for rc in args.recipes:
         for s in args.seeds:
-            net, cfg, builder = load_run(paths[rc][0].parent / f"{paths[rc][0].name}_seed{s}" / "last.pt")
+            run_tag, recipe = runs_of[rc]
+            net, cfg, builder = load_run(args.runs / run_tag / f"{recipe}_seed{s}" / "last.pt")
             sets = dict(vals)
             if not args.no_synthetic:
                 sets = {"synthetic": build_frames(cfg, "val"), **sets}
@@ -344,7 +339,8 @@ def main(argv=None) -> int:
             for s in args.seeds:
                 p = preds_by[(val, rc, s)]
                 ap_by_class, ours = per_threshold_ap(p, classes)
-                rec = paths[rc][1].parent / f"{paths[rc][1].name}_seed{s}.json"
+                run_tag, recipe = runs_of[rc]
+                rec = args.records / run_tag / f"{recipe}_seed{s}.json"
                 record = json.loads(rec.read_text())[val]["ap_chamfer"]["mean"] if rec.is_file() else None
                 res["ap_check"][val][rc][s] = {"ours": ours, "record": record}
                 res["per_seed"][val][rc][s] = {"lines": line_table(p, classes), "ap_chamfer": ap_by_class}

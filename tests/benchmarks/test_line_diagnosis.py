@@ -112,7 +112,7 @@ def test_reloaded_run_reproduces_its_recorded_ap(tmp_path):
     md.write_text(md.read_text() + "\n## Analysis\n\nby hand\n")
     ld.write_markdown(res, md)  # a re-run rewrites the tables and keeps the analysis
     assert md.read_text().count("## synthetic") == 1 and md.read_text().rstrip().endswith("by hand")
-    for bad in (["maptr", "maptr"], ["maptr"], ["maptr", ":maptr"]):
+    for bad in (["maptr", "maptr"], ["maptr", "compare:maptr"], ["maptr"], ["maptr", ":maptr"]):
         with pytest.raises(SystemExit):
             ld.main(["--runs", str(runs), "--recipes", *bad, "--av2-frames", "0", "--out", str(tmp_path / "diag")])
     with pytest.raises(FileNotFoundError, match="no checkpoint"):
