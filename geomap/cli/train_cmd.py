@@ -159,9 +159,9 @@ def _predict(args) -> int:
 
         print(f"geomap: warning: --frames {args.frames}: {args.data} gives {len(frames)} frames", file=sys.stderr)
     canvas = cfg.canvas()
-    builder = InputBuilder(cfg.data.input, canvas, noise=cfg.data.noise, image_size=cfg.data.image_size,
-                           classes=cfg.class_table(), lidar=cfg.lidar_config(), rig_jitter=cfg.data.rig_jitter,
-                           relief=cfg.data.relief, appearance=cfg.appearance_config())
+    # the run's own builder (as its validation): a camera model lifting onto a measured or true ground
+    # needs the samples' ground_height, which only the config's builder adds
+    builder = InputBuilder.from_config(cfg).without_augmentation()
     preds = predict_frames(net, frames, builder, canvas, batch_size=args.batch_size, max_det=cfg.eval.max_det,
                            score_threshold=cfg.eval.score_threshold, device=device,
                            seed=cfg.seed + VAL_SEED_OFFSET, progress=not args.quiet)

@@ -87,3 +87,42 @@ def _find(d, key):
             if r is not None:
                 return r
     return None
+
+
+def test_predict_gives_a_lidar_ground_camera_run_its_validation_predictions(tmp_path, capsys):
+    """``geomap predict`` builds the run's inputs as its validation does: a camera model lifting
+    its pixels onto the ground a LiDAR sweep measures (the shipped camera config) needs each
+    sample's ``ground_height``, which a hand-made builder left out (the network refused the input)."""
+    import torch
+
+    from geomap.engine.predict import load_model
+    from geomap.engine.train import Trainer
+    from geomap.engine.config import TrainConfig
+
+    over = tiny_overrides(tmp_path, name="cam", steps=2) + [
+        "data.input=camera", "data.image_size=[32, 56]", "data.relief=1.0", "data.lidar.beams=16",
+        "data.lidar.azimuth_step_deg=2.0", "model.lifting.pixel_grid=[32, 16]", "model.lifting.pixel_surface=lidar"]
+    cfg_file = _config(tmp_path)
+    args = ["train", "--config", str(cfg_file), "--quiet"]
+    for o in over:
+        args += ["--set", o]
+    assert main(args) == 0
+    capsys.readouterr()
+    ckpt = tmp_path / "cam" / "last.pt"
+    pred = tmp_path / "pred.json"
+    assert main(["predict", "--checkpoint", str(ckpt), "--out", str(pred), "--batch-size", "2", "--quiet"]) == 0
+    got = [MapFrame.from_toolkit(d, i) for i, d in enumerate(json.loads(pred.read_text()))]
+    # the reference: the trainer of the same config, holding the checkpoint's weights, predicts its
+    # validation frames with its own builder
+    net, cfg = load_model(ckpt)
+    assert cfg.model_config().lifting.pixel_surface == "lidar"
+    trainer = Trainer(TrainConfig.from_dict({}, [o for o in over if not o.startswith("out_dir")]
+                                            + [f"out_dir={tmp_path / 'ref'}"]))
+    trainer.net.load_state_dict(net.state_dict())
+    want = trainer.predict()
+    assert len(got) == len(want) == 2
+    for g, w in zip(got, want):
+        assert [e.class_id for e in g.dt] == [e.class_id for e in w.dt]
+        assert torch.allclose(torch.tensor([e.score for e in g.dt]), torch.tensor([e.score for e in w.dt]), atol=1e-5)
+        for a, b in zip(g.dt, w.dt):
+            assert abs(a.points - b.points).max() < 1e-3
