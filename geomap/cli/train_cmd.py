@@ -51,6 +51,9 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, help="output folder (frames) or PNG (with --log)")
     p.add_argument("--frame", type=int, action="append", default=None, help="frame index (repeatable; default 0)")
     p.add_argument("--cameras", action="store_true", help="also draw synthetic camera views with projected vectors")
+    p.add_argument("--checkpoint", default=None,
+                   help="with --cameras: the run that predicted them (predict --data val); its views are drawn as "
+                        "its model saw them (world, appearance, relief, image size) instead of a default re-render")
     p.add_argument("--score", type=float, default=0.3, help="draw predictions scoring at least this")
     p.add_argument("--log", action="append", default=None, metavar="[LABEL=]LOG",
                    help="plot learning curves of training logs (log.jsonl) instead")
@@ -202,9 +205,16 @@ def _viz(args) -> int:
     indices = args.frame or [0]
     for k in indices:
         check_index(k, len(data), "--frame", args.predictions)
+    if args.checkpoint and not args.cameras:
+        raise ValueError("--checkpoint: draws the run's camera views; expected it with --cameras")
+    run_cfg = None
+    if args.checkpoint:
+        from geomap.engine.predict import load_model
+
+        _, run_cfg = load_model(args.checkpoint)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    canvas = Canvas()
+    canvas = Canvas() if run_cfg is None else run_cfg.canvas()
     for k in indices:
         frame = data[k]
         png = save_bev(frame, out / f"frame_{k:04d}_bev.png", canvas, score_threshold=args.score,
@@ -214,8 +224,18 @@ def _viz(args) -> int:
             from geomap.bev import CameraRig
             from geomap.engine.viz import draw_camera_views
 
-            rig = CameraRig.nuscenes(image_size=(180, 320))
-            png = draw_camera_views(frame, rig, canvas, out / f"frame_{k:04d}_cameras.png", seed=k,
-                                    score_threshold=args.score)
+            if run_cfg is None:
+                rig = CameraRig.nuscenes(image_size=(180, 320))
+                png = draw_camera_views(frame, rig, canvas, out / f"frame_{k:04d}_cameras.png", seed=k,
+                                        score_threshold=args.score,
+                                        caption="re-rendered in the default world (flat, plain), not a run's inputs: "
+                                                "--checkpoint draws the run's own views")
+            else:
+                from geomap.engine.viz import validation_views
+
+                v = validation_views(run_cfg, k, frame)
+                png = draw_camera_views(frame, v["rig"], canvas, out / f"frame_{k:04d}_cameras.png",
+                                        images=v["images"], score_threshold=args.score, heights=v["heights"],
+                                        caption=v["caption"], classes=run_cfg.class_table())
             print(f"wrote {png}")
     return 0

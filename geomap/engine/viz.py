@@ -21,7 +21,7 @@ from geomap._io import FileFormatError, save_figure  # noqa: E402
 from geomap._palette import GT_STYLE, PRED_STYLE, class_colour, style_handles  # noqa: E402
 from geomap.classes import DEFAULT_CLASSES  # noqa: E402
 
-__all__ = ["draw_bev", "save_bev", "draw_camera_views", "plot_learning_curves", "read_log",
+__all__ = ["draw_bev", "save_bev", "draw_camera_views", "validation_views", "plot_learning_curves", "read_log",
            "prediction_counts", "drawn_line"]
 
 
@@ -207,7 +207,7 @@ def _densify(points: np.ndarray, step: float = 0.5) -> np.ndarray:
 
 
 def draw_camera_views(frame, rig, canvas, path, *, images=None, seed: int = 0, classes=DEFAULT_CLASSES,
-                      score_threshold: float = 0.3) -> Path:
+                      score_threshold: float = 0.3, heights=None, caption: str | None = None) -> Path:
     """Camera images with the frame's ground truth and predictions projected on them (PNG).
 
     Args:
@@ -219,6 +219,9 @@ def draw_camera_views(frame, rig, canvas, path, *, images=None, seed: int = 0, c
         seed: seed of the rendered images.
         classes: the class table.
         score_threshold: predictions below it are not drawn.
+        heights: optional callable ``(N, 2)`` ego-frame metres (float64 NumPy) -> ``(N,)`` ground
+            height (m) under them: the vectors are projected onto that ground (default: flat, 0).
+        caption: optional line saying what the views are (drawn above them).
 
     Returns:
         The path written.
@@ -243,14 +246,16 @@ def draw_camera_views(frame, rig, canvas, path, *, images=None, seed: int = 0, c
     c, _, h, w = images.shape
     cols = 3 if c > 3 else c
     rows = int(np.ceil(c / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 2.2 * rows), squeeze=False)
+    # each view 3.4 inches wide at its aspect, room for its title; the legend and caption below / above
+    fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, (3.8 * h / w + 0.45) * rows + 0.6), squeeze=False)
     elements = [(e, True) for e in frame.gt] + [(e, False) for e in frame.dt if _shown(e, score_threshold)]
     projected = []
     for el, is_gt in elements:
         p = _densify(np.asarray(el.points, dtype=np.float64))
         if len(p) == 0:
             continue
-        p3 = torch.as_tensor(np.concatenate([p, np.zeros((len(p), 1))], axis=1), dtype=torch.float32)
+        z = np.zeros(len(p)) if heights is None else np.asarray(heights(p), dtype=np.float64).reshape(len(p))
+        p3 = torch.as_tensor(np.concatenate([p, z[:, None]], axis=1), dtype=rig.dtype)
         uv, valid = rig.project(p3)
         projected.append((el, is_gt, uv.detach().cpu().numpy(), valid.detach().cpu().numpy()))
     names = list(getattr(rig, "names", [f"cam{i}" for i in range(c)]))
@@ -272,9 +277,87 @@ def draw_camera_views(frame, rig, canvas, path, *, images=None, seed: int = 0, c
         ax.set_title(names[i] if i < len(names) else f"cam{i}", fontsize=7)
     fig.legend(handles=style_handles(classes, predictions=bool(frame.dt)), loc="lower center",
                ncol=len(classes) + 2, fontsize=6, frameon=False)
-    if frame.dt:
-        fig.suptitle(_threshold_title(frame, score_threshold), fontsize=7)
-    return _save(fig, path, rect=(0, 0.05, 1, 0.97 if frame.dt else 1))
+    head = [t for t in (caption, _threshold_title(frame, score_threshold) if frame.dt else None) if t]
+    if head:
+        fig.suptitle("\n".join(head), fontsize=7)
+    return _save(fig, path, rect=(0, 0.05, 1, 1 - 0.04 * len(head) if head else 1))
+
+
+def _same_truth(a, b, atol: float = 1e-3) -> bool:
+    if len(a.gt) != len(b.gt):
+        return False
+    return all(x.class_id == y.class_id and np.shape(x.points) == np.shape(y.points)
+               and np.allclose(x.points, y.points, atol=atol) for x, y in zip(a.gt, b.gt))
+
+
+def validation_views(cfg, index: int, frame=None) -> dict:
+    """The camera views a run's validation fed its model for validation frame ``index``.
+
+    The same samples as the trainer's validation and ``geomap predict --data val``: the run's
+    world, appearance, relief, image size and rig, frame ``index``'s input seed, no training
+    augmentation. So a picture drawn on them shows what the model saw, not a re-render of the
+    map in the default world.
+
+    Args:
+        cfg: the run's :class:`~geomap.engine.config.TrainConfig` (a camera or fusion input on
+            synthetic validation frames).
+        index: the validation frame (``>= 0``; beyond the run's ``data.val_frames`` the same
+            stream goes on, as ``geomap predict --frames``).
+        frame: optional :class:`MapFrame` (e.g. read from a predictions file) whose ground truth
+            must be that validation frame's.
+
+    Returns:
+        ``{"images": (C, 3, h, w) float32, "rig": CameraRig (the sample's), "heights": callable
+        (N, 2) -> (N,) ground height (m) of the scene, "caption": str}``.
+
+    Raises:
+        ValueError: the run has no camera input or no synthetic validation frames, ``index`` is
+            negative, or ``frame`` is not validation frame ``index`` of the run.
+
+    Example:
+        >>> from geomap.engine.config import TrainConfig
+        >>> cfg = TrainConfig.from_dict({}, ["data.input=camera", "data.image_size=[16, 28]", "data.val_frames=1"])
+        >>> v = validation_views(cfg, 0)
+        >>> tuple(v["images"].shape), v["caption"][:29]
+        ((6, 3, 16, 28), "the run's validation views of")
+    """
+    import torch
+
+    from .config import TrainConfig
+    from .inputs import InputBuilder, sample_seed
+    from .train import VAL_SEED_OFFSET, build_frames
+
+    if cfg.data.input not in ("camera", "fusion"):
+        raise ValueError(f"the run's data.input is {cfg.data.input!r}: its model saw no camera views "
+                         "(expected 'camera' or 'fusion')")
+    if cfg.data.val_source != "synthetic":
+        raise ValueError(f"the run's data.val_source is {cfg.data.val_source!r}: expected 'synthetic' "
+                         "(real samples carry their own images)")
+    if not isinstance(index, (int, np.integer)) or index < 0:
+        raise ValueError(f"index: expected an integer >= 0, got {index!r}")
+    n = max(int(index) + 1, cfg.data.val_frames)
+    ref = build_frames(TrainConfig.from_dict(cfg.to_dict(), [f"data.val_frames={n}"]), "val")[int(index)]
+    if frame is not None and not _same_truth(frame, ref):
+        raise ValueError(f"frame {index}: its ground truth is not validation frame {index} of the run "
+                         f"({len(frame.gt)} elements against {len(ref.gt)}): predictions of other frames?")
+    builder = InputBuilder.from_config(cfg).without_augmentation()
+    seed = sample_seed(cfg.seed + VAL_SEED_OFFSET, int(index))
+    views: dict = {}
+    images = builder.sample(ref, seed, views=views)["images"]
+    if cfg.data.relief > 0:
+        from geomap.sim import GroundRelief
+
+        relief = GroundRelief.from_seed(int(seed) % (2 ** 31), cfg.data.relief)  # the scene's (as ground_heights)
+
+        def heights(p):
+            return relief.height(torch.as_tensor(np.asarray(p, dtype=np.float64))).numpy()
+    else:
+        def heights(p):
+            return np.zeros(len(p))
+    h, w = images.shape[-2:]
+    caption = (f"the run's validation views of frame {index} ({h} x {w}, as its model saw them); "
+               f"vectors on the scene's ground")
+    return {"images": images, "rig": views["rig"], "heights": heights, "caption": caption}
 
 
 def read_log(path) -> list[dict]:

@@ -1,6 +1,9 @@
 """``geomap train`` -> ``geomap predict`` -> ``geomap eval all`` -> ``geomap viz`` on a tiny config."""
 import json
 
+import numpy as np
+import pytest
+
 from geomap.cli import main
 from geomap.data import MapFrame
 from geomap.metrics import ap_chamfer
@@ -61,6 +64,9 @@ def test_train_predict_eval_viz(tmp_path, capsys):
     out = tmp_path / "viz"
     assert main(["viz", str(pred), "--out", str(out), "--frame", "0", "--frame", "1", "--score", "0"]) == 0
     assert (out / "frame_0000_bev.png").stat().st_size > 1000 and (out / "frame_0001_bev.png").exists()
+    capsys.readouterr()
+    assert main(["viz", str(pred), "--out", str(out), "--cameras", "--checkpoint", str(run / "last.pt")]) == 2
+    assert "data.input is 'raster': its model saw no camera views" in capsys.readouterr().err
     assert main(["viz", "--log", f"tiny={run / 'log.jsonl'}", "--out", str(tmp_path / "c.png")]) == 0
     assert (tmp_path / "c.png").read_bytes()[:4] == b"\x89PNG"
 
@@ -126,3 +132,29 @@ def test_predict_gives_a_lidar_ground_camera_run_its_validation_predictions(tmp_
         assert torch.allclose(torch.tensor([e.score for e in g.dt]), torch.tensor([e.score for e in w.dt]), atol=1e-5)
         for a, b in zip(g.dt, w.dt):
             assert abs(a.points - b.points).max() < 1e-3
+
+    # viz --cameras --checkpoint draws the views the model saw: fed back to it, they give its predictions
+    from geomap.engine.inputs import InputBuilder, sample_seed
+    from geomap.engine.predict import postprocess
+    from geomap.engine.viz import validation_views
+    from geomap.engine.train import VAL_SEED_OFFSET
+
+    out = tmp_path / "viz"
+    assert main(["viz", str(pred), "--out", str(out), "--frame", "1", "--cameras", "--checkpoint", str(ckpt)]) == 0
+    assert (out / "frame_0001_cameras.png").read_bytes()[:4] == b"\x89PNG"
+    v = validation_views(cfg, 1, got[1])
+    b = InputBuilder.from_config(cfg).without_augmentation()
+    sample = b.sample(want[1], sample_seed(cfg.seed + VAL_SEED_OFFSET, 1))
+    assert torch.equal(v["images"], sample["images"]) and tuple(v["images"].shape[-2:]) == (32, 56)
+    with torch.no_grad():
+        o = net(b.collate([dict(sample, images=v["images"])]))
+    again = postprocess(o["logits"][-1], o["points"][-1], cfg.canvas(), max_det=cfg.eval.max_det)[0]
+    assert [round(e.score, 5) for e in again] == [round(e.score, 5) for e in got[1].dt]
+    # the vectors are drawn on the scene's relief: the builder's ground heights of that sample
+    centres = cfg.canvas().pixel_centres(dtype=torch.float64).reshape(-1, 2).numpy()
+    grid = b.ground_heights(want[1], sample_seed(cfg.seed + VAL_SEED_OFFSET, 1)).reshape(-1).numpy()
+    assert np.abs(v["heights"](centres) - grid).max() < 1e-5 and np.abs(grid).max() > 0.01
+    with pytest.raises(ValueError, match="not validation frame 0 of the run"):
+        validation_views(cfg, 0, got[1])
+    assert main(["viz", str(pred), "--out", str(out), "--checkpoint", str(ckpt)]) == 2
+    assert "expected it with --cameras" in capsys.readouterr().err
