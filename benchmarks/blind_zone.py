@@ -251,8 +251,11 @@ def run_one(ckpt: Path, n_frames: int, regs: dict, x, y, cache: dict):
     logged = _val_ap(ckpt.parent / "log.jsonl")
     cid = cfg.class_table().id_of("ped_crossing")
     scores, phantom = score_predictions(preds[:n_frames], regs, cid, x, y)
+    # both metrics on all the frames studied: a validation set n_frames / own times the run's
+    every = evaluate_frames(preds[:n_frames], ("raster", "chamfer"), canvas=cfg.canvas(), classes=cfg.class_table())
     return cfg, {"checkpoint": str(ckpt), "seed": cfg.seed, "input": cfg.data.input,
                  "ap_check": {"frames": own, "recomputed": float(check["ap_chamfer"]["mean"]), "logged": logged},
+                 "ap": {"frames": n_frames, "ap_chamfer": every["ap_chamfer"], "ap_raster": every["ap_raster"]},
                  "regions": scores}, phantom
 
 
@@ -291,13 +294,23 @@ def write_markdown(res: dict, path: Path) -> None:
                        for c in row["per_seed"])
         lines.append(f"| {name} | {', '.join(str(c['seed']) for c in row['per_seed'])} | {a['frames']} | "
                      + " | ".join(fa + hi) + f" | {chk} |")
+    lines += ["", f"## AP on all {res['frames']} validation frames of each run (its own first "
+              f"{res['own_val_frames']} and the frames after them in the same stream)", "",
+              "| run | AP_Chamfer per seed | mean | ped_crossing | AP_raster per seed | mean |", "|---|---|---|---|---|---|"]
+    for name, row in res["runs"].items():
+        ch = [c["ap"]["ap_chamfer"]["mean"] for c in row["per_seed"]]
+        cw = [c["ap"]["ap_chamfer"]["ped_crossing"] for c in row["per_seed"]]
+        ra = [c["ap"]["ap_raster"]["mean"] for c in row["per_seed"]]
+        lines.append(f"| {name} | {' / '.join(f'{v:.1f}' for v in ch)} | {np.mean(ch):.1f} | {np.mean(cw):.1f} | "
+                     f"{' / '.join(f'{v:.1f}' for v in ra)} | {np.mean(ra):.1f} |")
     lines += ["", f"Picture: `{Path(res['picture']).name}` (the training crossing frequency, and per run the "
               "share of validation frames in which a predicted crossing covers a cell where the ground truth "
               "has none; the blind zone outlined)."]
     _keep_analysis(path, lines)
 
 
-def draw(res: dict, freq: np.ndarray, phantoms: dict, zone, canvas, path: Path) -> None:
+def draw(freq: np.ndarray, phantoms: dict, zone, canvas, path: Path) -> None:
+    """The training crossing frequency and, per run, the cells of drawn crossings where none lies."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -352,6 +365,9 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     _, cfg0 = load_model(runs[0][1])
+    if cfg0.data.input not in ("camera", "fusion"):
+        ap.error(f"--run {runs[0][0]}: the first run gives the camera rig; expected a camera or fusion run, "
+                 f"got data.input {cfg0.data.input!r}")
     canvas = cfg0.canvas()
     rig = InputBuilder.from_config(cfg0).rig
     x, y = cell_centres(canvas)
@@ -365,13 +381,14 @@ def main(argv=None) -> int:
            "zone": {"area_m2": float(zone.area), "image_size": list(cfg0.data.image_size),
                     "nearest_m": float(dist[~mask].min()), "farthest_m": float(dist[mask].max()),
                     "lidar_blind_m": float(lid.position[2] / np.tan(np.radians(-min(lid.elevation_deg))))},
-           "prior": {}, "runs": {}}
+           "frames": args.frames, "own_val_frames": cfg0.data.val_frames, "prior": {}, "runs": {}}
     cid = cfg0.class_table().id_of("ped_crossing")
     freq_sum, phantoms, cache = np.zeros(x.shape), {}, {}
     for name, ckpt in tqdm(runs, desc="runs", unit="run"):
         cfg, row, phantom = run_one(ckpt, args.frames, regs, x, y, cache)
+        cams = cfg.data.input in ("camera", "fusion")
         if (cfg.canvas().x_range, cfg.canvas().y_range) != (canvas.x_range, canvas.y_range) \
-                or tuple(cfg.data.image_size) != tuple(cfg0.data.image_size):
+                or (cams and tuple(cfg.data.image_size) != tuple(cfg0.data.image_size)):
             ap.error(f"--run {name}={ckpt}: its canvas range / image size differ from the first run's")
         if str(cfg.seed) not in res["prior"]:
             p, f = prior(SyntheticWorld("train", cfg.seed, canvas=canvas, classes=cfg.class_table()),
@@ -393,7 +410,7 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     png = args.out / f"{args.stem}.png"
     res["picture"] = str(png.relative_to(ROOT)) if png.resolve().is_relative_to(ROOT) else str(png)
-    draw(res, freq_sum / max(len(res["prior"]), 1), {k: np.mean(v, 0) for k, v in phantoms.items()}, zone, canvas, png)
+    draw(freq_sum / max(len(res["prior"]), 1), {k: np.mean(v, 0) for k, v in phantoms.items()}, zone, canvas, png)
     (args.out / f"{args.stem}.json").write_text(json.dumps(res, indent=1) + "\n")
     md = args.out / f"{args.stem}.md"
     write_markdown(res, md)
