@@ -46,6 +46,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT))
 from _machine import cpu_name  # noqa: E402
+from rescore import predict_validation  # noqa: E402
 from train_compare import _keep_analysis  # noqa: E402
 
 CELL = 0.25  # m, the grid of the zones and of the coverage maps
@@ -211,6 +212,18 @@ def score_predictions(preds, regs: dict, class_id: int, x, y) -> tuple[dict, np.
     return out, phantom / max(len(preds), 1)
 
 
+def repo_path(path: Path) -> str:
+    """``path`` relative to the repository when inside it (relative paths read from the working
+    directory), else as given.
+
+    Example:
+        >>> repo_path(ROOT / "benchmarks" / "results" / "x.png"), repo_path(Path("/elsewhere/x.png"))
+        ('benchmarks/results/x.png', '/elsewhere/x.png')
+    """
+    full = Path(path).resolve()
+    return str(full.relative_to(ROOT.resolve())) if full.is_relative_to(ROOT.resolve()) else str(path)
+
+
 def _val_ap(log: Path) -> float | None:
     """AP_Chamfer (mean, points) of the last validation row of a run's ``log.jsonl``."""
     if not log.exists():
@@ -219,34 +232,14 @@ def _val_ap(log: Path) -> float | None:
     return float(rows[-1]["ap_chamfer"]["mean"]) if rows else None
 
 
-def _inputs_key(cfg, n: int) -> str:
-    """What a run's validation inputs depend on: its data section (less the training folder and
-    size), world seed, pixel surface and the number of frames."""
-    data = {k: v for k, v in cfg.to_dict()["data"].items() if k not in ("rendered", "train_frames", "val_frames")}
-    return json.dumps([data, cfg.seed, cfg.model_config().lifting.pixel_surface, n], sort_keys=True, default=str)
-
-
 def run_one(ckpt: Path, n_frames: int, regs: dict, x, y, cache: dict):
     """Predict ``n_frames`` validation frames of one checkpoint's world; check the run's AP.
     ``cache`` keeps the frames and inputs of runs that see the same samples (one render for the
-    recipes and liftings of one seed)."""
-    from geomap.engine.inputs import InputBuilder, sample_seed
-    from geomap.engine.predict import load_model, predict_frames
-    from geomap.engine.train import VAL_SEED_OFFSET, build_frames, evaluate_frames
-    from geomap.engine.config import TrainConfig
+    recipes and liftings of one seed; :func:`rescore.predict_validation`)."""
+    from geomap.engine.train import evaluate_frames
 
-    net, cfg = load_model(ckpt)
+    cfg, preds = predict_validation(ckpt, n_frames, cache)
     own = cfg.data.val_frames
-    n = max(n_frames, own)
-    builder = InputBuilder.from_config(cfg).without_augmentation()
-    key = _inputs_key(cfg, n)
-    if key not in cache:
-        frames = build_frames(TrainConfig.from_dict(cfg.to_dict(), [f"data.val_frames={n}"]), "val")
-        seed = cfg.seed + VAL_SEED_OFFSET  # the samples predict_frames (the run's validation) builds
-        cache[key] = frames, [builder.sample(f, sample_seed(seed, i)) for i, f in enumerate(frames)]
-    frames, inputs = cache[key]
-    preds = predict_frames(net, frames, builder, cfg.canvas(), batch_size=cfg.train.batch_size,
-                           max_det=cfg.eval.max_det, score_threshold=cfg.eval.score_threshold, inputs=inputs)
     check = evaluate_frames(preds[:own], ("chamfer",), canvas=cfg.canvas(), classes=cfg.class_table())
     logged = _val_ap(ckpt.parent / "log.jsonl")
     cid = cfg.class_table().id_of("ped_crossing")
@@ -321,8 +314,9 @@ def draw(freq: np.ndarray, phantoms: dict, zone, canvas, path: Path) -> None:
                                                                  for k, v in phantoms.items()]
     fig, axes = plt.subplots(1, len(panels), figsize=(2.3 * len(panels), 4.6), squeeze=False)
     zx, zy = zone.exterior.xy
+    top = max(0.02, max(float(img.max()) for _, img in panels))  # one scale for every panel
     for ax, (title, img) in zip(axes[0], panels):
-        im = ax.imshow(img, origin="lower", extent=(x0, x1, y0, y1), cmap="magma", vmin=0, vmax=max(0.3, img.max()))
+        im = ax.imshow(img, origin="lower", extent=(x0, x1, y0, y1), cmap="magma", vmin=0, vmax=top)
         ax.plot(zx, zy, color="cyan", lw=1.0)
         ax.plot([0], [0], marker="^", color="white", ms=5)
         ax.set_title(title, fontsize=8)
@@ -409,7 +403,7 @@ def main(argv=None) -> int:
     res["wall_s"] = time.perf_counter() - t0
     args.out.mkdir(parents=True, exist_ok=True)
     png = args.out / f"{args.stem}.png"
-    res["picture"] = str(png.relative_to(ROOT)) if png.resolve().is_relative_to(ROOT) else str(png)
+    res["picture"] = repo_path(png)
     draw(freq_sum / max(len(res["prior"]), 1), {k: np.mean(v, 0) for k, v in phantoms.items()}, zone, canvas, png)
     (args.out / f"{args.stem}.json").write_text(json.dumps(res, indent=1) + "\n")
     md = args.out / f"{args.stem}.md"

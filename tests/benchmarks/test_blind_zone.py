@@ -4,6 +4,7 @@ logged AP."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -81,18 +82,8 @@ def test_prior_counts_layouts():
     assert freq.max() == pytest.approx(1 / 3)
 
 
-def test_a_camera_run_is_reloaded_with_its_logged_ap(tmp_path):
-    from geomap.cli import main as cli
-
-    from tests.engine.conftest import tiny_overrides
-
-    cfg = tmp_path / "cam.yaml"
-    cfg.write_text("name: cam\n")
-    args = ["train", "--config", str(cfg), "--quiet"]
-    for o in tiny_overrides(tmp_path, name="cam", steps=2) + ["data.input=camera", "data.image_size=[32, 56]"]:
-        args += ["--set", o]
-    assert cli(args) == 0
-    ckpt = tmp_path / "cam" / "last.pt"
+def test_a_camera_run_is_reloaded_with_its_logged_ap(tmp_path, tiny_camera_run):
+    ckpt, _ = tiny_camera_run
     out = tmp_path / "bz"
     assert main(["--run", f"a={ckpt}", "--run", f"a={ckpt}", "--run", f"b={ckpt}", "--frames", "3",
                  "--prior-frames", "4", "--out", str(out), "--stem", "t"]) == 0
@@ -108,3 +99,10 @@ def test_a_camera_run_is_reloaded_with_its_logged_ap(tmp_path):
         main(["--run", "no_equals_sign", "--out", str(out)])
     with pytest.raises(SystemExit):
         main(["--run", f"a={tmp_path / 'none.pt'}", "--out", str(out)])
+
+
+def test_a_relative_output_path_inside_the_repository(monkeypatch):
+    from benchmarks.blind_zone import ROOT, repo_path
+
+    monkeypatch.chdir(ROOT / "benchmarks")
+    assert repo_path(Path("results") / "x.png") == "benchmarks/results/x.png"
