@@ -24,9 +24,11 @@
 # about 64-72 minutes, an estimate):
 #   geomap data render --config configs/camera_lidarground_cpu.yaml --frames 2048 --out runs/rendered/lidarground
 #   geomap train --config configs/camera_lidarground_cpu.yaml --set data.rendered=runs/rendered/lidarground
-# Expect AP_Chamfer about 35 on the synthetic validation frames: 33.2 / 41.2 / 32.6 over seeds 0-2
-# (35.7 +- 4.8, AP_raster 25.8 +- 1.4; row lr2_10500 of benchmarks/results/camera_train_60min.md; at
-# 7,000 steps 31.2 / 35.2 / 27.2); roads yes, junctions poorly (benchmarks/results/fit_gap_lr2.md).
+# Expect AP_Chamfer about 33 on the synthetic validation frames: 33.4 / 33.5 / 32.6 over seeds 0-2 on
+# 96 frames a seed (33.2 +- 0.5, AP_raster 23.5 +- 0.8; benchmarks/results/camera_compare_10500_val96.md);
+# the run's own 16 validation frames read 33.2 / 41.2 / 32.6 (35.7 +- 4.8; row lr2_10500 of
+# benchmarks/results/camera_train_60min.md; at 7,000 steps 31.2 / 35.2 / 27.2); roads yes, junctions
+# poorly (benchmarks/results/fit_gap_lr2.md).
 # On a machine with a slower core, --set train.steps=7000 keeps the hour (about 31).
 name: camera_lidarground_cpu
 seed: 0
