@@ -46,7 +46,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT))
 from _machine import cpu_name  # noqa: E402
-from rescore import predict_validation  # noqa: E402
+from rescore import predict_validation, split_pair  # noqa: E402
 from train_compare import _keep_analysis  # noqa: E402
 
 CELL = 0.25  # m, the grid of the zones and of the coverage maps
@@ -341,14 +341,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.frames < 1 or args.prior_frames < 1:
         ap.error(f"--frames / --prior-frames: expected >= 1, got {args.frames} / {args.prior_frames}")
-    runs = []
-    for item in args.run:
-        name, sep, ckpt = item.partition("=")
-        if not sep or not name or not ckpt:
-            ap.error(f"--run: expected NAME=CHECKPOINT, got {item!r}")
-        if not Path(ckpt).is_file():
-            ap.error(f"--run {item}: no such file {ckpt!r}")
-        runs.append((name, Path(ckpt)))
+    runs = [split_pair(ap, item, "--run", "NAME") for item in args.run]
     import torch
     from tqdm import tqdm
 

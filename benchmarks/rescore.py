@@ -109,6 +109,23 @@ def rescore(record: dict, ckpt: Path, n_frames: int, cache: dict | None = None) 
     return out
 
 
+def split_pair(ap, item: str, flag: str, left: str, files=(False, True)) -> tuple[str, Path]:
+    """``LEFT=PATH`` of a repeated flag, or ``ap.error`` naming the flag; ``files`` says which
+    sides must be existing files.
+
+    Example:
+        >>> split_pair(None, "a=" + __file__, "--run", "NAME")[0]
+        'a'
+    """
+    a, sep, b = item.partition("=")
+    if not sep or not a or not b:
+        ap.error(f"{flag}: expected {left}=PATH, got {item!r}")
+    for side, must in zip((a, b), files):
+        if must and not Path(side).is_file():
+            ap.error(f"{flag} {item}: no such file {side!r}")
+    return a, Path(b)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--run", action="append", required=True, metavar="RECORD=CHECKPOINT",
@@ -120,13 +137,8 @@ def main(argv=None) -> int:
         ap.error(f"--frames: expected an integer in [1, 100000], got {args.frames}")
     pairs = []
     for item in args.run:
-        rec, sep, ckpt = item.partition("=")
-        if not sep or not rec or not ckpt:
-            ap.error(f"--run: expected RECORD=CHECKPOINT, got {item!r}")
-        for p, what in ((rec, "record"), (ckpt, "checkpoint")):
-            if not Path(p).is_file():
-                ap.error(f"--run {item}: no such {what} file {p!r}")
-        pairs.append((Path(rec), Path(ckpt)))
+        rec, ckpt = split_pair(ap, item, "--run", "RECORD", files=(True, True))
+        pairs.append((Path(rec), ckpt))
     import torch
     from tqdm import tqdm
 
