@@ -231,7 +231,7 @@ def _viz(args) -> int:
                                         caption="re-rendered in the default world (flat, plain), not a run's inputs: "
                                                 "--checkpoint draws the run's own views")
             else:
-                from geomap.engine.viz import validation_views
+                from geomap.engine.views import validation_views
 
                 v = validation_views(run_cfg, k, frame)
                 png = draw_camera_views(frame, v["rig"], canvas, out / f"frame_{k:04d}_cameras.png",

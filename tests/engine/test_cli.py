@@ -136,7 +136,7 @@ def test_predict_gives_a_lidar_ground_camera_run_its_validation_predictions(tmp_
     # viz --cameras --checkpoint draws the views the model saw: fed back to it, they give its predictions
     from geomap.engine.inputs import InputBuilder, sample_seed
     from geomap.engine.predict import postprocess
-    from geomap.engine.viz import validation_views
+    from geomap.engine.views import validation_views
     from geomap.engine.train import VAL_SEED_OFFSET
 
     out = tmp_path / "viz"
