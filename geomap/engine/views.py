@@ -71,16 +71,11 @@ def validation_views(cfg, index: int, frame=None) -> dict:
     seed = sample_seed(cfg.seed + VAL_SEED_OFFSET, int(index))
     views: dict = {}
     images = builder.sample(ref, seed, views=views)["images"]
-    if cfg.data.relief > 0:
-        from geomap.sim import GroundRelief
+    relief = builder.scene(ref, seed).relief  # the ground the views were rendered on (zero when flat)
 
-        relief = GroundRelief.from_seed(int(seed) % (2 ** 31), cfg.data.relief)  # the scene's (as ground_heights)
+    def heights(p):
+        return relief.height(torch.as_tensor(np.asarray(p, dtype=np.float64))).numpy()
 
-        def heights(p):
-            return relief.height(torch.as_tensor(np.asarray(p, dtype=np.float64))).numpy()
-    else:
-        def heights(p):
-            return np.zeros(len(p))
     h, w = images.shape[-2:]
     caption = (f"the run's validation views of frame {index} ({h} x {w}, as its model saw them); "
                f"vectors on the scene's ground")
